@@ -1,0 +1,32 @@
+# clothgen: every target creates .venv and installs the pinned dependencies on first use.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+CONFIG ?= configs/tshirt.toml
+ARGS   ?=
+PYTEST_ARGS ?=
+
+.PHONY: help setup dataset test clean
+
+help:
+	@echo "make dataset [CONFIG=configs/tshirt.toml] [KNN=poses/knn.npz] [ARGS='--poses 64']"
+	@echo "make test"
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -c 'import sys; assert (3, 10) <= sys.version_info[:2] < (3, 14), "clothgen needs Python 3.10-3.13"'
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+dataset: $(STAMP)
+	$(PY) -m pipeline dataset --config $(CONFIG) $(if $(KNN),--knn $(KNN)) $(ARGS)
+
+test: $(STAMP)
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+clean:
+	rm -rf $(VENV) build *.egg-info

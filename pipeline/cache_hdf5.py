@@ -1,0 +1,257 @@
+"""HDF5 geometry cache: garment, skeleton, proxies, and per pose set the settled meshes, deltas and status.
+
+Written resumably: the file grows at `<path>.partial` with every array allocated up front and a `done` flag per pose,
+flushed after each batch; a rerun with the same configuration continues where it stopped. Only a complete file is
+renamed to its final name. Schema: docs/CACHE.md.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+
+import h5py
+import numpy as np
+
+SCHEMA = "clothgen.cache"
+SCHEMA_VERSION = 1
+REASON_LEN = 64
+STATUS_FIELDS = {
+    "done": np.bool_, "ok": np.bool_, "converged": np.bool_, "non_finite": np.bool_,
+    "frames": np.int32, "solver_steps": np.int64, "residual_cm": np.float32, "max_step_cm": np.float32,
+    "max_penetration_cm": np.float32, "max_strain": np.float32, "mean_strain": np.float32,
+    "max_compression": np.float32, "wall_s": np.float32, "inverse_lbs_cond": np.float32,
+}
+
+
+class CacheError(ValueError):
+    """Missing or incompatible cache; the message names the file."""
+
+
+@dataclass
+class StaticData:
+    """Everything the poses share."""
+
+    garment_name: str
+    garment_source: str
+    rest_vertices: np.ndarray  # (V, 3) rest drape on the bind pose, cm
+    authored_vertices: np.ndarray  # (V, 3) the garment as loaded (the cloth's rest shape)
+    faces: np.ndarray  # (F, 3)
+    skin_indices: np.ndarray  # (V, 4)
+    skin_weights: np.ndarray  # (V, 4)
+    joint_names: tuple[str, ...]
+    parents: np.ndarray  # (J,)
+    tpose_joints: np.ndarray  # (J, 3)
+    bind_rotations: np.ndarray  # (J, 4)
+    bind_matrices: np.ndarray  # (J, 3, 4) T-pose -> bind pose
+    proxy_names: tuple[str, ...]
+    proxy_bone: np.ndarray  # (C,)
+    proxy_a: np.ndarray  # (C, 3) T-pose
+    proxy_b: np.ndarray  # (C, 3)
+    proxy_radius: np.ndarray  # (C,)
+    proxy_used: np.ndarray  # (C,) bool: simulated
+    drape_status: dict
+
+
+def _decode(values) -> tuple[str, ...]:
+    return tuple(v.decode() if isinstance(v, bytes) else str(v) for v in values)
+
+
+def read_static(f: h5py.File) -> StaticData:
+    """The shared (pose-independent) part of an open cache."""
+    g, k, p = f["garment"], f["skeleton"], f["proxies"]
+    return StaticData(
+        garment_name=str(g.attrs["name"]), garment_source=str(g.attrs["source"]),
+        rest_vertices=g["rest_vertices"][...].astype(np.float64),
+        authored_vertices=g["authored_vertices"][...].astype(np.float64),
+        faces=g["faces"][...].astype(np.int64), skin_indices=g["skin_indices"][...].astype(np.int64),
+        skin_weights=g["skin_weights"][...].astype(np.float64), joint_names=_decode(k["joint_names"][...]),
+        parents=k["parents"][...], tpose_joints=k["tpose_joints"][...], bind_rotations=k["bind_rotations"][...],
+        bind_matrices=k["bind_matrices"][...], proxy_names=_decode(p["names"][...]), proxy_bone=p["bone"][...],
+        proxy_a=p["a"][...], proxy_b=p["b"][...], proxy_radius=p["radius"][...], proxy_used=p["used"][...],
+        drape_status=json.loads(g.attrs["drape_status"]),
+    )
+
+
+def _str_array(values) -> np.ndarray:
+    return np.asarray([str(v) for v in values], dtype=h5py.string_dtype())
+
+
+class CacheWriter:
+    """Create or resume `<path>.partial`; `finish()` renames it to `path`."""
+
+    def __init__(self, path: str, fingerprint: str, attrs: dict, static: StaticData | None = None):
+        self.path = path
+        self.partial = path + ".partial"
+        self.fingerprint = fingerprint
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        self.resumed = False
+        if os.path.exists(self.partial):
+            try:
+                with h5py.File(self.partial, "r") as f:
+                    same = f.attrs.get("fingerprint") == fingerprint and "garment" in f
+            except OSError:
+                same = False  # a crash mid-write can leave it unreadable: start over
+            if same:
+                self.resumed = True
+            else:
+                os.remove(self.partial)
+        self.file = h5py.File(self.partial, "a")
+        if not self.resumed:
+            self.file.attrs["schema"] = SCHEMA
+            self.file.attrs["schema_version"] = SCHEMA_VERSION
+            self.file.attrs["fingerprint"] = fingerprint
+            for k, v in attrs.items():
+                self.file.attrs[k] = v if isinstance(v, (str, int, float, np.integer, np.floating)) else json.dumps(v)
+            if static is not None:
+                self.write_static(static)
+            self.file.flush()
+
+    def write_static(self, s: StaticData) -> None:
+        f = self.file
+        g = f.create_group("garment")
+        g.attrs["name"] = s.garment_name
+        g.attrs["source"] = s.garment_source
+        g.attrs["drape_status"] = json.dumps(s.drape_status)
+        g.create_dataset("rest_vertices", data=s.rest_vertices.astype(np.float32))
+        g.create_dataset("authored_vertices", data=s.authored_vertices.astype(np.float32))
+        g.create_dataset("faces", data=s.faces.astype(np.int32))
+        g.create_dataset("skin_indices", data=s.skin_indices.astype(np.int32))
+        g.create_dataset("skin_weights", data=s.skin_weights.astype(np.float32))
+        k = f.create_group("skeleton")
+        k.create_dataset("joint_names", data=_str_array(s.joint_names))
+        k.create_dataset("parents", data=np.asarray(s.parents, dtype=np.int32))
+        k.create_dataset("tpose_joints", data=s.tpose_joints.astype(np.float64))
+        k.create_dataset("bind_rotations", data=s.bind_rotations.astype(np.float64))
+        k.create_dataset("bind_matrices", data=s.bind_matrices.astype(np.float64))
+        p = f.create_group("proxies")
+        p.create_dataset("names", data=_str_array(s.proxy_names))
+        p.create_dataset("bone", data=np.asarray(s.proxy_bone, dtype=np.int32))
+        p.create_dataset("a", data=s.proxy_a.astype(np.float64))
+        p.create_dataset("b", data=s.proxy_b.astype(np.float64))
+        p.create_dataset("radius", data=s.proxy_radius.astype(np.float64))
+        p.create_dataset("used", data=np.asarray(s.proxy_used, dtype=bool))
+
+    def create_set(self, name: str, rotations: np.ndarray, attrs: dict, per_pose: dict | None = None) -> None:
+        """Allocate a pose set's arrays (or check the resumed ones match)."""
+        f = self.file
+        n, j = rotations.shape[:2]
+        v = f["garment/rest_vertices"].shape[0]
+        if f"sets/{name}" in f:
+            g = f[f"sets/{name}"]
+            if g["rotations"].shape != rotations.shape or not np.allclose(g["rotations"][...], rotations):
+                raise CacheError(f"{self.partial}: set {name!r} differs from the resumed run")
+            return
+        g = f.require_group("sets").create_group(name)
+        for k, val in attrs.items():
+            g.attrs[k] = val if isinstance(val, (str, int, float, np.integer, np.floating)) else json.dumps(val)
+        g.create_dataset("rotations", data=rotations.astype(np.float64))
+        chunk = (1, v, 3)
+        for key in ("vertices", "deltas"):
+            g.create_dataset(key, shape=(n, v, 3), dtype=np.float32, chunks=chunk, compression="gzip",
+                             compression_opts=4, shuffle=True, fillvalue=0.0)
+        st = g.create_group("status")
+        for key, dt in STATUS_FIELDS.items():
+            st.create_dataset(key, shape=(n,), dtype=dt, fillvalue=0)
+        st.create_dataset("reason", shape=(n,), dtype=f"S{REASON_LEN}", fillvalue=b"")
+        for key, arr in (per_pose or {}).items():
+            g.create_dataset(key, data=np.asarray(arr))
+        f.flush()
+
+    def done_mask(self, name: str) -> np.ndarray:
+        return self.file[f"sets/{name}/status/done"][...].astype(bool)
+
+    def write_poses(self, name: str, indices: np.ndarray, vertices: np.ndarray, deltas: np.ndarray,
+                    status: dict[str, np.ndarray], reasons: list[str]) -> None:
+        """Write settled poses (sorted indices) and flush, so a crash keeps them."""
+        g = self.file[f"sets/{name}"]
+        for row, i in enumerate(indices):
+            g["vertices"][i] = vertices[row].astype(np.float32)
+            g["deltas"][i] = deltas[row].astype(np.float32)
+        st = g["status"]
+        for key, values in status.items():
+            col = st[key][...]
+            col[indices] = values
+            st[key][...] = col
+        reason = st["reason"][...]
+        reason[indices] = [r.encode()[:REASON_LEN] for r in reasons]
+        st["reason"][...] = reason
+        done = st["done"][...]
+        done[indices] = True
+        st["done"][...] = done
+        self.file.flush()
+
+    def set_attrs(self, attrs: dict, group: str | None = None) -> None:
+        target = self.file if group is None else self.file[group]
+        for k, v in attrs.items():
+            target.attrs[k] = v if isinstance(v, (str, int, float, np.integer, np.floating)) else json.dumps(v)
+        self.file.flush()
+
+    def close(self) -> None:
+        if self.file.id.valid:
+            self.file.close()
+
+    def finish(self) -> str:
+        """Close and move the complete cache to its final name (replacing an older one atomically)."""
+        self.close()
+        os.replace(self.partial, self.path)
+        return self.path
+
+
+class CacheReader:
+    """Read access with schema checks; pose data is read lazily, one pose or slice at a time."""
+
+    def __init__(self, path: str):
+        if not os.path.isfile(path):
+            raise CacheError(f"{path}: cache file not found")
+        try:
+            self.file = h5py.File(path, "r")
+        except OSError as exc:
+            raise CacheError(f"{path}: not a readable HDF5 file ({exc})") from exc
+        self.path = path
+        schema = self.file.attrs.get("schema")
+        version = self.file.attrs.get("schema_version")
+        if schema != SCHEMA:
+            self.file.close()
+            raise CacheError(f"{path}: not a clothgen cache (schema {schema!r})")
+        if int(version) != SCHEMA_VERSION:
+            self.file.close()
+            raise CacheError(f"{path}: cache schema version {version}, this clothgen reads {SCHEMA_VERSION}")
+
+    def __enter__(self) -> "CacheReader":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.file.close()
+
+    @property
+    def set_names(self) -> list[str]:
+        return list(self.file["sets"].keys()) if "sets" in self.file else []
+
+    def static(self) -> StaticData:
+        return read_static(self.file)
+
+    def status(self, name: str) -> dict[str, np.ndarray]:
+        st = self.file[f"sets/{name}/status"]
+        out = {k: st[k][...] for k in st.keys()}
+        out["reason"] = np.asarray([r.decode() for r in out["reason"]])
+        return out
+
+    def rotations(self, name: str) -> np.ndarray:
+        return self.file[f"sets/{name}/rotations"][...]
+
+    def vertices(self, name: str, index) -> np.ndarray:
+        return self.file[f"sets/{name}/vertices"][index]
+
+    def deltas(self, name: str, index) -> np.ndarray:
+        return self.file[f"sets/{name}/deltas"][index]
+
+    def set_attrs(self, name: str) -> dict:
+        return dict(self.file[f"sets/{name}"].attrs)
+
+    def attrs(self) -> dict:
+        return dict(self.file.attrs)
+
+    def num_poses(self, name: str) -> int:
+        return int(self.file[f"sets/{name}/rotations"].shape[0])

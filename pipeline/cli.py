@@ -1,0 +1,107 @@
+"""Command line: `clothgen <command>` (also `python -m pipeline <command>`)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from .errors import UserError
+
+DEFAULT_CONFIG = "configs/tshirt.toml"
+
+
+def _add_config_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=None, help=f"TOML config (default: {DEFAULT_CONFIG} if present, else built-in "
+                                                  "defaults)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override any config value, e.g. --set settle.iterations=10 (repeatable)")
+
+
+def _dataset_parser(sub) -> None:
+    p = sub.add_parser("dataset", help="settle the garment on every pose and write the HDF5/USD caches",
+                       description="Sample poses (or read a pose set), settle the garment on each with Newton, and "
+                                   "write <out>/<name>.h5 and .usdc. On CPU the default is a preview (coarse mesh, "
+                                   "few poses); on CUDA the production run.")
+    _add_config_args(p)
+    p.add_argument("--poses", type=int, help="number of random poses (overrides poses.count / poses.preview_count)")
+    p.add_argument("--device", help="auto, cpu, cuda or cuda:N (overrides run.device)")
+    p.add_argument("--mode", choices=["auto", "preview", "production"], help="overrides run.mode")
+    p.add_argument("--seed", type=int, help="overrides poses.seed")
+    p.add_argument("--batch", type=int, help="worlds per batch (overrides settle.batch_size)")
+    p.add_argument("--workers", type=int, help="CPU worker processes (overrides run.workers)")
+    p.add_argument("--out", help="output directory (overrides output.dir)")
+    p.add_argument("--name", help="output base name (overrides output.name)")
+    p.add_argument("--pose-file", help="pose-set .npz to settle instead of random poses (overrides poses.file)")
+    p.add_argument("--knn", help="keyframe pose set (.npz) for the nearest-neighbour part, simulated as set "
+                                 "'keyframes'")
+    p.add_argument("--no-usd", action="store_true", help="skip the USD cache")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="clothgen", description="Dataset generator for machine-learned cloth.")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log more")
+    sub = parser.add_subparsers(dest="command", required=True)
+    _dataset_parser(sub)
+    return parser
+
+
+def _dataset_overrides(args) -> list[str]:
+    ov = list(args.overrides)
+    if args.poses is not None:
+        if args.poses <= 0:
+            raise UserError(f"--poses must be positive, got {args.poses}")
+        ov += [f"poses.count={args.poses}", f"poses.preview_count={args.poses}"]
+    for flag, key in (("device", "run.device"), ("mode", "run.mode"), ("out", "output.dir"), ("name", "output.name"),
+                      ("pose_file", "poses.file")):
+        val = getattr(args, flag)
+        if val is not None:
+            ov.append(f'{key}="{val}"')
+    for flag, key in (("seed", "poses.seed"), ("batch", "settle.batch_size"), ("workers", "run.workers")):
+        val = getattr(args, flag)
+        if val is not None:
+            ov.append(f"{key}={val}")
+    if args.no_usd:
+        ov.append("output.usd=false")
+    return ov
+
+
+def _config_path(args) -> str | None:
+    import os
+
+    if args.config:
+        return args.config
+    return DEFAULT_CONFIG if os.path.isfile(DEFAULT_CONFIG) else None
+
+
+def cmd_dataset(args) -> int:
+    from .config import load_config
+    from .dataset import run_dataset
+
+    cfg = load_config(_config_path(args), _dataset_overrides(args))
+    summary = run_dataset(cfg, knn_file=args.knn, show_progress=not args.no_progress)
+    failed_all = all(d["ok"] == 0 for d in summary["sets"].values())
+    return 1 if failed_all else 0
+
+
+COMMANDS = {"dataset": cmd_dataset}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s: %(message)s")
+    try:
+        return COMMANDS[args.command](args)
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\ninterrupted: finished poses are kept in the .partial cache; run the same command again to resume",
+              file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,212 @@
+"""TOML configuration: defaults, validation (unknown keys and wrong types are errors), dotted overrides.
+
+Sections map onto dataclasses; the simulation sections are `sim`'s own settings classes, so a config value and the
+parameter it sets are the same field.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tomllib
+from dataclasses import dataclass, field
+from typing import Any
+
+from sim.scene import ClothMaterial, ContactSettings
+from sim.settle import SettleSettings
+
+from .errors import UserError
+
+TSHIRT_JOINTS = ["spine1", "spine2", "spine3", "neck", "left_collar", "right_collar", "left_shoulder",
+                 "right_shoulder", "left_elbow", "right_elbow"]
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    mode: str = "auto"  # auto: preview on CPU, production on CUDA; or "preview" / "production"
+    device: str = "auto"  # auto, cpu, cuda, cuda:N
+    workers: int = 0  # CPU worker processes; 0: one per core
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    dir: str = "out"
+    name: str = "dataset"  # -> <dir>/<name>.h5 and <dir>/<name>.usdc
+    usd: bool = True
+
+
+@dataclass(frozen=True)
+class GarmentConfig:
+    path: str = "newton:unisex_shirt.usd"  # newton:NAME is an asset of the installed newton package
+    prim: str = ""  # USD mesh prim; empty: the only mesh in the file (the default shirt: /root/shirt)
+    units: str = "auto"  # auto (USD: stage metersPerUnit; others: cm), m, cm, mm, in
+    up_axis: str = "auto"  # auto (USD: stage upAxis; others: Y), Y, Z
+    offset: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # cm, applied after conversion
+    preview_edge_cm: float = 2.6  # target edge length of the preview remesh
+
+
+@dataclass(frozen=True)
+class PosesConfig:
+    count: int = 5000  # production
+    preview_count: int = 32
+    seed: int = 0
+    distribution: str = "uniform"  # uniform or gaussian (around each joint's neutral)
+    sigma: float = 0.4  # gaussian width in normalised limit units
+    joints: list = field(default_factory=lambda: list(TSHIRT_JOINTS))
+    self_intersection_tol_cm: float = 1.0
+    file: str = ""  # a pose-set .npz to use instead of sampling
+
+
+@dataclass(frozen=True)
+class DrapeConfig:
+    """The one-off rest drape: the garment settled on the bind pose; the base mesh deltas refer to."""
+
+    max_frames: int = 300
+    tolerance_cm: float = 0.005
+    consecutive_frames: int = 10
+
+
+@dataclass(frozen=True)
+class QualityConfig:
+    max_penetration_cm: float = 0.5  # deeper than this inside a proxy: failed
+    max_strain: float = 0.5  # an edge stretched by more than 50 %: failed (explosion or snag)
+
+
+@dataclass(frozen=True)
+class Config:
+    run: RunConfig = field(default_factory=RunConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+    garment: GarmentConfig = field(default_factory=GarmentConfig)
+    poses: PosesConfig = field(default_factory=PosesConfig)
+    material: ClothMaterial = field(default_factory=ClothMaterial)
+    contact: ContactSettings = field(default_factory=ContactSettings)
+    settle: SettleSettings = field(default_factory=SettleSettings)
+    drape: DrapeConfig = field(default_factory=DrapeConfig)
+    quality: QualityConfig = field(default_factory=QualityConfig)
+    source: str = "<defaults>"
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d.pop("source")
+        return d
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+
+SECTIONS = {f.name: f.type for f in dataclasses.fields(Config) if f.name != "source"}
+
+
+def _section_class(name: str):
+    return {f.name: f.default_factory for f in dataclasses.fields(Config) if f.name != "source"}[name]().__class__
+
+
+def _coerce(value: Any, default: Any, where: str) -> Any:
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise UserError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise UserError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if isinstance(default, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise UserError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise UserError(f"{where}: expected a string, got {value!r}")
+        return value
+    if isinstance(default, list):
+        if not isinstance(value, list):
+            raise UserError(f"{where}: expected a list, got {value!r}")
+        return value
+    return value
+
+
+def build_config(data: dict[str, Any], source: str) -> Config:
+    """Validate a nested dict against the schema and fill defaults."""
+    sections = {}
+    for name, values in data.items():
+        if name not in SECTIONS:
+            raise UserError(f"{source}: unknown section [{name}] (known: {', '.join(SECTIONS)})")
+        if not isinstance(values, dict):
+            raise UserError(f"{source}: [{name}] must be a table")
+        cls = _section_class(name)
+        defaults = cls()
+        known = {f.name for f in dataclasses.fields(cls)}
+        kwargs = {}
+        for key, value in values.items():
+            if key not in known:
+                raise UserError(f"{source}: unknown key {name}.{key} (known: {', '.join(sorted(known))})")
+            kwargs[key] = _coerce(value, getattr(defaults, key), f"{source}: {name}.{key}")
+        sections[name] = cls(**kwargs)
+    cfg = Config(**sections, source=source)
+    validate(cfg)
+    return cfg
+
+
+def load_config(path: str | None, overrides: list[str] | None = None) -> Config:
+    """Read a TOML file (or the defaults), then apply `section.key=value` overrides (values in TOML syntax)."""
+    data: dict[str, Any] = {}
+    source = "<defaults>"
+    if path:
+        source = path
+        if not os.path.isfile(path):
+            raise UserError(f"{path}: config file not found")
+        try:
+            with open(path, "rb") as fh:
+                data = tomllib.load(fh)
+        except tomllib.TOMLDecodeError as exc:
+            raise UserError(f"{path}: not valid TOML ({exc})") from exc
+    for ov in overrides or []:
+        if "=" not in ov or "." not in ov.split("=", 1)[0]:
+            raise UserError(f"override {ov!r}: expected section.key=value")
+        key, raw = ov.split("=", 1)
+        section, name = key.strip().split(".", 1)
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()  # bare words are strings
+        data.setdefault(section, {})
+        if not isinstance(data[section], dict):
+            raise UserError(f"override {ov!r}: [{section}] is not a table")
+        data[section][name] = value
+    return build_config(data, source)
+
+
+def validate(cfg: Config) -> None:
+    """Value checks that the type check cannot make; each error names the key."""
+    src = cfg.source
+    checks = [
+        (cfg.run.mode in ("auto", "preview", "production"), "run.mode must be auto, preview or production"),
+        (cfg.run.workers >= 0, "run.workers must be >= 0 (0 = one per core)"),
+        (cfg.poses.count > 0, f"poses.count must be positive, got {cfg.poses.count}"),
+        (cfg.poses.preview_count > 0, f"poses.preview_count must be positive, got {cfg.poses.preview_count}"),
+        (cfg.poses.distribution in ("uniform", "gaussian"), "poses.distribution must be uniform or gaussian"),
+        (cfg.settle.solver in ("vbd",), f"settle.solver: unknown solver {cfg.settle.solver!r} (available: vbd)"),
+        (cfg.settle.substeps >= 1, "settle.substeps must be >= 1"),
+        (cfg.settle.iterations >= 1, "settle.iterations must be >= 1"),
+        (cfg.settle.fps > 0, "settle.fps must be positive"),
+        (cfg.settle.max_frames >= 1, "settle.max_frames must be >= 1"),
+        (cfg.settle.batch_size >= 0, "settle.batch_size must be >= 0 (0 = automatic)"),
+        (0.0 < cfg.settle.percentile <= 100.0, "settle.percentile must be in (0, 100]"),
+        (0.0 < cfg.settle.velocity_damping <= 1.0, "settle.velocity_damping must be in (0, 1]"),
+        (cfg.settle.tolerance_cm > 0, "settle.tolerance_cm must be positive"),
+        (cfg.settle.transition_s >= 0, "settle.transition_s must be >= 0"),
+        (cfg.material.density > 0, "material.density must be positive"),
+        (cfg.material.stretch_stiffness > 0, "material.stretch_stiffness must be positive"),
+        (cfg.material.bending_stiffness >= 0, "material.bending_stiffness must be >= 0"),
+        (cfg.material.particle_radius > 0, "material.particle_radius must be positive"),
+        (cfg.contact.stiffness > 0, "contact.stiffness must be positive"),
+        (cfg.contact.friction >= 0, "contact.friction must be >= 0"),
+        (cfg.contact.gap >= 0, "contact.gap must be >= 0"),
+        (cfg.garment.preview_edge_cm > 0, "garment.preview_edge_cm must be positive"),
+        (len(cfg.garment.offset) == 3, "garment.offset must be a list of 3 numbers"),
+        (bool(cfg.output.name) and "/" not in cfg.output.name, "output.name must be a plain file name"),
+    ]
+    for ok, msg in checks:
+        if not ok:
+            raise UserError(f"{src}: {msg}")

@@ -1,0 +1,263 @@
+"""`clothgen dataset`: garment + character + poses -> rest drape -> batched settle -> HDF5 (+ USD) cache.
+
+Validates every input before writing anything; writes the HDF5 cache resumably (see cache_hdf5); ends with a summary.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from poses.poseset import PoseSet, PoseSetError, load_pose_set
+from poses.sampler import sample_poses
+from sim.character import Character
+from sim.garment import Garment, GarmentError, load_garment, mesh_quality, remesh_isotropic, resolve_path
+from sim.quality import QualityThresholds
+from sim.settle import BatchSettler
+from sim.skinning import compute_skin_weights
+
+from .cache_hdf5 import CacheReader, CacheWriter, StaticData, read_static
+from .cache_usd import proxy_segment_reader, write_usd_cache
+from .config import Config
+from .errors import UserError
+from .progress import progress_bar
+from .settle_pool import SettleJob, run_batches
+from .summary import format_summary, summarize_status
+from .versions import package_versions
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Plan:
+    """What a run will do, resolved from the config and the machine."""
+
+    device: str
+    mode: str  # preview or production
+    garment: Garment
+    authored: Garment  # full-resolution garment as loaded
+    sets: dict[str, PoseSet]
+    batch_size: int
+    workers: int
+    h5_path: str
+    usd_path: str
+    notes: list[str] = field(default_factory=list)
+
+
+def resolve_device(requested: str) -> str:
+    import warp as wp
+
+    wp.config.quiet = True
+    if requested == "auto":
+        return "cuda" if wp.is_cuda_available() else "cpu"
+    if requested.startswith("cuda"):
+        if not wp.is_cuda_available():
+            raise UserError(f"--device {requested}: no CUDA device is available on this machine")
+        return requested
+    if requested == "cpu":
+        return "cpu"
+    raise UserError(f"run.device: unknown device {requested!r} (use auto, cpu, cuda or cuda:N)")
+
+
+def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
+    """Load and check every input; nothing is written."""
+    device = resolve_device(cfg.run.device)
+    mode = cfg.run.mode if cfg.run.mode != "auto" else ("preview" if device == "cpu" else "production")
+    g = cfg.garment
+    try:
+        authored = load_garment(g.path, prim=g.prim or None, units=g.units, up_axis=g.up_axis,
+                                offset=tuple(g.offset))
+        garment = remesh_isotropic(authored, g.preview_edge_cm) if mode == "preview" else authored
+    except GarmentError as exc:
+        raise UserError(str(exc)) from exc
+    character = Character()
+    sets: dict[str, PoseSet] = {}
+    if cfg.poses.file:
+        try:
+            sets["random"] = load_pose_set(cfg.poses.file)
+        except PoseSetError as exc:
+            raise UserError(str(exc)) from exc
+    else:
+        count = cfg.poses.preview_count if mode == "preview" else cfg.poses.count
+        pairs = character.proxy_pairs_to_check()
+        tol = cfg.poses.self_intersection_tol_cm
+        try:
+            ps, report = sample_poses(count, cfg.poses.seed, cfg.poses.joints, character.bind_rotations,
+                                      cfg.poses.distribution, cfg.poses.sigma,
+                                      reject=lambda q: character.self_penetration(q, pairs) > tol)
+        except ValueError as exc:
+            raise UserError(f"{cfg.source}: {exc}") from exc
+        sets["random"] = ps
+    if knn_file:
+        try:
+            sets["keyframes"] = load_pose_set(knn_file)
+        except PoseSetError as exc:
+            raise UserError(str(exc)) from exc
+    n_max = max(len(s) for s in sets.values())
+    cuda = device.startswith("cuda")
+    batch = cfg.settle.batch_size or (256 if cuda else 4)
+    batch = max(1, min(batch, n_max))
+    n_batches = sum(-(-len(s) // batch) for s in sets.values())
+    workers = 1 if cuda else max(1, min(cfg.run.workers or (os.cpu_count() or 1), n_batches))
+    out = cfg.output
+    return Plan(device, mode, garment, authored, sets, batch, workers,
+                os.path.join(out.dir, out.name + ".h5"), os.path.join(out.dir, out.name + ".usdc"))
+
+
+def fingerprint(cfg: Config, plan: Plan) -> str:
+    h = hashlib.sha256()
+    h.update(cfg.to_json().encode())
+    h.update(json.dumps([plan.mode, plan.device.split(":")[0], plan.batch_size]).encode())
+    path = resolve_path(cfg.garment.path)
+    with open(path, "rb") as fh:
+        h.update(hashlib.sha256(fh.read()).digest())
+    for name, ps in sorted(plan.sets.items()):
+        h.update(name.encode())
+        h.update(np.ascontiguousarray(ps.rotations).tobytes())
+    h.update(package_versions()["clothgen"].encode())
+    return h.hexdigest()
+
+
+def rest_drape(cfg: Config, garment: Garment, character: Character, device: str) -> tuple[np.ndarray, dict]:
+    """Settle the garment once on the bind pose: the base mesh every delta refers to."""
+    s = dataclasses.replace(cfg.settle, transition_s=0.0, max_frames=cfg.drape.max_frames,
+                            tolerance_cm=cfg.drape.tolerance_cm, consecutive_frames=cfg.drape.consecutive_frames)
+    settler = BatchSettler(garment.vertices, garment.faces, character, 1, cfg.material, cfg.contact, s, device)
+    r = settler.run(garment.vertices, character.bind_rotations[None])
+    status = {"converged": bool(r.converged[0]), "frames": int(r.frames[0]), "residual_cm": float(r.residual_cm[0]),
+              "wall_s": r.wall_s}
+    if r.non_finite[0]:
+        raise UserError(f"{garment.source}: the rest drape blew up (NaN); check the material and settle settings")
+    if not r.converged[0]:
+        log.warning("rest drape did not converge in %d frames (residual %.4f cm/frame); continuing",
+                    r.frames[0], r.residual_cm[0])
+    return r.positions[0], status
+
+
+def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = True, out=sys.stdout) -> dict:
+    """Generate the dataset; returns the summary dict (also printed)."""
+    t_start = time.perf_counter()
+    plan = plan_run(cfg, knn_file)
+    character = Character()
+    g = plan.garment
+    q = mesh_quality(g.vertices, g.faces)
+    print(f"clothgen dataset: {plan.mode} on {plan.device}; garment {g.name}: {int(q['vertices'])} vertices, "
+          f"{int(q['triangles'])} triangles (edges {q['edge_min']:.2f}-{q['edge_max']:.2f} cm, min angle "
+          f"{q['angle_min']:.1f} deg)", file=out)
+    for name, ps in plan.sets.items():
+        extra = ""
+        if "rejected" in ps.meta:
+            extra = f" ({ps.meta['rejected']} of {ps.meta['drawn']} drawn rejected for body self-intersection)"
+        print(f"  pose set {name!r}: {len(ps)} poses from {ps.source}{extra}", file=out)
+    print(f"  batches of {plan.batch_size} worlds, {plan.workers} worker process(es)", file=out)
+
+    fp = fingerprint(cfg, plan)
+    attrs = {"config": cfg.to_dict(), "config_source": cfg.source, "seed": cfg.poses.seed, "mode": plan.mode,
+             "device": plan.device, "versions": package_versions(), "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+             "units": "cm", "up_axis": "Y"}
+    writer = CacheWriter(plan.h5_path, fp, attrs)
+    try:
+        if writer.resumed:
+            with_static = read_static(writer.file)
+            rest, drape_status = with_static.rest_vertices, with_static.drape_status
+            print(f"  resuming {writer.partial}", file=out)
+        else:
+            rest, drape_status = rest_drape(cfg, g, character, plan.device)
+            with_static = _static_data(g, rest, drape_status, character)
+            writer.write_static(with_static)
+            writer.file.flush()
+        gap = character.proxy_sdf(rest)
+        print(f"  rest drape: {'converged' if drape_status['converged'] else 'NOT converged'} in "
+              f"{drape_status['frames']} frames; body gap median {np.median(gap):.2f} cm, min {gap.min():.2f} cm",
+              file=out)
+        job = SettleJob(g.vertices, g.faces, rest, with_static.skin_indices, with_static.skin_weights,
+                        np.arange(len(character.proxies)), cfg.material, cfg.contact, cfg.settle,
+                        QualityThresholds(cfg.quality.max_penetration_cm, cfg.quality.max_strain), plan.device,
+                        plan.batch_size)
+        for name, ps in plan.sets.items():
+            writer.create_set(name, ps.rotations, {"source": ps.source, "seed": -1 if ps.seed is None else ps.seed,
+                                                   "meta": ps.meta, "source_files": list(ps.source_files)},
+                              ps.per_pose)
+            _settle_set(writer, name, ps, job, plan, show_progress, out)
+        writer.set_attrs({"wall_s": time.perf_counter() - t_start})
+        h5 = writer.finish()
+    finally:
+        writer.close()
+    paths = [h5]
+    if cfg.output.usd:
+        paths += write_usd_caches(h5, plan.usd_path, character, show_progress)
+    summary = summarize_status(h5)
+    summary["outputs"] = paths
+    summary["wall_s"] = time.perf_counter() - t_start
+    print(format_summary(summary), file=out)
+    return summary
+
+
+def _static_data(g: Garment, rest: np.ndarray, drape_status: dict, character: Character) -> StaticData:
+    skin = compute_skin_weights(rest, g.faces, character)
+    bone, a, b, r = character.proxy_arrays()
+    return StaticData(
+        garment_name=g.name, garment_source=g.source, rest_vertices=rest, authored_vertices=g.vertices,
+        faces=g.faces, skin_indices=skin.indices, skin_weights=skin.weights, joint_names=character.joint_names,
+        parents=character.parents, tpose_joints=character.tpose_joints, bind_rotations=character.bind_rotations,
+        bind_matrices=character.fk(character.bind_rotations).matrix,
+        proxy_names=tuple(c.name for c in character.proxies), proxy_bone=bone, proxy_a=a, proxy_b=b,
+        proxy_radius=r, proxy_used=np.ones(len(bone), dtype=bool), drape_status=drape_status,
+    )
+
+
+def _settle_set(writer: CacheWriter, name: str, ps: PoseSet, job: SettleJob, plan: Plan, show_progress: bool,
+                out) -> None:
+    done = writer.done_mask(name)
+    b = plan.batch_size
+    batches = []
+    for k, i0 in enumerate(range(0, len(ps), b)):
+        idx = np.arange(i0, min(len(ps), i0 + b))
+        if not done[idx].all():
+            batches.append((k, idx, ps.rotations[idx]))
+    todo = sum(len(x[1]) for x in batches)
+    if todo == 0:
+        return
+    t0 = time.perf_counter()
+    with progress_bar(total=len(ps), initial=int(done.sum()), desc=f"settle {name}", enabled=show_progress) as bar:
+        n_ok = n_fail = 0
+        for res in run_batches(job, batches, plan.workers, bar.update):
+            writer.write_poses(name, res.indices, res.vertices, res.deltas, res.status, res.reasons)
+            n_ok += int(res.status["ok"].sum())
+            n_fail += int((~res.status["ok"]).sum())
+            bar.set_postfix(ok=n_ok, failed=n_fail)
+    prev = float(writer.file[f"sets/{name}"].attrs.get("settle_wall_s", 0.0))
+    writer.set_attrs({"settle_wall_s": prev + time.perf_counter() - t0}, group=f"sets/{name}")
+
+
+def write_usd_caches(h5_path: str, usd_path: str, character: Character, show_progress: bool) -> list[str]:
+    """One USD per pose set: <name>.usdc for the random set, <name>_<set>.usdc for others."""
+    paths = []
+    with CacheReader(h5_path) as cache:
+        st = cache.static()
+        used = np.asarray(st.proxy_used, dtype=bool)
+        names = [n for n, u in zip(st.proxy_names, used) if u]
+        for set_name in cache.set_names:
+            path = usd_path if set_name == "random" else usd_path.replace(".usdc", f"_{set_name}.usdc")
+            n = cache.num_poses(set_name)
+            status = cache.status(set_name)
+            seg = proxy_segment_reader(character, lambda i0, i1, s=set_name: cache.rotations(s)[i0:i1])
+
+            def proxies(i0, i1, seg=seg):
+                pa, pb = seg(i0, i1)
+                return pa[:, used], pb[:, used]
+
+            with progress_bar(total=n, desc=f"usd {set_name}", enabled=show_progress) as bar:
+                write_usd_cache(path, st.faces, st.rest_vertices, n,
+                                lambda i0, i1, s=set_name: cache.vertices(s, slice(i0, i1)), proxies, names,
+                                st.proxy_radius[used], status["ok"], progress=bar.update)
+            paths.append(path)
+    return paths

@@ -1,0 +1,60 @@
+"""The end-of-run summary: converged / failed with reasons, penetration and strain percentiles, time per pose."""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from .cache_hdf5 import CacheReader
+
+
+def _reason_kind(reason: str) -> str:
+    """'not converged: 150 frames' -> 'not converged'."""
+    return reason.split(":", 1)[0].strip()
+
+
+def summarize_status(h5_path: str) -> dict:
+    out: dict = {"sets": {}}
+    with CacheReader(h5_path) as cache:
+        for name in cache.set_names:
+            st = cache.status(name)
+            ok = st["ok"].astype(bool)
+            n = len(ok)
+            fin = ~st["non_finite"].astype(bool)
+            pen = st["max_penetration_cm"][fin]
+            strain = st["max_strain"][fin]
+            pct = lambda a: {p: float(np.percentile(a, p)) if len(a) else float("nan") for p in (50, 95, 100)}
+            out["sets"][name] = {
+                "poses": n, "ok": int(ok.sum()), "converged": int(st["converged"].sum()),
+                "failed": int((~ok).sum()),
+                "reasons": dict(Counter(_reason_kind(r) for r in st["reason"][~ok])),
+                "frames_mean": float(st["frames"].mean()) if n else 0.0,
+                "solver_steps_mean": float(st["solver_steps"].mean()) if n else 0.0,
+                "penetration_cm": pct(pen), "max_strain": pct(strain),
+                "mean_strain": float(st["mean_strain"][fin].mean()) if fin.any() else float("nan"),
+                "seconds_per_pose": float(st["wall_s"].mean()) if n else 0.0,
+                "settle_wall_s": float(cache.set_attrs(name).get("settle_wall_s", 0.0)),
+            }
+    return out
+
+
+def format_summary(s: dict) -> str:
+    lines = ["", "== summary =="]
+    for name, d in s["sets"].items():
+        lines.append(f"set {name}: {d['poses']} poses, {d['ok']} ok, {d['converged']} converged, "
+                     f"{d['failed']} failed")
+        for reason, count in sorted(d["reasons"].items(), key=lambda kv: -kv[1]):
+            lines.append(f"  failed: {count} x {reason}")
+        p, m = d["penetration_cm"], d["max_strain"]
+        lines.append(f"  penetration (cm, per-pose max): p50 {p[50]:.3f}  p95 {p[95]:.3f}  max {p[100]:.3f}")
+        lines.append(f"  edge strain (per-pose max):     p50 {m[50]:.3f}  p95 {m[95]:.3f}  max {m[100]:.3f}; "
+                     f"mean |strain| {d['mean_strain']:.4f}")
+        rate = d["poses"] / d["settle_wall_s"] if d["settle_wall_s"] > 0 else float("nan")
+        lines.append(f"  frames per pose {d['frames_mean']:.1f} ({d['solver_steps_mean']:.0f} solver steps); "
+                     f"settle {d['settle_wall_s']:.1f} s = {rate:.2f} poses/s")
+    if "wall_s" in s:
+        lines.append(f"total wall time {s['wall_s']:.1f} s")
+    for p in s.get("outputs", []):
+        lines.append(f"wrote {p}")
+    return "\n".join(lines)

@@ -1,0 +1,109 @@
+"""Warp kernels of the settle loop: body poses by forward kinematics, velocity damping, per-world residuals.
+
+Everything runs on the device so the substep loop can be captured in a CUDA graph; per-world state (time since
+start, active flag) lives in device arrays.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+
+@wp.func
+def smoothstep(x: float):
+    x = wp.clamp(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+@wp.kernel
+def drive_bodies(
+    world_time: wp.array[float],
+    transition: float,
+    start_rot: wp.array2d[wp.quat],  # (W, J) local rotations at t = 0
+    target_rot: wp.array2d[wp.quat],  # (W, J) local rotations to reach at t = transition
+    offsets: wp.array[wp.vec3],  # (J,) T-pose offset from parent
+    parents: wp.array[int],  # (J,)
+    body_of_joint: wp.array[int],  # (J,) body index inside a world, -1 if the joint has no body
+    bodies_per_world: int,
+    scratch_rot: wp.array2d[wp.quat],  # (W, J) world rotations
+    scratch_pos: wp.array2d[wp.vec3],  # (W, J) world joint positions
+    body_q: wp.array[wp.transform],
+):
+    """One thread per world: slerp every joint from start to target, then walk the chain (parents come first)."""
+    w = wp.tid()
+    alpha = float(1.0)
+    if transition > 0.0:
+        alpha = smoothstep(world_time[w] / transition)
+    num_joints = offsets.shape[0]
+    for j in range(num_joints):
+        q = wp.quat_slerp(start_rot[w, j], target_rot[w, j], alpha)
+        p = parents[j]
+        if p < 0:
+            scratch_rot[w, j] = q
+            scratch_pos[w, j] = offsets[j]
+        else:
+            qp = scratch_rot[w, p]
+            scratch_rot[w, j] = wp.normalize(qp * q)
+            scratch_pos[w, j] = scratch_pos[w, p] + wp.quat_rotate(qp, offsets[j])
+        b = body_of_joint[j]
+        if b >= 0:
+            body_q[w * bodies_per_world + b] = wp.transform(scratch_pos[w, j], scratch_rot[w, j])
+
+
+@wp.kernel
+def advance_time(world_time: wp.array[float], dt: float):
+    w = wp.tid()
+    world_time[w] = world_time[w] + dt
+
+
+@wp.kernel
+def damp_velocity(qd: wp.array[wp.vec3], factor: float):
+    i = wp.tid()
+    qd[i] = qd[i] * factor
+
+
+@wp.kernel
+def frame_residual(
+    q: wp.array[wp.vec3],
+    q_ref: wp.array[wp.vec3],
+    particle_world: wp.array[wp.int32],
+    world_active: wp.array[wp.int32],
+    tol: float,
+    disp: wp.array[float],
+    above_tol: wp.array[int],
+    max_disp: wp.array[float],
+    non_finite: wp.array[int],
+):
+    """Per active world: how many particles moved more than tol since the last frame, the largest move, NaN/inf.
+
+    Frozen worlds are skipped, so `disp` keeps each world's last active frame.
+    """
+    i = wp.tid()
+    w = particle_world[i]
+    if world_active[w] == 0:
+        return
+    x = q[i]
+    if not (wp.isfinite(x[0]) and wp.isfinite(x[1]) and wp.isfinite(x[2])):
+        wp.atomic_add(non_finite, w, 1)
+        disp[i] = 1.0e30
+        return
+    d = wp.length(x - q_ref[i])
+    disp[i] = d
+    if d > tol:
+        wp.atomic_add(above_tol, w, 1)
+    wp.atomic_max(max_disp, w, d)
+    q_ref[i] = x
+
+
+@wp.kernel
+def set_particle_flags(
+    particle_world: wp.array[wp.int32],
+    world_active: wp.array[wp.int32],
+    active_flag: int,
+    flags: wp.array[wp.int32],
+):
+    i = wp.tid()
+    if world_active[particle_world[i]] != 0:
+        flags[i] = active_flag
+    else:
+        flags[i] = 0

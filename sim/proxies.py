@@ -1,0 +1,65 @@
+"""Capsule collision proxies and their distance queries (numpy, float64).
+
+A capsule is a segment (a, b) swept by a radius; a sphere is a capsule with a == b. Capsules keep every query exact
+and cheap: vertex-to-proxy signed distance for fit and penetration checks, and capsule-capsule distance for
+rejecting poses where the body intersects itself.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Capsule:
+    """A capsule on one bone, given in T-pose world coordinates (cm)."""
+
+    name: str
+    bone: int
+    a: tuple[float, float, float]
+    b: tuple[float, float, float]
+    radius: float
+
+
+def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distance from points p (..., 3) to segments (a, b) (broadcasting)."""
+    ab = b - a
+    denom = np.maximum(np.sum(ab * ab, axis=-1, keepdims=True), 1e-12)
+    t = np.clip(np.sum((p - a) * ab, axis=-1, keepdims=True) / denom, 0.0, 1.0)
+    return np.linalg.norm(p - (a + t * ab), axis=-1)
+
+
+def capsule_sdf(points: np.ndarray, a: np.ndarray, b: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """Signed distance from points (P, 3) to capsules (C,): returns (P, C), negative inside."""
+    p = points[:, None, :]
+    return point_segment_distance(p, a[None], b[None]) - radius[None]
+
+
+def segment_segment_distance(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2: np.ndarray) -> np.ndarray:
+    """Closest distance between segments [p1,q1] and [p2,q2] (batched over leading axes).
+
+    Ericson, Real-Time Collision Detection, 5.1.9, vectorised.
+    """
+    d1 = q1 - p1
+    d2 = q2 - p2
+    r = p1 - p2
+    a = np.sum(d1 * d1, -1)
+    e = np.sum(d2 * d2, -1)
+    f = np.sum(d2 * r, -1)
+    c = np.sum(d1 * r, -1)
+    b = np.sum(d1 * d2, -1)
+    eps = 1e-12
+    denom = a * e - b * b
+    s = np.where(denom > eps, np.clip((b * f - c * e) / np.where(denom > eps, denom, 1.0), 0.0, 1.0), 0.0)
+    t = (b * s + f) / np.where(e > eps, e, 1.0)
+    t = np.where(e > eps, t, 0.0)
+    # clamp t, recompute s
+    s = np.where(t < 0.0, np.clip(-c / np.where(a > eps, a, 1.0), 0.0, 1.0), s)
+    s = np.where(t > 1.0, np.clip((b - c) / np.where(a > eps, a, 1.0), 0.0, 1.0), s)
+    t = np.clip(t, 0.0, 1.0)
+    s = np.where(a > eps, s, 0.0)
+    c1 = p1 + d1 * s[..., None]
+    c2 = p2 + d2 * t[..., None]
+    return np.linalg.norm(c1 - c2, axis=-1)

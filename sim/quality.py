@@ -1,0 +1,65 @@
+"""Per-pose quality checks of settled garments: penetration into the proxies, edge strain, finiteness, and the
+verdict (ok, or the reason it failed). Thresholds come from the config."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from .character import Character
+from .proxies import capsule_sdf
+
+
+@dataclass(frozen=True)
+class QualityThresholds:
+    max_penetration_cm: float = 0.5
+    max_strain: float = 0.5
+
+
+def unique_edges(faces: np.ndarray) -> np.ndarray:
+    return trimesh.Trimesh(vertices=np.zeros((int(faces.max()) + 1, 3)), faces=faces, process=False).edges_unique
+
+
+def penetration(positions: np.ndarray, rotations: np.ndarray, character: Character,
+                proxy_indices: np.ndarray | None = None) -> np.ndarray:
+    """Deepest vertex inside the (simulated) proxies per pose, cm, >= 0."""
+    pa, pb, r = character.posed_proxies(rotations)
+    if proxy_indices is not None:
+        pa, pb, r = pa[:, proxy_indices], pb[:, proxy_indices], r[proxy_indices]
+    out = np.zeros(len(positions))
+    for i, x in enumerate(positions):
+        if not np.all(np.isfinite(x)):
+            out[i] = np.inf
+            continue
+        out[i] = max(0.0, -float(capsule_sdf(x, pa[i], pb[i], r).min()))
+    return out
+
+
+def edge_strain(positions: np.ndarray, rest_shape: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """(n, E) engineering strain l / l0 - 1 of each edge."""
+    l0 = np.linalg.norm(rest_shape[edges[:, 0]] - rest_shape[edges[:, 1]], axis=1)
+    l = np.linalg.norm(positions[:, edges[:, 0]] - positions[:, edges[:, 1]], axis=2)
+    return l / l0 - 1.0
+
+
+def judge(converged: np.ndarray, frames: np.ndarray, non_finite: np.ndarray, max_penetration: np.ndarray,
+          max_strain: np.ndarray, thresholds: QualityThresholds) -> tuple[np.ndarray, list[str]]:
+    """ok flag and a reason per pose ('' when ok); the first failing check names the reason."""
+    ok = np.zeros(len(converged), dtype=bool)
+    reasons = []
+    for i in range(len(converged)):
+        if non_finite[i]:
+            r = "non-finite: NaN/inf positions"
+        elif not np.isfinite(max_strain[i]) or max_strain[i] > thresholds.max_strain:
+            r = f"edge strain: {max_strain[i]:.3g} > {thresholds.max_strain:g}"
+        elif not converged[i]:
+            r = f"not converged: {int(frames[i])} frames"
+        elif max_penetration[i] > thresholds.max_penetration_cm:
+            r = f"penetration: {max_penetration[i]:.3g} cm > {thresholds.max_penetration_cm:g} cm"
+        else:
+            r = ""
+        ok[i] = r == ""
+        reasons.append(r)
+    return ok, reasons

@@ -1,0 +1,116 @@
+"""The batched Newton model: one world per pose, each with the garment and the kinematic body proxies.
+
+All worlds sit at the origin (offsetting worlds costs float32 precision). Units: cm, g, s; gravity -981 cm/s^2 on Y.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from .character import Character
+
+
+@dataclass(frozen=True)
+class ClothMaterial:
+    """Cloth constants in cm-g-s units: stiffness in dyn/cm (= g/s^2), bending in dyn*cm."""
+
+    density: float = 0.02  # g/cm^2 (200 g/m^2 jersey)
+    stretch_stiffness: float = 1.0e5  # tri_ke (100 N/m: cotton jersey)
+    area_stiffness: float = 1.0e5  # tri_ka
+    stretch_damping: float = 1.5e-2  # tri_kd
+    bending_stiffness: float = 5.0  # edge_ke
+    bending_damping: float = 1.0e-2  # edge_kd
+    particle_radius: float = 0.3  # cm: the cloth's contact thickness
+    # False: bending keeps the authored shape (collar, hems) as its rest state; True: pulls every fold flat
+    flat_rest_angle: bool = False
+
+
+@dataclass(frozen=True)
+class ContactSettings:
+    stiffness: float = 1.0e5  # dyn/cm
+    damping: float = 10.0
+    friction: float = 0.3
+    gap: float = 0.5  # cm of detection slack beyond the particle radius
+
+
+@dataclass
+class BatchedScene:
+    model: "object"
+    num_worlds: int
+    particles_per_world: int
+    bodies_per_world: int
+    body_of_joint: np.ndarray  # (J,) body index inside a world, -1 for joints without proxies
+    proxy_indices: np.ndarray  # (C,) character proxies included
+    device: str
+
+
+def _capsule_xform(a: np.ndarray, b: np.ndarray, origin: np.ndarray) -> tuple[wp.transform, float]:
+    """Shape transform (relative to the bone's T-pose frame at `origin`) and half height of capsule a-b."""
+    d = b - a
+    length = float(np.linalg.norm(d))
+    center = 0.5 * (a + b) - origin
+    if length < 1e-9:
+        return wp.transform(wp.vec3(*center), wp.quat_identity()), 0.0
+    z = d / length
+    q = wp.quat_between_vectors(wp.vec3(0.0, 0.0, 1.0), wp.vec3(*z))
+    return wp.transform(wp.vec3(*center), q), 0.5 * length
+
+
+def build_batched_scene(vertices: np.ndarray, faces: np.ndarray, character: Character, num_worlds: int,
+                        material: ClothMaterial, contact: ContactSettings, device: str,
+                        proxy_indices: np.ndarray | None = None) -> BatchedScene:
+    import newton
+
+    bone, a, b, r = character.proxy_arrays()
+    if proxy_indices is None:
+        proxy_indices = np.arange(len(bone))
+    proxy_indices = np.asarray(proxy_indices, dtype=np.int64)
+
+    template = newton.ModelBuilder(up_axis=newton.Axis.Y, gravity=(0.0, -981.0, 0.0))
+    cfg = newton.ModelBuilder.ShapeConfig(
+        ke=contact.stiffness, kd=contact.damping, mu=contact.friction, margin=0.0, gap=0.0,
+        has_shape_collision=False, has_particle_collision=True, density=0.0,
+    )
+    body_of_joint = -np.ones(len(character.joint_names), dtype=np.int64)
+    for j in sorted(set(bone[proxy_indices].tolist())):
+        origin = character.tpose_joints[j]
+        body_of_joint[j] = template.add_body(
+            xform=wp.transform(wp.vec3(*origin), wp.quat_identity()), is_kinematic=True,
+            label=character.joint_names[j],
+        )
+        for k in proxy_indices[bone[proxy_indices] == j]:
+            xf, hh = _capsule_xform(a[k], b[k], origin)
+            name = character.proxies[k].name
+            if hh == 0.0:
+                template.add_shape_sphere(int(body_of_joint[j]), xform=xf, radius=float(r[k]), cfg=cfg, label=name)
+            else:
+                template.add_shape_capsule(int(body_of_joint[j]), xform=xf, radius=float(r[k]), half_height=hh,
+                                           cfg=cfg, label=name)
+    template.add_cloth_mesh(
+        pos=wp.vec3(0.0, 0.0, 0.0), rot=wp.quat_identity(), scale=1.0, vel=wp.vec3(0.0, 0.0, 0.0),
+        vertices=[wp.vec3(*p) for p in np.asarray(vertices, dtype=np.float32)],
+        indices=np.asarray(faces, dtype=np.int32).ravel().tolist(),
+        density=material.density, tri_ke=material.stretch_stiffness, tri_ka=material.area_stiffness,
+        tri_kd=material.stretch_damping, edge_ke=material.bending_stiffness, edge_kd=material.bending_damping,
+        particle_radius=material.particle_radius,
+    )
+    template.color()
+    scene = newton.ModelBuilder(up_axis=newton.Axis.Y, gravity=(0.0, -981.0, 0.0))
+    scene.replicate(template, copy_count=num_worlds)
+    model = scene.finalize(device=device, requires_grad=False)
+    model.soft_contact_ke = contact.stiffness
+    model.soft_contact_kd = contact.damping
+    model.soft_contact_mu = contact.friction
+    if material.flat_rest_angle and model.edge_count:
+        model.edge_rest_angle.zero_()
+    pstart = model.particle_world_start.numpy()
+    bstart = model.body_world_start.numpy()
+    nv = len(vertices)
+    nb = int(template.body_count)
+    if not (np.array_equal(pstart[:num_worlds], np.arange(num_worlds) * nv)
+            and np.array_equal(bstart[:num_worlds], np.arange(num_worlds) * nb)):
+        raise RuntimeError("newton laid out replicated worlds in an unexpected order")
+    return BatchedScene(model, num_worlds, nv, nb, body_of_joint, proxy_indices, device)

@@ -1,0 +1,85 @@
+import h5py
+import numpy as np
+import pytest
+
+from pipeline.cache_hdf5 import STATUS_FIELDS, CacheError, CacheReader, CacheWriter, StaticData
+
+
+def _static(v=30, j=24, c=5):
+    rng = np.random.default_rng(0)
+    return StaticData(
+        garment_name="g", garment_source="src", rest_vertices=rng.normal(size=(v, 3)),
+        authored_vertices=rng.normal(size=(v, 3)), faces=rng.integers(0, v, (40, 3)),
+        skin_indices=rng.integers(0, j, (v, 4)), skin_weights=np.full((v, 4), 0.25),
+        joint_names=tuple(f"j{i}" for i in range(j)), parents=np.arange(-1, j - 1), tpose_joints=rng.normal(size=(j, 3)),
+        bind_rotations=np.tile([0, 0, 0, 1.0], (j, 1)), bind_matrices=np.zeros((j, 3, 4)),
+        proxy_names=tuple(f"p{i}" for i in range(c)), proxy_bone=np.arange(c), proxy_a=np.zeros((c, 3)),
+        proxy_b=np.ones((c, 3)), proxy_radius=np.ones(c), proxy_used=np.ones(c, bool), drape_status={"converged": True},
+    )
+
+
+def _status(n):
+    return {k: np.ones(n, dtype=t) for k, t in STATUS_FIELDS.items() if k != "done"}
+
+
+def test_round_trip(tmp_path):
+    path = str(tmp_path / "c.h5")
+    st = _static()
+    w = CacheWriter(path, "fp1", {"config": {"a": 1}, "seed": 3}, st)
+    rots = np.tile([0, 0, 0, 1.0], (6, 24, 1))
+    w.create_set("random", rots, {"source": "random"}, {"frame_index": np.arange(6)})
+    verts = np.random.default_rng(1).normal(size=(2, 30, 3))
+    w.write_poses("random", np.array([1, 4]), verts, verts * 0.5, _status(2), ["", "not converged in 9 frames"])
+    assert not (tmp_path / "c.h5").exists()  # only the .partial exists until finish
+    w.finish()
+    with CacheReader(path) as r:
+        s2 = r.static()
+        assert np.allclose(s2.rest_vertices, st.rest_vertices, atol=1e-6)
+        assert s2.joint_names == st.joint_names and s2.proxy_names == st.proxy_names
+        assert r.set_names == ["random"]
+        status = r.status("random")
+        assert list(np.flatnonzero(status["done"])) == [1, 4]
+        assert status["reason"][4] == "not converged in 9 frames"
+        assert np.allclose(r.vertices("random", 4), verts[1], atol=1e-6)
+        assert np.allclose(r.deltas("random", 1), verts[0] * 0.5, atol=1e-6)
+        assert r.attrs()["seed"] == 3
+        assert "frame_index" in r.file["sets/random"]
+        assert r.file["sets/random/vertices"].compression == "gzip"
+
+
+def test_resume_keeps_finished_poses_and_restarts_on_other_config(tmp_path):
+    path = str(tmp_path / "c.h5")
+    rots = np.tile([0, 0, 0, 1.0], (4, 24, 1))
+    w = CacheWriter(path, "fp1", {}, _static())
+    w.create_set("random", rots, {})
+    w.write_poses("random", np.array([0, 1]), np.ones((2, 30, 3)), np.ones((2, 30, 3)), _status(2), ["", ""])
+    w.close()  # a crash / Ctrl-C after two poses
+    w2 = CacheWriter(path, "fp1", {}, _static())
+    assert w2.resumed
+    w2.create_set("random", rots, {})
+    assert list(w2.done_mask("random")) == [True, True, False, False]
+    w2.close()
+    w3 = CacheWriter(path, "fp2", {}, _static())  # other config: start over
+    assert not w3.resumed
+    w3.create_set("random", rots, {})
+    assert not w3.done_mask("random").any()
+    w3.close()
+
+
+def test_reader_rejects_other_files(tmp_path):
+    with pytest.raises(CacheError, match="not found"):
+        CacheReader(str(tmp_path / "none.h5"))
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as f:
+        f.attrs["schema"] = "something.else"
+    with pytest.raises(CacheError, match="other.h5: not a clothgen cache"):
+        CacheReader(str(other))
+    old = tmp_path / "old.h5"
+    with h5py.File(old, "w") as f:
+        f.attrs["schema"] = "clothgen.cache"
+        f.attrs["schema_version"] = 99
+    with pytest.raises(CacheError, match="schema version 99"):
+        CacheReader(str(old))
+    (tmp_path / "text.h5").write_text("not hdf5")
+    with pytest.raises(CacheError, match="not a readable HDF5"):
+        CacheReader(str(tmp_path / "text.h5"))

@@ -1,0 +1,75 @@
+import numpy as np
+
+from poses import rotations as rot
+from poses.skeleton import JOINT_INDEX, JOINT_NAMES, PARENTS
+from sim.skinning import compute_skin_weights, inverse_lbs, lbs
+
+
+def test_smpl_hierarchy():
+    assert len(JOINT_NAMES) == 24 and JOINT_NAMES[0] == "pelvis" and JOINT_NAMES[23] == "right_hand"
+    assert all(p < j for j, p in enumerate(PARENTS) if p >= 0)
+
+
+def test_fk_identity_is_tpose(character):
+    pose = character.fk(rot.identity((24,)))
+    assert np.allclose(pose.position, character.tpose_joints)
+    assert np.allclose(pose.matrix[..., :3], np.eye(3))
+
+
+def test_fk_elbow_moves_only_the_forearm_chain(character):
+    q = rot.identity((24,))
+    q[JOINT_INDEX["left_elbow"]] = rot.from_rotvec([0.0, -np.pi / 2, 0.0])  # flex 90 degrees
+    pose = character.fk(q)
+    e, w = JOINT_INDEX["left_elbow"], JOINT_INDEX["left_wrist"]
+    forearm = character.tpose_joints[w] - character.tpose_joints[e]
+    assert np.allclose(pose.position[w] - pose.position[e], [0.0, 0.0, np.linalg.norm(forearm)], atol=1e-9)
+    assert np.allclose(pose.position[:e], character.tpose_joints[:e])
+    # the affine map carries T-pose points of the bone to posed points
+    p = character.tpose_joints[w]
+    assert np.allclose(pose.matrix[e, :, :3] @ p + pose.matrix[e, :, 3], pose.position[w])
+
+
+def test_bind_pose_is_an_a_pose(character):
+    pose = character.fk(character.bind_rotations)
+    s, e = JOINT_INDEX["left_shoulder"], JOINT_INDEX["left_elbow"]
+    d = pose.position[e] - pose.position[s]
+    angle = np.degrees(np.arctan2(-d[1], d[0]))
+    assert 40.0 <= angle <= 55.0
+    rs, re = JOINT_INDEX["right_shoulder"], JOINT_INDEX["right_elbow"]
+    dr = pose.position[re] - pose.position[rs]
+    assert np.allclose(dr, d * np.array([-1.0, 1.0, 1.0]))
+    height = character.body_mesh()[0][:, 1].max()
+    assert 165.0 < height < 185.0  # adult proportions
+
+
+def test_default_shirt_fits_the_body(character, shirt):
+    """At rest the shirt lies outside every proxy, and close to the body."""
+    gap = character.proxy_sdf(shirt.vertices)
+    assert gap.min() > 0.0, f"shirt vertex {gap.argmin()} is {-gap.min():.2f} cm inside a proxy"
+    assert 0.5 < np.median(gap) < 3.0
+    assert gap.max() < 8.0
+
+
+def test_skin_weights_are_normalised_and_local(character, shirt):
+    sw = compute_skin_weights(shirt.vertices, shirt.faces, character)
+    assert sw.indices.shape == (len(shirt.vertices), 4)
+    assert np.allclose(sw.weights.sum(axis=1), 1.0)
+    assert np.all(sw.weights >= 0)
+    sleeve = shirt.vertices[:, 0] > 24.0
+    main = sw.indices[np.arange(len(sw.indices)), sw.weights.argmax(axis=1)]
+    assert np.mean(main[sleeve] == JOINT_INDEX["left_shoulder"]) > 0.9
+
+
+def test_lbs_inverse_round_trip(character, shirt, rng):
+    sw = compute_skin_weights(shirt.vertices, shirt.faces, character)
+    q = np.tile(character.bind_rotations, (4, 1, 1))
+    for i in range(1, 4):
+        for j in ("spine2", "left_shoulder", "right_elbow", "neck"):
+            q[i, JOINT_INDEX[j]] = rot.multiply(q[i, JOINT_INDEX[j]], rot.from_rotvec(rng.normal(0, 0.5, 3)))
+    m = character.skinning_matrices(q)
+    assert np.allclose(lbs(shirt.vertices, sw, m)[0], shirt.vertices, atol=1e-9)
+    rest = shirt.vertices + rng.normal(0, 0.5, shirt.vertices.shape)
+    posed = lbs(rest, sw, m)
+    back, cond = inverse_lbs(posed, sw, m)
+    assert np.abs(back - rest).max() < 1e-5
+    assert np.all(cond < 1e3)

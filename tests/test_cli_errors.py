@@ -1,0 +1,73 @@
+"""Bad input: one clear line naming the file or key, exit code 2, and no output file left behind."""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def run_cli(*args, cwd=ROOT):
+    env = dict(os.environ, PYTHONPATH=ROOT)
+    return subprocess.run([sys.executable, "-m", "pipeline", *args], cwd=cwd, env=env, capture_output=True, text=True,
+                          timeout=300)
+
+
+def _nan_obj(path):
+    v = np.array([[0, 0, 0], [30, 0, 0], [0, 30, 0], [30, 30, np.nan]], float)
+    f = np.array([[0, 1, 2], [1, 3, 2]])
+    with open(path, "w") as fh:
+        for p in v:
+            fh.write("v {} {} {}\n".format(*p))
+        for t in f + 1:
+            fh.write("f {} {} {}\n".format(*t))
+
+
+@pytest.mark.parametrize("case", ["missing_garment", "nan_mesh", "unknown_key", "negative_count", "unknown_solver",
+                                  "bad_pose_file", "metres_as_cm"])
+def test_bad_input(tmp_path, case):
+    out = tmp_path / "out"
+    args = ["dataset", "--out", str(out), "--no-progress", "--device", "cpu"]
+    expect = ""
+    if case == "missing_garment":
+        args += ["--set", f"garment.path='{tmp_path}/nope.obj'"]
+        expect = "nope.obj: garment file not found"
+    elif case == "nan_mesh":
+        _nan_obj(tmp_path / "nan.obj")
+        args += ["--set", f"garment.path='{tmp_path}/nan.obj'"]
+        expect = "nan.obj: 1 vertices have NaN"
+    elif case == "unknown_key":
+        args += ["--set", "settle.iteratons=3"]
+        expect = "unknown key settle.iteratons"
+    elif case == "negative_count":
+        args += ["--poses", "-4"]
+        expect = "--poses must be positive"
+    elif case == "unknown_solver":
+        args += ["--set", "settle.solver='magic'"]
+        expect = "unknown solver 'magic'"
+    elif case == "bad_pose_file":
+        (tmp_path / "p.npz").write_bytes(b"garbage")
+        args += ["--pose-file", str(tmp_path / "p.npz")]
+        expect = "p.npz: not a readable .npz"
+    elif case == "metres_as_cm":
+        m = trimesh.creation.box(extents=(0.5, 0.6, 0.3))
+        m.export(str(tmp_path / "small.obj"))
+        args += ["--set", f"garment.path='{tmp_path}/small.obj'", "--set", "garment.units='cm'"]
+        expect = "small.obj: the garment is"
+    r = run_cli(*args)
+    assert r.returncode == 2, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and expect in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+    assert not out.exists() or not any(out.iterdir())
+
+
+def test_help_lists_options():
+    r = run_cli("dataset", "--help")
+    assert r.returncode == 0
+    for opt in ("--poses", "--device", "--set", "--knn", "--config"):
+        assert opt in r.stdout

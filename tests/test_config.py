@@ -1,0 +1,45 @@
+import pytest
+
+from pipeline.config import Config, load_config
+from pipeline.errors import UserError
+
+
+def test_shipped_config_loads_and_matches_defaults():
+    cfg = load_config("configs/tshirt.toml")
+    assert cfg.poses.count == 5000 and cfg.poses.preview_count >= 32
+    assert cfg.settle.solver == "vbd"
+
+
+def test_overrides_apply_and_are_typed():
+    cfg = load_config(None, ["settle.iterations=9", "poses.joints=['left_elbow']", "output.dir=/tmp/x"])
+    assert cfg.settle.iterations == 9 and cfg.poses.joints == ["left_elbow"] and cfg.output.dir == "/tmp/x"
+
+
+@pytest.mark.parametrize("override, message", [
+    (["settle.iteratons=3"], "unknown key settle.iteratons"),
+    (["nosuch.x=1"], "unknown section"),
+    (["poses.count=-5"], "poses.count must be positive"),
+    (["settle.solver='magic'"], "unknown solver 'magic'"),
+    (["settle.iterations=1.5"], "expected an integer"),
+    (["settle.fps"], "expected section.key=value"),
+])
+def test_bad_values_name_the_key(override, message):
+    with pytest.raises(UserError, match=message):
+        load_config(None, override)
+
+
+def test_bad_file(tmp_path):
+    p = tmp_path / "c.toml"
+    p.write_text("[settle]\niterations = 'x'\n")
+    with pytest.raises(UserError, match=r"c.toml: settle.iterations: expected an integer"):
+        load_config(str(p))
+    p.write_text("[settle\n")
+    with pytest.raises(UserError, match="not valid TOML"):
+        load_config(str(p))
+    with pytest.raises(UserError, match="config file not found"):
+        load_config(str(tmp_path / "none.toml"))
+
+
+def test_config_round_trips_to_json():
+    cfg = load_config(None)
+    assert isinstance(cfg, Config) and '"iterations"' in cfg.to_json()

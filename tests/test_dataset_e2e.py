@@ -1,0 +1,85 @@
+"""End to end on CPU: config -> poses -> rest drape -> settle -> HDF5 + USD, resumable and deterministic."""
+
+import numpy as np
+import pytest
+from pxr import Usd, UsdGeom
+
+import pipeline.dataset as dataset
+from pipeline.cache_hdf5 import CacheReader
+from pipeline.config import load_config
+from sim.character import Character
+from sim.skinning import SkinWeights, lbs
+
+pytestmark = pytest.mark.integration
+
+FAST = ["garment.preview_edge_cm=4.0", "poses.preview_count=4", "settle.batch_size=2", "run.workers=1",
+        "settle.substeps=10", "settle.max_frames=40", "settle.transition_s=0.2", "drape.max_frames=60",
+        "run.device='cpu'", "run.mode='preview'"]
+
+
+def _cfg(tmp_path, name="dataset", extra=()):
+    return load_config("configs/tshirt.toml", FAST + [f"output.dir='{tmp_path}'", f"output.name='{name}'", *extra])
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("e2e")
+    summary = dataset.run_dataset(_cfg(tmp), show_progress=False)
+    return tmp, summary
+
+
+def test_outputs_and_schema(full_run):
+    tmp, summary = full_run
+    h5, usd = tmp / "dataset.h5", tmp / "dataset.usdc"
+    assert h5.exists() and usd.exists()
+    assert not list(tmp.glob("*.partial*"))
+    s = summary["sets"]["random"]
+    assert s["poses"] == 4 and s["ok"] + s["failed"] == 4
+    with CacheReader(str(h5)) as c:
+        st = c.static()
+        status = c.status("random")
+        assert status["done"].all()
+        assert c.attrs()["seed"] == 0 and "warp-lang" in c.attrs()["versions"]
+        # deltas live in rest space: LBS(rest + delta) reproduces the settled mesh
+        ch = Character()
+        rots = c.rotations("random")
+        skin = SkinWeights(st.skin_indices, st.skin_weights)
+        posed = lbs(st.rest_vertices[None] + c.deltas("random", slice(None)), skin, ch.skinning_matrices(rots))
+        assert np.abs(posed - c.vertices("random", slice(None))).max() < 2e-3
+        for i in np.flatnonzero(~status["ok"]):
+            assert status["reason"][i]
+    stage = Usd.Stage.Open(str(usd))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Root/Garment"))
+    assert mesh.GetPointsAttr().GetTimeSamples() == [0.0, 1.0, 2.0, 3.0]
+    assert UsdGeom.GetStageMetersPerUnit(stage) == pytest.approx(0.01)
+    assert UsdGeom.GetStageUpAxis(stage) == "Y"
+    assert len(stage.GetPrimAtPath("/Root/Body").GetChildren()) > 10
+
+
+def test_interrupted_run_resumes_to_the_same_cache(full_run, tmp_path, monkeypatch):
+    ref_dir, _ = full_run
+    real = dataset.run_batches
+    calls = []
+
+    def interrupt_after_first(job, batches, workers, on_done):
+        for out in real(job, batches, workers, on_done):
+            calls.append(out.batch_id)
+            yield out
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(dataset, "run_batches", interrupt_after_first)
+    with pytest.raises(KeyboardInterrupt):
+        dataset.run_dataset(_cfg(tmp_path), show_progress=False)
+    assert (tmp_path / "dataset.h5.partial").exists() and not (tmp_path / "dataset.h5").exists()
+    seen = []
+
+    def record(job, batches, workers, on_done):
+        seen.extend(b for b, _, _ in batches)
+        yield from real(job, batches, workers, on_done)
+
+    monkeypatch.setattr(dataset, "run_batches", record)
+    dataset.run_dataset(_cfg(tmp_path), show_progress=False)
+    assert calls == [0] and seen == [1]  # only the missing batch was computed
+    with CacheReader(str(tmp_path / "dataset.h5")) as a, CacheReader(str(ref_dir / "dataset.h5")) as b:
+        assert np.array_equal(a.vertices("random", slice(None)), b.vertices("random", slice(None)))
+        assert np.array_equal(a.static().rest_vertices, b.static().rest_vertices)

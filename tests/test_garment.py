@@ -1,0 +1,104 @@
+import numpy as np
+import pytest
+import trimesh
+
+from sim.garment import GarmentError, load_garment, mesh_quality, remesh_isotropic, validate_and_repair
+
+
+def _write_obj(path, v, f):
+    trimesh.Trimesh(v, f, process=False).export(str(path))
+
+
+def _grid(n=6, size=40.0):
+    x, y = np.meshgrid(np.linspace(0, size, n), np.linspace(0, size, n))
+    v = np.stack([x.ravel(), y.ravel() + 100.0, np.zeros(n * n)], 1)
+    f = []
+    for i in range(n - 1):
+        for j in range(n - 1):
+            a = i * n + j
+            f += [(a, a + 1, a + n + 1), (a, a + n + 1, a + n)]
+    return v, np.array(f)
+
+
+def test_default_shirt_loads_in_cm_y_up(shirt):
+    assert shirt.vertices.shape == (6436, 3) and shirt.faces.shape == (12736, 3)
+    lo, hi = shirt.vertices.min(0), shirt.vertices.max(0)
+    assert 85 < lo[1] < 90 and 150 < hi[1] < 155  # cm, Y-up
+    assert shirt.notes == []
+
+
+def test_obj_in_metres(tmp_path):
+    v, f = _grid()
+    _write_obj(tmp_path / "m.obj", v / 100.0, f)
+    g = load_garment(str(tmp_path / "m.obj"), units="m")
+    assert np.allclose(g.vertices.max(0)[:2], [40.0, 140.0])
+    with pytest.raises(GarmentError, match="m.obj: .*looks like it is in metres"):
+        load_garment(str(tmp_path / "m.obj"), units="cm")
+
+
+def test_z_up_conversion(tmp_path):
+    v, f = _grid()
+    vz = np.stack([v[:, 0], -v[:, 2], v[:, 1]], 1)  # the same mesh authored Z-up
+    _write_obj(tmp_path / "z.obj", vz, f)
+    g = load_garment(str(tmp_path / "z.obj"), up_axis="Z")
+    assert np.allclose(np.sort(g.vertices[:, 1]), np.sort(v[:, 1]))
+
+
+def test_nan_mesh_is_rejected(tmp_path):
+    v, f = _grid()
+    v[3, 1] = np.nan
+    with pytest.raises(GarmentError, match="bad.obj: 1 vertices have NaN"):
+        validate_and_repair(v, f, str(tmp_path / "bad.obj"))
+
+
+def test_degenerate_input_is_repaired_with_notes():
+    v, f = _grid(8)
+    v = np.vstack([v, v[:1], [[500.0, 500.0, 500.0]]])  # a duplicate and an unreferenced vertex
+    f = np.vstack([f, [[0, 0, 1]], [[1, 2, 3]], f[:1, ::-1]])  # zero-area, collinear-ish, duplicate (flipped)
+    f = np.vstack([f, [[len(v) - 2, 1, 8]]])  # uses the duplicate of vertex 0
+    v2, f2, notes = validate_and_repair(v, f, "x.obj")
+    text = " ".join(notes)
+    assert "duplicate vertices" in text and "zero-area" in text and "unreferenced" in text
+    q = mesh_quality(v2, f2)
+    assert q["area_min"] > 1e-6
+
+
+def test_non_manifold_is_rejected():
+    v, f = _grid(4)
+    extra = np.array([[0.0, 100.0, 10.0]])
+    v = np.vstack([v, extra])
+    f = np.vstack([f, [[f[0, 0], f[0, 2], len(v) - 1]]])  # a third triangle on the interior diagonal
+    with pytest.raises(GarmentError, match="non-manifold"):
+        validate_and_repair(v, f, "nm.obj")
+
+
+def test_flipped_triangles_are_reoriented():
+    v, f = _grid(6)
+    f = f.copy()
+    f[::3] = f[::3, ::-1]
+    _, f2, notes = validate_and_repair(v, f, "flip.obj")
+    m = trimesh.Trimesh(v, f2, process=False)
+    assert m.is_winding_consistent
+    assert any("re-oriented" in n for n in notes)
+
+
+def test_missing_and_unsupported_files(tmp_path):
+    with pytest.raises(GarmentError, match="nope.obj: garment file not found"):
+        load_garment(str(tmp_path / "nope.obj"))
+    (tmp_path / "a.txt").write_text("hello")
+    with pytest.raises(GarmentError, match="unsupported garment format"):
+        load_garment(str(tmp_path / "a.txt"))
+    (tmp_path / "broken.obj").write_text("v 1 2\nf 1 2 9\n")
+    with pytest.raises(GarmentError, match="broken.obj"):
+        load_garment(str(tmp_path / "broken.obj"))
+
+
+def test_preview_remesh_is_isotropic(shirt):
+    p = remesh_isotropic(shirt, 2.6)
+    q = mesh_quality(p.vertices, p.faces)
+    assert 800 < q["vertices"] < 2000
+    assert q["angle_min"] > 15.0  # no slivers
+    assert q["edge_max"] < 2.5 * 2.6 and q["edge_min"] > 0.25 * 2.6
+    # same topology: four borders (neck, hem, two cuffs), one piece
+    m = trimesh.Trimesh(p.vertices, p.faces, process=False)
+    assert m.euler_number == -2 and len(m.split(only_watertight=False)) == 1
