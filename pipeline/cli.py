@@ -39,11 +39,22 @@ def _dataset_parser(sub) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
+def _poses_parser(sub) -> None:
+    p = sub.add_parser("poses", help="sample random poses within joint limits and save them as a pose-set .npz",
+                       description="Sample poses with the config's [poses] settings (joints, limits, distribution, "
+                                   "seed), reject body self-intersections, and save a pose set.")
+    _add_config_args(p)
+    p.add_argument("--count", type=int, help="number of poses (default: poses.count)")
+    p.add_argument("--seed", type=int, help="overrides poses.seed")
+    p.add_argument("--out", default="out/poses.npz", help="output .npz (default: out/poses.npz)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="clothgen", description="Dataset generator for machine-learned cloth.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log more")
     sub = parser.add_subparsers(dest="command", required=True)
     _dataset_parser(sub)
+    _poses_parser(sub)
     return parser
 
 
@@ -85,7 +96,25 @@ def cmd_dataset(args) -> int:
     return 1 if failed_all else 0
 
 
-COMMANDS = {"dataset": cmd_dataset}
+def cmd_poses(args) -> int:
+    from sim.character import Character
+
+    from .config import load_config
+    from .dataset import sample_pose_set
+
+    ov = list(args.overrides) + ([f"poses.seed={args.seed}"] if args.seed is not None else [])
+    cfg = load_config(_config_path(args), ov)
+    count = cfg.poses.count if args.count is None else args.count
+    if count <= 0:
+        raise UserError(f"--count must be positive, got {count}")
+    ps = sample_pose_set(cfg, count, Character())
+    ps.save(args.out)
+    print(f"wrote {args.out}: {len(ps)} poses ({ps.meta['rejected']} of {ps.meta['drawn']} drawn rejected for body "
+          f"self-intersection), seed {ps.seed}")
+    return 0
+
+
+COMMANDS = {"dataset": cmd_dataset, "poses": cmd_poses}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -87,15 +87,7 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
             raise UserError(str(exc)) from exc
     else:
         count = cfg.poses.preview_count if mode == "preview" else cfg.poses.count
-        pairs = character.proxy_pairs_to_check()
-        tol = cfg.poses.self_intersection_tol_cm
-        try:
-            ps, report = sample_poses(count, cfg.poses.seed, cfg.poses.joints, character.bind_rotations,
-                                      cfg.poses.distribution, cfg.poses.sigma,
-                                      reject=lambda q: character.self_penetration(q, pairs) > tol)
-        except ValueError as exc:
-            raise UserError(f"{cfg.source}: {exc}") from exc
-        sets["random"] = ps
+        sets["random"] = sample_pose_set(cfg, count, character)
     if knn_file:
         try:
             sets["keyframes"] = load_pose_set(knn_file)
@@ -110,6 +102,19 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
     out = cfg.output
     return Plan(device, mode, garment, authored, sets, batch, workers,
                 os.path.join(out.dir, out.name + ".h5"), os.path.join(out.dir, out.name + ".usdc"))
+
+
+def sample_pose_set(cfg: Config, count: int, character: Character) -> PoseSet:
+    """Random poses from the config's [poses] section, without body self-intersections."""
+    pairs = character.proxy_pairs_to_check()
+    tol = cfg.poses.self_intersection_tol_cm
+    try:
+        ps, _ = sample_poses(count, cfg.poses.seed, cfg.poses.joints, character.bind_rotations,
+                             cfg.poses.distribution, cfg.poses.sigma,
+                             reject=lambda q: character.self_penetration(q, pairs) > tol)
+    except ValueError as exc:
+        raise UserError(f"{cfg.source}: {exc}") from exc
+    return ps
 
 
 def fingerprint(cfg: Config, plan: Plan) -> str:
@@ -192,6 +197,10 @@ def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = 
     finally:
         writer.close()
     paths = [h5]
+    if not cfg.poses.file:
+        pose_path = os.path.join(cfg.output.dir, cfg.output.name + "_poses.npz")
+        plan.sets["random"].save(pose_path)
+        paths.append(pose_path)
     if cfg.output.usd:
         paths += write_usd_caches(h5, plan.usd_path, character, show_progress)
     summary = summarize_status(h5)

@@ -34,6 +34,7 @@ class ContactSettings:
     damping: float = 10.0
     friction: float = 0.3
     gap: float = 0.5  # cm of detection slack beyond the particle radius
+    friction_epsilon: float = 0.01  # cm/s: below this sliding speed friction acts as static (VBD's smoothing)
 
 
 @dataclass

@@ -77,8 +77,11 @@ class BatchSettler:
         kw = {}
         if settings.self_contact:
             kw = dict(particle_enable_self_contact=True, particle_self_contact_radius=settings.self_contact_radius,
-                      particle_self_contact_margin=settings.self_contact_margin)
+                      particle_self_contact_margin=settings.self_contact_margin, particle_self_contact_gap=0.0,
+                      particle_rest_shape_contact_exclusion_radius=0.0)
+        # every length-like parameter is given explicitly: Newton's defaults assume metres
         self.solver = newton.solvers.SolverVBD(model, iterations=settings.iterations,
+                                               friction_epsilon=contact.friction_epsilon,
                                                integrate_with_external_rigid_solver=True, **kw)
         self.state_in = model.state()
         self.state_out = model.state()

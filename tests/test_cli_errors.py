@@ -71,3 +71,16 @@ def test_help_lists_options():
     assert r.returncode == 0
     for opt in ("--poses", "--device", "--set", "--knn", "--config"):
         assert opt in r.stdout
+
+
+def test_poses_command_writes_a_deterministic_pose_set(tmp_path):
+    from poses.poseset import load_pose_set
+
+    a, b = tmp_path / "a.npz", tmp_path / "b.npz"
+    for p in (a, b):
+        r = run_cli("poses", "--count", "20", "--seed", "7", "--out", str(p))
+        assert r.returncode == 0, r.stderr
+        assert "20 poses" in r.stdout
+    pa, pb = load_pose_set(str(a)), load_pose_set(str(b))
+    assert len(pa) == 20 and pa.seed == 7 and pa.source == "random"
+    assert np.array_equal(pa.rotations, pb.rotations)
