@@ -102,3 +102,23 @@ def test_preview_remesh_is_isotropic(shirt):
     # same topology: four borders (neck, hem, two cuffs), one piece
     m = trimesh.Trimesh(p.vertices, p.faces, process=False)
     assert m.euler_number == -2 and len(m.split(only_watertight=False)) == 1
+
+
+def test_usd_garment_units_and_up_axis_from_the_stage(tmp_path):
+    from pxr import Usd, UsdGeom
+
+    v, f = _grid()
+    path = str(tmp_path / "g.usda")
+    stage = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    mesh = UsdGeom.Mesh.Define(stage, "/g")
+    vz = np.stack([v[:, 0], -v[:, 2], v[:, 1]], 1) / 100.0  # metres, Z-up
+    mesh.CreatePointsAttr(vz.tolist())
+    mesh.CreateFaceVertexCountsAttr([3] * len(f))
+    mesh.CreateFaceVertexIndicesAttr(f.ravel().tolist())
+    stage.Save()
+    g = load_garment(path)
+    assert np.allclose(np.sort(g.vertices[:, 1]), np.sort(v[:, 1]), atol=1e-4)
+    with pytest.raises(GarmentError, match="no mesh prim at /nope"):
+        load_garment(path, prim="/nope")
