@@ -5,12 +5,16 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 CONFIG ?= configs/tshirt.toml
 ARGS   ?=
+ANIM   ?= walk.npz
+K      ?= 64
+KNN_OUT ?= poses/knn.npz
 PYTEST_ARGS ?=
 
-.PHONY: help setup dataset test clean
+.PHONY: help setup dataset knn-poses test clean
 
 help:
 	@echo "make dataset [CONFIG=configs/tshirt.toml] [KNN=poses/knn.npz] [ARGS='--poses 64']"
+	@echo "make knn-poses ANIM=walk.npz [K=64] [KNN_OUT=poses/knn.npz]"
 	@echo "make test"
 
 $(STAMP): pyproject.toml
@@ -24,6 +28,12 @@ setup: $(STAMP)
 
 dataset: $(STAMP)
 	$(PY) -m pipeline dataset --config $(CONFIG) $(if $(KNN),--knn $(KNN)) $(ARGS)
+
+walk.npz: | $(STAMP)
+	$(PY) -m pipeline walk --out $@
+
+knn-poses: $(STAMP) $(filter walk.npz,$(ANIM))
+	$(PY) -m pipeline knn-poses --config $(CONFIG) $(ANIM) --k $(K) --out $(KNN_OUT) $(ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)

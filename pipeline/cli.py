@@ -49,12 +49,39 @@ def _poses_parser(sub) -> None:
     p.add_argument("--out", default="out/poses.npz", help="output .npz (default: out/poses.npz)")
 
 
+def _knn_parser(sub) -> None:
+    p = sub.add_parser("knn-poses", help="pick K diverse keyframes from animations (KMeans) for the nearest-neighbour "
+                                         "part",
+                       description="Load animations (AMASS/SMPL .npz, pose-set .npz, BVH), cluster their frames on the "
+                                   "garment joints' rotations, keep the real frame nearest each centroid, print "
+                                   "coverage against evenly spaced and random frames, and save a pose set.")
+    _add_config_args(p)
+    p.add_argument("anims", nargs="+", metavar="ANIM", help="animation files")
+    p.add_argument("--k", type=int, help="number of keyframes (overrides knn.k)")
+    p.add_argument("--out", help="output pose set (overrides knn.out, default poses/knn.npz)")
+    p.add_argument("--seed", type=int, help="overrides knn.seed")
+    p.add_argument("--must-include", help="comma-separated frame indices that must be keyframes")
+    p.add_argument("--min-spacing", type=int, help="frames between picked frames of one file")
+    p.add_argument("--features", choices=["rotations", "coeffs"], help="cluster on joint rotations (default) or "
+                                                                        "a trained model's coefficients")
+    p.add_argument("--model", help="trained model for --features coeffs")
+
+
+def _walk_parser(sub) -> None:
+    p = sub.add_parser("walk", help="write the procedural walk animation (AMASS layout)")
+    p.add_argument("--out", default="walk.npz")
+    p.add_argument("--seconds", type=float, default=20.0)
+    p.add_argument("--fps", type=float, default=30.0)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="clothgen", description="Dataset generator for machine-learned cloth.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log more")
     sub = parser.add_subparsers(dest="command", required=True)
     _dataset_parser(sub)
     _poses_parser(sub)
+    _knn_parser(sub)
+    _walk_parser(sub)
     return parser
 
 
@@ -91,9 +118,42 @@ def cmd_dataset(args) -> int:
     from .dataset import run_dataset
 
     cfg = load_config(_config_path(args), _dataset_overrides(args))
-    summary = run_dataset(cfg, knn_file=args.knn, show_progress=not args.no_progress)
+    summary = run_dataset(cfg, knn_file=args.knn or cfg.poses.keyframes_file or None,
+                          show_progress=not args.no_progress)
     failed_all = all(d["ok"] == 0 for d in summary["sets"].values())
     return 1 if failed_all else 0
+
+
+def cmd_knn(args) -> int:
+    from .config import load_config
+    from .knn import run_knn
+
+    ov = list(args.overrides)
+    for flag, key in (("k", "knn.k"), ("seed", "knn.seed"), ("min_spacing", "knn.min_spacing")):
+        if getattr(args, flag) is not None:
+            ov.append(f"{key}={getattr(args, flag)}")
+    for flag, key in (("out", "knn.out"), ("features", "knn.features"), ("model", "knn.model")):
+        if getattr(args, flag) is not None:
+            ov.append(f'{key}="{getattr(args, flag)}"')
+    if args.must_include:
+        try:
+            frames = [int(x) for x in args.must_include.split(",") if x.strip()]
+        except ValueError as exc:
+            raise UserError(f"--must-include: expected comma-separated frame indices, got {args.must_include!r}") from exc
+        ov.append(f"knn.must_include={frames}")
+    cfg = load_config(_config_path(args), ov)
+    run_knn(cfg, args.anims)
+    return 0
+
+
+def cmd_walk(args) -> int:
+    from poses.walk import write_walk
+
+    if args.seconds <= 0 or args.fps <= 0:
+        raise UserError("walk: --seconds and --fps must be positive")
+    n = write_walk(args.out, args.seconds, args.fps)
+    print(f"wrote {args.out}: {n} frames at {args.fps:g} fps (AMASS layout)")
+    return 0
 
 
 def cmd_poses(args) -> int:
@@ -114,7 +174,7 @@ def cmd_poses(args) -> int:
     return 0
 
 
-COMMANDS = {"dataset": cmd_dataset, "poses": cmd_poses}
+COMMANDS = {"dataset": cmd_dataset, "poses": cmd_poses, "knn-poses": cmd_knn, "walk": cmd_walk}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -56,6 +56,26 @@ class PosesConfig:
     joints: list = field(default_factory=lambda: list(TSHIRT_JOINTS))
     self_intersection_tol_cm: float = 1.0
     file: str = ""  # a pose-set .npz to use instead of sampling
+    keyframes_file: str = ""  # a keyframe pose set (clothgen knn-poses) simulated as the set "keyframes"
+
+
+@dataclass(frozen=True)
+class KnnConfig:
+    """`clothgen knn-poses`: the keyframe set for the nearest-neighbour part."""
+
+    k: int = 64
+    joints: list = field(default_factory=list)  # feature joints; empty: poses.joints
+    joint_weights: dict = field(default_factory=dict)  # e.g. {left_shoulder = 2.0}
+    n_init: int = 10
+    seed: int = 0
+    must_include: list = field(default_factory=list)  # frame indices into the concatenated animations
+    min_spacing: int = 0  # frames between picked frames of the same file
+    features: str = "rotations"  # or "coeffs": the trained model's predicted coefficients (needs knn.model)
+    model: str = ""  # trained model file for features = "coeffs"
+    up_axis: str = "auto"  # animation up axis: auto (AMASS: Z, BVH: Y), Y, Z
+    keep_heading: bool = False  # keep the character's yaw (it does not change the cloth)
+    bvh_joint_map: dict = field(default_factory=dict)  # BVH joint name -> SMPL joint name, extends the default
+    out: str = "poses/knn.npz"
 
 
 @dataclass(frozen=True)
@@ -83,6 +103,7 @@ class Config:
     contact: ContactSettings = field(default_factory=ContactSettings)
     settle: SettleSettings = field(default_factory=SettleSettings)
     drape: DrapeConfig = field(default_factory=DrapeConfig)
+    knn: KnnConfig = field(default_factory=KnnConfig)
     quality: QualityConfig = field(default_factory=QualityConfig)
     source: str = "<defaults>"
 
@@ -123,6 +144,10 @@ def _coerce(value: Any, default: Any, where: str) -> Any:
         if not isinstance(value, list):
             raise UserError(f"{where}: expected a list, got {value!r}")
         return value
+    if isinstance(default, dict):
+        if not isinstance(value, dict):
+            raise UserError(f"{where}: expected a table, got {value!r}")
+        return dict(value)
     return value
 
 
@@ -206,6 +231,11 @@ def validate(cfg: Config) -> None:
         (cfg.garment.preview_edge_cm > 0, "garment.preview_edge_cm must be positive"),
         (len(cfg.garment.offset) == 3, "garment.offset must be a list of 3 numbers"),
         (bool(cfg.output.name) and "/" not in cfg.output.name, "output.name must be a plain file name"),
+        (cfg.knn.k > 0, f"knn.k must be positive, got {cfg.knn.k}"),
+        (cfg.knn.n_init > 0, "knn.n_init must be positive"),
+        (cfg.knn.min_spacing >= 0, "knn.min_spacing must be >= 0"),
+        (cfg.knn.features in ("rotations", "coeffs"), "knn.features must be rotations or coeffs"),
+        (all(isinstance(m, int) for m in cfg.knn.must_include), "knn.must_include must list frame indices"),
     ]
     for ok, msg in checks:
         if not ok:

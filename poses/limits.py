@@ -60,7 +60,7 @@ _HALF_LIMITS: dict[str, JointLimit] = {
     "head": _ball(Y, X, (-25, 25), Z, (-20, 20), (-30, 30)),
     "left_collar": _ball(X, Z, (-10, 30), Y, (-15, 15), (-10, 10)),
     # centred on a relaxed arm: 40 degrees below horizontal, 15 degrees forward
-    "left_shoulder": _ball(X, Z, (-45, 125), Y, (-95, 45), (-60, 60), neutral_deg=(0.0, -15.0, -40.0)),
+    "left_shoulder": _ball(X, Z, (-55, 125), Y, (-95, 45), (-60, 60), neutral_deg=(0.0, -15.0, -40.0)),
     "left_elbow": _hinge(NEG_Y, (0, 140)),
     "left_wrist": _ball(X, Y, (-60, 60), Z, (-30, 20), (-70, 70)),
     "left_hand": _ball(X, Y, (-10, 10), Z, (-10, 10), (-5, 5)),

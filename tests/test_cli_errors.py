@@ -84,3 +84,21 @@ def test_poses_command_writes_a_deterministic_pose_set(tmp_path):
     pa, pb = load_pose_set(str(a)), load_pose_set(str(b))
     assert len(pa) == 20 and pa.seed == 7 and pa.source == "random"
     assert np.array_equal(pa.rotations, pb.rotations)
+
+
+def test_knn_poses_command(tmp_path):
+    from poses.poseset import load_pose_set
+
+    r = run_cli("walk", "--out", str(tmp_path / "walk.npz"), "--seconds", "6")
+    assert r.returncode == 0, r.stderr
+    r = run_cli("knn-poses", str(tmp_path / "walk.npz"), "--k", "8", "--out", str(tmp_path / "knn.npz"),
+                "--must-include", "5", "--min-spacing", "3")
+    assert r.returncode == 0, r.stderr
+    for row in ("kmeans", "evenly spaced", "random", "max max-angle"):
+        assert row in r.stdout
+    ps = load_pose_set(str(tmp_path / "knn.npz"))
+    assert len(ps) == 8 and 5 in ps.per_pose["frame_index"]
+    assert ps.per_pose["cluster_size"].sum() == 180 and ps.source_files[0].endswith("walk.npz")
+    bad = run_cli("knn-poses", str(tmp_path / "missing.npz"), "--out", str(tmp_path / "x.npz"))
+    assert bad.returncode == 2 and "missing.npz: animation file not found" in bad.stderr
+    assert not (tmp_path / "x.npz").exists()

@@ -83,3 +83,22 @@ def test_interrupted_run_resumes_to_the_same_cache(full_run, tmp_path, monkeypat
     with CacheReader(str(tmp_path / "dataset.h5")) as a, CacheReader(str(ref_dir / "dataset.h5")) as b:
         assert np.array_equal(a.vertices("random", slice(None)), b.vertices("random", slice(None)))
         assert np.array_equal(a.static().rest_vertices, b.static().rest_vertices)
+
+
+def test_keyframe_set_is_a_second_group_with_provenance(tmp_path):
+    from pipeline.knn import run_knn
+    from poses.walk import write_walk
+
+    write_walk(str(tmp_path / "walk.npz"), seconds=4.0)
+    cfg = _cfg(tmp_path, "kf", ["poses.preview_count=1", f"knn.out='{tmp_path}/knn.npz'", "knn.k=2"])
+    run_knn(cfg, [str(tmp_path / "walk.npz")])
+    summary = dataset.run_dataset(cfg, knn_file=str(tmp_path / "knn.npz"), show_progress=False)
+    assert set(summary["sets"]) == {"random", "keyframes"}
+    assert (tmp_path / "kf_keyframes.usdc").exists()
+    with CacheReader(str(tmp_path / "kf.h5")) as c:
+        assert c.num_poses("keyframes") == 2 and c.num_poses("random") == 1
+        g = c.file["sets/keyframes"]
+        assert g.attrs["source"] == "keyframes:kmeans"
+        assert "walk.npz" in g.attrs["source_files"]
+        assert g["frame_index"].shape == (2,) and g["cluster_size"][...].sum() == 120
+        assert c.status("keyframes")["done"].all()

@@ -1,0 +1,223 @@
+import numpy as np
+import pytest
+
+from poses import rotations as rot
+from poses.animation import AnimationError, load_animation, remove_heading, save_amass
+from poses.keyframes import pick_keyframes, rotation_features, standardise
+from poses.skeleton import JOINT_INDEX, JOINT_NAMES
+from poses.walk import walk_cycle
+
+JOINTS = ["spine1", "spine2", "spine3", "neck", "left_collar", "right_collar", "left_shoulder", "right_shoulder",
+          "left_elbow", "right_elbow"]
+
+
+def _random_rotations(n, rng, scale=0.4):
+    q = rot.from_rotvec(rng.normal(0, scale, (n, 24, 3)))
+    q[:, 0] = remove_heading(q[:, 0])  # what loading gives back
+    return rot.canonical(q)
+
+
+def test_amass_round_trip(tmp_path, rng):
+    q = _random_rotations(30, rng)
+    path = str(tmp_path / "a.npz")
+    save_amass(path, q, 60.0)
+    anim = load_animation(path)
+    assert anim.fps == 60.0 and anim.rotations.shape == (30, 24, 4)
+    assert np.allclose(np.abs(np.sum(anim.rotations * q, axis=-1)), 1.0, atol=1e-9)
+    assert any("betas" in n for n in anim.notes)
+
+
+def test_amass_smplh_width_uses_body_joints(tmp_path, rng):
+    aa = rng.normal(0, 0.3, (5, 156))
+    np.savez(tmp_path / "h.npz", poses=aa, trans=np.zeros((5, 3)), mocap_frame_rate=np.float64(120))
+    anim = load_animation(str(tmp_path / "h.npz"), up_axis="Y", keep_heading=True)
+    want = rot.from_rotvec(aa[:, 3 * JOINT_INDEX["left_elbow"]:3 * JOINT_INDEX["left_elbow"] + 3])
+    assert np.allclose(np.abs(np.sum(anim.rotations[:, JOINT_INDEX["left_elbow"]] * want, -1)), 1.0)
+    assert np.allclose(np.abs(anim.rotations[:, 22:, 3]), 1.0)  # SMPL hand joints at rest
+
+
+@pytest.mark.parametrize("case, message", [
+    ("unknown_key", "unknown keys \\['foo'\\]"),
+    ("shape", "'poses' must have shape"),
+    ("nan", "'poses' has NaN or infinite values in 1 frames"),
+    ("zero", "(the animation has zero frames|'poses' must have)"),
+    ("no_rate", "no frame rate"),
+    ("trans", "'trans' must have shape"),
+])
+def test_bad_amass_files(tmp_path, case, message):
+    poses = np.zeros((4, 72))
+    kw = dict(poses=poses, trans=np.zeros((4, 3)), mocap_framerate=np.float64(30))
+    if case == "unknown_key":
+        kw["foo"] = np.zeros(2)
+    elif case == "shape":
+        kw["poses"] = np.zeros((4, 70))
+    elif case == "nan":
+        poses[2, 5] = np.nan
+    elif case == "zero":
+        kw["poses"], kw["trans"] = np.zeros((0, 72)), np.zeros((0, 3))
+    elif case == "no_rate":
+        kw.pop("mocap_framerate")
+    elif case == "trans":
+        kw["trans"] = np.zeros((3, 3))
+    path = tmp_path / f"{case}.npz"
+    np.savez(path, **kw)
+    with pytest.raises(AnimationError, match=f"{case}.npz: {message}"):
+        load_animation(str(path))
+
+
+def test_other_bad_files(tmp_path):
+    with pytest.raises(AnimationError, match="not found"):
+        load_animation(str(tmp_path / "none.npz"))
+    np.savez(tmp_path / "x.npz", something=np.zeros(3))
+    with pytest.raises(AnimationError, match="neither an AMASS"):
+        load_animation(str(tmp_path / "x.npz"))
+    (tmp_path / "a.fbx").write_text("x")
+    with pytest.raises(AnimationError, match="unsupported animation format"):
+        load_animation(str(tmp_path / "a.fbx"))
+    (tmp_path / "broken.bvh").write_text("HIERARCHY\nROOT Hips\n{\n")
+    with pytest.raises(AnimationError, match="broken.bvh: not a readable BVH"):
+        load_animation(str(tmp_path / "broken.bvh"))
+    _write_bvh(str(tmp_path / "short.bvh"), {}, 3)
+    text = (tmp_path / "short.bvh").read_text().rstrip("\n").rsplit("\n", 1)[0]  # drop the last frame
+    (tmp_path / "short.bvh").write_text(text + "\n")
+    with pytest.raises(AnimationError, match="3 frames declared, 2 present"):
+        load_animation(str(tmp_path / "short.bvh"))
+
+
+# a small Mixamo-style skeleton in a T-pose (Y-up, facing +Z, left arm along +X), offsets in cm
+_BVH_JOINTS = [  # name, parent, offset
+    ("Hips", None, (0, 94, 0)), ("Spine", "Hips", (0, 9, 0)), ("Spine1", "Spine", (0, 12, 0)),
+    ("Spine2", "Spine1", (0, 9, 0)), ("Neck", "Spine2", (0, 22, 0)), ("Head", "Neck", (0, 10, 0)),
+    ("LeftShoulder", "Spine2", (5, 18, 0)), ("LeftArm", "LeftShoulder", (12, 0, 0)),
+    ("LeftForeArm", "LeftArm", (28, 0, 0)), ("LeftHand", "LeftForeArm", (25, 0, 0)),
+    ("RightShoulder", "Spine2", (-5, 18, 0)), ("RightArm", "RightShoulder", (-12, 0, 0)),
+    ("RightForeArm", "RightArm", (-28, 0, 0)), ("RightHand", "RightForeArm", (-25, 0, 0)),
+    ("LeftUpLeg", "Hips", (8, -6, 0)), ("LeftLeg", "LeftUpLeg", (0, -40, 0)), ("LeftFoot", "LeftLeg", (0, -40, 0)),
+    ("RightUpLeg", "Hips", (-8, -6, 0)), ("RightLeg", "RightUpLeg", (0, -40, 0)),
+    ("RightFoot", "RightLeg", (0, -40, 0)),
+]
+
+
+def _write_bvh(path, frames: dict[str, np.ndarray], n: int, names=None):
+    """frames: joint -> (n, 3) ZXY Euler degrees; the root also has 3 position channels."""
+    names = names or {}
+    original = {names.get(a, a): a for a, _, _ in _BVH_JOINTS}
+    joints = [(names.get(a, a), names.get(b, b) if b else None, o) for a, b, o in _BVH_JOINTS]
+    kids = {}
+    for name, parent, _ in joints:
+        kids.setdefault(parent, []).append(name)
+    offs = {name: o for name, _, o in joints}
+    order = []
+    lines = ["HIERARCHY"]
+
+    def emit(name, depth, root=False):
+        pad = "  " * depth
+        lines.append(f"{pad}{'ROOT' if root else 'JOINT'} {name}")
+        lines.append(pad + "{")
+        lines.append(f"{pad}  OFFSET {offs[name][0]} {offs[name][1]} {offs[name][2]}")
+        ch = "6 Xposition Yposition Zposition Zrotation Xrotation Yrotation" if root else "3 Zrotation Xrotation Yrotation"
+        lines.append(f"{pad}  CHANNELS {ch}")
+        order.append(name)
+        for c in kids.get(name, []):
+            emit(c, depth + 1)
+        if not kids.get(name):
+            lines.append(f"{pad}  End Site")
+            lines.append(pad + "  {")
+            lines.append(f"{pad}    OFFSET 0 5 0")
+            lines.append(pad + "  }")
+        lines.append(pad + "}")
+
+    emit(joints[0][0], 0, root=True)
+    lines += ["MOTION", f"Frames: {n}", "Frame Time: 0.0333333"]
+    for t in range(n):
+        vals = []
+        for name in order:
+            if name == joints[0][0]:
+                vals += [0.0, 94.0, 0.0]
+            e = frames.get(original[name], np.zeros((n, 3)))[t]
+            vals += list(e)
+        lines.append(" ".join(f"{v:.6f}" for v in vals))
+    with open(path, "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+
+
+def test_bvh_maps_to_smpl_local_rotations(tmp_path):
+    n = 3
+    # ZXY Euler degrees: bend the left forearm 90 degrees about Y, raise the right arm 30 degrees about Z
+    frames = {"LeftForeArm": np.array([[0, 0, 0], [0, 0, 90], [0, 0, 45]], float),
+              "RightArm": np.array([[0, 0, 0], [30, 0, 0], [0, 0, 0]], float),
+              "Spine1": np.array([[0, 0, 0], [0, 20, 0], [0, 0, 0]], float)}
+    path = str(tmp_path / "m.bvh")
+    _write_bvh(path, frames, n, names={k: "mixamorig:" + k for k, _, _ in _BVH_JOINTS})
+    anim = load_animation(path, keep_heading=True)
+    assert anim.rotations.shape == (3, 24, 4) and abs(anim.fps - 30.0) < 0.01
+    q = anim.rotations
+    assert np.allclose(np.abs(q[0, :, 3]), 1.0)  # rest frame: T-pose
+    expect_elbow = rot.from_rotvec([0.0, np.pi / 2, 0.0])
+    assert abs(abs(np.dot(q[1, JOINT_INDEX["left_elbow"]], expect_elbow)) - 1.0) < 1e-6
+    expect_shoulder = rot.from_rotvec([0.0, 0.0, np.radians(30)])
+    assert abs(abs(np.dot(q[1, JOINT_INDEX["right_shoulder"]], expect_shoulder)) - 1.0) < 1e-6
+    assert abs(abs(np.dot(q[1, JOINT_INDEX["spine2"]], rot.from_rotvec([np.radians(20), 0, 0]))) - 1.0) < 1e-6
+    # joints below a rotated one are unchanged locally
+    assert np.allclose(np.abs(q[1, JOINT_INDEX["left_wrist"], 3]), 1.0)
+
+
+def test_bvh_with_unmappable_joints(tmp_path):
+    path = str(tmp_path / "odd.bvh")
+    _write_bvh(path, {}, 2, names={"LeftArm": "Bone7", "RightArm": "Bone9"})
+    with pytest.raises(AnimationError, match=r"odd.bvh: cannot map joints \['left_shoulder', 'right_shoulder'\]"):
+        load_animation(path)
+    anim = load_animation(path, bvh_joint_map={"Bone7": "left_shoulder", "Bone9": "right_shoulder"})
+    assert len(anim) == 2
+
+
+def test_walk_has_realistic_ranges():
+    q, trans = walk_cycle(20.0, 30.0)
+    assert q.shape == (600, 24, 4)
+
+    def angle(joint, axis):
+        return np.degrees(rot.to_rotvec(q[:, JOINT_INDEX[joint]]) @ np.asarray(axis, float))
+
+    hip = -angle("left_hip", [1, 0, 0])  # flexion positive
+    assert 25 < hip.max() < 40 and -20 < hip.min() < -5
+    knee = angle("left_knee", [1, 0, 0])
+    assert 50 < knee.max() < 75 and knee.min() >= 0
+    pelvis_yaw = angle("pelvis", [0, 1, 0])
+    assert 3 < pelvis_yaw.max() < 8
+    # arm swing: the left upper arm's forward angle varies by more than 20 degrees
+    arm = rot.rotate(q[:, JOINT_INDEX["left_shoulder"]], np.array([1.0, 0.0, 0.0]))
+    swing = np.degrees(np.arctan2(arm[:, 2], -arm[:, 1]))
+    assert swing.max() - swing.min() > 20
+    # legs alternate: left and right hips are in anti-phase
+    hip_r = -angle("right_hip", [1, 0, 0])
+    assert np.corrcoef(hip, hip_r)[0, 1] < -0.9
+
+
+def test_picker_recovers_one_frame_per_cluster(rng):
+    centres = _random_rotations(6, rng, scale=0.8)
+    labels = np.repeat(np.arange(6), 40)
+    rng.shuffle(labels)
+    noise = rot.from_rotvec(rng.normal(0, 0.02, (len(labels), 24, 3)))
+    frames = rot.canonical(rot.multiply(centres[labels], noise))
+    feats = standardise(rotation_features(frames, JOINTS))
+    pick = pick_keyframes(feats, 6, seed=0)
+    assert sorted(labels[pick.frames]) == list(range(6))
+    assert sorted(pick.cluster_size) == [40] * 6
+    again = pick_keyframes(feats, 6, seed=0)
+    assert np.array_equal(again.frames, pick.frames)
+
+
+def test_picker_options(rng):
+    q, _ = walk_cycle(10.0, 30.0)
+    feats = standardise(rotation_features(q, JOINTS, {"left_shoulder": 2.0}))
+    pick = pick_keyframes(feats, 12, seed=1, must_include=[0, 150], min_spacing=10)
+    f = np.sort(pick.frames)
+    assert 0 in f and 150 in f
+    assert np.all(np.diff(f) >= 10)
+    assert pick.cluster_size.sum() == len(q)
+    with pytest.raises(ValueError, match="more than the"):
+        pick_keyframes(feats, 10_000)
+    with pytest.raises(ValueError, match="must_include"):
+        pick_keyframes(feats, 4, must_include=[99999])
+    with pytest.raises(ValueError, match="not in the feature joints"):
+        rotation_features(q, JOINTS, {"left_knee": 2.0})
