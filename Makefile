@@ -8,13 +8,16 @@ ARGS   ?=
 ANIM   ?= walk.npz
 K      ?= 64
 KNN_OUT ?= poses/knn.npz
+DATA   ?= out/dataset.h5
+OUT    ?= out/model.npz
 PYTEST_ARGS ?=
 
-.PHONY: help setup dataset knn-poses test clean
+.PHONY: help setup dataset knn-poses train test clean
 
 help:
 	@echo "make dataset [CONFIG=configs/tshirt.toml] [KNN=poses/knn.npz] [ARGS='--poses 64']"
 	@echo "make knn-poses ANIM=walk.npz [K=64] [KNN_OUT=poses/knn.npz]"
+	@echo "make train [DATA=out/dataset.h5] [OUT=out/model.npz]"
 	@echo "make test"
 
 $(STAMP): pyproject.toml
@@ -34,6 +37,9 @@ walk.npz: | $(STAMP)
 
 knn-poses: $(STAMP) $(filter walk.npz,$(ANIM))
 	$(PY) -m pipeline knn-poses --config $(CONFIG) $(ANIM) --k $(K) --out $(KNN_OUT) $(ARGS)
+
+train: $(STAMP)
+	$(PY) -m pipeline train --config $(CONFIG) --data $(DATA) --out $(OUT) $(ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)

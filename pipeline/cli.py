@@ -74,6 +74,18 @@ def _walk_parser(sub) -> None:
     p.add_argument("--fps", type=float, default=30.0)
 
 
+def _train_parser(sub) -> None:
+    p = sub.add_parser("train", help="fit the PCA + MLP + nearest-neighbour model on a cache and report its error",
+                       description="Train the ML-Deformer nearest-neighbour model on the cache's random set (PCA basis "
+                                   "+ MLP) and keyframe set (nearest-neighbour residuals), evaluate it on held-out "
+                                   "poses, save the model (.npz, and .onnx) and write a Markdown report with plots.")
+    _add_config_args(p)
+    p.add_argument("--data", help="cache to train on (overrides train.data, default out/dataset.h5)")
+    p.add_argument("--out", help="model file (overrides train.out, default out/model.npz)")
+    p.add_argument("--report", help="report file (overrides train.report)")
+    p.add_argument("--components", type=int, help="PCA components (overrides train.n_components)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="clothgen", description="Dataset generator for machine-learned cloth.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log more")
@@ -82,6 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     _poses_parser(sub)
     _knn_parser(sub)
     _walk_parser(sub)
+    _train_parser(sub)
     return parser
 
 
@@ -146,6 +159,21 @@ def cmd_knn(args) -> int:
     return 0
 
 
+def cmd_train(args) -> int:
+    from .config import load_config
+    from .train import run_train
+
+    ov = list(args.overrides)
+    for flag, key in (("data", "train.data"), ("out", "train.out"), ("report", "train.report")):
+        if getattr(args, flag) is not None:
+            ov.append(f'{key}="{getattr(args, flag)}"')
+    if args.components is not None:
+        ov.append(f"train.n_components={args.components}")
+    cfg = load_config(_config_path(args), ov)
+    run_train(cfg)
+    return 0
+
+
 def cmd_walk(args) -> int:
     from poses.walk import write_walk
 
@@ -174,7 +202,8 @@ def cmd_poses(args) -> int:
     return 0
 
 
-COMMANDS = {"dataset": cmd_dataset, "poses": cmd_poses, "knn-poses": cmd_knn, "walk": cmd_walk}
+COMMANDS = {"dataset": cmd_dataset, "poses": cmd_poses, "knn-poses": cmd_knn, "walk": cmd_walk,
+            "train": cmd_train}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -79,6 +79,32 @@ class KnnConfig:
 
 
 @dataclass(frozen=True)
+class TrainConfig:
+    """`clothgen train`: PCA + MLP + nearest-neighbour model from a cache."""
+
+    data: str = "out/dataset.h5"
+    out: str = "out/model.npz"
+    report: str = "out/train_report.md"
+    n_components: int = 64  # PCA basis size (clamped with a note on a preview cache with fewer poses)
+    hidden_layers: list = field(default_factory=lambda: [256, 256])
+    activation: str = "tanh"
+    alpha: float = 1e-4  # L2 penalty
+    learning_rate_init: float = 1e-3
+    max_iter: int = 2000
+    batch_size: int = 256
+    validation_fraction: float = 0.1  # of the training poses, for early stopping
+    test_fraction: float = 0.1  # random poses held out for evaluation
+    keyframe_test_fraction: float = 0.2  # keyframes held out of the nearest-neighbour set for evaluation
+    knn_k: int = 1  # nearest keyframes blended (inverse distance)
+    nn_residual: str = "prediction"  # keyframe value: sim delta minus the prediction, or minus the reconstruction
+    nn_falloff: float = 1.0  # the residual fades with distance to the keyframe (in key spacings); 0: never
+    joints: list = field(default_factory=list)  # pose features; empty: the dataset's poses.joints
+    seed: int = 0
+    memory_mb: int = 2048  # PCA in memory below this, IncrementalPCA above
+    onnx: bool = True  # also write <out>.onnx (the low-frequency path)
+
+
+@dataclass(frozen=True)
 class DrapeConfig:
     """The one-off rest drape: the garment settled on the bind pose; the base mesh deltas refer to."""
 
@@ -104,6 +130,7 @@ class Config:
     settle: SettleSettings = field(default_factory=SettleSettings)
     drape: DrapeConfig = field(default_factory=DrapeConfig)
     knn: KnnConfig = field(default_factory=KnnConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
     quality: QualityConfig = field(default_factory=QualityConfig)
     source: str = "<defaults>"
 
@@ -236,6 +263,15 @@ def validate(cfg: Config) -> None:
         (cfg.knn.min_spacing >= 0, "knn.min_spacing must be >= 0"),
         (cfg.knn.features in ("rotations", "coeffs"), "knn.features must be rotations or coeffs"),
         (all(isinstance(m, int) for m in cfg.knn.must_include), "knn.must_include must list frame indices"),
+        (cfg.train.n_components > 0, "train.n_components must be positive"),
+        (0.0 < cfg.train.test_fraction < 1.0, "train.test_fraction must be in (0, 1)"),
+        (0.0 <= cfg.train.keyframe_test_fraction < 1.0, "train.keyframe_test_fraction must be in [0, 1)"),
+        (cfg.train.knn_k >= 1, "train.knn_k must be >= 1"),
+        (cfg.train.nn_falloff >= 0, "train.nn_falloff must be >= 0"),
+        (cfg.train.nn_residual in ("prediction", "reconstruction"), "train.nn_residual: prediction or reconstruction"),
+        (cfg.train.activation in ("relu", "tanh", "logistic", "identity"), "train.activation: relu, tanh, logistic "
+                                                                           "or identity"),
+        (all(isinstance(h, int) and h > 0 for h in cfg.train.hidden_layers), "train.hidden_layers: positive ints"),
     ]
     for ok, msg in checks:
         if not ok:

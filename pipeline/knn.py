@@ -32,11 +32,15 @@ def load_frames(paths: list[str], cfg: Config, out=sys.stdout) -> Frames:
 
 def frame_features(frames: Frames, cfg: Config) -> np.ndarray:
     if cfg.knn.features == "coeffs":
-        from .model import load_model
+        from .model import ModelError, load_model
 
         if not cfg.knn.model:
             raise UserError(f"{cfg.source}: knn.features = 'coeffs' needs knn.model (a trained model file)")
-        model = load_model(cfg.knn.model)
+        try:
+            model = load_model(cfg.knn.model)
+        except ModelError as exc:
+            raise UserError(str(exc)) from exc
+        # Unreal's key pose extraction: cluster where the model's coefficients differ, i.e. where the cloth does
         return standardise(model.predict_coeffs(frames.rotations))
     joints = list(cfg.knn.joints or cfg.poses.joints)
     try:

@@ -12,6 +12,7 @@ too crude). Sizes were fitted so that the default shirt lies outside every proxy
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -101,9 +102,8 @@ def _build_bind_pose() -> np.ndarray:
 class Pose:
     """Forward kinematics of a batch of poses: per joint, the rigid transform from T-pose space to posed space."""
 
-    rotation: np.ndarray  # (N, J, 4) world rotation quaternions (x, y, z, w)
     position: np.ndarray  # (N, J, 3) world joint positions (cm)
-    matrix: np.ndarray  # (N, J, 3, 4) T-pose -> posed affine maps
+    matrix: np.ndarray  # (N, J, 3, 4) T-pose -> posed affine maps (rotation | translation)
 
 
 @dataclass(frozen=True)
@@ -145,31 +145,33 @@ class Character:
         if single:
             q = q[None]
         n = q.shape[0]
-        wr = np.zeros((n, NUM_JOINTS, 4))
-        wp = np.zeros((n, NUM_JOINTS, 3))
+        local = rot.to_matrix(q)  # (N, J, 3, 3), one vectorised conversion
+        wr = np.empty((n, NUM_JOINTS, 3, 3))
+        wp = np.empty((n, NUM_JOINTS, 3))
         off = self.offsets
-        for j, p in enumerate(PARENTS):
+        for j, p in enumerate(PARENTS):  # parents come first
             if p < 0:
-                wr[:, j] = q[:, j]
+                wr[:, j] = local[:, j]
                 wp[:, j] = off[j]
             else:
-                wr[:, j] = rot.multiply(wr[:, p], q[:, j])
-                wp[:, j] = wp[:, p] + rot.rotate(wr[:, p], off[j])
-        r = rot.to_matrix(wr)
-        t = wp - np.einsum("njab,jb->nja", r, self.tpose_joints)
-        m = np.concatenate([r, t[..., None]], axis=-1)
-        pose = Pose(wr, wp, m)
-        if single:
-            pose = Pose(wr[0], wp[0], m[0])
-        return pose
+                wr[:, j] = wr[:, p] @ local[:, j]
+                wp[:, j] = wp[:, p] + wr[:, p] @ off[j]
+        t = wp - np.einsum("njab,jb->nja", wr, self.tpose_joints)
+        m = np.concatenate([wr, t[..., None]], axis=-1)
+        return Pose(wp[0], m[0]) if single else Pose(wp, m)
+
+    @cached_property
+    def _bind_inverse(self) -> tuple[np.ndarray, np.ndarray]:
+        """(R^T, t) of the bind pose's T-pose -> bind maps, reused by every skinning call."""
+        bind = self.fk(self.bind_rotations).matrix
+        return np.swapaxes(bind[..., :3], -1, -2), bind[..., 3]
 
     def skinning_matrices(self, local_rotations: np.ndarray) -> np.ndarray:
         """(N, J, 3, 4) maps from bind-pose (rest) space to posed space: G(pose) G(bind)^-1."""
         pose = self.fk(local_rotations).matrix
-        bind = self.fk(self.bind_rotations).matrix
-        rb_t = np.swapaxes(bind[..., :3], -1, -2)
+        rb_t, tb = self._bind_inverse
         r = pose[..., :3] @ rb_t
-        t = pose[..., 3] - np.einsum("...ab,...b->...a", r, bind[..., 3])
+        t = pose[..., 3] - np.einsum("...ab,...b->...a", r, tb)
         return np.concatenate([r, t[..., None]], axis=-1)
 
     def posed_proxies(self, local_rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

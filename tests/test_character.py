@@ -14,6 +14,7 @@ def test_fk_identity_is_tpose(character):
     pose = character.fk(rot.identity((24,)))
     assert np.allclose(pose.position, character.tpose_joints)
     assert np.allclose(pose.matrix[..., :3], np.eye(3))
+    assert np.allclose(pose.matrix[..., 3], 0.0)
 
 
 def test_fk_elbow_moves_only_the_forearm_chain(character):

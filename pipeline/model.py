@@ -1,0 +1,297 @@
+"""The ML-Deformer "Nearest Neighbor Model": PCA basis + MLP (pose -> coefficients) + nearest-neighbour residuals.
+
+    low  = mean_delta + coeffs(pose) @ basis        (PCA on rest-space deltas; the MLP predicts coeffs)
+    high = blend of the residuals of the keyframes whose coefficients are nearest to coeffs(pose)
+    vertices = LBS(rest + low + high)
+
+scikit-learn shaped: configure in __init__, `fit`, `predict(rotations) -> vertices`. scikit-learn trains the PCA and
+the MLP; inference is a small numpy forward pass, so a saved model (one .npz: arrays + versioned JSON metadata, no
+pickle) predicts exactly what the trained one did.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from poses import rotations as rot
+from poses.skeleton import joint_indices
+from sim.character import Character
+from sim.skinning import SkinWeights, lbs
+
+MODEL_FORMAT = "clothgen.nearest_neighbor_model"
+MODEL_VERSION = 1
+ACTIVATIONS = {
+    "relu": lambda x: np.maximum(x, 0.0),
+    "tanh": np.tanh,
+    "logistic": lambda x: 1.0 / (1.0 + np.exp(-x)),
+    "identity": lambda x: x,
+}
+
+
+class ModelError(ValueError):
+    """Missing, unreadable or incompatible model file."""
+
+
+@dataclass
+class SkinningData:
+    """What `predict` needs to pose the garment: rest drape, skin weights, skeleton."""
+
+    rest_vertices: np.ndarray  # (V, 3)
+    skin_indices: np.ndarray  # (V, 4)
+    skin_weights: np.ndarray  # (V, 4)
+    tpose_joints: np.ndarray  # (J, 3)
+    bind_rotations: np.ndarray  # (J, 4)
+    faces: np.ndarray  # (F, 3), for viewers and reports
+
+
+@dataclass
+class ModelParams:
+    n_components: int = 64
+    hidden_layers: tuple = (256, 256)
+    activation: str = "tanh"
+    alpha: float = 1e-4
+    learning_rate_init: float = 1e-3
+    max_iter: int = 2000
+    batch_size: int = 256
+    validation_fraction: float = 0.1
+    knn_k: int = 1
+    nn_residual: str = "prediction"  # value = sim delta - (prediction | reconstruction)
+    nn_falloff: float = 1.0  # residual fades as exp(-(d / (falloff * typical key spacing))^2); 0: never fades
+    joints: tuple = ()
+    random_state: int = 0
+    incremental_pca_batch: int = 0  # > 0: IncrementalPCA over batches (sets that do not fit in memory)
+
+
+class NearestNeighborModel:
+    def __init__(self, n_components: int = 64, hidden_layers: tuple = (256, 256), activation: str = "tanh",
+                 alpha: float = 1e-4, learning_rate_init: float = 1e-3, max_iter: int = 2000, batch_size: int = 256,
+                 validation_fraction: float = 0.1, knn_k: int = 1, nn_residual: str = "prediction",
+                 nn_falloff: float = 1.0, joints: tuple = (), random_state: int = 0, incremental_pca_batch: int = 0):
+        if activation not in ACTIVATIONS:
+            raise ValueError(f"train.activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
+        if nn_residual not in ("prediction", "reconstruction"):
+            raise ValueError(f"train.nn_residual must be prediction or reconstruction, got {nn_residual!r}")
+        if knn_k < 1:
+            raise ValueError(f"train.knn_k must be >= 1, got {knn_k}")
+        if nn_falloff < 0:
+            raise ValueError(f"train.nn_falloff must be >= 0, got {nn_falloff}")
+        self.params = ModelParams(n_components, tuple(hidden_layers), activation, alpha, learning_rate_init,
+                                  max_iter, batch_size, validation_fraction, knn_k, nn_residual, nn_falloff,
+                                  tuple(joints), random_state, incremental_pca_batch)
+        self.fitted = False
+
+    # -- features ---------------------------------------------------------------------------------------------
+    def features(self, rotations: np.ndarray) -> np.ndarray:
+        """Pose features (N, 6 * joints): continuous 6D rotations of the garment's joints."""
+        idx = joint_indices(list(self.params.joints), "train.joints")
+        q = rot.canonical(np.asarray(rotations, dtype=np.float64))
+        return np.concatenate([rot.to_6d(q[:, j]) for j in idx], axis=1)
+
+    # -- training ---------------------------------------------------------------------------------------------
+    def fit(self, rotations: np.ndarray, deltas: np.ndarray | Callable[[int, int], np.ndarray],
+            skinning: SkinningData, key_rotations: np.ndarray | None = None,
+            key_deltas: np.ndarray | None = None, log: Callable[[str], None] | None = None) -> "NearestNeighborModel":
+        """rotations (N, J, 4); deltas (N, V, 3), or a reader deltas(i0, i1) for sets too big for memory."""
+        from sklearn.decomposition import PCA, IncrementalPCA
+        from sklearn.neural_network import MLPRegressor
+
+        p = self.params
+        say = log or (lambda _m: None)
+        n = len(rotations)
+        read = deltas if callable(deltas) else (lambda i0, i1: deltas[i0:i1])
+        v = int(np.asarray(read(0, 1)).shape[1])
+        if p.n_components >= n:
+            raise ValueError(f"train.n_components = {p.n_components} needs more than {n} training poses")
+        if p.incremental_pca_batch > 0:
+            bs = max(p.incremental_pca_batch, p.n_components)
+            pca = IncrementalPCA(n_components=p.n_components, batch_size=bs)
+            for i0 in range(0, n, bs):
+                chunk = np.asarray(read(i0, min(n, i0 + bs)), dtype=np.float64).reshape(-1, 3 * v)
+                if len(chunk) < p.n_components:  # IncrementalPCA needs batches of at least n_components
+                    break
+                pca.partial_fit(chunk)
+            coeffs = np.concatenate([pca.transform(np.asarray(read(i0, min(n, i0 + bs)),
+                                                              dtype=np.float64).reshape(-1, 3 * v))
+                                     for i0 in range(0, n, bs)])
+        else:
+            flat = np.asarray(read(0, n), dtype=np.float64).reshape(n, 3 * v)
+            pca = PCA(n_components=p.n_components, svd_solver="randomized", random_state=p.random_state)
+            coeffs = pca.fit_transform(flat)
+        self.mean_ = pca.mean_.astype(np.float64)
+        self.basis_ = pca.components_.astype(np.float64)  # (K, 3V), orthonormal rows
+        self.explained_variance_ratio_ = pca.explained_variance_ratio_.astype(np.float64)
+        say(f"PCA: {p.n_components} components explain {100 * self.explained_variance_ratio_.sum():.2f} % of the "
+            f"delta variance")
+
+        x = self.features(rotations)
+        self.x_mean_ = x.mean(axis=0)
+        self.x_scale_ = np.where(x.std(axis=0) > 1e-8, x.std(axis=0), 1.0)
+        xs = (x - self.x_mean_) / self.x_scale_
+        self.x_min_, self.x_max_ = xs.min(axis=0), xs.max(axis=0)
+        # one global output scale keeps the MSE proportional to the vertex error (the basis is orthonormal)
+        self.y_scale_ = float(np.sqrt(np.mean(coeffs[:, 0] ** 2))) or 1.0
+        # early stopping needs a validation split of a useful size; tiny (preview) sets train to max_iter / tol
+        early = n * p.validation_fraction >= 20
+        fit_n = int(n * (1.0 - p.validation_fraction)) if early else n
+        mlp = MLPRegressor(hidden_layer_sizes=p.hidden_layers, activation=p.activation, alpha=p.alpha,
+                           learning_rate_init=p.learning_rate_init, max_iter=p.max_iter,
+                           batch_size=max(1, min(p.batch_size, fit_n)), early_stopping=early,
+                           validation_fraction=p.validation_fraction, n_iter_no_change=50,
+                           random_state=p.random_state)
+        mlp.fit(xs, coeffs / self.y_scale_)
+        self.mlp_ = mlp  # kept for ONNX export (skl2onnx converts the scikit-learn estimator)
+        self.weights_ = [w.astype(np.float64) for w in mlp.coefs_]
+        self.biases_ = [b.astype(np.float64) for b in mlp.intercepts_]
+        self.mlp_iterations_ = int(mlp.n_iter_)
+        self.mlp_validation_ = float(max(mlp.validation_scores_)) if early else float("nan")
+        say(f"MLP: {mlp.n_iter_} epochs, " + (f"validation R^2 {self.mlp_validation_:.4f}" if early else
+                                              f"no early stopping ({n} poses), final loss {mlp.loss_:.4g}"))
+
+        self.skinning_ = skinning
+        self.keys_ = np.zeros((0, p.n_components))
+        self.values_ = np.zeros((0, 3 * v))
+        self.key_spacing_ = 1.0
+        self.fitted = True
+        if key_rotations is not None and len(key_rotations):
+            self.set_keyframes(key_rotations, key_deltas)
+            say(f"nearest neighbours: {len(self.keys_)} keyframes, k = {p.knn_k}, residual = {p.nn_residual}")
+        return self
+
+    def set_keyframes(self, key_rotations: np.ndarray, key_deltas: np.ndarray) -> None:
+        """key = the keyframe's predicted coefficients; value = its residual over the low-frequency part."""
+        kd = np.asarray(key_deltas, dtype=np.float64).reshape(len(key_rotations), -1)
+        c = self.predict_coeffs(key_rotations)
+        low = self.mean_ + c @ self.basis_ if self.params.nn_residual == "prediction" else self.reconstruct_flat(kd)
+        self.keys_ = c
+        self.values_ = kd - low
+        # typical spacing of the keyframes in coefficient space: median distance to the nearest other keyframe
+        if len(c) >= 2:
+            d = np.linalg.norm(c[:, None] - c[None], axis=2)
+            np.fill_diagonal(d, np.inf)
+            self.key_spacing_ = float(np.median(d.min(axis=1)))
+        else:
+            self.key_spacing_ = float(np.sqrt(np.mean(c * c))) if len(c) else 1.0
+
+    # -- inference --------------------------------------------------------------------------------------------
+    def _check(self) -> None:
+        if not self.fitted:
+            raise ModelError("the model is not fitted")
+
+    def predict_coeffs(self, rotations: np.ndarray) -> np.ndarray:
+        self._check()
+        x = (self.features(rotations) - self.x_mean_) / self.x_scale_
+        h = np.clip(x, self.x_min_, self.x_max_)  # no extrapolation beyond the training range
+        act = ACTIVATIONS[self.params.activation]
+        for i, (w, b) in enumerate(zip(self.weights_, self.biases_)):
+            h = h @ w + b
+            if i < len(self.weights_) - 1:
+                h = act(h)
+        return h * self.y_scale_
+
+    def reconstruct_flat(self, flat_deltas: np.ndarray) -> np.ndarray:
+        """PCA projection of true deltas (N, 3V): the best the basis can do."""
+        c = (flat_deltas - self.mean_) @ self.basis_.T
+        return self.mean_ + c @ self.basis_
+
+    def high_frequency(self, coeffs: np.ndarray) -> np.ndarray:
+        if len(self.keys_) == 0:
+            return np.zeros((len(coeffs), self.values_.shape[1]))
+        d = np.linalg.norm(coeffs[:, None, :] - self.keys_[None], axis=2)
+        k = min(self.params.knn_k, len(self.keys_))
+        idx = np.argsort(d, axis=1, kind="stable")[:, :k]
+        dk = np.take_along_axis(d, idx, axis=1)
+        w = 1.0 / (dk + 1e-6)
+        w /= w.sum(axis=1, keepdims=True)
+        if self.params.nn_falloff > 0:
+            scale = self.params.nn_falloff * max(self.key_spacing_, 1e-12)
+            w *= np.exp(-((dk[:, :1] / scale) ** 2))
+        return np.einsum("nk,nkd->nd", w, self.values_[idx])
+
+    def predict_deltas(self, rotations: np.ndarray, use_nn: bool = True) -> np.ndarray:
+        """Rest-space deltas (N, V, 3)."""
+        c = self.predict_coeffs(rotations)
+        out = self.mean_ + c @ self.basis_
+        if use_nn:
+            out = out + self.high_frequency(c)
+        return out.reshape(len(c), -1, 3)
+
+    def pose(self, rotations: np.ndarray, deltas: np.ndarray) -> np.ndarray:
+        """LBS of rest + deltas into each pose: world vertices (N, V, 3)."""
+        s = self.skinning_
+        if getattr(self, "_character", None) is None:
+            self._character = Character(tpose_joints=np.asarray(s.tpose_joints),
+                                        bind_rotations=np.asarray(s.bind_rotations))
+        m = self._character.skinning_matrices(np.asarray(rotations, dtype=np.float64).reshape(-1, len(s.tpose_joints),
+                                                                                              4))
+        return lbs(s.rest_vertices[None] + deltas, SkinWeights(s.skin_indices, s.skin_weights), m)
+
+    def predict(self, rotations: np.ndarray, use_nn: bool = True) -> np.ndarray:
+        """Garment vertices (N, V, 3) in world space for local joint rotations (N, J, 4)."""
+        return self.pose(rotations, self.predict_deltas(rotations, use_nn))
+
+    # -- persistence ------------------------------------------------------------------------------------------
+    def save(self, path: str) -> None:
+        """One .npz: arrays and a JSON header (format, version, parameters). Written atomically."""
+        self._check()
+        meta = {"format": MODEL_FORMAT, "version": MODEL_VERSION, "params": asdict(self.params),
+                "y_scale": self.y_scale_, "key_spacing": self.key_spacing_, "layers": len(self.weights_), "mlp_iterations": self.mlp_iterations_,
+                "mlp_validation_r2": self.mlp_validation_}
+        s = self.skinning_
+        arrays = {"meta_json": np.asarray(json.dumps(meta)), "mean": self.mean_, "basis": self.basis_,
+                  "explained_variance_ratio": self.explained_variance_ratio_, "x_mean": self.x_mean_,
+                  "x_scale": self.x_scale_, "x_min": self.x_min_, "x_max": self.x_max_, "keys": self.keys_,
+                  "values": self.values_, "rest_vertices": s.rest_vertices, "skin_indices": s.skin_indices,
+                  "skin_weights": s.skin_weights, "tpose_joints": s.tpose_joints,
+                  "bind_rotations": s.bind_rotations, "faces": s.faces}
+        for i, (w, b) in enumerate(zip(self.weights_, self.biases_)):
+            arrays[f"w{i}"], arrays[f"b{i}"] = w, b
+        d = os.path.dirname(os.path.abspath(path))
+        os.makedirs(d, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=d, suffix=".npz.partial")
+        os.close(fd)
+        try:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **arrays)
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+            raise
+
+
+def load_model(path: str) -> NearestNeighborModel:
+    if not os.path.isfile(path):
+        raise ModelError(f"{path}: model file not found")
+    try:
+        data = np.load(path, allow_pickle=False)
+    except Exception as exc:
+        raise ModelError(f"{path}: not a readable model file ({exc})") from exc
+    with data:
+        if "meta_json" not in data.files:
+            raise ModelError(f"{path}: not a clothgen model (no metadata)")
+        meta = json.loads(str(data["meta_json"]))
+        if meta.get("format") != MODEL_FORMAT:
+            raise ModelError(f"{path}: not a clothgen model (format {meta.get('format')!r})")
+        if meta.get("version") != MODEL_VERSION:
+            raise ModelError(f"{path}: model version {meta.get('version')}, this clothgen reads {MODEL_VERSION}")
+        p = meta["params"]
+        m = NearestNeighborModel(**{**p, "hidden_layers": tuple(p["hidden_layers"]), "joints": tuple(p["joints"])})
+        for k in ("mean", "basis", "explained_variance_ratio", "x_mean", "x_scale", "x_min", "x_max", "keys",
+                  "values"):
+            setattr(m, k + "_", np.asarray(data[k]))
+        m.weights_ = [np.asarray(data[f"w{i}"]) for i in range(meta["layers"])]
+        m.biases_ = [np.asarray(data[f"b{i}"]) for i in range(meta["layers"])]
+        m.y_scale_ = float(meta["y_scale"])
+        m.key_spacing_ = float(meta["key_spacing"])
+        m.mlp_iterations_ = int(meta["mlp_iterations"])
+        m.mlp_validation_ = float(meta["mlp_validation_r2"])
+        m.skinning_ = SkinningData(*(np.asarray(data[k]) for k in ("rest_vertices", "skin_indices", "skin_weights",
+                                                                    "tpose_joints", "bind_rotations", "faces")))
+        m.fitted = True
+    return m

@@ -1,0 +1,75 @@
+"""ONNX export of the low-frequency path: pose features -> clamp/standardise -> MLP -> coefficients -> deltas.
+
+skl2onnx converts the trained MLPRegressor; small hand-made graphs before (standardise and clamp to the training
+range) and after (output scale, PCA basis and mean) are joined to it with onnx.compose. The nearest-neighbour lookup
+stays outside the graph, as in the engine.
+Inputs: `features` (N, 6 * joints) float32, the 6D rotations of the model's joints (`NearestNeighborModel.features`).
+Outputs: `coeffs` (N, K) and `low_frequency_deltas` (N, 3 V), rest space, cm.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def export_onnx(model, path: str, opset: int = 17) -> str:
+    import onnx
+    from onnx import TensorProto, compose, helper, numpy_helper
+    from skl2onnx import convert_sklearn
+    from skl2onnx.common.data_types import FloatTensorType
+
+    if getattr(model, "mlp_", None) is None:
+        raise ValueError("ONNX export needs the model right after training (the scikit-learn MLP is not saved)")
+    d = len(model.x_mean_)
+    k = model.basis_.shape[0]
+    f32 = lambda a: numpy_helper.from_array(np.asarray(a, dtype=np.float32))
+
+    def const(name, arr):
+        t = f32(arr)
+        t.name = name
+        return t
+
+    pre = helper.make_graph(
+        [helper.make_node("Sub", ["features", "x_mean"], ["t0"]), helper.make_node("Div", ["t0", "x_scale"], ["t1"]),
+         helper.make_node("Max", ["t1", "x_min"], ["t2"]), helper.make_node("Min", ["t2", "x_max"], ["x"])],
+        "standardise", [helper.make_tensor_value_info("features", TensorProto.FLOAT, [None, d])],
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [None, d])],
+        [const("x_mean", model.x_mean_), const("x_scale", model.x_scale_), const("x_min", model.x_min_),
+         const("x_max", model.x_max_)])
+    mlp = convert_sklearn(model.mlp_, initial_types=[("x", FloatTensorType([None, d]))],
+                          final_types=[("y_mlp", FloatTensorType([None, k]))], target_opset=opset)
+    _fix_output_width(mlp, k)
+    mlp_out = mlp.graph.output[0].name
+    post = helper.make_graph(
+        [helper.make_node("Mul", ["y", "y_scale"], ["coeffs"]), helper.make_node("MatMul", ["coeffs", "basis"], ["t3"]),
+         helper.make_node("Add", ["t3", "mean"], ["low_frequency_deltas"])],
+        "reconstruct", [helper.make_tensor_value_info("y", TensorProto.FLOAT, [None, k])],
+        [helper.make_tensor_value_info("coeffs", TensorProto.FLOAT, [None, k]),
+         helper.make_tensor_value_info("low_frequency_deltas", TensorProto.FLOAT, [None, model.basis_.shape[1]])],
+        [const("y_scale", np.asarray(model.y_scale_)), const("basis", model.basis_), const("mean", model.mean_)])
+    # the hand-made graphs use the same operator set version skl2onnx chose for the MLP
+    main = next((o.version for o in mlp.opset_import if o.domain in ("", "ai.onnx")), opset)
+    opsets = [helper.make_opsetid("", main)]
+    pre_m = helper.make_model(pre, opset_imports=opsets, ir_version=mlp.ir_version)
+    post_m = helper.make_model(post, opset_imports=opsets, ir_version=mlp.ir_version)
+    merged = compose.merge_models(pre_m, mlp, io_map=[("x", "x")])
+    merged = compose.merge_models(merged, post_m, io_map=[(mlp_out, "y")])
+    merged.graph.name = "clothgen_low_frequency"
+    onnx.checker.check_model(merged)
+    onnx.save(merged, path)
+    return path
+
+
+def _fix_output_width(model, k: int) -> None:
+    """skl2onnx 1.20's MLPRegressor converter ends with Reshape(-1, 1), which flattens multi-output regression into
+    one column; make it (-1, k)."""
+    from onnx import numpy_helper
+
+    g = model.graph
+    inits = {init.name: i for i, init in enumerate(g.initializer)}
+    for node in g.node:
+        if node.op_type == "Reshape" and node.input[1] in inits:
+            i = inits[node.input[1]]
+            if numpy_helper.to_array(g.initializer[i]).tolist() == [-1, 1]:
+                g.initializer[i].CopyFrom(numpy_helper.from_array(np.array([-1, k], dtype=np.int64), node.input[1]))
+    g.output[0].type.tensor_type.shape.dim[1].dim_value = k

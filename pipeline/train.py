@@ -1,0 +1,195 @@
+"""`clothgen train`: fit the nearest-neighbour model on a cache, evaluate it on held-out poses, write the report."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .cache_hdf5 import CacheError, CacheReader
+from .config import Config, TSHIRT_JOINTS
+from .errors import UserError
+from .model import NearestNeighborModel, SkinningData
+
+METHODS = ("LBS only", "mean delta", "PCA reconstruction", "PCA + MLP", "PCA + MLP + NN")
+
+
+@dataclass
+class EvalSet:
+    name: str
+    rotations: np.ndarray  # (n, J, 4)
+    vertices: np.ndarray  # (n, V, 3) simulated, world, cm
+    deltas: np.ndarray  # (n, V, 3) simulated, rest space
+
+
+def _split(n: int, fraction: float, seed: int, minimum: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Deterministic (train, test) index split, both sorted."""
+    perm = np.random.default_rng(seed).permutation(n)
+    n_test = min(n - 1, max(minimum, int(round(fraction * n)))) if fraction > 0 else 0
+    return np.sort(perm[n_test:]), np.sort(perm[:n_test])
+
+
+def vertex_errors_mm(model: NearestNeighborModel, ev: EvalSet) -> dict[str, np.ndarray]:
+    """Per method, per pose and vertex: |predicted - simulated| in mm (world space)."""
+    out: dict[str, np.ndarray] = {}
+    n, v = ev.vertices.shape[:2]
+    flat = ev.deltas.reshape(n, -1)
+    cases = {
+        "LBS only": np.zeros_like(ev.deltas),
+        "mean delta": np.broadcast_to(model.mean_.reshape(1, v, 3), ev.deltas.shape),
+        "PCA reconstruction": model.reconstruct_flat(flat).reshape(n, v, 3),
+        "PCA + MLP": model.predict_deltas(ev.rotations, use_nn=False),
+    }
+    if len(model.keys_):
+        cases["PCA + MLP + NN"] = model.predict_deltas(ev.rotations, use_nn=True)
+    for name, d in cases.items():
+        out[name] = 10.0 * np.linalg.norm(model.pose(ev.rotations, d) - ev.vertices, axis=2)
+    return out
+
+
+def summarize_errors(errors: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+    return {k: {"mean": float(e.mean()), "p95": float(np.percentile(e, 95)), "max": float(e.max())}
+            for k, e in errors.items()}
+
+
+def inference_cost_us(model: NearestNeighborModel, rotations: np.ndarray, calls: int = 300) -> dict[str, float]:
+    """Median wall time of one frame (one pose) on this CPU, in microseconds."""
+    q = rotations[:1]
+    out = {}
+    for name, fn in (("deltas (MLP + PCA + NN)", lambda: model.predict_deltas(q)),
+                     ("deltas + LBS", lambda: model.predict(q))):
+        fn()
+        t = []
+        for _ in range(calls):
+            t0 = time.perf_counter()
+            fn()
+            t.append(time.perf_counter() - t0)
+        out[name] = 1e6 * float(np.median(t))
+    return out
+
+
+def _read_set(cache: CacheReader, name: str, idx: np.ndarray) -> EvalSet:
+    return EvalSet(name, cache.rotations(name)[idx], cache.vertices(name, idx).astype(np.float64),
+                   cache.deltas(name, idx).astype(np.float64))
+
+
+def run_train(cfg: Config, out=sys.stdout) -> dict:
+    t = cfg.train
+    try:
+        cache = CacheReader(t.data)
+    except CacheError as exc:
+        raise UserError(f"{exc} (run `make dataset` first)") from exc
+    with cache:
+        return _train(cfg, cache, out)
+
+
+def _train(cfg: Config, cache: CacheReader, out) -> dict:
+    t = cfg.train
+    say = lambda m: print(m, file=out)
+    if "random" not in cache.set_names:
+        raise UserError(f"{t.data}: the cache has no random pose set")
+    st = cache.static()
+    status = cache.status("random")
+    ok = np.flatnonzero(status["ok"].astype(bool) & status["done"].astype(bool))
+    failed = len(status["ok"]) - len(ok)
+    if len(ok) == 0:
+        raise UserError(f"{t.data}: no converged poses in the random set (all {failed} failed)")
+    if len(ok) < 5:
+        raise UserError(f"{t.data}: only {len(ok)} usable poses; training needs at least 5")
+    say(f"clothgen train: {t.data}: {len(ok)} usable random poses ({failed} failed, excluded), "
+        f"{len(st.rest_vertices)} vertices")
+    tr, te = _split(len(ok), t.test_fraction, t.seed)
+    train_idx, test_idx = ok[tr], ok[te]
+    k = t.n_components
+    if k >= len(train_idx):
+        mode = str(cache.attrs().get("mode", ""))
+        if mode != "preview":
+            raise UserError(f"{t.data}: train.n_components = {k} needs more than the {len(train_idx)} training "
+                            f"poses; lower train.n_components or simulate more poses")
+        k = max(1, len(train_idx) - 1)
+        say(f"  note: preview cache: n_components lowered from {t.n_components} to {k} (training poses: "
+            f"{len(train_idx)})")
+    data_cfg = json.loads(cache.attrs().get("config", "{}"))
+    joints = list(t.joints or data_cfg.get("poses", {}).get("joints", TSHIRT_JOINTS))
+    v = len(st.rest_vertices)
+    incremental = len(train_idx) * 3 * v * 8 > t.memory_mb * 2**20
+    model = NearestNeighborModel(k, tuple(t.hidden_layers), t.activation, t.alpha, t.learning_rate_init, t.max_iter,
+                                 t.batch_size, t.validation_fraction, t.knn_k, t.nn_residual, t.nn_falloff,
+                                 tuple(joints), t.seed,
+                                 incremental_pca_batch=max(4 * k, 256) if incremental else 0)
+    key_rot = key_del = None
+    eval_sets = [_read_set(cache, "random", test_idx)]
+    eval_sets[0].name = "held-out random poses"
+    if "keyframes" in cache.set_names:
+        kst = cache.status("keyframes")
+        kok = np.flatnonzero(kst["ok"].astype(bool) & kst["done"].astype(bool))
+        say(f"  keyframes: {len(kok)} usable ({len(kst['ok']) - len(kok)} failed, excluded)")
+        if len(kok):
+            nn_i, out_i = _split(len(kok), t.keyframe_test_fraction, t.seed + 1, minimum=0)
+            if len(kok) < 2:
+                nn_i, out_i = np.arange(len(kok)), np.zeros(0, dtype=np.int64)
+            key_rot = cache.rotations("keyframes")[kok[nn_i]]
+            key_del = cache.deltas("keyframes", kok[nn_i]).astype(np.float64)
+            if len(out_i):
+                held = _read_set(cache, "keyframes", kok[out_i])
+                held.name = "held-out keyframes"
+                eval_sets.append(held)
+            seen = _read_set(cache, "keyframes", kok[nn_i])
+            seen.name = "keyframes in the NN set"
+            eval_sets.append(seen)
+    rot_train = cache.rotations("random")[train_idx]
+    reader = lambda i0, i1: cache.deltas("random", train_idx[i0:i1]).astype(np.float64)
+    skinning = SkinningData(st.rest_vertices, st.skin_indices, st.skin_weights, st.tpose_joints, st.bind_rotations,
+                            st.faces)
+    say(f"  training on {len(train_idx)} poses ({'IncrementalPCA' if incremental else 'PCA'}, K = {k}, MLP "
+        f"{'x'.join(map(str, t.hidden_layers))} {t.activation}); evaluating on {len(test_idx)} held-out poses")
+    t0 = time.perf_counter()
+    try:
+        model.fit(rot_train, reader, skinning, key_rot, key_del, log=lambda m: say("  " + m))
+    except ValueError as exc:
+        raise UserError(f"{cfg.source}: {exc}") from exc
+    fit_s = time.perf_counter() - t0
+    model.save(t.out)
+    outputs = [t.out]
+    if t.onnx:
+        from .onnx_export import export_onnx
+
+        onnx_path = os.path.splitext(t.out)[0] + ".onnx"
+        export_onnx(model, onnx_path)
+        outputs.append(onnx_path)
+    results = {}
+    errors_by_set = {}
+    for ev in eval_sets:
+        errs = vertex_errors_mm(model, ev)
+        errors_by_set[ev.name] = errs
+        results[ev.name] = {"poses": len(ev.rotations), "errors_mm": summarize_errors(errs)}
+    cost = inference_cost_us(model, rot_train)
+    summary = {"data": t.data, "usable": int(len(ok)), "failed": int(failed), "train": int(len(train_idx)),
+               "test": int(len(test_idx)), "n_components": k, "vertices": v,
+               "explained_variance": float(model.explained_variance_ratio_.sum()), "fit_s": fit_s,
+               "mlp_epochs": model.mlp_iterations_, "keyframes_nn": int(len(model.keys_)), "sets": results,
+               "inference_us": cost, "outputs": outputs}
+    from .report import write_report
+
+    summary["outputs"].append(write_report(t.report, model, summary, eval_sets, errors_by_set))
+    say(format_train_summary(summary))
+    return summary
+
+
+def format_train_summary(s: dict) -> str:
+    lines = ["", "== training summary ==",
+             f"{s['train']} training poses, {s['test']} held out, {s['failed']} failed poses excluded; "
+             f"K = {s['n_components']} components explain {100 * s['explained_variance']:.2f} %; "
+             f"fit {s['fit_s']:.1f} s ({s['mlp_epochs']} MLP epochs); {s['keyframes_nn']} keyframes in the NN set"]
+    for name, r in s["sets"].items():
+        lines.append(f"{name} ({r['poses']} poses), vertex error mm:   mean     p95     max")
+        for method, e in r["errors_mm"].items():
+            lines.append(f"  {method:<22}                 {e['mean']:7.2f} {e['p95']:7.2f} {e['max']:7.2f}")
+    lines.append("inference per frame on this CPU: " + ", ".join(f"{k} {v:.0f} us" for k, v in s["inference_us"].items())
+                 + f" ({s['vertices']} vertices)")
+    lines += [f"wrote {p}" for p in s["outputs"]]
+    return "\n".join(lines)

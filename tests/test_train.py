@@ -1,0 +1,160 @@
+"""Training on a synthetic cache with known low-rank deltas plus keyframe-only detail."""
+
+import numpy as np
+import pytest
+
+from pipeline.cache_hdf5 import STATUS_FIELDS, CacheWriter, StaticData
+from pipeline.config import load_config
+from pipeline.errors import UserError
+from pipeline.model import load_model
+from pipeline.train import run_train
+from poses.sampler import sample_poses
+from sim.character import Character
+from sim.skinning import SkinWeights, compute_skin_weights, lbs
+
+JOINTS = ["spine2", "left_shoulder", "right_shoulder", "left_elbow"]
+
+
+def _grid(n=8):
+    x, y = np.meshgrid(np.linspace(-12, 12, n), np.linspace(105, 135, n))
+    v = np.stack([x.ravel(), y.ravel(), np.full(n * n, 6.5)], 1)
+    f = []
+    for i in range(n - 1):
+        for j in range(n - 1):
+            a = i * n + j
+            f += [(a, a + 1, a + n + 1), (a, a + n + 1, a + n)]
+    return v, np.array(f)
+
+
+def _feature(q):
+    from poses import rotations as rot
+    from poses.skeleton import JOINT_INDEX
+
+    return np.concatenate([rot.to_6d(q[:, JOINT_INDEX[j]]) for j in JOINTS], axis=1)
+
+
+def make_cache(path, n_random=800, n_keys=12, mode="production", ok=True, seed=0):
+    rng = np.random.default_rng(seed)
+    ch = Character()
+    rest, faces = _grid()
+    v = len(rest)
+    skin = compute_skin_weights(rest, faces, ch)
+    basis = np.linalg.qr(rng.normal(size=(3 * v, 3)))[0].T * 40.0  # three orthogonal shapes, cm scale
+    mix = rng.normal(size=(6 * len(JOINTS), 3)) * 0.4
+
+    def deltas_for(q):
+        c = _feature(q) @ mix
+        return (0.3 + c @ basis).reshape(len(q), v, 3)
+
+    rand, _ = sample_poses(n_random, seed, JOINTS, ch.bind_rotations)
+    keys, _ = sample_poses(n_keys, seed + 1, JOINTS, ch.bind_rotations)
+    kd = deltas_for(keys.rotations) + rng.normal(0, 0.5, (n_keys, v, 3))  # keyframe-only detail
+    st = StaticData("grid", "synthetic", rest, rest, faces, skin.indices, skin.weights, ch.joint_names, ch.parents,
+                    ch.tpose_joints, ch.bind_rotations, ch.fk(ch.bind_rotations).matrix,
+                    tuple(c.name for c in ch.proxies), *ch.proxy_arrays()[:1], *ch.proxy_arrays()[1:],
+                    np.ones(len(ch.proxies), bool), {"converged": True})
+    w = CacheWriter(str(path), "synthetic", {"mode": mode, "config": {"poses": {"joints": JOINTS}}}, st)
+    for name, ps, d in (("random", rand, deltas_for(rand.rotations)), ("keyframes", keys, kd)):
+        w.create_set(name, ps.rotations, {})
+        verts = lbs(rest[None] + d, SkinWeights(skin.indices, skin.weights), ch.skinning_matrices(ps.rotations))
+        n = len(ps)
+        status = {k: np.zeros(n, dtype=t) for k, t in STATUS_FIELDS.items() if k != "done"}
+        status["ok"][:] = ok
+        status["converged"][:] = ok
+        w.write_poses(name, np.arange(n), verts, d, status, [""] * n)
+    w.finish()
+
+
+def _cfg(tmp_path, *extra):
+    return load_config(None, [f"train.data='{tmp_path}/c.h5'", f"train.out='{tmp_path}/model.npz'",
+                              f"train.report='{tmp_path}/report.md'", "train.n_components=3",
+                              "train.hidden_layers=[64, 64]", "train.max_iter=3000", *extra])
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("train")
+    make_cache(tmp / "c.h5")
+    summary = run_train(_cfg(tmp))
+    return tmp, summary
+
+
+def test_recovers_the_low_rank_part(trained):
+    _, s = trained
+    r = s["sets"]["held-out random poses"]["errors_mm"]
+    assert r["PCA reconstruction"]["mean"] < 0.05  # exactly rank 3
+    assert s["explained_variance"] > 0.9999
+    assert r["PCA + MLP"]["mean"] < 0.06 * r["mean delta"]["mean"]
+    assert r["PCA + MLP"]["mean"] < 0.05 * r["LBS only"]["mean"]
+
+
+def test_nearest_neighbours_cut_the_keyframe_error(trained):
+    _, s = trained
+    k = s["sets"]["keyframes in the NN set"]["errors_mm"]
+    assert k["PCA + MLP + NN"]["mean"] < 0.05 * k["PCA + MLP"]["mean"]
+    assert s["keyframes_nn"] >= 8
+
+
+def test_report_and_exports(trained):
+    tmp, s = trained
+    text = (tmp / "report.md").read_text()
+    for word in ("LBS only", "PCA + MLP + NN", "Inference cost", "heat_worst.png", "explained_variance.png"):
+        assert word in text
+    assert (tmp / "report_files" / "heat_median.png").stat().st_size > 5000
+    assert s["inference_us"]["deltas (MLP + PCA + NN)"] > 0
+
+
+def test_save_load_round_trip_and_onnx(trained):
+    import onnxruntime as ort
+
+    tmp, _ = trained
+    model = load_model(str(tmp / "model.npz"))
+    again = load_model(str(tmp / "model.npz"))
+    ps, _ = sample_poses(7, 99, JOINTS, Character().bind_rotations)
+    assert np.array_equal(model.predict(ps.rotations), again.predict(ps.rotations))
+    sess = ort.InferenceSession(str(tmp / "model.onnx"))
+    feats = model.features(ps.rotations).astype(np.float32)
+    coeffs, low = sess.run(None, {"features": feats})
+    assert np.allclose(coeffs, model.predict_coeffs(ps.rotations), atol=1e-3)
+    want = model.predict_deltas(ps.rotations, use_nn=False).reshape(len(feats), -1)
+    assert np.abs(low - want).max() < 1e-3 * np.abs(want).max()
+
+
+def test_training_is_deterministic(trained, tmp_path):
+    tmp, _ = trained
+    make_cache(tmp_path / "c.h5")
+    run_train(_cfg(tmp_path))
+    a, b = load_model(str(tmp / "model.npz")), load_model(str(tmp_path / "model.npz"))
+    ps, _ = sample_poses(5, 3, JOINTS, Character().bind_rotations)
+    assert np.array_equal(a.predict(ps.rotations), b.predict(ps.rotations))
+
+
+def test_clear_errors(tmp_path):
+    with pytest.raises(UserError, match="cache file not found"):
+        run_train(_cfg(tmp_path))
+    make_cache(tmp_path / "c.h5", n_random=20, n_keys=2, ok=False)
+    with pytest.raises(UserError, match="no converged poses"):
+        run_train(_cfg(tmp_path))
+    make_cache(tmp_path / "c.h5", n_random=20, n_keys=2)
+    with pytest.raises(UserError, match="n_components = 40 needs more than the 18 training poses"):
+        run_train(_cfg(tmp_path, "train.n_components=40"))
+    (tmp_path / "c.h5").write_bytes(b"not hdf5")
+    with pytest.raises(UserError, match="not a readable HDF5"):
+        run_train(_cfg(tmp_path))
+
+
+def test_knn_on_model_coefficients(trained, tmp_path):
+    from pipeline.knn import run_knn
+    from poses.poseset import load_pose_set
+    from poses.walk import write_walk
+
+    tmp, _ = trained
+    write_walk(str(tmp_path / "walk.npz"), seconds=5.0)
+    cfg = load_config(None, ["knn.features='coeffs'", f"knn.model='{tmp}/model.npz'", "knn.k=6",
+                             f"knn.out='{tmp_path}/k.npz'"])
+    run_knn(cfg, [str(tmp_path / "walk.npz")])
+    ps = load_pose_set(str(tmp_path / "k.npz"))
+    assert len(ps) == 6 and ps.meta["features"] == "coeffs"
+    bad = load_config(None, ["knn.features='coeffs'", f"knn.model='{tmp_path}/none.npz'"])
+    with pytest.raises(UserError, match="none.npz: model file not found"):
+        run_knn(bad, [str(tmp_path / "walk.npz")])
