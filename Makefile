@@ -10,14 +10,20 @@ K      ?= 64
 KNN_OUT ?= poses/knn.npz
 DATA   ?= out/dataset.h5
 OUT    ?= out/model.npz
+CACHE  ?= out/dataset.h5
+MODEL  ?=
+POSES  ?=
+PORT   ?= 8080
 PYTEST_ARGS ?=
 
-.PHONY: help setup dataset knn-poses train test clean
+.PHONY: help setup dataset knn-poses train view render test clean
 
 help:
 	@echo "make dataset [CONFIG=configs/tshirt.toml] [KNN=poses/knn.npz] [ARGS='--poses 64']"
 	@echo "make knn-poses ANIM=walk.npz [K=64] [KNN_OUT=poses/knn.npz]"
 	@echo "make train [DATA=out/dataset.h5] [OUT=out/model.npz]"
+	@echo "make view CACHE=out/dataset.h5 [MODEL=out/model.npz] [PORT=8080]"
+	@echo "make render CACHE=out/dataset.h5 [POSES=0,5,9] [MODEL=...]"
 	@echo "make test"
 
 $(STAMP): pyproject.toml
@@ -41,7 +47,21 @@ knn-poses: $(STAMP) $(filter walk.npz,$(ANIM))
 train: $(STAMP)
 	$(PY) -m pipeline train --config $(CONFIG) --data $(DATA) --out $(OUT) $(ARGS)
 
+view: $(STAMP)
+	$(PY) -m pipeline view --cache $(CACHE) $(if $(MODEL),--model $(MODEL)) --port $(PORT) $(ARGS)
+
+render: $(STAMP)
+	$(PY) -m pipeline render --cache $(CACHE) $(if $(MODEL),--model $(MODEL)) $(if $(POSES),--poses $(POSES)) $(ARGS)
+
+# The viewer test drives Debian's chromium (Playwright cannot download a browser here); install it where we can.
 test: $(STAMP)
+	@command -v chromium >/dev/null 2>&1 || chromium_missing=1; \
+	if [ -n "$$chromium_missing" ] && [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		echo "installing Debian's chromium for the viewer test"; \
+		apt-get install -y -qq chromium >/dev/null 2>&1 || \
+		{ apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq chromium >/dev/null 2>&1; } || \
+		echo "note: could not install chromium; the browser test will be skipped"; \
+	fi
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 clean:

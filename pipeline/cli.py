@@ -6,6 +6,8 @@ import argparse
 import logging
 import sys
 
+import numpy as np
+
 from .errors import UserError
 
 DEFAULT_CONFIG = "configs/tshirt.toml"
@@ -86,6 +88,25 @@ def _train_parser(sub) -> None:
     p.add_argument("--components", type=int, help="PCA components (overrides train.n_components)")
 
 
+def _view_parsers(sub) -> None:
+    p = sub.add_parser("view", help="inspect a cache in the browser (local viser server)",
+                       description="Serve a local 3D viewer of a cache: settled garment, LBS and model prediction, "
+                                   "body, pose slider and player, colour metrics, per-pose status.")
+    p.add_argument("--cache", default="out/dataset.h5")
+    p.add_argument("--model", help="a trained model (adds its prediction and prediction error)")
+    p.add_argument("--host", default="127.0.0.1")
+    p.add_argument("--port", type=int, default=8080, help="0 picks a free port")
+    r = sub.add_parser("render", help="write a PNG contact sheet of poses (no browser or GPU needed)")
+    r.add_argument("--cache", default="out/dataset.h5")
+    r.add_argument("--model", help="a trained model (for --color error)")
+    r.add_argument("--set", dest="set_name", default="random", help="pose set (random, keyframes)")
+    r.add_argument("--poses", help="comma-separated pose indices (default: 12 evenly spaced)")
+    r.add_argument("--color", default="none", help="none, delta, error, penetration, strain")
+    r.add_argument("--vmax", type=float, help="top of the colour range (default per metric)")
+    r.add_argument("--cols", type=int, default=4)
+    r.add_argument("--out", default="out/contact_sheet.png")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="clothgen", description="Dataset generator for machine-learned cloth.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log more")
@@ -95,6 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
     _knn_parser(sub)
     _walk_parser(sub)
     _train_parser(sub)
+    _view_parsers(sub)
     return parser
 
 
@@ -174,6 +196,56 @@ def cmd_train(args) -> int:
     return 0
 
 
+def _open_view(cache: str, model: str | None):
+    from .cache_hdf5 import CacheError
+    from .model import ModelError
+    from .view_data import CacheView
+
+    try:
+        return CacheView(cache, model)
+    except (CacheError, ModelError) as exc:
+        raise UserError(str(exc)) from exc
+
+
+def cmd_view(args) -> int:
+    from .viewer import Viewer
+
+    view = _open_view(args.cache, args.model)
+    viewer = Viewer(view, args.host, args.port)
+    print(f"clothgen viewer: http://{args.host}:{viewer.server.get_port()}  ({args.cache}; Ctrl-C to stop)",
+          flush=True)
+    import time
+
+    try:
+        while True:
+            time.sleep(1.0)
+    finally:
+        view.close()
+
+
+def cmd_render(args) -> int:
+    from .contact_sheet import render_contact_sheet
+
+    view = _open_view(args.cache, args.model)
+    try:
+        n = view.count(args.set_name) if args.set_name in view.sets else 0
+        if args.poses:
+            try:
+                poses = [int(x) for x in args.poses.split(",") if x.strip()]
+            except ValueError as exc:
+                raise UserError(f"--poses: expected comma-separated indices, got {args.poses!r}") from exc
+        else:
+            poses = sorted(set(np.linspace(0, max(n - 1, 0), min(12, max(n, 1))).round().astype(int).tolist()))
+        try:
+            out = render_contact_sheet(view, args.set_name, poses, args.out, args.color, args.vmax, args.cols)
+        except ValueError as exc:
+            raise UserError(f"{args.cache}: {exc}") from exc
+    finally:
+        view.close()
+    print(f"wrote {out}: {len(poses)} poses of set {args.set_name!r}")
+    return 0
+
+
 def cmd_walk(args) -> int:
     from poses.walk import write_walk
 
@@ -203,7 +275,7 @@ def cmd_poses(args) -> int:
 
 
 COMMANDS = {"dataset": cmd_dataset, "poses": cmd_poses, "knn-poses": cmd_knn, "walk": cmd_walk,
-            "train": cmd_train}
+            "train": cmd_train, "view": cmd_view, "render": cmd_render}
 
 
 def main(argv: list[str] | None = None) -> int:
