@@ -16,7 +16,7 @@ POSES  ?=
 PORT   ?= 8080
 PYTEST_ARGS ?=
 
-.PHONY: help setup dataset knn-poses train view render test clean
+.PHONY: help setup dataset knn-poses train view render bench test clean
 
 help:
 	@echo "make dataset [CONFIG=configs/tshirt.toml] [KNN=poses/knn.npz] [ARGS='--poses 64']"
@@ -24,6 +24,7 @@ help:
 	@echo "make train [DATA=out/dataset.h5] [OUT=out/model.npz]"
 	@echo "make view CACHE=out/dataset.h5 [MODEL=out/model.npz] [PORT=8080]"
 	@echo "make render CACHE=out/dataset.h5 [POSES=0,5,9] [MODEL=...]"
+	@echo "make bench   (GPU: full sweep + scaling -> docs/benchmarks; CPU: a quick run)"
 	@echo "make test"
 
 $(STAMP): pyproject.toml
@@ -54,6 +55,9 @@ render: $(STAMP)
 	$(PY) -m pipeline render --cache $(CACHE) $(if $(MODEL),--model $(MODEL)) $(if $(POSES),--poses $(POSES)) $(ARGS)
 
 # The viewer test drives Debian's chromium (Playwright cannot download a browser here); install it where we can.
+bench: $(STAMP)
+	$(PY) -m pipeline bench --config $(CONFIG) $(ARGS)
+
 test: $(STAMP)
 	@command -v chromium >/dev/null 2>&1 || chromium_missing=1; \
 	if [ -n "$$chromium_missing" ] && [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \

@@ -18,6 +18,8 @@ def _add_config_args(p: argparse.ArgumentParser) -> None:
                                                   "defaults)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override any config value, e.g. --set settle.iterations=10 (repeatable)")
+    p.add_argument("--preset", help="settle preset from configs/presets.toml: fast, balanced or accurate (applied "
+                                    "before --set)")
 
 
 def _dataset_parser(sub) -> None:
@@ -107,6 +109,19 @@ def _view_parsers(sub) -> None:
     r.add_argument("--out", default="out/contact_sheet.png")
 
 
+def _bench_parser(sub) -> None:
+    p = sub.add_parser("bench", help="measure the speed/accuracy trade, the scene ablation and GPU scaling",
+                       description="Stages: sweep (settings against a tight reference on 32 benchmark poses), scaling "
+                                   "(frame time against worlds, CUDA graph, memory, continuous batching), report "
+                                   "(merge the JSON results into docs/benchmarks and configs/presets.toml).")
+    _add_config_args(p)
+    p.add_argument("--stage", choices=["sweep", "scaling", "report", "all"], default="all")
+    p.add_argument("--device", default="auto")
+    p.add_argument("--quick", action="store_true", help="a few poses on a coarse mesh (CPU, CI); default on CPU")
+    p.add_argument("--results", default="docs/benchmarks", help="folder of the JSON results")
+    p.add_argument("--budget", type=float, default=480.0, help="seconds per stage before rows are skipped")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="clothgen", description="Dataset generator for machine-learned cloth.")
     parser.add_argument("-v", "--verbose", action="store_true", help="log more")
@@ -117,11 +132,19 @@ def build_parser() -> argparse.ArgumentParser:
     _walk_parser(sub)
     _train_parser(sub)
     _view_parsers(sub)
+    _bench_parser(sub)
     return parser
 
 
+def _overrides(args) -> list[str]:
+    """The preset's overrides first, then --set."""
+    from .presets import preset_overrides
+
+    return (preset_overrides(args.preset) if getattr(args, "preset", None) else []) + list(args.overrides)
+
+
 def _dataset_overrides(args) -> list[str]:
-    ov = list(args.overrides)
+    ov = _overrides(args)
     if args.poses is not None:
         if args.poses <= 0:
             raise UserError(f"--poses must be positive, got {args.poses}")
@@ -163,7 +186,7 @@ def cmd_knn(args) -> int:
     from .config import load_config
     from .knn import run_knn
 
-    ov = list(args.overrides)
+    ov = _overrides(args)
     for flag, key in (("k", "knn.k"), ("seed", "knn.seed"), ("min_spacing", "knn.min_spacing")):
         if getattr(args, flag) is not None:
             ov.append(f"{key}={getattr(args, flag)}")
@@ -185,7 +208,7 @@ def cmd_train(args) -> int:
     from .config import load_config
     from .train import run_train
 
-    ov = list(args.overrides)
+    ov = _overrides(args)
     for flag, key in (("data", "train.data"), ("out", "train.out"), ("report", "train.report")):
         if getattr(args, flag) is not None:
             ov.append(f'{key}="{getattr(args, flag)}"')
@@ -246,6 +269,47 @@ def cmd_render(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    import json
+    import os
+
+    from . import bench
+    from .config import load_config
+    from .dataset import resolve_device
+
+    cfg = load_config(_config_path(args), _overrides(args))
+    device = resolve_device(args.device) if args.stage != "report" else "cpu"
+    quick = args.quick or (args.stage != "report" and not device.startswith("cuda"))
+    if quick and args.results == "docs/benchmarks":
+        args.results = "out/bench_quick"  # a quick CPU run never overwrites the published GPU results
+    os.makedirs(args.results, exist_ok=True)
+    paths = {k: os.path.join(args.results, f"{k}.json") for k in ("sweep", "scaling")}
+    for stage in ("sweep", "scaling"):
+        if args.stage in (stage, "all"):
+            fn = bench.run_sweep if stage == "sweep" else bench.run_scaling
+            result = fn(cfg, device, quick=quick, budget_s=args.budget)
+            result["quick"] = quick
+            with open(paths[stage] + ".partial", "w") as fh:
+                json.dump(result, fh, indent=1)
+            os.replace(paths[stage] + ".partial", paths[stage])
+            print(f"wrote {paths[stage]}")
+    if args.stage in ("report", "all"):
+        loaded = {}
+        for k, p in paths.items():
+            if os.path.isfile(p):
+                with open(p) as fh:
+                    loaded[k] = json.load(fh)
+        if not loaded:
+            raise UserError(f"{args.results}: no sweep.json or scaling.json to report")
+        quick_only = all(d.get("quick") for d in loaded.values())
+        report = bench.write_report(loaded.get("sweep"), loaded.get("scaling"), args.results,
+                                    None if quick_only else "configs/presets.toml")
+        print(f"wrote {report}")
+        with open(report) as fh:
+            print(fh.read())
+    return 0
+
+
 def cmd_walk(args) -> int:
     from poses.walk import write_walk
 
@@ -262,7 +326,7 @@ def cmd_poses(args) -> int:
     from .config import load_config
     from .dataset import sample_pose_set
 
-    ov = list(args.overrides) + ([f"poses.seed={args.seed}"] if args.seed is not None else [])
+    ov = _overrides(args) + ([f"poses.seed={args.seed}"] if args.seed is not None else [])
     cfg = load_config(_config_path(args), ov)
     count = cfg.poses.count if args.count is None else args.count
     if count <= 0:
@@ -275,7 +339,7 @@ def cmd_poses(args) -> int:
 
 
 COMMANDS = {"dataset": cmd_dataset, "poses": cmd_poses, "knn-poses": cmd_knn, "walk": cmd_walk,
-            "train": cmd_train, "view": cmd_view, "render": cmd_render}
+            "train": cmd_train, "view": cmd_view, "render": cmd_render, "bench": cmd_bench}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -60,6 +60,14 @@ class PosesConfig:
 
 
 @dataclass(frozen=True)
+class SceneConfig:
+    """What the simulated scene contains (see sim/planner.py)."""
+
+    plan: bool = True  # simulate only the body capsules that come near the garment; false: all of them
+    reach_cm: float = 4.0  # a capsule is kept if it comes this close to the (skinned) garment in some pose
+
+
+@dataclass(frozen=True)
 class KnnConfig:
     """`clothgen knn-poses`: the keyframe set for the nearest-neighbour part."""
 
@@ -127,6 +135,7 @@ class Config:
     poses: PosesConfig = field(default_factory=PosesConfig)
     material: ClothMaterial = field(default_factory=ClothMaterial)
     contact: ContactSettings = field(default_factory=ContactSettings)
+    scene: SceneConfig = field(default_factory=SceneConfig)
     settle: SettleSettings = field(default_factory=SettleSettings)
     drape: DrapeConfig = field(default_factory=DrapeConfig)
     knn: KnnConfig = field(default_factory=KnnConfig)
@@ -248,6 +257,9 @@ def validate(cfg: Config) -> None:
         (0.0 < cfg.settle.velocity_damping <= 1.0, "settle.velocity_damping must be in (0, 1]"),
         (cfg.settle.tolerance_cm > 0, "settle.tolerance_cm must be positive"),
         (cfg.settle.transition_s >= 0, "settle.transition_s must be >= 0"),
+        (cfg.settle.collide_every >= 1, "settle.collide_every must be >= 1"),
+        (cfg.settle.start in ("transition", "skinned"), "settle.start must be transition or skinned"),
+        (cfg.settle.continuous in ("auto", "on", "off"), "settle.continuous must be auto, on or off"),
         (cfg.material.density > 0, "material.density must be positive"),
         (cfg.material.stretch_stiffness > 0, "material.stretch_stiffness must be positive"),
         (cfg.material.bending_stiffness >= 0, "material.bending_stiffness must be >= 0"),
@@ -256,6 +268,7 @@ def validate(cfg: Config) -> None:
         (cfg.contact.friction >= 0, "contact.friction must be >= 0"),
         (cfg.contact.gap >= 0, "contact.gap must be >= 0"),
         (cfg.garment.preview_edge_cm > 0, "garment.preview_edge_cm must be positive"),
+        (cfg.scene.reach_cm > 0, "scene.reach_cm must be positive"),
         (len(cfg.garment.offset) == 3, "garment.offset must be a list of 3 numbers"),
         (bool(cfg.output.name) and "/" not in cfg.output.name, "output.name must be a plain file name"),
         (cfg.knn.k > 0, f"knn.k must be positive, got {cfg.knn.k}"),

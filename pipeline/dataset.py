@@ -21,6 +21,7 @@ from poses.sampler import sample_poses
 from sim.character import Character
 from sim.garment import Garment, GarmentError, load_garment, mesh_quality, remesh_isotropic, resolve_path
 from sim.quality import QualityThresholds
+from sim.planner import plan_scene
 from sim.settle import BatchSettler
 from sim.skinning import compute_skin_weights
 
@@ -29,7 +30,7 @@ from .cache_usd import proxy_segment_reader, write_usd_cache
 from .config import Config
 from .errors import UserError
 from .progress import progress_bar
-from .settle_pool import SettleJob, run_batches
+from .settle_pool import SettleJob, settle_poses
 from .summary import format_summary, summarize_status
 from .versions import package_versions
 
@@ -47,6 +48,7 @@ class Plan:
     sets: dict[str, PoseSet]
     batch_size: int
     workers: int
+    continuous: bool  # refill finished worlds (GPU) rather than fixed batches (CPU: exact resume)
     h5_path: str
     usd_path: str
     notes: list[str] = field(default_factory=list)
@@ -100,7 +102,8 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
     n_batches = sum(-(-len(s) // batch) for s in sets.values())
     workers = 1 if cuda else max(1, min(cfg.run.workers or (os.cpu_count() or 1), n_batches))
     out = cfg.output
-    return Plan(device, mode, garment, authored, sets, batch, workers,
+    continuous = cuda if cfg.settle.continuous == "auto" else cfg.settle.continuous == "on"
+    return Plan(device, mode, garment, authored, sets, batch, workers, continuous,
                 os.path.join(out.dir, out.name + ".h5"), os.path.join(out.dir, out.name + ".usdc"))
 
 
@@ -162,7 +165,8 @@ def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = 
         if "rejected" in ps.meta:
             extra = f" ({ps.meta['rejected']} of {ps.meta['drawn']} drawn rejected for body self-intersection)"
         print(f"  pose set {name!r}: {len(ps)} poses from {ps.source}{extra}", file=out)
-    print(f"  batches of {plan.batch_size} worlds, {plan.workers} worker process(es)", file=out)
+    how = "continuous batching" if plan.continuous else f"fixed batches, {plan.workers} worker process(es)"
+    print(f"  {plan.batch_size} worlds per model, {how}", file=out)
 
     fp = fingerprint(cfg, plan)
     attrs = {"config": cfg.to_dict(), "config_source": cfg.source, "seed": cfg.poses.seed, "mode": plan.mode,
@@ -173,18 +177,25 @@ def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = 
         if writer.resumed:
             with_static = read_static(writer.file)
             rest, drape_status = with_static.rest_vertices, with_static.drape_status
+            scene = json.loads(writer.file["garment"].attrs["scene_plan"])
             print(f"  resuming {writer.partial}", file=out)
         else:
             rest, drape_status = rest_drape(cfg, g, character, plan.device)
-            with_static = _static_data(g, rest, drape_status, character)
+            skin = compute_skin_weights(rest, g.faces, character)
+            scene = _plan_scene(cfg, character, rest, g, skin, plan)
+            with_static = _static_data(g, rest, drape_status, character, skin, scene["proxies"])
             writer.write_static(with_static)
+            writer.file["garment"].attrs["scene_plan"] = json.dumps(scene)
             writer.file.flush()
+        for r in scene["reasons"]:
+            print(f"  scene: {r}", file=out)
         gap = character.proxy_sdf(rest)
         print(f"  rest drape: {'converged' if drape_status['converged'] else 'NOT converged'} in "
               f"{drape_status['frames']} frames; body gap median {np.median(gap):.2f} cm, min {gap.min():.2f} cm",
               file=out)
+        settle = dataclasses.replace(cfg.settle, self_contact=bool(scene["self_contact"]))
         job = SettleJob(g.vertices, g.faces, rest, with_static.skin_indices, with_static.skin_weights,
-                        np.arange(len(character.proxies)), cfg.material, cfg.contact, cfg.settle,
+                        np.asarray(scene["proxies"], dtype=np.int64), cfg.material, cfg.contact, settle,
                         QualityThresholds(cfg.quality.max_penetration_cm, cfg.quality.max_strain), plan.device,
                         plan.batch_size)
         for name, ps in plan.sets.items():
@@ -210,16 +221,29 @@ def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = 
     return summary
 
 
-def _static_data(g: Garment, rest: np.ndarray, drape_status: dict, character: Character) -> StaticData:
-    skin = compute_skin_weights(rest, g.faces, character)
+def _plan_scene(cfg: Config, character: Character, rest: np.ndarray, g: Garment, skin, plan: Plan) -> dict:
+    """The minimal scene (sim.planner), as a JSON-able record kept in the cache."""
+    if not cfg.scene.plan:
+        return {"proxies": list(range(len(character.proxies))), "self_contact": cfg.settle.self_contact,
+                "reasons": ["scene planner off (scene.plan = false): all body capsules simulated"]}
+    rots = np.concatenate([ps.rotations for ps in plan.sets.values()])
+    sp = plan_scene(character, rest, g.faces, skin, rots, cfg.scene.reach_cm, cfg.settle.self_contact,
+                    cfg.material.particle_radius)
+    return {"proxies": sp.proxy_indices.tolist(), "self_contact": sp.self_contact, "reasons": sp.reasons}
+
+
+def _static_data(g: Garment, rest: np.ndarray, drape_status: dict, character: Character, skin,
+                 proxies: list[int]) -> StaticData:
     bone, a, b, r = character.proxy_arrays()
+    used = np.zeros(len(bone), dtype=bool)
+    used[np.asarray(proxies, dtype=np.int64)] = True
     return StaticData(
         garment_name=g.name, garment_source=g.source, rest_vertices=rest, authored_vertices=g.vertices,
         faces=g.faces, skin_indices=skin.indices, skin_weights=skin.weights, joint_names=character.joint_names,
         parents=character.parents, tpose_joints=character.tpose_joints, bind_rotations=character.bind_rotations,
         bind_matrices=character.fk(character.bind_rotations).matrix,
         proxy_names=tuple(c.name for c in character.proxies), proxy_bone=bone, proxy_a=a, proxy_b=b,
-        proxy_radius=r, proxy_used=np.ones(len(bone), dtype=bool), drape_status=drape_status,
+        proxy_radius=r, proxy_used=used, drape_status=drape_status,
     )
 
 
@@ -236,13 +260,15 @@ def _settle_set(writer: CacheWriter, name: str, ps: PoseSet, job: SettleJob, pla
     if todo == 0:
         return
     t0 = time.perf_counter()
+    counts = {"ok": 0, "failed": 0}
     with progress_bar(total=len(ps), initial=int(done.sum()), desc=f"settle {name}", enabled=show_progress) as bar:
-        n_ok = n_fail = 0
-        for res in run_batches(job, batches, plan.workers, bar.update):
+        def write(res) -> None:
             writer.write_poses(name, res.indices, res.vertices, res.deltas, res.status, res.reasons)
-            n_ok += int(res.status["ok"].sum())
-            n_fail += int((~res.status["ok"]).sum())
-            bar.set_postfix(ok=n_ok, failed=n_fail)
+            counts["ok"] += int(res.status["ok"].sum())
+            counts["failed"] += int((~res.status["ok"]).sum())
+            bar.set_postfix(ok=counts["ok"], failed=counts["failed"])
+
+        settle_poses(job, batches, plan.workers, plan.continuous, bar.update, write)
     prev = float(writer.file[f"sets/{name}"].attrs.get("settle_wall_s", 0.0))
     writer.set_attrs({"settle_wall_s": prev + time.perf_counter() - t0}, group=f"sets/{name}")
 

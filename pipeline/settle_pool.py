@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,7 +18,7 @@ from sim.character import Character
 from sim.quality import QualityThresholds, edge_strain, judge, penetration, unique_edges
 from sim.scene import ClothMaterial, ContactSettings
 from sim.settle import BatchSettler, SettleSettings
-from sim.skinning import SkinWeights, inverse_lbs
+from sim.skinning import SkinWeights, inverse_lbs, lbs
 
 
 @dataclass
@@ -58,37 +58,88 @@ class _Worker:
         self.edges = unique_edges(job.faces)
         self.skin = SkinWeights(job.skin_indices, job.skin_weights)
 
-    def run(self, batch_id: int, indices: np.ndarray, rotations: np.ndarray,
-            report: Callable[[int, int], None] | None) -> BatchOutput:
-        last = [0]
+    def _starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Start shapes and start body poses for the configured start strategy."""
+        if self.job.settings.start == "skinned":
+            m = self.character.skinning_matrices(rotations)
+            return lbs(self.job.start_positions, self.skin, m).astype(np.float32), rotations
+        return self.job.start_positions, None
 
-        def on_frame(frame: int, done: np.ndarray) -> None:
-            n = int(done.sum())
-            if report is not None and n != last[0]:
-                report(batch_id, n - last[0])
-                last[0] = n
-
-        r = self.settler.run(self.job.start_positions, rotations, on_frame=on_frame)
-        if report is not None and len(indices) != last[0]:
-            report(batch_id, len(indices) - last[0])
-        pos = np.where(np.isfinite(r.positions), r.positions, 0.0)
+    def postprocess(self, batch_id: int, indices: np.ndarray, rotations: np.ndarray, results: list) -> BatchOutput:
+        """Quality checks and rest-space deltas of settled poses."""
+        positions = np.stack([r.positions for r in results])
+        non_finite = np.array([r.non_finite for r in results])
+        converged = np.array([r.converged for r in results])
+        frames = np.array([r.frames for r in results])
+        pos = np.where(np.isfinite(positions), positions, 0.0)
         strain = edge_strain(pos, self.job.rest_shape, self.edges)
-        strain = np.where(r.non_finite[:, None], np.inf, strain)
-        pen = penetration(r.positions, rotations, self.character, self.job.proxy_indices)
-        skin_m = self.character.skinning_matrices(rotations)
-        rest_pos, cond = inverse_lbs(pos, self.skin, skin_m)
+        strain = np.where(non_finite[:, None], np.inf, strain)
+        pen = penetration(positions, rotations, self.character, self.job.proxy_indices)
+        rest_pos, cond = inverse_lbs(pos, self.skin, self.character.skinning_matrices(rotations))
         deltas = rest_pos - self.job.start_positions[None]
-        deltas[r.non_finite] = 0.0
-        ok, reasons = judge(r.converged, r.frames, r.non_finite, pen, strain.max(axis=1), self.job.thresholds)
+        deltas[non_finite] = 0.0
+        ok, reasons = judge(converged, frames, non_finite, pen, strain.max(axis=1), self.job.thresholds)
         status = {
-            "ok": ok, "converged": r.converged, "non_finite": r.non_finite, "frames": r.frames,
-            "solver_steps": r.solver_steps, "residual_cm": r.residual_cm, "max_step_cm": r.max_step_cm,
+            "ok": ok, "converged": converged, "non_finite": non_finite, "frames": frames,
+            "solver_steps": np.array([r.solver_steps for r in results]),
+            "residual_cm": np.array([r.residual_cm for r in results]),
+            "max_step_cm": np.array([r.max_step_cm for r in results]),
             "max_penetration_cm": pen, "max_strain": strain.max(axis=1),
             "mean_strain": np.abs(np.where(np.isfinite(strain), strain, 0.0)).mean(axis=1),
-            "max_compression": -strain.min(axis=1), "wall_s": np.full(len(indices), r.wall_s / len(indices)),
+            "max_compression": -strain.min(axis=1), "wall_s": np.array([r.wall_s for r in results]),
             "inverse_lbs_cond": cond.max(axis=1),
         }
         return BatchOutput(batch_id, indices, pos, deltas, status, reasons)
+
+    def run(self, batch_id: int, indices: np.ndarray, rotations: np.ndarray,
+            report: Callable[[int, int], None] | None) -> BatchOutput:
+        """A fixed batch (CPU: the result does not depend on what else was run or resumed)."""
+        last = [0]
+
+        def on_frame(frame: int, done: int) -> None:
+            if report is not None and done != last[0]:
+                report(batch_id, done - last[0])
+                last[0] = done
+
+        starts, start_rot = self._starts(rotations)
+        res = self.settler.run_stream(starts, rotations, start_rot, on_frame=on_frame)
+        out = self.postprocess(batch_id, indices, rotations, res)
+        # the batch occupied the process for as long as its slowest pose: share that time out
+        out.status["wall_s"] = np.full(len(indices), max(r.wall_s for r in res) / len(indices))
+        return out
+
+    def stream(self, indices: np.ndarray, rotations: np.ndarray, report: Callable[[int], None],
+               sink: Callable[[BatchOutput], None], chunk: int = 64) -> None:
+        """Continuous batching over all of `indices`; finished poses are post-processed in chunks on a helper
+        thread (numpy releases the GIL) while the GPU keeps settling, and handed to `sink` between frames."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        starts, start_rot = self._starts(rotations)
+        pending: list = []
+        futures: list = []
+
+        def submit() -> None:
+            rs = sorted(pending, key=lambda r: r.index)
+            pending.clear()
+            local = np.array([r.index for r in rs])
+            futures.append(pool.submit(self.postprocess, len(futures), indices[local], rotations[local], rs))
+
+        def on_done(r) -> None:
+            pending.append(r)
+            report(1)
+            if len(pending) >= chunk:
+                submit()
+
+        def hand_over(block: bool = False) -> None:
+            while futures and (block or futures[0].done()):
+                sink(futures.pop(0).result())
+
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            self.settler.run_stream(starts, rotations, start_rot, on_done=on_done,
+                                    on_frame=lambda _f, _d: hand_over())
+            if pending:
+                submit()
+            hand_over(block=True)
 
 
 _worker: _Worker | None = None
@@ -108,13 +159,22 @@ def _run_remote(batch_id: int, indices: np.ndarray, rotations: np.ndarray) -> Ba
     return _worker.run(batch_id, indices, rotations, lambda b, n: _queue.put((b, n)))
 
 
-def run_batches(job: SettleJob, batches: list[tuple[int, np.ndarray, np.ndarray]], workers: int,
-                on_poses_done: Callable[[int], None]) -> Iterator[BatchOutput]:
-    """Yield finished batches as they complete (any order); `on_poses_done(n)` reports poses as they settle."""
+def settle_poses(job: SettleJob, batches: list[tuple[int, np.ndarray, np.ndarray]], workers: int,
+                 continuous: bool, on_poses_done: Callable[[int], None], sink: Callable[[BatchOutput], None]) -> None:
+    """Settle the poses of `batches` and hand each finished group to `sink` (in the calling thread).
+
+    continuous: one stream through `job.num_worlds` worlds, refilled as poses finish (GPU); otherwise fixed batches,
+    in this process or in `workers` processes (CPU).
+    """
+    if continuous:
+        idx = np.concatenate([b[1] for b in batches])
+        rots = np.concatenate([b[2] for b in batches])
+        _Worker(job).stream(idx, rots, on_poses_done, sink)
+        return
     if workers <= 1 or len(batches) <= 1:
         worker = _Worker(job)
         for b, idx, rots in batches:
-            yield worker.run(b, idx, rots, lambda _b, n: on_poses_done(n))
+            sink(worker.run(b, idx, rots, lambda _b, n: on_poses_done(n)))
         return
     ctx = mp.get_context("spawn")
     queue = ctx.Manager().Queue()
@@ -125,7 +185,7 @@ def run_batches(job: SettleJob, batches: list[tuple[int, np.ndarray, np.ndarray]
                 done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
                 _drain(queue, on_poses_done)
                 for fut in done:
-                    yield fut.result()
+                    sink(fut.result())
             _drain(queue, on_poses_done)
         except BaseException:
             for fut in pending:

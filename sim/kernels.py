@@ -107,3 +107,54 @@ def set_particle_flags(
         flags[i] = active_flag
     else:
         flags[i] = 0
+
+
+@wp.kernel
+def reset_worlds(
+    reset: wp.array[wp.int32],  # (W,) 1: this world starts a new pose
+    start: wp.array[wp.vec3],  # (S * V,) start positions; S = 1 (shared) or W (per world)
+    per_world_start: int,
+    particles_per_world: int,
+    q: wp.array[wp.vec3],
+    qd: wp.array[wp.vec3],
+    q_ref: wp.array[wp.vec3],
+    disp: wp.array[float],
+):
+    """Put the garment of every world flagged in `reset` back at its start shape, at rest."""
+    i = wp.tid()
+    w = i // particles_per_world
+    if reset[w] == 0:
+        return
+    k = i - w * particles_per_world
+    if per_world_start != 0:
+        k = i
+    q[i] = start[k]
+    qd[i] = wp.vec3(0.0, 0.0, 0.0)
+    q_ref[i] = start[k]
+    disp[i] = 0.0
+
+
+@wp.kernel
+def reset_world_time(reset: wp.array[wp.int32], world_time: wp.array[float]):
+    w = wp.tid()
+    if reset[w] != 0:
+        world_time[w] = 0.0
+
+
+@wp.kernel
+def gather_worlds_vec3(src: wp.array[wp.vec3], worlds: wp.array[wp.int32], particles_per_world: int,
+                       out: wp.array[wp.vec3]):
+    """out[j * V + k] = src[worlds[j] * V + k]: read back only the worlds that finished."""
+    i = wp.tid()
+    j = i // particles_per_world
+    k = i - j * particles_per_world
+    out[i] = src[worlds[j] * particles_per_world + k]
+
+
+@wp.kernel
+def gather_worlds_float(src: wp.array[float], worlds: wp.array[wp.int32], particles_per_world: int,
+                        out: wp.array[float]):
+    i = wp.tid()
+    j = i // particles_per_world
+    k = i - j * particles_per_world
+    out[i] = src[worlds[j] * particles_per_world + k]

@@ -33,6 +33,11 @@ class SettleSettings:
     percentile: float = 99.0  # share of vertices that must be under the tolerance
     consecutive_frames: int = 5
     velocity_damping: float = 0.99  # per-step velocity multiplier (quasi-static: no swinging wanted)
+    collide_every: int = 1  # body-contact detection every N substeps (the gap must cover the motion between)
+    # "transition": start from the rest drape on the bind pose and move the body to the pose;
+    # "skinned": start from the rest drape skinned (LBS) into the pose, the body already there
+    start: str = "transition"
+    continuous: str = "auto"  # refill worlds as poses finish: auto (on for CUDA), on, off
     self_contact: bool = False
     self_contact_radius: float = 0.2  # cm
     self_contact_margin: float = 0.3  # cm
@@ -55,8 +60,27 @@ class BatchResult:
     solver_steps: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
 
+@dataclass
+class PoseResult:
+    """One settled pose."""
+
+    index: int  # position in the input
+    positions: np.ndarray  # (V, 3) float64 world positions, cm
+    converged: bool
+    frames: int
+    residual_cm: float  # the percentile of the last frame's per-vertex displacement
+    max_step_cm: float  # the largest per-vertex displacement of the last frame
+    non_finite: bool
+    solver_steps: int
+    wall_s: float  # time the pose occupied its world
+
+
 class BatchSettler:
-    """Owns one batched model; `run` settles up to `num_worlds` poses per call and can be called repeatedly."""
+    """Owns one batched model of `num_worlds` worlds and settles any number of poses through it.
+
+    Continuous batching: when a world converges (or fails), it is refilled with the next pose at once, so the GPU
+    never waits for the slowest pose of a batch. With no pose left, finished worlds are frozen.
+    """
 
     def __init__(self, rest_shape: np.ndarray, faces: np.ndarray, character: Character, num_worlds: int,
                  material: ClothMaterial, contact: ContactSettings, settings: SettleSettings, device: str,
@@ -87,7 +111,7 @@ class BatchSettler:
         self.state_out = model.state()
         self.control = model.control()
         j = len(character.joint_names)
-        w = num_worlds
+        w, v = num_worlds, self.scene.particles_per_world
         with wp.ScopedDevice(device):
             self.world_time = wp.zeros(w, dtype=float)
             self.start_rot = wp.zeros((w, j), dtype=wp.quat)
@@ -103,8 +127,20 @@ class BatchSettler:
             self.max_disp = wp.zeros(w, dtype=float)
             self.non_finite = wp.zeros(w, dtype=int)
             self.world_active = wp.zeros(w, dtype=wp.int32)
+            self.reset_mask = wp.zeros(w, dtype=wp.int32)
+            self.gather_ids = wp.zeros(w, dtype=wp.int32)
+            self.gather_q = wp.zeros(model.particle_count, dtype=wp.vec3)
+            self.gather_d = wp.zeros(model.particle_count, dtype=float)
         self._graph = None
         self._active_flag = int(newton.ParticleFlags.ACTIVE)
+
+    def configure(self, settings: SettleSettings) -> None:
+        """Change step, iteration and convergence settings without rebuilding the model (not self-contact)."""
+        if settings.self_contact != self.settings.self_contact:
+            raise ValueError("self-contact is fixed when the solver is built; make a new BatchSettler")
+        self.settings = settings
+        self.solver.iterations = settings.iterations
+        self._graph = None  # the captured frame depends on substeps and dt
 
     # -- one frame -------------------------------------------------------------------------------------------
     def _drive(self, state) -> None:
@@ -116,10 +152,11 @@ class BatchSettler:
     def _simulate_frame(self) -> None:
         s = self.settings
         dt = s.dt
-        for _ in range(s.substeps):
+        for step in range(s.substeps):
             wp.launch(kernels.advance_time, dim=self.num_worlds, inputs=[self.world_time, dt], device=self.device)
             self._drive(self.state_out)
-            self.pipeline.collide(self.state_in, self.contacts)
+            if step % s.collide_every == 0:
+                self.pipeline.collide(self.state_in, self.contacts)
             self.solver.step(self.state_in, self.state_out, self.control, self.contacts, dt)
             if s.velocity_damping < 1.0:
                 wp.launch(kernels.damp_velocity, dim=self.model.particle_count, device=self.device,
@@ -153,78 +190,154 @@ class BatchSettler:
         wp.launch(kernels.set_particle_flags, dim=self.model.particle_count, device=self.device,
                   inputs=[self.model.particle_world, self.world_active, self._active_flag, self.model.particle_flags])
 
-    # -- a batch ---------------------------------------------------------------------------------------------
-    def run(self, start_positions: np.ndarray, target_rotations: np.ndarray,
-            start_rotations: np.ndarray | None = None,
-            on_frame: Callable[[int, np.ndarray], None] | None = None) -> BatchResult:
-        """Settle len(target_rotations) <= num_worlds poses, each starting from `start_positions` (V,3) or (n,V,3)."""
+    def _gather(self, worlds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (n, V, 3) and last-frame displacements (n, V) of the given worlds."""
+        v = self.scene.particles_per_world
+        n = len(worlds)
+        self.gather_ids.assign(np.pad(worlds.astype(np.int32), (0, self.num_worlds - n)))
+        wp.launch(kernels.gather_worlds_vec3, dim=n * v, device=self.device,
+                  inputs=[self.state_in.particle_q, self.gather_ids, v, self.gather_q])
+        wp.launch(kernels.gather_worlds_float, dim=n * v, device=self.device,
+                  inputs=[self.disp, self.gather_ids, v, self.gather_d])
+        q = self.gather_q[: n * v].numpy().reshape(n, v, 3).astype(np.float64)
+        d = self.gather_d[: n * v].numpy().reshape(n, v).astype(np.float64)
+        return q, d
+
+    # -- many poses ------------------------------------------------------------------------------------------
+    def run_stream(self, start_positions: np.ndarray, target_rotations: np.ndarray,
+                   start_rotations: np.ndarray | None = None,
+                   on_done: Callable[[PoseResult], None] | None = None,
+                   on_frame: Callable[[int, int], None] | None = None) -> list[PoseResult]:
+        """Settle every pose of `target_rotations` (N, J, 4), refilling worlds as they finish.
+
+        start_positions: (V, 3) shared, or (N, V, 3) per pose; start_rotations: None (the bind pose), (J, 4) or
+        (N, J, 4). `on_done` gets each result as it finishes, `on_frame(frame, poses_done)` after every frame.
+        Returns the results in input order.
+        """
         s = self.settings
         n = len(target_rotations)
         w, v = self.num_worlds, self.scene.particles_per_world
-        if n > w or n == 0:
-            raise ValueError(f"batch of {n} poses for {w} worlds")
-        t0 = time.perf_counter()
-        start = np.broadcast_to(np.asarray(start_positions, dtype=np.float32), (n, v, 3))
-        q = np.zeros((w, v, 3), dtype=np.float32)
-        q[:n] = start
-        q[n:] = start[0]
-        q = q.reshape(-1, 3)
-        for st in (self.state_in, self.state_out):
-            st.particle_q.assign(q)
-            st.particle_qd.zero_()
-        self.q_ref.assign(q)
         j = len(self.character.joint_names)
-        srot = self.character.bind_rotations if start_rotations is None else start_rotations
-        srot = np.broadcast_to(np.asarray(srot, dtype=np.float32), (w, j, 4))
-        trot = np.array(srot, dtype=np.float32)
-        trot[:n] = np.asarray(target_rotations, dtype=np.float32)
-        self.start_rot.assign(np.ascontiguousarray(srot))
-        self.target_rot.assign(trot)
-        self.world_time.zero_()
-        self.non_finite.zero_()
-        self.disp.zero_()
-        self._drive(self.state_in)
-        self._drive(self.state_out)
+        if n == 0:
+            return []
+        starts = np.asarray(start_positions, dtype=np.float32)
+        per_pose_start = starts.ndim == 3
+        if per_pose_start and len(starts) != n:
+            raise ValueError(f"{len(starts)} start shapes for {n} poses")
+        srot_all = self.character.bind_rotations if start_rotations is None else np.asarray(start_rotations)
+        per_pose_rot = srot_all.ndim == 3
+        targets = np.asarray(target_rotations, dtype=np.float32)
+        with wp.ScopedDevice(self.device):
+            start_dev = wp.array((np.zeros((w, v, 3), np.float32) if per_pose_start else starts).reshape(-1, 3),
+                                 dtype=wp.vec3)
+        start_host = np.zeros((w, v, 3), dtype=np.float32) if per_pose_start else None
+        srot_host = np.broadcast_to(np.asarray(srot_all[0] if per_pose_rot else srot_all, np.float32), (w, j, 4)).copy()
+        trot_host = srot_host.copy()
 
-        active = np.zeros(w, dtype=bool)
-        active[:n] = True
-        self._set_flags(active)
-        converged = np.zeros(w, dtype=bool)
-        bad = np.zeros(w, dtype=bool)
-        streak = np.zeros(w, dtype=np.int64)
-        frames = np.zeros(w, dtype=np.int64)
-        allowed = int(np.floor((1.0 - s.percentile / 100.0) * v))
-        transition_frames = int(np.ceil(s.transition_s * s.fps))
+        slot_pose = -np.ones(w, dtype=np.int64)  # which pose each world holds
+        slot_frames = np.zeros(w, dtype=np.int64)
+        slot_streak = np.zeros(w, dtype=np.int64)
+        slot_t0 = np.zeros(w)
         last_max = np.zeros(w)
-        for frame in range(1, s.max_frames + 1):
+        results: list[PoseResult | None] = [None] * n
+        next_pose = 0
+        allowed = int(np.floor((1.0 - s.percentile / 100.0) * v))
+        # convergence is only tested once the body has reached the target pose
+        gate = 0 if s.start == "skinned" else int(np.ceil(s.transition_s * s.fps))
+        done_count = 0
+        frame = 0
+
+        def fill(slots: np.ndarray) -> None:
+            """Load the next poses into `slots` (some may get none and go idle)."""
+            nonlocal next_pose
+            reset = np.zeros(w, dtype=np.int32)
+            for slot in slots:
+                if next_pose >= n:
+                    slot_pose[slot] = -1
+                    continue
+                p = next_pose
+                next_pose += 1
+                slot_pose[slot] = p
+                slot_frames[slot] = 0
+                slot_streak[slot] = 0
+                slot_t0[slot] = time.perf_counter()
+                trot_host[slot] = targets[p]
+                srot_host[slot] = srot_all[p] if per_pose_rot else srot_host[slot]
+                if per_pose_start:
+                    start_host[slot] = starts[p]
+                reset[slot] = 1
+            if not reset.any():
+                return
+            if per_pose_start:
+                start_dev.assign(start_host.reshape(-1, 3))
+            self.start_rot.assign(srot_host)
+            self.target_rot.assign(trot_host)
+            self.reset_mask.assign(reset)
+            wp.launch(kernels.reset_worlds, dim=self.model.particle_count, device=self.device,
+                      inputs=[self.reset_mask, start_dev, int(per_pose_start), v, self.state_in.particle_q,
+                              self.state_in.particle_qd, self.q_ref, self.disp])
+            wp.launch(kernels.reset_world_time, dim=w, inputs=[self.reset_mask, self.world_time],
+                      device=self.device)
+            self._drive(self.state_in)  # the body starts at the start pose, with no jump from the last pose
+            self.non_finite.zero_()  # counts are per frame of a pose; stale ones of the previous pose are cleared
+
+        fill(np.arange(w))
+        self._set_flags(slot_pose >= 0)  # worlds without a pose stay frozen
+        while done_count < n:
+            frame += 1
             self._frame()
             above = self.above_tol.numpy()
             nonfin = self.non_finite.numpy() > 0
-            last_max[active] = self.max_disp.numpy()[active]
-            frames[active] = frame
-            quiet = (above <= allowed) & (frame > transition_frames)
-            streak = np.where(quiet, streak + 1, 0)
-            newly_done = active & (streak >= s.consecutive_frames)
-            newly_bad = active & nonfin
-            converged |= newly_done & ~nonfin
-            bad |= newly_bad
-            if np.any(newly_done | newly_bad):
-                active &= ~(newly_done | newly_bad)
-                self._set_flags(active)
+            busy = slot_pose >= 0
+            last_max[busy] = self.max_disp.numpy()[busy]
+            slot_frames[busy] += 1
+            quiet = (above <= allowed) & (slot_frames > gate)
+            slot_streak = np.where(quiet, slot_streak + 1, 0)
+            finished = busy & ((slot_streak >= s.consecutive_frames) | nonfin | (slot_frames >= s.max_frames))
+            if finished.any():
+                slots = np.flatnonzero(finished)
+                pos, disp = self._gather(slots)
+                now = time.perf_counter()
+                for row, slot in enumerate(slots):
+                    p = int(slot_pose[slot])
+                    bad = bool(nonfin[slot]) or not np.isfinite(pos[row]).all()
+                    r = PoseResult(p, pos[row], bool(slot_streak[slot] >= s.consecutive_frames and not bad),
+                                   int(slot_frames[slot]), float(np.percentile(disp[row], s.percentile)),
+                                   float(last_max[slot]), bad, int(slot_frames[slot] * s.substeps),
+                                   now - slot_t0[slot])
+                    results[p] = r
+                    done_count += 1
+                    if on_done is not None:
+                        on_done(r)
+                fill(slots)
+                self._set_flags(slot_pose >= 0)
             if on_frame is not None:
-                on_frame(frame, ~active[:n])
-            if not active.any():
-                break
+                on_frame(frame, done_count)
         wp.synchronize_device(self.device)
-        pos = self.state_in.particle_q.numpy().reshape(w, v, 3)[:n].astype(np.float64)
-        disp = self.disp.numpy().reshape(w, v)[:n].astype(np.float64)
+        return results  # type: ignore[return-value]
+
+    def run(self, start_positions: np.ndarray, target_rotations: np.ndarray,
+            start_rotations: np.ndarray | None = None,
+            on_frame: Callable[[int, np.ndarray], None] | None = None) -> BatchResult:
+        """Settle up to num_worlds poses at once (no refill needed) and return them as arrays."""
+        n = len(target_rotations)
+        if n > self.num_worlds or n == 0:
+            raise ValueError(f"batch of {n} poses for {self.num_worlds} worlds")
+        t0 = time.perf_counter()
+        done = np.zeros(n, dtype=bool)
+
+        def mark(r: PoseResult) -> None:
+            done[r.index] = True
+
+        res = self.run_stream(start_positions, target_rotations, start_rotations, on_done=mark,
+                              on_frame=(lambda f, _c: on_frame(f, done.copy())) if on_frame else None)
         return BatchResult(
-            positions=pos,
-            converged=converged[:n],
-            frames=frames[:n],
-            residual_cm=np.percentile(disp, s.percentile, axis=1),
-            max_step_cm=last_max[:n],
-            non_finite=bad[:n] | ~np.isfinite(pos).all(axis=(1, 2)),
+            positions=np.stack([r.positions for r in res]),
+            converged=np.array([r.converged for r in res]),
+            frames=np.array([r.frames for r in res]),
+            residual_cm=np.array([r.residual_cm for r in res]),
+            max_step_cm=np.array([r.max_step_cm for r in res]),
+            non_finite=np.array([r.non_finite for r in res]),
             wall_s=time.perf_counter() - t0,
-            solver_steps=frames[:n] * s.substeps,
+            solver_steps=np.array([r.solver_steps for r in res]),
         )

@@ -58,26 +58,28 @@ def test_outputs_and_schema(full_run):
 
 def test_interrupted_run_resumes_to_the_same_cache(full_run, tmp_path, monkeypatch):
     ref_dir, _ = full_run
-    real = dataset.run_batches
+    real = dataset.settle_poses
     calls = []
 
-    def interrupt_after_first(job, batches, workers, on_done):
-        for out in real(job, batches, workers, on_done):
+    def interrupt_after_first(job, batches, workers, continuous, on_done, sink):
+        def sink_then_stop(out):
             calls.append(out.batch_id)
-            yield out
+            sink(out)
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(dataset, "run_batches", interrupt_after_first)
+        real(job, batches, workers, continuous, on_done, sink_then_stop)
+
+    monkeypatch.setattr(dataset, "settle_poses", interrupt_after_first)
     with pytest.raises(KeyboardInterrupt):
         dataset.run_dataset(_cfg(tmp_path), show_progress=False)
     assert (tmp_path / "dataset.h5.partial").exists() and not (tmp_path / "dataset.h5").exists()
     seen = []
 
-    def record(job, batches, workers, on_done):
+    def record(job, batches, workers, continuous, on_done, sink):
         seen.extend(b for b, _, _ in batches)
-        yield from real(job, batches, workers, on_done)
+        real(job, batches, workers, continuous, on_done, sink)
 
-    monkeypatch.setattr(dataset, "run_batches", record)
+    monkeypatch.setattr(dataset, "settle_poses", record)
     dataset.run_dataset(_cfg(tmp_path), show_progress=False)
     assert calls == [0] and seen == [1]  # only the missing batch was computed
     with CacheReader(str(tmp_path / "dataset.h5")) as a, CacheReader(str(ref_dir / "dataset.h5")) as b:
@@ -102,3 +104,14 @@ def test_keyframe_set_is_a_second_group_with_provenance(tmp_path):
         assert "walk.npz" in g.attrs["source_files"]
         assert g["frame_index"].shape == (2,) and g["cluster_size"][...].sum() == 120
         assert c.status("keyframes")["done"].all()
+
+
+def test_continuous_batching_run(tmp_path):
+    summary = dataset.run_dataset(_cfg(tmp_path, "cont", ["settle.continuous='on'", "poses.preview_count=5"]),
+                                  show_progress=False)
+    s = summary["sets"]["random"]
+    assert s["poses"] == 5 and s["ok"] + s["failed"] == 5
+    with CacheReader(str(tmp_path / "cont.h5")) as c:
+        st = c.status("random")
+        assert st["done"].all() and (st["frames"] > 0).all()
+        assert np.isfinite(c.vertices("random", slice(None))).all()

@@ -1,0 +1,503 @@
+"""`clothgen bench` (`make bench`): the speed / accuracy trade, the scene ablation, and GPU scaling.
+
+Stages (each writes JSON; `--report` merges them into docs/benchmarks/):
+- sweep: 32 benchmark poses (random, walk keyframes, poses at the joint limits) settled with very tight settings as
+  the reference (checked by tightening further), then each configuration: solver steps and iterations, tolerance,
+  resolution, start strategy, collision frequency, Unreal's Chaos Cloth Generator policy, and the ablation of scene
+  features. Per row: time per pose, solver steps per pose, deviation from the reference (mm), penetration, strain,
+  failures.
+- scaling: frame time against the number of worlds, with and without a CUDA graph, memory per world, and continuous
+  against fixed batching.
+Times are wall-clock on the machine that ran the stage; compare rows of one stage on one machine only.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+import warp as wp
+
+from poses import rotations as rot
+from poses.keyframes import pick_keyframes, rotation_features, standardise
+from poses.limits import default_limits, limit_rotation
+from poses.sampler import sample_poses
+from poses.skeleton import JOINT_INDEX, JOINT_NAMES
+from poses.walk import walk_cycle
+from sim.character import Character
+from sim.garment import load_garment, remesh_isotropic
+from sim.planner import plan_scene
+from sim.quality import QualityThresholds, edge_strain, judge, penetration, unique_edges
+from sim.settle import BatchSettler, SettleSettings
+from sim.skinning import compute_skin_weights
+
+from .config import Config
+
+@wp.kernel
+def _closest_distance(mesh: wp.uint64, points: wp.array[wp.vec3], max_dist: float, out: wp.array[float]):
+    i = wp.tid()
+    q = wp.mesh_query_point_no_sign(mesh, points[i], max_dist)
+    if q.result:
+        out[i] = wp.length(points[i] - wp.mesh_eval_position(mesh, q.face, q.u, q.v))
+    else:
+        out[i] = max_dist
+
+
+REFERENCE = dict(substeps=40, iterations=10, tolerance_cm=0.001, consecutive_frames=10, max_frames=300)
+REFERENCE_CHECK = dict(substeps=60, iterations=12, tolerance_cm=0.0007, consecutive_frames=10, max_frames=300)
+CHAOS = dict(fps=30.0, substeps=20, max_frames=200, tolerance_cm=1e-9, consecutive_frames=10**6)
+
+
+def benchmark_poses(cfg: Config, character: Character, n_random: int = 12, n_keys: int = 10, n_limits: int = 10,
+                    seed: int = 100) -> tuple[np.ndarray, list[str]]:
+    """Random poses, keyframes of the walk, and poses on the boundary of the joint limits."""
+    joints = list(cfg.poses.joints)
+    pairs = character.proxy_pairs_to_check()
+    reject = lambda q: character.self_penetration(q, pairs) > cfg.poses.self_intersection_tol_cm
+    rand, _ = sample_poses(n_random, seed, joints, character.bind_rotations, reject=reject)
+    walk, _ = walk_cycle(20.0, 30.0)
+    walk[:, 0] = rot.identity((len(walk),))  # upright: the heading is removed when animations are loaded
+    pick = pick_keyframes(standardise(rotation_features(walk, joints)), n_keys, seed=seed)
+    keys = walk[pick.frames]
+    limits = default_limits()
+    rng = np.random.default_rng(seed + 1)
+    lim = []
+    while len(lim) < n_limits:
+        q = np.array(character.bind_rotations, copy=True)
+        for j in joints:
+            phi = rng.random() * 2 * np.pi
+            t = rng.choice([-1.0, 1.0])
+            q[JOINT_INDEX[j]] = limit_rotation(limits[j], np.array([np.cos(phi)]), np.array([np.sin(phi)]),
+                                               np.array([t]))[0]
+        if not reject(q[None])[0]:
+            lim.append(rot.canonical(q))
+    q = np.concatenate([rand.rotations, keys, np.stack(lim)])
+    labels = ["random"] * n_random + ["keyframe"] * n_keys + ["limits"] * n_limits
+    return q, labels
+
+
+@dataclasses.dataclass
+class Setup:
+    """A garment resolution with its rest drape, ready to settle the benchmark poses."""
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    rest: np.ndarray
+    edges: np.ndarray
+    proxies: np.ndarray
+    all_proxies: np.ndarray
+
+
+def make_setup(cfg: Config, character: Character, name: str, garment, poses: np.ndarray, device: str) -> Setup:
+    from .dataset import rest_drape
+
+    rest, _ = rest_drape(cfg, garment, character, device)
+    skin = compute_skin_weights(rest, garment.faces, character)
+    plan = plan_scene(character, rest, garment.faces, skin, poses, cfg.scene.reach_cm, False,
+                      cfg.material.particle_radius)
+    return Setup(name, garment.vertices, garment.faces, rest, unique_edges(garment.faces), plan.proxy_indices,
+                 np.arange(len(character.proxies)))
+
+
+def settle_all(cfg: Config, character: Character, setup: Setup, settings: SettleSettings, poses: np.ndarray,
+               device: str, settler: BatchSettler | None = None, proxies: np.ndarray | None = None,
+               worlds: int | None = None) -> tuple[dict, BatchSettler]:
+    """Settle every benchmark pose once (all in one model), returning positions and measurements."""
+    w = worlds or len(poses)
+    if settler is None:
+        settler = BatchSettler(setup.vertices, setup.faces, character, w, cfg.material, cfg.contact, settings, device,
+                               setup.proxies if proxies is None else proxies)
+    else:
+        settler.configure(settings)
+    t0 = time.perf_counter()
+    res = settler.run_stream(setup.rest, poses)
+    wall = time.perf_counter() - t0
+    pos = np.stack([r.positions for r in res])
+    return {"positions": pos, "converged": np.array([r.converged for r in res]),
+            "frames": np.array([r.frames for r in res]), "steps": np.array([r.solver_steps for r in res]),
+            "non_finite": np.array([r.non_finite for r in res]), "wall_s": wall}, settler
+
+
+def surface_deviation_mm(points: np.ndarray, ref_vertices: np.ndarray, ref_faces: np.ndarray) -> np.ndarray:
+    """Distance (mm) from each point to the reference surface, for meshes of another resolution (Warp BVH query)."""
+    import warp as wp
+
+    with wp.ScopedDevice("cpu"):
+        mesh = wp.Mesh(points=wp.array(ref_vertices.astype(np.float32), dtype=wp.vec3),
+                       indices=wp.array(np.asarray(ref_faces, dtype=np.int32).ravel(), dtype=int))
+        pts = wp.array(points.astype(np.float32), dtype=wp.vec3)
+        out = wp.zeros(len(points), dtype=float)
+        wp.launch(_closest_distance, dim=len(points), inputs=[mesh.id, pts, 1.0e4], outputs=[out])
+        return 10.0 * out.numpy().astype(np.float64)
+
+
+def measure(cfg: Config, character: Character, setup: Setup, run: dict, poses: np.ndarray, ref: dict,
+            ref_setup: Setup, fixed_frames: bool = False) -> dict:
+    pos = run["positions"]
+    if setup.name == ref_setup.name:
+        dev = 10.0 * np.linalg.norm(pos - ref["positions"], axis=2)
+    else:
+        dev = np.stack([surface_deviation_mm(pos[i], ref["positions"][i], ref_setup.faces) for i in range(len(pos))])
+    strain = edge_strain(np.where(np.isfinite(pos), pos, 0.0), setup.vertices, setup.edges)
+    pen = penetration(pos, poses, character, setup.proxies)
+    th = QualityThresholds(cfg.quality.max_penetration_cm, cfg.quality.max_strain)
+    # a fixed-frame policy (Chaos) has no convergence test: count only the other checks
+    converged = run["converged"] | (~run["non_finite"] if fixed_frames else False)
+    ok, reasons = judge(converged, run["frames"], run["non_finite"], pen, strain.max(axis=1), th)
+    n = len(pos)
+    return {"time_per_pose_s": run["wall_s"] / n, "steps_per_pose": float(run["steps"].mean()),
+            "frames_per_pose": float(run["frames"].mean()), "dev_mean_mm": float(dev.mean()),
+            "dev_p95_mm": float(np.percentile(dev, 95)), "dev_max_mm": float(dev.max()),
+            "penetration_p95_cm": float(np.percentile(pen, 95)), "strain_max": float(strain.max()),
+                "failed": int((~ok).sum()), "not_converged": int((~converged).sum()),
+            "failures": sorted({r.split(":")[0] for r in reasons if r})}
+
+
+def sweep_rows(cfg: Config) -> list[tuple[str, dict, str, str]]:
+    """(name, settle overrides, resolution, scene variant)."""
+    return [
+        ("default (20 substeps x 3 it)", {}, "full", "planned"),
+        ("10 substeps x 3 it", {"substeps": 10}, "full", "planned"),
+        ("10 substeps x 6 it", {"substeps": 10, "iterations": 6}, "full", "planned"),
+        ("20 substeps x 2 it", {"iterations": 2}, "full", "planned"),
+        ("20 substeps x 5 it", {"iterations": 5}, "full", "planned"),
+        ("30 substeps x 2 it", {"substeps": 30, "iterations": 2}, "full", "planned"),
+        ("40 substeps x 3 it", {"substeps": 40}, "full", "planned"),
+        ("tolerance 0.02 cm", {"tolerance_cm": 0.02}, "full", "planned"),
+        ("tolerance 0.005 cm", {"tolerance_cm": 0.005}, "full", "planned"),
+        ("transition 0.3 s", {"transition_s": 0.3}, "full", "planned"),
+        ("start: skinned (warm start)", {"start": "skinned"}, "full", "planned"),
+        ("collide every 2 substeps", {"collide_every": 2}, "full", "planned"),
+        ("collide every 4 substeps", {"collide_every": 4}, "full", "planned"),
+        ("10 x 3, collide every 2, tol 0.02", {"substeps": 10, "collide_every": 2, "tolerance_cm": 0.02}, "full",
+         "planned"),
+        ("Chaos policy: reset, 200 frames at 1/30 s", CHAOS, "full", "planned"),
+        ("preview mesh (2.6 cm)", {}, "preview", "planned"),
+        ("preview mesh, 10 x 3", {"substeps": 10}, "preview", "planned"),
+        ("ablation: all 27 capsules (no planner)", {}, "full", "all"),
+        ("ablation: self-contact on", {"self_contact": True}, "full", "planned"),
+        ("ablation: no CUDA graph", {"use_cuda_graph": False}, "full", "planned"),
+    ]
+
+
+def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 480.0, log=print) -> dict:
+    t_start = time.perf_counter()
+    ch = Character()
+    poses, labels = benchmark_poses(cfg, ch, *((1, 1, 1) if quick else (12, 10, 10)))
+    full = load_garment(cfg.garment.path, prim=cfg.garment.prim or None, units=cfg.garment.units,
+                        up_axis=cfg.garment.up_axis)
+    base = dataclasses.replace(cfg.settle, batch_size=len(poses))
+    if quick:  # CI-sized: a coarse mesh stands in for the full one, short settles
+        full = remesh_isotropic(full, 5.0)
+        base = dataclasses.replace(base, substeps=10, max_frames=50, transition_s=0.2)
+        cfg = dataclasses.replace(cfg, drape=dataclasses.replace(cfg.drape, max_frames=40))
+    setups = {"full": make_setup(cfg, ch, "full", full, poses, device)}
+    ref_settings = dataclasses.replace(base, **REFERENCE) if not quick else dataclasses.replace(
+        base, substeps=15, iterations=4, tolerance_cm=0.005, max_frames=60)
+    log(f"reference: {len(poses)} poses, {ref_settings.substeps} substeps x {ref_settings.iterations} iterations")
+    ref, ref_settler = settle_all(cfg, ch, setups["full"], ref_settings, poses, device)
+    out = {"device": device_name(device), "date": time.strftime("%Y-%m-%d"), "poses": len(poses), "labels": labels,
+           "vertices": {"full": int(len(full.vertices))}, "reference": {
+               "settings": {k: getattr(ref_settings, k) for k in ("substeps", "iterations", "tolerance_cm",
+                                                                  "max_frames")},
+               "converged": int(ref["converged"].sum()), "frames_mean": float(ref["frames"].mean()),
+               "wall_s": ref["wall_s"]}, "rows": [], "skipped": []}
+    check = dataclasses.replace(base, **REFERENCE_CHECK) if not quick else dataclasses.replace(
+        ref_settings, substeps=20, iterations=5)
+    chk, _ = settle_all(cfg, ch, setups["full"], check, poses, device, settler=ref_settler)
+    d = 10.0 * np.linalg.norm(chk["positions"] - ref["positions"], axis=2)
+    out["reference"]["check"] = {"settings": {"substeps": check.substeps, "iterations": check.iterations,
+                                              "tolerance_cm": check.tolerance_cm},
+                                 "dev_mean_mm": float(d.mean()), "dev_p95_mm": float(np.percentile(d, 95)),
+                                 "dev_max_mm": float(d.max())}
+    log(f"reference check (tighter): mean {d.mean():.3f} mm, p95 {np.percentile(d, 95):.3f} mm, max {d.max():.2f} mm")
+    settlers: dict = {}
+    rows = sweep_rows(cfg)
+    if quick:
+        rows = [(n, {**o, **({"max_frames": 50} if "max_frames" not in o else {"max_frames": 50})}, r, sc)
+                for n, o, r, sc in rows if n.startswith(("default", "Chaos", "preview mesh (", "ablation: all"))]
+    for name, over, res, scene in rows:
+        if time.perf_counter() - t_start > budget_s:
+            out["skipped"].append(name)
+            continue
+        if res not in setups:
+            g = remesh_isotropic(full, 7.0 if quick else cfg.garment.preview_edge_cm)
+            setups[res] = make_setup(cfg, ch, res, g, poses, device)
+            out["vertices"][res] = int(len(g.vertices))
+        s = setups[res]
+        settings = dataclasses.replace(base, **over)
+        key = (res, scene, settings.self_contact)
+        proxies = s.all_proxies if scene == "all" else s.proxies
+        try:
+            run, settlers[key] = settle_all(cfg, ch, s, settings, poses, device, settlers.get(key), proxies)
+        except Exception as exc:  # a configuration the solver rejects is a result too
+            out["rows"].append({"name": name, "error": f"{type(exc).__name__}: {exc}"})
+            continue
+        m = measure(cfg, ch, s, run, poses, ref, setups["full"], fixed_frames=settings.tolerance_cm < 1e-6)
+        m.update(name=name, resolution=res, scene=scene, capsules=int(len(proxies)), **{
+            k: getattr(settings, k) for k in ("substeps", "iterations", "tolerance_cm", "fps", "collide_every",
+                                              "start", "self_contact", "use_cuda_graph")})
+        out["rows"].append(m)
+        log(f"{name:<42} {m['time_per_pose_s'] * 1000:8.1f} ms/pose {m['steps_per_pose']:7.0f} steps "
+            f"dev {m['dev_mean_mm']:6.2f} / {m['dev_max_mm']:6.1f} mm  failed {m['failed']}")
+    out["wall_s"] = time.perf_counter() - t_start
+    return out
+
+
+def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float = 480.0, log=print) -> dict:
+    """Frame time against worlds (graph on/off), memory per world, continuous vs fixed batches."""
+    import warp as wp
+
+    t_start = time.perf_counter()
+    ch = Character()
+    poses, _ = benchmark_poses(cfg, ch, *((1, 1, 1) if quick else (12, 10, 10)))
+    g = load_garment(cfg.garment.path, prim=cfg.garment.prim or None, units=cfg.garment.units,
+                     up_axis=cfg.garment.up_axis)
+    if quick:
+        g = remesh_isotropic(g, 5.0)
+        cfg = dataclasses.replace(cfg, drape=dataclasses.replace(cfg.drape, max_frames=40),
+                                  settle=dataclasses.replace(cfg.settle, substeps=10, max_frames=50,
+                                                             transition_s=0.2))
+    setup = make_setup(cfg, ch, "full", g, poses, device)
+    cuda = device.startswith("cuda")
+    sizes = [1, 2, 4] if quick else [1, 8, 64, 256, 1024]
+    frames = 3 if quick else 10
+    rows = []
+    out = {"device": device_name(device), "date": time.strftime("%Y-%m-%d"), "vertices": int(len(g.vertices)),
+           "frames_timed": frames, "rows": rows, "skipped": []}
+    for w in sizes:
+        if time.perf_counter() - t_start > budget_s:
+            out["skipped"].append(f"{w} worlds")
+            continue
+        mem0 = wp.get_mempool_used_mem_current(device) if cuda else 0
+        tb = time.perf_counter()
+        settler = BatchSettler(setup.vertices, setup.faces, ch, w, cfg.material, cfg.contact,
+                               dataclasses.replace(cfg.settle, max_frames=10**6, tolerance_cm=1e-9), device,
+                               setup.proxies)
+        build_s = time.perf_counter() - tb
+        mem = (wp.get_mempool_used_mem_current(device) - mem0) if cuda else 0
+        q = poses[np.arange(w) % len(poses)]
+        row = {"worlds": w, "build_s": build_s, "memory_per_world_mb": mem / w / 2**20 if cuda else None}
+        for graph in ((True, False) if cuda and w in (1, 64, 256) else (cuda,)):
+            settler.configure(dataclasses.replace(settler.settings, use_cuda_graph=graph))
+            ms = time_frames(settler, setup.rest, q, frames)
+            row["ms_per_frame_graph" if graph else "ms_per_frame_nograph"] = ms
+        ms = row.get("ms_per_frame_graph", row.get("ms_per_frame_nograph"))
+        vsub = w * len(g.vertices) * cfg.settle.substeps / (ms / 1000.0)
+        row["vertex_substeps_per_s"] = vsub
+        row["vertex_iterations_per_s"] = vsub * cfg.settle.iterations
+        rows.append(row)
+        log(f"{w:5d} worlds: {ms:8.2f} ms/frame, {vsub:.3g} vertex-substeps/s, build {build_s:.1f} s"
+            + (f", {row['memory_per_world_mb']:.1f} MB/world" if cuda else ""))
+        del settler
+    # continuous against fixed batching: the same poses through the same number of worlds
+    w = 2 if quick else 64
+    n = 3 * w
+    if time.perf_counter() - t_start < budget_s:
+        settler = BatchSettler(setup.vertices, setup.faces, ch, w, cfg.material, cfg.contact, cfg.settle, device,
+                               setup.proxies)
+        q = poses[np.arange(n) % len(poses)]
+        settler.run_stream(setup.rest, q[:w])  # warm up (compile, capture)
+        t0 = time.perf_counter()
+        fixed_frames = 0
+        for i0 in range(0, n, w):
+            res = settler.run_stream(setup.rest, q[i0:i0 + w])
+            fixed_frames += max(r.frames for r in res)
+        fixed = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        res = settler.run_stream(setup.rest, q)
+        cont = time.perf_counter() - t0
+        out["continuous"] = {"worlds": w, "poses": n, "fixed_s": fixed, "continuous_s": cont,
+                             "speedup": fixed / cont, "mean_frames_per_pose": float(np.mean([r.frames for r in res]))}
+        log(f"continuous batching: {n} poses through {w} worlds: fixed {fixed:.1f} s, continuous {cont:.1f} s "
+            f"({fixed / cont:.2f}x)")
+    out["wall_s"] = time.perf_counter() - t_start
+    return out
+
+
+def time_frames(settler: BatchSettler, rest: np.ndarray, poses: np.ndarray, frames: int) -> float:
+    """Mean wall time (ms) of a frame with every world busy, after warm-up frames (compile and capture)."""
+    import warp as wp
+
+    for n_frames in (2, frames):
+        t0 = time.perf_counter()
+        try:
+            settler.run_stream(rest, poses, on_frame=_stop_after(n_frames))
+        except _Stop:
+            pass
+        wp.synchronize_device(settler.device)
+    return 1000.0 * (time.perf_counter() - t0) / frames
+
+
+class _Stop(Exception):
+    pass
+
+
+def _stop_after(frames: int):
+    def cb(frame: int, _done: int) -> None:
+        if frame >= frames:
+            raise _Stop
+
+    return cb
+
+
+def device_name(device: str) -> str:
+    if device.startswith("cuda"):
+        import warp as wp
+
+        return wp.get_device(device).name
+    return f"CPU ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
+
+
+# -- report ------------------------------------------------------------------------------------------------------
+
+def pareto_front(rows: list[dict]) -> list[int]:
+    """Rows no other row beats on both time per pose and mean deviation (rows with failures left out)."""
+    pts = [(i, r["time_per_pose_s"], r["dev_mean_mm"]) for i, r in enumerate(rows)
+           if "error" not in r and r["failed"] <= max(1, 0.05 * 32)]
+    front = []
+    for i, t, d in pts:
+        if not any((t2 <= t and d2 <= d) and (t2 < t or d2 < d) for _, t2, d2 in pts):
+            front.append(i)
+    return sorted(front, key=lambda i: rows[i]["time_per_pose_s"])
+
+
+def choose_presets(rows: list[dict], front: list[int]) -> dict[str, int]:
+    """accurate: the front's lowest deviation; balanced: the fastest front row within 1 mm mean;
+    fast: the fastest front row within 3 mm mean."""
+    fr = [(i, rows[i]) for i in front if rows[i].get("resolution") == "full"]
+    if not fr:
+        return {}
+    out = {"accurate": min(fr, key=lambda x: x[1]["dev_mean_mm"])[0]}
+    for name, limit in (("balanced", 1.0), ("fast", 3.0)):
+        within = [x for x in fr if x[1]["dev_mean_mm"] <= limit]
+        out[name] = min(within, key=lambda x: x[1]["time_per_pose_s"])[0] if within else out["accurate"]
+    return out
+
+
+PRESET_KEYS = ("substeps", "iterations", "tolerance_cm", "collide_every", "start", "fps")
+
+
+def write_report(sweep: dict | None, scaling: dict | None, out_dir: str, presets_path: str | None) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out_dir, exist_ok=True)
+    lines = ["# Benchmarks", ""]
+    if sweep:
+        rows = [r for r in sweep["rows"] if "error" not in r]
+        front = pareto_front(rows)
+        presets = choose_presets(rows, front)
+        ref = sweep["reference"]
+        kinds = ", ".join(f"{sweep['labels'].count(k)} {k}" for k in dict.fromkeys(sweep["labels"]))
+        lines += [f"## Speed / accuracy ({sweep['device']}, {sweep['date']})", "",
+                  f"{sweep['poses']} benchmark poses ({kinds}), "
+                  f"full shirt {sweep['vertices']['full']} vertices; all poses of a row in one batch of "
+                  f"{sweep['poses']} worlds, so times are per pose at that batch size (the GPU is far from full: see "
+                  f"scaling for throughput). Reference: {ref['settings']}, {ref['converged']}/{sweep['poses']} "
+                  f"converged; tightening it further ({ref['check']['settings']}) moves it by "
+                  f"{ref['check']['dev_mean_mm']:.3f} mm on average (p95 {ref['check']['dev_p95_mm']:.3f}, max "
+                  f"{ref['check']['dev_max_mm']:.2f} mm). Deviation is per vertex against the reference (the "
+                  f"preview mesh: distance to the reference surface).", "",
+                  "| configuration | ms / pose | solver steps / pose | frames | dev mean mm | dev p95 mm | dev max mm "
+                  "| penetration p95 cm | max strain | failed | capsules |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for i, r in enumerate(rows):
+            star = " *" if i in front else ""
+            lines.append(f"| {r['name']}{star} | {1000 * r['time_per_pose_s']:.1f} | {r['steps_per_pose']:.0f} | "
+                         f"{r['frames_per_pose']:.0f} | {r['dev_mean_mm']:.2f} | {r['dev_p95_mm']:.2f} | "
+                         f"{r['dev_max_mm']:.1f} | {r['penetration_p95_cm']:.3f} | {r['strain_max']:.3f} | "
+                         f"{r['failed']} | {r['capsules']} |")
+        for r in sweep["rows"]:
+            if "error" in r:
+                lines.append(f"| {r['name']} | failed to run: {r['error']} | | | | | | | | | |")
+        lines += ["", "`*` = on the Pareto front (no row is both faster and more accurate; rows with failures left "
+                      "out).", ""]
+        if sweep.get("skipped"):
+            lines += [f"Not run (time budget): {', '.join(sweep['skipped'])}.", ""]
+        chaos = next((r for r in rows if r["name"].startswith("Chaos")), None)
+        default = next((r for r in rows if r["name"].startswith("default")), None)
+        if chaos and default:
+            lines += [f"Unreal's Chaos Cloth Generator policy (every pose from a reset, a fixed 200 frames of 1/30 s "
+                      f"with our 20 substeps, no convergence test) takes {chaos['steps_per_pose']:.0f} solver steps "
+                      f"per pose; our settle takes {default['steps_per_pose']:.0f} "
+                      f"({chaos['steps_per_pose'] / default['steps_per_pose']:.1f}x fewer) at "
+                      f"{default['dev_mean_mm']:.2f} mm mean deviation against its {chaos['dev_mean_mm']:.2f} mm.", ""]
+        if presets:
+            lines += ["Presets chosen from the front (`--preset NAME`, written to `configs/presets.toml`):", ""]
+            for name, i in presets.items():
+                lines.append(f"- `{name}`: {rows[i]['name']} ({1000 * rows[i]['time_per_pose_s']:.1f} ms/pose here, "
+                             f"{rows[i]['dev_mean_mm']:.2f} mm mean deviation)")
+            lines.append("")
+            if presets_path:
+                write_presets(presets_path, {k: rows[i] for k, i in presets.items()}, sweep)
+        fig, ax = plt.subplots(figsize=(7, 5))
+        for i, r in enumerate(rows):
+            ax.scatter(1000 * r["time_per_pose_s"], r["dev_mean_mm"], c="tab:red" if i in front else "tab:blue",
+                       s=25)
+            ax.annotate(r["name"], (1000 * r["time_per_pose_s"], r["dev_mean_mm"]), fontsize=6,
+                        xytext=(3, 2), textcoords="offset points")
+        fx = [1000 * rows[i]["time_per_pose_s"] for i in front]
+        fy = [rows[i]["dev_mean_mm"] for i in front]
+        ax.plot(fx, fy, "r--", lw=0.8)
+        ax.set_xlabel(f"time per pose (ms, {sweep['poses']} worlds, {sweep['device']})")
+        ax.set_ylabel("mean deviation from the reference (mm)")
+        ax.set_xscale("log")
+        ax.grid(True, alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(os.path.join(out_dir, "pareto.png"), dpi=110)
+        plt.close(fig)
+        lines += ["![Pareto front](pareto.png)", ""]
+        with open(os.path.join(out_dir, "sweep.csv"), "w") as fh:
+            keys = ["name", "time_per_pose_s", "steps_per_pose", "frames_per_pose", "dev_mean_mm", "dev_p95_mm",
+                    "dev_max_mm", "penetration_p95_cm", "strain_max", "failed", "capsules", "resolution", "substeps",
+                    "iterations", "tolerance_cm", "collide_every", "start", "self_contact", "use_cuda_graph"]
+            fh.write(",".join(keys) + "\n")
+            for r in rows:
+                fh.write(",".join(str(r.get(k, "")) for k in keys) + "\n")
+    if scaling:
+        lines += [f"## Scaling ({scaling['device']}, {scaling['date']}, {scaling['vertices']} vertices, default "
+                  f"settings, every world busy)", "",
+                  "| worlds | ms / frame (graph) | ms / frame (no graph) | vertex-substeps / s | memory / world MB "
+                  "| model build s |", "| --- | --- | --- | --- | --- | --- |"]
+        for r in scaling["rows"]:
+            g = r.get("ms_per_frame_graph")
+            ng = r.get("ms_per_frame_nograph")
+            mem = r.get("memory_per_world_mb")
+            lines.append(f"| {r['worlds']} | {g:.2f} |" if g is not None else f"| {r['worlds']} | - |")
+            lines[-1] += (f" {ng:.2f} |" if ng is not None else " - |") + f" {r['vertex_substeps_per_s']:.3g} | " \
+                         + (f"{mem:.1f}" if mem is not None else "-") + f" | {r['build_s']:.1f} |"
+        if scaling.get("continuous"):
+            c = scaling["continuous"]
+            lines += ["", f"Continuous batching: {c['poses']} poses through {c['worlds']} worlds took "
+                          f"{c['continuous_s']:.1f} s against {c['fixed_s']:.1f} s in fixed batches "
+                          f"({c['speedup']:.2f}x)."]
+        if scaling.get("skipped"):
+            lines += ["", f"Not run (time budget): {', '.join(scaling['skipped'])}."]
+        lines.append("")
+    path = os.path.join(out_dir, "README.md")
+    with open(path, "w") as fh:
+        fh.write("\n".join(lines))
+    return path
+
+
+def write_presets(path: str, chosen: dict[str, dict], sweep: dict) -> None:
+    lines = [f"# Written by `clothgen bench --stage report` from the sweep on {sweep['device']}, {sweep['date']}.",
+             "# Each preset is a set of [settle] overrides; use it with --preset NAME.", ""]
+    for name, r in chosen.items():
+        lines.append(f"[{name}]  # {r['name']}: {r['dev_mean_mm']:.2f} mm mean deviation, "
+                     f"{r['steps_per_pose']:.0f} solver steps per pose")
+        for k in PRESET_KEYS:
+            v = r[k]
+            lines.append(f"{k} = {json.dumps(v)}")
+        lines.append("")
+    with open(path, "w") as fh:
+        fh.write("\n".join(lines))

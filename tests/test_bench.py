@@ -1,0 +1,76 @@
+"""The benchmark's bookkeeping (Pareto front, presets, report) and a quick CPU run of its stages."""
+
+import json
+
+import numpy as np
+import pytest
+
+from pipeline import bench
+from pipeline.config import load_config
+from pipeline.errors import UserError
+from pipeline.presets import preset_overrides
+
+
+def _row(name, t, d, failed=0, **kw):
+    base = dict(name=name, time_per_pose_s=t, dev_mean_mm=d, dev_p95_mm=2 * d, dev_max_mm=5 * d,
+                steps_per_pose=1000.0, frames_per_pose=50.0, penetration_p95_cm=0.1, strain_max=0.2, failed=failed,
+                capsules=23, resolution="full", substeps=20, iterations=3, tolerance_cm=0.01, collide_every=1,
+                start="transition", fps=60.0, self_contact=False, use_cuda_graph=True)
+    base.update(kw)
+    return base
+
+
+def test_pareto_front_and_presets():
+    rows = [_row("slow accurate", 1.0, 0.2), _row("fast rough", 0.1, 4.0), _row("dominated", 0.5, 3.0),
+            _row("middle", 0.3, 0.8), _row("broken", 0.05, 0.1, failed=20), _row("fast ok", 0.15, 2.5)]
+    front = bench.pareto_front(rows)
+    assert [rows[i]["name"] for i in front] == ["fast rough", "fast ok", "middle", "slow accurate"]
+    presets = bench.choose_presets(rows, front)
+    assert rows[presets["accurate"]]["name"] == "slow accurate"
+    assert rows[presets["balanced"]]["name"] == "middle"  # fastest within 1 mm
+    assert rows[presets["fast"]]["name"] == "fast ok"  # fastest within 3 mm
+
+
+def test_report_writes_tables_plot_and_presets(tmp_path):
+    sweep = {"device": "test", "date": "2026-12-13", "poses": 3, "labels": ["random", "keyframe", "limits"],
+             "vertices": {"full": 100}, "reference": {"settings": {}, "converged": 3, "check": {
+                 "settings": {}, "dev_mean_mm": 0.01, "dev_p95_mm": 0.02, "dev_max_mm": 0.1}},
+             "rows": [_row("default (20 substeps x 3 it)", 0.3, 0.8),
+                      _row("Chaos policy: reset, 200 frames at 1/30 s", 0.9, 0.7, steps_per_pose=4000.0),
+                      _row("10 substeps x 3 it", 0.15, 2.0, substeps=10), {"name": "x", "error": "boom"}],
+             "skipped": []}
+    scaling = {"device": "test", "date": "2026-12-13", "vertices": 100, "rows": [
+        {"worlds": 1, "ms_per_frame_graph": 1.0, "ms_per_frame_nograph": 2.0, "vertex_substeps_per_s": 1e6,
+         "memory_per_world_mb": 1.5, "build_s": 0.2}], "continuous": {
+        "worlds": 2, "poses": 6, "fixed_s": 2.0, "continuous_s": 1.0, "speedup": 2.0}, "skipped": []}
+    presets = tmp_path / "presets.toml"
+    path = bench.write_report(sweep, scaling, str(tmp_path), str(presets))
+    text = open(path).read()
+    assert "4.0x fewer" in text or "4000" in text
+    assert "failed to run: boom" in text and "Continuous batching" in text
+    assert (tmp_path / "pareto.png").stat().st_size > 1000 and (tmp_path / "sweep.csv").exists()
+    ov = preset_overrides("fast", str(presets))
+    assert "settle.substeps=10" in ov and 'settle.start="transition"' in ov
+    cfg = load_config(None, ov)
+    assert cfg.settle.substeps == 10
+    with pytest.raises(UserError, match="unknown preset 'nope'"):
+        preset_overrides("nope", str(presets))
+    with pytest.raises(UserError, match="no presets yet"):
+        preset_overrides("fast", str(tmp_path / "none.toml"))
+
+
+@pytest.mark.integration
+def test_quick_sweep_on_cpu():
+    cfg = load_config("configs/tshirt.toml")
+    out = bench.run_sweep(cfg, "cpu", quick=True, budget_s=600)
+    assert out["poses"] == 3 and out["labels"] == ["random", "keyframe", "limits"]
+    names = [r["name"] for r in out["rows"]]
+    assert any(n.startswith("Chaos") for n in names) and any(n.startswith("preview") for n in names)
+    for r in out["rows"]:
+        assert "error" not in r, r
+        assert np.isfinite(r["dev_mean_mm"]) and r["steps_per_pose"] > 0
+    full = [r for r in out["rows"] if r["name"].startswith("ablation: all")][0]
+    planned = [r for r in out["rows"] if r["name"].startswith("default")][0]
+    assert full["capsules"] > planned["capsules"]
+    assert out["reference"]["check"]["dev_mean_mm"] >= 0
+    json.dumps(out)  # the stage's result is plain JSON
