@@ -160,29 +160,29 @@ def measure(cfg: Config, character: Character, setup: Setup, run: dict, poses: n
 
 
 def sweep_rows(cfg: Config) -> list[tuple[str, dict, str, str]]:
-    """(name, settle overrides, resolution, scene variant)."""
+    """(name, settle overrides, resolution, scene variant), most informative first: a time budget cuts the tail."""
     return [
         ("default (20 substeps x 3 it)", {}, "full", "planned"),
+        ("Chaos policy: reset, 200 frames at 1/30 s", CHAOS, "full", "planned"),
         ("10 substeps x 3 it", {"substeps": 10}, "full", "planned"),
-        ("10 substeps x 6 it", {"substeps": 10, "iterations": 6}, "full", "planned"),
-        ("20 substeps x 2 it", {"iterations": 2}, "full", "planned"),
-        ("20 substeps x 5 it", {"iterations": 5}, "full", "planned"),
         ("30 substeps x 2 it", {"substeps": 30, "iterations": 2}, "full", "planned"),
-        ("40 substeps x 3 it", {"substeps": 40}, "full", "planned"),
+        ("20 substeps x 2 it", {"iterations": 2}, "full", "planned"),
         ("tolerance 0.02 cm", {"tolerance_cm": 0.02}, "full", "planned"),
-        ("tolerance 0.005 cm", {"tolerance_cm": 0.005}, "full", "planned"),
-        ("transition 0.3 s", {"transition_s": 0.3}, "full", "planned"),
         ("start: skinned (warm start)", {"start": "skinned"}, "full", "planned"),
+        ("transition 0.3 s", {"transition_s": 0.3}, "full", "planned"),
         ("collide every 2 substeps", {"collide_every": 2}, "full", "planned"),
         ("collide every 4 substeps", {"collide_every": 4}, "full", "planned"),
         ("10 x 3, collide every 2, tol 0.02", {"substeps": 10, "collide_every": 2, "tolerance_cm": 0.02}, "full",
          "planned"),
-        ("Chaos policy: reset, 200 frames at 1/30 s", CHAOS, "full", "planned"),
         ("preview mesh (2.6 cm)", {}, "preview", "planned"),
-        ("preview mesh, 10 x 3", {"substeps": 10}, "preview", "planned"),
         ("ablation: all 27 capsules (no planner)", {}, "full", "all"),
-        ("ablation: self-contact on", {"self_contact": True}, "full", "planned"),
         ("ablation: no CUDA graph", {"use_cuda_graph": False}, "full", "planned"),
+        ("ablation: self-contact on", {"self_contact": True}, "full", "planned"),
+        ("20 substeps x 5 it", {"iterations": 5}, "full", "planned"),
+        ("40 substeps x 3 it", {"substeps": 40}, "full", "planned"),
+        ("10 substeps x 6 it", {"substeps": 10, "iterations": 6}, "full", "planned"),
+        ("tolerance 0.005 cm", {"tolerance_cm": 0.005}, "full", "planned"),
+        ("preview mesh, 10 x 3", {"substeps": 10}, "preview", "planned"),
     ]
 
 
@@ -227,7 +227,11 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
             out["skipped"].append(name)
             continue
         if res not in setups:
-            g = remesh_isotropic(full, 7.0 if quick else cfg.garment.preview_edge_cm)
+            try:
+                g = remesh_isotropic(full, 7.0 if quick else cfg.garment.preview_edge_cm)
+            except ImportError as exc:  # pymeshlab missing and no cached remesh (e.g. on a bare GPU machine)
+                out["rows"].append({"name": name, "error": f"no preview mesh: {exc}"})
+                continue
             setups[res] = make_setup(cfg, ch, res, g, poses, device)
             out["vertices"][res] = int(len(g.vertices))
         s = setups[res]
@@ -266,7 +270,7 @@ def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float =
                                                              transition_s=0.2))
     setup = make_setup(cfg, ch, "full", g, poses, device)
     cuda = device.startswith("cuda")
-    sizes = [1, 2, 4] if quick else [1, 8, 64, 256, 1024]
+    sizes = [1, 2, 4] if quick else [1, 8, 64, 256, 512, 1024]
     frames = 3 if quick else 10
     rows = []
     out = {"device": device_name(device), "date": time.strftime("%Y-%m-%d"), "vertices": int(len(g.vertices)),

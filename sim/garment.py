@@ -216,16 +216,32 @@ def mesh_quality(v: np.ndarray, f: np.ndarray) -> dict[str, float]:
     }
 
 
+def _remesh_cache_path(g: Garment, target_edge_cm: float, iterations: int) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(g.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(g.faces, dtype=np.int64).tobytes())
+    h.update(f"{target_edge_cm:.6g}/{iterations}/v1".encode())
+    root = os.environ.get("CLOTHGEN_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "clothgen"))
+    return os.path.join(root, "remesh", h.hexdigest()[:32] + ".npz")
+
+
 def remesh_isotropic(g: Garment, target_edge_cm: float, iterations: int = 10) -> Garment:
     """Isotropic explicit remeshing (MeshLab): even triangles of the target edge length, topology and borders kept.
 
     Unlike quadric decimation, which left zero-area slivers that made the solver explode, this gives well-shaped
-    triangles at any resolution.
+    triangles at any resolution. Results are cached by content (CLOTHGEN_CACHE_DIR, default ~/.cache/clothgen).
     """
-    import pymeshlab
-
     if target_edge_cm <= 0:
         raise GarmentError(f"{g.source}: preview edge length must be positive, got {target_edge_cm}")
+    name = f"{g.name}_preview{target_edge_cm:g}cm"
+    cached = _remesh_cache_path(g, target_edge_cm, iterations)
+    if os.path.isfile(cached):
+        with np.load(cached) as data:
+            return Garment(name, data["vertices"], data["faces"], g.source, g.notes + ["remesh read from cache"])
+    import pymeshlab
+
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(g.vertices, g.faces))
     ms.meshing_isotropic_explicit_remeshing(
@@ -239,4 +255,11 @@ def remesh_isotropic(g: Garment, target_edge_cm: float, iterations: int = 10) ->
     if q["angle_min"] < 5.0:
         raise GarmentError(f"{g.source}: remeshing at {target_edge_cm} cm left a {q['angle_min']:.1f} degree sliver; "
                            f"choose another garment.preview_edge_cm")
-    return Garment(f"{g.name}_preview{target_edge_cm:g}cm", v, f, g.source, g.notes + notes)
+    try:
+        os.makedirs(os.path.dirname(cached), exist_ok=True)
+        tmp = cached + ".partial.npz"
+        np.savez(tmp, vertices=v, faces=f)
+        os.replace(tmp, cached)
+    except OSError:
+        pass  # a read-only cache only costs the remesh next time
+    return Garment(name, v, f, g.source, g.notes + notes)
