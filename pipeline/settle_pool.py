@@ -78,7 +78,8 @@ class _Worker:
         rest_pos, cond = inverse_lbs(pos, self.skin, self.character.skinning_matrices(rotations))
         deltas = rest_pos - self.job.start_positions[None]
         deltas[non_finite] = 0.0
-        ok, reasons = judge(converged, frames, non_finite, pen, strain.max(axis=1), self.job.thresholds)
+        ok, reasons = judge(converged, frames, non_finite, pen, strain.max(axis=1), self.job.thresholds,
+                            [r.failure for r in results])
         status = {
             "ok": ok, "converged": converged, "non_finite": non_finite, "frames": frames,
             "solver_steps": np.array([r.solver_steps for r in results]),

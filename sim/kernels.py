@@ -158,3 +158,45 @@ def gather_worlds_float(src: wp.array[float], worlds: wp.array[wp.int32], partic
     j = i // particles_per_world
     k = i - j * particles_per_world
     out[i] = src[worlds[j] * particles_per_world + k]
+
+
+@wp.kernel
+def world_kinetic_energy(
+    qd: wp.array[wp.vec3],
+    mass: wp.array[float],
+    particle_world: wp.array[wp.int32],
+    world_active: wp.array[wp.int32],
+    energy: wp.array[float],
+):
+    """Per world: kinetic energy of the cloth (g cm^2 / s^2); growing energy on a held pose means an explosion."""
+    i = wp.tid()
+    w = particle_world[i]
+    if world_active[w] == 0:
+        return
+    v = qd[i]
+    wp.atomic_add(energy, w, 0.5 * mass[i] * wp.dot(v, v))
+
+
+@wp.kernel
+def world_max_strain(
+    q: wp.array[wp.vec3],
+    edges: wp.array2d[int],
+    rest_length: wp.array[float],
+    particle_world: wp.array[wp.int32],
+    world_active: wp.array[wp.int32],
+    max_strain: wp.array[float],
+):
+    """Per world: the largest edge stretch l / l0 - 1 (NaN-safe: a non-finite length counts as huge)."""
+    e = wp.tid()
+    a = edges[e, 2]
+    b = edges[e, 3]
+    w = particle_world[a]
+    if world_active[w] == 0:
+        return
+    l0 = rest_length[e]
+    if l0 <= 0.0:
+        return
+    s = wp.length(q[b] - q[a]) / l0 - 1.0
+    if not wp.isfinite(s):
+        s = 1.0e30
+    wp.atomic_max(max_strain, w, s)

@@ -45,13 +45,20 @@ def edge_strain(positions: np.ndarray, rest_shape: np.ndarray, edges: np.ndarray
 
 
 def judge(converged: np.ndarray, frames: np.ndarray, non_finite: np.ndarray, max_penetration: np.ndarray,
-          max_strain: np.ndarray, thresholds: QualityThresholds) -> tuple[np.ndarray, list[str]]:
-    """ok flag and a reason per pose ('' when ok); the first failing check names the reason."""
+          max_strain: np.ndarray, thresholds: QualityThresholds, failures: list[str] | None = None
+          ) -> tuple[np.ndarray, list[str]]:
+    """ok flag and a reason per pose ('' when ok), `kind: detail`; the first failing check names the reason.
+
+    `failures` are the settle loop's own verdicts (explosion, oscillation, ...), which take precedence.
+    """
     ok = np.zeros(len(converged), dtype=bool)
     reasons = []
     for i in range(len(converged)):
+        f = failures[i] if failures is not None else ""
         if non_finite[i]:
             r = "non-finite: NaN/inf positions"
+        elif f:
+            r = f
         elif not np.isfinite(max_strain[i]) or max_strain[i] > thresholds.max_strain:
             r = f"edge strain: {max_strain[i]:.3g} > {thresholds.max_strain:g}"
         elif not converged[i]:

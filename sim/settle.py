@@ -38,6 +38,10 @@ class SettleSettings:
     # "skinned": start from the rest drape skinned (LBS) into the pose, the body already there
     start: str = "transition"
     continuous: str = "auto"  # refill worlds as poses finish: auto (on for CUDA), on, off
+    # explosion detection, per world and frame: any of these stops the pose as failed (the ladder may retry it)
+    explode_strain: float = 1.0  # an edge stretched to twice its length
+    explode_step_cm: float = 10.0  # a vertex moving 10 cm in one frame (6 m/s at 60 fps)
+    energy_growth_frames: int = 15  # kinetic energy rising this many frames in a row on the held pose
     self_contact: bool = False
     self_contact_radius: float = 0.2  # cm
     self_contact_margin: float = 0.3  # cm
@@ -73,6 +77,7 @@ class PoseResult:
     non_finite: bool
     solver_steps: int
     wall_s: float  # time the pose occupied its world
+    failure: str = ""  # why the settle stopped early or did not converge ('' when it converged)
 
 
 class BatchSettler:
@@ -127,6 +132,8 @@ class BatchSettler:
             self.max_disp = wp.zeros(w, dtype=float)
             self.non_finite = wp.zeros(w, dtype=int)
             self.world_active = wp.zeros(w, dtype=wp.int32)
+            self.kinetic = wp.zeros(w, dtype=float)
+            self.max_strain = wp.zeros(w, dtype=float)
             self.reset_mask = wp.zeros(w, dtype=wp.int32)
             self.gather_ids = wp.zeros(w, dtype=wp.int32)
             self.gather_q = wp.zeros(model.particle_count, dtype=wp.vec3)
@@ -173,6 +180,15 @@ class BatchSettler:
         wp.launch(kernels.frame_residual, dim=self.model.particle_count, device=self.device,
                   inputs=[self.state_in.particle_q, self.q_ref, self.model.particle_world, self.world_active,
                           float(s.tolerance_cm), self.disp, self.above_tol, self.max_disp, self.non_finite])
+        self.kinetic.zero_()
+        self.max_strain.zero_()
+        wp.launch(kernels.world_kinetic_energy, dim=self.model.particle_count, device=self.device,
+                  inputs=[self.state_in.particle_qd, self.model.particle_mass, self.model.particle_world,
+                          self.world_active, self.kinetic])
+        if self.model.edge_count:
+            wp.launch(kernels.world_max_strain, dim=self.model.edge_count, device=self.device,
+                      inputs=[self.state_in.particle_q, self.model.edge_indices, self.model.edge_rest_length,
+                              self.model.particle_world, self.world_active, self.max_strain])
 
     def _frame(self) -> None:
         cuda = wp.get_device(self.device).is_cuda
@@ -239,6 +255,9 @@ class BatchSettler:
         slot_streak = np.zeros(w, dtype=np.int64)
         slot_t0 = np.zeros(w)
         last_max = np.zeros(w)
+        slot_rise = np.zeros(w, dtype=np.int64)  # frames in a row with growing kinetic energy
+        slot_ke = np.zeros(w)
+        history = np.zeros((w, 60))  # per-frame max displacement, for the oscillation verdict
         results: list[PoseResult | None] = [None] * n
         next_pose = 0
         allowed = int(np.floor((1.0 - s.percentile / 100.0) * v))
@@ -260,6 +279,9 @@ class BatchSettler:
                 slot_pose[slot] = p
                 slot_frames[slot] = 0
                 slot_streak[slot] = 0
+                slot_rise[slot] = 0
+                slot_ke[slot] = 0.0
+                history[slot] = 0.0
                 slot_t0[slot] = time.perf_counter()
                 trot_host[slot] = targets[p]
                 srot_host[slot] = srot_all[p] if per_pose_rot else srot_host[slot]
@@ -293,7 +315,33 @@ class BatchSettler:
             slot_frames[busy] += 1
             quiet = (above <= allowed) & (slot_frames > gate)
             slot_streak = np.where(quiet, slot_streak + 1, 0)
-            finished = busy & ((slot_streak >= s.consecutive_frames) | nonfin | (slot_frames >= s.max_frames))
+            ke = self.kinetic.numpy()
+            strain = self.max_strain.numpy()
+            held = slot_frames > gate
+            slot_rise = np.where(held & (ke > slot_ke * 1.0001) & (ke > 1e-3 * v), slot_rise + 1, 0)
+            slot_ke = ke
+            history[busy] = np.roll(history[busy], -1, axis=1)
+            history[busy, -1] = last_max[busy]
+            failure = np.full(w, "", dtype=object)
+            failure[nonfin] = "non-finite: NaN/inf positions"
+            blown = busy & ~nonfin & ((strain > s.explode_strain) | (last_max > s.explode_step_cm)
+                                      | (slot_rise >= s.energy_growth_frames))
+            for slot in np.flatnonzero(blown):
+                if strain[slot] > s.explode_strain:
+                    failure[slot] = f"explosion: edge strain {strain[slot]:.3g} in flight"
+                elif last_max[slot] > s.explode_step_cm:
+                    failure[slot] = f"explosion: a vertex moved {last_max[slot]:.3g} cm in one frame"
+                else:
+                    failure[slot] = f"explosion: kinetic energy rose {slot_rise[slot]} frames in a row"
+            converged_now = busy & (slot_streak >= s.consecutive_frames)
+            capped = busy & (slot_frames >= s.max_frames) & ~converged_now
+            for slot in np.flatnonzero(capped & (failure == "")):
+                h = history[slot][-min(60, int(slot_frames[slot])):]
+                half = len(h) // 2
+                stalled = half > 0 and h[half:].mean() >= 0.7 * h[:half].mean()
+                failure[slot] = ("not converged: oscillating or stalled at the frame cap" if stalled else
+                                 "not converged: still settling at the frame cap")
+            finished = busy & (converged_now | (failure != ""))
             if finished.any():
                 slots = np.flatnonzero(finished)
                 pos, disp = self._gather(slots)
@@ -301,10 +349,10 @@ class BatchSettler:
                 for row, slot in enumerate(slots):
                     p = int(slot_pose[slot])
                     bad = bool(nonfin[slot]) or not np.isfinite(pos[row]).all()
-                    r = PoseResult(p, pos[row], bool(slot_streak[slot] >= s.consecutive_frames and not bad),
-                                   int(slot_frames[slot]), float(np.percentile(disp[row], s.percentile)),
-                                   float(last_max[slot]), bad, int(slot_frames[slot] * s.substeps),
-                                   now - slot_t0[slot])
+                    why = failure[slot] or ("non-finite: NaN/inf positions" if bad else "")
+                    r = PoseResult(p, pos[row], why == "", int(slot_frames[slot]),
+                                   float(np.percentile(disp[row], s.percentile)), float(last_max[slot]), bad,
+                                   int(slot_frames[slot] * s.substeps), now - slot_t0[slot], why)
                     results[p] = r
                     done_count += 1
                     if on_done is not None:
