@@ -15,13 +15,14 @@ import h5py
 import numpy as np
 
 SCHEMA = "clothgen.cache"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 REASON_LEN = 64
+LADDER_LEN = 48
 STATUS_FIELDS = {
     "done": np.bool_, "ok": np.bool_, "converged": np.bool_, "non_finite": np.bool_,
     "frames": np.int32, "solver_steps": np.int64, "residual_cm": np.float32, "max_step_cm": np.float32,
     "max_penetration_cm": np.float32, "max_strain": np.float32, "mean_strain": np.float32,
-    "max_compression": np.float32, "wall_s": np.float32, "inverse_lbs_cond": np.float32,
+    "max_compression": np.float32, "wall_s": np.float32, "inverse_lbs_cond": np.float32, "attempts": np.int32,
 }
 
 
@@ -155,6 +156,7 @@ class CacheWriter:
         for key, dt in STATUS_FIELDS.items():
             st.create_dataset(key, shape=(n,), dtype=dt, fillvalue=0)
         st.create_dataset("reason", shape=(n,), dtype=f"S{REASON_LEN}", fillvalue=b"")
+        st.create_dataset("ladder", shape=(n,), dtype=f"S{LADDER_LEN}", fillvalue=b"")
         for key, arr in (per_pose or {}).items():
             g.create_dataset(key, data=np.asarray(arr))
         f.flush()
@@ -163,7 +165,7 @@ class CacheWriter:
         return self.file[f"sets/{name}/status/done"][...].astype(bool)
 
     def write_poses(self, name: str, indices: np.ndarray, vertices: np.ndarray, deltas: np.ndarray,
-                    status: dict[str, np.ndarray], reasons: list[str]) -> None:
+                    status: dict[str, np.ndarray], reasons: list[str], ladder: list[str] | None = None) -> None:
         """Write settled poses (sorted indices) and flush, so a crash keeps them."""
         g = self.file[f"sets/{name}"]
         for row, i in enumerate(indices):
@@ -177,6 +179,9 @@ class CacheWriter:
         reason = st["reason"][...]
         reason[indices] = [r.encode()[:REASON_LEN] for r in reasons]
         st["reason"][...] = reason
+        lad = st["ladder"][...]
+        lad[indices] = [x.encode()[:LADDER_LEN] for x in (ladder or ["base"] * len(indices))]
+        st["ladder"][...] = lad
         done = st["done"][...]
         done[indices] = True
         st["done"][...] = done
@@ -236,6 +241,7 @@ class CacheReader:
         st = self.file[f"sets/{name}/status"]
         out = {k: st[k][...] for k in st.keys()}
         out["reason"] = np.asarray([r.decode() for r in out["reason"]])
+        out["ladder"] = np.asarray([r.decode() for r in out["ladder"]])
         return out
 
     def rotations(self, name: str) -> np.ndarray:

@@ -122,6 +122,18 @@ class DrapeConfig:
 
 
 @dataclass(frozen=True)
+class StabilityConfig:
+    """What happens to a pose that fails: it is retried on a ladder of safer settings."""
+
+    retries: int = 2  # extra attempts per failed pose; 0: none
+    # each attempt adds the next step: substeps (half dt), transition (twice as slow), iterations (twice),
+    # self_contact (on)
+    ladder: list = field(default_factory=lambda: ["substeps", "transition", "iterations", "self_contact"])
+    retry_on: list = field(default_factory=lambda: ["non-finite", "explosion", "not converged", "edge strain",
+                                                    "penetration"])
+
+
+@dataclass(frozen=True)
 class QualityConfig:
     max_penetration_cm: float = 0.5  # deeper than this inside a proxy: failed
     max_strain: float = 0.5  # an edge stretched by more than 50 %: failed (explosion or snag)
@@ -141,6 +153,7 @@ class Config:
     knn: KnnConfig = field(default_factory=KnnConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     quality: QualityConfig = field(default_factory=QualityConfig)
+    stability: StabilityConfig = field(default_factory=StabilityConfig)
     source: str = "<defaults>"
 
     def to_dict(self) -> dict[str, Any]:
@@ -276,6 +289,11 @@ def validate(cfg: Config) -> None:
         (cfg.knn.min_spacing >= 0, "knn.min_spacing must be >= 0"),
         (cfg.knn.features in ("rotations", "coeffs"), "knn.features must be rotations or coeffs"),
         (all(isinstance(m, int) for m in cfg.knn.must_include), "knn.must_include must list frame indices"),
+        (cfg.stability.retries >= 0, "stability.retries must be >= 0"),
+        (all(x in ("substeps", "transition", "iterations", "self_contact") for x in cfg.stability.ladder),
+         "stability.ladder: steps are substeps, transition, iterations, self_contact"),
+        (cfg.settle.explode_strain > 0, "settle.explode_strain must be positive"),
+        (cfg.settle.explode_step_cm > 0, "settle.explode_step_cm must be positive"),
         (cfg.train.n_components > 0, "train.n_components must be positive"),
         (0.0 < cfg.train.test_fraction < 1.0, "train.test_fraction must be in (0, 1)"),
         (0.0 <= cfg.train.keyframe_test_fraction < 1.0, "train.keyframe_test_fraction must be in [0, 1)"),

@@ -197,7 +197,8 @@ def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = 
         job = SettleJob(g.vertices, g.faces, rest, with_static.skin_indices, with_static.skin_weights,
                         np.asarray(scene["proxies"], dtype=np.int64), cfg.material, cfg.contact, settle,
                         QualityThresholds(cfg.quality.max_penetration_cm, cfg.quality.max_strain), plan.device,
-                        plan.batch_size)
+                        plan.batch_size, cfg.stability.retries, tuple(cfg.stability.ladder),
+                        tuple(cfg.stability.retry_on))
         for name, ps in plan.sets.items():
             writer.create_set(name, ps.rotations, {"source": ps.source, "seed": -1 if ps.seed is None else ps.seed,
                                                    "meta": ps.meta, "source_files": list(ps.source_files)},
@@ -260,13 +261,13 @@ def _settle_set(writer: CacheWriter, name: str, ps: PoseSet, job: SettleJob, pla
     if todo == 0:
         return
     t0 = time.perf_counter()
-    counts = {"ok": 0, "failed": 0}
+    verdicts: dict[int, bool] = {}  # latest ok per pose: a retry overwrites the first try
     with progress_bar(total=len(ps), initial=int(done.sum()), desc=f"settle {name}", enabled=show_progress) as bar:
         def write(res) -> None:
-            writer.write_poses(name, res.indices, res.vertices, res.deltas, res.status, res.reasons)
-            counts["ok"] += int(res.status["ok"].sum())
-            counts["failed"] += int((~res.status["ok"]).sum())
-            bar.set_postfix(ok=counts["ok"], failed=counts["failed"])
+            writer.write_poses(name, res.indices, res.vertices, res.deltas, res.status, res.reasons, res.ladder)
+            verdicts.update(zip(res.indices.tolist(), res.status["ok"].tolist()))
+            n_ok = sum(verdicts.values())
+            bar.set_postfix(ok=n_ok, failed=len(verdicts) - n_ok)
 
         settle_poses(job, batches, plan.workers, plan.continuous, bar.update, write)
     prev = float(writer.file[f"sets/{name}"].attrs.get("settle_wall_s", 0.0))

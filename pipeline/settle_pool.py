@@ -7,6 +7,7 @@ so CPU runs stay deterministic.
 
 from __future__ import annotations
 
+import dataclasses
 import multiprocessing as mp
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from collections.abc import Callable
@@ -19,6 +20,24 @@ from sim.quality import QualityThresholds, edge_strain, judge, penetration, uniq
 from sim.scene import ClothMaterial, ContactSettings
 from sim.settle import BatchSettler, SettleSettings
 from sim.skinning import SkinWeights, inverse_lbs, lbs
+
+
+LADDER_STEPS = {
+    "substeps": lambda s: dataclasses.replace(s, substeps=2 * s.substeps),
+    "transition": lambda s: dataclasses.replace(s, transition_s=max(2.0 * s.transition_s, 0.5),
+                                                max_frames=s.max_frames + int(s.transition_s * s.fps)),
+    "iterations": lambda s: dataclasses.replace(s, iterations=2 * s.iterations),
+    "self_contact": lambda s: dataclasses.replace(s, self_contact=True),
+}
+
+
+def ladder_settings(base: SettleSettings, ladder: list[str], attempt: int) -> tuple[SettleSettings, str]:
+    """Settings of retry `attempt` (1, 2, ...): the first `attempt` steps of the ladder applied together."""
+    s = base
+    steps = ladder[:attempt]
+    for step in steps:
+        s = LADDER_STEPS[step](s)
+    return s, "+".join(steps) or "base"
 
 
 @dataclass
@@ -37,6 +56,9 @@ class SettleJob:
     thresholds: QualityThresholds
     device: str
     num_worlds: int
+    retries: int = 0
+    ladder: tuple = ()
+    retry_on: tuple = ()
 
 
 @dataclass
@@ -47,6 +69,17 @@ class BatchOutput:
     deltas: np.ndarray  # (n, V, 3)
     status: dict[str, np.ndarray]
     reasons: list[str]
+    ladder: list[str] | None = None  # settings each pose finally settled with
+
+    def take(self, rows: np.ndarray, other: "BatchOutput", other_rows: np.ndarray, step: str) -> None:
+        """Replace `rows` with `other_rows` of another output (a retry)."""
+        self.vertices[rows] = other.vertices[other_rows]
+        self.deltas[rows] = other.deltas[other_rows]
+        for k in self.status:
+            self.status[k][rows] = other.status[k][other_rows]
+        for r, o in zip(rows, other_rows):
+            self.reasons[r] = other.reasons[o]
+            self.ladder[r] = step
 
 
 class _Worker:
@@ -57,6 +90,7 @@ class _Worker:
                                     job.contact, job.settings, job.device, job.proxy_indices)
         self.edges = unique_edges(job.faces)
         self.skin = SkinWeights(job.skin_indices, job.skin_weights)
+        self._self_contact_settler: BatchSettler | None = None
 
     def _starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Start shapes and start body poses for the configured start strategy."""
@@ -88,9 +122,52 @@ class _Worker:
             "max_penetration_cm": pen, "max_strain": strain.max(axis=1),
             "mean_strain": np.abs(np.where(np.isfinite(strain), strain, 0.0)).mean(axis=1),
             "max_compression": -strain.min(axis=1), "wall_s": np.array([r.wall_s for r in results]),
-            "inverse_lbs_cond": cond.max(axis=1),
+            "inverse_lbs_cond": cond.max(axis=1), "attempts": np.ones(len(results), dtype=np.int32),
         }
-        return BatchOutput(batch_id, indices, pos, deltas, status, reasons)
+        return BatchOutput(batch_id, indices, pos, deltas, status, reasons, ["base"] * len(results))
+
+    def _retryable(self, out: BatchOutput) -> np.ndarray:
+        kinds = tuple(self.job.retry_on)
+        return np.array([not ok and r.split(":")[0].strip().startswith(kinds)
+                         for ok, r in zip(out.status["ok"], out.reasons)], dtype=bool)
+
+    def retry(self, out: BatchOutput, rotations: np.ndarray) -> BatchOutput:
+        """Re-settle the failed poses of `out` on the fallback ladder; a pose keeps the first attempt that passes
+        (or its last attempt). `rotations` are the poses of `out`, row for row."""
+        base = self.settler.settings
+        todo = np.flatnonzero(self._retryable(out))
+        try:
+            for attempt in range(1, self.job.retries + 1):
+                if len(todo) == 0:
+                    break
+                settings, step = ladder_settings(base, list(self.job.ladder), attempt)
+                settler = self._settler_for(settings)
+                starts, start_rot = self._starts(rotations[todo])
+                res = []
+                for i0 in range(0, len(todo), settler.num_worlds):
+                    sl = slice(i0, i0 + settler.num_worlds)
+                    part = settler.run_stream(starts[sl] if starts.ndim == 3 else starts, rotations[todo][sl],
+                                              None if start_rot is None else start_rot[sl])
+                    res += [dataclasses.replace(r, index=r.index + i0) for r in part]
+                again = self.postprocess(out.batch_id, out.indices[todo], rotations[todo], res)
+                again.status["attempts"][:] = attempt + 1
+                out.take(todo, again, np.arange(len(todo)), step)
+                todo = todo[self._retryable(again)]
+        finally:
+            self.settler.configure(base)
+        return out
+
+    def _settler_for(self, settings: SettleSettings) -> BatchSettler:
+        if not settings.self_contact:
+            self.settler.configure(settings)
+            return self.settler
+        if self._self_contact_settler is None:
+            j = self.job
+            self._self_contact_settler = BatchSettler(j.rest_shape, j.faces, self.character, j.num_worlds,
+                                                      j.material, j.contact, settings, j.device, j.proxy_indices)
+        else:
+            self._self_contact_settler.configure(settings)
+        return self._self_contact_settler
 
     def run(self, batch_id: int, indices: np.ndarray, rotations: np.ndarray,
             report: Callable[[int, int], None] | None) -> BatchOutput:
@@ -107,7 +184,7 @@ class _Worker:
         out = self.postprocess(batch_id, indices, rotations, res)
         # the batch occupied the process for as long as its slowest pose: share that time out
         out.status["wall_s"] = np.full(len(indices), max(r.wall_s for r in res) / len(indices))
-        return out
+        return self.retry(out, rotations) if self.job.retries else out
 
     def stream(self, indices: np.ndarray, rotations: np.ndarray, report: Callable[[int], None],
                sink: Callable[[BatchOutput], None], chunk: int = 64) -> None:
@@ -131,9 +208,16 @@ class _Worker:
             if len(pending) >= chunk:
                 submit()
 
+        failed: list[BatchOutput] = []
+
+        def keep(out: BatchOutput) -> None:
+            sink(out)
+            if self.job.retries and self._retryable(out).any():
+                failed.append(out)
+
         def hand_over(block: bool = False) -> None:
             while futures and (block or futures[0].done()):
-                sink(futures.pop(0).result())
+                keep(futures.pop(0).result())
 
         with ThreadPoolExecutor(max_workers=1) as pool:
             self.settler.run_stream(starts, rotations, start_rot, on_done=on_done,
@@ -141,6 +225,11 @@ class _Worker:
             if pending:
                 submit()
             hand_over(block=True)
+        # the fallback ladder for what failed, once the stream is through; the cache rows are overwritten
+        position = {int(i): k for k, i in enumerate(indices)}
+        for out in failed:
+            local = np.array([position[int(i)] for i in out.indices])
+            sink(self.retry(out, rotations[local]))
 
 
 _worker: _Worker | None = None

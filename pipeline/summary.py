@@ -29,6 +29,7 @@ def summarize_status(h5_path: str) -> dict:
                 "poses": n, "ok": int(ok.sum()), "converged": int(st["converged"].sum()),
                 "failed": int((~ok).sum()),
                 "reasons": dict(Counter(_reason_kind(r) for r in st["reason"][~ok])),
+                "retried": int((st["attempts"] > 1).sum()), "recovered": int(((st["attempts"] > 1) & ok).sum()),
                 "frames_mean": float(st["frames"].mean()) if n else 0.0,
                 "solver_steps_mean": float(st["solver_steps"].mean()) if n else 0.0,
                 "penetration_cm": pct(pen), "max_strain": pct(strain),
@@ -44,6 +45,8 @@ def format_summary(s: dict) -> str:
     for name, d in s["sets"].items():
         lines.append(f"set {name}: {d['poses']} poses, {d['ok']} ok, {d['converged']} converged, "
                      f"{d['failed']} failed")
+        if d["retried"]:
+            lines.append(f"  retried on the fallback ladder: {d['retried']}, recovered {d['recovered']}")
         for reason, count in sorted(d["reasons"].items(), key=lambda kv: -kv[1]):
             lines.append(f"  failed: {count} x {reason}")
         p, m = d["penetration_cm"], d["max_strain"]

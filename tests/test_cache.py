@@ -22,6 +22,7 @@ def _status(n):
     return {k: np.ones(n, dtype=t) for k, t in STATUS_FIELDS.items() if k != "done"}
 
 
+
 def test_round_trip(tmp_path):
     path = str(tmp_path / "c.h5")
     st = _static()
