@@ -186,7 +186,9 @@ def sweep_rows(cfg: Config) -> list[tuple[str, dict, str, str]]:
     ]
 
 
-def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 480.0, log=print) -> dict:
+def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 480.0, log=print,
+              save=None) -> dict:
+    """`save(result)` is called after every row, so a run cut short keeps what it measured."""
     t_start = time.perf_counter()
     ch = Character()
     poses, labels = benchmark_poses(cfg, ch, *((1, 1, 1) if quick else (12, 10, 10)))
@@ -248,13 +250,16 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
             k: getattr(settings, k) for k in ("substeps", "iterations", "tolerance_cm", "fps", "collide_every",
                                               "start", "self_contact", "use_cuda_graph")})
         out["rows"].append(m)
+        if save:
+            save(out)
         log(f"{name:<42} {m['time_per_pose_s'] * 1000:8.1f} ms/pose {m['steps_per_pose']:7.0f} steps "
             f"dev {m['dev_mean_mm']:6.2f} / {m['dev_max_mm']:6.1f} mm  failed {m['failed']}")
     out["wall_s"] = time.perf_counter() - t_start
     return out
 
 
-def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float = 480.0, log=print) -> dict:
+def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float = 480.0, log=print,
+                save=None) -> dict:
     """Frame time against worlds (graph on/off), memory per world, continuous vs fixed batches."""
     import warp as wp
 
@@ -296,7 +301,14 @@ def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float =
         vsub = w * len(g.vertices) * cfg.settle.substeps / (ms / 1000.0)
         row["vertex_substeps_per_s"] = vsub
         row["vertex_iterations_per_s"] = vsub * cfg.settle.iterations
+        try:
+            row["bytes_per_vertex_iteration"] = iteration_bytes_per_vertex(settler)
+        except Exception as exc:  # Newton renamed an array: the estimate is optional
+            row["bytes_per_vertex_iteration"] = None
+            log(f"  (no byte estimate: {exc})")
         rows.append(row)
+        if save:
+            save(out)
         log(f"{w:5d} worlds: {ms:8.2f} ms/frame, {vsub:.3g} vertex-substeps/s, build {build_s:.1f} s"
             + (f", {row['memory_per_world_mb']:.1f} MB/world" if cuda else ""))
         del settler
@@ -323,6 +335,25 @@ def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float =
             f"({fixed / cont:.2f}x)")
     out["wall_s"] = time.perf_counter() - t_start
     return out
+
+
+def iteration_bytes_per_vertex(settler: BatchSettler) -> float:
+    """Bytes a VBD iteration must touch per vertex if every array it reads or writes moved once (a lower bound on its
+    memory traffic: neighbours re-read across colours come on top): the state, the solver's per-particle scratch,
+    the triangle and bending-edge data and the vertex adjacency."""
+    m, sv = settler.model, settler.solver
+    adj = getattr(m, "soft_mesh_adjacency_device", None)
+    arrays = [settler.state_in.particle_q, getattr(sv, "particle_q_prev", None), getattr(sv, "inertia", None),
+              m.particle_mass, m.particle_flags, getattr(sv, "particle_forces", None),
+              getattr(sv, "particle_hessians", None), getattr(sv, "particle_displacements", None),
+              m.tri_indices, m.tri_poses, m.tri_materials, m.tri_areas, m.edge_indices, m.edge_rest_angle,
+              m.edge_rest_length, getattr(m, "edge_bending_properties", None)]
+    if adj is not None:
+        arrays += [getattr(adj, k, None) for k in ("v_adj_tris", "v_adj_tris_offsets", "v_adj_edges",
+                                                   "v_adj_edges_offsets")]
+    total = sum(int(np.prod(a.shape)) * wp.types.type_size_in_bytes(a.dtype)
+                for a in arrays if a is not None and hasattr(a, "shape"))
+    return total / max(1, m.particle_count)
 
 
 def time_frames(settler: BatchSettler, rest: np.ndarray, poses: np.ndarray, frames: int) -> float:
@@ -471,7 +502,7 @@ def write_report(sweep: dict | None, scaling: dict | None, out_dir: str, presets
         lines += [f"## Scaling ({scaling['device']}, {scaling['date']}, {scaling['vertices']} vertices, default "
                   f"settings, every world busy)", "",
                   "| worlds | ms / frame (graph) | ms / frame (no graph) | vertex-substeps / s | memory / world MB "
-                  "| model build s |", "| --- | --- | --- | --- | --- | --- |"]
+                  "| model build s | traffic GB/s (lower bound) |", "| --- | --- | --- | --- | --- | --- | --- |"]
         for r in scaling["rows"]:
             g = r.get("ms_per_frame_graph")
             ng = r.get("ms_per_frame_nograph")
@@ -479,6 +510,18 @@ def write_report(sweep: dict | None, scaling: dict | None, out_dir: str, presets
             lines.append(f"| {r['worlds']} | {g:.2f} |" if g is not None else f"| {r['worlds']} | - |")
             lines[-1] += (f" {ng:.2f} |" if ng is not None else " - |") + f" {r['vertex_substeps_per_s']:.3g} | " \
                          + (f"{mem:.1f}" if mem is not None else "-") + f" | {r['build_s']:.1f} |"
+            b = r.get("bytes_per_vertex_iteration")
+            lines[-1] += f" {b * r['vertex_iterations_per_s'] / 1e9:.0f} |" if b else " - |"
+        best = max(scaling["rows"], key=lambda r: r["vertex_substeps_per_s"], default=None)
+        if best and best.get("bytes_per_vertex_iteration"):
+            b = best["bytes_per_vertex_iteration"]
+            peak = peak_bandwidth_gbs(scaling["device"])
+            lines += ["", f"Memory bound: a VBD iteration touches at least {b:.0f} bytes per vertex (state, solver "
+                          f"scratch, triangle and bending data, adjacency, each moved once; neighbours re-read across "
+                          f"colours come on top). At {best['worlds']} worlds that is "
+                          f"{b * best['vertex_iterations_per_s'] / 1e9:.0f} GB/s"
+                      + (f", {100 * b * best['vertex_iterations_per_s'] / 1e9 / peak:.0f} % of the card's "
+                         f"{peak:.0f} GB/s" if peak else "") + "."]
         if scaling.get("continuous"):
             c = scaling["continuous"]
             lines += ["", f"Continuous batching: {c['poses']} poses through {c['worlds']} worlds took "
@@ -491,6 +534,14 @@ def write_report(sweep: dict | None, scaling: dict | None, out_dir: str, presets
     with open(path, "w") as fh:
         fh.write("\n".join(lines))
     return path
+
+
+def peak_bandwidth_gbs(device: str) -> float | None:
+    """Datasheet HBM bandwidth of the lent cards (SXM parts), for the memory-bound comparison."""
+    for name, gbs in (("H200", 4800.0), ("H100", 3350.0)):
+        if name in device:
+            return gbs
+    return None
 
 
 def write_presets(path: str, chosen: dict[str, dict], sweep: dict) -> None:

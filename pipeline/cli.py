@@ -115,7 +115,7 @@ def _bench_parser(sub) -> None:
                                    "(frame time against worlds, CUDA graph, memory, continuous batching), report "
                                    "(merge the JSON results into docs/benchmarks and configs/presets.toml).")
     _add_config_args(p)
-    p.add_argument("--stage", choices=["sweep", "scaling", "report", "all"], default="all")
+    p.add_argument("--stage", choices=["sweep", "scaling", "stability", "report", "all"], default="all")
     p.add_argument("--device", default="auto")
     p.add_argument("--quick", action="store_true", help="a few poses on a coarse mesh (CPU, CI); default on CPU")
     p.add_argument("--results", default="docs/benchmarks", help="folder of the JSON results")
@@ -279,7 +279,8 @@ def cmd_bench(args) -> int:
 
     cfg = load_config(_config_path(args), _overrides(args))
     device = resolve_device(args.device) if args.stage != "report" else "cpu"
-    quick = args.quick or (args.stage != "report" and not device.startswith("cuda"))
+    # sweep and scaling need a GPU to be meaningful: on CPU they run small; the stability map runs fully anywhere
+    quick = args.quick or (args.stage not in ("report", "stability") and not device.startswith("cuda"))
     if quick and args.results == "docs/benchmarks":
         args.results = "out/bench_quick"  # a quick CPU run never overwrites the published GPU results
     os.makedirs(args.results, exist_ok=True)
@@ -287,12 +288,21 @@ def cmd_bench(args) -> int:
     for stage in ("sweep", "scaling"):
         if args.stage in (stage, "all"):
             fn = bench.run_sweep if stage == "sweep" else bench.run_scaling
-            result = fn(cfg, device, quick=quick, budget_s=args.budget)
-            result["quick"] = quick
-            with open(paths[stage] + ".partial", "w") as fh:
-                json.dump(result, fh, indent=1)
-            os.replace(paths[stage] + ".partial", paths[stage])
+
+            def save(result, path=paths[stage]):  # atomically, after every row: a cut-short run keeps its rows
+                result["quick"] = quick
+                with open(path + ".partial", "w") as fh:
+                    json.dump(result, fh, indent=1)
+                os.replace(path + ".partial", path)
+
+            save(fn(cfg, device, quick=quick, budget_s=args.budget, save=save))
             print(f"wrote {paths[stage]}")
+    if args.stage == "stability":
+        from .stability_map import run_stability_map, write_stability_report
+
+        data = run_stability_map(cfg, device, quick, workers=cfg.run.workers or (os.cpu_count() or 1))
+        print(f"wrote {write_stability_report(data, args.results)}")
+        return 0
     if args.stage in ("report", "all"):
         loaded = {}
         for k, p in paths.items():

@@ -81,6 +81,7 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
     except GarmentError as exc:
         raise UserError(str(exc)) from exc
     character = Character()
+    check_fit(character, garment)
     sets: dict[str, PoseSet] = {}
     if cfg.poses.file:
         try:
@@ -105,6 +106,22 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
     continuous = cuda if cfg.settle.continuous == "auto" else cfg.settle.continuous == "on"
     return Plan(device, mode, garment, authored, sets, batch, workers, continuous,
                 os.path.join(out.dir, out.name + ".h5"), os.path.join(out.dir, out.name + ".usdc"))
+
+
+def check_fit(character: Character, garment: Garment) -> None:
+    """The garment must sit on the character in the bind pose: not metres away, not deep inside."""
+    fit = character.garment_fit(garment.vertices)
+    if fit["median_gap_cm"] > 15.0:
+        raise UserError(f"{garment.source}: the garment does not sit on the character (median distance "
+                        f"{fit['median_gap_cm']:.1f} cm from the body in the bind pose); check garment.offset and "
+                        f"garment.units")
+    if fit["inside_fraction"] > 0.10 or fit["max_depth_cm"] > 3.0:
+        raise UserError(f"{garment.source}: the garment starts inside the body ({100 * fit['inside_fraction']:.0f} % "
+                        f"of its vertices, up to {fit['max_depth_cm']:.1f} cm deep); check garment.offset, "
+                        f"garment.units and its size")
+    if fit["inside_fraction"] > 0:
+        log.warning("%s: %.1f %% of the garment starts inside the body (up to %.2f cm); the rest drape pushes it out",
+                    garment.source, 100 * fit["inside_fraction"], fit["max_depth_cm"])
 
 
 def sample_pose_set(cfg: Config, count: int, character: Character) -> PoseSet:

@@ -32,11 +32,13 @@ LADDER_STEPS = {
 
 
 def ladder_settings(base: SettleSettings, ladder: list[str], attempt: int) -> tuple[SettleSettings, str]:
-    """Settings of retry `attempt` (1, 2, ...): the first `attempt` steps of the ladder applied together."""
+    """Settings of retry `attempt` (1, 2, ...): the first `attempt` steps of the ladder applied together, and
+    half as many frames again for each attempt (a safer setting is also a slower one)."""
     s = base
     steps = ladder[:attempt]
     for step in steps:
         s = LADDER_STEPS[step](s)
+    s = dataclasses.replace(s, max_frames=int(s.max_frames * 1.5 ** attempt))
     return s, "+".join(steps) or "base"
 
 

@@ -1,0 +1,154 @@
+"""`clothgen bench --stage stability`: converged / retried / failed over stretch stiffness x time step (x iterations),
+on benchmark poses, with the fallback ladder on. Writes docs/benchmarks/stability.md and stability.png."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from .config import Config
+
+STIFFNESS = (1e3, 1e4, 1e5, 1e6, 1e7)
+SUBSTEPS = (2, 5, 10, 20, 40)
+ITERATIONS = (1, 3)
+
+
+def _cell(args) -> dict:
+    """One cell of the map, in a worker process."""
+    cfg, garment, rest, skin, poses, stretch, substeps, iterations, device = args
+    import warp as wp
+
+    from sim.quality import QualityThresholds
+
+    from .settle_pool import SettleJob, _Worker
+
+    wp.config.quiet = True
+    mat = dataclasses.replace(cfg.material, stretch_stiffness=stretch, area_stiffness=stretch)
+    settings = dataclasses.replace(cfg.settle, substeps=substeps, iterations=iterations)
+    job = SettleJob(garment.vertices, garment.faces, rest, skin.indices, skin.weights,
+                    np.arange(n_proxies()), mat, cfg.contact, settings,
+                    QualityThresholds(cfg.quality.max_penetration_cm, cfg.quality.max_strain), device, len(poses),
+                    cfg.stability.retries, tuple(cfg.stability.ladder), tuple(cfg.stability.retry_on))
+    t0 = time.perf_counter()
+    out = _Worker(job).run(0, np.arange(len(poses)), poses, None)
+    ok = out.status["ok"].astype(bool)
+    retried = out.status["attempts"] > 1
+    return {"stretch": stretch, "substeps": substeps, "iterations": iterations,
+            "ok_first": int((ok & ~retried).sum()), "recovered": int((ok & retried).sum()),
+            "failed": int((~ok).sum()), "reasons": sorted({r.split(":")[0] for r in out.reasons if r}),
+            "finite": bool(np.isfinite(out.vertices).all()), "max_strain": float(out.status["max_strain"].max()),
+            "wall_s": time.perf_counter() - t0}
+
+
+def n_proxies() -> int:
+    from sim.character import Character
+
+    return len(Character().proxies)
+
+
+def run_stability_map(cfg: Config, device: str, quick: bool, workers: int = 2, log=print) -> dict:
+    from sim.character import Character
+    from sim.garment import load_garment, remesh_isotropic
+    from sim.skinning import compute_skin_weights
+
+    from .bench import benchmark_poses
+    from .dataset import rest_drape
+
+    ch = Character()
+    full = load_garment(cfg.garment.path, prim=cfg.garment.prim or None, units=cfg.garment.units,
+                        up_axis=cfg.garment.up_axis)
+    edge = 5.0
+    g = full if device.startswith("cuda") and not quick else remesh_isotropic(full, edge)
+    poses, labels = benchmark_poses(cfg, ch, *((1, 1, 1) if quick else (3, 3, 2)))
+    cfg = dataclasses.replace(cfg, settle=dataclasses.replace(cfg.settle, max_frames=120 if quick else 240),
+                              stability=dataclasses.replace(cfg.stability, retries=1))
+    rest, _ = rest_drape(cfg, g, ch, device)
+    skin = compute_skin_weights(rest, g.faces, ch)
+    stiff = (1e3, 1e5, 1e7) if quick else STIFFNESS
+    subs = (2, 20) if quick else SUBSTEPS
+    its = (3,) if quick else ITERATIONS
+    cells = [(cfg, g, rest, skin, poses, k, n, i, device) for i in its for k in stiff for n in subs]
+    t0 = time.perf_counter()
+    if device.startswith("cuda") or workers <= 1:
+        results = [_cell(c) for c in cells]
+    else:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            results = list(pool.map(_cell, cells))
+    for r in results:
+        log(f"stretch {r['stretch']:.0e} substeps {r['substeps']:2d} it {r['iterations']}: ok {r['ok_first']} "
+            f"recovered {r['recovered']} failed {r['failed']} {r['reasons']}")
+    from .bench import device_name
+
+    return {"device": device_name(device), "date": time.strftime("%Y-%m-%d"), "vertices": int(len(g.vertices)),
+            "poses": len(poses), "labels": labels, "fps": cfg.settle.fps, "max_frames": cfg.settle.max_frames,
+            "default": {"stretch": 1e5, "substeps": 20, "iterations": 3}, "cells": results, "quick": quick,
+            "wall_s": time.perf_counter() - t0}
+
+
+def write_stability_report(data: dict, out_dir: str) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out_dir, exist_ok=True)
+    cells = data["cells"]
+    its = sorted({c["iterations"] for c in cells})
+    stiff = sorted({c["stretch"] for c in cells})
+    subs = sorted({c["substeps"] for c in cells})
+    n = data["poses"]
+    lines = ["# Stability map", "",
+             f"{data['device']}, {data['date']}: {n} benchmark poses ({', '.join(dict.fromkeys(data['labels']))}) on a "
+             f"{data['vertices']}-vertex shirt, {data['fps']:g} frames per second, at most {data['max_frames']} frames "
+             f"a pose, the fallback ladder on (one retry). Each cell: poses ok at the first try / recovered by the "
+             f"retry / failed (and why). The default is marked **bold**.", ""]
+    fig, axes = plt.subplots(1, len(its), figsize=(5.5 * len(its), 4.2), squeeze=False)
+    for ax, it in zip(axes[0], its):
+        lines += [f"## {it} VBD iteration{'s' if it > 1 else ''} per step", "",
+                  "| stretch stiffness (dyn/cm) | " + " | ".join(f"dt 1/{int(data['fps'] * s)} s ({s} substeps)"
+                                                             for s in subs) + " |",
+                  "| --- |" + " --- |" * len(subs)]
+        img = np.zeros((len(stiff), len(subs), 3))
+        for a, k in enumerate(stiff):
+            row = []
+            for b, s in enumerate(subs):
+                c = next(c for c in cells if c["stretch"] == k and c["substeps"] == s and c["iterations"] == it)
+                txt = f"{c['ok_first']}/{c['recovered']}/{c['failed']}"
+                if c["failed"]:
+                    txt += " (" + ", ".join(c["reasons"]) + ")"
+                d = data["default"]
+                if (k, s, it) == (d["stretch"], d["substeps"], d["iterations"]):
+                    txt = f"**{txt}**"
+                row.append(txt)
+                img[a, b] = [c["failed"] / n, c["ok_first"] / n, c["recovered"] / n]  # red, green, blue
+            lines.append(f"| {k:.0e} | " + " | ".join(row) + " |")
+        lines.append("")
+        rgb = np.stack([img[..., 0] + img[..., 2] * 0.9, img[..., 1] * 0.8 + img[..., 2] * 0.7,
+                        img[..., 2] * 0.2], axis=-1).clip(0, 1)
+        ax.imshow(rgb, origin="lower", aspect="auto")
+        ax.set_xticks(range(len(subs)), [f"1/{int(data['fps'] * s)}" for s in subs])
+        ax.set_yticks(range(len(stiff)), [f"{k:.0e}" for k in stiff])
+        ax.set_xlabel("time step (s)")
+        ax.set_ylabel("stretch stiffness (dyn/cm)")
+        ax.set_title(f"{it} iteration(s): green ok, yellow recovered, red failed", fontsize=8)
+        d = data["default"]
+        if it == d["iterations"] and d["stretch"] in stiff and d["substeps"] in subs:
+            ax.scatter([subs.index(d["substeps"])], [stiff.index(d["stretch"])], marker="*", s=200, c="white",
+                       edgecolors="black")
+    fig.tight_layout()
+    fig.savefig(os.path.join(out_dir, "stability.png"), dpi=100)
+    plt.close(fig)
+    lines += ["![stability map](stability.png)", ""]
+    path = os.path.join(out_dir, "stability.md")
+    with open(path, "w") as fh:
+        fh.write("\n".join(lines))
+    with open(os.path.join(out_dir, "stability.json"), "w") as fh:
+        json.dump(data, fh, indent=1)
+    return path

@@ -1,0 +1,188 @@
+"""Numerical stability at the extremes (CPU, small meshes): poses at the joint limits, stiffness over decades,
+large and small steps, coarse and fine garments, bad placement, pinched cloth, and the fallback ladder.
+
+Every settle must end finite, with bounded strain, and either converge or fail with a reason its numbers back up."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pipeline.errors import UserError
+from pipeline.settle_pool import SettleJob, _Worker, ladder_settings
+from poses import rotations as rot
+from poses.limits import default_limits, limit_rotation
+from poses.skeleton import JOINT_INDEX
+from sim.quality import QualityThresholds, edge_strain, unique_edges
+from sim.scene import ClothMaterial, ContactSettings
+from sim.settle import BatchSettler, SettleSettings
+from sim.skinning import compute_skin_weights
+
+pytestmark = pytest.mark.integration
+
+JOINTS = ["spine1", "spine2", "spine3", "neck", "left_collar", "right_collar", "left_shoulder", "right_shoulder",
+          "left_elbow", "right_elbow"]
+FAST = SettleSettings(substeps=10, iterations=3, max_frames=150, transition_s=0.25)
+KINDS = ("non-finite", "explosion", "not converged", "edge strain", "penetration")
+
+
+@pytest.fixture(scope="module")
+def tiny(shirt, character):
+    """A 5 cm remesh, already draped on the bind pose (poses start from a rest drape, as in a dataset)."""
+    from sim.garment import remesh_isotropic
+
+    g = remesh_isotropic(shirt, 5.0)
+    drape = BatchSettler(g.vertices, g.faces, character, 1, ClothMaterial(), ContactSettings(),
+                         dataclasses.replace(FAST, transition_s=0.0, max_frames=200), "cpu")
+    g.rest = drape.run(g.vertices, character.bind_rotations[None]).positions[0]
+    return g
+
+
+def _job(character, g, settings=FAST, material=ClothMaterial(), worlds=4, retries=0, ladder=()):
+    start = getattr(g, "rest", g.vertices)
+    skin = compute_skin_weights(start, g.faces, character)
+    return SettleJob(g.vertices, g.faces, start, skin.indices, skin.weights, np.arange(len(character.proxies)),
+                     material, ContactSettings(), settings, QualityThresholds(), "cpu", worlds, retries,
+                     tuple(ladder), KINDS)
+
+
+def _check(out, rest, faces, thresholds=QualityThresholds()):
+    """Finite, strain bounded, and the verdict agrees with the numbers."""
+    assert np.isfinite(out.vertices).all()
+    strain = edge_strain(out.vertices, rest, unique_edges(faces))
+    for i, (ok, reason) in enumerate(zip(out.status["ok"], out.reasons)):
+        if ok:
+            assert reason == "" and out.status["converged"][i]
+            assert strain[i].max() <= thresholds.max_strain
+            assert out.status["max_penetration_cm"][i] <= thresholds.max_penetration_cm
+        else:
+            kind = reason.split(":")[0]
+            assert kind.startswith(KINDS), reason
+            if kind == "penetration":
+                assert out.status["max_penetration_cm"][i] > thresholds.max_penetration_cm
+            if kind == "edge strain":
+                assert out.status["max_strain"][i] > thresholds.max_strain
+            if kind == "not converged":
+                assert not out.status["converged"][i]
+        if not reason.startswith(("explosion", "non-finite")):
+            assert strain[i].max() < 1.0  # nothing blew up unnoticed
+
+
+def _limit_poses(character):
+    """Every posed joint alone at both ends of its range, then all of them together at each end."""
+    limits = default_limits()
+    poses = []
+
+    def at(q, j, end):
+        lim = limits[j]
+        u = np.array([end])
+        q[JOINT_INDEX[j]] = limit_rotation(lim, u, np.zeros(1), np.array([end]))[0]
+
+    for j in JOINTS:
+        for end in (-1.0, 1.0):
+            q = np.array(character.bind_rotations, copy=True)
+            at(q, j, end)
+            poses.append(q)
+    for end in (-1.0, 1.0):
+        q = np.array(character.bind_rotations, copy=True)
+        for j in JOINTS:
+            at(q, j, end)
+        poses.append(q)
+    return rot.canonical(np.stack(poses))
+
+
+def test_poses_at_every_joint_limit(character, tiny):
+    poses = _limit_poses(character)
+    worker = _Worker(_job(character, tiny, worlds=len(poses)))
+    out = worker.run(0, np.arange(len(poses)), poses, None)
+    _check(out, tiny.vertices, tiny.faces)
+    assert out.status["ok"].mean() > 0.6  # most single-joint extremes settle fine
+    # the shoulders at their extremes push the arm into the torso or pinch the cloth: penetration, said so
+    shoulders = [i for i in range(20) if JOINTS[i // 2].endswith("shoulder")]
+    assert any(out.reasons[i].startswith("penetration") for i in shoulders)
+
+
+@pytest.mark.parametrize("stretch, bending", [(1e2, 5.0), (1e3, 0.0), (1e5, 1e4), (1e7, 5.0), (1e7, 0.0)])
+def test_material_over_five_decades(character, tiny, stretch, bending):
+    mat = dataclasses.replace(ClothMaterial(), stretch_stiffness=stretch, area_stiffness=stretch,
+                              bending_stiffness=bending)
+    q = np.tile(character.bind_rotations, (2, 1, 1))
+    q[1, JOINT_INDEX["left_shoulder"]] = rot.from_rotvec([0.0, 0.0, -0.4])
+    out = _Worker(_job(character, tiny, material=mat, worlds=2)).run(0, np.arange(2), q, None)
+    _check(out, tiny.vertices, tiny.faces)
+    if stretch <= 1e2:
+        assert not out.status["ok"].all()  # far too soft: the shirt stretches off the shoulders, and it says so
+    if stretch >= 1e5:
+        assert out.status["max_strain"].max() < 0.3
+
+
+@pytest.mark.parametrize("substeps, iterations", [(1, 3), (2, 1), (40, 1), (10, 30)])
+def test_time_steps_and_iterations(character, tiny, substeps, iterations):
+    s = dataclasses.replace(FAST, substeps=substeps, iterations=iterations,
+                            max_frames=120 if substeps < 40 else 60)
+    q = np.tile(character.bind_rotations, (2, 1, 1))
+    q[1, JOINT_INDEX["spine2"]] = rot.from_rotvec([0.3, 0.0, 0.0])
+    out = _Worker(_job(character, tiny, settings=s, worlds=2)).run(0, np.arange(2), q, None)
+    _check(out, tiny.vertices, tiny.faces)
+
+
+def test_very_coarse_and_full_resolution(character, shirt):
+    from sim.garment import remesh_isotropic
+
+    coarse = remesh_isotropic(shirt, 8.0)
+    assert len(coarse.vertices) < 200
+    q = character.bind_rotations[None]
+    for g, frames in ((coarse, 150), (shirt, 25)):
+        out = _Worker(_job(character, g, settings=dataclasses.replace(FAST, max_frames=frames, transition_s=0.0),
+                           worlds=1)).run(0, np.arange(1), q, None)
+        assert np.isfinite(out.vertices).all()
+        assert out.status["max_strain"].max() < 0.5
+        _check(out, g.vertices, g.faces)
+    assert out.reasons[0].startswith("not converged")  # 25 frames cannot drape the full shirt: and it says so
+
+
+def test_pinched_armpit(character, tiny):
+    """The arm pressed against the torso closes a gap thinner than two layers of cloth."""
+    q = np.array(character.bind_rotations, copy=True)[None]
+    q[0, JOINT_INDEX["left_shoulder"]] = rot.from_rotvec([0.0, 0.0, -np.radians(86.0)])
+    q[0, JOINT_INDEX["right_shoulder"]] = rot.from_rotvec([0.0, 0.0, np.radians(86.0)])
+    out = _Worker(_job(character, tiny, worlds=1)).run(0, np.arange(1), q, None)
+    _check(out, tiny.vertices, tiny.faces)
+
+
+def test_fallback_ladder_recovers_a_failed_pose(character, tiny):
+    # far too few frames: the first try cannot converge; the ladder's first step (half dt, 1.5x frames) can
+    s = dataclasses.replace(FAST, max_frames=24, transition_s=0.2)
+    q = np.array(character.bind_rotations, copy=True)[None]
+    q[0, JOINT_INDEX["left_shoulder"]] = rot.from_rotvec([0.0, 0.0, -0.3])  # the arm goes up a little
+    plain = _Worker(_job(character, tiny, settings=s, worlds=1)).run(0, np.arange(1), q, None)
+    assert not plain.status["ok"][0] and plain.reasons[0].startswith("not converged")
+    worker = _Worker(_job(character, tiny, settings=s, worlds=1, retries=3,
+                          ladder=["substeps", "transition", "iterations"]))
+    out = worker.run(0, np.arange(1), q, None)
+    assert out.status["attempts"][0] >= 2 and out.ladder[0] != "base"
+    assert out.status["ok"][0], out.reasons
+    _check(out, tiny.vertices, tiny.faces)
+    assert worker.settler.settings == s  # the base settings are back for the next batch
+    settings, step = ladder_settings(s, ["substeps", "transition", "iterations", "self_contact"], 4)
+    assert settings.substeps == 2 * s.substeps and settings.self_contact and step.count("+") == 3
+
+
+def test_garment_placement_errors(character, shirt, tmp_path):
+    from pipeline.config import load_config
+    from pipeline.dataset import plan_run
+
+    far = load_config(None, ["garment.offset=[1000.0, 0.0, 0.0]", "run.device='cpu'", "run.mode='production'",
+                             "poses.count=2"])
+    with pytest.raises(UserError, match="does not sit on the character"):
+        plan_run(far)
+    shrunk = tmp_path / "small.obj"
+    import trimesh
+
+    v = shirt.vertices
+    c = v.mean(axis=0)
+    trimesh.Trimesh((v - c) * 0.7 + c, shirt.faces, process=False).export(str(shrunk))
+    inside = load_config(None, [f"garment.path='{shrunk}'", "garment.units='cm'", "run.device='cpu'",
+                                "run.mode='production'", "poses.count=2"])
+    with pytest.raises(UserError, match="starts inside the body"):
+        plan_run(inside)
