@@ -187,7 +187,7 @@ def sweep_rows(cfg: Config) -> list[tuple[str, dict, str, str]]:
 
 
 def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 480.0, log=print,
-              save=None) -> dict:
+              save=None, worlds: list[int] | None = None) -> dict:
     """`save(result)` is called after every row, so a run cut short keeps what it measured."""
     t_start = time.perf_counter()
     ch = Character()
@@ -214,6 +214,7 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
         ref_settings, substeps=20, iterations=5)
     chk, _ = settle_all(cfg, ch, setups["full"], check, poses, device, settler=ref_settler)
     d = 10.0 * np.linalg.norm(chk["positions"] - ref["positions"], axis=2)
+    t_start = time.perf_counter()  # the budget is for the rows: the reference always runs
     out["reference"]["check"] = {"settings": {"substeps": check.substeps, "iterations": check.iterations,
                                               "tolerance_cm": check.tolerance_cm},
                                  "dev_mean_mm": float(d.mean()), "dev_p95_mm": float(np.percentile(d, 95)),
@@ -259,7 +260,7 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
 
 
 def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float = 480.0, log=print,
-                save=None) -> dict:
+                save=None, worlds: list[int] | None = None) -> dict:
     """Frame time against worlds (graph on/off), memory per world, continuous vs fixed batches."""
     import warp as wp
 
@@ -274,8 +275,9 @@ def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float =
                                   settle=dataclasses.replace(cfg.settle, substeps=10, max_frames=50,
                                                              transition_s=0.2))
     setup = make_setup(cfg, ch, "full", g, poses, device)
+    t_start = time.perf_counter()  # the budget is for the measurements, not the rest drape and the compile
     cuda = device.startswith("cuda")
-    sizes = [1, 2, 4] if quick else [1, 8, 64, 256, 512, 1024]
+    sizes = list(worlds) if worlds else ([1, 2, 4] if quick else [1, 8, 64, 256, 512, 1024])
     frames = 3 if quick else 10
     rows = []
     out = {"device": device_name(device), "date": time.strftime("%Y-%m-%d"), "vertices": int(len(g.vertices)),
@@ -503,7 +505,7 @@ def write_report(sweep: dict | None, scaling: dict | None, out_dir: str, presets
                   f"settings, every world busy)", "",
                   "| worlds | ms / frame (graph) | ms / frame (no graph) | vertex-substeps / s | memory / world MB "
                   "| model build s | traffic GB/s (lower bound) |", "| --- | --- | --- | --- | --- | --- | --- |"]
-        for r in scaling["rows"]:
+        for r in sorted(scaling["rows"], key=lambda r: r["worlds"]):
             g = r.get("ms_per_frame_graph")
             ng = r.get("ms_per_frame_nograph")
             mem = r.get("memory_per_world_mb")

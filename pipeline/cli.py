@@ -119,7 +119,14 @@ def _bench_parser(sub) -> None:
     p.add_argument("--device", default="auto")
     p.add_argument("--quick", action="store_true", help="a few poses on a coarse mesh (CPU, CI); default on CPU")
     p.add_argument("--results", default="docs/benchmarks", help="folder of the JSON results")
-    p.add_argument("--budget", type=float, default=480.0, help="seconds per stage before rows are skipped")
+    p.add_argument("--budget", type=float, default=480.0,
+                   help="seconds of measurement per stage (after the set-up) before rows are skipped")
+    p.add_argument("--edge-cm", type=float, help="stability: remesh edge of the garment (0: full resolution; "
+                   "default 5 on CPU, full on CUDA)")
+    p.add_argument("--substeps", help="stability: comma-separated substeps per frame (default 2,5,10,20,40)")
+    p.add_argument("--iterations", help="stability: comma-separated VBD iterations (default 1,3)")
+    p.add_argument("--worlds", help="scaling: comma-separated world counts, in the order to run them "
+                   "(default 1,8,64,256,512,1024)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -295,12 +302,15 @@ def cmd_bench(args) -> int:
                     json.dump(result, fh, indent=1)
                 os.replace(path + ".partial", path)
 
-            save(fn(cfg, device, quick=quick, budget_s=args.budget, save=save))
+            worlds = [int(x) for x in args.worlds.split(",")] if args.worlds else None
+            save(fn(cfg, device, quick=quick, budget_s=args.budget, save=save, worlds=worlds))
             print(f"wrote {paths[stage]}")
     if args.stage == "stability":
         from .stability_map import run_stability_map, write_stability_report
 
-        data = run_stability_map(cfg, device, quick, workers=cfg.run.workers or (os.cpu_count() or 1))
+        ints = lambda v: tuple(int(x) for x in v.split(",")) if v else None
+        data = run_stability_map(cfg, device, quick, workers=cfg.run.workers or (os.cpu_count() or 1),
+                                 edge_cm=args.edge_cm, substeps=ints(args.substeps), iterations=ints(args.iterations))
         print(f"wrote {write_stability_report(data, args.results)}")
         return 0
     if args.stage in ("report", "all"):

@@ -82,6 +82,8 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
         raise UserError(str(exc)) from exc
     character = Character()
     check_fit(character, garment)
+    for w in material_warnings(cfg):
+        log.warning("%s: %s", cfg.source, w)
     sets: dict[str, PoseSet] = {}
     if cfg.poses.file:
         try:
@@ -106,6 +108,16 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
     continuous = cuda if cfg.settle.continuous == "auto" else cfg.settle.continuous == "on"
     return Plan(device, mode, garment, authored, sets, batch, workers, continuous,
                 os.path.join(out.dir, out.name + ".h5"), os.path.join(out.dir, out.name + ".usdc"))
+
+
+def material_warnings(cfg: Config) -> list[str]:
+    """Settings outside the stable region of docs/benchmarks/stability.md, which still run."""
+    out = []
+    if cfg.material.stretch_stiffness > cfg.contact.stiffness:
+        out.append(f"material.stretch_stiffness ({cfg.material.stretch_stiffness:g}) is above contact.stiffness "
+                   f"({cfg.contact.stiffness:g}): the cloth will push into the body (penetration failures); raise "
+                   f"contact.stiffness to at least the stretch stiffness")
+    return out
 
 
 def check_fit(character: Character, garment: Garment) -> None:

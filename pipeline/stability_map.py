@@ -51,7 +51,11 @@ def n_proxies() -> int:
     return len(Character().proxies)
 
 
-def run_stability_map(cfg: Config, device: str, quick: bool, workers: int = 2, log=print) -> dict:
+def run_stability_map(cfg: Config, device: str, quick: bool, workers: int = 2, log=print,
+                      edge_cm: float | None = None, substeps: tuple[int, ...] | None = None,
+                      iterations: tuple[int, ...] | None = None) -> dict:
+    """edge_cm: the remesh edge of the garment (default: the full shirt on CUDA, 5 cm on CPU); substeps and
+    iterations: the grid's columns and layers (defaults SUBSTEPS, ITERATIONS)."""
     from sim.character import Character
     from sim.garment import load_garment, remesh_isotropic
     from sim.skinning import compute_skin_weights
@@ -62,56 +66,96 @@ def run_stability_map(cfg: Config, device: str, quick: bool, workers: int = 2, l
     ch = Character()
     full = load_garment(cfg.garment.path, prim=cfg.garment.prim or None, units=cfg.garment.units,
                         up_axis=cfg.garment.up_axis)
-    edge = 5.0
-    g = full if device.startswith("cuda") and not quick else remesh_isotropic(full, edge)
+    if edge_cm is None:
+        edge_cm = 0.0 if device.startswith("cuda") and not quick else 5.0
+    g = full if edge_cm <= 0 else remesh_isotropic(full, edge_cm)
     poses, labels = benchmark_poses(cfg, ch, *((1, 1, 1) if quick else (3, 3, 2)))
     cfg = dataclasses.replace(cfg, settle=dataclasses.replace(cfg.settle, max_frames=120 if quick else 240),
                               stability=dataclasses.replace(cfg.stability, retries=1))
     rest, _ = rest_drape(cfg, g, ch, device)
     skin = compute_skin_weights(rest, g.faces, ch)
     stiff = (1e3, 1e5, 1e7) if quick else STIFFNESS
-    subs = (2, 20) if quick else SUBSTEPS
-    its = (3,) if quick else ITERATIONS
+    subs = tuple(substeps) if substeps else ((2, 20) if quick else SUBSTEPS)
+    its = tuple(iterations) if iterations else ((3,) if quick else ITERATIONS)
     cells = [(cfg, g, rest, skin, poses, k, n, i, device) for i in its for k in stiff for n in subs]
     t0 = time.perf_counter()
+    results = []
+
+    def report(r: dict) -> None:  # a line per cell as it lands, with the ETA: the full map takes a while on CPU
+        results.append(r)
+        el = time.perf_counter() - t0
+        eta = el / len(results) * (len(cells) - len(results))
+        log(f"[{len(results)}/{len(cells)}, ETA {eta / 60:.0f} min] stretch {r['stretch']:.0e} substeps "
+            f"{r['substeps']:2d} it {r['iterations']}: ok {r['ok_first']} recovered {r['recovered']} failed "
+            f"{r['failed']} {r['reasons']} ({r['wall_s']:.0f} s)", flush=True)
+
     if device.startswith("cuda") or workers <= 1:
-        results = [_cell(c) for c in cells]
+        for c in cells:
+            report(_cell(c))
     else:
         import multiprocessing as mp
 
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
-            results = list(pool.map(_cell, cells))
-    for r in results:
-        log(f"stretch {r['stretch']:.0e} substeps {r['substeps']:2d} it {r['iterations']}: ok {r['ok_first']} "
-            f"recovered {r['recovered']} failed {r['failed']} {r['reasons']}")
+            for r in pool.map(_cell, cells):
+                report(r)
     from .bench import device_name
 
     return {"device": device_name(device), "date": time.strftime("%Y-%m-%d"), "vertices": int(len(g.vertices)),
-            "poses": len(poses), "labels": labels, "fps": cfg.settle.fps, "max_frames": cfg.settle.max_frames,
+            "edge_cm": edge_cm, "poses": len(poses), "labels": labels, "fps": cfg.settle.fps, "max_frames": cfg.settle.max_frames,
             "default": {"stretch": 1e5, "substeps": 20, "iterations": 3}, "cells": results, "quick": quick,
             "wall_s": time.perf_counter() - t0}
 
 
+def map_name(data: dict) -> str:
+    e = data.get("edge_cm", 5.0)
+    return "full" if not e else f"{e:g}cm"
+
+
 def write_stability_report(data: dict, out_dir: str) -> str:
+    """Save this map as stability_<mesh>.json and rewrite stability.md from every map in the folder."""
+    import glob
+
+    os.makedirs(out_dir, exist_ok=True)
+    with open(os.path.join(out_dir, f"stability_{map_name(data)}.json"), "w") as fh:
+        json.dump(data, fh, indent=1)
+    maps = []
+    for p in sorted(glob.glob(os.path.join(out_dir, "stability_*.json"))):
+        with open(p) as fh:
+            maps.append(json.load(fh))
+    maps.sort(key=lambda d: -d["vertices"])
+    lines = ["# Stability map", "",
+             "Converged / retried / failed over stretch stiffness x time step x VBD iterations, on benchmark poses "
+             "(random, walk keyframes, poses at the joint limits), with the fallback ladder on (one retry). Each "
+             "cell: poses ok at the first try / recovered by the retry / failed (and why). The default is marked "
+             "**bold**. Written by `clothgen bench --stage stability`.", ""]
+    for d in maps:
+        lines += _map_section(d, out_dir)
+    path = os.path.join(out_dir, "stability.md")
+    with open(path, "w") as fh:
+        fh.write("\n".join(lines))
+    return path
+
+
+def _map_section(data: dict, out_dir: str) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    os.makedirs(out_dir, exist_ok=True)
     cells = data["cells"]
     its = sorted({c["iterations"] for c in cells})
     stiff = sorted({c["stretch"] for c in cells})
     subs = sorted({c["substeps"] for c in cells})
     n = data["poses"]
-    lines = ["# Stability map", "",
-             f"{data['device']}, {data['date']}: {n} benchmark poses ({', '.join(dict.fromkeys(data['labels']))}) on a "
-             f"{data['vertices']}-vertex shirt, {data['fps']:g} frames per second, at most {data['max_frames']} frames "
-             f"a pose, the fallback ladder on (one retry). Each cell: poses ok at the first try / recovered by the "
-             f"retry / failed (and why). The default is marked **bold**.", ""]
+    name = map_name(data)
+    mesh = "full resolution" if name == "full" else f"{data['edge_cm']:g} cm edges"
+    lines = [f"## {data['vertices']}-vertex shirt ({mesh})", "",
+             f"{data['device']}, {data['date']}: {n} benchmark poses ({', '.join(dict.fromkeys(data['labels']))}), "
+             f"{data['fps']:g} frames per second, at most {data['max_frames']} frames a pose; "
+             f"{data['wall_s'] / 60:.0f} min.", ""]
     fig, axes = plt.subplots(1, len(its), figsize=(5.5 * len(its), 4.2), squeeze=False)
     for ax, it in zip(axes[0], its):
-        lines += [f"## {it} VBD iteration{'s' if it > 1 else ''} per step", "",
+        lines += [f"### {it} VBD iteration{'s' if it > 1 else ''} per step", "",
                   "| stretch stiffness (dyn/cm) | " + " | ".join(f"dt 1/{int(data['fps'] * s)} s ({s} substeps)"
                                                              for s in subs) + " |",
                   "| --- |" + " --- |" * len(subs)]
@@ -143,12 +187,6 @@ def write_stability_report(data: dict, out_dir: str) -> str:
             ax.scatter([subs.index(d["substeps"])], [stiff.index(d["stretch"])], marker="*", s=200, c="white",
                        edgecolors="black")
     fig.tight_layout()
-    fig.savefig(os.path.join(out_dir, "stability.png"), dpi=100)
+    fig.savefig(os.path.join(out_dir, f"stability_{name}.png"), dpi=100)
     plt.close(fig)
-    lines += ["![stability map](stability.png)", ""]
-    path = os.path.join(out_dir, "stability.md")
-    with open(path, "w") as fh:
-        fh.write("\n".join(lines))
-    with open(os.path.join(out_dir, "stability.json"), "w") as fh:
-        json.dump(data, fh, indent=1)
-    return path
+    return lines + [f"![stability map, {name}](stability_{name}.png)", ""]

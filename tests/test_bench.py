@@ -74,3 +74,26 @@ def test_quick_sweep_on_cpu():
     assert full["capsules"] > planned["capsules"]
     assert out["reference"]["check"]["dev_mean_mm"] >= 0
     json.dumps(out)  # the stage's result is plain JSON
+
+
+def _stability_map(edge_cm, vertices, failed_at):
+    cells = [{"stretch": k, "substeps": n, "iterations": 3, "ok_first": 0 if (k, n) == failed_at else 2,
+              "recovered": 0, "failed": 2 if (k, n) == failed_at else 0,
+              "reasons": ["explosion"] if (k, n) == failed_at else [], "finite": True, "max_strain": 0.1,
+              "wall_s": 1.0} for k in (1e4, 1e5) for n in (10, 20)]
+    return {"device": "test", "date": "2026-12-13", "vertices": vertices, "edge_cm": edge_cm, "poses": 2,
+            "labels": ["random", "limits"], "fps": 60.0, "max_frames": 100,
+            "default": {"stretch": 1e5, "substeps": 20, "iterations": 3}, "cells": cells, "quick": True,
+            "wall_s": 60.0}
+
+
+def test_stability_report_keeps_one_map_per_mesh(tmp_path):
+    from pipeline.stability_map import write_stability_report
+
+    write_stability_report(_stability_map(5.0, 300, (1e4, 10)), str(tmp_path))
+    path = write_stability_report(_stability_map(2.6, 1200, (1e4, 20)), str(tmp_path))
+    text = open(path).read()
+    assert text.index("1200-vertex shirt (2.6 cm edges)") < text.index("300-vertex shirt (5 cm edges)")
+    assert "**2/0/0**" in text  # the default cell, bold
+    assert text.count("0/0/2 (explosion)") == 2  # each map's failed cell
+    assert (tmp_path / "stability_2.6cm.png").stat().st_size > 0 and (tmp_path / "stability_5cm.png").exists()

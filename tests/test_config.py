@@ -43,3 +43,12 @@ def test_bad_file(tmp_path):
 def test_config_round_trips_to_json():
     cfg = load_config(None)
     assert isinstance(cfg, Config) and '"iterations"' in cfg.to_json()
+
+
+def test_cloth_stiffer_than_contact_is_warned():
+    from pipeline.dataset import material_warnings
+
+    assert material_warnings(load_config(None, [])) == []
+    (w,) = material_warnings(load_config(None, ["material.stretch_stiffness=1e6"]))
+    assert "contact.stiffness" in w and "1e+06" in w
+    assert material_warnings(load_config(None, ["material.stretch_stiffness=1e6", "contact.stiffness=1e7"])) == []
