@@ -126,8 +126,6 @@ def settle_all(cfg: Config, character: Character, setup: Setup, settings: Settle
 
 def surface_deviation_mm(points: np.ndarray, ref_vertices: np.ndarray, ref_faces: np.ndarray) -> np.ndarray:
     """Distance (mm) from each point to the reference surface, for meshes of another resolution (Warp BVH query)."""
-    import warp as wp
-
     with wp.ScopedDevice("cpu"):
         mesh = wp.Mesh(points=wp.array(ref_vertices.astype(np.float32), dtype=wp.vec3),
                        indices=wp.array(np.asarray(ref_faces, dtype=np.int32).ravel(), dtype=int))
@@ -155,7 +153,7 @@ def measure(cfg: Config, character: Character, setup: Setup, run: dict, poses: n
             "frames_per_pose": float(run["frames"].mean()), "dev_mean_mm": float(dev.mean()),
             "dev_p95_mm": float(np.percentile(dev, 95)), "dev_max_mm": float(dev.max()),
             "penetration_p95_cm": float(np.percentile(pen, 95)), "strain_max": float(strain.max()),
-                "failed": int((~ok).sum()), "not_converged": int((~converged).sum()),
+            "failed": int((~ok).sum()), "not_converged": int((~converged).sum()),
             "failures": sorted({r.split(":")[0] for r in reasons if r})}
 
 
@@ -262,8 +260,6 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
 def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float = 480.0, log=print,
                 save=None, worlds: list[int] | None = None) -> dict:
     """Frame time against worlds (graph on/off), memory per world, continuous vs fixed batches."""
-    import warp as wp
-
     t_start = time.perf_counter()
     ch = Character()
     poses, _ = benchmark_poses(cfg, ch, *((1, 1, 1) if quick else (12, 10, 10)))
@@ -360,8 +356,6 @@ def iteration_bytes_per_vertex(settler: BatchSettler) -> float:
 
 def time_frames(settler: BatchSettler, rest: np.ndarray, poses: np.ndarray, frames: int) -> float:
     """Mean wall time (ms) of a frame with every world busy, after warm-up frames (compile and capture)."""
-    import warp as wp
-
     for n_frames in (2, frames):
         t0 = time.perf_counter()
         try:
@@ -386,8 +380,6 @@ def _stop_after(frames: int):
 
 def device_name(device: str) -> str:
     if device.startswith("cuda"):
-        import warp as wp
-
         return wp.get_device(device).name
     return f"CPU ({platform.processor() or platform.machine()}, {os.cpu_count()} cores)"
 

@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
 
 from poses import rotations as rot
+from poses.poseset import save_npz_atomic
 from poses.skeleton import joint_indices
 from sim.character import Character
 from sim.skinning import SkinWeights, lbs
@@ -251,18 +251,7 @@ class NearestNeighborModel:
                   "bind_rotations": s.bind_rotations, "faces": s.faces}
         for i, (w, b) in enumerate(zip(self.weights_, self.biases_)):
             arrays[f"w{i}"], arrays[f"b{i}"] = w, b
-        d = os.path.dirname(os.path.abspath(path))
-        os.makedirs(d, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=d, suffix=".npz.partial")
-        os.close(fd)
-        try:
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.remove(tmp)
-            raise
+        save_npz_atomic(path, arrays)
 
 
 def load_model(path: str) -> NearestNeighborModel:

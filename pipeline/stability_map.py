@@ -20,7 +20,7 @@ ITERATIONS = (1, 3)
 
 def _cell(args) -> dict:
     """One cell of the map, in a worker process."""
-    cfg, garment, rest, skin, poses, stretch, substeps, iterations, device = args
+    cfg, garment, rest, skin, proxies, poses, stretch, substeps, iterations, device = args
     import warp as wp
 
     from sim.quality import QualityThresholds
@@ -31,7 +31,7 @@ def _cell(args) -> dict:
     mat = dataclasses.replace(cfg.material, stretch_stiffness=stretch, area_stiffness=stretch)
     settings = dataclasses.replace(cfg.settle, substeps=substeps, iterations=iterations)
     job = SettleJob(garment.vertices, garment.faces, rest, skin.indices, skin.weights,
-                    np.arange(n_proxies()), mat, cfg.contact, settings,
+                    proxies, mat, cfg.contact, settings,
                     QualityThresholds(cfg.quality.max_penetration_cm, cfg.quality.max_strain), device, len(poses),
                     cfg.stability.retries, tuple(cfg.stability.ladder), tuple(cfg.stability.retry_on))
     t0 = time.perf_counter()
@@ -43,12 +43,6 @@ def _cell(args) -> dict:
             "failed": int((~ok).sum()), "reasons": sorted({r.split(":")[0] for r in out.reasons if r}),
             "finite": bool(np.isfinite(out.vertices).all()), "max_strain": float(out.status["max_strain"].max()),
             "wall_s": time.perf_counter() - t0}
-
-
-def n_proxies() -> int:
-    from sim.character import Character
-
-    return len(Character().proxies)
 
 
 def run_stability_map(cfg: Config, device: str, quick: bool, workers: int = 2, log=print,
@@ -77,7 +71,8 @@ def run_stability_map(cfg: Config, device: str, quick: bool, workers: int = 2, l
     stiff = (1e3, 1e5, 1e7) if quick else STIFFNESS
     subs = tuple(substeps) if substeps else ((2, 20) if quick else SUBSTEPS)
     its = tuple(iterations) if iterations else ((3,) if quick else ITERATIONS)
-    cells = [(cfg, g, rest, skin, poses, k, n, i, device) for i in its for k in stiff for n in subs]
+    proxies = np.arange(len(ch.proxies))  # every capsule: the map is about the solver, not the scene planner
+    cells = [(cfg, g, rest, skin, proxies, poses, k, n, i, device) for i in its for k in stiff for n in subs]
     t0 = time.perf_counter()
     results = []
 

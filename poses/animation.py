@@ -33,14 +33,9 @@ MIXAMO_MAP = {
     "LeftToeBase": "left_foot", "RightUpLeg": "right_hip", "RightLeg": "right_knee", "RightFoot": "right_ankle",
     "RightToeBase": "right_foot",
 }
-CMU_MAP = {
-    "Hips": "pelvis", "LowerBack": "spine1", "Spine": "spine2", "Spine1": "spine3", "Neck": "neck", "Head": "head",
-    "LeftShoulder": "left_collar", "LeftArm": "left_shoulder", "LeftForeArm": "left_elbow", "LeftHand": "left_wrist",
-    "RightShoulder": "right_collar", "RightArm": "right_shoulder", "RightForeArm": "right_elbow",
-    "RightHand": "right_wrist", "LeftUpLeg": "left_hip", "LeftLeg": "left_knee", "LeftFoot": "left_ankle",
-    "LeftToeBase": "left_foot", "RightUpLeg": "right_hip", "RightLeg": "right_knee", "RightFoot": "right_ankle",
-    "RightToeBase": "right_foot",
-}
+# CMU differs only in the spine: LowerBack, Spine, Spine1 (Mixamo: Spine, Spine1, Spine2)
+CMU_MAP = {k: v for k, v in MIXAMO_MAP.items() if not k.startswith("Spine")} | {
+    "LowerBack": "spine1", "Spine": "spine2", "Spine1": "spine3"}
 # the body needs these to be posed meaningfully; the rest may stay at the T-pose
 REQUIRED_BVH = ("pelvis", "spine1", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_hip",
                 "right_hip")

@@ -4,20 +4,11 @@ import trimesh
 
 from sim.garment import GarmentError, load_garment, mesh_quality, remesh_isotropic, validate_and_repair
 
+from meshes import grid_mesh
+
 
 def _write_obj(path, v, f):
     trimesh.Trimesh(v, f, process=False).export(str(path))
-
-
-def _grid(n=6, size=40.0):
-    x, y = np.meshgrid(np.linspace(0, size, n), np.linspace(0, size, n))
-    v = np.stack([x.ravel(), y.ravel() + 100.0, np.zeros(n * n)], 1)
-    f = []
-    for i in range(n - 1):
-        for j in range(n - 1):
-            a = i * n + j
-            f += [(a, a + 1, a + n + 1), (a, a + n + 1, a + n)]
-    return v, np.array(f)
 
 
 def test_default_shirt_loads_in_cm_y_up(shirt):
@@ -28,7 +19,7 @@ def test_default_shirt_loads_in_cm_y_up(shirt):
 
 
 def test_obj_in_metres(tmp_path):
-    v, f = _grid()
+    v, f = grid_mesh()
     _write_obj(tmp_path / "m.obj", v / 100.0, f)
     g = load_garment(str(tmp_path / "m.obj"), units="m")
     assert np.allclose(g.vertices.max(0)[:2], [40.0, 140.0])
@@ -37,7 +28,7 @@ def test_obj_in_metres(tmp_path):
 
 
 def test_z_up_conversion(tmp_path):
-    v, f = _grid()
+    v, f = grid_mesh()
     vz = np.stack([v[:, 0], -v[:, 2], v[:, 1]], 1)  # the same mesh authored Z-up
     _write_obj(tmp_path / "z.obj", vz, f)
     g = load_garment(str(tmp_path / "z.obj"), up_axis="Z")
@@ -45,14 +36,14 @@ def test_z_up_conversion(tmp_path):
 
 
 def test_nan_mesh_is_rejected(tmp_path):
-    v, f = _grid()
+    v, f = grid_mesh()
     v[3, 1] = np.nan
     with pytest.raises(GarmentError, match="bad.obj: 1 vertices have NaN"):
         validate_and_repair(v, f, str(tmp_path / "bad.obj"))
 
 
 def test_degenerate_input_is_repaired_with_notes():
-    v, f = _grid(8)
+    v, f = grid_mesh(8)
     v = np.vstack([v, v[:1], [[500.0, 500.0, 500.0]]])  # a duplicate and an unreferenced vertex
     f = np.vstack([f, [[0, 0, 1]], [[1, 2, 3]], f[:1, ::-1]])  # zero-area, collinear-ish, duplicate (flipped)
     f = np.vstack([f, [[len(v) - 2, 1, 8]]])  # uses the duplicate of vertex 0
@@ -64,7 +55,7 @@ def test_degenerate_input_is_repaired_with_notes():
 
 
 def test_non_manifold_is_rejected():
-    v, f = _grid(4)
+    v, f = grid_mesh(4)
     extra = np.array([[0.0, 100.0, 10.0]])
     v = np.vstack([v, extra])
     f = np.vstack([f, [[f[0, 0], f[0, 2], len(v) - 1]]])  # a third triangle on the interior diagonal
@@ -73,7 +64,7 @@ def test_non_manifold_is_rejected():
 
 
 def test_flipped_triangles_are_reoriented():
-    v, f = _grid(6)
+    v, f = grid_mesh(6)
     f = f.copy()
     f[::3] = f[::3, ::-1]
     _, f2, notes = validate_and_repair(v, f, "flip.obj")
@@ -107,7 +98,7 @@ def test_preview_remesh_is_isotropic(shirt):
 def test_usd_garment_units_and_up_axis_from_the_stage(tmp_path):
     from pxr import Usd, UsdGeom
 
-    v, f = _grid()
+    v, f = grid_mesh()
     path = str(tmp_path / "g.usda")
     stage = Usd.Stage.CreateNew(path)
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)

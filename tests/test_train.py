@@ -12,18 +12,9 @@ from poses.sampler import sample_poses
 from sim.character import Character
 from sim.skinning import SkinWeights, compute_skin_weights, lbs
 
+from meshes import grid_mesh
+
 JOINTS = ["spine2", "left_shoulder", "right_shoulder", "left_elbow"]
-
-
-def _grid(n=8):
-    x, y = np.meshgrid(np.linspace(-12, 12, n), np.linspace(105, 135, n))
-    v = np.stack([x.ravel(), y.ravel(), np.full(n * n, 6.5)], 1)
-    f = []
-    for i in range(n - 1):
-        for j in range(n - 1):
-            a = i * n + j
-            f += [(a, a + 1, a + n + 1), (a, a + n + 1, a + n)]
-    return v, np.array(f)
 
 
 def _feature(q):
@@ -36,7 +27,7 @@ def _feature(q):
 def make_cache(path, n_random=800, n_keys=12, mode="production", ok=True, seed=0):
     rng = np.random.default_rng(seed)
     ch = Character()
-    rest, faces = _grid()
+    rest, faces = grid_mesh(8, x=(-12.0, 12.0), y=(105.0, 135.0), z=6.5)
     v = len(rest)
     skin = compute_skin_weights(rest, faces, ch)
     basis = np.linalg.qr(rng.normal(size=(3 * v, 3)))[0].T * 40.0  # three orthogonal shapes, cm scale
