@@ -184,9 +184,26 @@ def sweep_rows(cfg: Config) -> list[tuple[str, dict, str, str]]:
     ]
 
 
+def _reference_key(cfg: Config, poses: np.ndarray, vertices: np.ndarray, *settings: SettleSettings,
+                   device: str) -> str:
+    import hashlib
+
+    from .versions import package_versions
+
+    h = hashlib.sha256(np.ascontiguousarray(poses, np.float64).tobytes())
+    h.update(np.ascontiguousarray(vertices, np.float64).tobytes())
+    d = cfg.to_dict()
+    h.update(json.dumps([d["material"], d["contact"], d["drape"], [dataclasses.asdict(x) for x in settings],
+                         device_name(device), package_versions()], sort_keys=True, default=str).encode())
+    return h.hexdigest()[:24]
+
+
 def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 480.0, log=print,
-              save=None, worlds: list[int] | None = None) -> dict:
-    """`save(result)` is called after every row, so a run cut short keeps what it measured."""
+              save=None, worlds: list[int] | None = None, resume_dir: str | None = None) -> dict:
+    """`save(result)` is called after every row, so a run cut short keeps what it measured.
+
+    With `resume_dir`, the reference (the costly part) is kept there as sweep_reference.npz and rows already in its
+    sweep.json for the same reference are not measured again: a sweep cut short goes on where it stopped."""
     t_start = time.perf_counter()
     ch = Character()
     poses, labels = benchmark_poses(cfg, ch, *((1, 1, 1) if quick else (12, 10, 10)))
@@ -200,18 +217,30 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
     setups = {"full": make_setup(cfg, ch, "full", full, poses, device)}
     ref_settings = dataclasses.replace(base, **REFERENCE) if not quick else dataclasses.replace(
         base, substeps=15, iterations=4, tolerance_cm=0.005, max_frames=60)
-    log(f"reference: {len(poses)} poses, {ref_settings.substeps} substeps x {ref_settings.iterations} iterations")
-    ref, ref_settler = settle_all(cfg, ch, setups["full"], ref_settings, poses, device)
+    check = dataclasses.replace(base, **REFERENCE_CHECK) if not quick else dataclasses.replace(
+        ref_settings, substeps=20, iterations=5)
+    key = _reference_key(cfg, poses, full.vertices, ref_settings, check, device=device)
+    ref_path = os.path.join(resume_dir, "sweep_reference.npz") if resume_dir else None
+    ref, d = _load_reference(ref_path, key)
+    if ref is None:
+        log(f"reference: {len(poses)} poses, {ref_settings.substeps} substeps x {ref_settings.iterations} "
+            f"iterations")
+        ref, ref_settler = settle_all(cfg, ch, setups["full"], ref_settings, poses, device)
+        chk, _ = settle_all(cfg, ch, setups["full"], check, poses, device, settler=ref_settler)
+        del ref_settler
+        d = 10.0 * np.linalg.norm(chk["positions"] - ref["positions"], axis=2)
+        if ref_path:
+            _save_reference(ref_path, key, ref, d)
+    else:
+        log(f"reference read from {ref_path}")
+    done_rows = _resumable_rows(resume_dir, key)
     out = {"device": device_name(device), "date": time.strftime("%Y-%m-%d"), "poses": len(poses), "labels": labels,
            "vertices": {"full": int(len(full.vertices))}, "reference": {
+               "key": key,
                "settings": {k: getattr(ref_settings, k) for k in ("substeps", "iterations", "tolerance_cm",
                                                                   "max_frames")},
                "converged": int(ref["converged"].sum()), "frames_mean": float(ref["frames"].mean()),
-               "wall_s": ref["wall_s"]}, "rows": [], "skipped": []}
-    check = dataclasses.replace(base, **REFERENCE_CHECK) if not quick else dataclasses.replace(
-        ref_settings, substeps=20, iterations=5)
-    chk, _ = settle_all(cfg, ch, setups["full"], check, poses, device, settler=ref_settler)
-    d = 10.0 * np.linalg.norm(chk["positions"] - ref["positions"], axis=2)
+               "wall_s": float(ref["wall_s"])}, "rows": [], "skipped": []}
     t_start = time.perf_counter()  # the budget is for the rows: the reference always runs
     out["reference"]["check"] = {"settings": {"substeps": check.substeps, "iterations": check.iterations,
                                               "tolerance_cm": check.tolerance_cm},
@@ -224,6 +253,11 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
         rows = [(n, {**o, **({"max_frames": 50} if "max_frames" not in o else {"max_frames": 50})}, r, sc)
                 for n, o, r, sc in rows if n.startswith(("default", "Chaos", "preview mesh (", "ablation: all"))]
     for name, over, res, scene in rows:
+        if name in done_rows:
+            out["rows"].append(done_rows[name])
+            if res != "full" and res in done_rows[name].get("vertices", {}):
+                out["vertices"][res] = done_rows[name]["vertices"][res]
+            continue
         if time.perf_counter() - t_start > budget_s:
             out["skipped"].append(name)
             continue
@@ -245,7 +279,8 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
             out["rows"].append({"name": name, "error": f"{type(exc).__name__}: {exc}"})
             continue
         m = measure(cfg, ch, s, run, poses, ref, setups["full"], fixed_frames=settings.tolerance_cm < 1e-6)
-        m.update(name=name, resolution=res, scene=scene, capsules=int(len(proxies)), **{
+        m.update(name=name, resolution=res, scene=scene, capsules=int(len(proxies)),
+                 vertices={res: int(len(s.vertices))}, **{
             k: getattr(settings, k) for k in ("substeps", "iterations", "tolerance_cm", "fps", "collide_every",
                                               "start", "self_contact", "use_cuda_graph")})
         out["rows"].append(m)
@@ -255,6 +290,40 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
             f"dev {m['dev_mean_mm']:6.2f} / {m['dev_max_mm']:6.1f} mm  failed {m['failed']}")
     out["wall_s"] = time.perf_counter() - t_start
     return out
+
+
+def _load_reference(path: str | None, key: str) -> tuple[dict | None, np.ndarray | None]:
+    if not path or not os.path.isfile(path):
+        return None, None
+    with np.load(path) as f:
+        if str(f["key"]) != key:
+            return None, None
+        ref = {k: f[k] for k in ("positions", "converged", "frames", "steps", "non_finite")}
+        ref["wall_s"] = float(f["wall_s"])
+        return ref, f["check_dev_mm"]
+
+
+def _save_reference(path: str, key: str, ref: dict, check_dev_mm: np.ndarray) -> None:
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    tmp = path + ".partial.npz"
+    np.savez(tmp, key=key, check_dev_mm=check_dev_mm, **{k: ref[k] for k in (
+        "positions", "converged", "frames", "steps", "non_finite", "wall_s")})
+    os.replace(tmp, path)
+
+
+def _resumable_rows(resume_dir: str | None, key: str) -> dict[str, dict]:
+    """Rows of an earlier sweep.json measured against the same reference, by name."""
+    path = os.path.join(resume_dir, "sweep.json") if resume_dir else None
+    if not path or not os.path.isfile(path):
+        return {}
+    try:
+        with open(path) as fh:
+            old = json.load(fh)
+    except (OSError, ValueError):
+        return {}
+    if old.get("reference", {}).get("key") != key:
+        return {}
+    return {r["name"]: r for r in old.get("rows", []) if "error" not in r}
 
 
 def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float = 480.0, log=print,
@@ -304,6 +373,10 @@ def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float =
         except Exception as exc:  # Newton renamed an array: the estimate is optional
             row["bytes_per_vertex_iteration"] = None
             log(f"  (no byte estimate: {exc})")
+        if cuda and "profile" not in out:
+            out["profile"] = kernel_profile(settler, setup.rest, q, frames=2)
+            log("  GPU time by kernel (one frame, no graph): " + ", ".join(
+                f"{k['kernel']} {k['share']:.0%}" for k in out["profile"]["kernels"][:5]))
         rows.append(row)
         if save:
             save(out)
@@ -364,6 +437,35 @@ def time_frames(settler: BatchSettler, rest: np.ndarray, poses: np.ndarray, fram
             pass
         wp.synchronize_device(settler.device)
     return 1000.0 * (time.perf_counter() - t0) / frames
+
+
+def kernel_profile(settler: BatchSettler, rest: np.ndarray, poses: np.ndarray, frames: int = 2) -> dict:
+    """Where a frame's GPU time goes: kernel times summed by name (CUDA events per launch, graph off), against the
+    frame's wall time, so launch gaps and host work show as the difference."""
+    settler.configure(dataclasses.replace(settler.settings, use_cuda_graph=False))
+    try:
+        settler.run_stream(rest, poses, on_frame=_stop_after(1))  # warm up
+    except _Stop:
+        pass
+    wp.synchronize_device(settler.device)
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_KERNEL_BUILTIN | wp.TIMING_MEMCPY | wp.TIMING_MEMSET)
+    t0 = time.perf_counter()
+    try:
+        settler.run_stream(rest, poses, on_frame=_stop_after(frames))
+    except _Stop:
+        pass
+    results = wp.timing_end()
+    wall_ms = 1000.0 * (time.perf_counter() - t0) / frames
+    by_name: dict[str, list[float]] = {}
+    for r in results:
+        by_name.setdefault(r.name, []).append(r.elapsed)
+    gpu_ms = sum(sum(v) for v in by_name.values()) / frames
+    kernels = sorted(({"kernel": k, "ms_per_frame": sum(v) / frames, "launches_per_frame": len(v) / frames}
+                      for k, v in by_name.items()), key=lambda d: -d["ms_per_frame"])
+    for k in kernels:
+        k["share"] = k["ms_per_frame"] / max(gpu_ms, 1e-9)
+    return {"worlds": settler.num_worlds, "frames": frames, "wall_ms_per_frame": wall_ms,
+            "gpu_ms_per_frame": gpu_ms, "launches_per_frame": len(results) / frames, "kernels": kernels[:20]}
 
 
 class _Stop(Exception):
@@ -521,6 +623,15 @@ def write_report(sweep: dict | None, scaling: dict | None, out_dir: str, presets
             lines += ["", f"Continuous batching: {c['poses']} poses through {c['worlds']} worlds took "
                           f"{c['continuous_s']:.1f} s against {c['fixed_s']:.1f} s in fixed batches "
                           f"({c['speedup']:.2f}x)."]
+        prof = scaling.get("profile")
+        if prof:
+            lines += ["", f"Where a frame goes at {prof['worlds']} worlds (graph off, CUDA events per launch): "
+                          f"{prof['launches_per_frame']:.0f} launches, {prof['gpu_ms_per_frame']:.1f} ms of GPU time "
+                          f"in a {prof['wall_ms_per_frame']:.1f} ms frame.", "",
+                      "| kernel | ms / frame | launches / frame | share of GPU time |", "| --- | --- | --- | --- |"]
+            for k in prof["kernels"][:10]:
+                lines.append(f"| {k['kernel']} | {k['ms_per_frame']:.2f} | {k['launches_per_frame']:.0f} | "
+                             f"{100 * k['share']:.0f} % |")
         if scaling.get("skipped"):
             lines += ["", f"Not run (time budget): {', '.join(scaling['skipped'])}."]
         lines.append("")

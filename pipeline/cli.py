@@ -118,6 +118,8 @@ def _bench_parser(sub) -> None:
     p.add_argument("--stage", choices=["sweep", "scaling", "stability", "report", "all"], default="all")
     p.add_argument("--device", default="auto")
     p.add_argument("--quick", action="store_true", help="a few poses on a coarse mesh (CPU, CI); default on CPU")
+    p.add_argument("--full", action="store_true", help="sweep/scaling at full size even on CPU (slow: for the "
+                   "CPU/GPU ratio)")
     p.add_argument("--results", default="docs/benchmarks", help="folder of the JSON results")
     p.add_argument("--budget", type=float, default=480.0,
                    help="seconds of measurement per stage (after the set-up) before rows are skipped")
@@ -287,7 +289,8 @@ def cmd_bench(args) -> int:
     cfg = load_config(_config_path(args), _overrides(args))
     device = resolve_device(args.device) if args.stage != "report" else "cpu"
     # sweep and scaling need a GPU to be meaningful: on CPU they run small; the stability map runs fully anywhere
-    quick = args.quick or (args.stage not in ("report", "stability") and not device.startswith("cuda"))
+    quick = args.quick or (args.stage not in ("report", "stability") and not device.startswith("cuda")
+                           and not args.full)
     if quick and args.results == "docs/benchmarks":
         args.results = "out/bench_quick"  # a quick CPU run never overwrites the published GPU results
     os.makedirs(args.results, exist_ok=True)
@@ -303,7 +306,8 @@ def cmd_bench(args) -> int:
                 os.replace(path + ".partial", path)
 
             worlds = [int(x) for x in args.worlds.split(",")] if args.worlds else None
-            save(fn(cfg, device, quick=quick, budget_s=args.budget, save=save, worlds=worlds))
+            extra = {"resume_dir": args.results} if stage == "sweep" else {}
+            save(fn(cfg, device, quick=quick, budget_s=args.budget, save=save, worlds=worlds, **extra))
             print(f"wrote {paths[stage]}")
     if args.stage == "stability":
         from .stability_map import run_stability_map, write_stability_report

@@ -19,7 +19,7 @@ import numpy as np
 from poses.poseset import PoseSet, PoseSetError, load_pose_set
 from poses.sampler import sample_poses
 from sim.character import Character
-from sim.garment import Garment, GarmentError, load_garment, mesh_quality, remesh_isotropic, resolve_path
+from sim.garment import Garment, GarmentError, cache_root, load_garment, mesh_quality, remesh_isotropic, resolve_path
 from sim.quality import QualityThresholds
 from sim.planner import plan_scene
 from sim.settle import BatchSettler
@@ -163,8 +163,31 @@ def fingerprint(cfg: Config, plan: Plan) -> str:
     return h.hexdigest()
 
 
+def _rest_drape_cache_path(cfg: Config, garment: Garment, character: Character, device: str) -> str:
+    """Content key of a rest drape: the mesh, the body, every setting the drape reads, the device and the versions."""
+    import warp as wp
+
+    h = hashlib.sha256()
+    for a in (np.ascontiguousarray(garment.vertices, np.float64), np.ascontiguousarray(garment.faces, np.int64),
+              np.ascontiguousarray(character.offsets, np.float64),
+              np.array([(*c.a, *c.b, c.radius, c.bone) for c in character.proxies], np.float64)):
+        h.update(a.tobytes())
+    d = cfg.to_dict()
+    h.update(json.dumps({k: d[k] for k in ("material", "contact", "settle", "drape")}, sort_keys=True).encode())
+    h.update(json.dumps([wp.get_device(device).name, package_versions(), "rest-v1"], sort_keys=True).encode())
+    return os.path.join(cache_root(), "rest_drape", h.hexdigest()[:32] + ".npz")
+
+
 def rest_drape(cfg: Config, garment: Garment, character: Character, device: str) -> tuple[np.ndarray, dict]:
-    """Settle the garment once on the bind pose: the base mesh every delta refers to."""
+    """Settle the garment once on the bind pose: the base mesh every delta refers to.
+
+    Kept by content (CLOTHGEN_CACHE_DIR/rest_drape): the full shirt's drape costs minutes on CPU, and every bench
+    stage, resumed dataset and stability map would otherwise settle the same drape again."""
+    cached = _rest_drape_cache_path(cfg, garment, character, device)
+    if os.path.isfile(cached):
+        with np.load(cached) as data:
+            status = json.loads(str(data["status"]))
+            return data["rest"].astype(np.float64), {**status, "cached": True}
     s = dataclasses.replace(cfg.settle, transition_s=0.0, max_frames=cfg.drape.max_frames,
                             tolerance_cm=cfg.drape.tolerance_cm, consecutive_frames=cfg.drape.consecutive_frames)
     settler = BatchSettler(garment.vertices, garment.faces, character, 1, cfg.material, cfg.contact, s, device)
@@ -176,6 +199,13 @@ def rest_drape(cfg: Config, garment: Garment, character: Character, device: str)
     if not r.converged[0]:
         log.warning("rest drape did not converge in %d frames (residual %.4f cm/frame); continuing",
                     r.frames[0], r.residual_cm[0])
+    try:
+        os.makedirs(os.path.dirname(cached), exist_ok=True)
+        tmp = cached + ".partial.npz"
+        np.savez(tmp, rest=r.positions[0], status=json.dumps(status))
+        os.replace(tmp, cached)
+    except OSError as exc:  # a read-only cache only costs time
+        log.info("rest drape not cached: %s", exc)
     return r.positions[0], status
 
 

@@ -216,6 +216,11 @@ def mesh_quality(v: np.ndarray, f: np.ndarray) -> dict[str, float]:
     }
 
 
+def cache_root() -> str:
+    """Where content-keyed results (remeshes, rest drapes) are kept: CLOTHGEN_CACHE_DIR, else ~/.cache/clothgen."""
+    return os.environ.get("CLOTHGEN_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "clothgen"))
+
+
 def _remesh_cache_path(g: Garment, target_edge_cm: float, iterations: int) -> str:
     import hashlib
 
@@ -223,8 +228,7 @@ def _remesh_cache_path(g: Garment, target_edge_cm: float, iterations: int) -> st
     h.update(np.ascontiguousarray(g.vertices, dtype=np.float64).tobytes())
     h.update(np.ascontiguousarray(g.faces, dtype=np.int64).tobytes())
     h.update(f"{target_edge_cm:.6g}/{iterations}/v1".encode())
-    root = os.environ.get("CLOTHGEN_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "clothgen"))
-    return os.path.join(root, "remesh", h.hexdigest()[:32] + ".npz")
+    return os.path.join(cache_root(), "remesh", h.hexdigest()[:32] + ".npz")
 
 
 def remesh_isotropic(g: Garment, target_edge_cm: float, iterations: int = 10) -> Garment:

@@ -42,12 +42,17 @@ def test_report_writes_tables_plot_and_presets(tmp_path):
     scaling = {"device": "test", "date": "2026-12-13", "vertices": 100, "rows": [
         {"worlds": 1, "ms_per_frame_graph": 1.0, "ms_per_frame_nograph": 2.0, "vertex_substeps_per_s": 1e6,
          "memory_per_world_mb": 1.5, "build_s": 0.2}], "continuous": {
-        "worlds": 2, "poses": 6, "fixed_s": 2.0, "continuous_s": 1.0, "speedup": 2.0}, "skipped": []}
+        "worlds": 2, "poses": 6, "fixed_s": 2.0, "continuous_s": 1.0, "speedup": 2.0}, "skipped": [],
+        "profile": {"worlds": 1, "frames": 2, "wall_ms_per_frame": 5.0, "gpu_ms_per_frame": 3.0,
+                    "launches_per_frame": 400, "kernels": [{"kernel": "forward kernel solve_color",
+                                                            "ms_per_frame": 2.4, "launches_per_frame": 300,
+                                                            "share": 0.8}]}}
     presets = tmp_path / "presets.toml"
     path = bench.write_report(sweep, scaling, str(tmp_path), str(presets))
     text = open(path).read()
     assert "4.0x fewer" in text or "4000" in text
     assert "failed to run: boom" in text and "Continuous batching" in text
+    assert "| forward kernel solve_color | 2.40 | 300 | 80 % |" in text
     assert (tmp_path / "pareto.png").stat().st_size > 1000 and (tmp_path / "sweep.csv").exists()
     ov = preset_overrides("fast", str(presets))
     assert "settle.substeps=10" in ov and 'settle.start="transition"' in ov
@@ -60,9 +65,11 @@ def test_report_writes_tables_plot_and_presets(tmp_path):
 
 
 @pytest.mark.integration
-def test_quick_sweep_on_cpu():
+def test_quick_sweep_on_cpu(tmp_path):
     cfg = load_config("configs/tshirt.toml")
-    out = bench.run_sweep(cfg, "cpu", quick=True, budget_s=600)
+    path = tmp_path / "sweep.json"
+    save = lambda result: path.write_text(json.dumps(result))
+    out = bench.run_sweep(cfg, "cpu", quick=True, budget_s=600, save=save, resume_dir=str(tmp_path))
     assert out["poses"] == 3 and out["labels"] == ["random", "keyframe", "limits"]
     names = [r["name"] for r in out["rows"]]
     assert any(n.startswith("Chaos") for n in names) and any(n.startswith("preview") for n in names)
@@ -74,6 +81,13 @@ def test_quick_sweep_on_cpu():
     assert full["capsules"] > planned["capsules"]
     assert out["reference"]["check"]["dev_mean_mm"] >= 0
     json.dumps(out)  # the stage's result is plain JSON
+    # a second run resumes: the reference is read back and no row is measured again, even with no budget left
+    logs = []
+    again = bench.run_sweep(cfg, "cpu", quick=True, budget_s=0, log=logs.append, resume_dir=str(tmp_path))
+    assert any("reference read from" in m for m in logs)
+    assert [r["name"] for r in again["rows"]] == names and not again["skipped"]
+    assert again["reference"]["check"] == out["reference"]["check"]
+    assert again["vertices"] == out["vertices"]
 
 
 def _stability_map(edge_cm, vertices, failed_at):

@@ -115,3 +115,27 @@ def test_continuous_batching_run(tmp_path):
         st = c.status("random")
         assert st["done"].all() and (st["frames"] > 0).all()
         assert np.isfinite(c.vertices("random", slice(None))).all()
+
+
+def test_rest_drape_is_cached_by_content(tmp_path, monkeypatch, character):
+    """The second drape of the same garment and settings is read back bit for bit; a changed setting misses."""
+    import dataclasses
+
+    from pipeline.config import load_config
+    from pipeline.dataset import rest_drape
+    from sim.garment import Garment
+    from tests.meshes import grid_mesh
+
+    monkeypatch.setenv("CLOTHGEN_CACHE_DIR", str(tmp_path))
+    v, f = grid_mesh(5, x=(-20.0, 20.0), y=(120.0, 150.0), z=15.0)
+    g = Garment("grid", v, f, "grid.obj")
+    cfg = load_config(None)
+    cfg = dataclasses.replace(cfg, drape=dataclasses.replace(cfg.drape, max_frames=3),
+                              settle=dataclasses.replace(cfg.settle, substeps=2))
+    first, status = rest_drape(cfg, g, character, "cpu")
+    assert "cached" not in status and len(list((tmp_path / "rest_drape").glob("*.npz"))) == 1
+    again, status2 = rest_drape(cfg, g, character, "cpu")
+    assert status2["cached"] and np.array_equal(first, again) and status2["frames"] == status["frames"]
+    stiffer = dataclasses.replace(cfg, material=dataclasses.replace(cfg.material, stretch_stiffness=2e5))
+    _, status3 = rest_drape(stiffer, g, character, "cpu")
+    assert "cached" not in status3 and len(list((tmp_path / "rest_drape").glob("*.npz"))) == 2
