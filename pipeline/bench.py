@@ -157,7 +157,7 @@ def measure(cfg: Config, character: Character, setup: Setup, run: dict, poses: n
             "failures": sorted({r.split(":")[0] for r in reasons if r})}
 
 
-def sweep_rows(cfg: Config) -> list[tuple[str, dict, str, str]]:
+def sweep_rows(cfg: Config | None) -> list[tuple[str, dict, str, str]]:
     """(name, settle overrides, resolution, scene variant), most informative first: a time budget cuts the tail."""
     return [
         ("default (20 substeps x 3 it)", {}, "full", "planned"),
@@ -176,6 +176,7 @@ def sweep_rows(cfg: Config) -> list[tuple[str, dict, str, str]]:
         ("ablation: all 27 capsules (no planner)", {}, "full", "all"),
         ("ablation: no CUDA graph", {"use_cuda_graph": False}, "full", "planned"),
         ("ablation: self-contact on", {"self_contact": True}, "full", "planned"),
+        ("ablation: tile solve off", {"tile_solve": False}, "full", "planned"),
         ("20 substeps x 5 it", {"iterations": 5}, "full", "planned"),
         ("40 substeps x 3 it", {"substeps": 40}, "full", "planned"),
         ("10 substeps x 6 it", {"substeps": 10, "iterations": 6}, "full", "planned"),
@@ -271,7 +272,7 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
             out["vertices"][res] = int(len(g.vertices))
         s = setups[res]
         settings = dataclasses.replace(base, **over)
-        key = (res, scene, settings.self_contact)
+        key = (res, scene, settings.self_contact, settings.tile_solve)
         proxies = s.all_proxies if scene == "all" else s.proxies
         try:
             run, settlers[key] = settle_all(cfg, ch, s, settings, poses, device, settlers.get(key), proxies)
@@ -279,10 +280,10 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
             out["rows"].append({"name": name, "error": f"{type(exc).__name__}: {exc}"})
             continue
         m = measure(cfg, ch, s, run, poses, ref, setups["full"], fixed_frames=settings.tolerance_cm < 1e-6)
-        m.update(name=name, resolution=res, scene=scene, capsules=int(len(proxies)),
+        m.update(name=name, resolution=res, scene=scene, capsules=int(len(proxies)), overrides=over,
                  vertices={res: int(len(s.vertices))}, **{
             k: getattr(settings, k) for k in ("substeps", "iterations", "tolerance_cm", "fps", "collide_every",
-                                              "start", "self_contact", "use_cuda_graph")})
+                                              "start", "self_contact", "use_cuda_graph", "tile_solve")})
         out["rows"].append(m)
         if save:
             save(out)
@@ -489,33 +490,37 @@ def device_name(device: str) -> str:
 # -- report ------------------------------------------------------------------------------------------------------
 
 def pareto_front(rows: list[dict]) -> list[int]:
-    """Rows no other row beats on both time per pose and mean deviation (rows with failures left out)."""
-    pts = [(i, r["time_per_pose_s"], r["dev_mean_mm"]) for i, r in enumerate(rows)
-           if "error" not in r and r["failed"] <= max(1, 0.05 * 32)]
+    """Rows no other row beats on time per pose, mean deviation and failures at once (no worse on all three and
+    better on one): a row that fails more poses is not hidden behind a faster one, nor dropped for one failure."""
+    pts = [(i, r["time_per_pose_s"], r["dev_mean_mm"], r["failed"]) for i, r in enumerate(rows) if "error" not in r]
     front = []
-    for i, t, d in pts:
-        if not any((t2 <= t and d2 <= d) and (t2 < t or d2 < d) for _, t2, d2 in pts):
+    for i, t, d, f in pts:
+        if not any(t2 <= t and d2 <= d and f2 <= f and (t2 < t or d2 < d or f2 < f) for _, t2, d2, f2 in pts):
             front.append(i)
     return sorted(front, key=lambda i: rows[i]["time_per_pose_s"])
 
 
-def choose_presets(rows: list[dict], front: list[int]) -> dict[str, int]:
-    """accurate: the front's lowest deviation; balanced: the fastest front row within 1 mm mean;
-    fast: the fastest front row within 3 mm mean."""
-    fr = [(i, rows[i]) for i in front if rows[i].get("resolution") == "full"]
+def choose_presets(rows: list[dict], front: list[int], poses: int = 32) -> dict[str, int]:
+    """From the full-resolution rows of the front that fail at most 10 % of the poses (the ladder retries those;
+    beyond that the retries cost more than the row saves): accurate, the lowest mean deviation; fast, the fastest;
+    balanced, the knee (nearest the ideal corner once log time and deviation are scaled to [0, 1] over them).
+    Fixed millimetre limits would pick nothing when the solver's own floor lies above them."""
+    fr = [i for i in front if rows[i].get("resolution") == "full" and rows[i]["failed"] <= 0.1 * poses]
     if not fr:
         return {}
-    out = {"accurate": min(fr, key=lambda x: x[1]["dev_mean_mm"])[0]}
-    for name, limit in (("balanced", 1.0), ("fast", 3.0)):
-        within = [x for x in fr if x[1]["dev_mean_mm"] <= limit]
-        out[name] = min(within, key=lambda x: x[1]["time_per_pose_s"])[0] if within else out["accurate"]
-    return out
+    t = np.log([rows[i]["time_per_pose_s"] for i in fr])
+    d = np.array([rows[i]["dev_mean_mm"] for i in fr])
+    scale = lambda x: (x - x.min()) / (x.max() - x.min()) if x.max() > x.min() else np.zeros_like(x)
+    knee = fr[int(np.argmin(np.hypot(scale(t), scale(d))))]
+    return {"fast": min(fr, key=lambda i: rows[i]["time_per_pose_s"]), "balanced": knee,
+            "accurate": min(fr, key=lambda i: rows[i]["dev_mean_mm"])}
 
 
 PRESET_KEYS = ("substeps", "iterations", "tolerance_cm", "collide_every", "start", "fps")
 
 
-def write_report(sweep: dict | None, scaling: dict | None, out_dir: str, presets_path: str | None) -> str:
+def write_report(sweep: dict | None, scaling: dict | None, out_dir: str, presets_path: str | None,
+                 scaling_cpu: dict | None = None) -> str:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -526,7 +531,7 @@ def write_report(sweep: dict | None, scaling: dict | None, out_dir: str, presets
     if sweep:
         rows = [r for r in sweep["rows"] if "error" not in r]
         front = pareto_front(rows)
-        presets = choose_presets(rows, front)
+        presets = choose_presets(rows, front, sweep["poses"])
         ref = sweep["reference"]
         kinds = ", ".join(f"{sweep['labels'].count(k)} {k}" for k in dict.fromkeys(sweep["labels"]))
         lines += [f"## Speed / accuracy ({sweep['device']}, {sweep['date']})", "",
@@ -550,8 +555,8 @@ def write_report(sweep: dict | None, scaling: dict | None, out_dir: str, presets
         for r in sweep["rows"]:
             if "error" in r:
                 lines.append(f"| {r['name']} | failed to run: {r['error']} | | | | | | | | | |")
-        lines += ["", "`*` = on the Pareto front (no row is both faster and more accurate; rows with failures left "
-                      "out).", ""]
+        lines += ["", "`*` = on the Pareto front (no other row is at least as fast, as accurate and as reliable, and "
+                      "better on one of the three).", ""]
         if sweep.get("skipped"):
             lines += [f"Not run (time budget): {', '.join(sweep['skipped'])}.", ""]
         chaos = next((r for r in rows if r["name"].startswith("Chaos")), None)
@@ -623,6 +628,20 @@ def write_report(sweep: dict | None, scaling: dict | None, out_dir: str, presets
             lines += ["", f"Continuous batching: {c['poses']} poses through {c['worlds']} worlds took "
                           f"{c['continuous_s']:.1f} s against {c['fixed_s']:.1f} s in fixed batches "
                           f"({c['speedup']:.2f}x)."]
+        cpu_rows = {r["worlds"]: r for r in (scaling_cpu or {}).get("rows", [])}
+        pairs = [(w, r, cpu_rows[w]) for w, r in ((r["worlds"], r) for r in scaling["rows"]) if w in cpu_rows]
+        if pairs:
+            lines += ["", f"The same frames on the CPU ({scaling_cpu['device']}, {scaling_cpu['date']}, "
+                          f"{scaling_cpu['vertices']} vertices, Warp's CPU backend runs a kernel on one thread):", "",
+                      "| worlds | CPU ms / frame | GPU ms / frame | GPU / CPU speed-up |", "| --- | --- | --- | --- |"]
+            for w, g, c in sorted(pairs, key=lambda x: x[0]):
+                gms = g.get("ms_per_frame_graph", g.get("ms_per_frame_nograph"))
+                cms = c.get("ms_per_frame_nograph", c.get("ms_per_frame_graph"))
+                lines.append(f"| {w} | {cms:.0f} | {gms:.2f} | {cms / gms:.0f}x |")
+            best_cpu = max(cpu_rows.values(), key=lambda r: r["vertex_substeps_per_s"])
+            lines += ["", f"Throughput: GPU at its best {best['vertex_substeps_per_s']:.3g} vertex-substeps/s, CPU "
+                          f"{best_cpu['vertex_substeps_per_s']:.3g} "
+                          f"({best['vertex_substeps_per_s'] / best_cpu['vertex_substeps_per_s']:.0f}x)."]
         prof = scaling.get("profile")
         if prof:
             lines += ["", f"Where a frame goes at {prof['worlds']} worlds (graph off, CUDA events per launch): "
@@ -650,13 +669,20 @@ def peak_bandwidth_gbs(device: str) -> float | None:
 
 
 def write_presets(path: str, chosen: dict[str, dict], sweep: dict) -> None:
+    """Each preset is exactly the [settle] overrides its sweep row ran with (rows of older results, which did not
+    store them, are looked up by name; failing that, the row's recorded settings are written out)."""
+    by_name = {n: o for n, o, _, _ in sweep_rows(None)}
     lines = [f"# Written by `clothgen bench --stage report` from the sweep on {sweep['device']}, {sweep['date']}.",
-             "# Each preset is a set of [settle] overrides; use it with --preset NAME.", ""]
+             "# Each preset is the set of [settle] overrides of its sweep row; use it with --preset NAME.", ""]
     for name, r in chosen.items():
         lines.append(f"[{name}]  # {r['name']}: {r['dev_mean_mm']:.2f} mm mean deviation, "
                      f"{r['steps_per_pose']:.0f} solver steps per pose")
-        for k in PRESET_KEYS:
-            v = r[k]
+        over = r.get("overrides", by_name.get(r["name"]))
+        if over is None:
+            over = {k: r[k] for k in PRESET_KEYS}
+        if not over:
+            lines.append("# the default settings")
+        for k, v in over.items():
             lines.append(f"{k} = {json.dumps(v)}")
         lines.append("")
     with open(path, "w") as fh:

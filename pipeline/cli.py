@@ -294,7 +294,9 @@ def cmd_bench(args) -> int:
     if quick and args.results == "docs/benchmarks":
         args.results = "out/bench_quick"  # a quick CPU run never overwrites the published GPU results
     os.makedirs(args.results, exist_ok=True)
-    paths = {k: os.path.join(args.results, f"{k}.json") for k in ("sweep", "scaling")}
+    paths = {k: os.path.join(args.results, f"{k}.json") for k in ("sweep", "scaling", "scaling_cpu")}
+    if args.full and not device.startswith("cuda") and args.stage != "report":
+        paths["scaling"] = paths["scaling_cpu"]  # a full-size CPU run is the CPU side of the ratio, kept beside
     for stage in ("sweep", "scaling"):
         if args.stage in (stage, "all"):
             fn = bench.run_sweep if stage == "sweep" else bench.run_scaling
@@ -319,7 +321,7 @@ def cmd_bench(args) -> int:
         return 0
     if args.stage in ("report", "all"):
         loaded = {}
-        for k, p in paths.items():
+        for k, p in {k: os.path.join(args.results, f"{k}.json") for k in ("sweep", "scaling", "scaling_cpu")}.items():
             if os.path.isfile(p):
                 with open(p) as fh:
                     loaded[k] = json.load(fh)
@@ -327,7 +329,7 @@ def cmd_bench(args) -> int:
             raise UserError(f"{args.results}: no sweep.json or scaling.json to report")
         quick_only = all(d.get("quick") for d in loaded.values())
         report = bench.write_report(loaded.get("sweep"), loaded.get("scaling"), args.results,
-                                    None if quick_only else "configs/presets.toml")
+                                    None if quick_only else "configs/presets.toml", loaded.get("scaling_cpu"))
         print(f"wrote {report}")
         with open(report) as fh:
             print(fh.read())

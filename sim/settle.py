@@ -43,9 +43,10 @@ class SettleSettings:
     explode_step_cm: float = 10.0  # a vertex moving 10 cm in one frame (6 m/s at 60 fps)
     energy_growth_frames: int = 15  # kinetic energy rising this many frames in a row on the held pose
     self_contact: bool = False
-    self_contact_radius: float = 0.2  # cm
-    self_contact_margin: float = 0.3  # cm
+    self_contact_radius: float = 0.2  # cm: distance at which cloth layers push apart
+    self_contact_margin: float = 0.3  # cm: detection reach (>= the radius)
     use_cuda_graph: bool = True
+    tile_solve: bool = True  # Newton's tiled elasticity kernel (CUDA only); fixed when the solver is built
 
     @property
     def dt(self) -> float:
@@ -105,13 +106,17 @@ class BatchSettler:
         self.contacts = self.pipeline.contacts()
         kw = {}
         if settings.self_contact:
-            kw = dict(particle_enable_self_contact=True, particle_self_contact_radius=settings.self_contact_radius,
-                      particle_self_contact_margin=settings.self_contact_margin, particle_self_contact_gap=0.0,
+            # Newton's margin + gap convention: margin = interaction distance (our radius), gap = the extra
+            # detection reach (our margin is the whole query radius)
+            kw = dict(particle_enable_self_contact=True, particle_self_contact_margin=settings.self_contact_radius,
+                      particle_self_contact_gap=max(0.0,
+                                                    settings.self_contact_margin - settings.self_contact_radius),
                       particle_rest_shape_contact_exclusion_radius=0.0)
         # every length-like parameter is given explicitly: Newton's defaults assume metres
         self.solver = newton.solvers.SolverVBD(model, iterations=settings.iterations,
                                                friction_epsilon=contact.friction_epsilon,
-                                               integrate_with_external_rigid_solver=True, **kw)
+                                               integrate_with_external_rigid_solver=True,
+                                               particle_enable_tile_solve=settings.tile_solve, **kw)
         self.state_in = model.state()
         self.state_out = model.state()
         self.control = model.control()
@@ -143,8 +148,8 @@ class BatchSettler:
 
     def configure(self, settings: SettleSettings) -> None:
         """Change step, iteration and convergence settings without rebuilding the model (not self-contact)."""
-        if settings.self_contact != self.settings.self_contact:
-            raise ValueError("self-contact is fixed when the solver is built; make a new BatchSettler")
+        if (settings.self_contact, settings.tile_solve) != (self.settings.self_contact, self.settings.tile_solve):
+            raise ValueError("self-contact and tile solve are fixed when the solver is built; make a new BatchSettler")
         self.settings = settings
         self.solver.iterations = settings.iterations
         self._graph = None  # the captured frame depends on substeps and dt

@@ -22,13 +22,16 @@ def _row(name, t, d, failed=0, **kw):
 
 def test_pareto_front_and_presets():
     rows = [_row("slow accurate", 1.0, 0.2), _row("fast rough", 0.1, 4.0), _row("dominated", 0.5, 3.0),
-            _row("middle", 0.3, 0.8), _row("broken", 0.05, 0.1, failed=20), _row("fast ok", 0.15, 2.5)]
+            _row("middle", 0.3, 0.8), _row("broken", 0.05, 0.1, failed=20), _row("fast ok", 0.15, 2.5),
+            _row("fails more", 0.4, 0.9, failed=1)]
     front = bench.pareto_front(rows)
-    assert [rows[i]["name"] for i in front] == ["fast rough", "fast ok", "middle", "slow accurate"]
-    presets = bench.choose_presets(rows, front)
+    # failures are the third objective: "broken" is fastest and most accurate, so it stays on the front
+    assert [rows[i]["name"] for i in front] == ["broken", "fast rough", "fast ok", "middle", "slow accurate"]
+    presets = bench.choose_presets(rows, front, poses=32)
     assert rows[presets["accurate"]]["name"] == "slow accurate"
-    assert rows[presets["balanced"]]["name"] == "middle"  # fastest within 1 mm
-    assert rows[presets["fast"]]["name"] == "fast ok"  # fastest within 3 mm
+    assert rows[presets["fast"]]["name"] == "fast rough"  # "broken" fails 20 of 32 poses: never a preset
+    assert rows[presets["balanced"]]["name"] == "middle"  # the knee of the front
+    assert bench.choose_presets([_row("alone", 1.0, 5.0)], [0]) == {"fast": 0, "balanced": 0, "accurate": 0}
 
 
 def test_report_writes_tables_plot_and_presets(tmp_path):
@@ -48,14 +51,17 @@ def test_report_writes_tables_plot_and_presets(tmp_path):
                                                             "ms_per_frame": 2.4, "launches_per_frame": 300,
                                                             "share": 0.8}]}}
     presets = tmp_path / "presets.toml"
-    path = bench.write_report(sweep, scaling, str(tmp_path), str(presets))
+    cpu = {"device": "cpu test", "date": "2026-12-13", "vertices": 100, "rows": [
+        {"worlds": 1, "ms_per_frame_nograph": 50.0, "vertex_substeps_per_s": 2e4, "build_s": 0.1}]}
+    path = bench.write_report(sweep, scaling, str(tmp_path), str(presets), cpu)
     text = open(path).read()
     assert "4.0x fewer" in text or "4000" in text
     assert "failed to run: boom" in text and "Continuous batching" in text
     assert "| forward kernel solve_color | 2.40 | 300 | 80 % |" in text
+    assert "| 1 | 50 | 1.00 | 50x |" in text and "(50x)" in text
     assert (tmp_path / "pareto.png").stat().st_size > 1000 and (tmp_path / "sweep.csv").exists()
     ov = preset_overrides("fast", str(presets))
-    assert "settle.substeps=10" in ov and 'settle.start="transition"' in ov
+    assert ov == ["settle.substeps=10"]  # exactly the row's overrides
     cfg = load_config(None, ov)
     assert cfg.settle.substeps == 10
     with pytest.raises(UserError, match="unknown preset 'nope'"):

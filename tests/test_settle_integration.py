@@ -85,3 +85,31 @@ def test_continuous_batching_refills_worlds(character, coarse_shirt, poses, sett
         assert r.converged and not r.non_finite
         d = np.linalg.norm(r.positions - settled.positions[p], axis=1)
         assert d.mean() < 0.05 and np.percentile(d, 95) < 0.1, (p, d.mean(), np.percentile(d, 95))
+
+
+def _two_layer_patch(gap_cm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Two horizontal 16 x 16 cm cloth layers `gap_cm` apart, just above the head (its crest is at y = 174)."""
+    from tests.meshes import grid_mesh
+
+    v, f = grid_mesh(7, x=(-8.0, 8.0), y=(-11.0, 5.0))
+    lower = np.stack([v[:, 0], np.full(len(v), 175.0), v[:, 1]], 1)
+    upper = lower + [0.0, gap_cm, 0.0]
+    return np.concatenate([lower, upper]), np.concatenate([f, f + len(v)])
+
+
+@pytest.mark.parametrize("self_contact", [True, False])
+def test_self_contact_keeps_layers_apart(character, self_contact):
+    """Two layers fall onto the head: with self-contact the upper one rests on the lower, without it the upper
+    falls through onto the head (so the check can fail). Runs Newton's self-contact setup with our settings."""
+    v, f = _two_layer_patch(1.0)
+    settings = SettleSettings(max_frames=40, transition_s=0.0, substeps=10, self_contact=self_contact)
+    r = BatchSettler(v, f, character, 1, ClothMaterial(), ContactSettings(), settings, "cpu").run(
+        v, character.bind_rotations[None])
+    assert np.isfinite(r.positions).all()
+    n = len(v) // 2
+    top = (np.abs(v[:n, 0]) < 3.0) & (np.abs(v[:n, 2] + 3.0) < 3.0)  # the vertices over the crest
+    gap = r.positions[0, n:][top, 1] - r.positions[0, :n][top, 1]
+    if self_contact:
+        assert gap.min() > 0.1, gap
+    else:
+        assert np.median(gap) < 0.1, gap
