@@ -559,6 +559,8 @@ def write_report(sweep: dict | None, scaling: dict | None, out_dir: str, presets
                       "better on one of the three).", ""]
         if sweep.get("skipped"):
             lines += [f"Not run (time budget): {', '.join(sweep['skipped'])}.", ""]
+        for note in sweep.get("notes", []):  # added by hand after a run, e.g. a row fixed since
+            lines += [f"Note: {note}", ""]
         chaos = next((r for r in rows if r["name"].startswith("Chaos")), None)
         default = next((r for r in rows if r["name"].startswith("default")), None)
         if chaos and default:

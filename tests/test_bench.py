@@ -41,7 +41,7 @@ def test_report_writes_tables_plot_and_presets(tmp_path):
              "rows": [_row("default (20 substeps x 3 it)", 0.3, 0.8),
                       _row("Chaos policy: reset, 200 frames at 1/30 s", 0.9, 0.7, steps_per_pose=4000.0),
                       _row("10 substeps x 3 it", 0.15, 2.0, substeps=10), {"name": "x", "error": "boom"}],
-             "skipped": []}
+             "skipped": [], "notes": ["row x fixed since"]}
     scaling = {"device": "test", "date": "2026-12-13", "vertices": 100, "rows": [
         {"worlds": 1, "ms_per_frame_graph": 1.0, "ms_per_frame_nograph": 2.0, "vertex_substeps_per_s": 1e6,
          "memory_per_world_mb": 1.5, "build_s": 0.2}], "continuous": {
@@ -58,7 +58,7 @@ def test_report_writes_tables_plot_and_presets(tmp_path):
     assert "4.0x fewer" in text or "4000" in text
     assert "failed to run: boom" in text and "Continuous batching" in text
     assert "| forward kernel solve_color | 2.40 | 300 | 80 % |" in text
-    assert "| 1 | 50 | 1.00 | 50x |" in text and "(50x)" in text
+    assert "| 1 | 50 | 1.00 | 50x |" in text and "(50x)" in text and "Note: row x fixed since" in text
     assert (tmp_path / "pareto.png").stat().st_size > 1000 and (tmp_path / "sweep.csv").exists()
     ov = preset_overrides("fast", str(presets))
     assert ov == ["settle.substeps=10"]  # exactly the row's overrides
