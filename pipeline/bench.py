@@ -577,15 +577,22 @@ def write_report(sweep: dict | None, scaling: dict | None, out_dir: str, presets
             lines.append("")
             if presets_path:
                 write_presets(presets_path, {k: rows[i] for k, i in presets.items()}, sweep)
-        fig, ax = plt.subplots(figsize=(7, 5))
+        fig, ax = plt.subplots(figsize=(8, 5.5))
         for i, r in enumerate(rows):
+            full_res = r.get("resolution", "full") == "full"
             ax.scatter(1000 * r["time_per_pose_s"], r["dev_mean_mm"], c="tab:red" if i in front else "tab:blue",
-                       s=25)
-            ax.annotate(r["name"], (1000 * r["time_per_pose_s"], r["dev_mean_mm"]), fontsize=6,
-                        xytext=(3, 2), textcoords="offset points")
-        fx = [1000 * rows[i]["time_per_pose_s"] for i in front]
-        fy = [rows[i]["dev_mean_mm"] for i in front]
-        ax.plot(fx, fy, "r--", lw=0.8)
+                       marker="o" if full_res else "s", s=25)
+            ax.annotate(f"{r['name']} ({r['failed']} failed)" if r["failed"] else r["name"],
+                        (1000 * r["time_per_pose_s"], r["dev_mean_mm"]), fontsize=5.5, xytext=(3, 2 - 6 * (i % 2)),
+                        textcoords="offset points")
+        # the line joins the rows presets are chosen from: full resolution, at most 10 % of poses failed
+        usable = sorted((i for i in front if rows[i].get("resolution", "full") == "full"
+                         and rows[i]["failed"] <= 0.1 * sweep["poses"]), key=lambda i: rows[i]["time_per_pose_s"])
+        ax.plot([1000 * rows[i]["time_per_pose_s"] for i in usable], [rows[i]["dev_mean_mm"] for i in usable],
+                "r--", lw=0.8, label="front (full mesh, <= 10 % failed)")
+        ax.scatter([], [], c="tab:red", s=25, label="on the front (time, deviation, failures)")
+        ax.scatter([], [], c="gray", marker="s", s=25, label="preview mesh (distance to the reference surface)")
+        ax.legend(fontsize=7, loc="center right")
         ax.set_xlabel(f"time per pose (ms, {sweep['poses']} worlds, {sweep['device']})")
         ax.set_ylabel("mean deviation from the reference (mm)")
         ax.set_xscale("log")
