@@ -172,6 +172,9 @@ def sweep_rows(cfg: Config | None) -> list[tuple[str, dict, str, str]]:
         ("collide every 4 substeps", {"collide_every": 4}, "full", "planned"),
         ("10 x 3, collide every 2, tol 0.02", {"substeps": 10, "collide_every": 2, "tolerance_cm": 0.02}, "full",
          "planned"),
+        # the three knobs the H200 sweep found free of accuracy cost, together (not measured in combination yet)
+        ("tol 0.02, transition 0.3 s, collide every 4", {"tolerance_cm": 0.02, "transition_s": 0.3,
+                                                        "collide_every": 4}, "full", "planned"),
         ("preview mesh (2.6 cm)", {}, "preview", "planned"),
         ("ablation: all 27 capsules (no planner)", {}, "full", "all"),
         ("ablation: no CUDA graph", {"use_cuda_graph": False}, "full", "planned"),
