@@ -17,7 +17,6 @@ import dataclasses
 import json
 import os
 import platform
-import sys
 import time
 
 import numpy as np
@@ -27,9 +26,11 @@ from poses import rotations as rot
 from poses.keyframes import pick_keyframes, rotation_features, standardise
 from poses.limits import default_limits, limit_rotation
 from poses.sampler import sample_poses
-from poses.skeleton import JOINT_INDEX, JOINT_NAMES
+from poses.skeleton import JOINT_INDEX
 from poses.walk import walk_cycle
+from poses.poseset import save_npz_atomic
 from sim.character import Character
+from sim.content_cache import content_key
 from sim.garment import load_garment, remesh_isotropic
 from sim.planner import plan_scene
 from sim.quality import QualityThresholds, edge_strain, judge, penetration, unique_edges
@@ -157,7 +158,7 @@ def measure(cfg: Config, character: Character, setup: Setup, run: dict, poses: n
             "failures": sorted({r.split(":")[0] for r in reasons if r})}
 
 
-def sweep_rows(cfg: Config | None) -> list[tuple[str, dict, str, str]]:
+def sweep_rows() -> list[tuple[str, dict, str, str]]:
     """(name, settle overrides, resolution, scene variant), most informative first: a time budget cuts the tail."""
     return [
         ("default (20 substeps x 3 it)", {}, "full", "planned"),
@@ -190,16 +191,12 @@ def sweep_rows(cfg: Config | None) -> list[tuple[str, dict, str, str]]:
 
 def _reference_key(cfg: Config, poses: np.ndarray, vertices: np.ndarray, *settings: SettleSettings,
                    device: str) -> str:
-    import hashlib
-
     from .versions import package_versions
 
-    h = hashlib.sha256(np.ascontiguousarray(poses, np.float64).tobytes())
-    h.update(np.ascontiguousarray(vertices, np.float64).tobytes())
     d = cfg.to_dict()
-    h.update(json.dumps([d["material"], d["contact"], d["drape"], [dataclasses.asdict(x) for x in settings],
-                         device_name(device), package_versions()], sort_keys=True, default=str).encode())
-    return h.hexdigest()[:24]
+    meta = json.dumps([d["material"], d["contact"], d["drape"], [dataclasses.asdict(x) for x in settings],
+                       device_name(device), package_versions()], sort_keys=True, default=str)
+    return content_key([np.asarray(poses, np.float64), np.asarray(vertices, np.float64)], meta)[:24]
 
 
 def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 480.0, log=print,
@@ -252,7 +249,7 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
                                  "dev_max_mm": float(d.max())}
     log(f"reference check (tighter): mean {d.mean():.3f} mm, p95 {np.percentile(d, 95):.3f} mm, max {d.max():.2f} mm")
     settlers: dict = {}
-    rows = sweep_rows(cfg)
+    rows = sweep_rows()
     if quick:
         rows = [(n, {**o, **({"max_frames": 50} if "max_frames" not in o else {"max_frames": 50})}, r, sc)
                 for n, o, r, sc in rows if n.startswith(("default", "Chaos", "preview mesh (", "ablation: all"))]
@@ -308,11 +305,8 @@ def _load_reference(path: str | None, key: str) -> tuple[dict | None, np.ndarray
 
 
 def _save_reference(path: str, key: str, ref: dict, check_dev_mm: np.ndarray) -> None:
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    tmp = path + ".partial.npz"
-    np.savez(tmp, key=key, check_dev_mm=check_dev_mm, **{k: ref[k] for k in (
-        "positions", "converged", "frames", "steps", "non_finite", "wall_s")})
-    os.replace(tmp, path)
+    save_npz_atomic(path, {"key": np.array(key), "check_dev_mm": check_dev_mm, **{k: np.asarray(ref[k]) for k in (
+        "positions", "converged", "frames", "steps", "non_finite", "wall_s")}})
 
 
 def _resumable_rows(resume_dir: str | None, key: str) -> dict[str, dict]:
@@ -431,35 +425,33 @@ def iteration_bytes_per_vertex(settler: BatchSettler) -> float:
     return total / max(1, m.particle_count)
 
 
-def time_frames(settler: BatchSettler, rest: np.ndarray, poses: np.ndarray, frames: int) -> float:
-    """Mean wall time (ms) of a frame with every world busy, after warm-up frames (compile and capture)."""
-    for n_frames in (2, frames):
-        t0 = time.perf_counter()
-        try:
-            settler.run_stream(rest, poses, on_frame=_stop_after(n_frames))
-        except _Stop:
-            pass
-        wp.synchronize_device(settler.device)
-    return 1000.0 * (time.perf_counter() - t0) / frames
-
-
-def kernel_profile(settler: BatchSettler, rest: np.ndarray, poses: np.ndarray, frames: int = 2) -> dict:
-    """Where a frame's GPU time goes: kernel times summed by name (CUDA events per launch, graph off), against the
-    frame's wall time, so launch gaps and host work show as the difference."""
-    settler.configure(dataclasses.replace(settler.settings, use_cuda_graph=False))
-    try:
-        settler.run_stream(rest, poses, on_frame=_stop_after(1))  # warm up
-    except _Stop:
-        pass
-    wp.synchronize_device(settler.device)
-    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_KERNEL_BUILTIN | wp.TIMING_MEMCPY | wp.TIMING_MEMSET)
+def run_frames(settler: BatchSettler, rest: np.ndarray, poses: np.ndarray, frames: int) -> float:
+    """Run `frames` frames with every world busy (poses never finish in that time) and return the wall seconds."""
     t0 = time.perf_counter()
     try:
         settler.run_stream(rest, poses, on_frame=_stop_after(frames))
     except _Stop:
         pass
+    wp.synchronize_device(settler.device)
+    return time.perf_counter() - t0
+
+
+def time_frames(settler: BatchSettler, rest: np.ndarray, poses: np.ndarray, frames: int) -> float:
+    """Mean wall time (ms) of a frame with every world busy, after warm-up frames (compile and capture)."""
+    run_frames(settler, rest, poses, 2)
+    return 1000.0 * run_frames(settler, rest, poses, frames) / frames
+
+
+def kernel_profile(settler: BatchSettler, rest: np.ndarray, poses: np.ndarray, frames: int = 2) -> dict:
+    """Where a frame's GPU time goes: kernel times summed by name (CUDA events per launch, graph off), against the
+    frame's wall time, so launch gaps and host work show as the difference."""
+    settings = settler.settings
+    settler.configure(dataclasses.replace(settings, use_cuda_graph=False))
+    run_frames(settler, rest, poses, 1)  # warm up
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_KERNEL_BUILTIN | wp.TIMING_MEMCPY | wp.TIMING_MEMSET)
+    wall_ms = 1000.0 * run_frames(settler, rest, poses, frames) / frames
     results = wp.timing_end()
-    wall_ms = 1000.0 * (time.perf_counter() - t0) / frames
+    settler.configure(settings)
     by_name: dict[str, list[float]] = {}
     for r in results:
         by_name.setdefault(r.name, []).append(r.elapsed)
@@ -517,9 +509,6 @@ def choose_presets(rows: list[dict], front: list[int], poses: int = 32) -> dict[
     knee = fr[int(np.argmin(np.hypot(scale(t), scale(d))))]
     return {"fast": min(fr, key=lambda i: rows[i]["time_per_pose_s"]), "balanced": knee,
             "accurate": min(fr, key=lambda i: rows[i]["dev_mean_mm"])}
-
-
-PRESET_KEYS = ("substeps", "iterations", "tolerance_cm", "collide_every", "start", "fps")
 
 
 def write_report(sweep: dict | None, scaling: dict | None, out_dir: str, presets_path: str | None,
@@ -682,8 +671,8 @@ def peak_bandwidth_gbs(device: str) -> float | None:
 
 def write_presets(path: str, chosen: dict[str, dict], sweep: dict) -> None:
     """Each preset is exactly the [settle] overrides its sweep row ran with (rows of older results, which did not
-    store them, are looked up by name; failing that, the row's recorded settings are written out)."""
-    by_name = {n: o for n, o, _, _ in sweep_rows(None)}
+    store them, are looked up by name)."""
+    by_name = {n: o for n, o, _, _ in sweep_rows()}
     lines = [f"# Written by `clothgen bench --stage report` from the sweep on {sweep['device']}, {sweep['date']}.",
              "# Each preset is the set of [settle] overrides of its sweep row; use it with --preset NAME.", ""]
     for name, r in chosen.items():
@@ -691,7 +680,7 @@ def write_presets(path: str, chosen: dict[str, dict], sweep: dict) -> None:
                      f"{r['steps_per_pose']:.0f} solver steps per pose")
         over = r.get("overrides", by_name.get(r["name"]))
         if over is None:
-            over = {k: r[k] for k in PRESET_KEYS}
+            raise ValueError(f"sweep row {r['name']!r} records no overrides and is not a known row")
         if not over:
             lines.append("# the default settings")
         for k, v in over.items():

@@ -295,13 +295,14 @@ def cmd_bench(args) -> int:
         args.results = "out/bench_quick"  # a quick CPU run never overwrites the published GPU results
     os.makedirs(args.results, exist_ok=True)
     paths = {k: os.path.join(args.results, f"{k}.json") for k in ("sweep", "scaling", "scaling_cpu")}
-    if args.full and not device.startswith("cuda") and args.stage != "report":
-        paths["scaling"] = paths["scaling_cpu"]  # a full-size CPU run is the CPU side of the ratio, kept beside
     for stage in ("sweep", "scaling"):
         if args.stage in (stage, "all"):
             fn = bench.run_sweep if stage == "sweep" else bench.run_scaling
+            # a full-size CPU scaling run is the CPU side of the GPU/CPU ratio: kept beside the GPU one
+            out_path = paths["scaling_cpu"] if stage == "scaling" and args.full and not device.startswith(
+                "cuda") else paths[stage]
 
-            def save(result, path=paths[stage]):  # atomically, after every row: a cut-short run keeps its rows
+            def save(result, path=out_path):  # atomically, after every row: a cut-short run keeps its rows
                 result["quick"] = quick
                 with open(path + ".partial", "w") as fh:
                     json.dump(result, fh, indent=1)
@@ -310,7 +311,7 @@ def cmd_bench(args) -> int:
             worlds = [int(x) for x in args.worlds.split(",")] if args.worlds else None
             extra = {"resume_dir": args.results} if stage == "sweep" else {}
             save(fn(cfg, device, quick=quick, budget_s=args.budget, save=save, worlds=worlds, **extra))
-            print(f"wrote {paths[stage]}")
+            print(f"wrote {out_path}")
     if args.stage == "stability":
         from .stability_map import run_stability_map, write_stability_report
 
@@ -321,7 +322,7 @@ def cmd_bench(args) -> int:
         return 0
     if args.stage in ("report", "all"):
         loaded = {}
-        for k, p in {k: os.path.join(args.results, f"{k}.json") for k in ("sweep", "scaling", "scaling_cpu")}.items():
+        for k, p in paths.items():
             if os.path.isfile(p):
                 with open(p) as fh:
                     loaded[k] = json.load(fh)

@@ -19,7 +19,8 @@ import numpy as np
 from poses.poseset import PoseSet, PoseSetError, load_pose_set
 from poses.sampler import sample_poses
 from sim.character import Character
-from sim.garment import Garment, GarmentError, cache_root, load_garment, mesh_quality, remesh_isotropic, resolve_path
+from sim.content_cache import cache_path, content_key, store
+from sim.garment import Garment, GarmentError, load_garment, mesh_quality, remesh_isotropic, resolve_path
 from sim.quality import QualityThresholds
 from sim.planner import plan_scene
 from sim.settle import BatchSettler
@@ -167,15 +168,13 @@ def _rest_drape_cache_path(cfg: Config, garment: Garment, character: Character, 
     """Content key of a rest drape: the mesh, the body, every setting the drape reads, the device and the versions."""
     import warp as wp
 
-    h = hashlib.sha256()
-    for a in (np.ascontiguousarray(garment.vertices, np.float64), np.ascontiguousarray(garment.faces, np.int64),
-              np.ascontiguousarray(character.offsets, np.float64),
-              np.array([(*c.a, *c.b, c.radius, c.bone) for c in character.proxies], np.float64)):
-        h.update(a.tobytes())
     d = cfg.to_dict()
-    h.update(json.dumps({k: d[k] for k in ("material", "contact", "settle", "drape")}, sort_keys=True).encode())
-    h.update(json.dumps([wp.get_device(device).name, package_versions(), "rest-v1"], sort_keys=True).encode())
-    return os.path.join(cache_root(), "rest_drape", h.hexdigest()[:32] + ".npz")
+    meta = (json.dumps({k: d[k] for k in ("material", "contact", "settle", "drape")}, sort_keys=True)
+            + json.dumps([wp.get_device(device).name, package_versions(), "rest-v1"], sort_keys=True))
+    key = content_key([np.asarray(garment.vertices, np.float64), np.asarray(garment.faces, np.int64),
+                       np.asarray(character.offsets, np.float64),
+                       np.array([(*c.a, *c.b, c.radius, c.bone) for c in character.proxies], np.float64)], meta)
+    return cache_path("rest_drape", key)
 
 
 def rest_drape(cfg: Config, garment: Garment, character: Character, device: str) -> tuple[np.ndarray, dict]:
@@ -199,13 +198,7 @@ def rest_drape(cfg: Config, garment: Garment, character: Character, device: str)
     if not r.converged[0]:
         log.warning("rest drape did not converge in %d frames (residual %.4f cm/frame); continuing",
                     r.frames[0], r.residual_cm[0])
-    try:
-        os.makedirs(os.path.dirname(cached), exist_ok=True)
-        tmp = cached + ".partial.npz"
-        np.savez(tmp, rest=r.positions[0], status=json.dumps(status))
-        os.replace(tmp, cached)
-    except OSError as exc:  # a read-only cache only costs time
-        log.info("rest drape not cached: %s", exc)
+    store(cached, {"rest": r.positions[0], "status": np.array(json.dumps(status))})
     return r.positions[0], status
 
 

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
+from .content_cache import cache_path, content_key, store
+
 log = logging.getLogger(__name__)
 
 DEFAULT_GARMENT = "newton:unisex_shirt.usd"
@@ -216,19 +218,10 @@ def mesh_quality(v: np.ndarray, f: np.ndarray) -> dict[str, float]:
     }
 
 
-def cache_root() -> str:
-    """Where content-keyed results (remeshes, rest drapes) are kept: CLOTHGEN_CACHE_DIR, else ~/.cache/clothgen."""
-    return os.environ.get("CLOTHGEN_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "clothgen"))
-
-
 def _remesh_cache_path(g: Garment, target_edge_cm: float, iterations: int) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(g.vertices, dtype=np.float64).tobytes())
-    h.update(np.ascontiguousarray(g.faces, dtype=np.int64).tobytes())
-    h.update(f"{target_edge_cm:.6g}/{iterations}/v1".encode())
-    return os.path.join(cache_root(), "remesh", h.hexdigest()[:32] + ".npz")
+    key = content_key([np.asarray(g.vertices, np.float64), np.asarray(g.faces, np.int64)],
+                      f"{target_edge_cm:.6g}/{iterations}/v1")
+    return cache_path("remesh", key)
 
 
 def remesh_isotropic(g: Garment, target_edge_cm: float, iterations: int = 10) -> Garment:
@@ -259,11 +252,5 @@ def remesh_isotropic(g: Garment, target_edge_cm: float, iterations: int = 10) ->
     if q["angle_min"] < 5.0:
         raise GarmentError(f"{g.source}: remeshing at {target_edge_cm} cm left a {q['angle_min']:.1f} degree sliver; "
                            f"choose another garment.preview_edge_cm")
-    try:
-        os.makedirs(os.path.dirname(cached), exist_ok=True)
-        tmp = cached + ".partial.npz"
-        np.savez(tmp, vertices=v, faces=f)
-        os.replace(tmp, cached)
-    except OSError:
-        pass  # a read-only cache only costs the remesh next time
+    store(cached, {"vertices": v, "faces": f})
     return Garment(name, v, f, g.source, g.notes + notes)
