@@ -33,7 +33,7 @@ from sim.character import Character
 from sim.content_cache import content_key
 from sim.garment import load_garment, remesh_isotropic
 from sim.planner import plan_scene
-from sim.quality import QualityThresholds, edge_strain, judge, penetration, unique_edges
+from sim.quality import edge_strain, judge, penetration, unique_edges
 from sim.settle import BatchSettler, SettleSettings
 from sim.skinning import compute_skin_weights
 
@@ -49,9 +49,17 @@ def _closest_distance(mesh: wp.uint64, points: wp.array[wp.vec3], max_dist: floa
         out[i] = max_dist
 
 
-REFERENCE = dict(substeps=40, iterations=10, tolerance_cm=0.001, consecutive_frames=10, max_frames=300)
-REFERENCE_CHECK = dict(substeps=60, iterations=12, tolerance_cm=0.0007, consecutive_frames=10, max_frames=300)
-CHAOS = dict(fps=30.0, substeps=20, max_frames=200, tolerance_cm=1e-9, consecutive_frames=10**6)
+# The equilibrium reference: small steps, many iterations, the polish on, judged by its force residual (reported)
+# and checked against a tighter one. The stages are the defaults': the path is part of the answer.
+REFERENCE = dict(substeps=40, iterations=10, tolerance_cm=0.001, consecutive_frames=10, equilibrium_tol=0.05,
+                 max_frames=600)
+REFERENCE_CHECK = dict(substeps=60, iterations=12, tolerance_cm=0.0007, consecutive_frames=10, equilibrium_tol=0.04,
+                       max_frames=600)
+# Unreal's Chaos Cloth Generator: reset, a fixed 200 frames at 1/30 s, no convergence test
+CHAOS = dict(fps=30.0, substeps=20, max_frames=200, tolerance_cm=1e-9, consecutive_frames=10**6, polish=False,
+             stages=1)
+# GarmentCodeData's policy: 60 fps x 10 substeps, stop when the cloth is static (no equilibrium polish)
+GARMENTCODE = dict(fps=60.0, substeps=10, polish=False, stages=1)
 
 
 def benchmark_poses(cfg: Config, character: Character, n_random: int = 12, n_keys: int = 10, n_limits: int = 10,
@@ -121,6 +129,8 @@ def settle_all(cfg: Config, character: Character, setup: Setup, settings: Settle
     wall = time.perf_counter() - t0
     pos = np.stack([r.positions for r in res])
     return {"positions": pos, "converged": np.array([r.converged for r in res]),
+            "force_residual": np.array([r.force_residual for r in res]),
+            "force_residual_p99": np.array([r.force_residual_p99 for r in res]),
             "frames": np.array([r.frames for r in res]), "steps": np.array([r.solver_steps for r in res]),
             "non_finite": np.array([r.non_finite for r in res]), "wall_s": wall}, settler
 
@@ -145,12 +155,14 @@ def measure(cfg: Config, character: Character, setup: Setup, run: dict, poses: n
         dev = np.stack([surface_deviation_mm(pos[i], ref["positions"][i], ref_setup.faces) for i in range(len(pos))])
     strain = edge_strain(np.where(np.isfinite(pos), pos, 0.0), setup.vertices, setup.edges)
     pen = penetration(pos, poses, character, setup.proxies)
-    th = QualityThresholds(cfg.quality.max_penetration_cm, cfg.quality.max_strain)
+    th = cfg.quality
     # a fixed-frame policy (Chaos) has no convergence test: count only the other checks
     converged = run["converged"] | (~run["non_finite"] if fixed_frames else False)
     ok, reasons = judge(converged, run["frames"], run["non_finite"], pen, strain.max(axis=1), th)
     n = len(pos)
     return {"time_per_pose_s": run["wall_s"] / n, "steps_per_pose": float(run["steps"].mean()),
+            "force_residual_median": float(np.median(run["force_residual"])),
+            "force_residual_p99_median": float(np.median(run["force_residual_p99"])),
             "frames_per_pose": float(run["frames"].mean()), "dev_mean_mm": float(dev.mean()),
             "dev_p95_mm": float(np.percentile(dev, 95)), "dev_max_mm": float(dev.max()),
             "penetration_p95_cm": float(np.percentile(pen, 95)), "strain_max": float(strain.max()),
@@ -163,7 +175,18 @@ def sweep_rows() -> list[tuple[str, dict, str, str]]:
     return [
         ("default (20 substeps x 3 it)", {}, "full", "planned"),
         ("Chaos policy: reset, 200 frames at 1/30 s", CHAOS, "full", "planned"),
+        ("GarmentCodeData policy: 60 fps x 10 substeps, until static", GARMENTCODE, "full", "planned"),
+        ("no polish, one stage (the old default)", {"polish": False, "stages": 1}, "full", "planned"),
         ("10 substeps x 3 it", {"substeps": 10}, "full", "planned"),
+        ("40 substeps x 3 it", {"substeps": 40}, "full", "planned"),
+        ("5 substeps x 3 it", {"substeps": 5}, "full", "planned"),
+        ("4 stages (quasi-static path)", {"stages": 4, "max_frames": 960, "stage_max_frames": 240}, "full",
+         "planned"),
+        ("10 substeps, 4 stages", {"substeps": 10, "stages": 4, "max_frames": 960, "stage_max_frames": 240}, "full",
+         "planned"),
+        ("transition 1.5 s (slower path)", {"transition_s": 1.5, "max_frames": 400}, "full", "planned"),
+        ("10 substeps, transition 1.5 s", {"substeps": 10, "transition_s": 1.5, "max_frames": 400}, "full",
+         "planned"),
         ("30 substeps x 2 it", {"substeps": 30, "iterations": 2}, "full", "planned"),
         ("20 substeps x 2 it", {"iterations": 2}, "full", "planned"),
         ("tolerance 0.02 cm", {"tolerance_cm": 0.02}, "full", "planned"),
@@ -182,7 +205,6 @@ def sweep_rows() -> list[tuple[str, dict, str, str]]:
         ("ablation: self-contact on", {"self_contact": True}, "full", "planned"),
         ("ablation: tile solve off", {"tile_solve": False}, "full", "planned"),
         ("20 substeps x 5 it", {"iterations": 5}, "full", "planned"),
-        ("40 substeps x 3 it", {"substeps": 40}, "full", "planned"),
         ("10 substeps x 6 it", {"substeps": 10, "iterations": 6}, "full", "planned"),
         ("tolerance 0.005 cm", {"tolerance_cm": 0.005}, "full", "planned"),
         ("preview mesh, 10 x 3", {"substeps": 10}, "preview", "planned"),
@@ -241,6 +263,9 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
                "settings": {k: getattr(ref_settings, k) for k in ("substeps", "iterations", "tolerance_cm",
                                                                   "max_frames")},
                "converged": int(ref["converged"].sum()), "frames_mean": float(ref["frames"].mean()),
+               "force_residual_median": float(np.median(ref["force_residual"])),
+               "force_residual_max": float(np.max(ref["force_residual"])),
+               "force_residual_p99_median": float(np.median(ref["force_residual_p99"])),
                "wall_s": float(ref["wall_s"])}, "rows": [], "skipped": []}
     t_start = time.perf_counter()  # the budget is for the rows: the reference always runs
     out["reference"]["check"] = {"settings": {"substeps": check.substeps, "iterations": check.iterations,
@@ -299,14 +324,17 @@ def _load_reference(path: str | None, key: str) -> tuple[dict | None, np.ndarray
     with np.load(path) as f:
         if str(f["key"]) != key:
             return None, None
-        ref = {k: f[k] for k in ("positions", "converged", "frames", "steps", "non_finite")}
+        ref = {k: f[k] for k in REFERENCE_ARRAYS}
         ref["wall_s"] = float(f["wall_s"])
         return ref, f["check_dev_mm"]
 
 
 def _save_reference(path: str, key: str, ref: dict, check_dev_mm: np.ndarray) -> None:
-    save_npz_atomic(path, {"key": np.array(key), "check_dev_mm": check_dev_mm, **{k: np.asarray(ref[k]) for k in (
-        "positions", "converged", "frames", "steps", "non_finite", "wall_s")}})
+    save_npz_atomic(path, {"key": np.array(key), "check_dev_mm": check_dev_mm,
+                           **{k: np.asarray(ref[k]) for k in REFERENCE_ARRAYS + ("wall_s",)}})
+
+
+REFERENCE_ARRAYS = ("positions", "converged", "frames", "steps", "non_finite", "force_residual", "force_residual_p99")
 
 
 def _resumable_rows(resume_dir: str | None, key: str) -> dict[str, dict]:
@@ -533,20 +561,24 @@ def write_report(sweep: dict | None, scaling: dict | None, out_dir: str, presets
                   f"scaling for throughput). Reference: {ref['settings']}, {ref['converged']}/{sweep['poses']} "
                   f"converged; tightening it further ({ref['check']['settings']}) moves it by "
                   f"{ref['check']['dev_mean_mm']:.3f} mm on average (p95 {ref['check']['dev_p95_mm']:.3f}, max "
-                  f"{ref['check']['dev_max_mm']:.2f} mm). Deviation is per vertex against the reference (the "
-                  f"preview mesh: distance to the reference surface).", "",
+                  f"{ref['check']['dev_max_mm']:.2f} mm). The reference's equilibrium residual (net force / "
+                  f"weight at the 90th-percentile vertex, sim.equilibrium): median "
+                  f"{ref.get('force_residual_median', float('nan')):.3f} over the poses, worst "
+                  f"{ref.get('force_residual_max', float('nan')):.3f}. Deviation is per vertex against the reference "
+                  f"(the preview mesh: distance to the reference surface); residual = the row's median over poses "
+                  f"of that p90 net force / weight (0 = static equilibrium).", "",
                   "| configuration | ms / pose | solver steps / pose | frames | dev mean mm | dev p95 mm | dev max mm "
-                  "| penetration p95 cm | max strain | failed | capsules |",
-                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+                  "| residual | penetration p95 cm | max strain | failed | capsules |",
+                  "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for i, r in enumerate(rows):
             star = " *" if i in front else ""
             lines.append(f"| {r['name']}{star} | {1000 * r['time_per_pose_s']:.1f} | {r['steps_per_pose']:.0f} | "
                          f"{r['frames_per_pose']:.0f} | {r['dev_mean_mm']:.2f} | {r['dev_p95_mm']:.2f} | "
-                         f"{r['dev_max_mm']:.1f} | {r['penetration_p95_cm']:.3f} | {r['strain_max']:.3f} | "
-                         f"{r['failed']} | {r['capsules']} |")
+                         f"{r['dev_max_mm']:.1f} | {r.get('force_residual_median', float('nan')):.3f} | "
+                         f"{r['penetration_p95_cm']:.3f} | {r['strain_max']:.3f} | {r['failed']} | {r['capsules']} |")
         for r in sweep["rows"]:
             if "error" in r:
-                lines.append(f"| {r['name']} | failed to run: {r['error']} | | | | | | | | | |")
+                lines.append(f"| {r['name']} | failed to run: {r['error']} | | | | | | | | | | |")
         lines += ["", "`*` = on the Pareto front (no other row is at least as fast, as accurate and as reliable, and "
                       "better on one of the three).", ""]
         if sweep.get("skipped"):

@@ -15,7 +15,7 @@ import h5py
 import numpy as np
 
 SCHEMA = "clothgen.cache"
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 REASON_LEN = 64
 LADDER_LEN = 48
 STATUS_FIELDS = {
@@ -23,6 +23,8 @@ STATUS_FIELDS = {
     "frames": np.int32, "solver_steps": np.int64, "residual_cm": np.float32, "max_step_cm": np.float32,
     "max_penetration_cm": np.float32, "max_strain": np.float32, "mean_strain": np.float32,
     "max_compression": np.float32, "wall_s": np.float32, "inverse_lbs_cond": np.float32, "attempts": np.int32,
+    "force_residual": np.float32, "force_residual_p99": np.float32, "force_residual_max": np.float32,
+    "slide_cm": np.float32,
 }
 
 

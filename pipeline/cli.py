@@ -115,7 +115,8 @@ def _bench_parser(sub) -> None:
                                    "(frame time against worlds, CUDA graph, memory, continuous batching), report "
                                    "(merge the JSON results into docs/benchmarks and configs/presets.toml).")
     _add_config_args(p)
-    p.add_argument("--stage", choices=["sweep", "scaling", "stability", "report", "all"], default="all")
+    p.add_argument("--stage", choices=["sweep", "scaling", "stability", "equilibrium", "report", "all"],
+                   default="all")
     p.add_argument("--device", default="auto")
     p.add_argument("--quick", action="store_true", help="a few poses on a coarse mesh (CPU, CI); default on CPU")
     p.add_argument("--full", action="store_true", help="sweep/scaling at full size even on CPU (slow: for the "
@@ -289,7 +290,7 @@ def cmd_bench(args) -> int:
     cfg = load_config(_config_path(args), _overrides(args))
     device = resolve_device(args.device) if args.stage != "report" else "cpu"
     # sweep and scaling need a GPU to be meaningful: on CPU they run small; the stability map runs fully anywhere
-    quick = args.quick or (args.stage not in ("report", "stability") and not device.startswith("cuda")
+    quick = args.quick or (args.stage not in ("report", "stability", "equilibrium") and not device.startswith("cuda")
                            and not args.full)
     if quick and args.results == "docs/benchmarks":
         args.results = "out/bench_quick"  # a quick CPU run never overwrites the published GPU results
@@ -312,6 +313,13 @@ def cmd_bench(args) -> int:
             extra = {"resume_dir": args.results} if stage == "sweep" else {}
             save(fn(cfg, device, quick=quick, budget_s=args.budget, save=save, worlds=worlds, **extra))
             print(f"wrote {out_path}")
+    if args.stage == "equilibrium":
+        from .equilibrium_study import run_equilibrium_study, write_equilibrium_report
+
+        subs = tuple(int(x) for x in args.substeps.split(",")) if args.substeps else None
+        data = run_equilibrium_study(cfg, device, quick, substeps=subs, edge_cm=args.edge_cm)
+        print(f"wrote {write_equilibrium_report(data, args.results)}")
+        return 0
     if args.stage == "stability":
         from .stability_map import run_stability_map, write_stability_report
 

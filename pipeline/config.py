@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from sim.scene import ClothMaterial, ContactSettings
+from sim.quality import QualityThresholds
 from sim.settle import SettleSettings
 
 from .errors import UserError
@@ -134,12 +135,6 @@ class StabilityConfig:
 
 
 @dataclass(frozen=True)
-class QualityConfig:
-    max_penetration_cm: float = 0.5  # deeper than this inside a proxy: failed
-    max_strain: float = 0.5  # an edge stretched by more than 50 %: failed (explosion or snag)
-
-
-@dataclass(frozen=True)
 class Config:
     run: RunConfig = field(default_factory=RunConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
@@ -152,7 +147,7 @@ class Config:
     drape: DrapeConfig = field(default_factory=DrapeConfig)
     knn: KnnConfig = field(default_factory=KnnConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
-    quality: QualityConfig = field(default_factory=QualityConfig)
+    quality: QualityThresholds = field(default_factory=QualityThresholds)
     stability: StabilityConfig = field(default_factory=StabilityConfig)
     source: str = "<defaults>"
 
@@ -267,12 +262,16 @@ def validate(cfg: Config) -> None:
         (cfg.settle.max_frames >= 1, "settle.max_frames must be >= 1"),
         (cfg.settle.batch_size >= 0, "settle.batch_size must be >= 0 (0 = automatic)"),
         (0.0 < cfg.settle.percentile <= 100.0, "settle.percentile must be in (0, 100]"),
-        (0.0 < cfg.settle.velocity_damping <= 1.0, "settle.velocity_damping must be in (0, 1]"),
+        (cfg.settle.damping_rate >= 0.0, "settle.damping_rate must be >= 0 (1/s)"),
         (cfg.settle.tolerance_cm > 0, "settle.tolerance_cm must be positive"),
         (cfg.settle.transition_s >= 0, "settle.transition_s must be >= 0"),
         (cfg.settle.collide_every >= 1, "settle.collide_every must be >= 1"),
         (cfg.settle.start in ("transition", "skinned"), "settle.start must be transition or skinned"),
         (cfg.settle.continuous in ("auto", "on", "off"), "settle.continuous must be auto, on or off"),
+        (cfg.settle.stages >= 1, "settle.stages must be >= 1"),
+        (cfg.settle.stage_max_frames >= 1, "settle.stage_max_frames must be >= 1"),
+        (cfg.settle.equilibrium_tol > 0, "settle.equilibrium_tol must be positive"),
+        (0.0 < cfg.settle.equilibrium_percentile <= 100.0, "settle.equilibrium_percentile must be in (0, 100]"),
         (cfg.material.density > 0, "material.density must be positive"),
         (cfg.material.stretch_stiffness > 0, "material.stretch_stiffness must be positive"),
         (cfg.material.bending_stiffness >= 0, "material.bending_stiffness must be >= 0"),

@@ -21,7 +21,6 @@ from poses.sampler import sample_poses
 from sim.character import Character
 from sim.content_cache import cache_path, content_key, store
 from sim.garment import Garment, GarmentError, load_garment, mesh_quality, remesh_isotropic, resolve_path
-from sim.quality import QualityThresholds
 from sim.planner import plan_scene
 from sim.settle import BatchSettler
 from sim.skinning import compute_skin_weights
@@ -164,13 +163,21 @@ def fingerprint(cfg: Config, plan: Plan) -> str:
     return h.hexdigest()
 
 
+DRAPE_IGNORES = ("solver", "batch_size", "continuous", "transition_s", "stages", "stage_max_frames", "max_frames",
+                 "tolerance_cm", "consecutive_frames", "start")
+
+
 def _rest_drape_cache_path(cfg: Config, garment: Garment, character: Character, device: str) -> str:
     """Content key of a rest drape: the mesh, the body, every setting the drape reads, the device and the versions."""
     import warp as wp
 
     d = cfg.to_dict()
-    meta = (json.dumps({k: d[k] for k in ("material", "contact", "settle", "drape")}, sort_keys=True)
-            + json.dumps([wp.get_device(device).name, package_versions(), "rest-v1"], sort_keys=True))
+    # only what changes the drape: the drape replaces the transition, frame cap and tolerance, and batching,
+    # the pose start and the stages do not apply to it
+    settle = {k: v for k, v in d["settle"].items() if k not in DRAPE_IGNORES}
+    meta = (json.dumps({"material": d["material"], "contact": d["contact"], "settle": settle, "drape": d["drape"]},
+                       sort_keys=True)
+            + json.dumps([wp.get_device(device).name, package_versions(), "rest-v2"], sort_keys=True))
     key = content_key([np.asarray(garment.vertices, np.float64), np.asarray(garment.faces, np.int64),
                        np.asarray(character.offsets, np.float64),
                        np.array([(*c.a, *c.b, c.radius, c.bone) for c in character.proxies], np.float64)], meta)
@@ -178,28 +185,49 @@ def _rest_drape_cache_path(cfg: Config, garment: Garment, character: Character, 
 
 
 def rest_drape(cfg: Config, garment: Garment, character: Character, device: str) -> tuple[np.ndarray, dict]:
-    """Settle the garment once on the bind pose: the base mesh every delta refers to.
+    """Settle the garment once on the bind pose: the base mesh every delta refers to (`check_drape` judges it).
 
     Kept by content (CLOTHGEN_CACHE_DIR/rest_drape): the full shirt's drape costs minutes on CPU, and every bench
     stage, resumed dataset and stability map would otherwise settle the same drape again."""
     cached = _rest_drape_cache_path(cfg, garment, character, device)
     if os.path.isfile(cached):
         with np.load(cached) as data:
-            status = json.loads(str(data["status"]))
-            return data["rest"].astype(np.float64), {**status, "cached": True}
-    s = dataclasses.replace(cfg.settle, transition_s=0.0, max_frames=cfg.drape.max_frames,
-                            tolerance_cm=cfg.drape.tolerance_cm, consecutive_frames=cfg.drape.consecutive_frames)
-    settler = BatchSettler(garment.vertices, garment.faces, character, 1, cfg.material, cfg.contact, s, device)
-    r = settler.run(garment.vertices, character.bind_rotations[None])
-    status = {"converged": bool(r.converged[0]), "frames": int(r.frames[0]), "residual_cm": float(r.residual_cm[0]),
-              "wall_s": r.wall_s}
-    if r.non_finite[0]:
-        raise UserError(f"{garment.source}: the rest drape blew up (NaN); check the material and settle settings")
-    if not r.converged[0]:
-        log.warning("rest drape did not converge in %d frames (residual %.4f cm/frame); continuing",
-                    r.frames[0], r.residual_cm[0])
-    store(cached, {"rest": r.positions[0], "status": np.array(json.dumps(status))})
-    return r.positions[0], status
+            status = {**json.loads(str(data["status"])), "cached": True}
+            rest = data["rest"].astype(np.float64)
+    else:
+        s = dataclasses.replace(cfg.settle, transition_s=0.0, stages=1, max_frames=cfg.drape.max_frames,
+                                tolerance_cm=cfg.drape.tolerance_cm, consecutive_frames=cfg.drape.consecutive_frames)
+        settler = BatchSettler(garment.vertices, garment.faces, character, 1, cfg.material, cfg.contact, s, device)
+        r = settler.run(garment.vertices, character.bind_rotations[None])
+        if r.non_finite[0]:
+            raise UserError(f"{garment.source}: the rest drape blew up (NaN); check the material and settle settings")
+        rest = r.positions[0]
+        status = {"converged": bool(r.converged[0]), "frames": int(r.frames[0]),
+                  "residual_cm": float(r.residual_cm[0]), "force_residual": float(r.force_residual[0]),
+                  "force_residual_p99": float(r.force_residual_p99[0]), "wall_s": r.wall_s}
+        status["shift_cm"] = float(np.median(np.linalg.norm(rest - garment.vertices, axis=1)))
+        store(cached, {"rest": rest, "status": np.array(json.dumps(status))})
+    return rest, status
+
+
+def check_drape(cfg: Config, garment: Garment, status: dict) -> None:
+    """The rest drape is the base of every delta: it must be at rest on the body, where the garment was put."""
+    shift = status.get("shift_cm", 0.0)
+    if shift > cfg.quality.max_drape_shift_cm:
+        raise UserError(f"{garment.source}: the rest drape moved the garment {shift:.1f} cm (median) from where it "
+                        f"was authored (quality.max_drape_shift_cm = {cfg.quality.max_drape_shift_cm:g}): it does not "
+                        f"stay on the body; check garment.offset, garment.units and its size")
+    if status["converged"]:
+        return
+    balanced = status.get("force_residual", np.inf) <= cfg.settle.equilibrium_tol
+    if not balanced:
+        raise UserError(f"{garment.source}: the rest drape did not come to rest in {status['frames']} frames "
+                        f"(net force {status.get('force_residual', float('nan')):.3g} x weight, moving "
+                        f"{status['residual_cm']:.4f} cm/frame); raise drape.max_frames, or check garment.offset "
+                        f"and the material")
+    log.warning("rest drape: in equilibrium (net force %.3f x weight) but still moving %.4f cm/frame after %d frames "
+                "(a time step too large for the mesh jitters); continuing", status["force_residual"],
+                status["residual_cm"], status["frames"])
 
 
 def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = True, out=sys.stdout) -> dict:
@@ -233,6 +261,7 @@ def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = 
             print(f"  resuming {writer.partial}", file=out)
         else:
             rest, drape_status = rest_drape(cfg, g, character, plan.device)
+            check_drape(cfg, g, drape_status)
             skin = compute_skin_weights(rest, g.faces, character)
             scene = _plan_scene(cfg, character, rest, g, skin, plan)
             with_static = _static_data(g, rest, drape_status, character, skin, scene["proxies"])
@@ -248,9 +277,10 @@ def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = 
         settle = dataclasses.replace(cfg.settle, self_contact=bool(scene["self_contact"]))
         job = SettleJob(g.vertices, g.faces, rest, with_static.skin_indices, with_static.skin_weights,
                         np.asarray(scene["proxies"], dtype=np.int64), cfg.material, cfg.contact, settle,
-                        QualityThresholds(cfg.quality.max_penetration_cm, cfg.quality.max_strain), plan.device,
+                        cfg.quality, plan.device,
                         plan.batch_size, cfg.stability.retries, tuple(cfg.stability.ladder),
                         tuple(cfg.stability.retry_on))
+        writer.set_attrs({"startup_s": time.perf_counter() - t_start})
         for name, ps in plan.sets.items():
             writer.create_set(name, ps.rotations, {"source": ps.source, "seed": -1 if ps.seed is None else ps.seed,
                                                    "meta": ps.meta, "source_files": list(ps.source_files)},
@@ -314,16 +344,20 @@ def _settle_set(writer: CacheWriter, name: str, ps: PoseSet, job: SettleJob, pla
         return
     t0 = time.perf_counter()
     verdicts: dict[int, bool] = {}  # latest ok per pose: a retry overwrites the first try
+    retry_s = 0.0
     with progress_bar(total=len(ps), initial=int(done.sum()), desc=f"settle {name}", enabled=show_progress) as bar:
         def write(res) -> None:
+            nonlocal retry_s
+            retry_s += res.retry_s
             writer.write_poses(name, res.indices, res.vertices, res.deltas, res.status, res.reasons, res.ladder)
             verdicts.update(zip(res.indices.tolist(), res.status["ok"].tolist()))
             n_ok = sum(verdicts.values())
             bar.set_postfix(ok=n_ok, failed=len(verdicts) - n_ok)
 
         settle_poses(job, batches, plan.workers, plan.continuous, bar.update, write)
-    prev = float(writer.file[f"sets/{name}"].attrs.get("settle_wall_s", 0.0))
-    writer.set_attrs({"settle_wall_s": prev + time.perf_counter() - t0}, group=f"sets/{name}")
+    attrs = writer.file[f"sets/{name}"].attrs
+    writer.set_attrs({"settle_wall_s": float(attrs.get("settle_wall_s", 0.0)) + time.perf_counter() - t0,
+                      "retry_wall_s": float(attrs.get("retry_wall_s", 0.0)) + retry_s}, group=f"sets/{name}")
 
 
 def write_usd_caches(h5_path: str, usd_path: str, character: Character, show_progress: bool) -> list[str]:

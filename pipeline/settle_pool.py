@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import multiprocessing as mp
+import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -72,6 +73,7 @@ class BatchOutput:
     status: dict[str, np.ndarray]
     reasons: list[str]
     ladder: list[str] | None = None  # settings each pose finally settled with
+    retry_s: float = 0.0  # wall time the fallback ladder took for these poses
 
     def take(self, rows: np.ndarray, other: "BatchOutput", other_rows: np.ndarray, step: str) -> None:
         """Replace `rows` with `other_rows` of another output (a retry)."""
@@ -92,7 +94,7 @@ class _Worker:
                                     job.contact, job.settings, job.device, job.proxy_indices)
         self.edges = unique_edges(job.faces)
         self.skin = SkinWeights(job.skin_indices, job.skin_weights)
-        self._self_contact_settler: BatchSettler | None = None
+        self._retry_settlers: dict[tuple[bool, int], BatchSettler] = {}
 
     def _starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Start shapes and start body poses for the configured start strategy."""
@@ -114,17 +116,22 @@ class _Worker:
         rest_pos, cond = inverse_lbs(pos, self.skin, self.character.skinning_matrices(rotations))
         deltas = rest_pos - self.job.start_positions[None]
         deltas[non_finite] = 0.0
+        slide = np.median(np.linalg.norm(deltas, axis=2), axis=1)
         ok, reasons = judge(converged, frames, non_finite, pen, strain.max(axis=1), self.job.thresholds,
-                            [r.failure for r in results])
+                            [r.failure for r in results], slide)
         status = {
             "ok": ok, "converged": converged, "non_finite": non_finite, "frames": frames,
             "solver_steps": np.array([r.solver_steps for r in results]),
             "residual_cm": np.array([r.residual_cm for r in results]),
+            "force_residual": np.array([r.force_residual for r in results]),
+            "force_residual_p99": np.array([r.force_residual_p99 for r in results]),
+            "force_residual_max": np.array([r.force_residual_max for r in results]),
             "max_step_cm": np.array([r.max_step_cm for r in results]),
             "max_penetration_cm": pen, "max_strain": strain.max(axis=1),
             "mean_strain": np.abs(np.where(np.isfinite(strain), strain, 0.0)).mean(axis=1),
             "max_compression": -strain.min(axis=1), "wall_s": np.array([r.wall_s for r in results]),
             "inverse_lbs_cond": cond.max(axis=1), "attempts": np.ones(len(results), dtype=np.int32),
+            "slide_cm": slide,
         }
         return BatchOutput(batch_id, indices, pos, deltas, status, reasons, ["base"] * len(results))
 
@@ -138,12 +145,13 @@ class _Worker:
         (or its last attempt). `rotations` are the poses of `out`, row for row."""
         base = self.settler.settings
         todo = np.flatnonzero(self._retryable(out))
+        t0 = time.perf_counter()
         try:
             for attempt in range(1, self.job.retries + 1):
                 if len(todo) == 0:
                     break
                 settings, step = ladder_settings(base, list(self.job.ladder), attempt)
-                settler = self._settler_for(settings)
+                settler = self._settler_for(settings, len(todo))
                 starts, start_rot = self._starts(rotations[todo])
                 res = []
                 for i0 in range(0, len(todo), settler.num_worlds):
@@ -157,19 +165,29 @@ class _Worker:
                 todo = todo[self._retryable(again)]
         finally:
             self.settler.configure(base)
+        out.retry_s += time.perf_counter() - t0 if len(todo) or out.status["attempts"].max() > 1 else 0.0
         return out
 
-    def _settler_for(self, settings: SettleSettings) -> BatchSettler:
-        if not settings.self_contact:
+    def _settler_for(self, settings: SettleSettings, count: int) -> BatchSettler:
+        """A settler for `count` retried poses. On a GPU a frame costs about the same for 10 poses as for all the
+        worlds of the main model (launches are sized for every world), so a short list of retries gets a model of
+        its own, sized to it (power of two, kept for later retries); on CPU frozen worlds cost nothing."""
+        j = self.job
+        worlds = j.num_worlds
+        if j.device.startswith("cuda") and count * 4 <= j.num_worlds:
+            worlds = max(1, 1 << (count - 1).bit_length())
+        key = (settings.self_contact, worlds)
+        if key == (self.settler.settings.self_contact, self.settler.num_worlds):
             self.settler.configure(settings)
             return self.settler
-        if self._self_contact_settler is None:
-            j = self.job
-            self._self_contact_settler = BatchSettler(j.rest_shape, j.faces, self.character, j.num_worlds,
-                                                      j.material, j.contact, settings, j.device, j.proxy_indices)
+        settler = self._retry_settlers.get(key)
+        if settler is None or settler.settings.tile_solve != settings.tile_solve:
+            settler = BatchSettler(j.rest_shape, j.faces, self.character, worlds, j.material, j.contact, settings,
+                                   j.device, j.proxy_indices)
+            self._retry_settlers[key] = settler
         else:
-            self._self_contact_settler.configure(settings)
-        return self._self_contact_settler
+            settler.configure(settings)
+        return settler
 
     def run(self, batch_id: int, indices: np.ndarray, rotations: np.ndarray,
             report: Callable[[int, int], None] | None) -> BatchOutput:

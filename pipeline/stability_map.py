@@ -23,7 +23,6 @@ def _cell(args) -> dict:
     cfg, garment, rest, skin, proxies, poses, stretch, substeps, iterations, device = args
     import warp as wp
 
-    from sim.quality import QualityThresholds
 
     from .settle_pool import SettleJob, _Worker
 
@@ -32,7 +31,7 @@ def _cell(args) -> dict:
     settings = dataclasses.replace(cfg.settle, substeps=substeps, iterations=iterations)
     job = SettleJob(garment.vertices, garment.faces, rest, skin.indices, skin.weights,
                     proxies, mat, cfg.contact, settings,
-                    QualityThresholds(cfg.quality.max_penetration_cm, cfg.quality.max_strain), device, len(poses),
+                    cfg.quality, device, len(poses),
                     cfg.stability.retries, tuple(cfg.stability.ladder), tuple(cfg.stability.retry_on))
     t0 = time.perf_counter()
     out = _Worker(job).run(0, np.arange(len(poses)), poses, None)

@@ -33,10 +33,13 @@ def summarize_status(h5_path: str) -> dict:
                 "frames_mean": float(st["frames"].mean()) if n else 0.0,
                 "solver_steps_mean": float(st["solver_steps"].mean()) if n else 0.0,
                 "penetration_cm": pct(pen), "max_strain": pct(strain),
+                "force_residual": pct(st["force_residual"][ok]), "force_residual_p99": pct(st["force_residual_p99"][ok]),
                 "mean_strain": float(st["mean_strain"][fin].mean()) if fin.any() else float("nan"),
                 "seconds_per_pose": float(st["wall_s"].mean()) if n else 0.0,
                 "settle_wall_s": float(cache.set_attrs(name).get("settle_wall_s", 0.0)),
+                "retry_wall_s": float(cache.set_attrs(name).get("retry_wall_s", 0.0)),
             }
+        out["startup_s"] = float(cache.file.attrs.get("startup_s", float("nan")))
     return out
 
 
@@ -53,11 +56,16 @@ def format_summary(s: dict) -> str:
         lines.append(f"  penetration (cm, per-pose max): p50 {p[50]:.3f}  p95 {p[95]:.3f}  max {p[100]:.3f}")
         lines.append(f"  edge strain (per-pose max):     p50 {m[50]:.3f}  p95 {m[95]:.3f}  max {m[100]:.3f}; "
                      f"mean |strain| {d['mean_strain']:.4f}")
+        r, r99 = d["force_residual"], d["force_residual_p99"]
+        lines.append(f"  equilibrium residual (net force / weight, ok poses): p90 vertex: median {r[50]:.3f}  "
+                     f"worst {r[100]:.3f}; p99 vertex: median {r99[50]:.3f}")
         rate = d["poses"] / d["settle_wall_s"] if d["settle_wall_s"] > 0 else float("nan")
         lines.append(f"  frames per pose {d['frames_mean']:.1f} ({d['solver_steps_mean']:.0f} solver steps); "
-                     f"settle {d['settle_wall_s']:.1f} s = {rate:.2f} poses/s")
+                     f"settle {d['settle_wall_s']:.1f} s = {rate:.2f} poses/s, of which retries "
+                     f"{d['retry_wall_s']:.1f} s")
     if "wall_s" in s:
-        lines.append(f"total wall time {s['wall_s']:.1f} s")
+        lines.append(f"total wall time {s['wall_s']:.1f} s (start-up: inputs, rest drape, scene "
+                     f"{s.get('startup_s', float('nan')):.1f} s)")
     for p in s.get("outputs", []):
         lines.append(f"wrote {p}")
     return "\n".join(lines)

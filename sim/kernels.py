@@ -15,10 +15,22 @@ def smoothstep(x: float):
     return x * x * (3.0 - 2.0 * x)
 
 
+@wp.func
+def staged_alpha(x: float, stages: int):
+    """Pose blend at transition fraction x: `stages` eased steps, each starting and ending at rest."""
+    x = wp.clamp(x, 0.0, 1.0)
+    if stages <= 1:
+        return smoothstep(x)
+    s = x * float(stages)
+    k = wp.min(wp.floor(s), float(stages - 1))
+    return (k + smoothstep(s - k)) / float(stages)
+
+
 @wp.kernel
 def drive_bodies(
     world_time: wp.array[float],
     transition: float,
+    stages: int,
     start_rot: wp.array2d[wp.quat],  # (W, J) local rotations at t = 0
     target_rot: wp.array2d[wp.quat],  # (W, J) local rotations to reach at t = transition
     offsets: wp.array[wp.vec3],  # (J,) T-pose offset from parent
@@ -33,7 +45,7 @@ def drive_bodies(
     w = wp.tid()
     alpha = float(1.0)
     if transition > 0.0:
-        alpha = smoothstep(world_time[w] / transition)
+        alpha = staged_alpha(world_time[w] / transition, stages)
     num_joints = offsets.shape[0]
     for j in range(num_joints):
         q = wp.quat_slerp(start_rot[w, j], target_rot[w, j], alpha)
@@ -51,9 +63,10 @@ def drive_bodies(
 
 
 @wp.kernel
-def advance_time(world_time: wp.array[float], dt: float):
+def advance_time(world_time: wp.array[float], stage_end: wp.array[float], dt: float):
+    """A world's clock stops at the end of its current stage until the host lets it go on."""
     w = wp.tid()
-    world_time[w] = world_time[w] + dt
+    world_time[w] = wp.min(world_time[w] + dt, stage_end[w])
 
 
 @wp.kernel

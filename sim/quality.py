@@ -14,8 +14,13 @@ from .proxies import capsule_sdf
 
 @dataclass(frozen=True)
 class QualityThresholds:
-    max_penetration_cm: float = 0.5
-    max_strain: float = 0.5
+    """The config's [quality] section."""
+
+    max_penetration_cm: float = 0.5  # deeper than this inside a proxy: failed
+    max_strain: float = 0.5  # an edge stretched by more than 50 %: failed (explosion or snag)
+    # a pose whose garment ends this far (median over vertices, rest space) from the skinned rest drape has slid off
+    max_slide_cm: float = 30.0  # (at the joint limits a shirt that stays on ends up to ~16 cm from its LBS)
+    max_drape_shift_cm: float = 10.0  # the rest drape may move the authored garment this far (median) and no more
 
 
 def unique_edges(faces: np.ndarray) -> np.ndarray:
@@ -45,11 +50,12 @@ def edge_strain(positions: np.ndarray, rest_shape: np.ndarray, edges: np.ndarray
 
 
 def judge(converged: np.ndarray, frames: np.ndarray, non_finite: np.ndarray, max_penetration: np.ndarray,
-          max_strain: np.ndarray, thresholds: QualityThresholds, failures: list[str] | None = None
-          ) -> tuple[np.ndarray, list[str]]:
+          max_strain: np.ndarray, thresholds: QualityThresholds, failures: list[str] | None = None,
+          slide_cm: np.ndarray | None = None) -> tuple[np.ndarray, list[str]]:
     """ok flag and a reason per pose ('' when ok), `kind: detail`; the first failing check names the reason.
 
     `failures` are the settle loop's own verdicts (explosion, oscillation, ...), which take precedence.
+    `slide_cm`: per pose, the median distance of the settled garment from the skinned rest drape (rest space).
     """
     ok = np.zeros(len(converged), dtype=bool)
     reasons = []
@@ -61,6 +67,8 @@ def judge(converged: np.ndarray, frames: np.ndarray, non_finite: np.ndarray, max
             r = f
         elif not np.isfinite(max_strain[i]) or max_strain[i] > thresholds.max_strain:
             r = f"edge strain: {max_strain[i]:.3g} > {thresholds.max_strain:g}"
+        elif slide_cm is not None and not slide_cm[i] <= thresholds.max_slide_cm:
+            r = f"slid off: median {slide_cm[i]:.3g} cm from the skinned drape > {thresholds.max_slide_cm:g} cm"
         elif not converged[i]:
             r = f"not converged: {int(frames[i])} frames"
         elif max_penetration[i] > thresholds.max_penetration_cm:

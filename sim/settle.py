@@ -1,9 +1,13 @@
 """Batched quasi-static settle: many poses, one Newton world each, solved together with SolverVBD.
 
-Per world the body moves from the start pose to its target pose over `transition_s` (joint-space slerp, eased),
-then holds while the garment settles. A world has converged when, for `consecutive_frames` frames in a row after the
-transition, at most (100 - percentile)% of its vertices moved more than `tolerance_cm` in one frame. Converged or
-broken worlds are frozen (their particles made inactive) so they stop costing solver work and stop drifting.
+Per world the body moves from the start pose to its target pose in `stages` equal steps (joint-space slerp, eased,
+`transition_s` in all); after each step it holds while the garment comes to rest. A world is still once, for
+`consecutive_frames` frames in a row, at most (100 - percentile)% of its vertices moved more than `tolerance_cm` in
+one frame. With `polish` on, a still world is then switched to the unbiased guess (sim.quasistatic) and holds until
+the equilibrium residual (sim.equilibrium: net force over weight) is below `equilibrium_tol` at the same
+percentile, for `consecutive_frames` frames: that state is the static equilibrium on the pose, not the dt-dependent
+fixed point of the time stepping. Only then does the next stage start; after the last one the world has converged.
+Converged or broken worlds are frozen (their particles made inactive) so they stop costing solver work.
 """
 
 from __future__ import annotations
@@ -17,6 +21,8 @@ import warp as wp
 
 from . import kernels
 from .character import Character
+from .equilibrium import ResidualMeter
+from .quasistatic import QuasiStaticVBD
 from .scene import BatchedScene, ClothMaterial, ContactSettings, build_batched_scene
 
 
@@ -27,12 +33,19 @@ class SettleSettings:
     fps: float = 60.0  # frames per simulated second; convergence is tested once per frame
     substeps: int = 20  # solver steps per frame (small steps: VBD's few iterations leave less sag bias)
     iterations: int = 3  # VBD iterations per step
-    transition_s: float = 0.5  # rest pose -> target pose
+    transition_s: float = 0.5  # rest pose -> target pose (all stages together)
+    stages: int = 1  # the pose is reached in this many steps, each brought to rest before the next
+    stage_max_frames: int = 90  # an intermediate stage moves on after this many frames even if not at rest
     max_frames: int = 240  # cap, transition included
     tolerance_cm: float = 0.01  # per-frame vertex displacement counted as still moving
     percentile: float = 99.0  # share of vertices that must be under the tolerance
     consecutive_frames: int = 5
-    velocity_damping: float = 0.99  # per-step velocity multiplier (quasi-static: no swinging wanted)
+    polish: bool = True  # end each stage with the unbiased guess until the force residual is below equilibrium_tol
+    equilibrium_tol: float = 0.1  # net force / weight at the equilibrium_percentile vertex that counts as balanced
+    equilibrium_percentile: float = 90.0  # (contact pinches and jitter leave a floor near 1 at p99: docs/benchmarks)
+    # velocity decay rate (1/s): each step multiplies velocities by exp(-rate dt), the same damping per second at
+    # any substep count (a per-step factor damped 10 substeps half as much as 20). 12.06/s = 0.99 a step at 1/1200 s
+    damping_rate: float = 12.06
     collide_every: int = 1  # body-contact detection every N substeps (the gap must cover the motion between)
     # "transition": start from the rest drape on the bind pose and move the body to the pose;
     # "skinned": start from the rest drape skinned (LBS) into the pose, the body already there
@@ -63,6 +76,9 @@ class BatchResult:
     non_finite: np.ndarray  # (n,) bool
     wall_s: float = 0.0
     solver_steps: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    force_residual: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n,) percentile net force / weight
+    force_residual_p99: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n,)
+    force_residual_max: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n,)
 
 
 @dataclass
@@ -79,6 +95,10 @@ class PoseResult:
     solver_steps: int
     wall_s: float  # time the pose occupied its world
     failure: str = ""  # why the settle stopped early or did not converge ('' when it converged)
+    # net force / weight at the end (sim.equilibrium): the equilibrium_percentile vertex's, the 99th's, the largest
+    force_residual: float = float("nan")
+    force_residual_p99: float = float("nan")
+    force_residual_max: float = float("nan")
 
 
 class BatchSettler:
@@ -113,10 +133,10 @@ class BatchSettler:
                                                     settings.self_contact_margin - settings.self_contact_radius),
                       particle_rest_shape_contact_exclusion_radius=0.0)
         # every length-like parameter is given explicitly: Newton's defaults assume metres
-        self.solver = newton.solvers.SolverVBD(model, iterations=settings.iterations,
-                                               friction_epsilon=contact.friction_epsilon,
-                                               integrate_with_external_rigid_solver=True,
-                                               particle_enable_tile_solve=settings.tile_solve, **kw)
+        self.solver = QuasiStaticVBD(model, iterations=settings.iterations, friction_epsilon=contact.friction_epsilon,
+                                     integrate_with_external_rigid_solver=True,
+                                     particle_enable_tile_solve=settings.tile_solve, **kw)
+        self.meter = ResidualMeter(model, self.solver, self.contacts, contact.stiffness, contact.friction, device)
         self.state_in = model.state()
         self.state_out = model.state()
         self.control = model.control()
@@ -124,6 +144,7 @@ class BatchSettler:
         w, v = num_worlds, self.scene.particles_per_world
         with wp.ScopedDevice(device):
             self.world_time = wp.zeros(w, dtype=float)
+            self.stage_end = wp.zeros(w, dtype=float)
             self.start_rot = wp.zeros((w, j), dtype=wp.quat)
             self.target_rot = wp.zeros((w, j), dtype=wp.quat)
             self.offsets = wp.array(character.offsets.astype(np.float32), dtype=wp.vec3)
@@ -143,6 +164,7 @@ class BatchSettler:
             self.gather_ids = wp.zeros(w, dtype=wp.int32)
             self.gather_q = wp.zeros(model.particle_count, dtype=wp.vec3)
             self.gather_d = wp.zeros(model.particle_count, dtype=float)
+            self.gather_r = wp.zeros(model.particle_count, dtype=float)
         self._graph = None
         self._active_flag = int(newton.ParticleFlags.ACTIVE)
 
@@ -157,7 +179,8 @@ class BatchSettler:
     # -- one frame -------------------------------------------------------------------------------------------
     def _drive(self, state) -> None:
         wp.launch(kernels.drive_bodies, dim=self.num_worlds, device=self.device,
-                  inputs=[self.world_time, float(self.settings.transition_s), self.start_rot, self.target_rot,
+                  inputs=[self.world_time, float(self.settings.transition_s), int(self.settings.stages),
+                          self.start_rot, self.target_rot,
                           self.offsets, self.parents, self.body_of_joint, self.scene.bodies_per_world,
                           self.scratch_rot, self.scratch_pos, state.body_q])
 
@@ -165,14 +188,15 @@ class BatchSettler:
         s = self.settings
         dt = s.dt
         for step in range(s.substeps):
-            wp.launch(kernels.advance_time, dim=self.num_worlds, inputs=[self.world_time, dt], device=self.device)
+            wp.launch(kernels.advance_time, dim=self.num_worlds, inputs=[self.world_time, self.stage_end, dt],
+                      device=self.device)
             self._drive(self.state_out)
             if step % s.collide_every == 0:
                 self.pipeline.collide(self.state_in, self.contacts)
             self.solver.step(self.state_in, self.state_out, self.control, self.contacts, dt)
-            if s.velocity_damping < 1.0:
+            if s.damping_rate > 0.0:
                 wp.launch(kernels.damp_velocity, dim=self.model.particle_count, device=self.device,
-                          inputs=[self.state_out.particle_qd, float(s.velocity_damping)])
+                          inputs=[self.state_out.particle_qd, float(np.exp(-s.damping_rate * dt))])
             self.state_in, self.state_out = self.state_out, self.state_in
         if s.substeps % 2 == 1:
             # keep buffers where a replayed graph expects them
@@ -194,6 +218,10 @@ class BatchSettler:
             wp.launch(kernels.world_max_strain, dim=self.model.edge_count, device=self.device,
                       inputs=[self.state_in.particle_q, self.model.edge_indices, self.model.edge_rest_length,
                               self.model.particle_world, self.world_active, self.max_strain])
+        # the equilibrium residual needs the contacts of the frame's final state
+        self.pipeline.collide(self.state_in, self.contacts)
+        self.meter.evaluate(self.state_in.particle_q, self.state_in.body_q, self.world_active,
+                            float(s.equilibrium_tol))
 
     def _frame(self) -> None:
         cuda = wp.get_device(self.device).is_cuda
@@ -211,8 +239,8 @@ class BatchSettler:
         wp.launch(kernels.set_particle_flags, dim=self.model.particle_count, device=self.device,
                   inputs=[self.model.particle_world, self.world_active, self._active_flag, self.model.particle_flags])
 
-    def _gather(self, worlds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Positions (n, V, 3) and last-frame displacements (n, V) of the given worlds."""
+    def _gather(self, worlds: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions (n, V, 3), last-frame displacements (n, V) and force residuals (n, V) of the given worlds."""
         v = self.scene.particles_per_world
         n = len(worlds)
         self.gather_ids.assign(np.pad(worlds.astype(np.int32), (0, self.num_worlds - n)))
@@ -220,9 +248,12 @@ class BatchSettler:
                   inputs=[self.state_in.particle_q, self.gather_ids, v, self.gather_q])
         wp.launch(kernels.gather_worlds_float, dim=n * v, device=self.device,
                   inputs=[self.disp, self.gather_ids, v, self.gather_d])
+        wp.launch(kernels.gather_worlds_float, dim=n * v, device=self.device,
+                  inputs=[self.meter.residual, self.gather_ids, v, self.gather_r])
         q = self.gather_q[: n * v].numpy().reshape(n, v, 3).astype(np.float64)
         d = self.gather_d[: n * v].numpy().reshape(n, v).astype(np.float64)
-        return q, d
+        r = self.gather_r[: n * v].numpy().reshape(n, v).astype(np.float64)
+        return q, d, r
 
     # -- many poses ------------------------------------------------------------------------------------------
     def run_stream(self, start_positions: np.ndarray, target_rotations: np.ndarray,
@@ -257,7 +288,12 @@ class BatchSettler:
 
         slot_pose = -np.ones(w, dtype=np.int64)  # which pose each world holds
         slot_frames = np.zeros(w, dtype=np.int64)
-        slot_streak = np.zeros(w, dtype=np.int64)
+        slot_streak = np.zeros(w, dtype=np.int64)  # frames in a row at rest (displacement)
+        slot_eq_streak = np.zeros(w, dtype=np.int64)  # frames in a row in equilibrium (force residual), polishing
+        slot_stage = np.zeros(w, dtype=np.int64)  # 1..stages
+        slot_stage_frames = np.zeros(w, dtype=np.int64)
+        slot_polish = np.zeros(w, dtype=np.int32)
+        stage_end_host = np.zeros(w, dtype=np.float32)
         slot_t0 = np.zeros(w)
         last_max = np.zeros(w)
         slot_rise = np.zeros(w, dtype=np.int64)  # frames in a row with growing kinetic energy
@@ -266,10 +302,21 @@ class BatchSettler:
         results: list[PoseResult | None] = [None] * n
         next_pose = 0
         allowed = int(np.floor((1.0 - s.percentile / 100.0) * v))
-        # convergence is only tested once the body has reached the target pose
-        gate = 0 if s.start == "skinned" else int(np.ceil(s.transition_s * s.fps))
+        allowed_res = int(np.floor((1.0 - s.equilibrium_percentile / 100.0) * v))
+        stages = max(1, int(s.stages))
+        stage_s = s.transition_s / stages
+        # convergence is only tested once the body has reached the stage's pose
+        move_frames = 0 if s.start == "skinned" else int(np.ceil(stage_s * s.fps))
         done_count = 0
         frame = 0
+
+        def start_stage(slots: np.ndarray, stage: np.ndarray) -> None:
+            slot_stage[slots] = stage
+            slot_stage_frames[slots] = 0
+            slot_streak[slots] = 0
+            slot_eq_streak[slots] = 0
+            slot_polish[slots] = 0
+            stage_end_host[slots] = np.float32(stage_s) * stage
 
         def fill(slots: np.ndarray) -> None:
             """Load the next poses into `slots` (some may get none and go idle)."""
@@ -283,7 +330,6 @@ class BatchSettler:
                 next_pose += 1
                 slot_pose[slot] = p
                 slot_frames[slot] = 0
-                slot_streak[slot] = 0
                 slot_rise[slot] = 0
                 slot_ke[slot] = 0.0
                 history[slot] = 0.0
@@ -295,10 +341,13 @@ class BatchSettler:
                 reset[slot] = 1
             if not reset.any():
                 return
+            start_stage(np.flatnonzero(reset), 1)
             if per_pose_start:
                 start_dev.assign(start_host.reshape(-1, 3))
             self.start_rot.assign(srot_host)
             self.target_rot.assign(trot_host)
+            self.stage_end.assign(stage_end_host)
+            self.solver.polish.assign(slot_polish)
             self.reset_mask.assign(reset)
             wp.launch(kernels.reset_worlds, dim=self.model.particle_count, device=self.device,
                       inputs=[self.reset_mask, start_dev, int(per_pose_start), v, self.state_in.particle_q,
@@ -314,42 +363,48 @@ class BatchSettler:
             frame += 1
             self._frame()
             above = self.above_tol.numpy()
+            above_res = self.meter.above_tol.numpy()
             nonfin = self.non_finite.numpy() > 0
             busy = slot_pose >= 0
             last_max[busy] = self.max_disp.numpy()[busy]
             slot_frames[busy] += 1
-            quiet = (above <= allowed) & (slot_frames > gate)
+            slot_stage_frames[busy] += 1
+            held = slot_stage_frames > move_frames  # the body has reached this stage's pose
+            quiet = (above <= allowed) & held
             slot_streak = np.where(quiet, slot_streak + 1, 0)
+            still = slot_streak >= s.consecutive_frames
+            if s.polish:
+                start_polish = busy & still & (slot_polish == 0)
+                polishing = busy & (slot_polish == 1)
+                balanced = polishing & quiet & (above_res <= allowed_res)
+                slot_eq_streak = np.where(balanced, slot_eq_streak + 1, 0)
+                stage_done = slot_eq_streak >= s.consecutive_frames
+            else:
+                start_polish = np.zeros(w, dtype=bool)
+                stage_done = still.copy()
+            last_stage = slot_stage >= stages
+            # an intermediate stage that does not come to rest in time moves on; the last one decides
+            stage_done |= busy & ~last_stage & (slot_stage_frames >= s.stage_max_frames)
+            advance = busy & stage_done & ~last_stage
+            if start_polish.any() or advance.any():
+                slot_polish[start_polish] = 1
+                if advance.any():
+                    start_stage(np.flatnonzero(advance), slot_stage[advance] + 1)
+                    self.stage_end.assign(stage_end_host)
+                self.solver.polish.assign(slot_polish)
             ke = self.kinetic.numpy()
             strain = self.max_strain.numpy()
-            held = slot_frames > gate
             slot_rise = np.where(held & (ke > slot_ke * 1.0001) & (ke > 1e-3 * v), slot_rise + 1, 0)
             slot_ke = ke
             history[busy] = np.roll(history[busy], -1, axis=1)
             history[busy, -1] = last_max[busy]
-            failure = np.full(w, "", dtype=object)
-            failure[nonfin] = "non-finite: NaN/inf positions"
-            blown = busy & ~nonfin & ((strain > s.explode_strain) | (last_max > s.explode_step_cm)
-                                      | (slot_rise >= s.energy_growth_frames))
-            for slot in np.flatnonzero(blown):
-                if strain[slot] > s.explode_strain:
-                    failure[slot] = f"explosion: edge strain {strain[slot]:.3g} in flight"
-                elif last_max[slot] > s.explode_step_cm:
-                    failure[slot] = f"explosion: a vertex moved {last_max[slot]:.3g} cm in one frame"
-                else:
-                    failure[slot] = f"explosion: kinetic energy rose {slot_rise[slot]} frames in a row"
-            converged_now = busy & (slot_streak >= s.consecutive_frames)
-            capped = busy & (slot_frames >= s.max_frames) & ~converged_now
-            for slot in np.flatnonzero(capped & (failure == "")):
-                h = history[slot][-min(60, int(slot_frames[slot])):]
-                half = len(h) // 2
-                stalled = half > 0 and h[half:].mean() >= 0.7 * h[:half].mean()
-                failure[slot] = ("not converged: oscillating or stalled at the frame cap" if stalled else
-                                 "not converged: still settling at the frame cap")
+            converged_now = busy & stage_done & last_stage
+            failure = self._failure_verdicts(busy, nonfin, strain, last_max, slot_rise, converged_now, slot_frames,
+                                             history)
             finished = busy & (converged_now | (failure != ""))
             if finished.any():
                 slots = np.flatnonzero(finished)
-                pos, disp = self._gather(slots)
+                pos, disp, res = self._gather(slots)
                 now = time.perf_counter()
                 for row, slot in enumerate(slots):
                     p = int(slot_pose[slot])
@@ -357,7 +412,9 @@ class BatchSettler:
                     why = failure[slot] or ("non-finite: NaN/inf positions" if bad else "")
                     r = PoseResult(p, pos[row], why == "", int(slot_frames[slot]),
                                    float(np.percentile(disp[row], s.percentile)), float(last_max[slot]), bad,
-                                   int(slot_frames[slot] * s.substeps), now - slot_t0[slot], why)
+                                   int(slot_frames[slot] * s.substeps), now - slot_t0[slot], why,
+                                   float(np.percentile(res[row], s.equilibrium_percentile)),
+                                   float(np.percentile(res[row], 99.0)), float(res[row].max()))
                     results[p] = r
                     done_count += 1
                     if on_done is not None:
@@ -368,6 +425,31 @@ class BatchSettler:
                 on_frame(frame, done_count)
         wp.synchronize_device(self.device)
         return results  # type: ignore[return-value]
+
+    def _failure_verdicts(self, busy: np.ndarray, nonfin: np.ndarray, strain: np.ndarray, last_max: np.ndarray,
+                          rise: np.ndarray, converged: np.ndarray, frames: np.ndarray,
+                          history: np.ndarray) -> np.ndarray:
+        """Per world: why its pose stops as failed this frame ('' for none): NaN, explosion, or the frame cap."""
+        s = self.settings
+        failure = np.full(len(busy), "", dtype=object)
+        failure[nonfin] = "non-finite: NaN/inf positions"
+        blown = busy & ~nonfin & ((strain > s.explode_strain) | (last_max > s.explode_step_cm)
+                                  | (rise >= s.energy_growth_frames))
+        for slot in np.flatnonzero(blown):
+            if strain[slot] > s.explode_strain:
+                failure[slot] = f"explosion: edge strain {strain[slot]:.3g} in flight"
+            elif last_max[slot] > s.explode_step_cm:
+                failure[slot] = f"explosion: a vertex moved {last_max[slot]:.3g} cm in one frame"
+            else:
+                failure[slot] = f"explosion: kinetic energy rose {rise[slot]} frames in a row"
+        capped = busy & (frames >= s.max_frames) & ~converged
+        for slot in np.flatnonzero(capped & (failure == "")):
+            h = history[slot][-min(60, int(frames[slot])):]
+            half = len(h) // 2
+            stalled = half > 0 and h[half:].mean() >= 0.7 * h[:half].mean()
+            failure[slot] = ("not converged: oscillating or stalled at the frame cap" if stalled else
+                             "not converged: still settling at the frame cap")
+        return failure
 
     def run(self, start_positions: np.ndarray, target_rotations: np.ndarray,
             start_rotations: np.ndarray | None = None,
@@ -393,4 +475,7 @@ class BatchSettler:
             non_finite=np.array([r.non_finite for r in res]),
             wall_s=time.perf_counter() - t0,
             solver_steps=np.array([r.solver_steps for r in res]),
+            force_residual=np.array([r.force_residual for r in res]),
+            force_residual_p99=np.array([r.force_residual_p99 for r in res]),
+            force_residual_max=np.array([r.force_residual_max for r in res]),
         )

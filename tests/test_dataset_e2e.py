@@ -13,7 +13,7 @@ from sim.skinning import SkinWeights, lbs
 pytestmark = pytest.mark.integration
 
 FAST = ["garment.preview_edge_cm=4.0", "poses.preview_count=4", "settle.batch_size=2", "run.workers=1",
-        "settle.substeps=10", "settle.max_frames=40", "settle.transition_s=0.2", "drape.max_frames=60",
+        "settle.substeps=10", "settle.max_frames=150", "settle.transition_s=0.2", "drape.max_frames=250",
         "run.device='cpu'", "run.mode='preview'", "stability.retries=0"]
 
 

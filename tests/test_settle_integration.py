@@ -73,7 +73,7 @@ def test_cpu_settle_is_deterministic(character, coarse_shirt, poses, settled):
 def test_continuous_batching_refills_worlds(character, coarse_shirt, poses, settled):
     """Five poses through two worlds: every world is refilled as soon as its pose settles, and each pose comes out
     as it does in a plain batch. Not bitwise: a different world index changes the order contact forces are summed
-    in, and a few hem vertices near a fold can then settle up to ~1 cm apart; the mean stays far below a mm."""
+    in, and a few hem vertices near a fold can then settle up to ~1 cm apart; the mean stays below half a mm."""
     settings = SettleSettings(max_frames=120, transition_s=0.3)
     s = BatchSettler(coarse_shirt.vertices, coarse_shirt.faces, character, 2, ClothMaterial(), ContactSettings(),
                      settings, "cpu")
@@ -84,7 +84,9 @@ def test_continuous_batching_refills_worlds(character, coarse_shirt, poses, sett
     for r, p in zip(res, order):
         assert r.converged and not r.non_finite
         d = np.linalg.norm(r.positions - settled.positions[p], axis=1)
-        assert d.mean() < 0.05 and np.percentile(d, 95) < 0.1, (p, d.mean(), np.percentile(d, 95))
+        # the polish stops within equilibrium_tol, and in that slack a reordered sum drifts ~1 mm at p95 (measured
+        # 0.35 mm mean, 1.6 mm p95); a world that kept state from its previous pose would be centimetres off
+        assert d.mean() < 0.05 and np.percentile(d, 95) < 0.3, (p, d.mean(), np.percentile(d, 95))
 
 
 def _two_layer_patch(gap_cm: float) -> tuple[np.ndarray, np.ndarray]:

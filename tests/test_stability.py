@@ -23,7 +23,7 @@ pytestmark = pytest.mark.integration
 JOINTS = ["spine1", "spine2", "spine3", "neck", "left_collar", "right_collar", "left_shoulder", "right_shoulder",
           "left_elbow", "right_elbow"]
 FAST = SettleSettings(substeps=10, iterations=3, max_frames=150, transition_s=0.25)
-KINDS = ("non-finite", "explosion", "not converged", "edge strain", "penetration")
+KINDS = ("non-finite", "explosion", "not converged", "edge strain", "penetration", "slid off")
 
 
 @pytest.fixture(scope="module")

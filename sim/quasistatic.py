@@ -1,0 +1,63 @@
+"""SolverVBD with an unbiased initial guess, switched on per world: the equilibrium polish.
+
+Newton's VBD starts each step's iterations at the inertial target y = x + v dt + g dt². At rest that guess is off
+by g dt², and a few Gauss-Seidel sweeps never fully remove it: the steady state of the time stepping sags below
+the static equilibrium by an amount that depends on dt (docs/benchmarks/equilibrium.md). Starting from x + v dt
+instead (the target y unchanged) makes a state at rest a fixed point only where the net force is zero, whatever
+dt and the iteration count. From the start of a fall that guess is slow (gravity enters only through y), so a world
+is switched to it once it is on the body and nearly still: `polish` is a per-world device flag, read by a kernel
+inside the step, so a captured CUDA graph stays valid when worlds switch.
+
+This overrides SolverVBD._initialize_particles, a private method of Newton 1.8.0 (pinned; tests/test_equilibrium.py
+checks that the override still runs and removes the bias).
+"""
+
+from __future__ import annotations
+
+import warp as wp
+from newton import ParticleFlags
+from newton.solvers import SolverVBD
+
+
+@wp.kernel
+def unbiased_guess(
+    dt: float,
+    polish: wp.array[wp.int32],
+    particle_world: wp.array[wp.int32],
+    particle_flags: wp.array[wp.int32],
+    inv_mass: wp.array[float],
+    q_prev: wp.array[wp.vec3],
+    qd: wp.array[wp.vec3],
+    reference: wp.array[wp.vec3],
+    displacement: wp.array[wp.vec3],
+    q: wp.array[wp.vec3],
+):
+    """For polished worlds: start the iterations at x + v dt (the inertial target keeps its g dt²)."""
+    i = wp.tid()
+    if polish[particle_world[i]] == 0:
+        return
+    if not particle_flags[i] & ParticleFlags.ACTIVE or inv_mass[i] == 0.0:
+        return
+    x = q_prev[i] + qd[i] * dt
+    displacement[i] = x - reference[i]
+    q[i] = x
+
+
+class QuasiStaticVBD(SolverVBD):
+    """SolverVBD whose worlds flagged in `polish` (device int32 array, one entry per world) use the unbiased guess."""
+
+    def __init__(self, model, *args, **kwargs):
+        super().__init__(model, *args, **kwargs)
+        self.polish = wp.zeros(max(1, model.world_count), dtype=wp.int32, device=model.device)
+
+    def _initialize_particles(self, state_in, state_out, contacts, dt):
+        super()._initialize_particles(state_in, state_out, contacts, dt)
+        if self.model.particle_count == 0:
+            return
+        wp.launch(unbiased_guess, dim=self.model.particle_count, device=self.device,
+                  inputs=[dt, self.polish, self.model.particle_world, self.model.particle_flags,
+                          self.model.particle_inv_mass, self.particle_q_prev, state_in.particle_qd,
+                          self.pos_prev_collision_detection, self.particle_displacements, state_in.particle_q])
+        if self.particle_enable_self_contact:
+            # the new guess must be made penetration-free like the old one
+            self._penetration_free_truncation(state_in, contacts)

@@ -1,0 +1,121 @@
+"""The equilibrium residual (sim.equilibrium) and the unbiased polish (sim.quasistatic): a draped square on the
+mannequin's head, small enough for the CPU."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from meshes import grid_mesh
+
+pytestmark = pytest.mark.integration
+
+
+def _square_over_head(n: int = 9, size: float = 24.0):
+    """A horizontal square centred 1 cm above the top of the head capsule."""
+    from sim.character import Character
+
+    ch = Character()
+    head = next(c for c in ch.proxies if c.name == "head")
+    top = max(head.a[1], head.b[1]) + head.radius + 1.0
+    cx, cz = head.a[0], head.a[2]
+    v, f = grid_mesh(n, (cx - size / 2, cx + size / 2), (cz - size / 2, cz + size / 2))
+    v = np.stack([v[:, 0], np.full(len(v), top), v[:, 1]], 1)
+    return ch, v, f
+
+
+def _settle(ch, v, f, **settings):
+    from sim.scene import ClothMaterial, ContactSettings
+    from sim.settle import BatchSettler, SettleSettings
+
+    s = dataclasses.replace(SettleSettings(), transition_s=0.0, max_frames=400, **settings)
+    head = [i for i, c in enumerate(ch.proxies) if c.name in ("head", "neck")]
+    settler = BatchSettler(v, f, ch, 1, ClothMaterial(), ContactSettings(), s, "cpu", np.array(head))
+    r = settler.run(v, ch.bind_rotations[None])
+    return r, settler
+
+
+def test_residual_of_a_cloth_at_rest_shape_in_the_air_is_its_weight():
+    """Unstretched, unbent and touching nothing, each vertex feels only gravity: residual 1 everywhere."""
+    from sim.character import Character
+    from sim.scene import ClothMaterial, ContactSettings
+    from sim.settle import BatchSettler, SettleSettings
+
+    ch = Character()
+    v, f = grid_mesh(6, (-10.0, 10.0), (250.0, 270.0))  # far above the head: no contact
+    settler = BatchSettler(v, f, ch, 1, ClothMaterial(), ContactSettings(), SettleSettings(), "cpu")
+    import warp as wp
+
+    settler.world_active.assign(np.ones(1, dtype=np.int32))
+    settler.pipeline.collide(settler.state_in, settler.contacts)
+    settler.meter.evaluate(settler.state_in.particle_q, settler.state_in.body_q, settler.world_active, 0.5)
+    wp.synchronize()
+    r = settler.meter.residual.numpy()
+    np.testing.assert_allclose(r, 1.0, rtol=1e-3)  # float32 round-off of the elastic forces at the rest shape
+    assert settler.meter.above_tol.numpy()[0] == len(v)
+
+
+def test_residual_sees_stretch():
+    """Stretching the square by 10 % puts elastic forces on its border far above its weight."""
+    from sim.character import Character
+    from sim.scene import ClothMaterial, ContactSettings
+    from sim.settle import BatchSettler, SettleSettings
+    import warp as wp
+
+    ch = Character()
+    v, f = grid_mesh(6, (-10.0, 10.0), (250.0, 270.0))
+    settler = BatchSettler(v, f, ch, 1, ClothMaterial(), ContactSettings(), SettleSettings(), "cpu")
+    centre = v.mean(0)
+    settler.state_in.particle_q.assign((centre + 1.1 * (v - centre)).astype(np.float32))
+    settler.world_active.assign(np.ones(1, dtype=np.int32))
+    settler.pipeline.collide(settler.state_in, settler.contacts)
+    settler.meter.evaluate(settler.state_in.particle_q, settler.state_in.body_q, settler.world_active, 0.5)
+    wp.synchronize()
+    r = settler.meter.residual.numpy()
+    border = (np.abs(v[:, 0]) > 9.9) | (np.abs(v[:, 1] - 260.0) > 9.9)
+    assert r[border].min() > 100.0  # 10 % of 1e5 dyn/cm on 4 cm edges against a 0.2 g vertex's weight
+
+
+def test_polish_removes_the_time_step_sag_bias():
+    """Draped on the head, the plain time stepping settles in a state out of balance by a good part of the weight;
+    the polished settle ends in equilibrium (residual under the tolerance) at 5 and at 20 substeps."""
+    ch, v, f = _square_over_head()
+    out = {}
+    for polish in (False, True):
+        for substeps in (5, 20):
+            r, _ = _settle(ch, v, f, substeps=substeps, polish=polish)
+            assert not r.non_finite[0]
+            out[polish, substeps] = r
+    for substeps in (5, 20):
+        biased, polished = out[False, substeps], out[True, substeps]
+        assert polished.converged[0], f"polished settle at {substeps} substeps did not converge"
+        assert polished.force_residual[0] <= 0.1
+        # the bias is measurable: the unpolished state is out of balance by a good part of the weight
+        assert biased.force_residual[0] > 2.0 * polished.force_residual[0]
+    # (the two polished drapes need not agree: the square folds over the head differently on different paths, see
+    # docs/benchmarks/equilibrium.md; the next test checks the fixed point itself)
+
+
+def test_polished_equilibrium_stays_put_at_another_time_step():
+    """The fixed point no longer depends on dt: a polished 5-substep result settled again at 20 substeps barely
+    moves, while the plain 5-substep result moves by its sag bias (the bias differs between the two steps)."""
+    ch, v, f = _square_over_head()
+    moved = {}
+    for polish in (True, False):
+        first, _ = _settle(ch, v, f, substeps=5, polish=polish)
+        again, _ = _continue(ch, v, f, first.positions, substeps=20, polish=polish)
+        moved[polish] = 10.0 * np.linalg.norm(again.positions[0] - first.positions[0], axis=1).mean()
+    # measured: 2.2 mm against 11.3 mm; what is left is the slack of equilibrium_tol (0.1 x weight at p90)
+    assert moved[True] < 3.0, moved
+    assert moved[False] > 3.0 * moved[True], moved
+
+
+def _continue(ch, v, f, positions, **settings):
+    """Settle again from `positions` with the body already at the (bind) pose."""
+    from sim.scene import ClothMaterial, ContactSettings
+    from sim.settle import BatchSettler, SettleSettings
+
+    s = dataclasses.replace(SettleSettings(), transition_s=0.0, max_frames=400, start="skinned", **settings)
+    head = [i for i, c in enumerate(ch.proxies) if c.name in ("head", "neck")]
+    settler = BatchSettler(v, f, ch, 1, ClothMaterial(), ContactSettings(), s, "cpu", np.array(head))
+    return settler.run(positions.astype(np.float32), ch.bind_rotations[None], start_rotations=ch.bind_rotations[None]), settler
