@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 
 from pipeline.config import Config, load_config
@@ -52,3 +53,34 @@ def test_cloth_stiffer_than_contact_is_warned():
     (w,) = material_warnings(load_config(None, ["material.stretch_stiffness=1e6"]))
     assert "contact.stiffness" in w and "1e+06" in w
     assert material_warnings(load_config(None, ["material.stretch_stiffness=1e6", "contact.stiffness=1e7"])) == []
+
+
+def test_rest_drape_checks_name_the_garment():
+    """A drape that moved the garment off its placement, or never came to rest, stops the run; one that is balanced
+    but still jittering goes on."""
+    from pipeline.config import load_config
+    from pipeline.dataset import check_drape
+    from pipeline.errors import UserError
+    from sim.garment import Garment
+
+    cfg = load_config("configs/tshirt.toml")
+    g = Garment(name="tube", source="tube.obj", vertices=np.zeros((3, 3)), faces=np.array([[0, 1, 2]]))
+    with pytest.raises(UserError, match=r"tube\.obj: the rest drape moved the garment 40\.0 cm"):
+        check_drape(cfg, g, {"converged": True, "frames": 80, "residual_cm": 0.001, "shift_cm": 40.0})
+    with pytest.raises(UserError, match=r"tube\.obj: the rest drape did not come to rest in 300 frames"):
+        check_drape(cfg, g, {"converged": False, "frames": 300, "residual_cm": 0.3, "force_residual": 0.9,
+                             "shift_cm": 3.0})
+    check_drape(cfg, g, {"converged": False, "frames": 300, "residual_cm": 0.02, "force_residual": 0.05,
+                         "shift_cm": 3.0})
+    check_drape(cfg, g, {"converged": True, "frames": 90, "residual_cm": 0.001, "force_residual": 0.05,
+                         "shift_cm": 3.3})
+
+
+def test_a_pose_far_from_its_skinned_drape_fails_as_slid_off():
+    from sim.quality import QualityThresholds, judge
+
+    n = 3
+    ok, reasons = judge(np.ones(n, bool), np.full(n, 90), np.zeros(n, bool), np.zeros(n), np.zeros(n),
+                        QualityThresholds(), slide_cm=np.array([2.0, 29.0, 80.0]))
+    assert ok.tolist() == [True, True, False]
+    assert reasons[2].startswith("slid off: median 80 cm")

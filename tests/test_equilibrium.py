@@ -24,15 +24,19 @@ def _square_over_head(n: int = 9, size: float = 24.0):
     return ch, v, f
 
 
-def _settle(ch, v, f, **settings):
+def _settle(ch, v, f, start=None, **settings):
+    """Settle the square on the bind pose; `start` (V, 3): settle again from there, the body already in place."""
     from sim.scene import ClothMaterial, ContactSettings
     from sim.settle import BatchSettler, SettleSettings
 
-    s = dataclasses.replace(SettleSettings(), transition_s=0.0, max_frames=400, **settings)
+    over = {"transition_s": 0.0, "max_frames": 400, **settings, **({"start": "skinned"} if start is not None else {})}
+    s = dataclasses.replace(SettleSettings(), **over)
     head = [i for i, c in enumerate(ch.proxies) if c.name in ("head", "neck")]
     settler = BatchSettler(v, f, ch, 1, ClothMaterial(), ContactSettings(), s, "cpu", np.array(head))
-    r = settler.run(v, ch.bind_rotations[None])
-    return r, settler
+    bind = ch.bind_rotations[None]
+    if start is None:
+        return settler.run(v, bind), settler
+    return settler.run(np.asarray(start, np.float32), bind, start_rotations=bind), settler
 
 
 def test_residual_of_a_cloth_at_rest_shape_in_the_air_is_its_weight():
@@ -103,19 +107,47 @@ def test_polished_equilibrium_stays_put_at_another_time_step():
     moved = {}
     for polish in (True, False):
         first, _ = _settle(ch, v, f, substeps=5, polish=polish)
-        again, _ = _continue(ch, v, f, first.positions, substeps=20, polish=polish)
+        again, _ = _settle(ch, v, f, start=first.positions[0], substeps=20, polish=polish)
         moved[polish] = 10.0 * np.linalg.norm(again.positions[0] - first.positions[0], axis=1).mean()
     # measured: 2.2 mm against 11.3 mm; what is left is the slack of equilibrium_tol (0.1 x weight at p90)
     assert moved[True] < 3.0, moved
     assert moved[False] > 3.0 * moved[True], moved
 
 
-def _continue(ch, v, f, positions, **settings):
-    """Settle again from `positions` with the body already at the (bind) pose."""
-    from sim.scene import ClothMaterial, ContactSettings
-    from sim.settle import BatchSettler, SettleSettings
+def test_staged_transition_reaches_each_stage_at_rest():
+    """The staged blend passes k/S at every stage boundary, never goes back, and starts and ends each stage at rest
+    (zero slope): the body holds at each intermediate pose while the garment comes to equilibrium."""
+    import warp as wp
 
-    s = dataclasses.replace(SettleSettings(), transition_s=0.0, max_frames=400, start="skinned", **settings)
-    head = [i for i, c in enumerate(ch.proxies) if c.name in ("head", "neck")]
-    settler = BatchSettler(v, f, ch, 1, ClothMaterial(), ContactSettings(), s, "cpu", np.array(head))
-    return settler.run(positions.astype(np.float32), ch.bind_rotations[None], start_rotations=ch.bind_rotations[None]), settler
+    from sim.kernels import staged_alpha
+
+    @wp.kernel
+    def blend(xs: wp.array[float], stages: int, out: wp.array[float]):
+        i = wp.tid()
+        out[i] = staged_alpha(xs[i], stages)
+
+    x = np.linspace(0.0, 1.0, 601)
+    out = wp.zeros(len(x), dtype=float, device="cpu")
+    for stages in (1, 3):
+        wp.launch(blend, dim=len(x), inputs=[wp.array(x, dtype=float, device="cpu"), stages, out], device="cpu")
+        a = out.numpy()
+        assert a[0] == 0.0 and a[-1] == pytest.approx(1.0)
+        assert (np.diff(a) >= -1e-7).all()
+        for k in range(1, stages):
+            j = int(round(k / stages * 600))
+            assert a[j] == pytest.approx(k / stages, abs=1e-5)
+            assert a[j + 1] - a[j] < 0.2 / 600  # flat at the boundary (mean slope 1/600): the body rests
+    assert out.numpy()[300] == pytest.approx(0.5)  # three stages: the middle of the second is half way
+
+
+def test_two_stage_settle_holds_between_stages():
+    """With two stages the world is brought to equilibrium at the half-way pose before the clock goes on, so it
+    takes at least the balance frames longer than one stage (here the pose is the bind pose itself: the square lies
+    on the head) and still ends converged and in equilibrium."""
+    ch, v, f = _square_over_head()
+    frames = {}
+    for stages in (1, 2):
+        r, settler = _settle(ch, v, f, transition_s=0.1, stages=stages)
+        assert r.converged[0] and r.force_residual[0] <= settler.settings.equilibrium_tol
+        frames[stages] = int(r.frames[0])
+    assert frames[2] >= frames[1] + settler.settings.consecutive_frames, frames
