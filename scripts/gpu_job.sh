@@ -12,7 +12,8 @@ export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$RES/gpu.txt" 2>&1
 python3 -c "import warp, newton; print('warp', warp.__version__, 'newton', newton.__version__)" >> "$RES/gpu.txt" 2>&1
 echo "equilibrium start $(date -u +%T)" >> "$RES/stages.txt"
-python3 -m pipeline bench --stage equilibrium --device cuda --results "$RES" > "$RES/equilibrium.log" 2>&1
+python3 -m pipeline bench --stage equilibrium --device cuda --substeps "${EQ_SUBSTEPS:-10,20,40}" --results "$RES" \
+  > "$RES/equilibrium.log" 2>&1
 echo "equilibrium end $(date -u +%T) rc $?" >> "$RES/stages.txt"
 python3 -m pipeline walk --out /tmp/walk.npz > /dev/null 2>&1
 python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/knn.log" 2>&1
