@@ -16,7 +16,7 @@ POSES  ?=
 PORT   ?= 8080
 PYTEST_ARGS ?=
 
-.PHONY: help setup dataset knn-poses train view render bench test clean
+.PHONY: help setup dataset knn-poses train view render bench test test-fast clean
 
 help:
 	@echo "make dataset [CONFIG=configs/tshirt.toml] [KNN=poses/knn.npz] [ARGS='--poses 64']"
@@ -25,7 +25,8 @@ help:
 	@echo "make view CACHE=out/dataset.h5 [MODEL=out/model.npz] [PORT=8080]"
 	@echo "make render CACHE=out/dataset.h5 [POSES=0,5,9] [MODEL=...]"
 	@echo "make bench   (GPU: full sweep + scaling -> docs/benchmarks; CPU: a quick run)"
-	@echo "make test"
+	@echo "make test        (everything CI runs)"
+	@echo "make test-fast   (tests not marked integration: 1-2 minutes)"
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -c 'import sys; assert (3, 10) <= sys.version_info[:2] < (3, 14), "clothgen needs Python 3.10-3.13"'
@@ -67,6 +68,9 @@ test: $(STAMP)
 		echo "note: could not install chromium; the browser test will be skipped"; \
 	fi
 	$(PY) -m pytest $(PYTEST_ARGS)
+
+test-fast: $(STAMP)
+	$(PY) -m pytest -m "not integration" $(PYTEST_ARGS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info
