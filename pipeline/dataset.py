@@ -219,15 +219,17 @@ def check_drape(cfg: Config, garment: Garment, status: dict) -> None:
                         f"stay on the body; check garment.offset, garment.units and its size")
     if status["converged"]:
         return
-    balanced = status.get("force_residual", np.inf) <= cfg.settle.equilibrium_tol
-    if not balanced:
-        raise UserError(f"{garment.source}: the rest drape did not come to rest in {status['frames']} frames "
-                        f"(net force {status.get('force_residual', float('nan')):.3g} x weight, moving "
-                        f"{status['residual_cm']:.4f} cm/frame); raise drape.max_frames, or check garment.offset "
-                        f"and the material")
-    log.warning("rest drape: in equilibrium (net force %.3f x weight) but still moving %.4f cm/frame after %d frames "
-                "(a time step too large for the mesh jitters); continuing", status["force_residual"],
-                status["residual_cm"], status["frames"])
+    residual = status.get("force_residual", np.inf)
+    if residual >= FALLING_RESIDUAL:
+        raise UserError(f"{garment.source}: the rest drape did not come to rest in {status['frames']} frames: "
+                        f"nothing holds it up (net force {residual:.3g} x weight, moving {status['residual_cm']:.4f} "
+                        f"cm/frame); check garment.offset, garment.units and its size, or raise drape.max_frames")
+    log.warning("rest drape: not still after %d frames (moving %.4f cm/frame, net force %.3f x weight); continuing",
+                status["frames"], status["residual_cm"], residual)
+
+
+# a garment in free fall feels only gravity: net force = its weight at every vertex
+FALLING_RESIDUAL = 0.9
 
 
 def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = True, out=sys.stdout) -> dict:

@@ -43,6 +43,9 @@ class SettleSettings:
     polish: bool = True  # end each stage with the unbiased guess until the force residual is below equilibrium_tol
     equilibrium_tol: float = 0.1  # net force / weight at the equilibrium_percentile vertex that counts as balanced
     equilibrium_percentile: float = 90.0  # (contact pinches and jitter leave a floor near 1 at p99: docs/benchmarks)
+    # a still world that polishes this long without getting under equilibrium_tol is done anyway (its residual is
+    # recorded): on the full shirt the measure's own float32 floor is about 0.4 at p90 (docs/benchmarks)
+    polish_max_frames: int = 60
     # velocity decay rate (1/s): each step multiplies velocities by exp(-rate dt), the same damping per second at
     # any substep count (a per-step factor damped 10 substeps half as much as 20). 12.06/s = 0.99 a step at 1/1200 s
     damping_rate: float = 12.06
@@ -293,6 +296,7 @@ class BatchSettler:
         slot_stage = np.zeros(w, dtype=np.int64)  # 1..stages
         slot_stage_frames = np.zeros(w, dtype=np.int64)
         slot_polish = np.zeros(w, dtype=np.int32)
+        slot_polish_frames = np.zeros(w, dtype=np.int64)
         stage_end_host = np.zeros(w, dtype=np.float32)
         slot_t0 = np.zeros(w)
         last_max = np.zeros(w)
@@ -316,6 +320,7 @@ class BatchSettler:
             slot_streak[slots] = 0
             slot_eq_streak[slots] = 0
             slot_polish[slots] = 0
+            slot_polish_frames[slots] = 0
             stage_end_host[slots] = np.float32(stage_s) * stage
 
         def fill(slots: np.ndarray) -> None:
@@ -378,7 +383,9 @@ class BatchSettler:
                 polishing = busy & (slot_polish == 1)
                 balanced = polishing & quiet & (above_res <= allowed_res)
                 slot_eq_streak = np.where(balanced, slot_eq_streak + 1, 0)
-                stage_done = slot_eq_streak >= s.consecutive_frames
+                slot_polish_frames[polishing] += 1
+                stage_done = (slot_eq_streak >= s.consecutive_frames) | (
+                    polishing & still & (slot_polish_frames >= s.polish_max_frames))
             else:
                 start_polish = np.zeros(w, dtype=bool)
                 stage_done = still.copy()

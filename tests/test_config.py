@@ -56,8 +56,8 @@ def test_cloth_stiffer_than_contact_is_warned():
 
 
 def test_rest_drape_checks_name_the_garment():
-    """A drape that moved the garment off its placement, or never came to rest, stops the run; one that is balanced
-    but still jittering goes on."""
+    """A drape that moved the garment off its placement, or that nothing holds up (net force = its weight), stops
+    the run; one that is held up but still moving goes on with a warning."""
     from pipeline.config import load_config
     from pipeline.dataset import check_drape
     from pipeline.errors import UserError
@@ -68,9 +68,9 @@ def test_rest_drape_checks_name_the_garment():
     with pytest.raises(UserError, match=r"tube\.obj: the rest drape moved the garment 40\.0 cm"):
         check_drape(cfg, g, {"converged": True, "frames": 80, "residual_cm": 0.001, "shift_cm": 40.0})
     with pytest.raises(UserError, match=r"tube\.obj: the rest drape did not come to rest in 300 frames"):
-        check_drape(cfg, g, {"converged": False, "frames": 300, "residual_cm": 0.3, "force_residual": 0.9,
+        check_drape(cfg, g, {"converged": False, "frames": 300, "residual_cm": 0.3, "force_residual": 0.97,
                              "shift_cm": 3.0})
-    check_drape(cfg, g, {"converged": False, "frames": 300, "residual_cm": 0.02, "force_residual": 0.05,
+    check_drape(cfg, g, {"converged": False, "frames": 300, "residual_cm": 0.02, "force_residual": 0.4,
                          "shift_cm": 3.0})
     check_drape(cfg, g, {"converged": True, "frames": 90, "residual_cm": 0.001, "force_residual": 0.05,
                          "shift_cm": 3.3})
