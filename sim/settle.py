@@ -5,8 +5,9 @@ Per world the body moves from the start pose to its target pose in `stages` equa
 `consecutive_frames` frames in a row, at most (100 - percentile)% of its vertices moved more than `tolerance_cm` in
 one frame. With `polish` on, a still world is then switched to the unbiased guess (sim.quasistatic) and holds until
 the equilibrium residual (sim.equilibrium: net force over weight) is below `equilibrium_tol` at the same
-percentile, for `consecutive_frames` frames: that state is the static equilibrium on the pose, not the dt-dependent
-fixed point of the time stepping. Only then does the next stage start; after the last one the world has converged.
+percentile, for `consecutive_frames` frames (or has polished `polish_max_frames` while still: the measure has a
+floor on fine meshes): that state is the static equilibrium on the pose, not the dt-dependent fixed point of the
+time stepping. Only then does the next stage start; after the last one the world has converged.
 Converged or broken worlds are frozen (their particles made inactive) so they stop costing solver work.
 """
 
