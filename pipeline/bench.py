@@ -55,6 +55,8 @@ REFERENCE = dict(substeps=40, iterations=10, tolerance_cm=0.001, consecutive_fra
                  max_frames=600)
 REFERENCE_CHECK = dict(substeps=60, iterations=12, tolerance_cm=0.0007, consecutive_frames=10, equilibrium_tol=0.04,
                        max_frames=600)
+# what sweep_reference.npz keeps of the reference run
+REFERENCE_ARRAYS = ("positions", "converged", "frames", "steps", "non_finite", "force_residual", "force_residual_p99")
 # Unreal's Chaos Cloth Generator: reset, a fixed 200 frames at 1/30 s, no convergence test
 CHAOS = dict(fps=30.0, substeps=20, max_frames=200, tolerance_cm=1e-9, consecutive_frames=10**6, polish=False,
              stages=1)
@@ -333,8 +335,6 @@ def _save_reference(path: str, key: str, ref: dict, check_dev_mm: np.ndarray) ->
     save_npz_atomic(path, {"key": np.array(key), "check_dev_mm": check_dev_mm,
                            **{k: np.asarray(ref[k]) for k in REFERENCE_ARRAYS + ("wall_s",)}})
 
-
-REFERENCE_ARRAYS = ("positions", "converged", "frames", "steps", "non_finite", "force_residual", "force_residual_p99")
 
 
 def _resumable_rows(resume_dir: str | None, key: str) -> dict[str, dict]:

@@ -145,6 +145,8 @@ class _Worker:
         (or its last attempt). `rotations` are the poses of `out`, row for row."""
         base = self.settler.settings
         todo = np.flatnonzero(self._retryable(out))
+        if len(todo) == 0:
+            return out
         t0 = time.perf_counter()
         try:
             for attempt in range(1, self.job.retries + 1):
@@ -165,7 +167,7 @@ class _Worker:
                 todo = todo[self._retryable(again)]
         finally:
             self.settler.configure(base)
-        out.retry_s += time.perf_counter() - t0 if len(todo) or out.status["attempts"].max() > 1 else 0.0
+        out.retry_s += time.perf_counter() - t0
         return out
 
     def _settler_for(self, settings: SettleSettings, count: int) -> BatchSettler:
@@ -181,7 +183,7 @@ class _Worker:
             self.settler.configure(settings)
             return self.settler
         settler = self._retry_settlers.get(key)
-        if settler is None or settler.settings.tile_solve != settings.tile_solve:
+        if settler is None:
             settler = BatchSettler(j.rest_shape, j.faces, self.character, worlds, j.material, j.contact, settings,
                                    j.device, j.proxy_indices)
             self._retry_settlers[key] = settler
