@@ -31,13 +31,15 @@ from poses.walk import walk_cycle
 from poses.poseset import save_npz_atomic
 from sim.character import Character
 from sim.content_cache import content_key
-from sim.garment import load_garment, remesh_isotropic
+from sim.garment import remesh_isotropic
 from sim.planner import plan_scene
-from sim.quality import edge_strain, judge, penetration, unique_edges
+from sim.pose_settler import assess
+from sim.quality import failure_kind, unique_edges
 from sim.settle import BatchSettler, SettleSettings
-from sim.skinning import compute_skin_weights
+from sim.skinning import SkinWeights, compute_skin_weights
 
 from .config import Config
+from .dataset import load_authored_garment, rest_drape
 
 @wp.kernel
 def _closest_distance(mesh: wp.uint64, points: wp.array[wp.vec3], max_dist: float, out: wp.array[float]):
@@ -101,18 +103,17 @@ class Setup:
     faces: np.ndarray
     rest: np.ndarray
     edges: np.ndarray
+    skin: SkinWeights
     proxies: np.ndarray
     all_proxies: np.ndarray
 
 
 def make_setup(cfg: Config, character: Character, name: str, garment, poses: np.ndarray, device: str) -> Setup:
-    from .dataset import rest_drape
-
     rest, _ = rest_drape(cfg, garment, character, device)
     skin = compute_skin_weights(rest, garment.faces, character)
     plan = plan_scene(character, rest, garment.faces, skin, poses, cfg.scene.reach_cm, False,
                       cfg.material.particle_radius)
-    return Setup(name, garment.vertices, garment.faces, rest, unique_edges(garment.faces), plan.proxy_indices,
+    return Setup(name, garment.vertices, garment.faces, rest, unique_edges(garment.faces), skin, plan.proxy_indices,
                  np.arange(len(character.proxies)))
 
 
@@ -134,7 +135,7 @@ def settle_all(cfg: Config, character: Character, setup: Setup, settings: Settle
             "force_residual": np.array([r.force_residual for r in res]),
             "force_residual_p99": np.array([r.force_residual_p99 for r in res]),
             "frames": np.array([r.frames for r in res]), "steps": np.array([r.solver_steps for r in res]),
-            "non_finite": np.array([r.non_finite for r in res]), "wall_s": wall}, settler
+            "non_finite": np.array([r.non_finite for r in res]), "wall_s": wall, "results": res}, settler
 
 
 def surface_deviation_mm(points: np.ndarray, ref_vertices: np.ndarray, ref_faces: np.ndarray) -> np.ndarray:
@@ -155,12 +156,15 @@ def measure(cfg: Config, character: Character, setup: Setup, run: dict, poses: n
         dev = 10.0 * np.linalg.norm(pos - ref["positions"], axis=2)
     else:
         dev = np.stack([surface_deviation_mm(pos[i], ref["positions"][i], ref_setup.faces) for i in range(len(pos))])
-    strain = edge_strain(np.where(np.isfinite(pos), pos, 0.0), setup.vertices, setup.edges)
-    pen = penetration(pos, poses, character, setup.proxies)
-    th = cfg.quality
-    # a fixed-frame policy (Chaos) has no convergence test: count only the other checks
-    converged = run["converged"] | (~run["non_finite"] if fixed_frames else False)
-    ok, reasons = judge(converged, run["frames"], run["non_finite"], pen, strain.max(axis=1), th)
+    results = run["results"]
+    if fixed_frames:  # a fixed-frame policy (Chaos) has no convergence test: count only the other checks
+        results = [dataclasses.replace(r, converged=not r.non_finite,
+                                       failure="" if r.failure.startswith("not converged") else r.failure)
+                   for r in results]
+    _, _, status, reasons = assess(results, poses, character, setup.vertices, setup.edges, setup.skin, setup.rest,
+                                   setup.proxies, cfg.quality)
+    ok, converged = status["ok"], status["converged"]
+    strain, pen = status["max_strain"], status["max_penetration_cm"]
     n = len(pos)
     return {"time_per_pose_s": run["wall_s"] / n, "steps_per_pose": float(run["steps"].mean()),
             "force_residual_median": float(np.median(run["force_residual"])),
@@ -169,7 +173,7 @@ def measure(cfg: Config, character: Character, setup: Setup, run: dict, poses: n
             "dev_p95_mm": float(np.percentile(dev, 95)), "dev_max_mm": float(dev.max()),
             "penetration_p95_cm": float(np.percentile(pen, 95)), "strain_max": float(strain.max()),
             "failed": int((~ok).sum()), "not_converged": int((~converged).sum()),
-            "failures": sorted({r.split(":")[0] for r in reasons if r})}
+            "failures": sorted({failure_kind(r) for r in reasons if r})}
 
 
 def sweep_rows() -> list[tuple[str, dict, str, str]]:
@@ -232,9 +236,8 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
     t_start = time.perf_counter()
     ch = Character()
     poses, labels = benchmark_poses(cfg, ch, *((1, 1, 1) if quick else (12, 10, 10)))
-    full = load_garment(cfg.garment.path, prim=cfg.garment.prim or None, units=cfg.garment.units,
-                        up_axis=cfg.garment.up_axis)
-    base = dataclasses.replace(cfg.settle, batch_size=len(poses))
+    full = load_authored_garment(cfg)
+    base = cfg.settle
     if quick:  # CI-sized: a coarse mesh stands in for the full one, short settles
         full = remesh_isotropic(full, 5.0)
         base = dataclasses.replace(base, substeps=10, max_frames=50, transition_s=0.2)
@@ -358,8 +361,7 @@ def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float =
     t_start = time.perf_counter()
     ch = Character()
     poses, _ = benchmark_poses(cfg, ch, *((1, 1, 1) if quick else (12, 10, 10)))
-    g = load_garment(cfg.garment.path, prim=cfg.garment.prim or None, units=cfg.garment.units,
-                     up_axis=cfg.garment.up_axis)
+    g = load_authored_garment(cfg)
     if quick:
         g = remesh_isotropic(g, 5.0)
         cfg = dataclasses.replace(cfg, drape=dataclasses.replace(cfg.drape, max_frames=40),

@@ -32,7 +32,7 @@ def _dataset_parser(sub) -> None:
     p.add_argument("--device", help="auto, cpu, cuda or cuda:N (overrides run.device)")
     p.add_argument("--mode", choices=["auto", "preview", "production"], help="overrides run.mode")
     p.add_argument("--seed", type=int, help="overrides poses.seed")
-    p.add_argument("--batch", type=int, help="worlds per batch (overrides settle.batch_size)")
+    p.add_argument("--batch", type=int, help="worlds per batch (overrides run.batch_size)")
     p.add_argument("--workers", type=int, help="CPU worker processes (overrides run.workers)")
     p.add_argument("--out", help="output directory (overrides output.dir)")
     p.add_argument("--name", help="output base name (overrides output.name)")
@@ -146,30 +146,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _overrides(args) -> list[str]:
-    """The preset's overrides first, then --set."""
-    from .presets import preset_overrides
+def _overrides(args) -> list:
+    """Config edits in the order they apply: the preset's, then --set."""
+    from .presets import preset_edits
 
-    return (preset_overrides(args.preset) if getattr(args, "preset", None) else []) + list(args.overrides)
+    return (preset_edits(args.preset) if getattr(args, "preset", None) else []) + list(args.overrides)
 
 
-def _dataset_overrides(args) -> list[str]:
+def _flag_edits(args, flags: tuple[tuple[str, str], ...]) -> list[tuple[str, object]]:
+    """(config key, value) of each flag given on the command line, typed as argparse parsed it."""
+    return [(key, getattr(args, flag)) for flag, key in flags if getattr(args, flag) is not None]
+
+
+def _dataset_overrides(args) -> list:
     ov = _overrides(args)
     if args.poses is not None:
         if args.poses <= 0:
             raise UserError(f"--poses must be positive, got {args.poses}")
-        ov += [f"poses.count={args.poses}", f"poses.preview_count={args.poses}"]
-    for flag, key in (("device", "run.device"), ("mode", "run.mode"), ("out", "output.dir"), ("name", "output.name"),
-                      ("pose_file", "poses.file")):
-        val = getattr(args, flag)
-        if val is not None:
-            ov.append(f'{key}="{val}"')
-    for flag, key in (("seed", "poses.seed"), ("batch", "settle.batch_size"), ("workers", "run.workers")):
-        val = getattr(args, flag)
-        if val is not None:
-            ov.append(f"{key}={val}")
+        ov += [("poses.count", args.poses), ("poses.preview_count", args.poses)]
+    ov += _flag_edits(args, (("device", "run.device"), ("mode", "run.mode"), ("out", "output.dir"),
+                             ("name", "output.name"), ("pose_file", "poses.file"), ("seed", "poses.seed"),
+                             ("batch", "run.batch_size"), ("workers", "run.workers")))
     if args.no_usd:
-        ov.append("output.usd=false")
+        ov.append(("output.usd", False))
     return ov
 
 
@@ -196,19 +195,15 @@ def cmd_knn(args) -> int:
     from .config import load_config
     from .knn import run_knn
 
-    ov = _overrides(args)
-    for flag, key in (("k", "knn.k"), ("seed", "knn.seed"), ("min_spacing", "knn.min_spacing")):
-        if getattr(args, flag) is not None:
-            ov.append(f"{key}={getattr(args, flag)}")
-    for flag, key in (("out", "knn.out"), ("features", "knn.features"), ("model", "knn.model")):
-        if getattr(args, flag) is not None:
-            ov.append(f'{key}="{getattr(args, flag)}"')
+    ov = _overrides(args) + _flag_edits(args, (("k", "knn.k"), ("seed", "knn.seed"), ("min_spacing", "knn.min_spacing"),
+                                               ("out", "knn.out"), ("features", "knn.features"),
+                                               ("model", "knn.model")))
     if args.must_include:
         try:
             frames = [int(x) for x in args.must_include.split(",") if x.strip()]
         except ValueError as exc:
             raise UserError(f"--must-include: expected comma-separated frame indices, got {args.must_include!r}") from exc
-        ov.append(f"knn.must_include={frames}")
+        ov.append(("knn.must_include", frames))
     cfg = load_config(_config_path(args), ov)
     run_knn(cfg, args.anims)
     return 0
@@ -218,12 +213,8 @@ def cmd_train(args) -> int:
     from .config import load_config
     from .train import run_train
 
-    ov = _overrides(args)
-    for flag, key in (("data", "train.data"), ("out", "train.out"), ("report", "train.report")):
-        if getattr(args, flag) is not None:
-            ov.append(f'{key}="{getattr(args, flag)}"')
-    if args.components is not None:
-        ov.append(f"train.n_components={args.components}")
+    ov = _overrides(args) + _flag_edits(args, (("data", "train.data"), ("out", "train.out"),
+                                               ("report", "train.report"), ("components", "train.n_components")))
     cfg = load_config(_config_path(args), ov)
     run_train(cfg)
     return 0
@@ -361,7 +352,7 @@ def cmd_poses(args) -> int:
     from .config import load_config
     from .dataset import sample_pose_set
 
-    ov = _overrides(args) + ([f"poses.seed={args.seed}"] if args.seed is not None else [])
+    ov = _overrides(args) + _flag_edits(args, (("seed", "poses.seed"),))
     cfg = load_config(_config_path(args), ov)
     count = cfg.poses.count if args.count is None else args.count
     if count <= 0:

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from sim.scene import ClothMaterial, ContactSettings
+from sim.drape import DrapeSettings
+from sim.pose_settler import RetryPolicy
 from sim.quality import QualityThresholds
 from sim.settle import SettleSettings
 
@@ -28,6 +30,9 @@ class RunConfig:
     mode: str = "auto"  # auto: preview on CPU, production on CUDA; or "preview" / "production"
     device: str = "auto"  # auto, cpu, cuda, cuda:N
     workers: int = 0  # CPU worker processes; 0: one per core
+    solver: str = "vbd"  # the settle solver (sim.settle): Newton's VBD
+    batch_size: int = 0  # worlds per model; 0: automatic (CPU 4, CUDA 256)
+    continuous: str = "auto"  # refill worlds as poses finish: auto (on for CUDA), on, off (fixed batches)
 
 
 @dataclass(frozen=True)
@@ -114,27 +119,6 @@ class TrainConfig:
 
 
 @dataclass(frozen=True)
-class DrapeConfig:
-    """The one-off rest drape: the garment settled on the bind pose; the base mesh deltas refer to."""
-
-    max_frames: int = 300
-    tolerance_cm: float = 0.005
-    consecutive_frames: int = 10
-
-
-@dataclass(frozen=True)
-class StabilityConfig:
-    """What happens to a pose that fails: it is retried on a ladder of safer settings."""
-
-    retries: int = 2  # extra attempts per failed pose; 0: none
-    # each attempt adds the next step: substeps (half dt), transition (twice as slow), iterations (twice),
-    # self_contact (on)
-    ladder: list = field(default_factory=lambda: ["substeps", "transition", "iterations", "self_contact"])
-    retry_on: list = field(default_factory=lambda: ["non-finite", "explosion", "not converged", "edge strain",
-                                                    "penetration"])
-
-
-@dataclass(frozen=True)
 class Config:
     run: RunConfig = field(default_factory=RunConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
@@ -144,11 +128,11 @@ class Config:
     contact: ContactSettings = field(default_factory=ContactSettings)
     scene: SceneConfig = field(default_factory=SceneConfig)
     settle: SettleSettings = field(default_factory=SettleSettings)
-    drape: DrapeConfig = field(default_factory=DrapeConfig)
+    drape: DrapeSettings = field(default_factory=DrapeSettings)
     knn: KnnConfig = field(default_factory=KnnConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     quality: QualityThresholds = field(default_factory=QualityThresholds)
-    stability: StabilityConfig = field(default_factory=StabilityConfig)
+    stability: RetryPolicy = field(default_factory=RetryPolicy)
     source: str = "<defaults>"
 
     def to_dict(self) -> dict[str, Any]:
@@ -159,6 +143,9 @@ class Config:
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), sort_keys=True)
 
+
+# keys that moved to another section (an old config gets told where)
+MOVED = {"settle.solver": "run.solver", "settle.batch_size": "run.batch_size", "settle.continuous": "run.continuous"}
 
 SECTIONS = {f.name: f.type for f in dataclasses.fields(Config) if f.name != "source"}
 
@@ -208,6 +195,8 @@ def build_config(data: dict[str, Any], source: str) -> Config:
         known = {f.name for f in dataclasses.fields(cls)}
         kwargs = {}
         for key, value in values.items():
+            if key not in known and f"{name}.{key}" in MOVED:
+                raise UserError(f"{source}: {name}.{key} is now {MOVED[f'{name}.{key}']}")
             if key not in known:
                 raise UserError(f"{source}: unknown key {name}.{key} (known: {', '.join(sorted(known))})")
             kwargs[key] = _coerce(value, getattr(defaults, key), f"{source}: {name}.{key}")
@@ -217,8 +206,25 @@ def build_config(data: dict[str, Any], source: str) -> Config:
     return cfg
 
 
-def load_config(path: str | None, overrides: list[str] | None = None) -> Config:
-    """Read a TOML file (or the defaults), then apply `section.key=value` overrides (values in TOML syntax)."""
+Edit = tuple[str, Any]  # ("section.key", value): a typed config edit (a CLI flag, a preset entry)
+
+
+def parse_override(text: str) -> Edit:
+    """`section.key=value` as the user typed it for --set (the value in TOML syntax; a bare word is a string)."""
+    if "=" not in text or "." not in text.split("=", 1)[0]:
+        raise UserError(f"override {text!r}: expected section.key=value")
+    key, raw = text.split("=", 1)
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key.strip(), value
+
+
+def load_config(path: str | None, edits: list[str | Edit] | None = None) -> Config:
+    """Read a TOML file (or the defaults), then apply the edits in order: `section.key=value` strings (--set, TOML
+    syntax) or typed (key, value) pairs (flags, presets: a path with quotes or backslashes stays as it is). Every
+    edit is type-checked and validated like the file itself."""
     data: dict[str, Any] = {}
     source = "<defaults>"
     if path:
@@ -230,18 +236,14 @@ def load_config(path: str | None, overrides: list[str] | None = None) -> Config:
                 data = tomllib.load(fh)
         except tomllib.TOMLDecodeError as exc:
             raise UserError(f"{path}: not valid TOML ({exc})") from exc
-    for ov in overrides or []:
-        if "=" not in ov or "." not in ov.split("=", 1)[0]:
-            raise UserError(f"override {ov!r}: expected section.key=value")
-        key, raw = ov.split("=", 1)
-        section, name = key.strip().split(".", 1)
-        try:
-            value = tomllib.loads(f"v = {raw.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = raw.strip()  # bare words are strings
+    for edit in edits or []:
+        key, value = parse_override(edit) if isinstance(edit, str) else edit
+        if "." not in key:
+            raise UserError(f"config edit {key!r}: expected section.key")
+        section, name = key.split(".", 1)
         data.setdefault(section, {})
         if not isinstance(data[section], dict):
-            raise UserError(f"override {ov!r}: [{section}] is not a table")
+            raise UserError(f"config edit {key!r}: [{section}] is not a table")
         data[section][name] = value
     return build_config(data, source)
 
@@ -255,19 +257,19 @@ def validate(cfg: Config) -> None:
         (cfg.poses.count > 0, f"poses.count must be positive, got {cfg.poses.count}"),
         (cfg.poses.preview_count > 0, f"poses.preview_count must be positive, got {cfg.poses.preview_count}"),
         (cfg.poses.distribution in ("uniform", "gaussian"), "poses.distribution must be uniform or gaussian"),
-        (cfg.settle.solver in ("vbd",), f"settle.solver: unknown solver {cfg.settle.solver!r} (available: vbd)"),
+        (cfg.run.solver in ("vbd",), f"run.solver: unknown solver {cfg.run.solver!r} (available: vbd)"),
         (cfg.settle.substeps >= 1, "settle.substeps must be >= 1"),
         (cfg.settle.iterations >= 1, "settle.iterations must be >= 1"),
         (cfg.settle.fps > 0, "settle.fps must be positive"),
         (cfg.settle.max_frames >= 1, "settle.max_frames must be >= 1"),
-        (cfg.settle.batch_size >= 0, "settle.batch_size must be >= 0 (0 = automatic)"),
+        (cfg.run.batch_size >= 0, "run.batch_size must be >= 0 (0 = automatic)"),
         (0.0 < cfg.settle.percentile <= 100.0, "settle.percentile must be in (0, 100]"),
         (cfg.settle.damping_rate >= 0.0, "settle.damping_rate must be >= 0 (1/s)"),
         (cfg.settle.tolerance_cm > 0, "settle.tolerance_cm must be positive"),
         (cfg.settle.transition_s >= 0, "settle.transition_s must be >= 0"),
         (cfg.settle.collide_every >= 1, "settle.collide_every must be >= 1"),
         (cfg.settle.start in ("transition", "skinned"), "settle.start must be transition or skinned"),
-        (cfg.settle.continuous in ("auto", "on", "off"), "settle.continuous must be auto, on or off"),
+        (cfg.run.continuous in ("auto", "on", "off"), "run.continuous must be auto, on or off"),
         (cfg.settle.stages >= 1, "settle.stages must be >= 1"),
         (cfg.settle.stage_max_frames >= 1, "settle.stage_max_frames must be >= 1"),
         (cfg.settle.equilibrium_tol > 0, "settle.equilibrium_tol must be positive"),
@@ -304,6 +306,55 @@ def validate(cfg: Config) -> None:
                                                                            "or identity"),
         (all(isinstance(h, int) and h > 0 for h in cfg.train.hidden_layers), "train.hidden_layers: positive ints"),
     ]
+    checks += _other_checks(cfg)
     for ok, msg in checks:
         if not ok:
             raise UserError(f"{src}: {msg}")
+
+
+def _other_checks(cfg: Config) -> list[tuple[bool, str]]:
+    """The sections the first list does not cover: garment, poses, drape, quality, stability, knn, train."""
+    from sim.garment import UNIT_TO_CM
+
+    from poses.skeleton import JOINT_INDEX
+
+    from sim.quality import FAILURE_KINDS as retry_kinds
+
+    q, d = cfg.quality, cfg.drape
+    return [
+        (cfg.garment.units in ("auto", *UNIT_TO_CM), f"garment.units must be auto or one of {', '.join(UNIT_TO_CM)}, "
+                                                     f"got {cfg.garment.units!r}"),
+        (cfg.garment.up_axis.upper() in ("AUTO", "Y", "Z"), f"garment.up_axis must be auto, Y or Z, got "
+                                                            f"{cfg.garment.up_axis!r}"),
+        (all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in cfg.garment.offset),
+         "garment.offset must be a list of 3 numbers"),
+        (cfg.poses.sigma > 0, f"poses.sigma must be positive, got {cfg.poses.sigma}"),
+        (cfg.poses.self_intersection_tol_cm >= 0, "poses.self_intersection_tol_cm must be >= 0"),
+        (bool(cfg.poses.joints) and all(j in JOINT_INDEX for j in cfg.poses.joints),
+         f"poses.joints: unknown joint(s) {[j for j in cfg.poses.joints if j not in JOINT_INDEX]} (known: "
+         f"{', '.join(JOINT_INDEX)})" if cfg.poses.joints else "poses.joints must name at least one joint"),
+        (d.max_frames >= 1, "drape.max_frames must be >= 1"),
+        (d.tolerance_cm > 0, "drape.tolerance_cm must be positive"),
+        (d.consecutive_frames >= 1, "drape.consecutive_frames must be >= 1"),
+        (q.max_penetration_cm >= 0, "quality.max_penetration_cm must be >= 0"),
+        (q.max_strain > 0, "quality.max_strain must be positive"),
+        (q.max_slide_cm > 0, "quality.max_slide_cm must be positive"),
+        (q.max_drape_shift_cm > 0, "quality.max_drape_shift_cm must be positive"),
+        (all(isinstance(k, str) and k in retry_kinds for k in cfg.stability.retry_on),
+         f"stability.retry_on: failure kinds are {', '.join(retry_kinds)}"),
+        (cfg.settle.consecutive_frames >= 1, "settle.consecutive_frames must be >= 1"),
+        (cfg.settle.energy_growth_frames >= 1, "settle.energy_growth_frames must be >= 1"),
+        (cfg.knn.up_axis.upper() in ("AUTO", "Y", "Z"), "knn.up_axis must be auto, Y or Z"),
+        (all(j in JOINT_INDEX for j in cfg.knn.joints), "knn.joints: unknown joint(s) "
+                                                         f"{[j for j in cfg.knn.joints if j not in JOINT_INDEX]}"),
+        (all(isinstance(w, (int, float)) and w >= 0 for w in cfg.knn.joint_weights.values()),
+         "knn.joint_weights must be numbers >= 0"),
+        (all(j in JOINT_INDEX for j in cfg.train.joints), "train.joints: unknown joint(s) "
+                                                          f"{[j for j in cfg.train.joints if j not in JOINT_INDEX]}"),
+        (cfg.train.alpha >= 0, "train.alpha must be >= 0"),
+        (cfg.train.learning_rate_init > 0, "train.learning_rate_init must be positive"),
+        (cfg.train.max_iter >= 1, "train.max_iter must be >= 1"),
+        (cfg.train.batch_size >= 1, "train.batch_size must be >= 1"),
+        (0.0 <= cfg.train.validation_fraction < 1.0, "train.validation_fraction must be in [0, 1)"),
+        (cfg.train.memory_mb > 0, "train.memory_mb must be positive"),
+    ]

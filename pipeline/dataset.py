@@ -19,10 +19,10 @@ import numpy as np
 from poses.poseset import PoseSet, PoseSetError, load_pose_set
 from poses.sampler import sample_poses
 from sim.character import Character
-from sim.content_cache import cache_path, content_key, store
+from sim.drape import DrapeError, drape_problem, settle_rest_drape
 from sim.garment import Garment, GarmentError, load_garment, mesh_quality, remesh_isotropic, resolve_path
 from sim.planner import plan_scene
-from sim.settle import BatchSettler
+from sim.pose_settler import SettleJob
 from sim.skinning import compute_skin_weights
 
 from .cache_hdf5 import CacheReader, CacheWriter, StaticData, read_static
@@ -30,7 +30,7 @@ from .cache_usd import proxy_segment_reader, write_usd_cache
 from .config import Config
 from .errors import UserError
 from .progress import progress_bar
-from .settle_pool import SettleJob, settle_poses
+from .settle_pool import settle_poses
 from .summary import format_summary, summarize_status
 from .versions import package_versions
 
@@ -69,15 +69,25 @@ def resolve_device(requested: str) -> str:
     raise UserError(f"run.device: unknown device {requested!r} (use auto, cpu, cuda or cuda:N)")
 
 
-def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
-    """Load and check every input; nothing is written."""
-    device = resolve_device(cfg.run.device)
-    mode = cfg.run.mode if cfg.run.mode != "auto" else ("preview" if device == "cpu" else "production")
+def load_authored_garment(cfg: Config, preview_edge_cm: float = 0.0) -> Garment:
+    """The config's garment as loaded (units, up axis and offset applied), or its isotropic remesh with edges of
+    `preview_edge_cm`; the one loader every command and bench stage uses."""
     g = cfg.garment
     try:
         authored = load_garment(g.path, prim=g.prim or None, units=g.units, up_axis=g.up_axis,
                                 offset=tuple(g.offset))
-        garment = remesh_isotropic(authored, g.preview_edge_cm) if mode == "preview" else authored
+        return remesh_isotropic(authored, preview_edge_cm) if preview_edge_cm > 0 else authored
+    except GarmentError as exc:
+        raise UserError(str(exc)) from exc
+
+
+def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
+    """Load and check every input; nothing is written."""
+    device = resolve_device(cfg.run.device)
+    mode = cfg.run.mode if cfg.run.mode != "auto" else ("preview" if device == "cpu" else "production")
+    authored = load_authored_garment(cfg)
+    try:
+        garment = remesh_isotropic(authored, cfg.garment.preview_edge_cm) if mode == "preview" else authored
     except GarmentError as exc:
         raise UserError(str(exc)) from exc
     character = Character()
@@ -100,12 +110,12 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
             raise UserError(str(exc)) from exc
     n_max = max(len(s) for s in sets.values())
     cuda = device.startswith("cuda")
-    batch = cfg.settle.batch_size or (256 if cuda else 4)
+    batch = cfg.run.batch_size or (256 if cuda else 4)
     batch = max(1, min(batch, n_max))
     n_batches = sum(-(-len(s) // batch) for s in sets.values())
     workers = 1 if cuda else max(1, min(cfg.run.workers or (os.cpu_count() or 1), n_batches))
     out = cfg.output
-    continuous = cuda if cfg.settle.continuous == "auto" else cfg.settle.continuous == "on"
+    continuous = cuda if cfg.run.continuous == "auto" else cfg.run.continuous == "on"
     return Plan(device, mode, garment, authored, sets, batch, workers, continuous,
                 os.path.join(out.dir, out.name + ".h5"), os.path.join(out.dir, out.name + ".usdc"))
 
@@ -163,73 +173,22 @@ def fingerprint(cfg: Config, plan: Plan) -> str:
     return h.hexdigest()
 
 
-DRAPE_IGNORES = ("solver", "batch_size", "continuous", "transition_s", "stages", "stage_max_frames", "max_frames",
-                 "tolerance_cm", "consecutive_frames", "start")
-
-
-def _rest_drape_cache_path(cfg: Config, garment: Garment, character: Character, device: str) -> str:
-    """Content key of a rest drape: the mesh, the body, every setting the drape reads, the device and the versions."""
-    import warp as wp
-
-    d = cfg.to_dict()
-    # only what changes the drape: the drape replaces the transition, frame cap and tolerance, and batching,
-    # the pose start and the stages do not apply to it
-    settle = {k: v for k, v in d["settle"].items() if k not in DRAPE_IGNORES}
-    meta = (json.dumps({"material": d["material"], "contact": d["contact"], "settle": settle, "drape": d["drape"]},
-                       sort_keys=True)
-            + json.dumps([wp.get_device(device).name, package_versions(), "rest-v2"], sort_keys=True))
-    key = content_key([np.asarray(garment.vertices, np.float64), np.asarray(garment.faces, np.int64),
-                       np.asarray(character.offsets, np.float64),
-                       np.array([(*c.a, *c.b, c.radius, c.bone) for c in character.proxies], np.float64)], meta)
-    return cache_path("rest_drape", key)
-
-
 def rest_drape(cfg: Config, garment: Garment, character: Character, device: str) -> tuple[np.ndarray, dict]:
-    """Settle the garment once on the bind pose: the base mesh every delta refers to (`check_drape` judges it).
-
-    Kept by content (CLOTHGEN_CACHE_DIR/rest_drape): the full shirt's drape costs minutes on CPU, and every bench
-    stage, resumed dataset and stability map would otherwise settle the same drape again."""
-    cached = _rest_drape_cache_path(cfg, garment, character, device)
-    if os.path.isfile(cached):
-        with np.load(cached) as data:
-            status = {**json.loads(str(data["status"])), "cached": True}
-            rest = data["rest"].astype(np.float64)
-    else:
-        s = dataclasses.replace(cfg.settle, transition_s=0.0, stages=1, max_frames=cfg.drape.max_frames,
-                                tolerance_cm=cfg.drape.tolerance_cm, consecutive_frames=cfg.drape.consecutive_frames)
-        settler = BatchSettler(garment.vertices, garment.faces, character, 1, cfg.material, cfg.contact, s, device)
-        r = settler.run(garment.vertices, character.bind_rotations[None])
-        if r.non_finite[0]:
-            raise UserError(f"{garment.source}: the rest drape blew up (NaN); check the material and settle settings")
-        rest = r.positions[0]
-        status = {"converged": bool(r.converged[0]), "frames": int(r.frames[0]),
-                  "residual_cm": float(r.residual_cm[0]), "force_residual": float(r.force_residual[0]),
-                  "force_residual_p99": float(r.force_residual_p99[0]), "wall_s": r.wall_s}
-        status["shift_cm"] = float(np.median(np.linalg.norm(rest - garment.vertices, axis=1)))
-        store(cached, {"rest": rest, "status": np.array(json.dumps(status))})
-    return rest, status
+    """The rest drape of `garment` with the config's material, contact, settle and drape sections (sim.drape)."""
+    try:
+        return settle_rest_drape(garment, character, cfg.material, cfg.contact, cfg.settle, cfg.drape, device,
+                                 package_versions())
+    except DrapeError as exc:
+        raise UserError(str(exc)) from exc
 
 
 def check_drape(cfg: Config, garment: Garment, status: dict) -> None:
-    """The rest drape is the base of every delta: it must be at rest on the body, where the garment was put."""
-    shift = status.get("shift_cm", 0.0)
-    if shift > cfg.quality.max_drape_shift_cm:
-        raise UserError(f"{garment.source}: the rest drape moved the garment {shift:.1f} cm (median) from where it "
-                        f"was authored (quality.max_drape_shift_cm = {cfg.quality.max_drape_shift_cm:g}): it does not "
-                        f"stay on the body; check garment.offset, garment.units and its size")
-    if status["converged"]:
-        return
-    residual = status.get("force_residual", np.inf)
-    if residual >= FALLING_RESIDUAL:
-        raise UserError(f"{garment.source}: the rest drape did not come to rest in {status['frames']} frames: "
-                        f"nothing holds it up (net force {residual:.3g} x weight, moving {status['residual_cm']:.4f} "
-                        f"cm/frame); check garment.offset, garment.units and its size, or raise drape.max_frames")
-    log.warning("rest drape: not still after %d frames (moving %.4f cm/frame, net force %.3f x weight); continuing",
-                status["frames"], status["residual_cm"], residual)
-
-
-# a garment in free fall feels only gravity: net force = its weight at every vertex
-FALLING_RESIDUAL = 0.9
+    """Stop the run when the rest drape, the base of every delta, is not at rest on the body where it was put."""
+    error, warning = drape_problem(garment, status, cfg.quality)
+    if error:
+        raise UserError(error)
+    if warning:
+        log.warning("%s", warning)
 
 
 def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = True, out=sys.stdout) -> dict:
@@ -279,9 +238,7 @@ def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = 
         settle = dataclasses.replace(cfg.settle, self_contact=bool(scene["self_contact"]))
         job = SettleJob(g.vertices, g.faces, rest, with_static.skin_indices, with_static.skin_weights,
                         np.asarray(scene["proxies"], dtype=np.int64), cfg.material, cfg.contact, settle,
-                        cfg.quality, plan.device,
-                        plan.batch_size, cfg.stability.retries, tuple(cfg.stability.ladder),
-                        tuple(cfg.stability.retry_on))
+                        cfg.quality, plan.device, plan.batch_size, cfg.stability)
         writer.set_attrs({"startup_s": time.perf_counter() - t_start})
         for name, ps in plan.sets.items():
             writer.create_set(name, ps.rotations, {"source": ps.source, "seed": -1 if ps.seed is None else ps.seed,

@@ -57,16 +57,14 @@ def mean_mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def run_equilibrium_study(cfg: Config, device: str, quick: bool = False, substeps: tuple[int, ...] | None = None,
                           edge_cm: float | None = None, log=print) -> dict:
     from sim.character import Character
-    from sim.garment import load_garment, remesh_isotropic
 
     from .bench import benchmark_poses, device_name
+    from .dataset import load_authored_garment
 
     ch = Character()
-    full = load_garment(cfg.garment.path, prim=cfg.garment.prim or None, units=cfg.garment.units,
-                        up_axis=cfg.garment.up_axis, offset=tuple(cfg.garment.offset))
     if edge_cm is None:
         edge_cm = 0.0 if device.startswith("cuda") and not quick else (5.0 if quick else cfg.garment.preview_edge_cm)
-    g = full if edge_cm <= 0 else remesh_isotropic(full, edge_cm)
+    g = load_authored_garment(cfg, edge_cm)
     cuda = device.startswith("cuda")
     poses, labels = benchmark_poses(cfg, ch, *((1, 1, 0) if quick else ((12, 10, 10) if cuda else (2, 1, 1))))
     subs = tuple(substeps) if substeps else ((10, 20) if quick else (10, 20, 40))

@@ -11,15 +11,12 @@ from .errors import UserError
 PRESETS_FILE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "presets.toml")
 
 
-def preset_overrides(name: str, path: str = PRESETS_FILE) -> list[str]:
-    """`settle.key=value` overrides of a preset."""
+def preset_edits(name: str, path: str = PRESETS_FILE) -> list[tuple[str, object]]:
+    """The preset's settings as typed config edits ("settle.key", value)."""
     if not os.path.isfile(path):
         raise UserError(f"{path}: no presets yet (make bench on a CUDA machine writes them)")
     with open(path, "rb") as fh:
         presets = tomllib.load(fh)
     if name not in presets:
         raise UserError(f"{path}: unknown preset {name!r} (available: {', '.join(presets)})")
-    out = []
-    for k, v in presets[name].items():
-        out.append(f'settle.{k}="{v}"' if isinstance(v, str) else f"settle.{k}={str(v).lower() if isinstance(v, bool) else v}")
-    return out
+    return [(f"settle.{k}", v) for k, v in presets[name].items()]

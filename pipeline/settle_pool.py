@@ -7,254 +7,16 @@ so CPU runs stay deterministic.
 
 from __future__ import annotations
 
-import dataclasses
 import multiprocessing as mp
-import time
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from collections.abc import Callable
-from dataclasses import dataclass
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 
 import numpy as np
 
-from sim.character import Character
-from sim.quality import QualityThresholds, edge_strain, judge, penetration, unique_edges
-from sim.scene import ClothMaterial, ContactSettings
-from sim.settle import BatchSettler, SettleSettings
-from sim.skinning import SkinWeights, inverse_lbs, lbs
+from sim.pose_settler import PoseSettler, SettledPoses, SettleJob
 
 
-LADDER_STEPS = {
-    "substeps": lambda s: dataclasses.replace(s, substeps=2 * s.substeps),
-    "transition": lambda s: dataclasses.replace(s, transition_s=max(2.0 * s.transition_s, 0.5),
-                                                max_frames=s.max_frames + int(s.transition_s * s.fps)),
-    "iterations": lambda s: dataclasses.replace(s, iterations=2 * s.iterations),
-    "self_contact": lambda s: dataclasses.replace(s, self_contact=True),
-}
-
-
-def ladder_settings(base: SettleSettings, ladder: list[str], attempt: int) -> tuple[SettleSettings, str]:
-    """Settings of retry `attempt` (1, 2, ...): the first `attempt` steps of the ladder applied together, and
-    half as many frames again for each attempt (a safer setting is also a slower one)."""
-    s = base
-    steps = ladder[:attempt]
-    for step in steps:
-        s = LADDER_STEPS[step](s)
-    s = dataclasses.replace(s, max_frames=int(s.max_frames * 1.5 ** attempt))
-    return s, "+".join(steps) or "base"
-
-
-@dataclass
-class SettleJob:
-    """Everything a worker needs; picklable."""
-
-    rest_shape: np.ndarray  # (V, 3) the cloth's rest shape (authored garment)
-    faces: np.ndarray
-    start_positions: np.ndarray  # (V, 3) rest drape
-    skin_indices: np.ndarray
-    skin_weights: np.ndarray
-    proxy_indices: np.ndarray
-    material: ClothMaterial
-    contact: ContactSettings
-    settings: SettleSettings
-    thresholds: QualityThresholds
-    device: str
-    num_worlds: int
-    retries: int = 0
-    ladder: tuple = ()
-    retry_on: tuple = ()
-
-
-@dataclass
-class BatchOutput:
-    batch_id: int
-    indices: np.ndarray
-    vertices: np.ndarray  # (n, V, 3)
-    deltas: np.ndarray  # (n, V, 3)
-    status: dict[str, np.ndarray]
-    reasons: list[str]
-    ladder: list[str] | None = None  # settings each pose finally settled with
-    retry_s: float = 0.0  # wall time the fallback ladder took for these poses
-
-    def take(self, rows: np.ndarray, other: "BatchOutput", other_rows: np.ndarray, step: str) -> None:
-        """Replace `rows` with `other_rows` of another output (a retry)."""
-        self.vertices[rows] = other.vertices[other_rows]
-        self.deltas[rows] = other.deltas[other_rows]
-        for k in self.status:
-            self.status[k][rows] = other.status[k][other_rows]
-        for r, o in zip(rows, other_rows):
-            self.reasons[r] = other.reasons[o]
-            self.ladder[r] = step
-
-
-class _Worker:
-    def __init__(self, job: SettleJob):
-        self.job = job
-        self.character = Character()
-        self.settler = BatchSettler(job.rest_shape, job.faces, self.character, job.num_worlds, job.material,
-                                    job.contact, job.settings, job.device, job.proxy_indices)
-        self.edges = unique_edges(job.faces)
-        self.skin = SkinWeights(job.skin_indices, job.skin_weights)
-        self._retry_settlers: dict[tuple[bool, int], BatchSettler] = {}
-
-    def _starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        """Start shapes and start body poses for the configured start strategy."""
-        if self.job.settings.start == "skinned":
-            m = self.character.skinning_matrices(rotations)
-            return lbs(self.job.start_positions, self.skin, m).astype(np.float32), rotations
-        return self.job.start_positions, None
-
-    def postprocess(self, batch_id: int, indices: np.ndarray, rotations: np.ndarray, results: list) -> BatchOutput:
-        """Quality checks and rest-space deltas of settled poses."""
-        positions = np.stack([r.positions for r in results])
-        non_finite = np.array([r.non_finite for r in results])
-        converged = np.array([r.converged for r in results])
-        frames = np.array([r.frames for r in results])
-        pos = np.where(np.isfinite(positions), positions, 0.0)
-        strain = edge_strain(pos, self.job.rest_shape, self.edges)
-        strain = np.where(non_finite[:, None], np.inf, strain)
-        pen = penetration(positions, rotations, self.character, self.job.proxy_indices)
-        rest_pos, cond = inverse_lbs(pos, self.skin, self.character.skinning_matrices(rotations))
-        deltas = rest_pos - self.job.start_positions[None]
-        deltas[non_finite] = 0.0
-        slide = np.median(np.linalg.norm(deltas, axis=2), axis=1)
-        ok, reasons = judge(converged, frames, non_finite, pen, strain.max(axis=1), self.job.thresholds,
-                            [r.failure for r in results], slide)
-        status = {
-            "ok": ok, "converged": converged, "non_finite": non_finite, "frames": frames,
-            "solver_steps": np.array([r.solver_steps for r in results]),
-            "residual_cm": np.array([r.residual_cm for r in results]),
-            "force_residual": np.array([r.force_residual for r in results]),
-            "force_residual_p99": np.array([r.force_residual_p99 for r in results]),
-            "force_residual_max": np.array([r.force_residual_max for r in results]),
-            "max_step_cm": np.array([r.max_step_cm for r in results]),
-            "max_penetration_cm": pen, "max_strain": strain.max(axis=1),
-            "mean_strain": np.abs(np.where(np.isfinite(strain), strain, 0.0)).mean(axis=1),
-            "max_compression": -strain.min(axis=1), "wall_s": np.array([r.wall_s for r in results]),
-            "inverse_lbs_cond": cond.max(axis=1), "attempts": np.ones(len(results), dtype=np.int32),
-            "slide_cm": slide,
-        }
-        return BatchOutput(batch_id, indices, pos, deltas, status, reasons, ["base"] * len(results))
-
-    def _retryable(self, out: BatchOutput) -> np.ndarray:
-        kinds = tuple(self.job.retry_on)
-        return np.array([not ok and r.split(":")[0].strip().startswith(kinds)
-                         for ok, r in zip(out.status["ok"], out.reasons)], dtype=bool)
-
-    def retry(self, out: BatchOutput, rotations: np.ndarray) -> BatchOutput:
-        """Re-settle the failed poses of `out` on the fallback ladder; a pose keeps the first attempt that passes
-        (or its last attempt). `rotations` are the poses of `out`, row for row."""
-        base = self.settler.settings
-        todo = np.flatnonzero(self._retryable(out))
-        if len(todo) == 0:
-            return out
-        t0 = time.perf_counter()
-        try:
-            for attempt in range(1, self.job.retries + 1):
-                if len(todo) == 0:
-                    break
-                settings, step = ladder_settings(base, list(self.job.ladder), attempt)
-                settler = self._settler_for(settings, len(todo))
-                starts, start_rot = self._starts(rotations[todo])
-                res = []
-                for i0 in range(0, len(todo), settler.num_worlds):
-                    sl = slice(i0, i0 + settler.num_worlds)
-                    part = settler.run_stream(starts[sl] if starts.ndim == 3 else starts, rotations[todo][sl],
-                                              None if start_rot is None else start_rot[sl])
-                    res += [dataclasses.replace(r, index=r.index + i0) for r in part]
-                again = self.postprocess(out.batch_id, out.indices[todo], rotations[todo], res)
-                again.status["attempts"][:] = attempt + 1
-                out.take(todo, again, np.arange(len(todo)), step)
-                todo = todo[self._retryable(again)]
-        finally:
-            self.settler.configure(base)
-        out.retry_s += time.perf_counter() - t0
-        return out
-
-    def _settler_for(self, settings: SettleSettings, count: int) -> BatchSettler:
-        """A settler for `count` retried poses. On a GPU a frame costs about the same for 10 poses as for all the
-        worlds of the main model (launches are sized for every world), so a short list of retries gets a model of
-        its own, sized to it (power of two, kept for later retries); on CPU frozen worlds cost nothing."""
-        j = self.job
-        worlds = j.num_worlds
-        if j.device.startswith("cuda") and count * 4 <= j.num_worlds:
-            worlds = max(1, 1 << (count - 1).bit_length())
-        key = (settings.self_contact, worlds)
-        if key == (self.settler.settings.self_contact, self.settler.num_worlds):
-            self.settler.configure(settings)
-            return self.settler
-        settler = self._retry_settlers.get(key)
-        if settler is None:
-            settler = BatchSettler(j.rest_shape, j.faces, self.character, worlds, j.material, j.contact, settings,
-                                   j.device, j.proxy_indices)
-            self._retry_settlers[key] = settler
-        else:
-            settler.configure(settings)
-        return settler
-
-    def run(self, batch_id: int, indices: np.ndarray, rotations: np.ndarray,
-            report: Callable[[int, int], None] | None) -> BatchOutput:
-        """A fixed batch (CPU: the result does not depend on what else was run or resumed)."""
-        last = [0]
-
-        def on_frame(frame: int, done: int) -> None:
-            if report is not None and done != last[0]:
-                report(batch_id, done - last[0])
-                last[0] = done
-
-        starts, start_rot = self._starts(rotations)
-        res = self.settler.run_stream(starts, rotations, start_rot, on_frame=on_frame)
-        out = self.postprocess(batch_id, indices, rotations, res)
-        # the batch occupied the process for as long as its slowest pose: share that time out
-        out.status["wall_s"] = np.full(len(indices), max(r.wall_s for r in res) / len(indices))
-        return self.retry(out, rotations) if self.job.retries else out
-
-    def stream(self, indices: np.ndarray, rotations: np.ndarray, report: Callable[[int], None],
-               sink: Callable[[BatchOutput], None], chunk: int = 64) -> None:
-        """Continuous batching over all of `indices`; finished poses are post-processed in chunks on a helper
-        thread (numpy releases the GIL) while the GPU keeps settling, and handed to `sink` between frames."""
-        from concurrent.futures import ThreadPoolExecutor
-
-        starts, start_rot = self._starts(rotations)
-        pending: list = []
-        futures: list = []
-
-        def submit() -> None:
-            rs = sorted(pending, key=lambda r: r.index)
-            pending.clear()
-            local = np.array([r.index for r in rs])
-            futures.append(pool.submit(self.postprocess, len(futures), indices[local], rotations[local], rs))
-
-        def on_done(r) -> None:
-            pending.append(r)
-            report(1)
-            if len(pending) >= chunk:
-                submit()
-
-        failed: list[BatchOutput] = []
-
-        def keep(out: BatchOutput) -> None:
-            sink(out)
-            if self.job.retries and self._retryable(out).any():
-                failed.append(out)
-
-        def hand_over(block: bool = False) -> None:
-            while futures and (block or futures[0].done()):
-                keep(futures.pop(0).result())
-
-        with ThreadPoolExecutor(max_workers=1) as pool:
-            self.settler.run_stream(starts, rotations, start_rot, on_done=on_done,
-                                    on_frame=lambda _f, _d: hand_over())
-            if pending:
-                submit()
-            hand_over(block=True)
-        # the fallback ladder for what failed, once the stream is through; the cache rows are overwritten
-        position = {int(i): k for k, i in enumerate(indices)}
-        for out in failed:
-            local = np.array([position[int(i)] for i in out.indices])
-            sink(self.retry(out, rotations[local]))
-
-
-_worker: _Worker | None = None
+_worker: PoseSettler | None = None
 _queue = None
 
 
@@ -264,15 +26,15 @@ def _init(job: SettleJob, queue) -> None:
 
     wp.config.quiet = True
     _queue = queue
-    _worker = _Worker(job)
+    _worker = PoseSettler(job)
 
 
-def _run_remote(batch_id: int, indices: np.ndarray, rotations: np.ndarray) -> BatchOutput:
+def _run_remote(batch_id: int, indices: np.ndarray, rotations: np.ndarray) -> SettledPoses:
     return _worker.run(batch_id, indices, rotations, lambda b, n: _queue.put((b, n)))
 
 
 def settle_poses(job: SettleJob, batches: list[tuple[int, np.ndarray, np.ndarray]], workers: int,
-                 continuous: bool, on_poses_done: Callable[[int], None], sink: Callable[[BatchOutput], None]) -> None:
+                 continuous: bool, on_poses_done: Callable[[int], None], sink: Callable[[SettledPoses], None]) -> None:
     """Settle the poses of `batches` and hand each finished group to `sink` (in the calling thread).
 
     continuous: one stream through `job.num_worlds` worlds, refilled as poses finish (GPU); otherwise fixed batches,
@@ -281,10 +43,10 @@ def settle_poses(job: SettleJob, batches: list[tuple[int, np.ndarray, np.ndarray
     if continuous:
         idx = np.concatenate([b[1] for b in batches])
         rots = np.concatenate([b[2] for b in batches])
-        _Worker(job).stream(idx, rots, on_poses_done, sink)
+        PoseSettler(job).stream(idx, rots, on_poses_done, sink)
         return
     if workers <= 1 or len(batches) <= 1:
-        worker = _Worker(job)
+        worker = PoseSettler(job)
         for b, idx, rots in batches:
             sink(worker.run(b, idx, rots, lambda _b, n: on_poses_done(n)))
         return

@@ -24,22 +24,22 @@ def _cell(args) -> dict:
     import warp as wp
 
 
-    from .settle_pool import SettleJob, _Worker
+    from sim.pose_settler import PoseSettler, SettleJob
+    from sim.quality import failure_kind
 
     wp.config.quiet = True
     mat = dataclasses.replace(cfg.material, stretch_stiffness=stretch, area_stiffness=stretch)
     settings = dataclasses.replace(cfg.settle, substeps=substeps, iterations=iterations)
     job = SettleJob(garment.vertices, garment.faces, rest, skin.indices, skin.weights,
                     proxies, mat, cfg.contact, settings,
-                    cfg.quality, device, len(poses),
-                    cfg.stability.retries, tuple(cfg.stability.ladder), tuple(cfg.stability.retry_on))
+                    cfg.quality, device, len(poses), cfg.stability)
     t0 = time.perf_counter()
-    out = _Worker(job).run(0, np.arange(len(poses)), poses, None)
+    out = PoseSettler(job).run(0, np.arange(len(poses)), poses, None)
     ok = out.status["ok"].astype(bool)
     retried = out.status["attempts"] > 1
     return {"stretch": stretch, "substeps": substeps, "iterations": iterations,
             "ok_first": int((ok & ~retried).sum()), "recovered": int((ok & retried).sum()),
-            "failed": int((~ok).sum()), "reasons": sorted({r.split(":")[0] for r in out.reasons if r}),
+            "failed": int((~ok).sum()), "reasons": sorted({failure_kind(r) for r in out.reasons if r}),
             "finite": bool(np.isfinite(out.vertices).all()), "max_strain": float(out.status["max_strain"].max()),
             "wall_s": time.perf_counter() - t0}
 
@@ -50,18 +50,15 @@ def run_stability_map(cfg: Config, device: str, quick: bool, workers: int = 2, l
     """edge_cm: the remesh edge of the garment (default: the full shirt on CUDA, 5 cm on CPU); substeps and
     iterations: the grid's columns and layers (defaults SUBSTEPS, ITERATIONS)."""
     from sim.character import Character
-    from sim.garment import load_garment, remesh_isotropic
     from sim.skinning import compute_skin_weights
 
     from .bench import benchmark_poses
-    from .dataset import rest_drape
+    from .dataset import load_authored_garment, rest_drape
 
     ch = Character()
-    full = load_garment(cfg.garment.path, prim=cfg.garment.prim or None, units=cfg.garment.units,
-                        up_axis=cfg.garment.up_axis)
     if edge_cm is None:
         edge_cm = 0.0 if device.startswith("cuda") and not quick else 5.0
-    g = full if edge_cm <= 0 else remesh_isotropic(full, edge_cm)
+    g = load_authored_garment(cfg, edge_cm)
     poses, labels = benchmark_poses(cfg, ch, *((1, 1, 1) if quick else (3, 3, 2)))
     cfg = dataclasses.replace(cfg, settle=dataclasses.replace(cfg.settle, max_frames=120 if quick else 240),
                               stability=dataclasses.replace(cfg.stability, retries=1))

@@ -6,12 +6,9 @@ from collections import Counter
 
 import numpy as np
 
+from sim.quality import failure_kind
+
 from .cache_hdf5 import CacheReader
-
-
-def _reason_kind(reason: str) -> str:
-    """'not converged: 150 frames' -> 'not converged'."""
-    return reason.split(":", 1)[0].strip()
 
 
 def summarize_status(h5_path: str) -> dict:
@@ -28,7 +25,7 @@ def summarize_status(h5_path: str) -> dict:
             out["sets"][name] = {
                 "poses": n, "ok": int(ok.sum()), "converged": int(st["converged"].sum()),
                 "failed": int((~ok).sum()),
-                "reasons": dict(Counter(_reason_kind(r) for r in st["reason"][~ok])),
+                "reasons": dict(Counter(failure_kind(r) for r in st["reason"][~ok])),
                 "retried": int((st["attempts"] > 1).sum()), "recovered": int(((st["attempts"] > 1) & ok).sum()),
                 "frames_mean": float(st["frames"].mean()) if n else 0.0,
                 "solver_steps_mean": float(st["solver_steps"].mean()) if n else 0.0,

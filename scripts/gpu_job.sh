@@ -7,14 +7,19 @@
 # then the sweep against the equilibrium reference (docs/benchmarks/README.md).
 set -u
 RES=${RES:-/tmp/results}
+STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order
+want() { [[ ",$STAGES," == *",$1,"* ]]; }
 mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$RES/gpu.txt" 2>&1
 python3 -c "import warp, newton; print('warp', warp.__version__, 'newton', newton.__version__)" >> "$RES/gpu.txt" 2>&1
+if want equilibrium; then
 echo "equilibrium start $(date -u +%T)" >> "$RES/stages.txt"
 python3 -m pipeline bench --stage equilibrium --device cuda --substeps "${EQ_SUBSTEPS:-10,20,40}" --results "$RES" \
   > "$RES/equilibrium.log" 2>&1
 echo "equilibrium end $(date -u +%T) rc $?" >> "$RES/stages.txt"
+fi
+if want production; then
 python3 -m pipeline walk --out /tmp/walk.npz > /dev/null 2>&1
 python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/knn.log" 2>&1
 echo "production start $(date -u +%T)" >> "$RES/stages.txt"
@@ -34,8 +39,11 @@ for path in glob.glob("/tmp/prod/*.h5*"):
                   f"frames mean {st['frames'][...][done].mean():.1f} residual p90-vertex median "
                   f"{np.median(fr) if len(fr) else float('nan'):.3f}")
 PY
+fi
+if want sweep; then
 echo "sweep start $(date -u +%T)" >> "$RES/stages.txt"
 python3 -m pipeline bench --stage sweep --device cuda --results "$RES" --budget "${SWEEP_BUDGET:-420}" \
   > "$RES/sweep.log" 2>&1
 echo "sweep end $(date -u +%T) rc $?" >> "$RES/stages.txt"
+fi
 echo "all done $(date -u +%T)" >> "$RES/stages.txt"

@@ -23,6 +23,15 @@ class QualityThresholds:
     max_drape_shift_cm: float = 10.0  # the rest drape may move the authored garment this far (median) and no more
 
 
+# what `judge` and the settle loop name a failure: the reason's text before the colon
+FAILURE_KINDS = ("non-finite", "explosion", "not converged", "edge strain", "slid off", "penetration")
+
+
+def failure_kind(reason: str) -> str:
+    """The kind of a failure reason (`kind: detail`), '' for a pose that passed."""
+    return reason.split(":", 1)[0].strip()
+
+
 def unique_edges(faces: np.ndarray) -> np.ndarray:
     return trimesh.Trimesh(vertices=np.zeros((int(faces.max()) + 1, 3)), faces=faces, process=False).edges_unique
 

@@ -29,8 +29,6 @@ from .scene import BatchedScene, ClothMaterial, ContactSettings, build_batched_s
 
 @dataclass(frozen=True)
 class SettleSettings:
-    solver: str = "vbd"
-    batch_size: int = 0  # worlds per model; 0: automatic (device dependent)
     fps: float = 60.0  # frames per simulated second; convergence is tested once per frame
     substeps: int = 20  # solver steps per frame (small steps: VBD's few iterations leave less sag bias)
     iterations: int = 3  # VBD iterations per step
@@ -54,7 +52,6 @@ class SettleSettings:
     # "transition": start from the rest drape on the bind pose and move the body to the pose;
     # "skinned": start from the rest drape skinned (LBS) into the pose, the body already there
     start: str = "transition"
-    continuous: str = "auto"  # refill worlds as poses finish: auto (on for CUDA), on, off
     # explosion detection, per world and frame: any of these stops the pose as failed (the ladder may retry it)
     explode_strain: float = 1.0  # an edge stretched to twice its length
     explode_step_cm: float = 10.0  # a vertex moving 10 cm in one frame (6 m/s at 60 fps)

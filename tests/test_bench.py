@@ -8,7 +8,7 @@ import pytest
 from pipeline import bench
 from pipeline.config import load_config
 from pipeline.errors import UserError
-from pipeline.presets import preset_overrides
+from pipeline.presets import preset_edits
 
 
 def _row(name, t, d, failed=0, **kw):
@@ -60,14 +60,14 @@ def test_report_writes_tables_plot_and_presets(tmp_path):
     assert "| forward kernel solve_color | 2.40 | 300 | 80 % |" in text
     assert "| 1 | 50 | 1.00 | 50x |" in text and "(50x)" in text and "Note: row x fixed since" in text
     assert (tmp_path / "pareto.png").stat().st_size > 1000 and (tmp_path / "sweep.csv").exists()
-    ov = preset_overrides("fast", str(presets))
-    assert ov == ["settle.substeps=10"]  # exactly the row's overrides
+    ov = preset_edits("fast", str(presets))
+    assert ov == [("settle.substeps", 10)]  # exactly the row's overrides
     cfg = load_config(None, ov)
     assert cfg.settle.substeps == 10
     with pytest.raises(UserError, match="unknown preset 'nope'"):
-        preset_overrides("nope", str(presets))
+        preset_edits("nope", str(presets))
     with pytest.raises(UserError, match="no presets yet"):
-        preset_overrides("fast", str(tmp_path / "none.toml"))
+        preset_edits("fast", str(tmp_path / "none.toml"))
 
 
 @pytest.mark.integration

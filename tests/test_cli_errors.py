@@ -47,7 +47,7 @@ def test_bad_input(tmp_path, case):
         args += ["--poses", "-4"]
         expect = "--poses must be positive"
     elif case == "unknown_solver":
-        args += ["--set", "settle.solver='magic'"]
+        args += ["--set", "run.solver='magic'"]
         expect = "unknown solver 'magic'"
     elif case == "bad_pose_file":
         (tmp_path / "p.npz").write_bytes(b"garbage")

@@ -8,7 +8,7 @@ from pipeline.errors import UserError
 def test_shipped_config_loads_and_matches_defaults():
     cfg = load_config("configs/tshirt.toml")
     assert cfg.poses.count == 5000 and cfg.poses.preview_count >= 32
-    assert cfg.settle.solver == "vbd"
+    assert cfg.run.solver == "vbd"
 
 
 def test_overrides_apply_and_are_typed():
@@ -20,7 +20,8 @@ def test_overrides_apply_and_are_typed():
     (["settle.iteratons=3"], "unknown key settle.iteratons"),
     (["nosuch.x=1"], "unknown section"),
     (["poses.count=-5"], "poses.count must be positive"),
-    (["settle.solver='magic'"], "unknown solver 'magic'"),
+    (["run.solver='magic'"], "unknown solver 'magic'"),
+    (["settle.batch_size=8"], "settle.batch_size is now run.batch_size"),
     (["settle.iterations=1.5"], "expected an integer"),
     (["settle.fps"], "expected section.key=value"),
 ])
@@ -84,3 +85,32 @@ def test_a_pose_far_from_its_skinned_drape_fails_as_slid_off():
                         QualityThresholds(), slide_cm=np.array([2.0, 29.0, 80.0]))
     assert ok.tolist() == [True, True, False]
     assert reasons[2].startswith("slid off: median 80 cm")
+
+
+def test_typed_edits_keep_paths_with_quotes_and_backslashes(tmp_path):
+    # a flag value goes in as it is: no TOML string is written and parsed again
+    odd = str(tmp_path / 'my "out" dir\\with back\\slashes')
+    cfg = load_config(None, [("output.dir", odd), ("poses.seed", 3)])
+    assert cfg.output.dir == odd and cfg.poses.seed == 3
+    with pytest.raises(UserError, match="poses.seed: expected an integer"):
+        load_config(None, [("poses.seed", "3")])
+    # --set text still reads TOML, and a later edit wins
+    cfg = load_config(None, ["settle.substeps=10", ("settle.substeps", 12)])
+    assert cfg.settle.substeps == 12
+
+
+@pytest.mark.parametrize("edit,match", [
+    (("poses.sigma", 0.0), "poses.sigma must be positive"),
+    (("stability.retry_on", ["explosion", "gremlins"]), "stability.retry_on: failure kinds are"),
+    (("drape.max_frames", 0), "drape.max_frames must be >= 1"),
+    (("drape.tolerance_cm", -1.0), "drape.tolerance_cm must be positive"),
+    (("quality.max_strain", 0.0), "quality.max_strain must be positive"),
+    (("quality.max_slide_cm", -5.0), "quality.max_slide_cm must be positive"),
+    (("garment.units", "furlong"), "garment.units must be auto or one of"),
+    (("garment.up_axis", "W"), "garment.up_axis must be auto, Y or Z"),
+    (("poses.joints", ["left_shoulder", "tail"]), r"poses.joints: unknown joint\(s\) \['tail'\]"),
+    (("train.joints", ["wing"]), "train.joints: unknown joint"),
+])
+def test_every_section_is_validated_at_load(edit, match):
+    with pytest.raises(UserError, match=match):
+        load_config(None, [edit])

@@ -12,7 +12,7 @@ from sim.skinning import SkinWeights, lbs
 
 pytestmark = pytest.mark.integration
 
-FAST = ["garment.preview_edge_cm=4.0", "poses.preview_count=4", "settle.batch_size=2", "run.workers=1",
+FAST = ["garment.preview_edge_cm=4.0", "poses.preview_count=4", "run.batch_size=2", "run.workers=1",
         "settle.substeps=10", "settle.max_frames=150", "settle.transition_s=0.2", "drape.max_frames=250",
         "run.device='cpu'", "run.mode='preview'", "stability.retries=0"]
 
@@ -107,7 +107,7 @@ def test_keyframe_set_is_a_second_group_with_provenance(tmp_path):
 
 
 def test_continuous_batching_run(tmp_path):
-    summary = dataset.run_dataset(_cfg(tmp_path, "cont", ["settle.continuous='on'", "poses.preview_count=5"]),
+    summary = dataset.run_dataset(_cfg(tmp_path, "cont", ["run.continuous='on'", "poses.preview_count=5"]),
                                   show_progress=False)
     s = summary["sets"]["random"]
     assert s["poses"] == 5 and s["ok"] + s["failed"] == 5

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from pipeline.errors import UserError
-from pipeline.settle_pool import SettleJob, _Worker, ladder_settings
 from poses import rotations as rot
 from poses.limits import default_limits, limit_rotation
 from poses.skeleton import JOINT_INDEX
-from sim.quality import QualityThresholds, edge_strain, unique_edges
+from sim.pose_settler import PoseSettler, RetryPolicy, SettleJob, ladder_settings
+from sim.quality import FAILURE_KINDS, QualityThresholds, edge_strain, failure_kind, unique_edges
 from sim.scene import ClothMaterial, ContactSettings
 from sim.settle import BatchSettler, SettleSettings
 from sim.skinning import compute_skin_weights
@@ -42,8 +42,8 @@ def _job(character, g, settings=FAST, material=ClothMaterial(), worlds=4, retrie
     start = getattr(g, "rest", g.vertices)
     skin = compute_skin_weights(start, g.faces, character)
     return SettleJob(g.vertices, g.faces, start, skin.indices, skin.weights, np.arange(len(character.proxies)),
-                     material, ContactSettings(), settings, QualityThresholds(), "cpu", worlds, retries,
-                     tuple(ladder), KINDS)
+                     material, ContactSettings(), settings, QualityThresholds(), "cpu", worlds,
+                     RetryPolicy(retries, list(ladder), list(KINDS)))
 
 
 def _check(out, rest, faces, thresholds=QualityThresholds()):
@@ -56,8 +56,7 @@ def _check(out, rest, faces, thresholds=QualityThresholds()):
             assert strain[i].max() <= thresholds.max_strain
             assert out.status["max_penetration_cm"][i] <= thresholds.max_penetration_cm
         else:
-            kind = reason.split(":")[0]
-            assert kind.startswith(KINDS), reason
+            assert failure_kind(reason) in FAILURE_KINDS, reason
             if kind == "penetration":
                 assert out.status["max_penetration_cm"][i] > thresholds.max_penetration_cm
             if kind == "edge strain":
@@ -93,7 +92,7 @@ def _limit_poses(character):
 
 def test_poses_at_every_joint_limit(character, tiny):
     poses = _limit_poses(character)
-    worker = _Worker(_job(character, tiny, worlds=len(poses)))
+    worker = PoseSettler(_job(character, tiny, worlds=len(poses)))
     out = worker.run(0, np.arange(len(poses)), poses, None)
     _check(out, tiny.vertices, tiny.faces)
     assert out.status["ok"].mean() > 0.6  # most single-joint extremes settle fine
@@ -108,7 +107,7 @@ def test_material_over_five_decades(character, tiny, stretch, bending):
                               bending_stiffness=bending)
     q = np.tile(character.bind_rotations, (2, 1, 1))
     q[1, JOINT_INDEX["left_shoulder"]] = rot.from_rotvec([0.0, 0.0, -0.4])
-    out = _Worker(_job(character, tiny, material=mat, worlds=2)).run(0, np.arange(2), q, None)
+    out = PoseSettler(_job(character, tiny, material=mat, worlds=2)).run(0, np.arange(2), q, None)
     _check(out, tiny.vertices, tiny.faces)
     if stretch <= 1e2:
         assert not out.status["ok"].all()  # far too soft: the shirt stretches off the shoulders, and it says so
@@ -122,7 +121,7 @@ def test_time_steps_and_iterations(character, tiny, substeps, iterations):
                             max_frames=120 if substeps < 40 else 60)
     q = np.tile(character.bind_rotations, (2, 1, 1))
     q[1, JOINT_INDEX["spine2"]] = rot.from_rotvec([0.3, 0.0, 0.0])
-    out = _Worker(_job(character, tiny, settings=s, worlds=2)).run(0, np.arange(2), q, None)
+    out = PoseSettler(_job(character, tiny, settings=s, worlds=2)).run(0, np.arange(2), q, None)
     _check(out, tiny.vertices, tiny.faces)
 
 
@@ -133,7 +132,7 @@ def test_very_coarse_and_full_resolution(character, shirt):
     assert len(coarse.vertices) < 200
     q = character.bind_rotations[None]
     for g, frames in ((coarse, 150), (shirt, 25)):
-        out = _Worker(_job(character, g, settings=dataclasses.replace(FAST, max_frames=frames, transition_s=0.0),
+        out = PoseSettler(_job(character, g, settings=dataclasses.replace(FAST, max_frames=frames, transition_s=0.0),
                            worlds=1)).run(0, np.arange(1), q, None)
         assert np.isfinite(out.vertices).all()
         assert out.status["max_strain"].max() < 0.5
@@ -146,7 +145,7 @@ def test_pinched_armpit(character, tiny):
     q = np.array(character.bind_rotations, copy=True)[None]
     q[0, JOINT_INDEX["left_shoulder"]] = rot.from_rotvec([0.0, 0.0, -np.radians(86.0)])
     q[0, JOINT_INDEX["right_shoulder"]] = rot.from_rotvec([0.0, 0.0, np.radians(86.0)])
-    out = _Worker(_job(character, tiny, worlds=1)).run(0, np.arange(1), q, None)
+    out = PoseSettler(_job(character, tiny, worlds=1)).run(0, np.arange(1), q, None)
     _check(out, tiny.vertices, tiny.faces)
 
 
@@ -155,9 +154,9 @@ def test_fallback_ladder_recovers_a_failed_pose(character, tiny):
     s = dataclasses.replace(FAST, max_frames=24, transition_s=0.2)
     q = np.array(character.bind_rotations, copy=True)[None]
     q[0, JOINT_INDEX["left_shoulder"]] = rot.from_rotvec([0.0, 0.0, -0.3])  # the arm goes up a little
-    plain = _Worker(_job(character, tiny, settings=s, worlds=1)).run(0, np.arange(1), q, None)
+    plain = PoseSettler(_job(character, tiny, settings=s, worlds=1)).run(0, np.arange(1), q, None)
     assert not plain.status["ok"][0] and plain.reasons[0].startswith("not converged")
-    worker = _Worker(_job(character, tiny, settings=s, worlds=1, retries=3,
+    worker = PoseSettler(_job(character, tiny, settings=s, worlds=1, retries=3,
                           ladder=["substeps", "transition", "iterations"]))
     out = worker.run(0, np.arange(1), q, None)
     assert out.status["attempts"][0] >= 2 and out.ladder[0] != "base"

@@ -1,0 +1,100 @@
+"""The rest drape: the authored garment settled once on the character's bind pose. Every pose starts from it and
+every delta refers to it, so it must be at rest on the body where the garment was put (`drape_problem` says when
+it is not). Kept by content (CLOTHGEN_CACHE_DIR/rest_drape): the full shirt's drape costs minutes on CPU, and every
+bench stage, resumed dataset and stability map would otherwise settle the same drape again."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .character import Character
+from .content_cache import cache_path, content_key, store
+from .garment import Garment
+from .quality import QualityThresholds
+from .scene import ClothMaterial, ContactSettings
+from .settle import BatchSettler, SettleSettings
+
+
+@dataclass(frozen=True)
+class DrapeSettings:
+    """The config's [drape] section: the drape replaces the pose settle's transition, frame cap and tolerance."""
+
+    max_frames: int = 300
+    tolerance_cm: float = 0.005
+    consecutive_frames: int = 10
+
+
+class DrapeError(ValueError):
+    """The rest drape blew up, fell, or moved away from the authored placement (the message says which)."""
+
+
+# settle settings a drape does not read (it has no transition, stages or start of its own): left out of its key
+DRAPE_IGNORES = ("transition_s", "stages", "stage_max_frames", "max_frames", "tolerance_cm", "consecutive_frames",
+                 "start")
+# a garment in free fall feels only gravity: its net force is its weight at every vertex
+FALLING_RESIDUAL = 0.9
+
+
+def drape_cache_path(garment: Garment, character: Character, material: ClothMaterial, contact: ContactSettings,
+                     settle: SettleSettings, drape: DrapeSettings, device_name: str, versions: dict) -> str:
+    """Content key of a rest drape: the mesh, the body, every setting the drape reads, the device and the versions."""
+    settings = {k: v for k, v in dataclasses.asdict(settle).items() if k not in DRAPE_IGNORES}
+    meta = (json.dumps({"material": dataclasses.asdict(material), "contact": dataclasses.asdict(contact),
+                        "settle": settings, "drape": dataclasses.asdict(drape)}, sort_keys=True)
+            + json.dumps([device_name, versions, "rest-v2"], sort_keys=True))
+    key = content_key([np.asarray(garment.vertices, np.float64), np.asarray(garment.faces, np.int64),
+                       np.asarray(character.offsets, np.float64),
+                       np.array([(*c.a, *c.b, c.radius, c.bone) for c in character.proxies], np.float64)], meta)
+    return cache_path("rest_drape", key)
+
+
+def settle_rest_drape(garment: Garment, character: Character, material: ClothMaterial, contact: ContactSettings,
+                      settle: SettleSettings, drape: DrapeSettings, device: str,
+                      versions: dict | None = None) -> tuple[np.ndarray, dict]:
+    """(rest drape (V, 3) cm, status): converged, frames, residual_cm, force_residual(_p99), wall_s, shift_cm (the
+    median distance from the authored placement) and `cached` when it was read back. Raises DrapeError on NaN."""
+    import warp as wp
+
+    cached = drape_cache_path(garment, character, material, contact, settle, drape, wp.get_device(device).name,
+                              versions or {})
+    if os.path.isfile(cached):
+        with np.load(cached) as data:
+            return data["rest"].astype(np.float64), {**json.loads(str(data["status"])), "cached": True}
+    s = dataclasses.replace(settle, transition_s=0.0, stages=1, max_frames=drape.max_frames,
+                            tolerance_cm=drape.tolerance_cm, consecutive_frames=drape.consecutive_frames)
+    settler = BatchSettler(garment.vertices, garment.faces, character, 1, material, contact, s, device)
+    r = settler.run(garment.vertices, character.bind_rotations[None])
+    if r.non_finite[0]:
+        raise DrapeError(f"{garment.source}: the rest drape blew up (NaN); check the material and settle settings")
+    rest = r.positions[0]
+    status = {"converged": bool(r.converged[0]), "frames": int(r.frames[0]),
+              "residual_cm": float(r.residual_cm[0]), "force_residual": float(r.force_residual[0]),
+              "force_residual_p99": float(r.force_residual_p99[0]), "wall_s": r.wall_s,
+              "shift_cm": float(np.median(np.linalg.norm(rest - garment.vertices, axis=1)))}
+    store(cached, {"rest": rest, "status": np.array(json.dumps(status))})
+    return rest, status
+
+
+def drape_problem(garment: Garment, status: dict, thresholds: QualityThresholds) -> tuple[str, str]:
+    """(error, warning) about a rest drape, '' when none: an error when it moved away from the authored placement
+    or fell (not at rest, and its net force near its weight: nothing holds it up); a warning when it is only
+    still moving a little."""
+    shift = status.get("shift_cm", 0.0)
+    if shift > thresholds.max_drape_shift_cm:
+        return (f"{garment.source}: the rest drape moved the garment {shift:.1f} cm (median) from where it was "
+                f"authored (quality.max_drape_shift_cm = {thresholds.max_drape_shift_cm:g}): it does not stay on the "
+                f"body; check garment.offset, garment.units and its size"), ""
+    if status["converged"]:
+        return "", ""
+    residual = status.get("force_residual", np.inf)
+    if residual >= FALLING_RESIDUAL:
+        return (f"{garment.source}: the rest drape did not come to rest in {status['frames']} frames: nothing holds "
+                f"it up (net force {residual:.3g} x weight, moving {status['residual_cm']:.4f} cm/frame); check "
+                f"garment.offset, garment.units and its size, or raise drape.max_frames"), ""
+    return "", (f"rest drape: not still after {status['frames']} frames (moving {status['residual_cm']:.4f} cm/frame, "
+                f"net force {residual:.3f} x weight); continuing")

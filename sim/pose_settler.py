@@ -1,0 +1,273 @@
+"""Settling poses as a job: the start shapes, the batched settle (sim.settle), the quality verdicts (sim.quality),
+rest-space deltas by inverse skinning, and the fallback ladder that re-settles failed poses with safer settings.
+`pipeline.settle_pool` only dispatches jobs to processes or a GPU stream."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .character import Character
+from .quality import QualityThresholds, edge_strain, failure_kind, judge, penetration, unique_edges
+from .scene import ClothMaterial, ContactSettings
+from .settle import BatchSettler, PoseResult, SettleSettings
+from .skinning import SkinWeights, inverse_lbs, lbs
+
+
+@dataclass(frozen=True)
+class RetryPolicy:
+    """The config's [stability] section: what happens to a pose that fails. Each retry adds the next step of the
+    ladder: substeps (half dt), transition (twice as slow), iterations (twice), self_contact (on)."""
+
+    retries: int = 2  # extra attempts per failed pose; 0: none
+    ladder: list = field(default_factory=lambda: ["substeps", "transition", "iterations", "self_contact"])
+    retry_on: list = field(default_factory=lambda: ["non-finite", "explosion", "not converged", "edge strain",
+                                                    "penetration"])
+
+
+LADDER_STEPS = {
+    "substeps": lambda s: dataclasses.replace(s, substeps=2 * s.substeps),
+    "transition": lambda s: dataclasses.replace(s, transition_s=max(2.0 * s.transition_s, 0.5),
+                                                max_frames=s.max_frames + int(s.transition_s * s.fps)),
+    "iterations": lambda s: dataclasses.replace(s, iterations=2 * s.iterations),
+    "self_contact": lambda s: dataclasses.replace(s, self_contact=True),
+}
+
+
+def ladder_settings(base: SettleSettings, ladder: list[str], attempt: int) -> tuple[SettleSettings, str]:
+    """Settings of retry `attempt` (1, 2, ...): the first `attempt` steps of the ladder applied together, and
+    half as many frames again for each attempt (a safer setting is also a slower one)."""
+    s = base
+    steps = ladder[:attempt]
+    for step in steps:
+        s = LADDER_STEPS[step](s)
+    s = dataclasses.replace(s, max_frames=int(s.max_frames * 1.5 ** attempt))
+    return s, "+".join(steps) or "base"
+
+
+@dataclass
+class SettleJob:
+    """Everything a pose settler needs: the garment, the body scene, settings and verdict thresholds; picklable."""
+
+    authored: np.ndarray  # (V, 3) cm, the garment as loaded: the cloth's rest shape (unstretched edge lengths)
+    faces: np.ndarray  # (F, 3)
+    drape: np.ndarray  # (V, 3) cm, the rest drape: where every pose starts, what every delta refers to
+    skin_indices: np.ndarray
+    skin_weights: np.ndarray
+    proxy_indices: np.ndarray
+    material: ClothMaterial
+    contact: ContactSettings
+    settings: SettleSettings
+    thresholds: QualityThresholds
+    device: str
+    num_worlds: int
+    retry: RetryPolicy = field(default_factory=lambda: RetryPolicy(retries=0))
+
+
+@dataclass
+class SettledPoses:
+    batch_id: int
+    indices: np.ndarray
+    vertices: np.ndarray  # (n, V, 3)
+    deltas: np.ndarray  # (n, V, 3)
+    status: dict[str, np.ndarray]
+    reasons: list[str]
+    ladder: list[str] | None = None  # settings each pose finally settled with
+    retry_s: float = 0.0  # wall time the fallback ladder took for these poses
+
+    def take(self, rows: np.ndarray, other: "SettledPoses", other_rows: np.ndarray, step: str) -> None:
+        """Replace `rows` with `other_rows` of another output (a retry)."""
+        self.vertices[rows] = other.vertices[other_rows]
+        self.deltas[rows] = other.deltas[other_rows]
+        for k in self.status:
+            self.status[k][rows] = other.status[k][other_rows]
+        for r, o in zip(rows, other_rows):
+            self.reasons[r] = other.reasons[o]
+            self.ladder[r] = step
+
+
+def assess(results: list[PoseResult], rotations: np.ndarray, character: Character, authored: np.ndarray,
+           edges: np.ndarray, skin: SkinWeights, drape: np.ndarray, proxy_indices: np.ndarray,
+           thresholds: QualityThresholds) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray], list[str]]:
+    """The verdict on settled poses: (positions (n, V, 3) with non-finite ones zeroed, rest-space deltas from the
+    rest drape `drape` (n, V, 3), the status columns of the cache, and a reason per pose ('' when ok)).
+    `rotations` are the poses of `results`, row for row; `authored` is the garment as loaded (its edge lengths are the unstretched ones)."""
+    positions = np.stack([r.positions for r in results])
+    non_finite = np.array([r.non_finite for r in results])
+    converged = np.array([r.converged for r in results])
+    frames = np.array([r.frames for r in results])
+    pos = np.where(np.isfinite(positions), positions, 0.0)
+    strain = edge_strain(pos, authored, edges)
+    strain = np.where(non_finite[:, None], np.inf, strain)
+    pen = penetration(positions, rotations, character, proxy_indices)
+    rest_pos, cond = inverse_lbs(pos, skin, character.skinning_matrices(rotations))
+    deltas = rest_pos - drape[None]
+    deltas[non_finite] = 0.0
+    slide = np.median(np.linalg.norm(deltas, axis=2), axis=1)
+    ok, reasons = judge(converged, frames, non_finite, pen, strain.max(axis=1), thresholds,
+                        [r.failure for r in results], slide)
+    status = {
+        "ok": ok, "converged": converged, "non_finite": non_finite, "frames": frames,
+        "solver_steps": np.array([r.solver_steps for r in results]),
+        "residual_cm": np.array([r.residual_cm for r in results]),
+        "force_residual": np.array([r.force_residual for r in results]),
+        "force_residual_p99": np.array([r.force_residual_p99 for r in results]),
+        "force_residual_max": np.array([r.force_residual_max for r in results]),
+        "max_step_cm": np.array([r.max_step_cm for r in results]),
+        "max_penetration_cm": pen, "max_strain": strain.max(axis=1),
+        "mean_strain": np.abs(np.where(np.isfinite(strain), strain, 0.0)).mean(axis=1),
+        "max_compression": -strain.min(axis=1), "wall_s": np.array([r.wall_s for r in results]),
+        "inverse_lbs_cond": cond.max(axis=1), "attempts": np.ones(len(results), dtype=np.int32),
+        "slide_cm": slide,
+    }
+    return pos, deltas, status, reasons
+
+
+class PoseSettler:
+    """Settles poses for one job: start shapes, the batched settle, quality verdicts, rest-space deltas and the
+    fallback ladder for what failed. Used by every caller that settles poses (dataset, bench, stability map)."""
+
+    def __init__(self, job: SettleJob):
+        self.job = job
+        self.character = Character()
+        self.settler = BatchSettler(job.authored, job.faces, self.character, job.num_worlds, job.material,
+                                    job.contact, job.settings, job.device, job.proxy_indices)
+        self.edges = unique_edges(job.faces)
+        self.skin = SkinWeights(job.skin_indices, job.skin_weights)
+        self._retry_settlers: dict[tuple[bool, int], BatchSettler] = {}
+
+    def _starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Start shapes and start body poses for the configured start strategy."""
+        if self.job.settings.start == "skinned":
+            m = self.character.skinning_matrices(rotations)
+            return lbs(self.job.drape, self.skin, m).astype(np.float32), rotations
+        return self.job.drape, None
+
+    def postprocess(self, batch_id: int, indices: np.ndarray, rotations: np.ndarray, results: list) -> SettledPoses:
+        """Quality checks and rest-space deltas of settled poses."""
+        j = self.job
+        pos, deltas, status, reasons = assess(results, rotations, self.character, j.authored, self.edges,
+                                              self.skin, j.drape, j.proxy_indices, j.thresholds)
+        return SettledPoses(batch_id, indices, pos, deltas, status, reasons, ["base"] * len(results))
+
+    def _retryable(self, out: SettledPoses) -> np.ndarray:
+        kinds = set(self.job.retry.retry_on)
+        return np.array([not ok and failure_kind(r) in kinds
+                         for ok, r in zip(out.status["ok"], out.reasons)], dtype=bool)
+
+    def retry(self, out: SettledPoses, rotations: np.ndarray) -> SettledPoses:
+        """Re-settle the failed poses of `out` on the fallback ladder; a pose keeps the first attempt that passes
+        (or its last attempt). `rotations` are the poses of `out`, row for row."""
+        base = self.settler.settings
+        todo = np.flatnonzero(self._retryable(out))
+        if len(todo) == 0:
+            return out
+        t0 = time.perf_counter()
+        try:
+            for attempt in range(1, self.job.retry.retries + 1):
+                if len(todo) == 0:
+                    break
+                settings, step = ladder_settings(base, list(self.job.retry.ladder), attempt)
+                settler = self._settler_for(settings, len(todo))
+                starts, start_rot = self._starts(rotations[todo])
+                res = []
+                for i0 in range(0, len(todo), settler.num_worlds):
+                    sl = slice(i0, i0 + settler.num_worlds)
+                    part = settler.run_stream(starts[sl] if starts.ndim == 3 else starts, rotations[todo][sl],
+                                              None if start_rot is None else start_rot[sl])
+                    res += [dataclasses.replace(r, index=r.index + i0) for r in part]
+                again = self.postprocess(out.batch_id, out.indices[todo], rotations[todo], res)
+                again.status["attempts"][:] = attempt + 1
+                out.take(todo, again, np.arange(len(todo)), step)
+                todo = todo[self._retryable(again)]
+        finally:
+            self.settler.configure(base)
+        out.retry_s += time.perf_counter() - t0
+        return out
+
+    def _settler_for(self, settings: SettleSettings, count: int) -> BatchSettler:
+        """A settler for `count` retried poses. On a GPU a frame costs about the same for 10 poses as for all the
+        worlds of the main model (launches are sized for every world), so a short list of retries gets a model of
+        its own, sized to it (power of two, kept for later retries); on CPU frozen worlds cost nothing."""
+        j = self.job
+        worlds = j.num_worlds
+        if j.device.startswith("cuda") and count * 4 <= j.num_worlds:
+            worlds = max(1, 1 << (count - 1).bit_length())
+        key = (settings.self_contact, worlds)
+        if key == (self.settler.settings.self_contact, self.settler.num_worlds):
+            self.settler.configure(settings)
+            return self.settler
+        settler = self._retry_settlers.get(key)
+        if settler is None:
+            settler = BatchSettler(j.authored, j.faces, self.character, worlds, j.material, j.contact, settings,
+                                   j.device, j.proxy_indices)
+            self._retry_settlers[key] = settler
+        else:
+            settler.configure(settings)
+        return settler
+
+    def run(self, batch_id: int, indices: np.ndarray, rotations: np.ndarray,
+            report: Callable[[int, int], None] | None) -> SettledPoses:
+        """A fixed batch (CPU: the result does not depend on what else was run or resumed)."""
+        last = [0]
+
+        def on_frame(frame: int, done: int) -> None:
+            if report is not None and done != last[0]:
+                report(batch_id, done - last[0])
+                last[0] = done
+
+        starts, start_rot = self._starts(rotations)
+        res = self.settler.run_stream(starts, rotations, start_rot, on_frame=on_frame)
+        out = self.postprocess(batch_id, indices, rotations, res)
+        # the batch occupied the process for as long as its slowest pose: share that time out
+        out.status["wall_s"] = np.full(len(indices), max(r.wall_s for r in res) / len(indices))
+        return self.retry(out, rotations) if self.job.retry.retries else out
+
+    def stream(self, indices: np.ndarray, rotations: np.ndarray, report: Callable[[int], None],
+               sink: Callable[[SettledPoses], None], chunk: int = 64) -> None:
+        """Continuous batching over all of `indices`; finished poses are post-processed in chunks on a helper
+        thread (numpy releases the GIL) while the GPU keeps settling, and handed to `sink` between frames."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        starts, start_rot = self._starts(rotations)
+        pending: list = []
+        futures: list = []
+
+        def submit() -> None:
+            rs = sorted(pending, key=lambda r: r.index)
+            pending.clear()
+            local = np.array([r.index for r in rs])
+            futures.append(pool.submit(self.postprocess, len(futures), indices[local], rotations[local], rs))
+
+        def on_done(r) -> None:
+            pending.append(r)
+            report(1)
+            if len(pending) >= chunk:
+                submit()
+
+        failed: list[SettledPoses] = []
+
+        def keep(out: SettledPoses) -> None:
+            sink(out)
+            if self.job.retry.retries and self._retryable(out).any():
+                failed.append(out)
+
+        def hand_over(block: bool = False) -> None:
+            while futures and (block or futures[0].done()):
+                keep(futures.pop(0).result())
+
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            self.settler.run_stream(starts, rotations, start_rot, on_done=on_done,
+                                    on_frame=lambda _f, _d: hand_over())
+            if pending:
+                submit()
+            hand_over(block=True)
+        # the fallback ladder for what failed, once the stream is through; the cache rows are overwritten
+        position = {int(i): k for k, i in enumerate(indices)}
+        for out in failed:
+            local = np.array([position[int(i)] for i in out.indices])
+            sink(self.retry(out, rotations[local]))
