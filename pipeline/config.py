@@ -93,29 +93,41 @@ class KnnConfig:
 
 
 @dataclass(frozen=True)
-class TrainConfig:
-    """`clothgen train`: PCA + MLP + nearest-neighbour model from a cache."""
+class _TrainRun:
+    """`clothgen train`'s own keys; the model's keys come from the estimator (see TrainConfig)."""
 
     data: str = "out/dataset.h5"
     out: str = "out/model.npz"
     report: str = "out/train_report.md"
-    n_components: int = 64  # PCA basis size (clamped with a note on a preview cache with fewer poses)
-    hidden_layers: list = field(default_factory=lambda: [256, 256])
-    activation: str = "tanh"
-    alpha: float = 1e-4  # L2 penalty
-    learning_rate_init: float = 1e-3
-    max_iter: int = 2000
-    batch_size: int = 256
-    validation_fraction: float = 0.1  # of the training poses, for early stopping
     test_fraction: float = 0.1  # random poses held out for evaluation
     keyframe_test_fraction: float = 0.2  # keyframes held out of the nearest-neighbour set for evaluation
-    knn_k: int = 1  # nearest keyframes blended (inverse distance)
-    nn_residual: str = "prediction"  # keyframe value: sim delta minus the prediction, or minus the reconstruction
-    nn_falloff: float = 1.0  # the residual fades with distance to the keyframe (in key spacings); 0: never
-    joints: list = field(default_factory=list)  # pose features; empty: the dataset's poses.joints
-    seed: int = 0
     memory_mb: int = 2048  # PCA in memory below this, IncrementalPCA above
     onnx: bool = True  # also write <out>.onnx (the low-frequency path)
+
+
+def _estimator_fields() -> list[tuple[str, type, Any]]:
+    """The [train] keys that configure the model: NearestNeighborDeformer's __init__ parameters, one list (tuples
+    become lists in TOML; incremental_pca_batch is chosen by memory_mb)."""
+    import inspect
+
+    from .model import NearestNeighborDeformer
+
+    out = []
+    for name, p in inspect.signature(NearestNeighborDeformer.__init__).parameters.items():
+        if name in ("self", "incremental_pca_batch"):
+            continue
+        default = list(p.default) if isinstance(p.default, tuple) else p.default
+        out.append((name, type(default), field(default_factory=lambda d=default: list(d)) if isinstance(default, list)
+                    else field(default=default)))
+    return out
+
+
+# `clothgen train`: the PCA + MLP + nearest-neighbour model from a cache ([train] section)
+TrainConfig = dataclasses.make_dataclass(
+    "TrainConfig", _estimator_fields(), bases=(_TrainRun,), frozen=True, namespace={
+        "__doc__": "`clothgen train`: the model's parameters (NearestNeighborDeformer's, same names) and the run's "
+                   "data, outputs and held-out fractions.",
+        "estimator_params": lambda self: {n: getattr(self, n) for n, _, _ in _estimator_fields()}})
 
 
 @dataclass(frozen=True)
@@ -145,7 +157,7 @@ class Config:
 
 
 # keys that moved to another section (an old config gets told where)
-MOVED = {"settle.solver": "run.solver", "settle.batch_size": "run.batch_size", "settle.continuous": "run.continuous"}
+MOVED = {"train.seed": "train.random_state", "settle.solver": "run.solver", "settle.batch_size": "run.batch_size", "settle.continuous": "run.continuous"}
 
 SECTIONS = {f.name: f.type for f in dataclasses.fields(Config) if f.name != "source"}
 
@@ -182,8 +194,15 @@ def _coerce(value: Any, default: Any, where: str) -> Any:
     return value
 
 
-def build_config(data: dict[str, Any], source: str) -> Config:
-    """Validate a nested dict against the schema and fill defaults."""
+def build_config(data: dict[str, Any], source: str, migrate: bool = False) -> Config:
+    """Validate a nested dict against the schema and fill defaults. `migrate`: keys that moved (MOVED) are moved
+    rather than refused (a config recorded in an older cache)."""
+    if migrate:
+        data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+        for old, new in MOVED.items():
+            (s0, k0), (s1, k1) = old.split("."), new.split(".")
+            if k0 in data.get(s0, {}):
+                data.setdefault(s1, {}).setdefault(k1, data[s0].pop(k0))
     sections = {}
     for name, values in data.items():
         if name not in SECTIONS:
@@ -246,6 +265,15 @@ def load_config(path: str | None, edits: list[str | Edit] | None = None) -> Conf
             raise UserError(f"config edit {key!r}: [{section}] is not a table")
         data[section][name] = value
     return build_config(data, source)
+
+
+def recorded_config(text: str, source: str) -> Config:
+    """The typed config a cache was made with (its `config` attribute, JSON)."""
+    try:
+        data = json.loads(text)
+    except ValueError as exc:
+        raise UserError(f"{source}: the recorded config is not JSON ({exc})") from exc
+    return build_config(data, f"{source} (recorded config)", migrate=True)
 
 
 def validate(cfg: Config) -> None:

@@ -41,7 +41,7 @@ def frame_features(frames: Frames, cfg: Config) -> np.ndarray:
         except ModelError as exc:
             raise UserError(str(exc)) from exc
         # Unreal's key pose extraction: cluster where the model's coefficients differ, i.e. where the cloth does
-        return standardise(model.predict_coeffs(frames.rotations))
+        return standardise(model.estimator.predict_coeffs(frames.rotations))
     joints = list(cfg.knn.joints or cfg.poses.joints)
     try:
         return standardise(rotation_features(frames.rotations, joints, cfg.knn.joint_weights))

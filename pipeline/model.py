@@ -4,9 +4,10 @@
     high = blend of the residuals of the keyframes whose coefficients are nearest to coeffs(pose)
     vertices = LBS(rest + low + high)
 
-scikit-learn shaped: configure in __init__, `fit`, `predict(rotations) -> vertices`. scikit-learn trains the PCA and
-the MLP; inference is a small numpy forward pass, so a saved model (one .npz: arrays + versioned JSON metadata, no
-pickle) predicts exactly what the trained one did.
+`NearestNeighborDeformer` is a scikit-learn estimator (get_params / set_params / clone work): `fit(rotations,
+deltas)`, `predict(rotations) -> deltas` (rest space). `GarmentModel` holds it with the skinning data and poses the
+garment. scikit-learn trains the PCA and the MLP; inference is a small numpy forward pass, so a saved model (one
+.npz: arrays + versioned JSON metadata, no pickle) predicts exactly what the trained one did.
 """
 
 from __future__ import annotations
@@ -14,9 +15,10 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
+from sklearn.base import BaseEstimator
 
 from poses import rotations as rot
 from poses.poseset import save_npz_atomic
@@ -50,58 +52,76 @@ class SkinningData:
     faces: np.ndarray  # (F, 3), for viewers and reports
 
 
-@dataclass
-class ModelParams:
-    n_components: int = 64
-    hidden_layers: tuple = (256, 256)
-    activation: str = "tanh"
-    alpha: float = 1e-4
-    learning_rate_init: float = 1e-3
-    max_iter: int = 2000
-    batch_size: int = 256
-    validation_fraction: float = 0.1
-    knn_k: int = 1
-    nn_residual: str = "prediction"  # value = sim delta - (prediction | reconstruction)
-    nn_falloff: float = 1.0  # residual fades as exp(-(d / (falloff * typical key spacing))^2); 0: never fades
-    joints: tuple = ()
-    random_state: int = 0
-    incremental_pca_batch: int = 0  # > 0: IncrementalPCA over batches (sets that do not fit in memory)
+class NearestNeighborDeformer(BaseEstimator):
+    """Pose -> rest-space deltas, a scikit-learn estimator. X: local joint rotations (N, J, 4) wxyz; y: rest-space
+    deltas (N, V, 3) cm, or a reader y(i0, i1) for sets too big for memory. `predict` returns deltas (N, V, 3).
 
+    Its __init__ parameters are the [train] config keys of the same names (the one parameter list):
+    n_components: PCA basis size; hidden_layers, activation, alpha (L2), learning_rate_init, max_iter, batch_size,
+    validation_fraction (early stopping): the MLP; knn_k: nearest keyframes blended (inverse distance);
+    nn_residual: a keyframe's value is its delta minus the prediction or minus the PCA reconstruction; nn_falloff:
+    the residual fades as exp(-(d / (falloff * key spacing))^2), 0: never; joints: the joints whose rotations are
+    the pose features (`clothgen train` fills in the dataset's poses.joints when empty); random_state: PCA, MLP;
+    incremental_pca_batch > 0: IncrementalPCA over batches of this size."""
 
-class NearestNeighborModel:
     def __init__(self, n_components: int = 64, hidden_layers: tuple = (256, 256), activation: str = "tanh",
                  alpha: float = 1e-4, learning_rate_init: float = 1e-3, max_iter: int = 2000, batch_size: int = 256,
                  validation_fraction: float = 0.1, knn_k: int = 1, nn_residual: str = "prediction",
                  nn_falloff: float = 1.0, joints: tuple = (), random_state: int = 0, incremental_pca_batch: int = 0):
-        if activation not in ACTIVATIONS:
-            raise ValueError(f"train.activation must be one of {sorted(ACTIVATIONS)}, got {activation!r}")
-        if nn_residual not in ("prediction", "reconstruction"):
-            raise ValueError(f"train.nn_residual must be prediction or reconstruction, got {nn_residual!r}")
-        if knn_k < 1:
-            raise ValueError(f"train.knn_k must be >= 1, got {knn_k}")
-        if nn_falloff < 0:
-            raise ValueError(f"train.nn_falloff must be >= 0, got {nn_falloff}")
-        self.params = ModelParams(n_components, tuple(hidden_layers), activation, alpha, learning_rate_init,
-                                  max_iter, batch_size, validation_fraction, knn_k, nn_residual, nn_falloff,
-                                  tuple(joints), random_state, incremental_pca_batch)
-        self.fitted = False
+        self.n_components = n_components
+        self.hidden_layers = hidden_layers
+        self.activation = activation
+        self.alpha = alpha
+        self.learning_rate_init = learning_rate_init
+        self.max_iter = max_iter
+        self.batch_size = batch_size
+        self.validation_fraction = validation_fraction
+        self.knn_k = knn_k
+        self.nn_residual = nn_residual
+        self.nn_falloff = nn_falloff
+        self.joints = joints
+        self.random_state = random_state
+        self.incremental_pca_batch = incremental_pca_batch
+
+    def _check_params(self) -> None:
+        """Raised at fit, not in __init__ (scikit-learn's contract: set_params and clone must not validate)."""
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"train.activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
+        if self.nn_residual not in ("prediction", "reconstruction"):
+            raise ValueError(f"train.nn_residual must be prediction or reconstruction, got {self.nn_residual!r}")
+        if self.knn_k < 1:
+            raise ValueError(f"train.knn_k must be >= 1, got {self.knn_k}")
+        if self.nn_falloff < 0:
+            raise ValueError(f"train.nn_falloff must be >= 0, got {self.nn_falloff}")
+        if self.n_components < 1:
+            raise ValueError(f"train.n_components must be >= 1, got {self.n_components}")
+        if not self.joints:
+            raise ValueError("train.joints: the pose features need at least one joint")
+
+    def __sklearn_is_fitted__(self) -> bool:
+        return hasattr(self, "basis_")
 
     # -- features ---------------------------------------------------------------------------------------------
     def features(self, rotations: np.ndarray) -> np.ndarray:
         """Pose features (N, 6 * joints): continuous 6D rotations of the garment's joints."""
-        idx = joint_indices(list(self.params.joints), "train.joints")
+        idx = joint_indices(list(self.joints), "train.joints")
         q = rot.canonical(np.asarray(rotations, dtype=np.float64))
         return np.concatenate([rot.to_6d(q[:, j]) for j in idx], axis=1)
 
     # -- training ---------------------------------------------------------------------------------------------
-    def fit(self, rotations: np.ndarray, deltas: np.ndarray | Callable[[int, int], np.ndarray],
-            skinning: SkinningData, key_rotations: np.ndarray | None = None,
-            key_deltas: np.ndarray | None = None, log: Callable[[str], None] | None = None) -> "NearestNeighborModel":
-        """rotations (N, J, 4); deltas (N, V, 3), or a reader deltas(i0, i1) for sets too big for memory."""
+    def fit(self, X: np.ndarray, y: np.ndarray | Callable[[int, int], np.ndarray],
+            key_rotations: np.ndarray | None = None, key_deltas: np.ndarray | None = None,
+            log: Callable[[str], None] | None = None) -> "NearestNeighborDeformer":
+        """X: rotations (N, J, 4); y: deltas (N, V, 3), or a reader y(i0, i1) for sets too big for memory;
+        key_rotations / key_deltas: the keyframes of the nearest-neighbour part (optional)."""
         from sklearn.decomposition import PCA, IncrementalPCA
         from sklearn.neural_network import MLPRegressor
 
-        p = self.params
+        self._check_params()
+        rotations, deltas = np.asarray(X, dtype=np.float64), y
+        if rotations.ndim != 3 or rotations.shape[2] != 4:
+            raise ValueError(f"X must be joint rotations (N, J, 4), got shape {rotations.shape}")
+        p = self
         say = log or (lambda _m: None)
         n = len(rotations)
         read = deltas if callable(deltas) else (lambda i0, i1: deltas[i0:i1])
@@ -145,7 +165,6 @@ class NearestNeighborModel:
                            validation_fraction=p.validation_fraction, n_iter_no_change=50,
                            random_state=p.random_state)
         mlp.fit(xs, coeffs / self.y_scale_)
-        self.mlp_ = mlp  # kept for ONNX export (skl2onnx converts the scikit-learn estimator)
         self.weights_ = [w.astype(np.float64) for w in mlp.coefs_]
         self.biases_ = [b.astype(np.float64) for b in mlp.intercepts_]
         self.mlp_iterations_ = int(mlp.n_iter_)
@@ -153,11 +172,9 @@ class NearestNeighborModel:
         say(f"MLP: {mlp.n_iter_} epochs, " + (f"validation R^2 {self.mlp_validation_:.4f}" if early else
                                               f"no early stopping ({n} poses), final loss {mlp.loss_:.4g}"))
 
-        self.skinning_ = skinning
         self.keys_ = np.zeros((0, p.n_components))
         self.values_ = np.zeros((0, 3 * v))
         self.key_spacing_ = 1.0
-        self.fitted = True
         if key_rotations is not None and len(key_rotations):
             self.set_keyframes(key_rotations, key_deltas)
             say(f"nearest neighbours: {len(self.keys_)} keyframes, k = {p.knn_k}, residual = {p.nn_residual}")
@@ -167,7 +184,7 @@ class NearestNeighborModel:
         """key = the keyframe's predicted coefficients; value = its residual over the low-frequency part."""
         kd = np.asarray(key_deltas, dtype=np.float64).reshape(len(key_rotations), -1)
         c = self.predict_coeffs(key_rotations)
-        low = self.mean_ + c @ self.basis_ if self.params.nn_residual == "prediction" else self.reconstruct_flat(kd)
+        low = self.mean_ + c @ self.basis_ if self.nn_residual == "prediction" else self.reconstruct_flat(kd)
         self.keys_ = c
         self.values_ = kd - low
         # typical spacing of the keyframes in coefficient space: median distance to the nearest other keyframe
@@ -180,14 +197,16 @@ class NearestNeighborModel:
 
     # -- inference --------------------------------------------------------------------------------------------
     def _check(self) -> None:
-        if not self.fitted:
-            raise ModelError("the model is not fitted")
+        if not self.__sklearn_is_fitted__():
+            from sklearn.exceptions import NotFittedError
+
+            raise NotFittedError("the model is not fitted: call fit first")
 
     def predict_coeffs(self, rotations: np.ndarray) -> np.ndarray:
         self._check()
         x = (self.features(rotations) - self.x_mean_) / self.x_scale_
         h = np.clip(x, self.x_min_, self.x_max_)  # no extrapolation beyond the training range
-        act = ACTIVATIONS[self.params.activation]
+        act = ACTIVATIONS[self.activation]
         for i, (w, b) in enumerate(zip(self.weights_, self.biases_)):
             h = h @ w + b
             if i < len(self.weights_) - 1:
@@ -203,58 +222,81 @@ class NearestNeighborModel:
         if len(self.keys_) == 0:
             return np.zeros((len(coeffs), self.values_.shape[1]))
         d = np.linalg.norm(coeffs[:, None, :] - self.keys_[None], axis=2)
-        k = min(self.params.knn_k, len(self.keys_))
+        k = min(self.knn_k, len(self.keys_))
         idx = np.argsort(d, axis=1, kind="stable")[:, :k]
         dk = np.take_along_axis(d, idx, axis=1)
         w = 1.0 / (dk + 1e-6)
         w /= w.sum(axis=1, keepdims=True)
-        if self.params.nn_falloff > 0:
-            scale = self.params.nn_falloff * max(self.key_spacing_, 1e-12)
+        if self.nn_falloff > 0:
+            scale = self.nn_falloff * max(self.key_spacing_, 1e-12)
             w *= np.exp(-((dk[:, :1] / scale) ** 2))
         return np.einsum("nk,nkd->nd", w, self.values_[idx])
 
-    def predict_deltas(self, rotations: np.ndarray, use_nn: bool = True) -> np.ndarray:
-        """Rest-space deltas (N, V, 3)."""
-        c = self.predict_coeffs(rotations)
+    def predict(self, X: np.ndarray, use_nn: bool = True) -> np.ndarray:
+        """Rest-space deltas (N, V, 3) for rotations X (N, J, 4): what `fit` learned."""
+        c = self.predict_coeffs(X)
         out = self.mean_ + c @ self.basis_
         if use_nn:
             out = out + self.high_frequency(c)
         return out.reshape(len(c), -1, 3)
 
+    def mlp_estimator(self):
+        """The trained MLP as a fitted scikit-learn MLPRegressor, rebuilt from the weights (for skl2onnx): a saved
+        model exports as well as a freshly trained one."""
+        from sklearn.neural_network import MLPRegressor
+
+        self._check()
+        mlp = MLPRegressor(hidden_layer_sizes=tuple(self.hidden_layers), activation=self.activation)
+        mlp.coefs_ = [np.asarray(w) for w in self.weights_]
+        mlp.intercepts_ = [np.asarray(b) for b in self.biases_]
+        mlp.n_layers_ = len(self.weights_) + 1
+        mlp.n_outputs_ = self.weights_[-1].shape[1]
+        mlp.out_activation_ = "identity"
+        mlp.n_features_in_ = self.weights_[0].shape[0]
+        mlp.n_iter_ = self.mlp_iterations_
+        return mlp
+
+
+@dataclass
+class GarmentModel:
+    """A trained deformer with the garment's skinning data: poses the garment (world vertices), saves, loads."""
+
+    estimator: NearestNeighborDeformer
+    skinning: SkinningData
+
     def pose(self, rotations: np.ndarray, deltas: np.ndarray) -> np.ndarray:
-        """LBS of rest + deltas into each pose: world vertices (N, V, 3)."""
-        s = self.skinning_
-        if getattr(self, "_character", None) is None:
-            self._character = Character(tpose_joints=np.asarray(s.tpose_joints),
-                                        bind_rotations=np.asarray(s.bind_rotations))
-        m = self._character.skinning_matrices(np.asarray(rotations, dtype=np.float64).reshape(-1, len(s.tpose_joints),
-                                                                                              4))
+        """LBS of rest drape + deltas into each pose: world vertices (N, V, 3)."""
+        s = self.skinning
+        character = Character(tpose_joints=np.asarray(s.tpose_joints), bind_rotations=np.asarray(s.bind_rotations))
+        m = character.skinning_matrices(np.asarray(rotations, dtype=np.float64).reshape(-1, len(s.tpose_joints), 4))
         return lbs(s.rest_vertices[None] + deltas, SkinWeights(s.skin_indices, s.skin_weights), m)
 
     def predict(self, rotations: np.ndarray, use_nn: bool = True) -> np.ndarray:
         """Garment vertices (N, V, 3) in world space for local joint rotations (N, J, 4)."""
-        return self.pose(rotations, self.predict_deltas(rotations, use_nn))
+        return self.pose(rotations, self.estimator.predict(rotations, use_nn))
 
     # -- persistence ------------------------------------------------------------------------------------------
     def save(self, path: str) -> None:
         """One .npz: arrays and a JSON header (format, version, parameters). Written atomically."""
-        self._check()
-        meta = {"format": MODEL_FORMAT, "version": MODEL_VERSION, "params": asdict(self.params),
-                "y_scale": self.y_scale_, "key_spacing": self.key_spacing_, "layers": len(self.weights_), "mlp_iterations": self.mlp_iterations_,
-                "mlp_validation_r2": self.mlp_validation_}
-        s = self.skinning_
-        arrays = {"meta_json": np.asarray(json.dumps(meta)), "mean": self.mean_, "basis": self.basis_,
-                  "explained_variance_ratio": self.explained_variance_ratio_, "x_mean": self.x_mean_,
-                  "x_scale": self.x_scale_, "x_min": self.x_min_, "x_max": self.x_max_, "keys": self.keys_,
-                  "values": self.values_, "rest_vertices": s.rest_vertices, "skin_indices": s.skin_indices,
+        e = self.estimator
+        e._check()
+        params = {k: list(v) if isinstance(v, tuple) else v for k, v in e.get_params().items()}
+        meta = {"format": MODEL_FORMAT, "version": MODEL_VERSION, "params": params,
+                "y_scale": e.y_scale_, "key_spacing": e.key_spacing_, "layers": len(e.weights_),
+                "mlp_iterations": e.mlp_iterations_, "mlp_validation_r2": e.mlp_validation_}
+        s = self.skinning
+        arrays = {"meta_json": np.asarray(json.dumps(meta)), "mean": e.mean_, "basis": e.basis_,
+                  "explained_variance_ratio": e.explained_variance_ratio_, "x_mean": e.x_mean_,
+                  "x_scale": e.x_scale_, "x_min": e.x_min_, "x_max": e.x_max_, "keys": e.keys_,
+                  "values": e.values_, "rest_vertices": s.rest_vertices, "skin_indices": s.skin_indices,
                   "skin_weights": s.skin_weights, "tpose_joints": s.tpose_joints,
                   "bind_rotations": s.bind_rotations, "faces": s.faces}
-        for i, (w, b) in enumerate(zip(self.weights_, self.biases_)):
+        for i, (w, b) in enumerate(zip(e.weights_, e.biases_)):
             arrays[f"w{i}"], arrays[f"b{i}"] = w, b
         save_npz_atomic(path, arrays)
 
 
-def load_model(path: str) -> NearestNeighborModel:
+def load_model(path: str) -> GarmentModel:
     if not os.path.isfile(path):
         raise ModelError(f"{path}: model file not found")
     try:
@@ -270,7 +312,7 @@ def load_model(path: str) -> NearestNeighborModel:
         if meta.get("version") != MODEL_VERSION:
             raise ModelError(f"{path}: model version {meta.get('version')}, this clothgen reads {MODEL_VERSION}")
         p = meta["params"]
-        m = NearestNeighborModel(**{**p, "hidden_layers": tuple(p["hidden_layers"]), "joints": tuple(p["joints"])})
+        m = NearestNeighborDeformer(**{**p, "hidden_layers": tuple(p["hidden_layers"]), "joints": tuple(p["joints"])})
         for k in ("mean", "basis", "explained_variance_ratio", "x_mean", "x_scale", "x_min", "x_max", "keys",
                   "values"):
             setattr(m, k + "_", np.asarray(data[k]))
@@ -280,7 +322,6 @@ def load_model(path: str) -> NearestNeighborModel:
         m.key_spacing_ = float(meta["key_spacing"])
         m.mlp_iterations_ = int(meta["mlp_iterations"])
         m.mlp_validation_ = float(meta["mlp_validation_r2"])
-        m.skinning_ = SkinningData(*(np.asarray(data[k]) for k in ("rest_vertices", "skin_indices", "skin_weights",
-                                                                    "tpose_joints", "bind_rotations", "faces")))
-        m.fitted = True
-    return m
+        skinning = SkinningData(*(np.asarray(data[k]) for k in ("rest_vertices", "skin_indices", "skin_weights",
+                                                                 "tpose_joints", "bind_rotations", "faces")))
+    return GarmentModel(m, skinning)

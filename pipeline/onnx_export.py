@@ -3,23 +3,24 @@
 skl2onnx converts the trained MLPRegressor; small hand-made graphs before (standardise and clamp to the training
 range) and after (output scale, PCA basis and mean) are joined to it with onnx.compose. The nearest-neighbour lookup
 stays outside the graph, as in the engine.
-Inputs: `features` (N, 6 * joints) float32, the 6D rotations of the model's joints (`NearestNeighborModel.features`).
+Inputs: `features` (N, 6 * joints) float32, the 6D rotations of the model's joints (`NearestNeighborDeformer.features`).
 Outputs: `coeffs` (N, K) and `low_frequency_deltas` (N, 3 V), rest space, cm.
 """
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 
 def export_onnx(model, path: str, opset: int = 17) -> str:
+    """`model`: a fitted NearestNeighborDeformer (trained now or loaded from a file). Written atomically."""
     import onnx
     from onnx import TensorProto, compose, helper, numpy_helper
     from skl2onnx import convert_sklearn
     from skl2onnx.common.data_types import FloatTensorType
 
-    if getattr(model, "mlp_", None) is None:
-        raise ValueError("ONNX export needs the model right after training (the scikit-learn MLP is not saved)")
     d = len(model.x_mean_)
     k = model.basis_.shape[0]
     f32 = lambda a: numpy_helper.from_array(np.asarray(a, dtype=np.float32))
@@ -36,7 +37,7 @@ def export_onnx(model, path: str, opset: int = 17) -> str:
         [helper.make_tensor_value_info("x", TensorProto.FLOAT, [None, d])],
         [const("x_mean", model.x_mean_), const("x_scale", model.x_scale_), const("x_min", model.x_min_),
          const("x_max", model.x_max_)])
-    mlp = convert_sklearn(model.mlp_, initial_types=[("x", FloatTensorType([None, d]))],
+    mlp = convert_sklearn(model.mlp_estimator(), initial_types=[("x", FloatTensorType([None, d]))],
                           final_types=[("y_mlp", FloatTensorType([None, k]))], target_opset=opset)
     _fix_output_width(mlp, k)
     mlp_out = mlp.graph.output[0].name
@@ -56,7 +57,9 @@ def export_onnx(model, path: str, opset: int = 17) -> str:
     merged = compose.merge_models(merged, post_m, io_map=[(mlp_out, "y")])
     merged.graph.name = "clothgen_low_frequency"
     onnx.checker.check_model(merged)
-    onnx.save(merged, path)
+    tmp = path + ".tmp"
+    onnx.save(merged, tmp)
+    os.replace(tmp, path)
     return path
 
 

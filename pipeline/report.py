@@ -37,7 +37,7 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
 
     # explained variance
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    ev = np.cumsum(model.explained_variance_ratio_)
+    ev = np.cumsum(model.estimator.explained_variance_ratio_)
     ax.plot(np.arange(1, len(ev) + 1), 100 * ev, marker=".")
     ax.set_xlabel("components")
     ax.set_ylabel("cumulative explained variance (%)")
@@ -55,7 +55,7 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
     for label, i in picks.items():
         fig, axes = plt.subplots(1, 2, figsize=(8, 5))
         for ax, view in zip(axes, ("front", "back")):
-            pc = draw_mesh(ax, held.vertices[i], model.skinning_.faces, view, values=errs[best][i], cmap="inferno",
+            pc = draw_mesh(ax, held.vertices[i], model.skinning.faces, view, values=errs[best][i], cmap="inferno",
                            vmin=0.0, vmax=vmax)
             frame_axes(ax, held.vertices[i], view)
             ax.set_title(view, fontsize=9)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -11,9 +10,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .cache_hdf5 import CacheError, CacheReader
-from .config import Config, TSHIRT_JOINTS
+from .config import Config, recorded_config
 from .errors import UserError
-from .model import NearestNeighborModel, SkinningData
+from .model import GarmentModel, NearestNeighborDeformer, SkinningData
 
 METHODS = ("LBS only", "mean delta", "PCA reconstruction", "PCA + MLP", "PCA + MLP + NN")
 
@@ -33,19 +32,20 @@ def _split(n: int, fraction: float, seed: int, minimum: int = 1) -> tuple[np.nda
     return np.sort(perm[n_test:]), np.sort(perm[:n_test])
 
 
-def vertex_errors_mm(model: NearestNeighborModel, ev: EvalSet) -> dict[str, np.ndarray]:
+def vertex_errors_mm(model: GarmentModel, ev: EvalSet) -> dict[str, np.ndarray]:
     """Per method, per pose and vertex: |predicted - simulated| in mm (world space)."""
     out: dict[str, np.ndarray] = {}
     n, v = ev.vertices.shape[:2]
     flat = ev.deltas.reshape(n, -1)
+    e = model.estimator
     cases = {
         "LBS only": np.zeros_like(ev.deltas),
-        "mean delta": np.broadcast_to(model.mean_.reshape(1, v, 3), ev.deltas.shape),
-        "PCA reconstruction": model.reconstruct_flat(flat).reshape(n, v, 3),
-        "PCA + MLP": model.predict_deltas(ev.rotations, use_nn=False),
+        "mean delta": np.broadcast_to(e.mean_.reshape(1, v, 3), ev.deltas.shape),
+        "PCA reconstruction": e.reconstruct_flat(flat).reshape(n, v, 3),
+        "PCA + MLP": e.predict(ev.rotations, use_nn=False),
     }
-    if len(model.keys_):
-        cases["PCA + MLP + NN"] = model.predict_deltas(ev.rotations, use_nn=True)
+    if len(e.keys_):
+        cases["PCA + MLP + NN"] = e.predict(ev.rotations, use_nn=True)
     for name, d in cases.items():
         out[name] = 10.0 * np.linalg.norm(model.pose(ev.rotations, d) - ev.vertices, axis=2)
     return out
@@ -56,11 +56,11 @@ def summarize_errors(errors: dict[str, np.ndarray]) -> dict[str, dict[str, float
             for k, e in errors.items()}
 
 
-def inference_cost_us(model: NearestNeighborModel, rotations: np.ndarray, calls: int = 300) -> dict[str, float]:
+def inference_cost_us(model: GarmentModel, rotations: np.ndarray, calls: int = 300) -> dict[str, float]:
     """Median wall time of one frame (one pose) on this CPU, in microseconds."""
     q = rotations[:1]
     out = {}
-    for name, fn in (("deltas (MLP + PCA + NN)", lambda: model.predict_deltas(q)),
+    for name, fn in (("deltas (MLP + PCA + NN)", lambda: model.estimator.predict(q)),
                      ("deltas + LBS", lambda: model.predict(q))):
         fn()
         t = []
@@ -102,7 +102,7 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
         raise UserError(f"{t.data}: only {len(ok)} usable poses; training needs at least 5")
     say(f"clothgen train: {t.data}: {len(ok)} usable random poses ({failed} failed, excluded), "
         f"{len(st.rest_vertices)} vertices")
-    tr, te = _split(len(ok), t.test_fraction, t.seed)
+    tr, te = _split(len(ok), t.test_fraction, t.random_state)
     train_idx, test_idx = ok[tr], ok[te]
     k = t.n_components
     if k >= len(train_idx):
@@ -113,14 +113,13 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
         k = max(1, len(train_idx) - 1)
         say(f"  note: preview cache: n_components lowered from {t.n_components} to {k} (training poses: "
             f"{len(train_idx)})")
-    data_cfg = json.loads(cache.attrs().get("config", "{}"))
-    joints = list(t.joints or data_cfg.get("poses", {}).get("joints", TSHIRT_JOINTS))
+    made_with = recorded_config(cache.attrs().get("config", "{}"), t.data)
+    joints = list(t.joints or made_with.poses.joints)
     v = len(st.rest_vertices)
     incremental = len(train_idx) * 3 * v * 8 > t.memory_mb * 2**20
-    model = NearestNeighborModel(k, tuple(t.hidden_layers), t.activation, t.alpha, t.learning_rate_init, t.max_iter,
-                                 t.batch_size, t.validation_fraction, t.knn_k, t.nn_residual, t.nn_falloff,
-                                 tuple(joints), t.seed,
-                                 incremental_pca_batch=max(4 * k, 256) if incremental else 0)
+    estimator = NearestNeighborDeformer(**{**t.estimator_params(), "n_components": k,
+                                           "hidden_layers": tuple(t.hidden_layers), "joints": tuple(joints)},
+                                        incremental_pca_batch=max(4 * k, 256) if incremental else 0)
     key_rot = key_del = None
     eval_sets = [_read_set(cache, "random", test_idx)]
     eval_sets[0].name = "held-out random poses"
@@ -129,7 +128,7 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
         kok = np.flatnonzero(kst["ok"].astype(bool) & kst["done"].astype(bool))
         say(f"  keyframes: {len(kok)} usable ({len(kst['ok']) - len(kok)} failed, excluded)")
         if len(kok):
-            nn_i, out_i = _split(len(kok), t.keyframe_test_fraction, t.seed + 1, minimum=0)
+            nn_i, out_i = _split(len(kok), t.keyframe_test_fraction, t.random_state + 1, minimum=0)
             if len(kok) < 2:
                 nn_i, out_i = np.arange(len(kok)), np.zeros(0, dtype=np.int64)
             key_rot = cache.rotations("keyframes")[kok[nn_i]]
@@ -149,17 +148,18 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
         f"{'x'.join(map(str, t.hidden_layers))} {t.activation}); evaluating on {len(test_idx)} held-out poses")
     t0 = time.perf_counter()
     try:
-        model.fit(rot_train, reader, skinning, key_rot, key_del, log=lambda m: say("  " + m))
+        estimator.fit(rot_train, reader, key_rot, key_del, log=lambda m: say("  " + m))
     except ValueError as exc:
         raise UserError(f"{cfg.source}: {exc}") from exc
     fit_s = time.perf_counter() - t0
+    model = GarmentModel(estimator, skinning)
     model.save(t.out)
     outputs = [t.out]
     if t.onnx:
         from .onnx_export import export_onnx
 
         onnx_path = os.path.splitext(t.out)[0] + ".onnx"
-        export_onnx(model, onnx_path)
+        export_onnx(estimator, onnx_path)
         outputs.append(onnx_path)
     results = {}
     errors_by_set = {}
@@ -170,8 +170,8 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
     cost = inference_cost_us(model, rot_train)
     summary = {"data": t.data, "usable": int(len(ok)), "failed": int(failed), "train": int(len(train_idx)),
                "test": int(len(test_idx)), "n_components": k, "vertices": v,
-               "explained_variance": float(model.explained_variance_ratio_.sum()), "fit_s": fit_s,
-               "mlp_epochs": model.mlp_iterations_, "keyframes_nn": int(len(model.keys_)), "sets": results,
+               "explained_variance": float(estimator.explained_variance_ratio_.sum()), "fit_s": fit_s,
+               "mlp_epochs": estimator.mlp_iterations_, "keyframes_nn": int(len(estimator.keys_)), "sets": results,
                "inference_us": cost, "outputs": outputs}
     from .report import write_report
 

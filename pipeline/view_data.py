@@ -54,10 +54,10 @@ class CacheView:
             from .model import load_model
 
             self.model = load_model(model_path)
-            if self.model.skinning_.rest_vertices.shape != self.static.rest_vertices.shape:
+            if self.model.skinning.rest_vertices.shape != self.static.rest_vertices.shape:
                 from .model import ModelError
 
-                raise ModelError(f"{model_path}: the model is for a garment of {len(self.model.skinning_.rest_vertices)}"
+                raise ModelError(f"{model_path}: the model is for a garment of {len(self.model.skinning.rest_vertices)}"
                                  f" vertices, the cache has {len(self.static.rest_vertices)}")
         self._status = {name: self.cache.status(name) for name in self.cache.set_names}
         self._rotations = {name: self.cache.rotations(name) for name in self.cache.set_names}

@@ -114,3 +114,15 @@ def test_typed_edits_keep_paths_with_quotes_and_backslashes(tmp_path):
 def test_every_section_is_validated_at_load(edit, match):
     with pytest.raises(UserError, match=match):
         load_config(None, [edit])
+
+
+def test_recorded_config_of_an_older_cache_is_migrated():
+    from pipeline.config import recorded_config
+
+    old = Config().to_dict()
+    old["run"].pop("batch_size")
+    old["settle"]["batch_size"] = 64  # where an older cache recorded it
+    cfg = recorded_config(__import__("json").dumps(old), "old.h5")
+    assert cfg.run.batch_size == 64 and cfg.poses.joints == Config().poses.joints
+    with pytest.raises(UserError, match="old.h5: the recorded config is not JSON"):
+        recorded_config("{nope", "old.h5")

@@ -103,12 +103,42 @@ def test_save_load_round_trip_and_onnx(trained):
     again = load_model(str(tmp / "model.npz"))
     ps, _ = sample_poses(7, 99, JOINTS, Character().bind_rotations)
     assert np.array_equal(model.predict(ps.rotations), again.predict(ps.rotations))
-    sess = ort.InferenceSession(str(tmp / "model.onnx"))
-    feats = model.features(ps.rotations).astype(np.float32)
-    coeffs, low = sess.run(None, {"features": feats})
-    assert np.allclose(coeffs, model.predict_coeffs(ps.rotations), atol=1e-3)
-    want = model.predict_deltas(ps.rotations, use_nn=False).reshape(len(feats), -1)
-    assert np.abs(low - want).max() < 1e-3 * np.abs(want).max()
+    from pipeline.onnx_export import export_onnx
+
+    export_onnx(model.estimator, str(tmp_path_onnx := tmp / "from_saved.onnx"))  # a saved model exports too
+    e = model.estimator
+    feats = e.features(ps.rotations).astype(np.float32)
+    want = e.predict(ps.rotations, use_nn=False).reshape(len(feats), -1)
+    for path in (tmp / "model.onnx", tmp_path_onnx):
+        coeffs, low = ort.InferenceSession(str(path)).run(None, {"features": feats})
+        assert np.allclose(coeffs, e.predict_coeffs(ps.rotations), atol=1e-3)
+        assert np.abs(low - want).max() < 1e-3 * np.abs(want).max()
+
+
+def test_the_deformer_is_a_scikit_learn_estimator(trained):
+    from sklearn.base import clone
+    from sklearn.exceptions import NotFittedError
+    from sklearn.utils import estimator_checks as ec
+
+    from pipeline.model import NearestNeighborDeformer
+
+    tmp, _ = trained
+    fitted = load_model(str(tmp / "model.npz")).estimator
+    copy = clone(fitted)  # parameters only: unfitted
+    assert copy.get_params() == fitted.get_params() and not copy.__sklearn_is_fitted__()
+    with pytest.raises(NotFittedError):
+        copy.predict(np.zeros((1, 24, 4)))
+    copy.set_params(n_components=7, activation="bogus")  # set_params stores, fit validates
+    assert copy.n_components == 7
+    with pytest.raises(ValueError, match="train.activation must be one of"):
+        copy.fit(np.zeros((10, 24, 4)), np.zeros((10, 5, 3)))
+    # the generic checks that apply to an estimator whose X is joint rotations, not arbitrary 2-D features
+    for check in (ec.check_no_attributes_set_in_init, ec.check_parameters_default_constructible,
+                  ec.check_get_params_invariance, ec.check_set_params, ec.check_estimator_repr):
+        check("NearestNeighborDeformer", NearestNeighborDeformer())
+    # predict returns what fit learned: rest-space deltas, one (V, 3) block per pose
+    ps, _ = sample_poses(4, 5, JOINTS, Character().bind_rotations)
+    assert fitted.predict(ps.rotations).shape == (4, len(load_model(str(tmp / "model.npz")).skinning.rest_vertices), 3)
 
 
 def test_training_is_deterministic(trained, tmp_path):
