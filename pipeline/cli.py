@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from .errors import UserError
+from pipeline.errors import UserError
 
 DEFAULT_CONFIG = "configs/tshirt.toml"
 
@@ -129,7 +129,7 @@ def _bench_parser(sub) -> None:
     p.add_argument("--substeps", help="stability: comma-separated substeps per frame (default 2,5,10,20,40)")
     p.add_argument("--iterations", help="stability: comma-separated VBD iterations (default 1,3)")
     p.add_argument("--worlds", help="scaling: comma-separated world counts, in the order to run them "
-                   "(default 1,8,64,256,512,1024)")
+                   "(default 1,8,64,256,512,1024); sweep: worlds per model (default one per benchmark pose)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -148,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _overrides(args) -> list:
     """Config edits in the order they apply: the preset's, then --set."""
-    from .presets import preset_edits
+    from pipeline.presets import preset_edits
 
     return (preset_edits(args.preset) if getattr(args, "preset", None) else []) + list(args.overrides)
 
@@ -181,8 +181,8 @@ def _config_path(args) -> str | None:
 
 
 def cmd_dataset(args) -> int:
-    from .config import load_config
-    from .dataset import run_dataset
+    from pipeline.config import load_config
+    from pipeline.dataset.run import run_dataset
 
     cfg = load_config(_config_path(args), _dataset_overrides(args))
     summary = run_dataset(cfg, knn_file=args.knn or cfg.poses.keyframes_file or None,
@@ -192,8 +192,8 @@ def cmd_dataset(args) -> int:
 
 
 def cmd_knn(args) -> int:
-    from .config import load_config
-    from .knn import run_knn
+    from pipeline.config import load_config
+    from pipeline.keyframe_poses import run_knn
 
     ov = _overrides(args) + _flag_edits(args, (("k", "knn.k"), ("seed", "knn.seed"), ("min_spacing", "knn.min_spacing"),
                                                ("out", "knn.out"), ("features", "knn.features"),
@@ -210,8 +210,8 @@ def cmd_knn(args) -> int:
 
 
 def cmd_train(args) -> int:
-    from .config import load_config
-    from .train import run_train
+    from pipeline.config import load_config
+    from pipeline.training.train import run_train
 
     ov = _overrides(args) + _flag_edits(args, (("data", "train.data"), ("out", "train.out"),
                                                ("report", "train.report"), ("components", "train.n_components")))
@@ -221,9 +221,9 @@ def cmd_train(args) -> int:
 
 
 def _open_view(cache: str, model: str | None):
-    from .cache_hdf5 import CacheError
-    from .model import ModelError
-    from .view_data import CacheView
+    from pipeline.caches.hdf5 import CacheError
+    from pipeline.training.model import ModelError
+    from pipeline.inspection.view_data import CacheView
 
     try:
         return CacheView(cache, model)
@@ -232,7 +232,7 @@ def _open_view(cache: str, model: str | None):
 
 
 def cmd_view(args) -> int:
-    from .viewer import Viewer
+    from pipeline.inspection.viewer import Viewer
 
     view = _open_view(args.cache, args.model)
     viewer = Viewer(view, args.host, args.port)
@@ -248,7 +248,7 @@ def cmd_view(args) -> int:
 
 
 def cmd_render(args) -> int:
-    from .contact_sheet import render_contact_sheet
+    from pipeline.inspection.contact_sheet import render_contact_sheet
 
     view = _open_view(args.cache, args.model)
     try:
@@ -271,69 +271,27 @@ def cmd_render(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    import json
-    import os
+    from pipeline.bench import run_bench
+    from pipeline.config import load_config
+    from pipeline.dataset.run import resolve_device
 
-    from . import bench
-    from .config import load_config
-    from .dataset import resolve_device
-
+    ints = lambda v, flag: _int_list(v, flag) if v else None
     cfg = load_config(_config_path(args), _overrides(args))
     device = resolve_device(args.device) if args.stage != "report" else "cpu"
-    # sweep and scaling need a GPU to be meaningful: on CPU they run small; the stability map runs fully anywhere
-    quick = args.quick or (args.stage not in ("report", "stability", "equilibrium") and not device.startswith("cuda")
-                           and not args.full)
-    if quick and args.results == "docs/benchmarks":
-        args.results = "out/bench_quick"  # a quick CPU run never overwrites the published GPU results
-    os.makedirs(args.results, exist_ok=True)
-    paths = {k: os.path.join(args.results, f"{k}.json") for k in ("sweep", "scaling", "scaling_cpu")}
-    for stage in ("sweep", "scaling"):
-        if args.stage in (stage, "all"):
-            fn = bench.run_sweep if stage == "sweep" else bench.run_scaling
-            # a full-size CPU scaling run is the CPU side of the GPU/CPU ratio: kept beside the GPU one
-            out_path = paths["scaling_cpu"] if stage == "scaling" and args.full and not device.startswith(
-                "cuda") else paths[stage]
-
-            def save(result, path=out_path):  # atomically, after every row: a cut-short run keeps its rows
-                result["quick"] = quick
-                with open(path + ".partial", "w") as fh:
-                    json.dump(result, fh, indent=1)
-                os.replace(path + ".partial", path)
-
-            worlds = [int(x) for x in args.worlds.split(",")] if args.worlds else None
-            extra = {"resume_dir": args.results} if stage == "sweep" else {}
-            save(fn(cfg, device, quick=quick, budget_s=args.budget, save=save, worlds=worlds, **extra))
-            print(f"wrote {out_path}")
-    if args.stage == "equilibrium":
-        from .equilibrium_study import run_equilibrium_study, write_equilibrium_report
-
-        subs = tuple(int(x) for x in args.substeps.split(",")) if args.substeps else None
-        data = run_equilibrium_study(cfg, device, quick, substeps=subs, edge_cm=args.edge_cm)
-        print(f"wrote {write_equilibrium_report(data, args.results)}")
-        return 0
-    if args.stage == "stability":
-        from .stability_map import run_stability_map, write_stability_report
-
-        ints = lambda v: tuple(int(x) for x in v.split(",")) if v else None
-        data = run_stability_map(cfg, device, quick, workers=cfg.run.workers or (os.cpu_count() or 1),
-                                 edge_cm=args.edge_cm, substeps=ints(args.substeps), iterations=ints(args.iterations))
-        print(f"wrote {write_stability_report(data, args.results)}")
-        return 0
-    if args.stage in ("report", "all"):
-        loaded = {}
-        for k, p in paths.items():
-            if os.path.isfile(p):
-                with open(p) as fh:
-                    loaded[k] = json.load(fh)
-        if not loaded:
-            raise UserError(f"{args.results}: no sweep.json or scaling.json to report")
-        quick_only = all(d.get("quick") for d in loaded.values())
-        report = bench.write_report(loaded.get("sweep"), loaded.get("scaling"), args.results,
-                                    None if quick_only else "configs/presets.toml", loaded.get("scaling_cpu"))
-        print(f"wrote {report}")
-        with open(report) as fh:
-            print(fh.read())
+    run_bench(cfg, args.stage, device, args.results, quick=args.quick, full=args.full, budget_s=args.budget,
+              worlds=ints(args.worlds, "--worlds"), substeps=ints(args.substeps, "--substeps"),
+              iterations=ints(args.iterations, "--iterations"), edge_cm=args.edge_cm)
     return 0
+
+
+def _int_list(text: str, flag: str) -> tuple[int, ...]:
+    try:
+        out = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError as exc:
+        raise UserError(f"{flag}: expected comma-separated integers, got {text!r}") from exc
+    if not out or min(out) <= 0:
+        raise UserError(f"{flag}: expected positive integers, got {text!r}")
+    return out
 
 
 def cmd_walk(args) -> int:
@@ -349,8 +307,8 @@ def cmd_walk(args) -> int:
 def cmd_poses(args) -> int:
     from sim.character import Character
 
-    from .config import load_config
-    from .dataset import sample_pose_set
+    from pipeline.config import load_config
+    from pipeline.dataset.run import sample_pose_set
 
     ov = _overrides(args) + _flag_edits(args, (("seed", "poses.seed"),))
     cfg = load_config(_config_path(args), ov)

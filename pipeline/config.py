@@ -19,7 +19,7 @@ from sim.pose_settler import RetryPolicy
 from sim.quality import QualityThresholds
 from sim.settle import SettleSettings
 
-from .errors import UserError
+from pipeline.errors import UserError
 
 TSHIRT_JOINTS = ["spine1", "spine2", "spine3", "neck", "left_collar", "right_collar", "left_shoulder",
                  "right_shoulder", "left_elbow", "right_elbow"]
@@ -110,7 +110,7 @@ def _estimator_fields() -> list[tuple[str, type, Any]]:
     become lists in TOML; incremental_pca_batch is chosen by memory_mb)."""
     import inspect
 
-    from .model import NearestNeighborDeformer
+    from pipeline.training.model import NearestNeighborDeformer
 
     out = []
     for name, p in inspect.signature(NearestNeighborDeformer.__init__).parameters.items():

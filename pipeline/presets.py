@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 import tomllib
 
-from .errors import UserError
+from pipeline.errors import UserError
 
 PRESETS_FILE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "configs", "presets.toml")
 

@@ -9,10 +9,11 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from .atomic import save_npz_atomic
 
 from .skeleton import JOINT_NAMES
 
@@ -50,22 +51,6 @@ class PoseSet:
         for k, v in self.per_pose.items():
             arrays[k] = np.asarray(v)
         save_npz_atomic(path, arrays)
-
-
-def save_npz_atomic(path: str, arrays: dict[str, np.ndarray]) -> None:
-    """np.savez to a temporary file beside `path`, renamed into place: a crash never leaves half a file."""
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=directory, suffix=".npz.partial")
-    os.close(fd)
-    try:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
 
 
 def load_pose_set(path: str) -> PoseSet:

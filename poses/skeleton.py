@@ -36,16 +36,3 @@ def mirror_name(name: str) -> str:
     if name.startswith("right_"):
         return "left_" + name[6:]
     return name
-
-
-def children(j: int) -> list[int]:
-    return [c for c, p in enumerate(PARENTS) if p == j]
-
-
-def is_ancestor(a: int, b: int) -> bool:
-    """True if joint a is b or an ancestor of b."""
-    while b >= 0:
-        if a == b:
-            return True
-        b = PARENTS[b]
-    return False

@@ -11,7 +11,7 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from poses.poseset import save_npz_atomic
+from poses.atomic import save_npz_atomic
 
 log = logging.getLogger(__name__)
 

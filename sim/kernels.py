@@ -213,3 +213,14 @@ def world_max_strain(
     if not wp.isfinite(s):
         s = 1.0e30
     wp.atomic_max(max_strain, w, s)
+
+
+@wp.kernel
+def closest_distance(mesh: wp.uint64, points: wp.array[wp.vec3], max_dist: float, out: wp.array[float]):
+    """Distance from each point to the nearest point of a mesh (unsigned; max_dist when none is that close)."""
+    i = wp.tid()
+    q = wp.mesh_query_point_no_sign(mesh, points[i], max_dist)
+    if q.result:
+        out[i] = wp.length(points[i] - wp.mesh_eval_position(mesh, q.face, q.u, q.v))
+    else:
+        out[i] = max_dist

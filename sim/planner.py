@@ -25,14 +25,10 @@ class ScenePlan:
     self_contact: bool
     reasons: list[str] = field(default_factory=list)
 
-    def describe(self) -> str:
-        return "\n".join("  plan: " + r for r in self.reasons)
-
 
 def layered_fraction(vertices: np.ndarray, faces: np.ndarray, distance_cm: float, rings: int = 3) -> float:
     """Share of vertices with another vertex within distance_cm that is more than `rings` edges away on the surface:
     a sign of layers (pockets, collars folded over, double hems) that need self-contact."""
-    from scipy.sparse.csgraph import breadth_first_order  # noqa: F401  (scipy is a dependency already)
     from scipy.spatial import cKDTree
 
     from .skinning import vertex_adjacency

@@ -1,6 +1,6 @@
 """Settling poses as a job: the start shapes, the batched settle (sim.settle), the quality verdicts (sim.quality),
 rest-space deltas by inverse skinning, and the fallback ladder that re-settles failed poses with safer settings.
-`pipeline.settle_pool` only dispatches jobs to processes or a GPU stream."""
+`pipeline.dataset.settle_pool` only dispatches jobs to processes or a GPU stream."""
 
 from __future__ import annotations
 

@@ -4,7 +4,7 @@ import pytest
 from poses import rotations as rot
 from poses.animation import AnimationError, load_animation, remove_heading, save_amass
 from poses.keyframes import pick_keyframes, rotation_features, standardise
-from poses.skeleton import JOINT_INDEX, JOINT_NAMES
+from poses.skeleton import JOINT_INDEX
 from poses.walk import walk_cycle
 
 JOINTS = ["spine1", "spine2", "spine3", "neck", "left_collar", "right_collar", "left_shoulder", "right_shoulder",

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from pipeline import bench
+from pipeline.bench import report, sweep
 from pipeline.config import load_config
 from pipeline.errors import UserError
 from pipeline.presets import preset_edits
@@ -24,14 +24,14 @@ def test_pareto_front_and_presets():
     rows = [_row("slow accurate", 1.0, 0.2), _row("fast rough", 0.1, 4.0), _row("dominated", 0.5, 3.0),
             _row("middle", 0.3, 0.8), _row("broken", 0.05, 0.1, failed=20), _row("fast ok", 0.15, 2.5),
             _row("fails more", 0.4, 0.9, failed=1)]
-    front = bench.pareto_front(rows)
+    front = report.pareto_front(rows)
     # failures are the third objective: "broken" is fastest and most accurate, so it stays on the front
     assert [rows[i]["name"] for i in front] == ["broken", "fast rough", "fast ok", "middle", "slow accurate"]
-    presets = bench.choose_presets(rows, front, poses=32)
+    presets = report.choose_presets(rows, front, poses=32)
     assert rows[presets["accurate"]]["name"] == "slow accurate"
     assert rows[presets["fast"]]["name"] == "fast rough"  # "broken" fails 20 of 32 poses: never a preset
     assert rows[presets["balanced"]]["name"] == "middle"  # the knee of the front
-    assert bench.choose_presets([_row("alone", 1.0, 5.0)], [0]) == {"fast": 0, "balanced": 0, "accurate": 0}
+    assert report.choose_presets([_row("alone", 1.0, 5.0)], [0]) == {"fast": 0, "balanced": 0, "accurate": 0}
 
 
 def test_report_writes_tables_plot_and_presets(tmp_path):
@@ -53,7 +53,7 @@ def test_report_writes_tables_plot_and_presets(tmp_path):
     presets = tmp_path / "presets.toml"
     cpu = {"device": "cpu test", "date": "2026-12-13", "vertices": 100, "rows": [
         {"worlds": 1, "ms_per_frame_nograph": 50.0, "vertex_substeps_per_s": 2e4, "build_s": 0.1}]}
-    path = bench.write_report(sweep, scaling, str(tmp_path), str(presets), cpu)
+    path = report.write_report(sweep, scaling, str(tmp_path), str(presets), cpu)
     text = open(path).read()
     assert "4.0x fewer" in text or "4000" in text
     assert "failed to run: boom" in text and "Continuous batching" in text
@@ -75,7 +75,7 @@ def test_quick_sweep_on_cpu(tmp_path):
     cfg = load_config("configs/tshirt.toml")
     path = tmp_path / "sweep.json"
     save = lambda result: path.write_text(json.dumps(result))
-    out = bench.run_sweep(cfg, "cpu", quick=True, budget_s=600, save=save, resume_dir=str(tmp_path))
+    out = sweep.run_sweep(cfg, "cpu", quick=True, budget_s=600, save=save, resume_dir=str(tmp_path))
     assert out["poses"] == 3 and out["labels"] == ["random", "keyframe", "limits"]
     names = [r["name"] for r in out["rows"]]
     assert any(n.startswith("Chaos") for n in names) and any(n.startswith("preview") for n in names)
@@ -89,7 +89,7 @@ def test_quick_sweep_on_cpu(tmp_path):
     json.dumps(out)  # the stage's result is plain JSON
     # a second run resumes: the reference is read back and no row is measured again, even with no budget left
     logs = []
-    again = bench.run_sweep(cfg, "cpu", quick=True, budget_s=0, log=logs.append, resume_dir=str(tmp_path))
+    again = sweep.run_sweep(cfg, "cpu", quick=True, budget_s=0, log=logs.append, resume_dir=str(tmp_path))
     assert any("reference read from" in m for m in logs)
     assert [r["name"] for r in again["rows"]] == names and not again["skipped"]
     assert again["reference"]["check"] == out["reference"]["check"]
@@ -108,7 +108,7 @@ def _stability_map(edge_cm, vertices, failed_at):
 
 
 def test_stability_report_keeps_one_map_per_mesh(tmp_path):
-    from pipeline.stability_map import write_stability_report
+    from pipeline.bench.stability import write_stability_report
 
     write_stability_report(_stability_map(5.0, 300, (1e4, 10)), str(tmp_path))
     path = write_stability_report(_stability_map(2.6, 1200, (1e4, 20)), str(tmp_path))

@@ -2,7 +2,7 @@ import h5py
 import numpy as np
 import pytest
 
-from pipeline.cache_hdf5 import STATUS_FIELDS, CacheError, CacheReader, CacheWriter, StaticData
+from pipeline.caches.hdf5 import STATUS_FIELDS, CacheError, CacheReader, CacheWriter, StaticData
 
 
 def _static(v=30, j=24, c=5):

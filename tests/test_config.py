@@ -48,7 +48,7 @@ def test_config_round_trips_to_json():
 
 
 def test_cloth_stiffer_than_contact_is_warned():
-    from pipeline.dataset import material_warnings
+    from pipeline.dataset.run import material_warnings
 
     assert material_warnings(load_config(None, [])) == []
     (w,) = material_warnings(load_config(None, ["material.stretch_stiffness=1e6"]))
@@ -60,7 +60,7 @@ def test_rest_drape_checks_name_the_garment():
     """A drape that moved the garment off its placement, or that nothing holds up (net force = its weight), stops
     the run; one that is held up but still moving goes on with a warning."""
     from pipeline.config import load_config
-    from pipeline.dataset import check_drape
+    from pipeline.dataset.run import check_drape
     from pipeline.errors import UserError
     from sim.garment import Garment
 

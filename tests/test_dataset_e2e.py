@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from pxr import Usd, UsdGeom
 
-import pipeline.dataset as dataset
-from pipeline.cache_hdf5 import CacheReader
+import pipeline.dataset.run as dataset
+from pipeline.caches.hdf5 import CacheReader
 from pipeline.config import load_config
 from sim.character import Character
 from sim.skinning import SkinWeights, lbs
@@ -88,7 +88,7 @@ def test_interrupted_run_resumes_to_the_same_cache(full_run, tmp_path, monkeypat
 
 
 def test_keyframe_set_is_a_second_group_with_provenance(tmp_path):
-    from pipeline.knn import run_knn
+    from pipeline.keyframe_poses import run_knn
     from poses.walk import write_walk
 
     write_walk(str(tmp_path / "walk.npz"), seconds=4.0)
@@ -122,7 +122,7 @@ def test_rest_drape_is_cached_by_content(tmp_path, monkeypatch, character):
     import dataclasses
 
     from pipeline.config import load_config
-    from pipeline.dataset import rest_drape
+    from pipeline.dataset.run import rest_drape
     from sim.garment import Garment
     from tests.meshes import grid_mesh
 

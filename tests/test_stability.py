@@ -56,7 +56,8 @@ def _check(out, rest, faces, thresholds=QualityThresholds()):
             assert strain[i].max() <= thresholds.max_strain
             assert out.status["max_penetration_cm"][i] <= thresholds.max_penetration_cm
         else:
-            assert failure_kind(reason) in FAILURE_KINDS, reason
+            kind = failure_kind(reason)
+            assert kind in FAILURE_KINDS, reason
             if kind == "penetration":
                 assert out.status["max_penetration_cm"][i] > thresholds.max_penetration_cm
             if kind == "edge strain":
@@ -169,7 +170,7 @@ def test_fallback_ladder_recovers_a_failed_pose(character, tiny):
 
 def test_garment_placement_errors(character, shirt, tmp_path):
     from pipeline.config import load_config
-    from pipeline.dataset import plan_run
+    from pipeline.dataset.run import plan_run
 
     far = load_config(None, ["garment.offset=[1000.0, 0.0, 0.0]", "run.device='cpu'", "run.mode='production'",
                              "poses.count=2"])

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from pipeline.cache_hdf5 import STATUS_FIELDS, CacheWriter, StaticData
+from pipeline.caches.hdf5 import STATUS_FIELDS, CacheWriter, StaticData
 from pipeline.config import load_config
 from pipeline.errors import UserError
-from pipeline.model import load_model
-from pipeline.train import run_train
+from pipeline.training.model import load_model
+from pipeline.training.train import run_train
 from poses.sampler import sample_poses
 from sim.character import Character
 from sim.skinning import SkinWeights, compute_skin_weights, lbs
@@ -103,7 +103,7 @@ def test_save_load_round_trip_and_onnx(trained):
     again = load_model(str(tmp / "model.npz"))
     ps, _ = sample_poses(7, 99, JOINTS, Character().bind_rotations)
     assert np.array_equal(model.predict(ps.rotations), again.predict(ps.rotations))
-    from pipeline.onnx_export import export_onnx
+    from pipeline.training.onnx_export import export_onnx
 
     export_onnx(model.estimator, str(tmp_path_onnx := tmp / "from_saved.onnx"))  # a saved model exports too
     e = model.estimator
@@ -120,7 +120,7 @@ def test_the_deformer_is_a_scikit_learn_estimator(trained):
     from sklearn.exceptions import NotFittedError
     from sklearn.utils import estimator_checks as ec
 
-    from pipeline.model import NearestNeighborDeformer
+    from pipeline.training.model import NearestNeighborDeformer
 
     tmp, _ = trained
     fitted = load_model(str(tmp / "model.npz")).estimator
@@ -165,7 +165,7 @@ def test_clear_errors(tmp_path):
 
 
 def test_knn_on_model_coefficients(trained, tmp_path):
-    from pipeline.knn import run_knn
+    from pipeline.keyframe_poses import run_knn
     from poses.poseset import load_pose_set
     from poses.walk import write_walk
 

@@ -3,12 +3,13 @@ GPU needed; for reports and CI artifacts."""
 
 from __future__ import annotations
 
-import os
 
 import numpy as np
 
-from .render import draw_mesh, frame_axes
-from .view_data import METRICS, CacheView
+from poses.atomic import atomic_path
+
+from pipeline.inspection.render import draw_mesh, frame_axes
+from pipeline.inspection.view_data import METRICS, CacheView
 
 TILE_INCHES = (3.0, 4.0)
 DPI = 100
@@ -54,9 +55,7 @@ def render_contact_sheet(view: CacheView, set_name: str, poses: list[int], out: 
     if values is not None and pc is not None:
         label, unit, _ = METRICS[metric]
         fig.colorbar(pc, ax=axes, shrink=0.6, label=f"{label} ({unit})" if unit else label)
-    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    tmp = out + ".partial.png"
-    fig.savefig(tmp, dpi=DPI)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=DPI)
     plt.close(fig)
-    os.replace(tmp, out)
     return out

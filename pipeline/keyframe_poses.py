@@ -10,8 +10,8 @@ from poses.animation import AnimationError, load_animation
 from poses.keyframes import Frames, baselines, coverage, pick_keyframes, rotation_features, standardise
 from poses.poseset import PoseSet
 
-from .config import Config
-from .errors import UserError
+from pipeline.config import Config
+from pipeline.errors import UserError
 
 
 def load_frames(paths: list[str], cfg: Config, out=sys.stdout) -> Frames:
@@ -32,7 +32,7 @@ def load_frames(paths: list[str], cfg: Config, out=sys.stdout) -> Frames:
 
 def frame_features(frames: Frames, cfg: Config) -> np.ndarray:
     if cfg.knn.features == "coeffs":
-        from .model import ModelError, load_model
+        from pipeline.training.model import ModelError, load_model
 
         if not cfg.knn.model:
             raise UserError(f"{cfg.source}: knn.features = 'coeffs' needs knn.model (a trained model file)")

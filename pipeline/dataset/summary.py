@@ -8,7 +8,7 @@ import numpy as np
 
 from sim.quality import failure_kind
 
-from .cache_hdf5 import CacheReader
+from pipeline.caches.hdf5 import CacheReader
 
 
 def summarize_status(h5_path: str) -> dict:

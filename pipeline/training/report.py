@@ -6,7 +6,9 @@ import os
 
 import numpy as np
 
-from .render import draw_mesh, frame_axes
+from poses.atomic import write_text_atomic
+
+from pipeline.inspection.render import draw_mesh, frame_axes
 
 
 def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict) -> str:
@@ -85,11 +87,7 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
               f"![explained variance]({rel}/{os.path.basename(images['explained_variance'])})", "",
               f"![median pose]({rel}/{os.path.basename(images['heat_median'])})", "",
               f"![worst pose]({rel}/{os.path.basename(images['heat_worst'])})", ""]
-    tmp = path + ".partial"
-    with open(tmp, "w") as fh:
-        fh.write("\n".join(lines))
-    os.replace(tmp, path)
-    return path
+    return write_text_atomic(path, "\n".join(lines))
 
 
 def _save(fig, directory: str, name: str) -> str:

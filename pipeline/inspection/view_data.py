@@ -15,7 +15,7 @@ from sim.proxies import capsule_sdf
 from sim.quality import unique_edges
 from sim.skinning import SkinWeights, lbs
 
-from .cache_hdf5 import CacheReader
+from pipeline.caches.hdf5 import CacheReader
 
 # metric -> (label, unit, default colour range max)
 METRICS = {
@@ -51,11 +51,11 @@ class CacheView:
         self.used = np.asarray(self.static.proxy_used, dtype=bool)
         self.model = None
         if model_path:
-            from .model import load_model
+            from pipeline.training.model import load_model
 
             self.model = load_model(model_path)
             if self.model.skinning.rest_vertices.shape != self.static.rest_vertices.shape:
-                from .model import ModelError
+                from pipeline.training.model import ModelError
 
                 raise ModelError(f"{model_path}: the model is for a garment of {len(self.model.skinning.rest_vertices)}"
                                  f" vertices, the cache has {len(self.static.rest_vertices)}")

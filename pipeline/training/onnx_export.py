@@ -9,9 +9,9 @@ Outputs: `coeffs` (N, K) and `low_frequency_deltas` (N, 3 V), rest space, cm.
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
+
+from poses.atomic import atomic_path
 
 
 def export_onnx(model, path: str, opset: int = 17) -> str:
@@ -57,9 +57,8 @@ def export_onnx(model, path: str, opset: int = 17) -> str:
     merged = compose.merge_models(merged, post_m, io_map=[(mlp_out, "y")])
     merged.graph.name = "clothgen_low_frequency"
     onnx.checker.check_model(merged)
-    tmp = path + ".tmp"
-    onnx.save(merged, tmp)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        onnx.save(merged, tmp)
     return path
 
 

@@ -19,7 +19,9 @@ import time
 
 import numpy as np
 
-from .config import Config
+from poses.atomic import atomic_path, write_text_atomic
+
+from pipeline.config import Config
 
 SEVERAL_MM = 2.0  # two balanced states further apart than this (mean per vertex) are different equilibria
 
@@ -31,7 +33,7 @@ def _settle(cfg: Config, garment, poses: np.ndarray, device: str, settle_over: d
     from sim.character import Character
     from sim.settle import BatchSettler
 
-    from .dataset import rest_drape
+    from pipeline.dataset.run import rest_drape
 
     ch = Character()
     c = dataclasses.replace(cfg, settle=dataclasses.replace(cfg.settle, **settle_over),
@@ -58,8 +60,8 @@ def run_equilibrium_study(cfg: Config, device: str, quick: bool = False, substep
                           edge_cm: float | None = None, log=print) -> dict:
     from sim.character import Character
 
-    from .bench import benchmark_poses, device_name
-    from .dataset import load_authored_garment
+    from pipeline.bench.common import benchmark_poses, device_name
+    from pipeline.dataset.run import load_authored_garment
 
     ch = Character()
     if edge_cm is None:
@@ -124,7 +126,7 @@ def run_equilibrium_study(cfg: Config, device: str, quick: bool = False, substep
 
 def write_equilibrium_report(data: dict, out_dir: str) -> str:
     os.makedirs(out_dir, exist_ok=True)
-    with open(os.path.join(out_dir, "equilibrium.json"), "w") as fh:
+    with atomic_path(os.path.join(out_dir, "equilibrium.json")) as tmp, open(tmp, "w") as fh:
         json.dump(data, fh, indent=1)
     subs = data["substeps"]
     f = lambda xs: f"{np.mean(xs):.1f}"
@@ -162,7 +164,4 @@ def write_equilibrium_report(data: dict, out_dir: str) -> str:
               f"{data['friction']} result, residual p90 {np.median(z['residual']):.3f} (p99 "
               f"{np.median(z['residual_p99']):.3f}); {pk.split('_')[1]} vs {pk.split('_')[2]} substeps without "
               f"friction: {f(z[pk])} mm apart (rest drapes {z['rest_pair_mm']:.1f} mm).", ""]
-    path = os.path.join(out_dir, "equilibrium.md")
-    with open(path, "w") as fh:
-        fh.write("\n".join(lines))
-    return path
+    return write_text_atomic(os.path.join(out_dir, "equilibrium.md"), "\n".join(lines))

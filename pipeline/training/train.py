@@ -9,10 +9,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .cache_hdf5 import CacheError, CacheReader
-from .config import Config, recorded_config
-from .errors import UserError
-from .model import GarmentModel, NearestNeighborDeformer, SkinningData
+from pipeline.caches.hdf5 import CacheError, CacheReader
+from pipeline.config import Config, recorded_config
+from pipeline.errors import UserError
+from pipeline.training.model import GarmentModel, NearestNeighborDeformer, SkinningData
 
 METHODS = ("LBS only", "mean delta", "PCA reconstruction", "PCA + MLP", "PCA + MLP + NN")
 
@@ -156,7 +156,7 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
     model.save(t.out)
     outputs = [t.out]
     if t.onnx:
-        from .onnx_export import export_onnx
+        from pipeline.training.onnx_export import export_onnx
 
         onnx_path = os.path.splitext(t.out)[0] + ".onnx"
         export_onnx(estimator, onnx_path)
@@ -173,7 +173,7 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
                "explained_variance": float(estimator.explained_variance_ratio_.sum()), "fit_s": fit_s,
                "mlp_epochs": estimator.mlp_iterations_, "keyframes_nn": int(len(estimator.keys_)), "sets": results,
                "inference_us": cost, "outputs": outputs}
-    from .report import write_report
+    from pipeline.training.report import write_report
 
     summary["outputs"].append(write_report(t.report, model, summary, eval_sets, errors_by_set))
     say(format_train_summary(summary))

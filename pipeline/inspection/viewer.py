@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from .view_data import METRICS, STATUS_METRICS, CacheView, colorize, legend_html
+from pipeline.inspection.view_data import METRICS, STATUS_METRICS, CacheView, colorize, legend_html
 
 GARMENT_RGB = (110, 170, 235)
 SKINNED_RGB = (235, 170, 90)

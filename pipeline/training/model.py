@@ -21,7 +21,7 @@ import numpy as np
 from sklearn.base import BaseEstimator
 
 from poses import rotations as rot
-from poses.poseset import save_npz_atomic
+from poses.atomic import save_npz_atomic
 from poses.skeleton import joint_indices
 from sim.character import Character
 from sim.skinning import SkinWeights, lbs

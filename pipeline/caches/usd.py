@@ -7,7 +7,7 @@ Written to `<name>.partial.usdc` and renamed when complete.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 
 import numpy as np
 
@@ -99,7 +99,3 @@ def proxy_segment_reader(character, bone_rotations: Callable[[int, int], np.ndar
         return pa, pb
     return read
 
-
-def iter_chunks(n: int, chunk: int) -> Iterator[tuple[int, int]]:
-    for i0 in range(0, n, chunk):
-        yield i0, min(n, i0 + chunk)

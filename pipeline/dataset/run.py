@@ -12,7 +12,7 @@ import logging
 import os
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -25,14 +25,14 @@ from sim.planner import plan_scene
 from sim.pose_settler import SettleJob
 from sim.skinning import compute_skin_weights
 
-from .cache_hdf5 import CacheReader, CacheWriter, StaticData, read_static
-from .cache_usd import proxy_segment_reader, write_usd_cache
-from .config import Config
-from .errors import UserError
-from .progress import progress_bar
-from .settle_pool import settle_poses
-from .summary import format_summary, summarize_status
-from .versions import package_versions
+from pipeline.caches.hdf5 import CacheReader, CacheWriter, StaticData, read_static
+from pipeline.caches.usd import proxy_segment_reader, write_usd_cache
+from pipeline.config import Config
+from pipeline.errors import UserError
+from pipeline.progress import progress_bar
+from pipeline.dataset.settle_pool import settle_poses
+from pipeline.dataset.summary import format_summary, summarize_status
+from pipeline.versions import package_versions
 
 log = logging.getLogger(__name__)
 
@@ -51,7 +51,6 @@ class Plan:
     continuous: bool  # refill finished worlds (GPU) rather than fixed batches (CPU: exact resume)
     h5_path: str
     usd_path: str
-    notes: list[str] = field(default_factory=list)
 
 
 def resolve_device(requested: str) -> str:

@@ -11,7 +11,9 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from .config import Config
+from poses.atomic import write_json_atomic, write_text_atomic
+
+from pipeline.config import Config
 
 STIFFNESS = (1e3, 1e4, 1e5, 1e6, 1e7)
 SUBSTEPS = (2, 5, 10, 20, 40)
@@ -52,8 +54,8 @@ def run_stability_map(cfg: Config, device: str, quick: bool, workers: int = 2, l
     from sim.character import Character
     from sim.skinning import compute_skin_weights
 
-    from .bench import benchmark_poses
-    from .dataset import load_authored_garment, rest_drape
+    from pipeline.bench.common import benchmark_poses
+    from pipeline.dataset.run import load_authored_garment, rest_drape
 
     ch = Character()
     if edge_cm is None:
@@ -89,7 +91,7 @@ def run_stability_map(cfg: Config, device: str, quick: bool, workers: int = 2, l
         with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
             for r in pool.map(_cell, cells):
                 report(r)
-    from .bench import device_name
+    from pipeline.bench.common import device_name
 
     return {"device": device_name(device), "date": time.strftime("%Y-%m-%d"), "vertices": int(len(g.vertices)),
             "edge_cm": edge_cm, "poses": len(poses), "labels": labels, "fps": cfg.settle.fps, "max_frames": cfg.settle.max_frames,
@@ -107,8 +109,7 @@ def write_stability_report(data: dict, out_dir: str) -> str:
     import glob
 
     os.makedirs(out_dir, exist_ok=True)
-    with open(os.path.join(out_dir, f"stability_{map_name(data)}.json"), "w") as fh:
-        json.dump(data, fh, indent=1)
+    write_json_atomic(os.path.join(out_dir, f"stability_{map_name(data)}.json"), data)
     maps = []
     for p in sorted(glob.glob(os.path.join(out_dir, "stability_*.json"))):
         with open(p) as fh:
@@ -122,8 +123,7 @@ def write_stability_report(data: dict, out_dir: str) -> str:
     for d in maps:
         lines += _map_section(d, out_dir)
     path = os.path.join(out_dir, "stability.md")
-    with open(path, "w") as fh:
-        fh.write("\n".join(lines))
+    write_text_atomic(path, "\n".join(lines))
     return path
 
 

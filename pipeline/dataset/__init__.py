@@ -1,0 +1,1 @@
+"""Dataset orchestration: plan a run, settle its poses (in this process, worker processes or a GPU stream), summarise."""

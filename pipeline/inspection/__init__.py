@@ -1,0 +1,1 @@
+"""Looking at results: the browser viewer and its data, renders and contact sheets."""

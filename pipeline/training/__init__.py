@@ -1,0 +1,1 @@
+"""Training: the nearest-neighbour deformer (a scikit-learn estimator), `clothgen train`, its report and ONNX export."""
