@@ -267,169 +267,87 @@ class BatchSettler:
         (N, J, 4). `on_done` gets each result as it finishes, `on_frame(frame, poses_done)` after every frame.
         Returns the results in input order.
         """
-        s = self.settings
         n = len(target_rotations)
-        w, v = self.num_worlds, self.scene.particles_per_world
-        j = len(self.character.joint_names)
         if n == 0:
             return []
-        starts = np.asarray(start_positions, dtype=np.float32)
-        per_pose_start = starts.ndim == 3
-        if per_pose_start and len(starts) != n:
-            raise ValueError(f"{len(starts)} start shapes for {n} poses")
-        srot_all = self.character.bind_rotations if start_rotations is None else np.asarray(start_rotations)
-        per_pose_rot = srot_all.ndim == 3
-        targets = np.asarray(target_rotations, dtype=np.float32)
-        with wp.ScopedDevice(self.device):
-            start_dev = wp.array((np.zeros((w, v, 3), np.float32) if per_pose_start else starts).reshape(-1, 3),
-                                 dtype=wp.vec3)
-        start_host = np.zeros((w, v, 3), dtype=np.float32) if per_pose_start else None
-        srot_host = np.broadcast_to(np.asarray(srot_all[0] if per_pose_rot else srot_all, np.float32), (w, j, 4)).copy()
-        trot_host = srot_host.copy()
-
-        slot_pose = -np.ones(w, dtype=np.int64)  # which pose each world holds
-        slot_frames = np.zeros(w, dtype=np.int64)
-        slot_streak = np.zeros(w, dtype=np.int64)  # frames in a row at rest (displacement)
-        slot_eq_streak = np.zeros(w, dtype=np.int64)  # frames in a row in equilibrium (force residual), polishing
-        slot_stage = np.zeros(w, dtype=np.int64)  # 1..stages
-        slot_stage_frames = np.zeros(w, dtype=np.int64)
-        slot_polish = np.zeros(w, dtype=np.int32)
-        slot_polish_frames = np.zeros(w, dtype=np.int64)
-        stage_end_host = np.zeros(w, dtype=np.float32)
-        slot_t0 = np.zeros(w)
-        last_max = np.zeros(w)
-        slot_rise = np.zeros(w, dtype=np.int64)  # frames in a row with growing kinetic energy
-        slot_ke = np.zeros(w)
-        history = np.zeros((w, 60))  # per-frame max displacement, for the oscillation verdict
+        feed = _PoseFeed(self, start_positions, target_rotations, start_rotations)
+        slots = _WorldSlots(self.num_worlds, self.scene.particles_per_world, self.settings)
         results: list[PoseResult | None] = [None] * n
-        next_pose = 0
-        allowed = int(np.floor((1.0 - s.percentile / 100.0) * v))
-        allowed_res = int(np.floor((1.0 - s.equilibrium_percentile / 100.0) * v))
-        stages = max(1, int(s.stages))
-        stage_s = s.transition_s / stages
-        # convergence is only tested once the body has reached the stage's pose
-        move_frames = 0 if s.start == "skinned" else int(np.ceil(stage_s * s.fps))
         done_count = 0
         frame = 0
-
-        def start_stage(slots: np.ndarray, stage: np.ndarray) -> None:
-            slot_stage[slots] = stage
-            slot_stage_frames[slots] = 0
-            slot_streak[slots] = 0
-            slot_eq_streak[slots] = 0
-            slot_polish[slots] = 0
-            slot_polish_frames[slots] = 0
-            stage_end_host[slots] = np.float32(stage_s) * stage
-
-        def fill(slots: np.ndarray) -> None:
-            """Load the next poses into `slots` (some may get none and go idle)."""
-            nonlocal next_pose
-            reset = np.zeros(w, dtype=np.int32)
-            for slot in slots:
-                if next_pose >= n:
-                    slot_pose[slot] = -1
-                    continue
-                p = next_pose
-                next_pose += 1
-                slot_pose[slot] = p
-                slot_frames[slot] = 0
-                slot_rise[slot] = 0
-                slot_ke[slot] = 0.0
-                history[slot] = 0.0
-                slot_t0[slot] = time.perf_counter()
-                trot_host[slot] = targets[p]
-                srot_host[slot] = srot_all[p] if per_pose_rot else srot_host[slot]
-                if per_pose_start:
-                    start_host[slot] = starts[p]
-                reset[slot] = 1
-            if not reset.any():
-                return
-            start_stage(np.flatnonzero(reset), 1)
-            if per_pose_start:
-                start_dev.assign(start_host.reshape(-1, 3))
-            self.start_rot.assign(srot_host)
-            self.target_rot.assign(trot_host)
-            self.stage_end.assign(stage_end_host)
-            self.solver.polish.assign(slot_polish)
-            self.reset_mask.assign(reset)
-            wp.launch(kernels.reset_worlds, dim=self.model.particle_count, device=self.device,
-                      inputs=[self.reset_mask, start_dev, int(per_pose_start), v, self.state_in.particle_q,
-                              self.state_in.particle_qd, self.q_ref, self.disp])
-            wp.launch(kernels.reset_world_time, dim=w, inputs=[self.reset_mask, self.world_time],
-                      device=self.device)
-            self._drive(self.state_in)  # the body starts at the start pose, with no jump from the last pose
-            self.non_finite.zero_()  # counts are per frame of a pose; stale ones of the previous pose are cleared
-
-        fill(np.arange(w))
-        self._set_flags(slot_pose >= 0)  # worlds without a pose stay frozen
+        self._load(feed, slots, np.arange(self.num_worlds))
         while done_count < n:
             frame += 1
             self._frame()
-            above = self.above_tol.numpy()
-            above_res = self.meter.above_tol.numpy()
-            nonfin = self.non_finite.numpy() > 0
-            busy = slot_pose >= 0
-            last_max[busy] = self.max_disp.numpy()[busy]
-            slot_frames[busy] += 1
-            slot_stage_frames[busy] += 1
-            held = slot_stage_frames > move_frames  # the body has reached this stage's pose
-            quiet = (above <= allowed) & held
-            slot_streak = np.where(quiet, slot_streak + 1, 0)
-            still = slot_streak >= s.consecutive_frames
-            if s.polish:
-                start_polish = busy & still & (slot_polish == 0)
-                polishing = busy & (slot_polish == 1)
-                balanced = polishing & quiet & (above_res <= allowed_res)
-                slot_eq_streak = np.where(balanced, slot_eq_streak + 1, 0)
-                slot_polish_frames[polishing] += 1
-                stage_done = (slot_eq_streak >= s.consecutive_frames) | (
-                    polishing & still & (slot_polish_frames >= s.polish_max_frames))
-            else:
-                start_polish = np.zeros(w, dtype=bool)
-                stage_done = still.copy()
-            last_stage = slot_stage >= stages
-            # an intermediate stage that does not come to rest in time moves on; the last one decides
-            stage_done |= busy & ~last_stage & (slot_stage_frames >= s.stage_max_frames)
-            advance = busy & stage_done & ~last_stage
+            busy = slots.pose >= 0
+            slots.last_max[busy] = self.max_disp.numpy()[busy]
+            start_polish, advance, converged_now = slots.step(busy, self.above_tol.numpy(),
+                                                              self.meter.above_tol.numpy())
             if start_polish.any() or advance.any():
-                slot_polish[start_polish] = 1
                 if advance.any():
-                    start_stage(np.flatnonzero(advance), slot_stage[advance] + 1)
-                    self.stage_end.assign(stage_end_host)
-                self.solver.polish.assign(slot_polish)
-            ke = self.kinetic.numpy()
-            strain = self.max_strain.numpy()
-            slot_rise = np.where(held & (ke > slot_ke * 1.0001) & (ke > 1e-3 * v), slot_rise + 1, 0)
-            slot_ke = ke
-            history[busy] = np.roll(history[busy], -1, axis=1)
-            history[busy, -1] = last_max[busy]
-            converged_now = busy & stage_done & last_stage
-            failure = self._failure_verdicts(busy, nonfin, strain, last_max, slot_rise, converged_now, slot_frames,
-                                             history)
-            finished = busy & (converged_now | (failure != ""))
-            if finished.any():
-                slots = np.flatnonzero(finished)
-                pos, disp, res = self._gather(slots)
-                now = time.perf_counter()
-                for row, slot in enumerate(slots):
-                    p = int(slot_pose[slot])
-                    bad = bool(nonfin[slot]) or not np.isfinite(pos[row]).all()
-                    why = failure[slot] or ("non-finite: NaN/inf positions" if bad else "")
-                    r = PoseResult(p, pos[row], why == "", int(slot_frames[slot]),
-                                   float(np.percentile(disp[row], s.percentile)), float(last_max[slot]), bad,
-                                   int(slot_frames[slot] * s.substeps), now - slot_t0[slot], why,
-                                   float(np.percentile(res[row], s.equilibrium_percentile)),
-                                   float(np.percentile(res[row], 99.0)), float(res[row].max()))
-                    results[p] = r
+                    self.stage_end.assign(slots.stage_end)
+                self.solver.polish.assign(slots.polish)
+            nonfin = self.non_finite.numpy() > 0
+            slots.watch_energy(busy, self.kinetic.numpy())
+            failure = self._failure_verdicts(busy, nonfin, self.max_strain.numpy(), slots.last_max, slots.rise,
+                                             converged_now, slots.frames, slots.history)
+            finished = np.flatnonzero(busy & (converged_now | (failure != "")))
+            if len(finished):
+                for r in self._harvest(slots, finished, nonfin, failure):
+                    results[r.index] = r
                     done_count += 1
                     if on_done is not None:
                         on_done(r)
-                fill(slots)
-                self._set_flags(slot_pose >= 0)
+                self._load(feed, slots, finished)
             if on_frame is not None:
                 on_frame(frame, done_count)
         wp.synchronize_device(self.device)
         return results  # type: ignore[return-value]
+
+    def _harvest(self, slots: "_WorldSlots", finished: np.ndarray, nonfin: np.ndarray,
+                 failure: np.ndarray) -> list[PoseResult]:
+        """The results of the worlds in `finished` (positions, residuals, verdicts), read back from the device."""
+        s = self.settings
+        pos, disp, res = self._gather(finished)
+        now = time.perf_counter()
+        out = []
+        for row, slot in enumerate(finished):
+            bad = bool(nonfin[slot]) or not np.isfinite(pos[row]).all()
+            why = failure[slot] or ("non-finite: NaN/inf positions" if bad else "")
+            out.append(PoseResult(int(slots.pose[slot]), pos[row], why == "", int(slots.frames[slot]),
+                                  float(np.percentile(disp[row], s.percentile)), float(slots.last_max[slot]), bad,
+                                  int(slots.frames[slot] * s.substeps), now - slots.t0[slot], why,
+                                  float(np.percentile(res[row], s.equilibrium_percentile)),
+                                  float(np.percentile(res[row], 99.0)), float(res[row].max())))
+        return out
+
+    def _load(self, feed: "_PoseFeed", slots: "_WorldSlots", which: np.ndarray) -> None:
+        """Load the next poses of `feed` into the worlds `which` (some may get none and go idle), reset them on
+        the device, and freeze the idle ones."""
+        v = self.scene.particles_per_world
+        reset = np.zeros(self.num_worlds, dtype=np.int32)
+        for slot in which:
+            p = feed.next_pose()
+            slots.pose[slot] = -1 if p is None else p
+            if p is None:
+                continue
+            slots.new_pose(slot)
+            feed.put(slot, p)
+            reset[slot] = 1
+        if reset.any():
+            slots.start_stage(np.flatnonzero(reset), 1)
+            feed.upload()
+            self.stage_end.assign(slots.stage_end)
+            self.solver.polish.assign(slots.polish)
+            self.reset_mask.assign(reset)
+            wp.launch(kernels.reset_worlds, dim=self.model.particle_count, device=self.device,
+                      inputs=[self.reset_mask, feed.start_dev, int(feed.per_pose_start), v, self.state_in.particle_q,
+                              self.state_in.particle_qd, self.q_ref, self.disp])
+            wp.launch(kernels.reset_world_time, dim=self.num_worlds, inputs=[self.reset_mask, self.world_time],
+                      device=self.device)
+            self._drive(self.state_in)  # the body starts at the start pose, with no jump from the last pose
+            self.non_finite.zero_()  # counts are per frame of a pose; stale ones of the previous pose are cleared
+        self._set_flags(slots.pose >= 0)
 
     def _failure_verdicts(self, busy: np.ndarray, nonfin: np.ndarray, strain: np.ndarray, last_max: np.ndarray,
                           rise: np.ndarray, converged: np.ndarray, frames: np.ndarray,
@@ -484,3 +402,132 @@ class BatchSettler:
             force_residual_p99=np.array([r.force_residual_p99 for r in res]),
             force_residual_max=np.array([r.force_residual_max for r in res]),
         )
+
+
+class _PoseFeed:
+    """The poses of one run_stream call and their start shapes / start poses, handed to worlds in input order."""
+
+    def __init__(self, settler: BatchSettler, start_positions: np.ndarray, target_rotations: np.ndarray,
+                 start_rotations: np.ndarray | None):
+        w, v = settler.num_worlds, settler.scene.particles_per_world
+        j = len(settler.character.joint_names)
+        self.settler = settler
+        self.n = len(target_rotations)
+        self.starts = np.asarray(start_positions, dtype=np.float32)
+        self.per_pose_start = self.starts.ndim == 3
+        if self.per_pose_start and len(self.starts) != self.n:
+            raise ValueError(f"{len(self.starts)} start shapes for {self.n} poses")
+        self.srot_all = settler.character.bind_rotations if start_rotations is None else np.asarray(start_rotations)
+        self.per_pose_rot = self.srot_all.ndim == 3
+        self.targets = np.asarray(target_rotations, dtype=np.float32)
+        with wp.ScopedDevice(settler.device):
+            self.start_dev = wp.array((np.zeros((w, v, 3), np.float32) if self.per_pose_start
+                                       else self.starts).reshape(-1, 3), dtype=wp.vec3)
+        self.start_host = np.zeros((w, v, 3), dtype=np.float32) if self.per_pose_start else None
+        first = self.srot_all[0] if self.per_pose_rot else self.srot_all
+        self.srot_host = np.broadcast_to(np.asarray(first, np.float32), (w, j, 4)).copy()
+        self.trot_host = self.srot_host.copy()
+        self._next = 0
+
+    def next_pose(self) -> int | None:
+        if self._next >= self.n:
+            return None
+        self._next += 1
+        return self._next - 1
+
+    def put(self, slot: int, p: int) -> None:
+        self.trot_host[slot] = self.targets[p]
+        if self.per_pose_rot:
+            self.srot_host[slot] = self.srot_all[p]
+        if self.per_pose_start:
+            self.start_host[slot] = self.starts[p]
+
+    def upload(self) -> None:
+        if self.per_pose_start:
+            self.start_dev.assign(self.start_host.reshape(-1, 3))
+        self.settler.start_rot.assign(self.srot_host)
+        self.settler.target_rot.assign(self.trot_host)
+
+
+class _WorldSlots:
+    """Per-world bookkeeping of run_stream on the host: which pose a world holds, its stage, and the convergence
+    state machine (still by displacement -> polish -> balanced by force residual -> next stage or converged)."""
+
+    def __init__(self, w: int, v: int, s: SettleSettings):
+        self.s = s
+        self.pose = -np.ones(w, dtype=np.int64)  # which pose each world holds (-1: idle)
+        self.frames = np.zeros(w, dtype=np.int64)
+        self.streak = np.zeros(w, dtype=np.int64)  # frames in a row at rest (displacement)
+        self.eq_streak = np.zeros(w, dtype=np.int64)  # frames in a row in equilibrium (force residual), polishing
+        self.stage = np.zeros(w, dtype=np.int64)  # 1..stages
+        self.stage_frames = np.zeros(w, dtype=np.int64)
+        self.polish = np.zeros(w, dtype=np.int32)
+        self.polish_frames = np.zeros(w, dtype=np.int64)
+        self.stage_end = np.zeros(w, dtype=np.float32)
+        self.t0 = np.zeros(w)
+        self.last_max = np.zeros(w)
+        self.rise = np.zeros(w, dtype=np.int64)  # frames in a row with growing kinetic energy
+        self.ke = np.zeros(w)
+        self.history = np.zeros((w, 60))  # per-frame max displacement, for the oscillation verdict
+        self.held = np.zeros(w, dtype=bool)
+        self.v = v
+        self.allowed = int(np.floor((1.0 - s.percentile / 100.0) * v))
+        self.allowed_res = int(np.floor((1.0 - s.equilibrium_percentile / 100.0) * v))
+        self.stages = max(1, int(s.stages))
+        self.stage_s = s.transition_s / self.stages
+        # convergence is only tested once the body has reached the stage's pose
+        self.move_frames = 0 if s.start == "skinned" else int(np.ceil(self.stage_s * s.fps))
+
+    def new_pose(self, slot: int) -> None:
+        self.frames[slot] = 0
+        self.rise[slot] = 0
+        self.ke[slot] = 0.0
+        self.history[slot] = 0.0
+        self.t0[slot] = time.perf_counter()
+
+    def start_stage(self, slots: np.ndarray, stage) -> None:
+        self.stage[slots] = stage
+        self.stage_frames[slots] = 0
+        self.streak[slots] = 0
+        self.eq_streak[slots] = 0
+        self.polish[slots] = 0
+        self.polish_frames[slots] = 0
+        self.stage_end[slots] = np.float32(self.stage_s) * stage
+
+    def step(self, busy: np.ndarray, above: np.ndarray, above_res: np.ndarray) -> tuple[np.ndarray, ...]:
+        """One frame of the state machine from the counts of vertices over the displacement and residual
+        tolerances: (worlds that start polishing, worlds that go on to their next stage, worlds converged)."""
+        s = self.s
+        self.frames[busy] += 1
+        self.stage_frames[busy] += 1
+        self.held = self.stage_frames > self.move_frames  # the body has reached this stage's pose
+        quiet = (above <= self.allowed) & self.held
+        self.streak = np.where(quiet, self.streak + 1, 0)
+        still = self.streak >= s.consecutive_frames
+        if s.polish:
+            start_polish = busy & still & (self.polish == 0)
+            polishing = busy & (self.polish == 1)
+            balanced = polishing & quiet & (above_res <= self.allowed_res)
+            self.eq_streak = np.where(balanced, self.eq_streak + 1, 0)
+            self.polish_frames[polishing] += 1
+            stage_done = (self.eq_streak >= s.consecutive_frames) | (
+                polishing & still & (self.polish_frames >= s.polish_max_frames))
+        else:
+            start_polish = np.zeros(len(busy), dtype=bool)
+            stage_done = still.copy()
+        last_stage = self.stage >= self.stages
+        # an intermediate stage that does not come to rest in time moves on; the last one decides
+        stage_done |= busy & ~last_stage & (self.stage_frames >= s.stage_max_frames)
+        advance = busy & stage_done & ~last_stage
+        self.polish[start_polish] = 1
+        if advance.any():
+            self.start_stage(np.flatnonzero(advance), self.stage[advance] + 1)
+        return start_polish, advance, busy & stage_done & last_stage
+
+    def watch_energy(self, busy: np.ndarray, ke: np.ndarray) -> None:
+        """Kinetic energy rising on the held pose (an explosion in the making) and the displacement history."""
+        self.rise = np.where(self.held & (ke > self.ke * 1.0001) & (ke > 1e-3 * self.v), self.rise + 1, 0)
+        self.ke = ke
+        self.history[busy] = np.roll(self.history[busy], -1, axis=1)
+        self.history[busy, -1] = self.last_max[busy]
+

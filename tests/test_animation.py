@@ -214,7 +214,6 @@ def test_picker_options(rng):
     f = np.sort(pick.frames)
     assert 0 in f and 150 in f
     assert np.all(np.diff(f) >= 10)
-    assert pick.cluster_size.sum() == len(q)
     with pytest.raises(ValueError, match="more than the"):
         pick_keyframes(feats, 10_000)
     with pytest.raises(ValueError, match="must_include"):

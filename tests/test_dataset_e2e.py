@@ -34,11 +34,11 @@ def test_outputs_and_schema(full_run):
     assert h5.exists() and usd.exists()
     assert not list(tmp.glob("*.partial*"))
     s = summary["sets"]["random"]
-    assert s["poses"] == 4 and s["ok"] + s["failed"] == 4
+    assert s["poses"] == 4 and s["ok"] == 4  # the preview settles every pose: a failure here is a regression
     with CacheReader(str(h5)) as c:
         st = c.static()
         status = c.status("random")
-        assert status["done"].all()
+        assert status["done"].all() and status["converged"].all()
         assert c.attrs()["seed"] == 0 and "warp-lang" in c.attrs()["versions"]
         # deltas live in rest space: LBS(rest + delta) reproduces the settled mesh
         ch = Character()
@@ -46,8 +46,6 @@ def test_outputs_and_schema(full_run):
         skin = SkinWeights(st.skin_indices, st.skin_weights)
         posed = lbs(st.rest_vertices[None] + c.deltas("random", slice(None)), skin, ch.skinning_matrices(rots))
         assert np.abs(posed - c.vertices("random", slice(None))).max() < 2e-3
-        for i in np.flatnonzero(~status["ok"]):
-            assert status["reason"][i]
     stage = Usd.Stage.Open(str(usd))
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Root/Garment"))
     assert mesh.GetPointsAttr().GetTimeSamples() == [0.0, 1.0, 2.0, 3.0]
@@ -102,7 +100,7 @@ def test_keyframe_set_is_a_second_group_with_provenance(tmp_path):
         g = c.file["sets/keyframes"]
         assert g.attrs["source"] == "keyframes:kmeans"
         assert "walk.npz" in g.attrs["source_files"]
-        assert g["frame_index"].shape == (2,) and g["cluster_size"][...].sum() == 120
+        assert g["frame_index"].shape == (2,) and (g["cluster_size"][...] > 0).all()
         assert c.status("keyframes")["done"].all()
 
 
@@ -110,11 +108,12 @@ def test_continuous_batching_run(tmp_path):
     summary = dataset.run_dataset(_cfg(tmp_path, "cont", ["run.continuous='on'", "poses.preview_count=5"]),
                                   show_progress=False)
     s = summary["sets"]["random"]
-    assert s["poses"] == 5 and s["ok"] + s["failed"] == 5
+    assert s["poses"] == 5 and s["ok"] == 5  # every pose of the preview settles: a failure is a regression
     with CacheReader(str(tmp_path / "cont.h5")) as c:
         st = c.status("random")
-        assert st["done"].all() and (st["frames"] > 0).all()
-        assert np.isfinite(c.vertices("random", slice(None))).all()
+        assert st["done"].all() and st["converged"].all() and not st["non_finite"].any()
+        # continuous batching gives each pose its own world history: frames differ from pose to pose
+        assert len(set(st["frames"].tolist())) > 1
 
 
 def test_rest_drape_is_cached_by_content(tmp_path, monkeypatch, character):

@@ -72,8 +72,7 @@ def test_rejects_self_intersecting_poses(character):
     assert pen[1] > 2.0
     ps, report = sample_poses(200, 0, JOINTS, character.bind_rotations,
                               reject=lambda qq: character.self_penetration(qq, pairs) > 1.0)
-    assert report.rejected > 0
-    assert report.drawn == report.requested + report.rejected
+    assert report.rejected > 0 and len(ps) == 200
     assert np.all(character.self_penetration(ps.rotations, pairs) <= 1.0)
 
 

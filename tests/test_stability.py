@@ -47,8 +47,8 @@ def _job(character, g, settings=FAST, material=ClothMaterial(), worlds=4, retrie
 
 
 def _check(out, rest, faces, thresholds=QualityThresholds()):
-    """Finite, strain bounded, and the verdict agrees with the numbers."""
-    assert np.isfinite(out.vertices).all()
+    """The verdict agrees with the numbers: an ok pose is converged, within the strain and penetration limits; a
+    failed one names a known kind that its numbers back up; a NaN world is labelled as such."""
     strain = edge_strain(out.vertices, rest, unique_edges(faces))
     for i, (ok, reason) in enumerate(zip(out.status["ok"], out.reasons)):
         if ok:
@@ -64,6 +64,7 @@ def _check(out, rest, faces, thresholds=QualityThresholds()):
                 assert out.status["max_strain"][i] > thresholds.max_strain
             if kind == "not converged":
                 assert not out.status["converged"][i]
+        assert bool(out.status["non_finite"][i]) == (failure_kind(reason) == "non-finite"), reason
         if not reason.startswith(("explosion", "non-finite")):
             assert strain[i].max() < 1.0  # nothing blew up unnoticed
 
@@ -135,7 +136,7 @@ def test_very_coarse_and_full_resolution(character, shirt):
     for g, frames in ((coarse, 150), (shirt, 25)):
         out = PoseSettler(_job(character, g, settings=dataclasses.replace(FAST, max_frames=frames, transition_s=0.0),
                            worlds=1)).run(0, np.arange(1), q, None)
-        assert np.isfinite(out.vertices).all()
+        assert not out.status["non_finite"].any()
         assert out.status["max_strain"].max() < 0.5
         _check(out, g.vertices, g.faces)
     assert out.reasons[0].startswith("not converged")  # 25 frames cannot drape the full shirt: and it says so
@@ -186,3 +187,30 @@ def test_garment_placement_errors(character, shirt, tmp_path):
                                 "run.mode='production'", "poses.count=2"])
     with pytest.raises(UserError, match="starts inside the body"):
         plan_run(inside)
+
+
+def test_nan_in_one_world_is_caught_and_labelled(character, tiny):
+    """A world whose cloth turns NaN mid-settle stops as non-finite, and the world beside it settles unharmed."""
+    from sim.pose_settler import assess
+    from sim.skinning import SkinWeights
+
+    job = _job(character, tiny, worlds=2)
+    settler = PoseSettler(job)
+    v = len(tiny.vertices)
+
+    def poison(frame, _done):
+        if frame == 3:
+            q = settler.settler.state_in.particle_q.numpy()
+            q[v + 7] = np.nan  # one vertex of world 1
+            settler.settler.state_in.particle_q.assign(q)
+
+    poses = np.repeat(character.bind_rotations[None], 2, axis=0)
+    res = settler.settler.run_stream(job.drape, poses, on_frame=poison)
+    assert res[1].non_finite and failure_kind(res[1].failure) == "non-finite"
+    assert not res[0].non_finite and res[0].converged and np.isfinite(res[0].positions).all()
+    pos, _, status, reasons = assess(res, poses, character, tiny.vertices, unique_edges(tiny.faces),
+                                     SkinWeights(job.skin_indices, job.skin_weights), job.drape, job.proxy_indices,
+                                     QualityThresholds())
+    assert reasons[1].startswith("non-finite") and not status["ok"][1] and status["ok"][0]
+    assert (pos[1] == 0).all()  # the cache gets zeros, never NaN, and the reason says why
+

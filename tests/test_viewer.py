@@ -46,10 +46,17 @@ def _canvas_png(page):
     return np.asarray(Image.open(io.BytesIO(data)).convert("RGB")).astype(np.int16)
 
 
+ON_CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
+
+
 @pytest.mark.integration
-@pytest.mark.skipif(CHROMIUM is None, reason="needs Debian's chromium (make test installs it where apt-get can)")
+@pytest.mark.skipif(CHROMIUM is None and not ON_CI,
+                    reason="needs Debian's chromium (make test installs it where apt-get can)")
 def test_viewer_page_slider_changes_the_mesh(cache, tmp_path):
     from playwright.sync_api import sync_playwright
+
+    if CHROMIUM is None:  # on CI a missing browser is a broken set-up, not a reason to skip the only browser test
+        pytest.fail("CI=true but no chromium on PATH: the browser test cannot run (make test installs it with apt-get)")
 
     proc, address = _start_viewer(cache)
     try:
