@@ -9,6 +9,7 @@ import sys
 import numpy as np
 
 from pipeline.errors import UserError
+from pipeline.outputs import check_output_file
 
 DEFAULT_CONFIG = "configs/tshirt.toml"
 
@@ -193,7 +194,7 @@ def cmd_dataset(args) -> int:
 
 def cmd_knn(args) -> int:
     from pipeline.config import load_config
-    from pipeline.keyframe_poses import run_knn
+    from pipeline.keyframe_poses import run_keyframe_poses
 
     ov = _overrides(args) + _flag_edits(args, (("k", "knn.k"), ("seed", "knn.seed"), ("min_spacing", "knn.min_spacing"),
                                                ("out", "knn.out"), ("features", "knn.features"),
@@ -205,7 +206,7 @@ def cmd_knn(args) -> int:
             raise UserError(f"--must-include: expected comma-separated frame indices, got {args.must_include!r}") from exc
         ov.append(("knn.must_include", frames))
     cfg = load_config(_config_path(args), ov)
-    run_knn(cfg, args.anims)
+    run_keyframe_poses(cfg, args.anims)
     return 0
 
 
@@ -250,6 +251,7 @@ def cmd_view(args) -> int:
 def cmd_render(args) -> int:
     from pipeline.inspection.contact_sheet import render_contact_sheet
 
+    check_output_file(args.out, "contact sheet")
     view = _open_view(args.cache, args.model)
     try:
         n = view.count(args.set_name) if args.set_name in view.sets else 0
@@ -299,6 +301,7 @@ def cmd_walk(args) -> int:
 
     if args.seconds <= 0 or args.fps <= 0:
         raise UserError("walk: --seconds and --fps must be positive")
+    check_output_file(args.out, "animation")
     n = write_walk(args.out, args.seconds, args.fps)
     print(f"wrote {args.out}: {n} frames at {args.fps:g} fps (AMASS layout)")
     return 0
@@ -312,6 +315,7 @@ def cmd_poses(args) -> int:
 
     ov = _overrides(args) + _flag_edits(args, (("seed", "poses.seed"),))
     cfg = load_config(_config_path(args), ov)
+    check_output_file(args.out, "pose set")
     count = cfg.poses.count if args.count is None else args.count
     if count <= 0:
         raise UserError(f"--count must be positive, got {count}")

@@ -74,7 +74,7 @@ class SceneConfig:
 
 
 @dataclass(frozen=True)
-class KnnConfig:
+class KeyframeConfig:
     """`clothgen knn-poses`: the keyframe set for the nearest-neighbour part."""
 
     k: int = 64
@@ -141,7 +141,7 @@ class Config:
     scene: SceneConfig = field(default_factory=SceneConfig)
     settle: SettleSettings = field(default_factory=SettleSettings)
     drape: DrapeSettings = field(default_factory=DrapeSettings)
-    knn: KnnConfig = field(default_factory=KnnConfig)
+    knn: KeyframeConfig = field(default_factory=KeyframeConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     quality: QualityThresholds = field(default_factory=QualityThresholds)
     stability: RetryPolicy = field(default_factory=RetryPolicy)

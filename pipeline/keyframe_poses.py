@@ -12,6 +12,7 @@ from poses.poseset import PoseSet
 
 from pipeline.config import Config
 from pipeline.errors import UserError
+from pipeline.outputs import check_output_file
 
 
 def load_frames(paths: list[str], cfg: Config, out=sys.stdout) -> Frames:
@@ -49,9 +50,10 @@ def frame_features(frames: Frames, cfg: Config) -> np.ndarray:
         raise UserError(f"{cfg.source}: {exc}") from exc
 
 
-def run_knn(cfg: Config, paths: list[str], out=sys.stdout) -> PoseSet:
+def run_keyframe_poses(cfg: Config, paths: list[str], out=sys.stdout) -> PoseSet:
     if not paths:
         raise UserError("knn-poses: give at least one animation file")
+    check_output_file(cfg.knn.out, "keyframe pose set (knn.out)")
     print(f"clothgen knn-poses: K = {cfg.knn.k} keyframes from {len(paths)} animation(s)", file=out)
     frames = load_frames(paths, cfg, out)
     feats = frame_features(frames, cfg)

@@ -51,9 +51,9 @@ def penetration(positions: np.ndarray, rotations: np.ndarray, character: Charact
     return out
 
 
-def edge_strain(positions: np.ndarray, rest_shape: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """(n, E) engineering strain l / l0 - 1 of each edge."""
-    l0 = np.linalg.norm(rest_shape[edges[:, 0]] - rest_shape[edges[:, 1]], axis=1)
+def edge_strain(positions: np.ndarray, authored: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """(n, E) engineering strain l / l0 - 1 of each edge; l0 from the authored garment (the cloth's rest shape)."""
+    l0 = np.linalg.norm(authored[edges[:, 0]] - authored[edges[:, 1]], axis=1)
     l = np.linalg.norm(positions[:, edges[:, 0]] - positions[:, edges[:, 1]], axis=2)
     return l / l0 - 1.0
 

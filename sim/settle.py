@@ -109,7 +109,7 @@ class BatchSettler:
     never waits for the slowest pose of a batch. With no pose left, finished worlds are frozen.
     """
 
-    def __init__(self, rest_shape: np.ndarray, faces: np.ndarray, character: Character, num_worlds: int,
+    def __init__(self, authored: np.ndarray, faces: np.ndarray, character: Character, num_worlds: int,
                  material: ClothMaterial, contact: ContactSettings, settings: SettleSettings, device: str,
                  proxy_indices: np.ndarray | None = None):
         import newton
@@ -118,7 +118,7 @@ class BatchSettler:
         self.settings = settings
         self.device = device
         self.num_worlds = num_worlds
-        self.scene: BatchedScene = build_batched_scene(rest_shape, faces, character, num_worlds, material, contact,
+        self.scene: BatchedScene = build_batched_scene(authored, faces, character, num_worlds, material, contact,
                                                        device, proxy_indices)
         model = self.scene.model
         self.model = model

@@ -208,9 +208,10 @@ def test_nan_in_one_world_is_caught_and_labelled(character, tiny):
     res = settler.settler.run_stream(job.drape, poses, on_frame=poison)
     assert res[1].non_finite and failure_kind(res[1].failure) == "non-finite"
     assert not res[0].non_finite and res[0].converged and np.isfinite(res[0].positions).all()
-    pos, _, status, reasons = assess(res, poses, character, tiny.vertices, unique_edges(tiny.faces),
+    pos, deltas, status, reasons = assess(res, poses, character, tiny.vertices, unique_edges(tiny.faces),
                                      SkinWeights(job.skin_indices, job.skin_weights), job.drape, job.proxy_indices,
                                      QualityThresholds())
     assert reasons[1].startswith("non-finite") and not status["ok"][1] and status["ok"][0]
-    assert (pos[1] == 0).all()  # the cache gets zeros, never NaN, and the reason says why
+    # the cache never holds NaN (the NaN vertex is zeroed), and the failed pose holds no training deltas
+    assert np.isfinite(pos[1]).all() and (deltas[1] == 0).all() and (deltas[0] != 0).any()
 

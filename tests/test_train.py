@@ -165,7 +165,7 @@ def test_clear_errors(tmp_path):
 
 
 def test_knn_on_model_coefficients(trained, tmp_path):
-    from pipeline.keyframe_poses import run_knn
+    from pipeline.keyframe_poses import run_keyframe_poses
     from poses.poseset import load_pose_set
     from poses.walk import write_walk
 
@@ -173,9 +173,9 @@ def test_knn_on_model_coefficients(trained, tmp_path):
     write_walk(str(tmp_path / "walk.npz"), seconds=5.0)
     cfg = load_config(None, ["knn.features='coeffs'", f"knn.model='{tmp}/model.npz'", "knn.k=6",
                              f"knn.out='{tmp_path}/k.npz'"])
-    run_knn(cfg, [str(tmp_path / "walk.npz")])
+    run_keyframe_poses(cfg, [str(tmp_path / "walk.npz")])
     ps = load_pose_set(str(tmp_path / "k.npz"))
     assert len(ps) == 6 and ps.meta["features"] == "coeffs"
     bad = load_config(None, ["knn.features='coeffs'", f"knn.model='{tmp_path}/none.npz'"])
     with pytest.raises(UserError, match="none.npz: model file not found"):
-        run_knn(bad, [str(tmp_path / "walk.npz")])
+        run_keyframe_poses(bad, [str(tmp_path / "walk.npz")])

@@ -12,6 +12,7 @@ from poses.atomic import write_json_atomic
 
 from pipeline.config import Config
 from pipeline.errors import UserError
+from pipeline.outputs import check_output_dir
 
 
 def run_bench(cfg: Config, stage: str, device: str, results: str, quick: bool = False, full: bool = False,
@@ -24,6 +25,7 @@ def run_bench(cfg: Config, stage: str, device: str, results: str, quick: bool = 
                       and not full)
     if quick and results == "docs/benchmarks":
         results = "out/bench_quick"  # a quick CPU run never overwrites the published GPU results
+    check_output_dir(results, "results folder (--results)")
     os.makedirs(results, exist_ok=True)
     paths = {k: os.path.join(results, f"{k}.json") for k in ("sweep", "scaling", "scaling_cpu")}
     for name in ("sweep", "scaling"):

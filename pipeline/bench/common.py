@@ -39,7 +39,7 @@ class Setup:
     name: str
     vertices: np.ndarray
     faces: np.ndarray
-    rest: np.ndarray
+    drape: np.ndarray  # (V, 3) the rest drape: where every pose starts
     edges: np.ndarray
     skin: SkinWeights
     proxies: np.ndarray
@@ -66,7 +66,7 @@ def settle_all(cfg: Config, character: Character, setup: Setup, settings: Settle
     else:
         settler.configure(settings)
     t0 = time.perf_counter()
-    res = settler.run_stream(setup.rest, poses)
+    res = settler.run_stream(setup.drape, poses)
     wall = time.perf_counter() - t0
     pos = np.stack([r.positions for r in res])
     return {"positions": pos, "converged": np.array([r.converged for r in res]),
@@ -99,7 +99,7 @@ def measure(cfg: Config, character: Character, setup: Setup, run: dict, poses: n
         results = [dataclasses.replace(r, converged=not r.non_finite,
                                        failure="" if r.failure.startswith("not converged") else r.failure)
                    for r in results]
-    _, _, status, reasons = assess(results, poses, character, setup.vertices, setup.edges, setup.skin, setup.rest,
+    _, _, status, reasons = assess(results, poses, character, setup.vertices, setup.edges, setup.skin, setup.drape,
                                    setup.proxies, cfg.quality)
     ok, converged = status["ok"], status["converged"]
     strain, pen = status["max_strain"], status["max_penetration_cm"]

@@ -53,7 +53,7 @@ def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float =
         row = {"worlds": w, "build_s": build_s, "memory_per_world_mb": mem / w / 2**20 if cuda else None}
         for graph in ((True, False) if cuda and w in (1, 64, 256) else (cuda,)):
             settler.configure(dataclasses.replace(settler.settings, use_cuda_graph=graph))
-            ms = time_frames(settler, setup.rest, q, frames)
+            ms = time_frames(settler, setup.drape, q, frames)
             row["ms_per_frame_graph" if graph else "ms_per_frame_nograph"] = ms
         ms = row.get("ms_per_frame_graph", row.get("ms_per_frame_nograph"))
         vsub = w * len(g.vertices) * cfg.settle.substeps / (ms / 1000.0)
@@ -65,7 +65,7 @@ def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float =
             row["bytes_per_vertex_iteration"] = None
             log(f"  (no byte estimate: {exc})")
         if cuda and "profile" not in out:
-            out["profile"] = kernel_profile(settler, setup.rest, q, frames=2)
+            out["profile"] = kernel_profile(settler, setup.drape, q, frames=2)
             log("  GPU time by kernel (one frame, no graph): " + ", ".join(
                 f"{k['kernel']} {k['share']:.0%}" for k in out["profile"]["kernels"][:5]))
         rows.append(row)
@@ -81,15 +81,15 @@ def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float =
         settler = BatchSettler(setup.vertices, setup.faces, ch, w, cfg.material, cfg.contact, cfg.settle, device,
                                setup.proxies)
         q = poses[np.arange(n) % len(poses)]
-        settler.run_stream(setup.rest, q[:w])  # warm up (compile, capture)
+        settler.run_stream(setup.drape, q[:w])  # warm up (compile, capture)
         t0 = time.perf_counter()
         fixed_frames = 0
         for i0 in range(0, n, w):
-            res = settler.run_stream(setup.rest, q[i0:i0 + w])
+            res = settler.run_stream(setup.drape, q[i0:i0 + w])
             fixed_frames += max(r.frames for r in res)
         fixed = time.perf_counter() - t0
         t0 = time.perf_counter()
-        res = settler.run_stream(setup.rest, q)
+        res = settler.run_stream(setup.drape, q)
         cont = time.perf_counter() - t0
         out["continuous"] = {"worlds": w, "poses": n, "fixed_s": fixed, "continuous_s": cont,
                              "speedup": fixed / cont, "mean_frames_per_pose": float(np.mean([r.frames for r in res]))}

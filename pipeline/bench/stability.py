@@ -23,13 +23,11 @@ ITERATIONS = (1, 3)
 def _cell(args) -> dict:
     """One cell of the map, in a worker process."""
     cfg, garment, rest, skin, proxies, poses, stretch, substeps, iterations, device = args
-    import warp as wp
-
-
+    from sim import quiet_warp
     from sim.pose_settler import PoseSettler, SettleJob
     from sim.quality import failure_kind
 
-    wp.config.quiet = True
+    quiet_warp()
     mat = dataclasses.replace(cfg.material, stretch_stiffness=stretch, area_stiffness=stretch)
     settings = dataclasses.replace(cfg.settle, substeps=substeps, iterations=iterations)
     job = SettleJob(garment.vertices, garment.faces, rest, skin.indices, skin.weights,

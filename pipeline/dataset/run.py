@@ -29,6 +29,7 @@ from pipeline.caches.hdf5 import CacheReader, CacheWriter, StaticData, read_stat
 from pipeline.caches.usd import proxy_segment_reader, write_usd_cache
 from pipeline.config import Config
 from pipeline.errors import UserError
+from pipeline.outputs import check_output_dir, check_output_file
 from pipeline.progress import progress_bar
 from pipeline.dataset.settle_pool import settle_poses
 from pipeline.dataset.summary import format_summary, summarize_status
@@ -56,7 +57,9 @@ class Plan:
 def resolve_device(requested: str) -> str:
     import warp as wp
 
-    wp.config.quiet = True
+    from sim import quiet_warp
+
+    quiet_warp()
     if requested == "auto":
         return "cuda" if wp.is_cuda_available() else "cpu"
     if requested.startswith("cuda"):
@@ -80,8 +83,23 @@ def load_authored_garment(cfg: Config, preview_edge_cm: float = 0.0) -> Garment:
         raise UserError(str(exc)) from exc
 
 
+def check_dataset_outputs(cfg: Config, set_names: tuple[str, ...] = ("random", "keyframes")) -> None:
+    """Every file the run will write can be written: checked before any input is loaded or pose settled."""
+    out = cfg.output
+    check_output_dir(out.dir, "output folder (output.dir)")
+    base = os.path.join(out.dir, out.name)
+    check_output_file(base + ".h5", "HDF5 cache")
+    check_output_file(base + ".h5.partial", "partial HDF5 cache")
+    if not cfg.poses.file:
+        check_output_file(base + "_poses.npz", "pose set")
+    if out.usd:
+        for name in set_names:
+            check_output_file(base + (".usdc" if name == "random" else f"_{name}.usdc"), "USD cache")
+
+
 def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
     """Load and check every input; nothing is written."""
+    check_dataset_outputs(cfg)
     device = resolve_device(cfg.run.device)
     mode = cfg.run.mode if cfg.run.mode != "auto" else ("preview" if device == "cpu" else "production")
     authored = load_authored_garment(cfg)

@@ -22,9 +22,9 @@ _queue = None
 
 def _init(job: SettleJob, queue) -> None:
     global _worker, _queue
-    import warp as wp
+    from sim import quiet_warp
 
-    wp.config.quiet = True
+    quiet_warp()
     _queue = queue
     _worker = PoseSettler(job)
 

@@ -12,6 +12,7 @@ import numpy as np
 from pipeline.caches.hdf5 import CacheError, CacheReader
 from pipeline.config import Config, recorded_config
 from pipeline.errors import UserError
+from pipeline.outputs import check_output_file
 from pipeline.training.model import GarmentModel, NearestNeighborDeformer, SkinningData
 
 METHODS = ("LBS only", "mean delta", "PCA reconstruction", "PCA + MLP", "PCA + MLP + NN")
@@ -79,6 +80,10 @@ def _read_set(cache: CacheReader, name: str, idx: np.ndarray) -> EvalSet:
 
 def run_train(cfg: Config, out=sys.stdout) -> dict:
     t = cfg.train
+    check_output_file(t.out, "model file (train.out)")
+    check_output_file(t.report, "training report (train.report)")
+    if t.onnx:
+        check_output_file(os.path.splitext(t.out)[0] + ".onnx", "ONNX model")
     try:
         cache = CacheReader(t.data)
     except CacheError as exc:
