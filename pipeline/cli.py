@@ -108,6 +108,10 @@ def _view_parsers(sub) -> None:
     r.add_argument("--vmax", type=float, help="top of the colour range (default per metric)")
     r.add_argument("--cols", type=int, default=4)
     r.add_argument("--out", default="out/contact_sheet.png")
+    c = sub.add_parser("validate", help="check a cache: schema, shapes, counts, NaN, status, USD against HDF5",
+                       description="Exit 0 only when the cache is valid; otherwise each problem on a line, exit 1.")
+    c.add_argument("cache")
+    c.add_argument("--no-usd", action="store_true", help="do not compare the USD caches beside it")
 
 
 def _bench_parser(sub) -> None:
@@ -145,6 +149,17 @@ def build_parser() -> argparse.ArgumentParser:
     _view_parsers(sub)
     _bench_parser(sub)
     return parser
+
+
+def cmd_validate(args) -> int:
+    from pipeline.caches.validate import validate_cache
+
+    problems = validate_cache(args.cache, usd=not args.no_usd)
+    for p in problems:
+        print(f"invalid: {p}", file=sys.stderr)
+    if not problems:
+        print(f"{args.cache}: valid")
+    return 1 if problems else 0
 
 
 def _overrides(args) -> list:
@@ -327,7 +342,8 @@ def cmd_poses(args) -> int:
 
 
 COMMANDS = {"dataset": cmd_dataset, "poses": cmd_poses, "knn-poses": cmd_knn, "walk": cmd_walk,
-            "train": cmd_train, "view": cmd_view, "render": cmd_render, "bench": cmd_bench}
+            "train": cmd_train, "view": cmd_view, "render": cmd_render, "bench": cmd_bench,
+            "validate": cmd_validate}
 
 
 def main(argv: list[str] | None = None) -> int:

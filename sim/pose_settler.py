@@ -94,7 +94,8 @@ def assess(results: list[PoseResult], rotations: np.ndarray, character: Characte
            edges: np.ndarray, skin: SkinWeights, drape: np.ndarray, proxy_indices: np.ndarray,
            thresholds: QualityThresholds) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray], list[str]]:
     """The verdict on settled poses: (positions (n, V, 3) with non-finite ones zeroed, rest-space deltas from the
-    rest drape `drape` (n, V, 3), the status columns of the cache, and a reason per pose ('' when ok)).
+    rest drape `drape` (n, V, 3; zero for a failed pose), the status columns of the cache, and a reason per pose
+    ('' when ok)).
     `rotations` are the poses of `results`, row for row; `authored` is the garment as loaded (its edge lengths are the unstretched ones)."""
     positions = np.stack([r.positions for r in results])
     non_finite = np.array([r.non_finite for r in results])
@@ -110,6 +111,7 @@ def assess(results: list[PoseResult], rotations: np.ndarray, character: Characte
     slide = np.median(np.linalg.norm(deltas, axis=2), axis=1)
     ok, reasons = judge(converged, frames, non_finite, pen, strain.max(axis=1), thresholds,
                         [r.failure for r in results], slide)
+    deltas[~ok] = 0.0  # a failed pose keeps its settled vertices (to look at) but holds no training data
     status = {
         "ok": ok, "converged": converged, "non_finite": non_finite, "frames": frames,
         "solver_steps": np.array([r.solver_steps for r in results]),

@@ -1,12 +1,18 @@
 """End to end on CPU: config -> poses -> rest drape -> settle -> HDF5 + USD, resumable and deterministic."""
 
+import errno
+import os
+
+import h5py
 import numpy as np
 import pytest
 from pxr import Usd, UsdGeom
 
 import pipeline.dataset.run as dataset
+from pipeline.caches import hdf5
 from pipeline.caches.hdf5 import CacheReader
 from pipeline.config import load_config
+from pipeline.errors import UserError
 from sim.character import Character
 from sim.skinning import SkinWeights, lbs
 
@@ -33,6 +39,9 @@ def test_outputs_and_schema(full_run):
     h5, usd = tmp / "dataset.h5", tmp / "dataset.usdc"
     assert h5.exists() and usd.exists()
     assert not list(tmp.glob("*.partial*"))
+    from pipeline.caches.validate import validate_cache
+
+    assert validate_cache(str(h5)) == []  # schema, counts, status, failed poses without deltas, USD = HDF5
     s = summary["sets"]["random"]
     assert s["poses"] == 4 and s["converged"] == 4  # every pose of the preview comes to equilibrium
     with CacheReader(str(h5)) as c:
@@ -85,6 +94,7 @@ def test_interrupted_run_resumes_to_the_same_cache(full_run, tmp_path, monkeypat
     assert calls == [0] and seen == [1]  # only the missing batch was computed
     with CacheReader(str(tmp_path / "dataset.h5")) as a, CacheReader(str(ref_dir / "dataset.h5")) as b:
         assert np.array_equal(a.vertices("random", slice(None)), b.vertices("random", slice(None)))
+        assert np.array_equal(a.deltas("random", slice(None)), b.deltas("random", slice(None)))
         assert np.array_equal(a.static().rest_vertices, b.static().rest_vertices)
 
 
@@ -141,3 +151,73 @@ def test_rest_drape_is_cached_by_content(tmp_path, monkeypatch, character):
     stiffer = dataclasses.replace(cfg, material=dataclasses.replace(cfg.material, stretch_stiffness=2e5))
     _, status3 = rest_drape(stiffer, g, character, "cpu")
     assert "cached" not in status3 and len(list((tmp_path / "rest_drape").glob("*.npz"))) == 2
+
+
+def test_disk_full_stops_cleanly_and_resumes(tmp_path, monkeypatch, full_run):
+    ref_dir, _ = full_run
+    real = hdf5.CacheWriter._write_poses
+    calls = []
+
+    def full_disk(self, name, indices, *a, **k):
+        calls.append(list(indices))
+        if len(calls) == 2:  # the second batch meets a full disk half way through its writes
+            self.file[f"sets/{name}/vertices"][indices[0]] = np.ones_like(self.file[f"sets/{name}/vertices"][0])
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        return real(self, name, indices, *a, **k)
+
+    monkeypatch.setattr(hdf5.CacheWriter, "_write_poses", full_disk)
+    with pytest.raises(UserError, match=r"dataset.h5.partial: writing 2 poses of set 'random' failed \(No space"):
+        dataset.run_dataset(_cfg(tmp_path, extra=["output.usd=false"]), show_progress=False)
+    assert not (tmp_path / "dataset.h5").exists()
+    with h5py.File(tmp_path / "dataset.h5.partial", "r") as f:
+        done = f["sets/random/status/done"][...]
+    assert done.tolist() == [True, True, False, False]  # the failed batch is not marked done
+    monkeypatch.setattr(hdf5.CacheWriter, "_write_poses", real)
+    dataset.run_dataset(_cfg(tmp_path, extra=["output.usd=false"]), show_progress=False)
+    with CacheReader(str(tmp_path / "dataset.h5")) as a, CacheReader(str(ref_dir / "dataset.h5")) as b:
+        assert np.array_equal(a.vertices("random", slice(None)), b.vertices("random", slice(None)))
+        assert np.array_equal(a.deltas("random", slice(None)), b.deltas("random", slice(None)))
+
+
+def test_a_cache_that_does_not_read_back_is_not_finished(tmp_path, monkeypatch):
+    monkeypatch.setattr(hdf5, "verify_complete", lambda path: ["set 'random' pose 1: vertices all zero"])
+    with pytest.raises(UserError, match="does not read back .set 'random' pose 1: vertices all zero"):
+        dataset.run_dataset(_cfg(tmp_path, extra=["output.usd=false"]), show_progress=False)
+    assert (tmp_path / "dataset.h5.partial").exists() and not (tmp_path / "dataset.h5").exists()
+
+
+def test_verify_complete_finds_a_lost_write(tmp_path, full_run):
+    import shutil
+
+    ref_dir, _ = full_run
+    path = tmp_path / "c.h5"
+    shutil.copy(ref_dir / "dataset.h5", path)
+    assert hdf5.verify_complete(str(path)) == []
+    with h5py.File(path, "a") as f:
+        ok = f["sets/random/status/ok"][...]
+        i = int(np.flatnonzero(ok)[0])
+        f["sets/random/vertices"][i] = 0.0
+    assert hdf5.verify_complete(str(path)) == [f"set 'random' pose {i}: vertices all zero"]
+
+
+def test_validate_names_what_is_wrong(full_run, tmp_path):
+    import shutil
+
+    from pipeline.caches.validate import validate_cache
+
+    ref_dir, _ = full_run
+    h5, usd = tmp_path / "dataset.h5", tmp_path / "dataset.usdc"
+    shutil.copy(ref_dir / "dataset.h5", h5)
+    shutil.copy(ref_dir / "dataset.usdc", usd)
+    with h5py.File(h5, "a") as f:
+        st = f["sets/random/status"]
+        ok = st["ok"][...]
+        i = int(np.flatnonzero(ok)[0])
+        reason = st["reason"][...]
+        reason[i] = b"penetration: made up"
+        st["reason"][...] = reason
+        f["sets/random/vertices"][3] = f["sets/random/vertices"][3] + 1.0
+    problems = validate_cache(str(h5))
+    assert any(f"pose {i}: ok with a failure reason" in p for p in problems)
+    assert any("dataset.usdc: pose 3 differs from the HDF5 by 1 cm" in p for p in problems)
+

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import json
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import h5py
@@ -29,7 +31,29 @@ STATUS_FIELDS = {
 
 
 class CacheError(ValueError):
-    """Missing or incompatible cache; the message names the file."""
+    """Missing, damaged or incompatible cache; the message names the file."""
+
+
+class CacheWriteError(CacheError):
+    """A write to the cache failed (disk full, I/O error): the run stops; the .partial keeps what was written."""
+
+
+@contextmanager
+def _writing(path: str, what: str) -> Iterator[None]:
+    try:
+        yield
+    except OSError as exc:
+        why = exc.strerror or str(exc)
+        raise CacheWriteError(f"{path}: writing {what} failed ({why}); the poses written before are kept: free "
+                              f"space (or fix the disk) and run the same command again to resume") from exc
+
+
+@contextmanager
+def _reading(path: str, what: str) -> Iterator[None]:
+    try:
+        yield
+    except (OSError, KeyError, ValueError, TypeError) as exc:
+        raise CacheError(f"{path}: cannot read {what} ({exc}): the cache is damaged or incomplete") from exc
 
 
 @dataclass
@@ -100,7 +124,10 @@ class CacheWriter:
                 self.resumed = True
             else:
                 os.remove(self.partial)
-        self.file = h5py.File(self.partial, "a")
+        try:
+            self.file = h5py.File(self.partial, "a")
+        except OSError as exc:
+            raise CacheWriteError(f"{self.partial}: cannot create the cache ({exc.strerror or exc})") from exc
         if not self.resumed:
             self.file.attrs["schema"] = SCHEMA
             self.file.attrs["schema_version"] = SCHEMA_VERSION
@@ -112,6 +139,11 @@ class CacheWriter:
             self.file.flush()
 
     def write_static(self, s: StaticData) -> None:
+        with _writing(self.partial, "the garment and skeleton"):
+            self._write_static(s)
+            self.file.flush()
+
+    def _write_static(self, s: StaticData) -> None:
         f = self.file
         g = f.create_group("garment")
         g.attrs["name"] = s.garment_name
@@ -138,6 +170,10 @@ class CacheWriter:
 
     def create_set(self, name: str, rotations: np.ndarray, attrs: dict, per_pose: dict | None = None) -> None:
         """Allocate a pose set's arrays (or check the resumed ones match)."""
+        with _writing(self.partial, f"pose set {name!r}"):
+            self._create_set(name, rotations, attrs, per_pose)
+
+    def _create_set(self, name: str, rotations: np.ndarray, attrs: dict, per_pose: dict | None) -> None:
         f = self.file
         n, j = rotations.shape[:2]
         v = f["garment/rest_vertices"].shape[0]
@@ -168,7 +204,13 @@ class CacheWriter:
 
     def write_poses(self, name: str, indices: np.ndarray, vertices: np.ndarray, deltas: np.ndarray,
                     status: dict[str, np.ndarray], reasons: list[str], ladder: list[str] | None = None) -> None:
-        """Write settled poses (sorted indices) and flush, so a crash keeps them."""
+        """Write settled poses (sorted indices) and flush, so a crash keeps them. The `done` flags are written
+        last: a pose whose data did not reach the disk is never marked done."""
+        with _writing(self.partial, f"{len(indices)} poses of set {name!r}"):
+            self._write_poses(name, indices, vertices, deltas, status, reasons, ladder)
+
+    def _write_poses(self, name: str, indices: np.ndarray, vertices: np.ndarray, deltas: np.ndarray,
+                     status: dict[str, np.ndarray], reasons: list[str], ladder: list[str] | None) -> None:
         g = self.file[f"sets/{name}"]
         for row, i in enumerate(indices):
             g["vertices"][i] = vertices[row].astype(np.float32)
@@ -184,26 +226,64 @@ class CacheWriter:
         lad = st["ladder"][...]
         lad[indices] = [x.encode()[:LADDER_LEN] for x in (ladder or ["base"] * len(indices))]
         st["ladder"][...] = lad
+        self.file.flush()  # the data first ...
         done = st["done"][...]
         done[indices] = True
         st["done"][...] = done
         self.file.flush()
 
     def set_attrs(self, attrs: dict, group: str | None = None) -> None:
-        target = self.file if group is None else self.file[group]
-        for k, v in attrs.items():
-            target.attrs[k] = v if isinstance(v, (str, int, float, np.integer, np.floating)) else json.dumps(v)
-        self.file.flush()
+        with _writing(self.partial, "attributes"):
+            target = self.file if group is None else self.file[group]
+            for k, v in attrs.items():
+                target.attrs[k] = v if isinstance(v, (str, int, float, np.integer, np.floating)) else json.dumps(v)
+            self.file.flush()
 
     def close(self) -> None:
         if self.file.id.valid:
             self.file.close()
 
     def finish(self) -> str:
-        """Close and move the complete cache to its final name (replacing an older one atomically)."""
+        """Close, verify, and move the complete cache to its final name (replacing an older one atomically). A
+        file that does not read back complete stays `.partial` (resumable) and the run stops."""
+        with _writing(self.partial, "the last poses"):
+            self.file.flush()
         self.close()
+        problems = verify_complete(self.partial)
+        if problems:
+            raise CacheWriteError(f"{self.partial}: the finished cache does not read back ({problems[0]}); it is "
+                                  f"kept as .partial: check the disk and run the same command again")
         os.replace(self.partial, self.path)
         return self.path
+
+
+def verify_complete(path: str, chunk: int = 64) -> list[str]:
+    """Problems that make `path` not a complete cache ([] when it is): unreadable structure or data, poses not
+    done, ok poses whose vertices are zero (a write that never reached the disk) or not finite."""
+    problems: list[str] = []
+    try:
+        with h5py.File(path, "r") as f:
+            read_static(f)
+            for name in (f["sets"].keys() if "sets" in f else []):
+                g = f[f"sets/{name}"]
+                done = g["status/done"][...].astype(bool)
+                ok = g["status/ok"][...].astype(bool)
+                if not done.all():
+                    problems.append(f"set {name!r}: {int((~done).sum())} of {len(done)} poses not simulated")
+                n = g["vertices"].shape[0]
+                for i0 in range(0, n, chunk):
+                    i1 = min(n, i0 + chunk)
+                    v = g["vertices"][i0:i1]
+                    g["deltas"][i0:i1]  # readable
+                    flat = v.reshape(i1 - i0, -1)
+                    empty = ok[i0:i1] & ~np.any(flat != 0, axis=1)
+                    bad = ~np.isfinite(flat).all(axis=1)
+                    for k in np.flatnonzero(empty | bad):
+                        what = "all zero" if empty[k] else "not finite"
+                        problems.append(f"set {name!r} pose {i0 + k}: vertices {what}")
+    except (OSError, KeyError, ValueError) as exc:
+        problems.append(f"unreadable: {exc}")
+    return problems
 
 
 class CacheReader:
@@ -217,8 +297,12 @@ class CacheReader:
         except OSError as exc:
             raise CacheError(f"{path}: not a readable HDF5 file ({exc})") from exc
         self.path = path
-        schema = self.file.attrs.get("schema")
-        version = self.file.attrs.get("schema_version")
+        try:
+            schema = self.file.attrs.get("schema")
+            version = self.file.attrs.get("schema_version")
+        except (OSError, KeyError) as exc:
+            self.file.close()
+            raise CacheError(f"{path}: cannot read the file attributes ({exc}): the cache is damaged") from exc
         if schema != SCHEMA:
             self.file.close()
             raise CacheError(f"{path}: not a clothgen cache (schema {schema!r})")
@@ -234,32 +318,41 @@ class CacheReader:
 
     @property
     def set_names(self) -> list[str]:
-        return list(self.file["sets"].keys()) if "sets" in self.file else []
+        with _reading(self.path, "the pose sets"):
+            return list(self.file["sets"].keys()) if "sets" in self.file else []
 
     def static(self) -> StaticData:
-        return read_static(self.file)
+        with _reading(self.path, "the garment, skeleton and proxies"):
+            return read_static(self.file)
 
     def status(self, name: str) -> dict[str, np.ndarray]:
-        st = self.file[f"sets/{name}/status"]
-        out = {k: st[k][...] for k in st.keys()}
-        out["reason"] = np.asarray([r.decode() for r in out["reason"]])
-        out["ladder"] = np.asarray([r.decode() for r in out["ladder"]])
-        return out
+        with _reading(self.path, f"the status of set {name!r}"):
+            st = self.file[f"sets/{name}/status"]
+            out = {k: st[k][...] for k in st.keys()}
+            out["reason"] = np.asarray([r.decode() for r in out["reason"]])
+            out["ladder"] = np.asarray([r.decode() for r in out["ladder"]])
+            return out
 
     def rotations(self, name: str) -> np.ndarray:
-        return self.file[f"sets/{name}/rotations"][...]
+        with _reading(self.path, f"the rotations of set {name!r}"):
+            return self.file[f"sets/{name}/rotations"][...]
 
     def vertices(self, name: str, index) -> np.ndarray:
-        return self.file[f"sets/{name}/vertices"][index]
+        with _reading(self.path, f"the vertices of set {name!r}"):
+            return self.file[f"sets/{name}/vertices"][index]
 
     def deltas(self, name: str, index) -> np.ndarray:
-        return self.file[f"sets/{name}/deltas"][index]
+        with _reading(self.path, f"the deltas of set {name!r}"):
+            return self.file[f"sets/{name}/deltas"][index]
 
     def set_attrs(self, name: str) -> dict:
-        return dict(self.file[f"sets/{name}"].attrs)
+        with _reading(self.path, f"the attributes of set {name!r}"):
+            return dict(self.file[f"sets/{name}"].attrs)
 
     def attrs(self) -> dict:
-        return dict(self.file.attrs)
+        with _reading(self.path, "the file attributes"):
+            return dict(self.file.attrs)
 
     def num_poses(self, name: str) -> int:
-        return int(self.file[f"sets/{name}/rotations"].shape[0])
+        with _reading(self.path, f"set {name!r}"):
+            return int(self.file[f"sets/{name}/rotations"].shape[0])

@@ -25,7 +25,7 @@ from sim.planner import plan_scene
 from sim.pose_settler import SettleJob
 from sim.skinning import compute_skin_weights
 
-from pipeline.caches.hdf5 import CacheReader, CacheWriter, StaticData, read_static
+from pipeline.caches.hdf5 import CacheError, CacheReader, CacheWriter, StaticData, read_static
 from pipeline.caches.usd import proxy_segment_reader, write_usd_cache
 from pipeline.config import Config
 from pipeline.errors import UserError
@@ -209,7 +209,15 @@ def check_drape(cfg: Config, garment: Garment, status: dict) -> None:
 
 
 def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = True, out=sys.stdout) -> dict:
-    """Generate the dataset; returns the summary dict (also printed)."""
+    """Generate the dataset; returns the summary dict (also printed). A failed write (disk full) stops the run
+    with one clear line; the .partial cache keeps every pose written and the same command resumes it."""
+    try:
+        return _run_dataset(cfg, knn_file, show_progress, out)
+    except CacheError as exc:
+        raise UserError(str(exc)) from exc
+
+
+def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out) -> dict:
     t_start = time.perf_counter()
     plan = plan_run(cfg, knn_file)
     character = Character()
@@ -242,10 +250,12 @@ def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = 
             check_drape(cfg, g, drape_status)
             skin = compute_skin_weights(rest, g.faces, character)
             scene = _plan_scene(cfg, character, rest, g, skin, plan)
-            with_static = _static_data(g, rest, drape_status, character, skin, scene["proxies"])
-            writer.write_static(with_static)
+            writer.write_static(_static_data(g, rest, drape_status, character, skin, scene["proxies"]))
             writer.file["garment"].attrs["scene_plan"] = json.dumps(scene)
             writer.file.flush()
+            # settle from what the file holds (float32), exactly as a resumed run will: deltas bit-identical
+            with_static = read_static(writer.file)
+            rest = with_static.rest_vertices
         for r in scene["reasons"]:
             print(f"  scene: {r}", file=out)
         gap = character.proxy_sdf(rest)

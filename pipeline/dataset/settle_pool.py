@@ -20,10 +20,37 @@ _worker: PoseSettler | None = None
 _queue = None
 
 
+def die_with_parent() -> None:
+    """End this process when the one that started it dies, even by kill -9 (no clean-up runs then): Linux's
+    parent-death signal, and a watchdog thread for the rest (the parent id changes when the parent goes)."""
+    import ctypes
+    import os
+    import signal
+    import threading
+    import time
+
+    parent = os.getppid()
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="die-with-parent").start()
+
+
 def _init(job: SettleJob, queue) -> None:
     global _worker, _queue
     from sim import quiet_warp
 
+    die_with_parent()
     quiet_warp()
     _queue = queue
     _worker = PoseSettler(job)
@@ -50,21 +77,30 @@ def settle_poses(job: SettleJob, batches: list[tuple[int, np.ndarray, np.ndarray
         for b, idx, rots in batches:
             sink(worker.run(b, idx, rots, lambda _b, n: on_poses_done(n)))
         return
+    from multiprocessing.managers import SyncManager
+
     ctx = mp.get_context("spawn")
-    queue = ctx.Manager().Queue()
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init, initargs=(job, queue)) as pool:
+    manager = SyncManager(ctx=ctx)
+    manager.start(die_with_parent)
+    queue = manager.Queue()
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init, initargs=(job, queue))
+    try:
         pending: set[Future] = {pool.submit(_run_remote, b, idx, rots) for b, idx, rots in batches}
-        try:
-            while pending:
-                done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-                _drain(queue, on_poses_done)
-                for fut in done:
-                    sink(fut.result())
+        while pending:
+            done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
             _drain(queue, on_poses_done)
-        except BaseException:
-            for fut in pending:
-                fut.cancel()
-            raise
+            for fut in done:
+                sink(fut.result())
+        _drain(queue, on_poses_done)
+        pool.shutdown(wait=True)
+    except BaseException:
+        # Ctrl-C or a failed write: stop now, not after the batches in flight (what was written is kept)
+        for proc in list(getattr(pool, "_processes", {}).values()):
+            proc.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    finally:
+        manager.shutdown()
 
 
 def _drain(queue, on_poses_done: Callable[[int], None]) -> None:
