@@ -48,7 +48,8 @@ class GarmentConfig:
     prim: str = ""  # USD mesh prim; empty: the only mesh in the file (the default shirt: /root/shirt)
     units: str = "auto"  # auto (USD: stage metersPerUnit; others: cm), m, cm, mm, in
     up_axis: str = "auto"  # auto (USD: stage upAxis; others: Y), Y, Z
-    offset: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # cm, applied after conversion
+    offset: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # cm, after conversion; or "auto" (see README)
+    scale: float = 1.0  # uniform, about the mesh's bounding-box centre, before the offset
     preview_edge_cm: float = 2.6  # target edge length of the preview remesh
 
 
@@ -184,6 +185,8 @@ def _coerce(value: Any, default: Any, where: str) -> Any:
             raise UserError(f"{where}: expected a string, got {value!r}")
         return value
     if isinstance(default, list):
+        if where.endswith("garment.offset") and value == "auto":
+            return value
         if not isinstance(value, list):
             raise UserError(f"{where}: expected a list, got {value!r}")
         return value
@@ -312,7 +315,9 @@ def validate(cfg: Config) -> None:
         (cfg.contact.gap >= 0, "contact.gap must be >= 0"),
         (cfg.garment.preview_edge_cm > 0, "garment.preview_edge_cm must be positive"),
         (cfg.scene.reach_cm > 0, "scene.reach_cm must be positive"),
-        (len(cfg.garment.offset) == 3, "garment.offset must be a list of 3 numbers"),
+        (cfg.garment.offset == "auto" or len(cfg.garment.offset) == 3,
+         'garment.offset must be a list of 3 numbers or "auto"'),
+        (cfg.garment.scale > 0, "garment.scale must be positive"),
         (bool(cfg.output.name) and "/" not in cfg.output.name, "output.name must be a plain file name"),
         (cfg.knn.k > 0, f"knn.k must be positive, got {cfg.knn.k}"),
         (cfg.knn.n_init > 0, "knn.n_init must be positive"),
@@ -354,8 +359,9 @@ def _other_checks(cfg: Config) -> list[tuple[bool, str]]:
                                                      f"got {cfg.garment.units!r}"),
         (cfg.garment.up_axis.upper() in ("AUTO", "Y", "Z"), f"garment.up_axis must be auto, Y or Z, got "
                                                             f"{cfg.garment.up_axis!r}"),
-        (all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in cfg.garment.offset),
-         "garment.offset must be a list of 3 numbers"),
+        (cfg.garment.offset == "auto" or all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                             for x in cfg.garment.offset),
+         'garment.offset must be a list of 3 numbers or "auto"'),
         (cfg.poses.sigma > 0, f"poses.sigma must be positive, got {cfg.poses.sigma}"),
         (cfg.poses.self_intersection_tol_cm >= 0, "poses.self_intersection_tol_cm must be >= 0"),
         (bool(cfg.poses.joints) and all(j in JOINT_INDEX for j in cfg.poses.joints),

@@ -220,12 +220,6 @@ class Character:
         d = segment_segment_distance(pa[:, i], pb[:, i], pa[:, j], pb[:, j]) - r[i] - r[j]
         return np.maximum(-d.min(axis=1), 0.0) if len(pairs) else np.zeros(pa.shape[0])
 
-    def garment_fit(self, vertices: np.ndarray) -> dict[str, float]:
-        """How a garment sits on the bind-pose body: median gap, share of vertices inside, deepest one (cm)."""
-        d = self.proxy_sdf(vertices)
-        return {"median_gap_cm": float(np.median(d)), "inside_fraction": float(np.mean(d < 0.0)),
-                "max_depth_cm": float(max(0.0, -d.min()))}
-
     def body_mesh(self, local_rotations: np.ndarray | None = None, sections: int = 16):
         """A visual body surface: every proxy meshed as a capsule, posed; returns (vertices (V,3), faces (F,3))."""
         import trimesh

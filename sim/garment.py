@@ -48,8 +48,10 @@ def resolve_path(path: str | None) -> str:
 
 
 def load_garment(path: str | None = None, prim: str | None = None, units: str = "auto", up_axis: str = "auto",
-                 offset: tuple[float, float, float] = (0.0, 0.0, 0.0), name: str | None = None) -> Garment:
-    """Load, convert to cm / Y-up, validate and repair a garment mesh."""
+                 offset: tuple[float, float, float] = (0.0, 0.0, 0.0), name: str | None = None,
+                 scale: float = 1.0) -> Garment:
+    """Load, convert to cm / Y-up, validate and repair a garment mesh; `scale` (about the mesh's bounding-box centre)
+    and then `offset` (cm) place it on the character."""
     resolved = resolve_path(path)
     if path in (None, "", "default", DEFAULT_GARMENT) and prim is None:
         prim = DEFAULT_PRIM
@@ -65,17 +67,22 @@ def load_garment(path: str | None = None, prim: str | None = None, units: str = 
         raise GarmentError(f"{resolved}: unsupported garment format {suffix!r} "
                            f"(use {', '.join(USD_SUFFIXES + MESH_SUFFIXES)})")
     if units == "auto":
-        scale = stage_cm
+        to_cm = stage_cm
     elif units in UNIT_TO_CM:
-        scale = UNIT_TO_CM[units]
+        to_cm = UNIT_TO_CM[units]
     else:
         raise GarmentError(f"{resolved}: unknown units {units!r} (use auto, {', '.join(UNIT_TO_CM)})")
     up = stage_up if up_axis == "auto" else up_axis.upper()
     if up not in ("Y", "Z"):
         raise GarmentError(f"{resolved}: unknown up axis {up_axis!r} (use auto, Y or Z)")
-    v = np.asarray(v, dtype=np.float64) * scale
+    v = np.asarray(v, dtype=np.float64) * to_cm
     if up == "Z":
         v = np.stack([v[:, 0], v[:, 2], -v[:, 1]], axis=1)
+    if scale <= 0:
+        raise GarmentError(f"{resolved}: garment.scale must be positive, got {scale}")
+    if scale != 1.0:
+        centre = 0.5 * (v.min(axis=0) + v.max(axis=0))
+        v = centre + (v - centre) * scale
     v = v + np.asarray(offset, dtype=np.float64)
     v, f, notes = validate_and_repair(v, f, resolved)
     _check_size(v, resolved, units)

@@ -113,3 +113,54 @@ def test_usd_garment_units_and_up_axis_from_the_stage(tmp_path):
     assert np.allclose(np.sort(g.vertices[:, 1]), np.sort(v[:, 1]), atol=1e-4)
     with pytest.raises(GarmentError, match="no mesh prim at /nope"):
         load_garment(path, prim="/nope")
+
+
+def test_placement_errors_name_the_body_parts_and_the_fix(character, shirt, tmp_path):
+    """A misplaced garment: the error says what it cuts and which offset (or scale) would place it."""
+    import re
+
+    from pipeline.config import load_config
+    from pipeline.dataset.run import plan_run
+    from pipeline.errors import UserError
+
+    base = ["run.device='cpu'", "run.mode='production'", "poses.count=2"]
+    with pytest.raises(UserError, match=r"does not sit on the character.*garment.offset = \[") as far:
+        plan_run(load_config(None, ["garment.offset=[1000.0, 0.0, 0.0]", *base]))
+    x, y, z = map(float, re.search(r"garment.offset = \[([-\d.]+), ([-\d.]+), ([-\d.]+)\]", str(far.value)).groups())
+    assert abs(x) < 3.0 and abs(y) < 3.0 and abs(z) < 3.0  # back where the shirt was authored
+    sunk = load_config(None, ["garment.offset=[0.0, -6.0, 0.0]", *base])
+    with pytest.raises(UserError, match=r"starts inside the body .* it cuts collar_[lr] \(\d+ vertices, up to "
+                                        r"[\d.]+ cm deep\).*garment.offset = \[-?0.\d, -0.\d, -?0.\d\]"):
+        plan_run(sunk)
+    c = shirt.vertices.mean(axis=0)
+    small = tmp_path / "small.obj"
+    _write_obj(small, (shirt.vertices - c) * 0.85 + c, shirt.faces)
+    with pytest.raises(UserError, match=r"no translation clears it.*garment.scale = 1\.\d+"):
+        plan_run(load_config(None, [f"garment.path='{small}'", "garment.units='cm'", *base]))
+
+
+def test_auto_offset_places_a_shifted_garment(character, shirt, tmp_path):
+    from pipeline.config import load_config
+    from pipeline.dataset.run import load_authored_garment
+    from sim.placement import garment_fit
+
+    shifted = tmp_path / "shifted.obj"
+    _write_obj(shifted, shirt.vertices + np.array([0.0, -5.0, 2.0]), shirt.faces)
+    g = load_authored_garment(load_config(None, [f"garment.path='{shifted}'", "garment.units='cm'",
+                                                 "garment.offset='auto'"]))
+    fit = garment_fit(character, g.vertices)
+    assert fit.max_depth_cm == 0.0 and fit.median_gap_cm < 3.0
+    assert any(n.startswith("garment.offset = auto: moved by") for n in g.notes)
+    # the move is small: about the shift, not a jump to somewhere else that also clears
+    assert np.linalg.norm(g.vertices.mean(axis=0) - shirt.vertices.mean(axis=0)) < 3.0
+
+
+def test_scale_is_about_the_bounding_box_centre(tmp_path):
+    v, f = grid_mesh(5)
+    _write_obj(tmp_path / "g.obj", v, f)
+    a = load_garment(str(tmp_path / "g.obj"), units="cm")
+    b = load_garment(str(tmp_path / "g.obj"), units="cm", scale=2.0)
+    ca, cb = (a.vertices.min(0) + a.vertices.max(0)) / 2, (b.vertices.min(0) + b.vertices.max(0)) / 2
+    assert np.allclose(ca, cb) and np.allclose(np.ptp(b.vertices, axis=0), 2 * np.ptp(a.vertices, axis=0))
+    with pytest.raises(GarmentError, match="garment.scale must be positive"):
+        load_garment(str(tmp_path / "g.obj"), units="cm", scale=0.0)

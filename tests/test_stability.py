@@ -169,26 +169,6 @@ def test_fallback_ladder_recovers_a_failed_pose(character, tiny):
     assert settings.substeps == 2 * s.substeps and settings.self_contact and step.count("+") == 3
 
 
-def test_garment_placement_errors(character, shirt, tmp_path):
-    from pipeline.config import load_config
-    from pipeline.dataset.run import plan_run
-
-    far = load_config(None, ["garment.offset=[1000.0, 0.0, 0.0]", "run.device='cpu'", "run.mode='production'",
-                             "poses.count=2"])
-    with pytest.raises(UserError, match="does not sit on the character"):
-        plan_run(far)
-    shrunk = tmp_path / "small.obj"
-    import trimesh
-
-    v = shirt.vertices
-    c = v.mean(axis=0)
-    trimesh.Trimesh((v - c) * 0.7 + c, shirt.faces, process=False).export(str(shrunk))
-    inside = load_config(None, [f"garment.path='{shrunk}'", "garment.units='cm'", "run.device='cpu'",
-                                "run.mode='production'", "poses.count=2"])
-    with pytest.raises(UserError, match="starts inside the body"):
-        plan_run(inside)
-
-
 def test_nan_in_one_world_is_caught_and_labelled(character, tiny):
     """A world whose cloth turns NaN mid-settle stops as non-finite, and the world beside it settles unharmed."""
     from sim.pose_settler import assess

@@ -21,6 +21,7 @@ from poses.sampler import sample_poses
 from sim.character import Character
 from sim.drape import DrapeError, drape_problem, settle_rest_drape
 from sim.garment import Garment, GarmentError, load_garment, mesh_quality, remesh_isotropic, resolve_path
+from sim.placement import clearing_offset, clearing_scale, garment_fit
 from sim.planner import plan_scene
 from sim.pose_settler import SettleJob
 from sim.skinning import compute_skin_weights
@@ -72,12 +73,19 @@ def resolve_device(requested: str) -> str:
 
 
 def load_authored_garment(cfg: Config, preview_edge_cm: float = 0.0) -> Garment:
-    """The config's garment as loaded (units, up axis and offset applied), or its isotropic remesh with edges of
-    `preview_edge_cm`; the one loader every command and bench stage uses."""
+    """The config's garment as loaded (units, up axis, scale and offset applied; `garment.offset = "auto"`: the
+    smallest translation that clears the body, noted in the garment's notes), or its isotropic remesh with edges
+    of `preview_edge_cm`; the one loader every command and bench stage uses."""
     g = cfg.garment
+    auto = g.offset == "auto"
     try:
         authored = load_garment(g.path, prim=g.prim or None, units=g.units, up_axis=g.up_axis,
-                                offset=tuple(g.offset))
+                                offset=(0.0, 0.0, 0.0) if auto else tuple(g.offset), scale=g.scale)
+        if auto:
+            t, fit = clearing_offset(Character(), authored.vertices)
+            note = (f"garment.offset = auto: moved by [{t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}] cm (deepest vertex "
+                    f"inside the body now {fit.max_depth_cm:.2f} cm, median gap {fit.median_gap_cm:.1f} cm)")
+            authored = dataclasses.replace(authored, vertices=authored.vertices + t, notes=authored.notes + [note])
         return remesh_isotropic(authored, preview_edge_cm) if preview_edge_cm > 0 else authored
     except GarmentError as exc:
         raise UserError(str(exc)) from exc
@@ -108,7 +116,7 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
     except GarmentError as exc:
         raise UserError(str(exc)) from exc
     character = Character()
-    check_fit(character, garment)
+    check_fit(character, garment, cfg.garment.offset)
     for w in material_warnings(cfg):
         log.warning("%s: %s", cfg.source, w)
     sets: dict[str, PoseSet] = {}
@@ -147,20 +155,37 @@ def material_warnings(cfg: Config) -> list[str]:
     return out
 
 
-def check_fit(character: Character, garment: Garment) -> None:
-    """The garment must sit on the character in the bind pose: not metres away, not deep inside."""
-    fit = character.garment_fit(garment.vertices)
-    if fit["median_gap_cm"] > 15.0:
-        raise UserError(f"{garment.source}: the garment does not sit on the character (median distance "
-                        f"{fit['median_gap_cm']:.1f} cm from the body in the bind pose); check garment.offset and "
-                        f"garment.units")
-    if fit["inside_fraction"] > 0.10 or fit["max_depth_cm"] > 3.0:
-        raise UserError(f"{garment.source}: the garment starts inside the body ({100 * fit['inside_fraction']:.0f} % "
-                        f"of its vertices, up to {fit['max_depth_cm']:.1f} cm deep); check garment.offset, "
-                        f"garment.units and its size")
-    if fit["inside_fraction"] > 0:
-        log.warning("%s: %.1f %% of the garment starts inside the body (up to %.2f cm); the rest drape pushes it out",
-                    garment.source, 100 * fit["inside_fraction"], fit["max_depth_cm"])
+def check_fit(character: Character, garment: Garment, offset=(0.0, 0.0, 0.0)) -> None:
+    """The garment must sit on the character in the bind pose: not metres away, not deep inside. When it does not,
+    say which body parts it cuts and what offset (or scale) would place it (`offset`: the one it was loaded with)."""
+    fit = garment_fit(character, garment.vertices)
+    far = fit.median_gap_cm > 15.0
+    if not far and fit.inside_fraction <= 0.10 and fit.max_depth_cm <= 3.0:
+        if fit.inside_fraction > 0:
+            log.warning("%s: %.1f %% of the garment starts inside the body (%s); the rest drape pushes it out",
+                        garment.source, 100 * fit.inside_fraction, fit.describe())
+        return
+    if far:
+        problem = (f"the garment does not sit on the character (median distance {fit.median_gap_cm:.1f} cm from "
+                   f"the body in the bind pose)")
+    else:
+        problem = (f"the garment starts inside the body ({100 * fit.inside_fraction:.0f} % of its vertices): it "
+                   f"cuts {fit.describe()}")
+    raise UserError(f"{garment.source}: {problem}; {_placement_hint(character, garment, offset)}")
+
+
+def _placement_hint(character: Character, garment: Garment, offset) -> str:
+    base = np.zeros(3) if offset == "auto" else np.asarray(offset, dtype=np.float64)
+    t, after = clearing_offset(character, garment.vertices)
+    if after.max_depth_cm == 0.0 and after.median_gap_cm <= 15.0:
+        x, y, z = (f"{c:.1f}".replace("-0.0", "0.0") for c in base + t)
+        return (f"garment.offset = [{x}, {y}, {z}] would clear it (or garment.offset = \"auto\"); also "
+                f"check garment.units and garment.up_axis")
+    scaled = clearing_scale(character, garment.vertices)
+    if scaled is not None:
+        return (f"no translation clears it, the garment is small for the mannequin: garment.scale = {scaled[0]:g} "
+                f"with garment.offset = \"auto\" would (mannequin: README, Conventions); also check garment.units")
+    return "no translation or scale up to 1.3 clears it: check garment.units, garment.up_axis and the mesh"
 
 
 def sample_pose_set(cfg: Config, count: int, character: Character) -> PoseSet:
@@ -226,6 +251,8 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out) ->
     print(f"clothgen dataset: {plan.mode} on {plan.device}; garment {g.name}: {int(q['vertices'])} vertices, "
           f"{int(q['triangles'])} triangles (edges {q['edge_min']:.2f}-{q['edge_max']:.2f} cm, min angle "
           f"{q['angle_min']:.1f} deg)", file=out)
+    for note in plan.authored.notes:
+        print(f"  garment: {note}", file=out)
     for name, ps in plan.sets.items():
         extra = ""
         if "rejected" in ps.meta:
