@@ -99,7 +99,7 @@ class _TrainRun:
 
     data: str = "out/dataset.h5"
     out: str = "out/model.npz"
-    report: str = "out/train_report.md"
+    report: str = ""  # empty: train_report.md beside the model (train.out)
     test_fraction: float = 0.1  # random poses held out for evaluation
     keyframe_test_fraction: float = 0.2  # keyframes held out of the nearest-neighbour set for evaluation
     memory_mb: int = 2048  # PCA in memory below this, IncrementalPCA above

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 
 import numpy as np
@@ -15,7 +16,8 @@ from pipeline.errors import UserError
 from pipeline.outputs import check_output_file
 
 
-def load_frames(paths: list[str], cfg: Config, out=sys.stdout) -> Frames:
+def load_frames(paths: list[str], cfg: Config, out=None) -> Frames:
+    out = out or sys.stdout  # looked up per call: the caller may have replaced sys.stdout since import
     rots, fidx, frames = [], [], []
     for i, p in enumerate(paths):
         try:
@@ -50,7 +52,8 @@ def frame_features(frames: Frames, cfg: Config) -> np.ndarray:
         raise UserError(f"{cfg.source}: {exc}") from exc
 
 
-def run_keyframe_poses(cfg: Config, paths: list[str], out=sys.stdout) -> PoseSet:
+def run_keyframe_poses(cfg: Config, paths: list[str], out=None) -> PoseSet:
+    out = out or sys.stdout  # looked up per call: the caller may have replaced sys.stdout since import
     if not paths:
         raise UserError("knn-poses: give at least one animation file")
     check_output_file(cfg.knn.out, "keyframe pose set (knn.out)")
@@ -80,6 +83,9 @@ def run_keyframe_poses(cfg: Config, paths: list[str], out=sys.stdout) -> PoseSet
         source_files=frames.files,
     )
     ps.save(cfg.knn.out)
+    picked = ", ".join(f"{os.path.basename(frames.files[frames.file_index[f]])}:{frames.frame_index[f]}"
+                       for f in np.sort(pick.frames))
+    print(f"keyframes (file:frame): {picked}", file=out)
     print(f"wrote {cfg.knn.out}: {k} keyframes (cluster sizes {pick.cluster_size.min()}..{pick.cluster_size.max()})",
           file=out)
     return ps

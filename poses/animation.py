@@ -36,6 +36,16 @@ MIXAMO_MAP = {
 # CMU differs only in the spine: LowerBack, Spine, Spine1 (Mixamo: Spine, Spine1, Spine2)
 CMU_MAP = {k: v for k, v in MIXAMO_MAP.items() if not k.startswith("Spine")} | {
     "LowerBack": "spine1", "Spine": "spine2", "Spine1": "spine3"}
+# Bone directions in SMPL's T-pose (Y-up, facing +Z, left is +X): joint -> (child joint, direction). A BVH whose
+# rest pose (its offsets) points a bone elsewhere (arms down, an A-pose) is compensated joint by joint.
+TPOSE_BONES = {
+    "left_collar": ("left_shoulder", (1.0, 0.0, 0.0)), "right_collar": ("right_shoulder", (-1.0, 0.0, 0.0)),
+    "left_shoulder": ("left_elbow", (1.0, 0.0, 0.0)), "right_shoulder": ("right_elbow", (-1.0, 0.0, 0.0)),
+    "left_elbow": ("left_wrist", (1.0, 0.0, 0.0)), "right_elbow": ("right_wrist", (-1.0, 0.0, 0.0)),
+    "left_hip": ("left_knee", (0.0, -1.0, 0.0)), "right_hip": ("right_knee", (0.0, -1.0, 0.0)),
+    "left_knee": ("left_ankle", (0.0, -1.0, 0.0)), "right_knee": ("right_ankle", (0.0, -1.0, 0.0)),
+}
+REST_TOLERANCE_DEG = 5.0  # a rest bone this close to the T-pose direction is taken as it is
 # the body needs these to be posed meaningfully; the rest may stay at the T-pose
 REQUIRED_BVH = ("pelvis", "spine1", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_hip",
                 "right_hip")
@@ -124,7 +134,8 @@ def _amass_from(data, path: str, up_axis: str, keep_heading: bool) -> Animation:
 
 def load_bvh(path: str, joint_map: dict[str, str] | None = None, up_axis: str = "auto",
              keep_heading: bool = False) -> Animation:
-    """BVH with a T-pose rest pose, facing +Z: SMPL world rotations are the BVH joints' world rotations.
+    """BVH facing +Z: SMPL world rotations are the BVH joints' world rotations, corrected per bone where the file's
+    rest pose (its offsets) is not a T-pose (arms down, an A-pose: `_rest_corrections`).
 
     `joint_map` (BVH name -> SMPL name) extends the default map picked for the file (Mixamo or CMU naming).
     """
@@ -165,10 +176,11 @@ def load_bvh(path: str, joint_map: dict[str, str] | None = None, up_axis: str = 
     for i in range(len(joints)):  # layout() is depth first: parents come before children
         p = parent_index.get(i)
         world[i] = local[i] if p is None else rot.multiply(world[p], local[i])
+    correction, rest_notes = _rest_corrections(joints, parent_index, smpl_of)
     smpl_world = rot.identity((t, NUM_JOINTS))
     have = np.zeros(NUM_JOINTS, dtype=bool)
     for i, name in smpl_of.items():
-        smpl_world[:, JOINT_INDEX[name]] = world[i]
+        smpl_world[:, JOINT_INDEX[name]] = rot.multiply(world[i], correction[JOINT_INDEX[name]])
         have[JOINT_INDEX[name]] = True
     for j, p in enumerate(PARENTS):  # unmapped joints follow their parent
         if not have[j] and p >= 0:
@@ -181,8 +193,40 @@ def load_bvh(path: str, joint_map: dict[str, str] | None = None, up_axis: str = 
     fps = 1.0 / bvh.FrameTime if bvh.FrameTime > 0 else 30.0
     unmapped = [JOINT_NAMES[j] for j in range(NUM_JOINTS) if not have[j]]
     notes = [f"unmapped joints kept at the T-pose relative to their parent: {', '.join(unmapped)}"] if unmapped else []
+    notes += rest_notes
     up = "Y" if up_axis == "auto" else up_axis.upper()
     return Animation(_finish(q, path, up, keep_heading), fps, path, notes)
+
+
+def _rest_corrections(joints: list, parent_index: dict[int, int],
+                      smpl_of: dict[int, str]) -> tuple[np.ndarray, list[str]]:
+    """Per SMPL joint, the rotation from its T-pose bone to the BVH's rest bone (from the file's offsets): a BVH
+    world rotation W (relative to the BVH rest) is the SMPL world rotation W * C. Joints whose bone is not in
+    TPOSE_BONES take their parent's correction (a hand follows its forearm)."""
+    n = len(joints)
+    rest = np.zeros((n, 3))
+    for i, j in enumerate(joints):  # depth first: parents before children; zero rotations at rest
+        off = np.array([j.Offset.x, j.Offset.y, j.Offset.z], dtype=np.float64)
+        rest[i] = off if i not in parent_index else rest[parent_index[i]] + off
+    bvh_of = {name: i for i, name in smpl_of.items()}
+    corr = rot.identity((NUM_JOINTS,))
+    moved = []
+    for j, name in enumerate(JOINT_NAMES):
+        p = PARENTS[j]
+        if name in TPOSE_BONES and name in bvh_of and TPOSE_BONES[name][0] in bvh_of:
+            d = rest[bvh_of[TPOSE_BONES[name][0]]] - rest[bvh_of[name]]
+            if np.linalg.norm(d) > 1e-9:
+                want = np.asarray(TPOSE_BONES[name][1])
+                angle = np.degrees(np.arccos(np.clip(np.dot(d, want) / np.linalg.norm(d), -1.0, 1.0)))
+                if angle > REST_TOLERANCE_DEG:
+                    corr[j] = rot.between(want, d)
+                    moved.append(f"{name} {angle:.0f}")
+                continue
+        if p >= 0 and name not in TPOSE_BONES:
+            corr[j] = corr[p]
+    notes = [f"rest pose is not a T-pose (bones off by degrees: {', '.join(moved)}); compensated from the file's "
+             f"offsets"] if moved else []
+    return corr, notes
 
 
 def _check_bvh_text(path: str) -> None:

@@ -125,3 +125,20 @@ def to_6d(q: np.ndarray) -> np.ndarray:
     """Continuous 6D rotation representation (first two matrix columns), Zhou et al. 2019."""
     m = to_matrix(q)
     return np.concatenate([m[..., :, 0], m[..., :, 1]], axis=-1)
+
+
+def between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The shortest rotation taking direction a (3,) to direction b (3,)."""
+    a = np.asarray(a, dtype=np.float64) / np.linalg.norm(a)
+    b = np.asarray(b, dtype=np.float64) / np.linalg.norm(b)
+    axis = np.cross(a, b)
+    s, c = np.linalg.norm(axis), float(np.dot(a, b))
+    if s < 1e-12:
+        if c > 0:
+            return identity()
+        other = np.array([1.0, 0.0, 0.0]) if abs(a[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        axis, s = np.cross(a, other), 1.0
+        axis /= np.linalg.norm(axis)
+        return from_rotvec(axis * np.pi)
+    return from_rotvec(axis / s * np.arctan2(s, c))
+

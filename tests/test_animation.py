@@ -220,3 +220,40 @@ def test_picker_options(rng):
         pick_keyframes(feats, 4, must_include=[99999])
     with pytest.raises(ValueError, match="not in the feature joints"):
         rotation_features(q, JOINTS, {"left_knee": 2.0})
+
+
+def _rest_variant(joints, arm_down_deg: float):
+    """The test skeleton with the arms lowered by `arm_down_deg` in its rest pose (offsets rotated about Z)."""
+    out = []
+    for name, parent, o in joints:
+        side = 1 if name.startswith("Left") else -1
+        if name in ("LeftForeArm", "LeftHand", "RightForeArm", "RightHand"):
+            a = np.radians(arm_down_deg) * -side
+            c, s = np.cos(a), np.sin(a)
+            o = (c * o[0] - s * o[1], s * o[0] + c * o[1], o[2])
+        out.append((name, parent, o))
+    return out
+
+
+@pytest.mark.parametrize("down", [45.0, 84.0])  # an A-pose, and arms down (MocapBank-style)
+def test_bvh_rest_pose_other_than_t_pose_is_compensated(tmp_path, monkeypatch, down):
+    """The same motion (the left forearm bent 60 degrees) from a T-pose file and from a file whose rest pose has the
+    arms down gives the same SMPL rotations: the arms-down file's zero rotations are arms down, not a T-pose."""
+    import test_animation as me
+
+    n = 2
+    t_frames = {"LeftArm": np.array([[0, 0, 0], [-down, 0, 0]], float),
+                "RightArm": np.array([[0, 0, 0], [down, 0, 0]], float)}
+    _write_bvh(str(tmp_path / "t.bvh"), t_frames, n)
+    monkeypatch.setattr(me, "_BVH_JOINTS", _rest_variant(me._BVH_JOINTS, down))
+    _write_bvh(str(tmp_path / "down.bvh"), {}, n)  # frame 1 = rest = arms down
+    t = load_animation(str(tmp_path / "t.bvh"), keep_heading=True).rotations[1]
+    anim = load_animation(str(tmp_path / "down.bvh"), keep_heading=True)
+    assert any("rest pose is not a T-pose" in note and "left_shoulder" in note for note in anim.notes)
+    d = anim.rotations[1]
+    for j in ("left_shoulder", "right_shoulder", "left_elbow", "spine1"):
+        i = JOINT_INDEX[j]
+        angle = 2 * np.degrees(np.arccos(min(1.0, abs(float(np.dot(t[i], d[i]))))))
+        assert angle < 1.0, (j, angle)
+    # the T-pose file needs no correction and says nothing
+    assert not any("rest pose" in note for note in load_animation(str(tmp_path / "t.bvh")).notes)

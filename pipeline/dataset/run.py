@@ -233,9 +233,10 @@ def check_drape(cfg: Config, garment: Garment, status: dict) -> None:
         log.warning("%s", warning)
 
 
-def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = True, out=sys.stdout) -> dict:
+def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = True, out=None) -> dict:
     """Generate the dataset; returns the summary dict (also printed). A failed write (disk full) stops the run
     with one clear line; the .partial cache keeps every pose written and the same command resumes it."""
+    out = out or sys.stdout  # looked up per call: the caller may have replaced sys.stdout since import
     try:
         return _run_dataset(cfg, knn_file, show_progress, out)
     except CacheError as exc:

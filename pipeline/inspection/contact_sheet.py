@@ -9,7 +9,7 @@ import numpy as np
 from poses.atomic import atomic_path
 
 from pipeline.inspection.render import draw_mesh, frame_axes
-from pipeline.inspection.view_data import METRICS, CacheView
+from pipeline.inspection.view_data import METRICS, CacheView, pose_verdict
 
 TILE_INCHES = (3.0, 4.0)
 DPI = 100
@@ -50,7 +50,7 @@ def render_contact_sheet(view: CacheView, set_name: str, poses: list[int], out: 
         frame_axes(ax, np.concatenate([pv.settled, pv.body_vertices[pv.body_vertices[:, 1] > pv.settled[:, 1].min()
                                                                      - 5.0]]), "front")
         st = pv.status
-        verdict = "ok" if st["ok"] else (st["reason"] or "failed")
+        verdict = pose_verdict(st)
         ax.set_title(f"{set_name} {i}: {verdict}", fontsize=8)
     if values is not None and pc is not None:
         label, unit, _ = METRICS[metric]

@@ -156,3 +156,11 @@ def legend_html(metric: str, vmax: float, cmap: str = "viridis", steps: int = 9)
             f"<div style='height:12px;background:linear-gradient(to right,{','.join(cols)})'></div>"
             f"<div style='display:flex;justify-content:space-between'><span>0{u}</span>"
             f"<span>{vmax:g}{u}</span></div></div>")
+
+
+def pose_verdict(status: dict) -> str:
+    """'ok', 'not simulated' (a pose a .partial cache has not reached yet) or the failure reason."""
+    if not status.get("done", True):
+        return "not simulated"
+    return "ok" if status.get("ok") else (status.get("reason") or "failed")
+

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 
-from pipeline.inspection.view_data import METRICS, STATUS_METRICS, CacheView, colorize, legend_html
+from pipeline.inspection.view_data import METRICS, STATUS_METRICS, CacheView, colorize, legend_html, pose_verdict
 
 GARMENT_RGB = (110, 170, 235)
 SKINNED_RGB = (235, 170, 90)
@@ -157,7 +157,8 @@ class Viewer:
 
 
 def _status_markdown(set_name: str, i: int, st: dict, values, metric: str) -> str:
-    verdict = "ok" if st.get("ok") else f"**failed**: {st.get('reason') or 'not done'}"
+    verdict = pose_verdict(st)
+    verdict = verdict if verdict in ("ok", "not simulated") else f"**failed**: {verdict}"
     lines = [f"**{set_name} pose {i}**: {verdict}",
              f"converged: {bool(st.get('converged'))}, frames {int(st.get('frames', 0))} "
              f"({int(st.get('solver_steps', 0))} steps)",

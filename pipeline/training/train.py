@@ -78,10 +78,18 @@ def _read_set(cache: CacheReader, name: str, idx: np.ndarray) -> EvalSet:
                    cache.deltas(name, idx).astype(np.float64))
 
 
-def run_train(cfg: Config, out=sys.stdout) -> dict:
+def report_path(cfg: Config) -> str:
+    """train.report, or train_report.md beside the model."""
     t = cfg.train
+    return t.report or os.path.join(os.path.dirname(t.out) or ".", "train_report.md")
+
+
+def run_train(cfg: Config, out=None) -> dict:
+    out = out or sys.stdout  # looked up per call: the caller may have replaced sys.stdout since import
+    t = cfg.train
+    report = report_path(cfg)
     check_output_file(t.out, "model file (train.out)")
-    check_output_file(t.report, "training report (train.report)")
+    check_output_file(report, "training report (train.report)")
     if t.onnx:
         check_output_file(os.path.splitext(t.out)[0] + ".onnx", "ONNX model")
     try:
@@ -94,6 +102,7 @@ def run_train(cfg: Config, out=sys.stdout) -> dict:
 
 def _train(cfg: Config, cache: CacheReader, out) -> dict:
     t = cfg.train
+    report = report_path(cfg)
     say = lambda m: print(m, file=out)
     if "random" not in cache.set_names:
         raise UserError(f"{t.data}: the cache has no random pose set")
@@ -180,7 +189,7 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
                "inference_us": cost, "outputs": outputs}
     from pipeline.training.report import write_report
 
-    summary["outputs"].append(write_report(t.report, model, summary, eval_sets, errors_by_set))
+    summary["outputs"].append(write_report(report, model, summary, eval_sets, errors_by_set))
     say(format_train_summary(summary))
     return summary
 
