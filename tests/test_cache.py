@@ -2,7 +2,7 @@ import h5py
 import numpy as np
 import pytest
 
-from pipeline.caches.hdf5 import STATUS_FIELDS, CacheError, CacheReader, CacheWriter, StaticData
+from pipeline.caches.hdf5 import STATUS_FIELDS, CacheError, CacheReader, CacheWriteError, CacheWriter, StaticData
 
 
 def _static(v=30, j=24, c=5):
@@ -32,6 +32,13 @@ def test_round_trip(tmp_path):
     verts = np.random.default_rng(1).normal(size=(2, 30, 3))
     w.write_poses("random", np.array([1, 4]), verts, verts * 0.5, _status(2), ["", "not converged in 9 frames"])
     assert not (tmp_path / "c.h5").exists()  # only the .partial exists until finish
+    with pytest.raises(CacheWriteError, match=r"does not read back \(set 'random': 4 of 6 poses not simulated\)"):
+        w.finish()  # an incomplete cache is never given its final name
+    assert (tmp_path / "c.h5.partial").exists() and not (tmp_path / "c.h5").exists()
+    w = CacheWriter(path, "fp1", {"config": {"a": 1}, "seed": 3}, st)
+    assert w.resumed
+    rest = np.array([0, 2, 3, 5])
+    w.write_poses("random", rest, np.ones((4, 30, 3)), np.ones((4, 30, 3)), _status(4), [""] * 4)
     w.finish()
     with CacheReader(path) as r:
         s2 = r.static()
@@ -39,7 +46,7 @@ def test_round_trip(tmp_path):
         assert s2.joint_names == st.joint_names and s2.proxy_names == st.proxy_names
         assert r.set_names == ["random"]
         status = r.status("random")
-        assert list(np.flatnonzero(status["done"])) == [1, 4]
+        assert status["done"].all()
         assert status["reason"][4] == "not converged in 9 frames"
         assert np.allclose(r.vertices("random", 4), verts[1], atol=1e-6)
         assert np.allclose(r.deltas("random", 1), verts[0] * 0.5, atol=1e-6)
