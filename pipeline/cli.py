@@ -41,6 +41,8 @@ def _dataset_parser(sub) -> None:
     p.add_argument("--knn", help="keyframe pose set (.npz) for the nearest-neighbour part, simulated as set "
                                  "'keyframes'")
     p.add_argument("--no-usd", action="store_true", help="skip the USD cache")
+    p.add_argument("--shard", help="i/N: settle only this run's share of the batches (0 <= i < N; overrides "
+                                   "run.shard); each shard writes <name>.shard-i-of-N.h5, `clothgen merge` joins them")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -108,6 +110,12 @@ def _view_parsers(sub) -> None:
     r.add_argument("--vmax", type=float, help="top of the colour range (default per metric)")
     r.add_argument("--cols", type=int, default=4)
     r.add_argument("--out", default="out/contact_sheet.png")
+    m = sub.add_parser("merge", help="join the shard caches of `dataset --shard i/N` into one cache (+ USD)",
+                       description="Refuses shards of different runs, a missing shard or one given twice.")
+    m.add_argument("shards", nargs="+", help="the N shard caches (.h5)")
+    m.add_argument("--out", required=True, help="the merged cache (.h5); the USD caches are written beside it")
+    m.add_argument("--no-usd", action="store_true", help="skip the USD caches")
+    m.add_argument("--no-progress", action="store_true")
     c = sub.add_parser("validate", help="check a cache: schema, shapes, counts, NaN, status, USD against HDF5",
                        description="Exit 0 only when the cache is valid; otherwise each problem on a line, exit 1.")
     c.add_argument("cache")
@@ -151,6 +159,27 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def cmd_merge(args) -> int:
+    from sim.character import Character
+
+    from pipeline.dataset.merge import merge_shards
+    from pipeline.dataset.run import write_usd_caches
+    from pipeline.dataset.summary import format_summary, summarize_status
+
+    if not args.out.endswith(".h5"):
+        raise UserError(f"--out {args.out}: the merged cache must be an .h5 file")
+    check_output_file(args.out, "merged cache")
+    h5 = merge_shards(args.shards, args.out)
+    paths = [h5]
+    if not args.no_usd:
+        paths += write_usd_caches(h5, h5[:-3] + ".usdc", Character(), not args.no_progress)
+    summary = summarize_status(h5)
+    summary["outputs"] = paths
+    print(f"merged {len(args.shards)} shards")
+    print(format_summary(summary))
+    return 0
+
+
 def cmd_validate(args) -> int:
     from pipeline.caches.validate import validate_cache
 
@@ -182,7 +211,7 @@ def _dataset_overrides(args) -> list:
         ov += [("poses.count", args.poses), ("poses.preview_count", args.poses)]
     ov += _flag_edits(args, (("device", "run.device"), ("mode", "run.mode"), ("out", "output.dir"),
                              ("name", "output.name"), ("pose_file", "poses.file"), ("seed", "poses.seed"),
-                             ("batch", "run.batch_size"), ("workers", "run.workers")))
+                             ("batch", "run.batch_size"), ("workers", "run.workers"), ("shard", "run.shard")))
     if args.no_usd:
         ov.append(("output.usd", False))
     return ov
@@ -343,7 +372,7 @@ def cmd_poses(args) -> int:
 
 COMMANDS = {"dataset": cmd_dataset, "poses": cmd_poses, "knn-poses": cmd_knn, "walk": cmd_walk,
             "train": cmd_train, "view": cmd_view, "render": cmd_render, "bench": cmd_bench,
-            "validate": cmd_validate}
+            "validate": cmd_validate, "merge": cmd_merge}
 
 
 def main(argv: list[str] | None = None) -> int:

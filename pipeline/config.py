@@ -33,6 +33,7 @@ class RunConfig:
     solver: str = "vbd"  # the settle solver (sim.settle): Newton's VBD
     batch_size: int = 0  # worlds per model; 0: automatic (CPU 4, CUDA 256)
     continuous: str = "auto"  # refill worlds as poses finish: auto (on for CUDA), on, off (fixed batches)
+    shard: str = ""  # "i/N": settle only batches k with k % N == i (0 <= i < N); `clothgen merge` joins the shards
 
 
 @dataclass(frozen=True)
@@ -270,6 +271,21 @@ def load_config(path: str | None, edits: list[str | Edit] | None = None) -> Conf
     return build_config(data, source)
 
 
+def _shard_ok(text: str) -> bool:
+    if not text:
+        return True
+    parts = text.split("/")
+    return len(parts) == 2 and all(p.isdigit() for p in parts) and 0 <= int(parts[0]) < int(parts[1])
+
+
+def shard_of(cfg: Config) -> tuple[int, int]:
+    """(i, N) of run.shard; (0, 1) when the run is not sharded."""
+    if not cfg.run.shard:
+        return 0, 1
+    i, n = cfg.run.shard.split("/")
+    return int(i), int(n)
+
+
 def recorded_config(text: str, source: str) -> Config:
     """The typed config a cache was made with (its `config` attribute, JSON)."""
     try:
@@ -300,6 +316,7 @@ def validate(cfg: Config) -> None:
         (cfg.settle.transition_s >= 0, "settle.transition_s must be >= 0"),
         (cfg.settle.collide_every >= 1, "settle.collide_every must be >= 1"),
         (cfg.settle.start in ("transition", "skinned"), "settle.start must be transition or skinned"),
+        (_shard_ok(cfg.run.shard), f"run.shard must be \"i/N\" with 0 <= i < N, got {cfg.run.shard!r}"),
         (cfg.run.continuous in ("auto", "on", "off"), "run.continuous must be auto, on or off"),
         (cfg.settle.stages >= 1, "settle.stages must be >= 1"),
         (cfg.settle.stage_max_frames >= 1, "settle.stage_max_frames must be >= 1"),

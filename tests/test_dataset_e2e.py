@@ -57,7 +57,9 @@ def test_outputs_and_schema(full_run):
         rots = c.rotations("random")
         skin = SkinWeights(st.skin_indices, st.skin_weights)
         posed = lbs(st.rest_vertices[None] + c.deltas("random", slice(None)), skin, ch.skinning_matrices(rots))
-        assert np.abs(posed - c.vertices("random", slice(None))).max() < 2e-3
+        ok = status["ok"].astype(bool)
+        assert np.abs(posed[ok] - c.vertices("random", slice(None))[ok]).max() < 2e-3
+        assert not c.deltas("random", slice(None))[~ok].any()  # a failed pose holds no training data
     stage = Usd.Stage.Open(str(usd))
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Root/Garment"))
     assert mesh.GetPointsAttr().GetTimeSamples() == [0.0, 1.0, 2.0, 3.0]
@@ -221,3 +223,35 @@ def test_validate_names_what_is_wrong(full_run, tmp_path):
     assert any(f"pose {i}: ok with a failure reason" in p for p in problems)
     assert any("dataset.usdc: pose 3 differs from the HDF5 by 1 cm" in p for p in problems)
 
+
+
+def test_two_shards_merge_to_the_single_run(full_run, tmp_path, capsys):
+    """--shard 0/2 and 1/2 settle alternate batches; `clothgen merge` gives the single run's cache, bit for bit
+    (CPU), and refuses a missing shard, a repeated one, or a shard of another run."""
+    from pipeline.cli import main
+
+    ref_dir, _ = full_run
+    for i in (0, 1):
+        dataset.run_dataset(_cfg(tmp_path, extra=[f"run.shard='{i}/2'"]), show_progress=False)
+    shard = [str(tmp_path / f"dataset.shard-{i}-of-2.h5") for i in (0, 1)]
+    with h5py.File(shard[0], "r") as f:
+        assert f["sets/random/status/done"][...].tolist() == [True, True, False, False]  # batch 0 of 2
+    assert main(["merge", "--out", str(tmp_path / "m.h5"), shard[0]]) == 2
+    assert "shard(s) 1/2 missing" in capsys.readouterr().err
+    assert main(["merge", "--out", str(tmp_path / "m.h5"), shard[0], shard[0]]) == 2
+    assert "given twice" in capsys.readouterr().err
+    other = tmp_path / "other"
+    dataset.run_dataset(_cfg(other, extra=["run.shard='1/2'", "poses.seed=5"]), show_progress=False)
+    assert main(["merge", "--out", str(tmp_path / "m.h5"), shard[0], str(other / "dataset.shard-1-of-2.h5")]) == 2
+    assert "not a shard of the same run" in capsys.readouterr().err
+    assert main(["merge", "--out", str(tmp_path / "m.h5"), shard[1], shard[0]]) == 0
+    from pipeline.caches.validate import validate_cache
+
+    assert validate_cache(str(tmp_path / "m.h5")) == []  # the USD written beside it matches too
+    with CacheReader(str(tmp_path / "m.h5")) as a, CacheReader(str(ref_dir / "dataset.h5")) as b:
+        for key in ("vertices", "deltas"):
+            assert np.array_equal(getattr(a, key)("random", slice(None)), getattr(b, key)("random", slice(None)))
+        sa, sb = a.status("random"), b.status("random")
+        for k in sa:
+            if k != "wall_s":
+                assert np.array_equal(sa[k], sb[k]), k

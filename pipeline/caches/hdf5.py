@@ -257,19 +257,38 @@ class CacheWriter:
         return self.path
 
 
+def shard_mask(n: int, batch_size: int, shard: tuple[int, int]) -> np.ndarray:
+    """(n,) bool: the poses of shard (i, N), the batches k of `batch_size` poses with k % N == i."""
+    i, n_shards = shard
+    return (np.arange(n) // max(1, batch_size)) % n_shards == i
+
+
+def cache_shard(f: h5py.File) -> tuple[tuple[int, int], int]:
+    """((i, N), batch size) of an open cache; ((0, 1), 0) for a cache that is not a shard."""
+    shard = f.attrs.get("shard")
+    if shard is None:
+        return (0, 1), 0
+    i, n = json.loads(shard) if isinstance(shard, str) else shard
+    return (int(i), int(n)), int(f.attrs.get("batch_size", 1))
+
+
 def verify_complete(path: str, chunk: int = 64) -> list[str]:
     """Problems that make `path` not a complete cache ([] when it is): unreadable structure or data, poses not
-    done, ok poses whose vertices are zero (a write that never reached the disk) or not finite."""
+    done (a shard: its own poses), ok poses whose vertices are zero (a write that never reached the disk) or not
+    finite."""
     problems: list[str] = []
     try:
         with h5py.File(path, "r") as f:
             read_static(f)
+            shard, batch = cache_shard(f)
             for name in (f["sets"].keys() if "sets" in f else []):
                 g = f[f"sets/{name}"]
                 done = g["status/done"][...].astype(bool)
                 ok = g["status/ok"][...].astype(bool)
-                if not done.all():
-                    problems.append(f"set {name!r}: {int((~done).sum())} of {len(done)} poses not simulated")
+                mine = shard_mask(len(done), batch, shard) if shard[1] > 1 else np.ones(len(done), dtype=bool)
+                if not done[mine].all():
+                    problems.append(f"set {name!r}: {int((~done[mine]).sum())} of {int(mine.sum())} poses not "
+                                    f"simulated")
                 n = g["vertices"].shape[0]
                 for i0 in range(0, n, chunk):
                     i1 = min(n, i0 + chunk)

@@ -28,7 +28,7 @@ from sim.skinning import compute_skin_weights
 
 from pipeline.caches.hdf5 import CacheError, CacheReader, CacheWriter, StaticData, read_static
 from pipeline.caches.usd import proxy_segment_reader, write_usd_cache
-from pipeline.config import Config
+from pipeline.config import Config, shard_of
 from pipeline.errors import UserError
 from pipeline.outputs import check_output_dir, check_output_file
 from pipeline.progress import progress_bar
@@ -53,6 +53,7 @@ class Plan:
     continuous: bool  # refill finished worlds (GPU) rather than fixed batches (CPU: exact resume)
     h5_path: str
     usd_path: str
+    shard: tuple[int, int] = (0, 1)  # (i, N): this run settles the batches k with k % N == i
 
 
 def resolve_device(requested: str) -> str:
@@ -96,11 +97,12 @@ def check_dataset_outputs(cfg: Config, set_names: tuple[str, ...] = ("random", "
     out = cfg.output
     check_output_dir(out.dir, "output folder (output.dir)")
     base = os.path.join(out.dir, out.name)
-    check_output_file(base + ".h5", "HDF5 cache")
-    check_output_file(base + ".h5.partial", "partial HDF5 cache")
+    h5 = base + shard_suffix(shard_of(cfg)) + ".h5"
+    check_output_file(h5, "HDF5 cache")
+    check_output_file(h5 + ".partial", "partial HDF5 cache")
     if not cfg.poses.file:
         check_output_file(base + "_poses.npz", "pose set")
-    if out.usd:
+    if out.usd and not cfg.run.shard:
         for name in set_names:
             check_output_file(base + (".usdc" if name == "random" else f"_{name}.usdc"), "USD cache")
 
@@ -141,8 +143,14 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
     workers = 1 if cuda else max(1, min(cfg.run.workers or (os.cpu_count() or 1), n_batches))
     out = cfg.output
     continuous = cuda if cfg.run.continuous == "auto" else cfg.run.continuous == "on"
+    shard = shard_of(cfg)
     return Plan(device, mode, garment, authored, sets, batch, workers, continuous,
-                os.path.join(out.dir, out.name + ".h5"), os.path.join(out.dir, out.name + ".usdc"))
+                os.path.join(out.dir, out.name + shard_suffix(shard) + ".h5"),
+                os.path.join(out.dir, out.name + ".usdc"), shard)
+
+
+def shard_suffix(shard: tuple[int, int]) -> str:
+    return "" if shard[1] == 1 else f".shard-{shard[0]}-of-{shard[1]}"
 
 
 def material_warnings(cfg: Config) -> list[str]:
@@ -202,8 +210,10 @@ def sample_pose_set(cfg: Config, count: int, character: Character) -> PoseSet:
 
 
 def fingerprint(cfg: Config, plan: Plan) -> str:
+    """What a cache depends on: the config, mode, device kind, batching, the garment file, the poses and the
+    version. The shard is not in it (`clothgen merge` joins caches of the same fingerprint); the writer adds it."""
     h = hashlib.sha256()
-    h.update(cfg.to_json().encode())
+    h.update(json.dumps({**cfg.to_dict(), "run": {**cfg.to_dict()["run"], "shard": ""}}, sort_keys=True).encode())
     h.update(json.dumps([plan.mode, plan.device.split(":")[0], plan.batch_size]).encode())
     path = resolve_path(cfg.garment.path)
     with open(path, "rb") as fh:
@@ -263,10 +273,14 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out) ->
     print(f"  {plan.batch_size} worlds per model, {how}", file=out)
 
     fp = fingerprint(cfg, plan)
+    if plan.shard[1] > 1:
+        print(f"  shard {plan.shard[0]}/{plan.shard[1]}: batches k with k % {plan.shard[1]} == {plan.shard[0]} "
+              f"(join the shards with clothgen merge)", file=out)
     attrs = {"config": cfg.to_dict(), "config_source": cfg.source, "seed": cfg.poses.seed, "mode": plan.mode,
              "device": plan.device, "versions": package_versions(), "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
-             "units": "cm", "up_axis": "Y"}
-    writer = CacheWriter(plan.h5_path, fp, attrs)
+             "units": "cm", "up_axis": "Y", "merge_key": fp, "shard": list(plan.shard),
+             "batch_size": plan.batch_size}
+    writer = CacheWriter(plan.h5_path, hashlib.sha256(f"{fp}{plan.shard}".encode()).hexdigest(), attrs)
     try:
         if writer.resumed:
             with_static = read_static(writer.file)
@@ -309,7 +323,7 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out) ->
         pose_path = os.path.join(cfg.output.dir, cfg.output.name + "_poses.npz")
         plan.sets["random"].save(pose_path)
         paths.append(pose_path)
-    if cfg.output.usd:
+    if cfg.output.usd and plan.shard[1] == 1:
         paths += write_usd_caches(h5, plan.usd_path, character, show_progress)
     summary = summarize_status(h5)
     summary["outputs"] = paths
@@ -349,9 +363,10 @@ def _settle_set(writer: CacheWriter, name: str, ps: PoseSet, job: SettleJob, pla
     done = writer.done_mask(name)
     b = plan.batch_size
     batches = []
+    i_shard, n_shards = plan.shard
     for k, i0 in enumerate(range(0, len(ps), b)):
         idx = np.arange(i0, min(len(ps), i0 + b))
-        if not done[idx].all():
+        if k % n_shards == i_shard and not done[idx].all():
             batches.append((k, idx, ps.rotations[idx]))
     todo = sum(len(x[1]) for x in batches)
     if todo == 0:

@@ -8,6 +8,7 @@ so CPU runs stay deterministic.
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 
@@ -20,16 +21,16 @@ _worker: PoseSettler | None = None
 _queue = None
 
 
-def die_with_parent() -> None:
-    """End this process when the one that started it dies, even by kill -9 (no clean-up runs then): Linux's
-    parent-death signal, and a watchdog thread for the rest (the parent id changes when the parent goes)."""
+def die_with_parent(parent: int) -> None:
+    """End this process when `parent` (the pid of the process that started it) dies, even by kill -9 (no clean-up
+    runs then): Linux's parent-death signal, and a watchdog thread for the rest (the parent id changes when the
+    parent goes). A worker whose parent died while it was still importing ends at once."""
     import ctypes
     import os
     import signal
     import threading
     import time
 
-    parent = os.getppid()
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
@@ -46,11 +47,11 @@ def die_with_parent() -> None:
     threading.Thread(target=watch, daemon=True, name="die-with-parent").start()
 
 
-def _init(job: SettleJob, queue) -> None:
+def _init(parent: int, job: SettleJob, queue) -> None:
     global _worker, _queue
     from sim import quiet_warp
 
-    die_with_parent()
+    die_with_parent(parent)
     quiet_warp()
     _queue = queue
     _worker = PoseSettler(job)
@@ -81,9 +82,10 @@ def settle_poses(job: SettleJob, batches: list[tuple[int, np.ndarray, np.ndarray
 
     ctx = mp.get_context("spawn")
     manager = SyncManager(ctx=ctx)
-    manager.start(die_with_parent)
+    manager.start(die_with_parent, (os.getpid(),))
     queue = manager.Queue()
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init, initargs=(job, queue))
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init,
+                               initargs=(os.getpid(), job, queue))
     try:
         pending: set[Future] = {pool.submit(_run_remote, b, idx, rots) for b, idx, rots in batches}
         while pending:

@@ -16,6 +16,8 @@ def summarize_status(h5_path: str) -> dict:
     with CacheReader(h5_path) as cache:
         for name in cache.set_names:
             st = cache.status(name)
+            done = st["done"].astype(bool)  # a shard's cache holds its own poses only
+            st = {k: v[done] for k, v in st.items()}
             ok = st["ok"].astype(bool)
             n = len(ok)
             fin = ~st["non_finite"].astype(bool)
