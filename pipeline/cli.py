@@ -41,6 +41,11 @@ def _dataset_parser(sub) -> None:
     p.add_argument("--knn", help="keyframe pose set (.npz) for the nearest-neighbour part, simulated as set "
                                  "'keyframes'")
     p.add_argument("--no-usd", action="store_true", help="skip the USD cache")
+    p.add_argument("--executor", choices=["local", "ray"], default="local",
+                   help="local: this machine (default); ray: shards as Ray tasks, then merged (pip install '.[ray]')")
+    p.add_argument("--shards", type=int, default=0, help="ray: number of shards (default: one per GPU of the "
+                                                         "cluster, or per CPU)")
+    p.add_argument("--address", help="ray: the cluster to join (default: start a local one)")
     p.add_argument("--shard", help="i/N: settle only this run's share of the batches (0 <= i < N; overrides "
                                    "run.shard); each shard writes <name>.shard-i-of-N.h5, `clothgen merge` joins them")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -230,8 +235,15 @@ def cmd_dataset(args) -> int:
     from pipeline.dataset.run import run_dataset
 
     cfg = load_config(_config_path(args), _dataset_overrides(args))
-    summary = run_dataset(cfg, knn_file=args.knn or cfg.poses.keyframes_file or None,
-                          show_progress=not args.no_progress)
+    knn = args.knn or cfg.poses.keyframes_file or None
+    if args.executor == "ray":
+        from pipeline.dataset.ray_executor import run_on_ray
+
+        if cfg.run.shard:
+            raise UserError("--executor ray makes its own shards: drop --shard / run.shard")
+        summary = run_on_ray(cfg, args.shards, knn, args.address, show_progress=not args.no_progress)
+    else:
+        summary = run_dataset(cfg, knn_file=knn, show_progress=not args.no_progress)
     failed_all = all(d["ok"] == 0 for d in summary["sets"].values())
     return 1 if failed_all else 0
 

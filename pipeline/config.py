@@ -130,6 +130,7 @@ TrainConfig = dataclasses.make_dataclass(
         "__doc__": "`clothgen train`: the model's parameters (NearestNeighborDeformer's, same names) and the run's "
                    "data, outputs and held-out fractions.",
         "estimator_params": lambda self: {n: getattr(self, n) for n, _, _ in _estimator_fields()}})
+TrainConfig.__module__ = __name__  # picklable (worker processes, Ray tasks): make_dataclass names it `types.`
 
 
 @dataclass(frozen=True)

@@ -126,3 +126,10 @@ def test_recorded_config_of_an_older_cache_is_migrated():
     assert cfg.run.batch_size == 64 and cfg.poses.joints == Config().poses.joints
     with pytest.raises(UserError, match="old.h5: the recorded config is not JSON"):
         recorded_config("{nope", "old.h5")
+
+
+def test_config_pickles_for_worker_processes():
+    import pickle
+
+    cfg = load_config("configs/tshirt.toml", ["train.n_components=8"])
+    assert pickle.loads(pickle.dumps(cfg)) == cfg

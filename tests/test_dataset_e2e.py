@@ -255,3 +255,21 @@ def test_two_shards_merge_to_the_single_run(full_run, tmp_path, capsys):
         for k in sa:
             if k != "wall_s":
                 assert np.array_equal(sa[k], sb[k]), k
+
+
+def test_ray_shards_with_one_killed_equal_one_process(tmp_path, monkeypatch):
+    """`--executor ray`, 2 shards on a local Ray (CPU), shard 1's worker killed after its first batch: Ray retries
+    it, the retry resumes from its .partial, and the merged cache equals one process's, bit for bit."""
+    pytest.importorskip("ray")  # in the test extras: CI installs it
+    from pipeline.dataset.ray_executor import KILL_ENV, run_on_ray
+
+    extra = ["poses.preview_count=8", "output.usd=false"]
+    dataset.run_dataset(_cfg(tmp_path / "one", extra=extra), show_progress=False)
+    monkeypatch.setenv(KILL_ENV, "1:2")
+    summary = run_on_ray(_cfg(tmp_path / "ray", extra=extra), shards=2, show_progress=False)
+    assert (tmp_path / "ray" / ".killed-shard-1").exists()  # the fault really happened
+    assert summary["sets"]["random"]["poses"] == 8
+    with CacheReader(str(tmp_path / "ray" / "dataset.h5")) as a, CacheReader(str(tmp_path / "one" / "dataset.h5")) as b:
+        for key in ("vertices", "deltas"):
+            assert np.array_equal(getattr(a, key)("random", slice(None)), getattr(b, key)("random", slice(None)))
+        assert np.array_equal(a.status("random")["ok"], b.status("random")["ok"])

@@ -12,6 +12,7 @@ import logging
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,7 +27,7 @@ from sim.planner import plan_scene
 from sim.pose_settler import SettleJob
 from sim.skinning import compute_skin_weights
 
-from pipeline.caches.hdf5 import CacheError, CacheReader, CacheWriter, StaticData, read_static
+from pipeline.caches.hdf5 import CacheError, CacheReader, CacheWriter, StaticData, read_static, shard_mask
 from pipeline.caches.usd import proxy_segment_reader, write_usd_cache
 from pipeline.config import Config, shard_of
 from pipeline.errors import UserError
@@ -243,17 +244,20 @@ def check_drape(cfg: Config, garment: Garment, status: dict) -> None:
         log.warning("%s", warning)
 
 
-def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = True, out=None) -> dict:
+def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = True, out=None,
+                on_poses: Callable[[int], None] | None = None) -> dict:
     """Generate the dataset; returns the summary dict (also printed). A failed write (disk full) stops the run
-    with one clear line; the .partial cache keeps every pose written and the same command resumes it."""
+    with one clear line; the .partial cache keeps every pose written and the same command resumes it.
+    `on_poses(n)`: n more poses written (a distributed driver aggregates progress with it)."""
     out = out or sys.stdout  # looked up per call: the caller may have replaced sys.stdout since import
     try:
-        return _run_dataset(cfg, knn_file, show_progress, out)
+        return _run_dataset(cfg, knn_file, show_progress, out, on_poses)
     except CacheError as exc:
         raise UserError(str(exc)) from exc
 
 
-def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out) -> dict:
+def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
+                 on_poses: Callable[[int], None] | None) -> dict:
     t_start = time.perf_counter()
     plan = plan_run(cfg, knn_file)
     character = Character()
@@ -313,7 +317,7 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out) ->
             writer.create_set(name, ps.rotations, {"source": ps.source, "seed": -1 if ps.seed is None else ps.seed,
                                                    "meta": ps.meta, "source_files": list(ps.source_files)},
                               ps.per_pose)
-            _settle_set(writer, name, ps, job, plan, show_progress, out)
+            _settle_set(writer, name, ps, job, plan, show_progress, on_poses)
         writer.set_attrs({"wall_s": time.perf_counter() - t_start})
         h5 = writer.finish()
     finally:
@@ -359,14 +363,14 @@ def _static_data(g: Garment, rest: np.ndarray, drape_status: dict, character: Ch
 
 
 def _settle_set(writer: CacheWriter, name: str, ps: PoseSet, job: SettleJob, plan: Plan, show_progress: bool,
-                out) -> None:
+                on_poses: Callable[[int], None] | None) -> None:
     done = writer.done_mask(name)
     b = plan.batch_size
+    mine = shard_mask(len(ps), b, plan.shard)
     batches = []
-    i_shard, n_shards = plan.shard
     for k, i0 in enumerate(range(0, len(ps), b)):
         idx = np.arange(i0, min(len(ps), i0 + b))
-        if k % n_shards == i_shard and not done[idx].all():
+        if mine[i0] and not done[idx].all():
             batches.append((k, idx, ps.rotations[idx]))
     todo = sum(len(x[1]) for x in batches)
     if todo == 0:
@@ -374,12 +378,16 @@ def _settle_set(writer: CacheWriter, name: str, ps: PoseSet, job: SettleJob, pla
     t0 = time.perf_counter()
     verdicts: dict[int, bool] = {}  # latest ok per pose: a retry overwrites the first try
     retry_s = 0.0
-    with progress_bar(total=len(ps), initial=int(done.sum()), desc=f"settle {name}", enabled=show_progress) as bar:
+    with progress_bar(total=int(mine.sum()), initial=int(done[mine].sum()), desc=f"settle {name}",
+                      enabled=show_progress) as bar:
         def write(res) -> None:
             nonlocal retry_s
             retry_s += res.retry_s
             writer.write_poses(name, res.indices, res.vertices, res.deltas, res.status, res.reasons, res.ladder)
+            before = len(verdicts)
             verdicts.update(zip(res.indices.tolist(), res.status["ok"].tolist()))
+            if on_poses is not None and len(verdicts) > before:  # a retry rewrites poses already counted
+                on_poses(len(verdicts) - before)
             n_ok = sum(verdicts.values())
             bar.set_postfix(ok=n_ok, failed=len(verdicts) - n_ok)
 
