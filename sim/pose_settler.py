@@ -89,6 +89,13 @@ class SettledPoses:
             self.reasons[r] = other.reasons[o]
             self.ladder[r] = step
 
+    def select(self, rows: np.ndarray) -> "SettledPoses":
+        """The poses at `rows` (positions in this output) as an output of their own."""
+        rows = np.asarray(rows, dtype=np.int64)
+        return SettledPoses(self.batch_id, self.indices[rows], self.vertices[rows], self.deltas[rows],
+                            {k: v[rows] for k, v in self.status.items()}, [self.reasons[r] for r in rows],
+                            None if self.ladder is None else [self.ladder[r] for r in rows], 0.0)
+
 
 def assess(results: list[PoseResult], rotations: np.ndarray, character: Character, authored: np.ndarray,
            edges: np.ndarray, skin: SkinWeights, drape: np.ndarray, proxy_indices: np.ndarray,
@@ -213,8 +220,11 @@ class PoseSettler:
         return settler
 
     def run(self, batch_id: int, indices: np.ndarray, rotations: np.ndarray,
-            report: Callable[[int, int], None] | None) -> SettledPoses:
-        """A fixed batch (CPU: the result does not depend on what else was run or resumed)."""
+            report: Callable[[int, int], None] | None,
+            early: Callable[[SettledPoses], None] | None = None) -> SettledPoses:
+        """A fixed batch (CPU: the result does not depend on what else was run or resumed). `early` gets each pose
+        whose verdict is final as soon as it finishes (to be written at once: a crash loses only the poses in
+        flight); the returned output has every pose, final (retries done, batch wall time shared out)."""
         last = [0]
 
         def on_frame(frame: int, done: int) -> None:
@@ -222,22 +232,30 @@ class PoseSettler:
                 report(batch_id, done - last[0])
                 last[0] = done
 
+        def on_done(r) -> None:
+            one = self.postprocess(batch_id, indices[[r.index]], rotations[[r.index]], [r])
+            if not (self.job.retry.retries and self._retryable(one)[0]):
+                early(one)
+
         starts, start_rot = self._starts(rotations)
-        res = self.settler.run_stream(starts, rotations, start_rot, on_frame=on_frame)
+        res = self.settler.run_stream(starts, rotations, start_rot, on_frame=on_frame,
+                                      on_done=on_done if early is not None else None)
         out = self.postprocess(batch_id, indices, rotations, res)
         # the batch occupied the process for as long as its slowest pose: share that time out
         out.status["wall_s"] = np.full(len(indices), max(r.wall_s for r in res) / len(indices))
         return self.retry(out, rotations) if self.job.retry.retries else out
 
     def stream(self, indices: np.ndarray, rotations: np.ndarray, report: Callable[[int], None],
-               sink: Callable[[SettledPoses], None], chunk: int = 64) -> None:
-        """Continuous batching over all of `indices`; finished poses are post-processed in chunks on a helper
-        thread (numpy releases the GIL) while the GPU keeps settling, and handed to `sink` between frames."""
+               sink: Callable[[SettledPoses], None], chunk: int = 64, max_wait_s: float = 2.0) -> None:
+        """Continuous batching over all of `indices`; finished poses are post-processed in chunks (of `chunk`
+        poses, or whatever finished in `max_wait_s`: a crash loses little) on a helper thread (numpy releases the
+        GIL) while the GPU keeps settling, and handed to `sink` between frames."""
         from concurrent.futures import ThreadPoolExecutor
 
         starts, start_rot = self._starts(rotations)
         pending: list = []
         futures: list = []
+        first_pending = [0.0]
 
         def submit() -> None:
             rs = sorted(pending, key=lambda r: r.index)
@@ -246,16 +264,26 @@ class PoseSettler:
             futures.append(pool.submit(self.postprocess, len(futures), indices[local], rotations[local], rs))
 
         def on_done(r) -> None:
+            if not pending:
+                first_pending[0] = time.perf_counter()
             pending.append(r)
             report(1)
             if len(pending) >= chunk:
                 submit()
 
+        def on_frame(_frame: int, _done: int) -> None:
+            if pending and time.perf_counter() - first_pending[0] > max_wait_s:
+                submit()
+            hand_over()
+
         failed: list[SettledPoses] = []
 
         def keep(out: SettledPoses) -> None:
-            sink(out)
-            if self.job.retry.retries and self._retryable(out).any():
+            # a pose the ladder will retry is written after its retry: written now, a resumed run would skip it
+            again = self._retryable(out) if self.job.retry.retries else np.zeros(len(out.indices), dtype=bool)
+            if (~again).any():
+                sink(out.select(np.flatnonzero(~again)))
+            if again.any():
                 failed.append(out)
 
         def hand_over(block: bool = False) -> None:
@@ -263,8 +291,7 @@ class PoseSettler:
                 keep(futures.pop(0).result())
 
         with ThreadPoolExecutor(max_workers=1) as pool:
-            self.settler.run_stream(starts, rotations, start_rot, on_done=on_done,
-                                    on_frame=lambda _f, _d: hand_over())
+            self.settler.run_stream(starts, rotations, start_rot, on_done=on_done, on_frame=on_frame)
             if pending:
                 submit()
             hand_over(block=True)

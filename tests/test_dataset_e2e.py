@@ -85,6 +85,9 @@ def test_interrupted_run_resumes_to_the_same_cache(full_run, tmp_path, monkeypat
     with pytest.raises(KeyboardInterrupt):
         dataset.run_dataset(_cfg(tmp_path), show_progress=False)
     assert (tmp_path / "dataset.h5.partial").exists() and not (tmp_path / "dataset.h5").exists()
+    with h5py.File(tmp_path / "dataset.h5.partial", "r") as f:
+        # the first pose of batch 0 was committed as it finished; its batch-mate was still in flight
+        assert int(f["sets/random/status/done"][...].sum()) == 1
     seen = []
 
     def record(job, batches, workers, continuous, on_done, sink):
@@ -93,7 +96,7 @@ def test_interrupted_run_resumes_to_the_same_cache(full_run, tmp_path, monkeypat
 
     monkeypatch.setattr(dataset, "settle_poses", record)
     dataset.run_dataset(_cfg(tmp_path), show_progress=False)
-    assert calls == [0] and seen == [1]  # only the missing batch was computed
+    assert calls == [0] and seen == [0, 1]  # batch 0 (one pose lost in flight) and batch 1
     with CacheReader(str(tmp_path / "dataset.h5")) as a, CacheReader(str(ref_dir / "dataset.h5")) as b:
         assert np.array_equal(a.vertices("random", slice(None)), b.vertices("random", slice(None)))
         assert np.array_equal(a.deltas("random", slice(None)), b.deltas("random", slice(None)))
@@ -162,13 +165,13 @@ def test_disk_full_stops_cleanly_and_resumes(tmp_path, monkeypatch, full_run):
 
     def full_disk(self, name, indices, *a, **k):
         calls.append(list(indices))
-        if len(calls) == 2:  # the second batch meets a full disk half way through its writes
+        if indices[0] >= 2:  # the second batch's first pose meets a full disk half way through its writes
             self.file[f"sets/{name}/vertices"][indices[0]] = np.ones_like(self.file[f"sets/{name}/vertices"][0])
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         return real(self, name, indices, *a, **k)
 
     monkeypatch.setattr(hdf5.CacheWriter, "_write_poses", full_disk)
-    with pytest.raises(UserError, match=r"dataset.h5.partial: writing 2 poses of set 'random' failed \(No space"):
+    with pytest.raises(UserError, match=r"dataset.h5.partial: writing 1 pose of set 'random' failed \(No space"):
         dataset.run_dataset(_cfg(tmp_path, extra=["output.usd=false"]), show_progress=False)
     assert not (tmp_path / "dataset.h5").exists()
     with h5py.File(tmp_path / "dataset.h5.partial", "r") as f:

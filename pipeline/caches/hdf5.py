@@ -206,7 +206,7 @@ class CacheWriter:
                     status: dict[str, np.ndarray], reasons: list[str], ladder: list[str] | None = None) -> None:
         """Write settled poses (sorted indices) and flush, so a crash keeps them. The `done` flags are written
         last: a pose whose data did not reach the disk is never marked done."""
-        with _writing(self.partial, f"{len(indices)} poses of set {name!r}"):
+        with _writing(self.partial, f"{len(indices)} pose{'s' if len(indices) != 1 else ''} of set {name!r}"):
             self._write_poses(name, indices, vertices, deltas, status, reasons, ladder)
 
     def _write_poses(self, name: str, indices: np.ndarray, vertices: np.ndarray, deltas: np.ndarray,

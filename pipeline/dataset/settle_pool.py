@@ -58,7 +58,10 @@ def _init(parent: int, job: SettleJob, queue) -> None:
 
 
 def _run_remote(batch_id: int, indices: np.ndarray, rotations: np.ndarray) -> SettledPoses:
-    return _worker.run(batch_id, indices, rotations, lambda b, n: _queue.put((b, n)))
+    # progress and every pose whose verdict is final go back at once through the queue (the parent writes them);
+    # the batch's final output comes back as the result
+    return _worker.run(batch_id, indices, rotations, lambda b, n: _queue.put(("progress", n)),
+                       early=lambda out: _queue.put(("poses", out)))
 
 
 def settle_poses(job: SettleJob, batches: list[tuple[int, np.ndarray, np.ndarray]], workers: int,
@@ -76,7 +79,7 @@ def settle_poses(job: SettleJob, batches: list[tuple[int, np.ndarray, np.ndarray
     if workers <= 1 or len(batches) <= 1:
         worker = PoseSettler(job)
         for b, idx, rots in batches:
-            sink(worker.run(b, idx, rots, lambda _b, n: on_poses_done(n)))
+            sink(worker.run(b, idx, rots, lambda _b, n: on_poses_done(n), early=sink))
         return
     from multiprocessing.managers import SyncManager
 
@@ -90,10 +93,10 @@ def settle_poses(job: SettleJob, batches: list[tuple[int, np.ndarray, np.ndarray
         pending: set[Future] = {pool.submit(_run_remote, b, idx, rots) for b, idx, rots in batches}
         while pending:
             done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-            _drain(queue, on_poses_done)
+            _drain(queue, on_poses_done, sink)  # a batch's early poses are queued before its result returns
             for fut in done:
                 sink(fut.result())
-        _drain(queue, on_poses_done)
+        _drain(queue, on_poses_done, sink)
         pool.shutdown(wait=True)
     except BaseException:
         # Ctrl-C or a failed write: stop now, not after the batches in flight (what was written is kept)
@@ -105,10 +108,13 @@ def settle_poses(job: SettleJob, batches: list[tuple[int, np.ndarray, np.ndarray
         manager.shutdown()
 
 
-def _drain(queue, on_poses_done: Callable[[int], None]) -> None:
+def _drain(queue, on_poses_done: Callable[[int], None], sink: Callable[[SettledPoses], None]) -> None:
     while True:
         try:
-            _, n = queue.get_nowait()
+            kind, item = queue.get_nowait()
         except Exception:
             return
-        on_poses_done(n)
+        if kind == "poses":
+            sink(item)
+        else:
+            on_poses_done(item)
