@@ -19,7 +19,7 @@ import numpy as np
 from poses import rotations as rot
 from poses.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, PARENTS, mirror_name
 
-from .proxies import Capsule, capsule_sdf, segment_segment_distance
+from .proxies import Capsule, capsule_frame, capsule_sdf, segment_segment_distance
 
 # T-pose joint positions (cm) of the left side and the midline; the right side is mirrored (x -> -x).
 _TPOSE_HALF = {
@@ -232,12 +232,8 @@ class Character:
             length = float(np.linalg.norm(b - a))
             cap = trimesh.creation.capsule(height=max(length, 1e-6), radius=float(r[k]), count=[sections, sections])
             # trimesh's capsule is centred on the origin along +Z, its sphere centres `height` apart
-            z = (b - a) / length if length > 1e-9 else np.array([0.0, 0.0, 1.0])
-            tmp = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-            x = np.cross(tmp, z)
-            x /= np.linalg.norm(x)
-            y = np.cross(z, x)
-            v = cap.vertices @ np.stack([x, y, z]) + 0.5 * (a + b)
+            m = capsule_frame(a, b)
+            v = cap.vertices @ m[:3, :3] + m[3, :3]
             verts.append(v)
             faces.append(cap.faces + base)
             base += len(v)

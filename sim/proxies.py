@@ -63,3 +63,19 @@ def segment_segment_distance(p1: np.ndarray, q1: np.ndarray, p2: np.ndarray, q2:
     c1 = p1 + d1 * s[..., None]
     c2 = p2 + d2 * t[..., None]
     return np.linalg.norm(c1 - c2, axis=-1)
+
+
+def capsule_frame(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """4x4 row-vector matrix (rows x, y, z axes, then the origin) placing a Z-axis capsule centred between a and b:
+    the frame USD capsules and meshed capsules share."""
+    d = np.asarray(b, dtype=np.float64) - np.asarray(a, dtype=np.float64)
+    length = np.linalg.norm(d)
+    z = d / length if length > 1e-9 else np.array([0.0, 0.0, 1.0])
+    tmp = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(tmp, z)
+    x /= np.linalg.norm(x)
+    m = np.eye(4)
+    m[0, :3], m[1, :3], m[2, :3] = x, np.cross(z, x), z
+    m[3, :3] = 0.5 * (np.asarray(a) + np.asarray(b))
+    return m
+

@@ -74,3 +74,16 @@ def test_lbs_inverse_round_trip(character, shirt, rng):
     back, cond = inverse_lbs(posed, sw, m)
     assert np.abs(back - rest).max() < 1e-5
     assert np.all(cond < 1e3)
+
+
+def test_capsule_frame_puts_the_axis_ends_on_the_segment():
+    from sim.proxies import capsule_frame
+
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        a, b = rng.normal(size=3) * 20, rng.normal(size=3) * 20
+        m = capsule_frame(a, b)
+        half = np.linalg.norm(b - a) / 2
+        ends = np.array([[0, 0, -half, 1.0], [0, 0, half, 1.0]]) @ m  # row vectors, as USD
+        assert np.allclose(ends[0, :3], a) and np.allclose(ends[1, :3], b)
+        assert np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3))  # a rotation

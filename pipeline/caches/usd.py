@@ -12,21 +12,7 @@ from collections.abc import Callable
 import numpy as np
 
 from poses import rotations as rot
-
-
-def _capsule_frame(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """4x4 row-vector USD matrix placing a Z-axis capsule centred between a and b."""
-    d = b - a
-    length = np.linalg.norm(d)
-    z = d / length if length > 1e-9 else np.array([0.0, 0.0, 1.0])
-    tmp = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    x = np.cross(tmp, z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    m = np.eye(4)
-    m[0, :3], m[1, :3], m[2, :3] = x, y, z
-    m[3, :3] = 0.5 * (a + b)
-    return m
+from sim.proxies import capsule_frame
 
 
 def write_usd_cache(path: str, faces: np.ndarray, rest_vertices: np.ndarray, num_poses: int,
@@ -82,7 +68,7 @@ def write_usd_cache(path: str, faces: np.ndarray, rest_vertices: np.ndarray, num
             ok_attr.Set(bool(ok[i0 + k]), t)
             for c_idx, (_, op, height) in enumerate(caps):
                 a, b = pa[k, c_idx], pb[k, c_idx]
-                op.Set(Gf.Matrix4d(*_capsule_frame(a, b).ravel().tolist()), t)
+                op.Set(Gf.Matrix4d(*capsule_frame(a, b).ravel().tolist()), t)
                 height.Set(float(np.linalg.norm(b - a)), t)
         if progress is not None:
             progress(i1 - i0)
