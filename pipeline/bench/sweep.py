@@ -114,24 +114,8 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
         base = dataclasses.replace(base, substeps=10, max_frames=50, transition_s=0.2)
         cfg = dataclasses.replace(cfg, drape=dataclasses.replace(cfg.drape, max_frames=40))
     setups = {"full": make_setup(cfg, ch, "full", full, poses, device)}
-    ref_settings = dataclasses.replace(base, **REFERENCE) if not quick else dataclasses.replace(
-        base, substeps=15, iterations=4, tolerance_cm=0.005, max_frames=60)
-    check = dataclasses.replace(base, **REFERENCE_CHECK) if not quick else dataclasses.replace(
-        ref_settings, substeps=20, iterations=5)
-    key = _reference_key(cfg, poses, full.vertices, ref_settings, check, device=device)
-    ref_path = os.path.join(resume_dir, "sweep_reference.npz") if resume_dir else None
-    ref, d = _load_reference(ref_path, key)
-    if ref is None:
-        log(f"reference: {len(poses)} poses, {ref_settings.substeps} substeps x {ref_settings.iterations} "
-            f"iterations")
-        ref, ref_settler = settle_all(cfg, ch, setups["full"], ref_settings, poses, device)
-        chk, _ = settle_all(cfg, ch, setups["full"], check, poses, device, settler=ref_settler)
-        del ref_settler
-        d = 10.0 * np.linalg.norm(chk["positions"] - ref["positions"], axis=2)
-        if ref_path:
-            _save_reference(ref_path, key, ref, d)
-    else:
-        log(f"reference read from {ref_path}")
+    ref, d, key, ref_settings, check = _equilibrium_reference(cfg, ch, setups["full"], base, poses, device, quick,
+                                                              resume_dir, log)
     done_rows = _resumable_rows(resume_dir, key)
     out = {"device": device_name(device), "date": time.strftime("%Y-%m-%d"), "poses": len(poses), "labels": labels,
            "worlds_per_model": int(worlds or len(poses)),
@@ -194,6 +178,31 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
             f"dev {m['dev_mean_mm']:6.2f} / {m['dev_max_mm']:6.1f} mm  failed {m['failed']}")
     out["wall_s"] = time.perf_counter() - t_start
     return out
+
+
+def _equilibrium_reference(cfg: Config, ch: Character, setup, base: SettleSettings, poses: np.ndarray, device: str,
+                           quick: bool, resume_dir: str | None, log) -> tuple:
+    """(reference run, per-vertex deviation of the tighter check from it (mm), key, reference settings, check
+    settings); read back from `resume_dir` when the same reference was settled before."""
+    ref_settings = dataclasses.replace(base, **REFERENCE) if not quick else dataclasses.replace(
+        base, substeps=15, iterations=4, tolerance_cm=0.005, max_frames=60)
+    check = dataclasses.replace(base, **REFERENCE_CHECK) if not quick else dataclasses.replace(
+        ref_settings, substeps=20, iterations=5)
+    key = _reference_key(cfg, poses, setup.vertices, ref_settings, check, device=device)
+    ref_path = os.path.join(resume_dir, "sweep_reference.npz") if resume_dir else None
+    ref, d = _load_reference(ref_path, key)
+    if ref is None:
+        log(f"reference: {len(poses)} poses, {ref_settings.substeps} substeps x {ref_settings.iterations} "
+            f"iterations")
+        ref, ref_settler = settle_all(cfg, ch, setup, ref_settings, poses, device)
+        chk, _ = settle_all(cfg, ch, setup, check, poses, device, settler=ref_settler)
+        del ref_settler
+        d = 10.0 * np.linalg.norm(chk["positions"] - ref["positions"], axis=2)
+        if ref_path:
+            _save_reference(ref_path, key, ref, d)
+    else:
+        log(f"reference read from {ref_path}")
+    return ref, d, key, ref_settings, check
 
 
 def _load_reference(path: str | None, key: str) -> tuple[dict | None, np.ndarray | None]:
