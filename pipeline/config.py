@@ -392,6 +392,7 @@ def _other_checks(cfg: Config) -> list[tuple[bool, str]]:
         (q.max_strain > 0, "quality.max_strain must be positive"),
         (q.max_slide_cm > 0, "quality.max_slide_cm must be positive"),
         (q.max_drape_shift_cm > 0, "quality.max_drape_shift_cm must be positive"),
+        (0 < q.max_drape_moved_share <= 1, "quality.max_drape_moved_share must be in (0, 1]"),
         (all(isinstance(k, str) and k in retry_kinds for k in cfg.stability.retry_on),
          f"stability.retry_on: failure kinds are {', '.join(retry_kinds)}"),
         (cfg.settle.consecutive_frames >= 1, "settle.consecutive_frames must be >= 1"),

@@ -53,6 +53,16 @@ def drape_cache_path(garment: Garment, character: Character, material: ClothMate
     return cache_path("rest_drape", key)
 
 
+MOVED_CM = 5.0  # a vertex the drape moved farther than this from where it was authored counts as moved
+
+
+def placement_shift(rest: np.ndarray, authored: np.ndarray) -> dict[str, float]:
+    """How far the drape moved the garment from its authored placement: the median vertex (cm) and the share of
+    vertices that moved more than MOVED_CM (a garment sliding down moves most; one settling onto the body few)."""
+    d = np.linalg.norm(rest - authored, axis=1)
+    return {"shift_cm": float(np.median(d)), "moved_share": float(np.mean(d > MOVED_CM))}
+
+
 def settle_rest_drape(garment: Garment, character: Character, material: ClothMaterial, contact: ContactSettings,
                       settle: SettleSettings, drape: DrapeSettings, device: str,
                       versions: dict | None = None) -> tuple[np.ndarray, dict]:
@@ -64,7 +74,9 @@ def settle_rest_drape(garment: Garment, character: Character, material: ClothMat
                               versions or {})
     if os.path.isfile(cached):
         with np.load(cached) as data:
-            return data["rest"].astype(np.float64), {**json.loads(str(data["status"])), "cached": True}
+            rest = data["rest"].astype(np.float64)
+            return rest, {**json.loads(str(data["status"])), **placement_shift(rest, garment.vertices),
+                          "cached": True}
     s = dataclasses.replace(settle, transition_s=0.0, stages=1, max_frames=drape.max_frames,
                             tolerance_cm=drape.tolerance_cm, consecutive_frames=drape.consecutive_frames)
     settler = BatchSettler(garment.vertices, garment.faces, character, 1, material, contact, s, device)
@@ -75,7 +87,7 @@ def settle_rest_drape(garment: Garment, character: Character, material: ClothMat
     status = {"converged": bool(r.converged[0]), "frames": int(r.frames[0]),
               "residual_cm": float(r.residual_cm[0]), "force_residual": float(r.force_residual[0]),
               "force_residual_p99": float(r.force_residual_p99[0]), "wall_s": r.wall_s,
-              "shift_cm": float(np.median(np.linalg.norm(rest - garment.vertices, axis=1)))}
+              **placement_shift(rest, garment.vertices)}
     store(cached, {"rest": rest, "status": np.array(json.dumps(status))})
     return rest, status
 
@@ -85,10 +97,12 @@ def drape_problem(garment: Garment, status: dict, thresholds: QualityThresholds)
     or fell (not at rest, and its net force near its weight: nothing holds it up); a warning when it is only
     still moving a little."""
     shift = status.get("shift_cm", 0.0)
-    if shift > thresholds.max_drape_shift_cm:
+    moved = status.get("moved_share", 0.0)
+    if shift > thresholds.max_drape_shift_cm or moved > thresholds.max_drape_moved_share:
         return (f"{garment.source}: the rest drape moved the garment {shift:.1f} cm (median) from where it was "
-                f"authored (quality.max_drape_shift_cm = {thresholds.max_drape_shift_cm:g}): it does not stay on the "
-                f"body; check garment.offset, garment.units and its size"), ""
+                f"authored, {100 * moved:.0f} % of it more than {MOVED_CM:g} cm (quality.max_drape_shift_cm = "
+                f"{thresholds.max_drape_shift_cm:g}, max_drape_moved_share = {thresholds.max_drape_moved_share:g}): "
+                f"it does not stay on the body; check garment.offset, garment.units and its size"), ""
     if status["converged"]:
         return "", ""
     residual = status.get("force_residual", np.inf)

@@ -21,6 +21,7 @@ class QualityThresholds:
     # a pose whose garment ends this far (median over vertices, rest space) from the skinned rest drape has slid off
     max_slide_cm: float = 30.0  # (at the joint limits a shirt that stays on ends up to ~16 cm from its LBS)
     max_drape_shift_cm: float = 10.0  # the rest drape may move the authored garment this far (median) and no more
+    max_drape_moved_share: float = 0.25  # ... and move at most this share of its vertices more than 5 cm
 
 
 # what `judge` and the settle loop name a failure: the reason's text before the colon

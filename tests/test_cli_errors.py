@@ -63,6 +63,7 @@ def test_bad_input(tmp_path, case):
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]
     assert len(lines) == 1 and expect in lines[0], r.stderr
     assert "Traceback" not in r.stderr
+    assert "Warp CUDA warning" not in r.stderr and "Module " not in r.stderr  # no Warp start-up noise
     assert not out.exists() or not any(out.iterdir())
 
 

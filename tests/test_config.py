@@ -75,6 +75,20 @@ def test_rest_drape_checks_name_the_garment():
                          "shift_cm": 3.0})
     check_drape(cfg, g, {"converged": True, "frames": 90, "residual_cm": 0.001, "force_residual": 0.05,
                          "shift_cm": 3.3})
+    # a skirt that slid down a little in the median but with half of it far from where it was put
+    with pytest.raises(UserError, match=r"50 % of it more than 5 cm"):
+        check_drape(cfg, g, {"converged": True, "frames": 90, "residual_cm": 0.001, "shift_cm": 4.0,
+                             "moved_share": 0.5})
+
+
+def test_placement_shift_counts_vertices_that_moved():
+    from sim.drape import placement_shift
+
+    authored = np.zeros((10, 3))
+    rest = authored.copy()
+    rest[:3, 1] = -8.0  # three vertices dropped 8 cm
+    s = placement_shift(rest, authored)
+    assert s["moved_share"] == pytest.approx(0.3) and s["shift_cm"] == 0.0
 
 
 def test_a_pose_far_from_its_skinned_drape_fails_as_slid_off():
