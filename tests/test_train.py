@@ -92,7 +92,9 @@ def test_report_and_exports(trained):
     for word in ("LBS only", "PCA + MLP + NN", "Inference cost", "heat_worst.png", "explained_variance.png"):
         assert word in text
     assert (tmp / "report_files" / "heat_median.png").stat().st_size > 5000
-    assert s["inference_us"]["deltas (MLP + PCA + NN)"] > 0
+    assert s["inference_us"]["deltas (MLP + PCA + NN), numpy, 1 frame"] > 0
+    assert "low-frequency deltas, ONNX Runtime, 64 frames" in s["inference_us"]
+    assert "vertices > 5 mm" in text
 
 
 def test_save_load_round_trip_and_onnx(trained):
@@ -179,3 +181,18 @@ def test_knn_on_model_coefficients(trained, tmp_path):
     bad = load_config(None, ["knn.features='coeffs'", f"knn.model='{tmp_path}/none.npz'"])
     with pytest.raises(UserError, match="none.npz: model file not found"):
         run_keyframe_poses(bad, [str(tmp_path / "walk.npz")])
+
+
+def test_a_failed_onnx_export_keeps_the_model_and_the_report(tmp_path, monkeypatch):
+    import pipeline.training.onnx_export as ox
+
+    def broken(*a, **k):
+        raise ImportError("No module named 'skl2onnx'")
+
+    monkeypatch.setattr(ox, "export_onnx", broken)
+    make_cache(tmp_path / "c.h5", n_random=60, n_keys=4)
+    s = run_train(_cfg(tmp_path, "train.max_iter=50"))
+    assert "skl2onnx" in s["onnx_error"]
+    assert (tmp_path / "model.npz").exists() and (tmp_path / "report.md").exists()
+    assert not (tmp_path / "model.onnx").exists()
+    assert "The ONNX export failed" in (tmp_path / "report.md").read_text()

@@ -76,13 +76,17 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
              "Vertex error against the simulation, world space, mm (PCA reconstruction is the floor the basis allows).",
              ""]
     for name, r in summary["sets"].items():
-        lines += [f"## {name} ({r['poses']} poses)", "", "| method | mean | p95 | max |", "| --- | --- | --- | --- |"]
+        lines += [f"## {name} ({r['poses']} poses)", "", "| method | mean | p95 | max | vertices > 5 mm |",
+                  "| --- | --- | --- | --- | --- |"]
         for m, e in r["errors_mm"].items():
-            lines.append(f"| {m} | {e['mean']:.2f} | {e['p95']:.2f} | {e['max']:.2f} |")
+            lines.append(f"| {m} | {e['mean']:.2f} | {e['p95']:.2f} | {e['max']:.2f} | "
+                         f"{100 * e.get('over_5mm', float('nan')):.1f} % |")
         lines.append("")
-    lines += ["## Inference cost per frame (this CPU, median of 300 calls)", "", "| step | microseconds |",
+    lines += ["## Inference cost (this CPU, median of 200 calls, per call)", "", "| step | microseconds |",
               "| --- | --- |"]
     lines += [f"| {k} | {v:.0f} |" for k, v in summary["inference_us"].items()]
+    if summary.get("onnx_error"):
+        lines += ["", f"The ONNX export failed: {summary['onnx_error']}."]
     lines += ["", "## Plots", "", f"![error by method]({rel}/{os.path.basename(images['error_by_method'])})", "",
               f"![explained variance]({rel}/{os.path.basename(images['explained_variance'])})", "",
               f"![median pose]({rel}/{os.path.basename(images['heat_median'])})", "",

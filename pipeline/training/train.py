@@ -53,16 +53,34 @@ def vertex_errors_mm(model: GarmentModel, ev: EvalSet) -> dict[str, np.ndarray]:
 
 
 def summarize_errors(errors: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
-    return {k: {"mean": float(e.mean()), "p95": float(np.percentile(e, 95)), "max": float(e.max())}
-            for k, e in errors.items()}
+    """Per method: mean / p95 / max vertex error (mm) and the share of vertices over 5 mm."""
+    return {k: {"mean": float(e.mean()), "p95": float(np.percentile(e, 95)), "max": float(e.max()),
+                "over_5mm": float(np.mean(e > 5.0))} for k, e in errors.items()}
 
 
-def inference_cost_us(model: GarmentModel, rotations: np.ndarray, calls: int = 300) -> dict[str, float]:
-    """Median wall time of one frame (one pose) on this CPU, in microseconds."""
-    q = rotations[:1]
+def inference_cost_us(model: GarmentModel, rotations: np.ndarray, onnx_path: str | None = None,
+                      calls: int = 200) -> dict[str, float]:
+    """Median wall time on this CPU, in microseconds, of one frame and of a batch of 64 (per call): numpy deltas
+    (MLP + PCA + NN), numpy deltas + LBS, and the ONNX low-frequency graph (onnxruntime) when it is there."""
+    e = model.estimator
+    fns = {}
+    for n in (1, 64):
+        q = rotations[np.arange(n) % len(rotations)]
+        fns[f"deltas (MLP + PCA + NN), numpy, {n} frame{'s' if n > 1 else ''}"] = lambda q=q: e.predict(q)
+        fns[f"deltas + LBS, numpy, {n} frame{'s' if n > 1 else ''}"] = lambda q=q: model.predict(q)
+    if onnx_path is not None:
+        try:
+            import onnxruntime as ort
+
+            sess = ort.InferenceSession(onnx_path, providers=["CPUExecutionProvider"])
+            for n in (1, 64):
+                x = e.features(rotations[np.arange(n) % len(rotations)]).astype(np.float32)
+                fns[f"low-frequency deltas, ONNX Runtime, {n} frame{'s' if n > 1 else ''}"] = \
+                    lambda x=x: sess.run(None, {"features": x})
+        except ImportError:
+            pass
     out = {}
-    for name, fn in (("deltas (MLP + PCA + NN)", lambda: model.estimator.predict(q)),
-                     ("deltas + LBS", lambda: model.predict(q))):
+    for name, fn in fns.items():
         fn()
         t = []
         for _ in range(calls):
@@ -167,26 +185,30 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
         raise UserError(f"{cfg.source}: {exc}") from exc
     fit_s = time.perf_counter() - t0
     model = GarmentModel(estimator, skinning)
-    model.save(t.out)
+    model.save(t.out)  # first: nothing after the fit may lose it
     outputs = [t.out]
+    onnx_path, onnx_error = os.path.splitext(t.out)[0] + ".onnx", ""
     if t.onnx:
-        from pipeline.training.onnx_export import export_onnx
+        try:
+            from pipeline.training.onnx_export import export_onnx
 
-        onnx_path = os.path.splitext(t.out)[0] + ".onnx"
-        export_onnx(estimator, onnx_path)
-        outputs.append(onnx_path)
+            export_onnx(estimator, onnx_path)
+            outputs.append(onnx_path)
+        except Exception as exc:  # a missing skl2onnx / onnx, or a converter error: the model is already saved
+            onnx_error = f"{type(exc).__name__}: {exc}"
+            say(f"  note: the ONNX export failed ({onnx_error}); {t.out} and the report are written")
     results = {}
     errors_by_set = {}
     for ev in eval_sets:
         errs = vertex_errors_mm(model, ev)
         errors_by_set[ev.name] = errs
         results[ev.name] = {"poses": len(ev.rotations), "errors_mm": summarize_errors(errs)}
-    cost = inference_cost_us(model, rot_train)
+    cost = inference_cost_us(model, rot_train, onnx_path if onnx_path in outputs else None)
     summary = {"data": t.data, "usable": int(len(ok)), "failed": int(failed), "train": int(len(train_idx)),
                "test": int(len(test_idx)), "n_components": k, "vertices": v,
                "explained_variance": float(estimator.explained_variance_ratio_.sum()), "fit_s": fit_s,
                "mlp_epochs": estimator.mlp_iterations_, "keyframes_nn": int(len(estimator.keys_)), "sets": results,
-               "inference_us": cost, "outputs": outputs}
+               "inference_us": cost, "outputs": outputs, "onnx_error": onnx_error}
     from pipeline.training.report import write_report
 
     summary["outputs"].append(write_report(report, model, summary, eval_sets, errors_by_set))
@@ -200,10 +222,13 @@ def format_train_summary(s: dict) -> str:
              f"K = {s['n_components']} components explain {100 * s['explained_variance']:.2f} %; "
              f"fit {s['fit_s']:.1f} s ({s['mlp_epochs']} MLP epochs); {s['keyframes_nn']} keyframes in the NN set"]
     for name, r in s["sets"].items():
-        lines.append(f"{name} ({r['poses']} poses), vertex error mm:   mean     p95     max")
+        lines.append(f"{name} ({r['poses']} poses), vertex error mm:   mean     p95     max   > 5 mm")
         for method, e in r["errors_mm"].items():
-            lines.append(f"  {method:<22}                 {e['mean']:7.2f} {e['p95']:7.2f} {e['max']:7.2f}")
-    lines.append("inference per frame on this CPU: " + ", ".join(f"{k} {v:.0f} us" for k, v in s["inference_us"].items())
-                 + f" ({s['vertices']} vertices)")
+            lines.append(f"  {method:<22}                 {e['mean']:7.2f} {e['p95']:7.2f} {e['max']:7.2f} "
+                         f"{100 * e['over_5mm']:6.1f} %")
+    lines.append(f"inference on this CPU ({s['vertices']} vertices): "
+                 + ", ".join(f"{k} {v:.0f} us" for k, v in s["inference_us"].items()))
+    if s.get("onnx_error"):
+        lines.append(f"ONNX export failed: {s['onnx_error']}")
     lines += [f"wrote {p}" for p in s["outputs"]]
     return "\n".join(lines)
