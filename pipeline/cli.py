@@ -41,6 +41,8 @@ def _dataset_parser(sub) -> None:
     p.add_argument("--knn", help="keyframe pose set (.npz) for the nearest-neighbour part, simulated as set "
                                  "'keyframes'")
     p.add_argument("--no-usd", action="store_true", help="skip the USD cache")
+    p.add_argument("--eval", dest="eval_file", help="an animation whose frames are simulated as set 'eval' (poses "
+                                                    "the model never sees in training; overrides poses.eval_file)")
     p.add_argument("--executor", choices=["local", "ray"], default="local",
                    help="local: this machine (default); ray: shards as Ray tasks, then merged (pip install '.[ray]')")
     p.add_argument("--shards", type=int, default=0, help="ray: number of shards (default: one per GPU of the "
@@ -80,7 +82,10 @@ def _knn_parser(sub) -> None:
 
 
 def _walk_parser(sub) -> None:
-    p = sub.add_parser("walk", help="write the procedural walk animation (AMASS layout)")
+    p = sub.add_parser("walk", help="write a procedural animation (AMASS layout): the walk, or the reach-and-twist "
+                                    "motion for an evaluation set")
+    p.add_argument("--motion", choices=["walk", "reach"], default="walk",
+                   help="walk (the keyframe example) or reach (arms reaching, torso twisting: the eval set)")
     p.add_argument("--out", default="walk.npz")
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--fps", type=float, default=30.0)
@@ -96,6 +101,10 @@ def _train_parser(sub) -> None:
     p.add_argument("--out", help="model file (overrides train.out, default out/model.npz)")
     p.add_argument("--report", help="report file (overrides train.report)")
     p.add_argument("--components", type=int, help="PCA components (overrides train.n_components)")
+    p.add_argument("--learning-curve", metavar="N,N,...", help="instead of one model: fit on the first N training "
+                   "poses for each N and report the held-out errors (learning_curve.md beside the report)")
+    p.add_argument("--curve-components", metavar="K,K,...", help="learning curve: PCA sizes (default "
+                   "train.n_components)")
 
 
 def _view_parsers(sub) -> None:
@@ -216,7 +225,8 @@ def _dataset_overrides(args) -> list:
         ov += [("poses.count", args.poses), ("poses.preview_count", args.poses)]
     ov += _flag_edits(args, (("device", "run.device"), ("mode", "run.mode"), ("out", "output.dir"),
                              ("name", "output.name"), ("pose_file", "poses.file"), ("seed", "poses.seed"),
-                             ("batch", "run.batch_size"), ("workers", "run.workers"), ("shard", "run.shard")))
+                             ("batch", "run.batch_size"), ("workers", "run.workers"), ("shard", "run.shard"),
+                             ("eval_file", "poses.eval_file")))
     if args.no_usd:
         ov.append(("output.usd", False))
     return ov
@@ -273,6 +283,12 @@ def cmd_train(args) -> int:
     ov = _overrides(args) + _flag_edits(args, (("data", "train.data"), ("out", "train.out"),
                                                ("report", "train.report"), ("components", "train.n_components")))
     cfg = load_config(_config_path(args), ov)
+    if args.learning_curve:
+        from pipeline.training.learning_curve import run_learning_curve
+
+        ks = _int_list(args.curve_components, "--curve-components") if args.curve_components else None
+        run_learning_curve(cfg, _int_list(args.learning_curve, "--learning-curve"), ks)
+        return 0
     run_train(cfg)
     return 0
 
@@ -353,12 +369,13 @@ def _int_list(text: str, flag: str) -> tuple[int, ...]:
 
 
 def cmd_walk(args) -> int:
+    from poses.reach import write_reach
     from poses.walk import write_walk
 
     if args.seconds <= 0 or args.fps <= 0:
         raise UserError("walk: --seconds and --fps must be positive")
     check_output_file(args.out, "animation")
-    n = write_walk(args.out, args.seconds, args.fps)
+    n = (write_reach if args.motion == "reach" else write_walk)(args.out, args.seconds, args.fps)
     print(f"wrote {args.out}: {n} frames at {args.fps:g} fps (AMASS layout)")
     return 0
 

@@ -65,6 +65,8 @@ class PosesConfig:
     self_intersection_tol_cm: float = 1.0
     file: str = ""  # a pose-set .npz to use instead of sampling
     keyframes_file: str = ""  # a keyframe pose set (clothgen knn-poses) simulated as the set "keyframes"
+    eval_file: str = ""  # an animation (AMASS / BVH / pose set) whose frames are simulated as the set "eval": poses
+    eval_count: int = 64  # the model never saw in any form; this many evenly spaced frames of it
 
 
 @dataclass(frozen=True)
@@ -381,6 +383,7 @@ def _other_checks(cfg: Config) -> list[tuple[bool, str]]:
                                              for x in cfg.garment.offset),
          'garment.offset must be a list of 3 numbers or "auto"'),
         (cfg.poses.sigma > 0, f"poses.sigma must be positive, got {cfg.poses.sigma}"),
+        (cfg.poses.eval_count > 0, f"poses.eval_count must be positive, got {cfg.poses.eval_count}"),
         (cfg.poses.self_intersection_tol_cm >= 0, "poses.self_intersection_tol_cm must be >= 0"),
         (bool(cfg.poses.joints) and all(j in JOINT_INDEX for j in cfg.poses.joints),
          f"poses.joints: unknown joint(s) {[j for j in cfg.poses.joints if j not in JOINT_INDEX]} (known: "

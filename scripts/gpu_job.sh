@@ -7,7 +7,7 @@
 # then the sweep against the equilibrium reference (docs/benchmarks/README.md).
 set -u
 RES=${RES:-/tmp/results}
-STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order
+STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity
 want() { [[ ",$STAGES," == *",$1,"* ]]; }
 mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -45,5 +45,22 @@ echo "sweep start $(date -u +%T)" >> "$RES/stages.txt"
 python3 -m pipeline bench --stage sweep --device cuda --results "$RES" --budget "${SWEEP_BUDGET:-420}" \
   > "$RES/sweep.log" 2>&1
 echo "sweep end $(date -u +%T) rc $?" >> "$RES/stages.txt"
+fi
+if want fidelity; then  # issue 15: production set + keyframes + the unseen reach animation, train, learning curve
+echo "fidelity start $(date -u +%T)" >> "$RES/stages.txt"
+mkdir -p "$RES/fidelity"
+python3 -m pipeline walk --out /tmp/walk.npz > /dev/null 2>&1
+python3 -m pipeline walk --motion reach --out /tmp/reach.npz > /dev/null 2>&1
+python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/fidelity/knn.log" 2>&1
+python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --eval /tmp/reach.npz --no-usd --no-progress \
+  --batch "${BATCH:-1024}" --out /tmp/fid > "$RES/fidelity/dataset.log" 2>&1
+echo "fidelity dataset end $(date -u +%T) rc $?" >> "$RES/stages.txt"
+python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
+  --report "$RES/fidelity/train_report.md" > "$RES/fidelity/train.log" 2>&1
+echo "fidelity train end $(date -u +%T) rc $?" >> "$RES/stages.txt"
+python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
+  --report "$RES/fidelity/train_report.md" --learning-curve 250,500,1000,2000,5000 --curve-components 32,64,128 \
+  > "$RES/fidelity/learning_curve.log" 2>&1
+echo "fidelity curve end $(date -u +%T) rc $?" >> "$RES/stages.txt"
 fi
 echo "all done $(date -u +%T)" >> "$RES/stages.txt"

@@ -24,7 +24,7 @@ def _feature(q):
     return np.concatenate([rot.to_6d(q[:, JOINT_INDEX[j]]) for j in JOINTS], axis=1)
 
 
-def make_cache(path, n_random=800, n_keys=12, mode="production", ok=True, seed=0):
+def make_cache(path, n_random=800, n_keys=12, mode="production", ok=True, seed=0, n_eval=0):
     rng = np.random.default_rng(seed)
     ch = Character()
     rest, faces = grid_mesh(8, x=(-12.0, 12.0), y=(105.0, 135.0), z=6.5)
@@ -45,7 +45,11 @@ def make_cache(path, n_random=800, n_keys=12, mode="production", ok=True, seed=0
                     tuple(c.name for c in ch.proxies), *ch.proxy_arrays()[:1], *ch.proxy_arrays()[1:],
                     np.ones(len(ch.proxies), bool), {"converged": True})
     w = CacheWriter(str(path), "synthetic", {"mode": mode, "config": {"poses": {"joints": JOINTS}}}, st)
-    for name, ps, d in (("random", rand, deltas_for(rand.rotations)), ("keyframes", keys, kd)):
+    sets = [("random", rand, deltas_for(rand.rotations)), ("keyframes", keys, kd)]
+    if n_eval:  # poses of another distribution: a stand-in for frames of an unseen animation
+        ev, _ = sample_poses(n_eval, seed + 2, JOINTS, ch.bind_rotations, distribution="gaussian", sigma=0.3)
+        sets.append(("eval", ev, deltas_for(ev.rotations)))
+    for name, ps, d in sets:
         w.create_set(name, ps.rotations, {})
         verts = lbs(rest[None] + d, SkinWeights(skin.indices, skin.weights), ch.skinning_matrices(ps.rotations))
         n = len(ps)
@@ -65,7 +69,7 @@ def _cfg(tmp_path, *extra):
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("train")
-    make_cache(tmp / "c.h5")
+    make_cache(tmp / "c.h5", n_eval=20)
     summary = run_train(_cfg(tmp))
     return tmp, summary
 
@@ -196,3 +200,28 @@ def test_a_failed_onnx_export_keeps_the_model_and_the_report(tmp_path, monkeypat
     assert (tmp_path / "model.npz").exists() and (tmp_path / "report.md").exists()
     assert not (tmp_path / "model.onnx").exists()
     assert "The ONNX export failed" in (tmp_path / "report.md").read_text()
+
+
+def test_the_eval_animation_is_judged_apart(trained):
+    _, s = trained
+    ev = s["sets"]["eval animation (never seen)"]
+    assert ev["poses"] == 20
+    e = ev["errors_mm"]
+    assert e["PCA + MLP"]["mean"] < 0.2 * e["LBS only"]["mean"]  # the low-rank part carries over to other poses
+    assert set(e["PCA + MLP"]) == {"mean", "p95", "max", "over_5mm"}
+
+
+def test_learning_curve_falls_with_more_poses(tmp_path):
+    from pipeline.training.learning_curve import run_learning_curve
+
+    make_cache(tmp_path / "c.h5", n_random=400, n_keys=8, n_eval=20)
+    cfg = _cfg(tmp_path, "train.max_iter=800")
+    res = run_learning_curve(cfg, (20, 80, 320, 5000), (3, 6))
+    assert res["skipped_sizes"] == [5000] and {(r["n_components"], r["poses"]) for r in res["rows"]} == {
+        (3, 20), (3, 80), (3, 320), (6, 20), (6, 80), (6, 320)}
+    err = {(r["n_components"], r["poses"]): r["sets"]["held-out random poses"]["PCA + MLP"]["mean"] for r in res["rows"]}
+    assert err[(3, 320)] < err[(3, 20)]  # more poses, a better model
+    assert "eval animation (never seen)" in res["rows"][0]["sets"]
+    text = (tmp_path / "learning_curve.md").read_text()
+    assert "## held-out random poses" in text and (tmp_path / "learning_curve.png").stat().st_size > 5000
+

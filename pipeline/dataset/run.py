@@ -93,7 +93,7 @@ def load_authored_garment(cfg: Config, preview_edge_cm: float = 0.0) -> Garment:
         raise UserError(str(exc)) from exc
 
 
-def check_dataset_outputs(cfg: Config, set_names: tuple[str, ...] = ("random", "keyframes")) -> None:
+def check_dataset_outputs(cfg: Config, set_names: tuple[str, ...] = ("random", "keyframes", "eval")) -> None:
     """Every file the run will write can be written: checked before any input is loaded or pose settled."""
     out = cfg.output
     check_output_dir(out.dir, "output folder (output.dir)")
@@ -136,6 +136,8 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
             sets["keyframes"] = load_pose_set(knn_file)
         except PoseSetError as exc:
             raise UserError(str(exc)) from exc
+    if cfg.poses.eval_file:
+        sets["eval"] = eval_pose_set(cfg, character)
     n_max = max(len(s) for s in sets.values())
     cuda = device.startswith("cuda")
     batch = cfg.run.batch_size or (256 if cuda else 4)
@@ -195,6 +197,28 @@ def _placement_hint(character: Character, garment: Garment, offset) -> str:
         return (f"no translation clears it, the garment is small for the mannequin: garment.scale = {scaled[0]:g} "
                 f"with garment.offset = \"auto\" would (mannequin: README, Conventions); also check garment.units")
     return "no translation or scale up to 1.3 clears it: check garment.units, garment.up_axis and the mesh"
+
+
+def eval_pose_set(cfg: Config, character: Character) -> PoseSet:
+    """`poses.eval_count` evenly spaced frames of `poses.eval_file` (frames whose body intersects itself are left
+    out and counted): the `eval` set, an animation no keyframe came from."""
+    from poses.animation import AnimationError, load_animation
+
+    path = cfg.poses.eval_file
+    try:
+        anim = load_animation(path, cfg.knn.up_axis, cfg.knn.keep_heading, cfg.knn.bvh_joint_map)
+    except AnimationError as exc:
+        raise UserError(str(exc)) from exc
+    pen = character.self_penetration(anim.rotations, character.proxy_pairs_to_check())
+    usable = np.flatnonzero(pen <= cfg.poses.self_intersection_tol_cm)
+    if len(usable) == 0:
+        raise UserError(f"{path}: every frame has the body intersecting itself; no eval set")
+    pick = usable[np.unique(np.linspace(0, len(usable) - 1, min(cfg.poses.eval_count, len(usable))).round()
+                            .astype(np.int64))]
+    return PoseSet(rotations=anim.rotations[pick], source="eval:animation",
+                   meta={"frames_total": len(anim.rotations), "rejected": int(len(anim.rotations) - len(usable)),
+                         "drawn": len(anim.rotations)},
+                   per_pose={"frame_index": pick}, source_files=(path,))
 
 
 def sample_pose_set(cfg: Config, count: int, character: Character) -> PoseSet:

@@ -118,10 +118,25 @@ def run_train(cfg: Config, out=None) -> dict:
         return _train(cfg, cache, out)
 
 
-def _train(cfg: Config, cache: CacheReader, out) -> dict:
+@dataclass
+class TrainingData:
+    """What a fit needs and what it is judged on, read from a cache: the split of the usable random poses, the
+    keyframes of the nearest-neighbour set, and the evaluation sets (held-out random poses, held-out keyframes,
+    the keyframes in the NN set, and the eval animation)."""
+
+    train_idx: np.ndarray  # rows of the random set used for fitting
+    test_idx: np.ndarray  # rows held out
+    failed: int  # random poses excluded (not ok)
+    key_rot: np.ndarray | None  # (M, J, 4) keyframes of the NN set
+    key_del: np.ndarray | None  # (M, V, 3)
+    eval_sets: list[EvalSet]
+    skinning: SkinningData
+    joints: list[str]
+    vertices: int
+
+
+def prepare(cfg: Config, cache: CacheReader, say=lambda m: None) -> TrainingData:
     t = cfg.train
-    report = report_path(cfg)
-    say = lambda m: print(m, file=out)
     if "random" not in cache.set_names:
         raise UserError(f"{t.data}: the cache has no random pose set")
     st = cache.static()
@@ -136,22 +151,7 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
         f"{len(st.rest_vertices)} vertices")
     tr, te = _split(len(ok), t.test_fraction, t.random_state)
     train_idx, test_idx = ok[tr], ok[te]
-    k = t.n_components
-    if k >= len(train_idx):
-        mode = str(cache.attrs().get("mode", ""))
-        if mode != "preview":
-            raise UserError(f"{t.data}: train.n_components = {k} needs more than the {len(train_idx)} training "
-                            f"poses; lower train.n_components or simulate more poses")
-        k = max(1, len(train_idx) - 1)
-        say(f"  note: preview cache: n_components lowered from {t.n_components} to {k} (training poses: "
-            f"{len(train_idx)})")
     made_with = recorded_config(cache.attrs().get("config", "{}"), t.data)
-    joints = list(t.joints or made_with.poses.joints)
-    v = len(st.rest_vertices)
-    incremental = len(train_idx) * 3 * v * 8 > t.memory_mb * 2**20
-    estimator = NearestNeighborDeformer(**{**t.estimator_params(), "n_components": k,
-                                           "hidden_layers": tuple(t.hidden_layers), "joints": tuple(joints)},
-                                        incremental_pca_batch=max(4 * k, 256) if incremental else 0)
     key_rot = key_del = None
     eval_sets = [_read_set(cache, "random", test_idx)]
     eval_sets[0].name = "held-out random poses"
@@ -172,10 +172,50 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
             seen = _read_set(cache, "keyframes", kok[nn_i])
             seen.name = "keyframes in the NN set"
             eval_sets.append(seen)
-    rot_train = cache.rotations("random")[train_idx]
-    reader = lambda i0, i1: cache.deltas("random", train_idx[i0:i1]).astype(np.float64)
+    if "eval" in cache.set_names:  # frames of an animation the keyframes did not come from: never seen in any form
+        est = cache.status("eval")
+        eok = np.flatnonzero(est["ok"].astype(bool) & est["done"].astype(bool))
+        say(f"  eval animation: {len(eok)} usable frames ({len(est['ok']) - len(eok)} failed, excluded)")
+        if len(eok):
+            ev = _read_set(cache, "eval", eok)
+            ev.name = "eval animation (never seen)"
+            eval_sets.append(ev)
     skinning = SkinningData(st.rest_vertices, st.skin_indices, st.skin_weights, st.tpose_joints, st.bind_rotations,
                             st.faces)
+    return TrainingData(train_idx, test_idx, failed, key_rot, key_del, eval_sets, skinning,
+                        list(t.joints or made_with.poses.joints), len(st.rest_vertices))
+
+
+def make_estimator(cfg: Config, n_components: int, n_train: int, data: TrainingData) -> NearestNeighborDeformer:
+    """The [train] estimator for `n_train` poses: IncrementalPCA when their deltas would pass train.memory_mb."""
+    t = cfg.train
+    incremental = n_train * 3 * data.vertices * 8 > t.memory_mb * 2**20
+    return NearestNeighborDeformer(**{**t.estimator_params(), "n_components": n_components,
+                                      "hidden_layers": tuple(t.hidden_layers), "joints": tuple(data.joints)},
+                                   incremental_pca_batch=max(4 * n_components, 256) if incremental else 0)
+
+
+def _train(cfg: Config, cache: CacheReader, out) -> dict:
+    t = cfg.train
+    report = report_path(cfg)
+    say = lambda m: print(m, file=out)
+    data = prepare(cfg, cache, say)
+    train_idx, test_idx, eval_sets = data.train_idx, data.test_idx, data.eval_sets
+    key_rot, key_del, skinning, v, failed = data.key_rot, data.key_del, data.skinning, data.vertices, data.failed
+    ok = np.concatenate([train_idx, test_idx])
+    k = t.n_components
+    if k >= len(train_idx):
+        mode = str(cache.attrs().get("mode", ""))
+        if mode != "preview":
+            raise UserError(f"{t.data}: train.n_components = {k} needs more than the {len(train_idx)} training "
+                            f"poses; lower train.n_components or simulate more poses")
+        k = max(1, len(train_idx) - 1)
+        say(f"  note: preview cache: n_components lowered from {t.n_components} to {k} (training poses: "
+            f"{len(train_idx)})")
+    estimator = make_estimator(cfg, k, len(train_idx), data)
+    incremental = estimator.incremental_pca_batch > 0
+    rot_train = cache.rotations("random")[train_idx]
+    reader = lambda i0, i1: cache.deltas("random", train_idx[i0:i1]).astype(np.float64)
     say(f"  training on {len(train_idx)} poses ({'IncrementalPCA' if incremental else 'PCA'}, K = {k}, MLP "
         f"{'x'.join(map(str, t.hidden_layers))} {t.activation}); evaluating on {len(test_idx)} held-out poses")
     t0 = time.perf_counter()
