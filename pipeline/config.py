@@ -59,7 +59,7 @@ class PosesConfig:
     count: int = 5000  # production
     preview_count: int = 32
     seed: int = 0
-    distribution: str = "uniform"  # uniform or gaussian (around each joint's neutral)
+    distribution: str = "uniform"  # uniform or gaussian (around each joint's neutral), or remix (of remix_files)
     sigma: float = 0.4  # gaussian width in normalised limit units
     joints: list = field(default_factory=lambda: list(TSHIRT_JOINTS))
     self_intersection_tol_cm: float = 1.0
@@ -67,6 +67,9 @@ class PosesConfig:
     keyframes_file: str = ""  # a keyframe pose set (clothgen knn-poses) simulated as the set "keyframes"
     eval_file: str = ""  # an animation (AMASS / BVH / pose set) whose frames are simulated as the set "eval": poses
     eval_count: int = 64  # the model never saw in any form; this many evenly spaced frames of it
+    remix_files: list = field(default_factory=list)  # animations whose frames distribution = "remix" recombines
+    selection: str = "random"  # random, or most_different: greedy farthest-point pick from candidates x count poses
+    candidates: int = 8
 
 
 @dataclass(frozen=True)
@@ -306,7 +309,12 @@ def validate(cfg: Config) -> None:
         (cfg.run.workers >= 0, "run.workers must be >= 0 (0 = one per core)"),
         (cfg.poses.count > 0, f"poses.count must be positive, got {cfg.poses.count}"),
         (cfg.poses.preview_count > 0, f"poses.preview_count must be positive, got {cfg.poses.preview_count}"),
-        (cfg.poses.distribution in ("uniform", "gaussian"), "poses.distribution must be uniform or gaussian"),
+        (cfg.poses.distribution in ("uniform", "gaussian", "remix"),
+         "poses.distribution must be uniform, gaussian or remix"),
+        (cfg.poses.distribution != "remix" or bool(cfg.poses.remix_files),
+         "poses.distribution = remix needs poses.remix_files (animations to recombine)"),
+        (cfg.poses.selection in ("random", "most_different"), "poses.selection must be random or most_different"),
+        (cfg.poses.candidates >= 1, "poses.candidates must be >= 1"),
         (cfg.run.solver in ("vbd",), f"run.solver: unknown solver {cfg.run.solver!r} (available: vbd)"),
         (cfg.settle.substeps >= 1, "settle.substeps must be >= 1"),
         (cfg.settle.iterations >= 1, "settle.iterations must be >= 1"),

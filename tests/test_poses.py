@@ -125,3 +125,56 @@ def test_swing_twist_recomposes():
     assert np.allclose(sw @ axis, 0.0, atol=1e-9)
     back = rot.multiply(rot.from_rotvec(sw), rot.from_rotvec(tw[:, None] * axis))
     assert np.allclose(np.abs(np.sum(back * q, axis=-1)), 1.0, atol=1e-9)
+
+
+def test_most_different_covers_the_pool_better_than_random(character):
+    from poses.keyframes import rotation_features, standardise
+    from poses.selection import most_different
+
+    pool, _ = sample_poses(800, 4, JOINTS, character.bind_rotations)
+    f = standardise(rotation_features(pool.rotations, JOINTS))
+    pick = most_different(f, 40, seed=1)
+    assert len(set(pick.tolist())) == 40 and np.array_equal(pick, most_different(f, 40, seed=1))
+    rand = np.random.default_rng(1).choice(len(f), 40, replace=False)
+
+    def coverage(idx):  # the covering radius: distance of the worst-covered pool pose to its nearest picked one
+        return np.linalg.norm(f[:, None] - f[idx][None], axis=2).min(axis=1).max()
+
+    def spread(idx):  # the closest two picked poses
+        d = np.linalg.norm(f[idx][:, None] - f[idx][None], axis=2)
+        return d[np.triu_indices(len(idx), 1)].min()
+
+    assert coverage(pick) < coverage(rand) and spread(pick) > 1.5 * spread(rand)
+
+
+def test_remix_takes_each_bone_group_from_a_frame(character):
+    from poses.selection import BONE_GROUPS, remix
+    from poses.walk import walk_cycle
+
+    frames, _ = walk_cycle(6.0, 30.0)
+    q, rejected = remix(frames, 50, seed=3)
+    again, _ = remix(frames, 50, seed=3)
+    assert q.shape == (50, 24, 4) and np.array_equal(q, again) and rejected == 0
+    canon = rot.canonical(frames)
+    for group in BONE_GROUPS.values():
+        idx = [JOINT_INDEX[j] for j in group]
+        for p in q[:10]:
+            assert np.abs(canon[:, idx] - p[idx][None]).max(axis=(1, 2)).min() < 1e-12  # a real frame's rotations
+    # the groups come from different frames: the remix is not just the frames again
+    whole = np.abs(canon[None] - q[:, None]).max(axis=(2, 3)).min(axis=1)
+    assert (whole > 1e-6).mean() > 0.9
+
+
+def test_pose_sources_from_the_config(character, tmp_path):
+    from pipeline.config import load_config
+    from pipeline.dataset.run import sample_pose_set
+    from poses.walk import write_walk
+
+    write_walk(str(tmp_path / "w.npz"), seconds=4.0)
+    far = sample_pose_set(load_config(None, ["poses.selection='most_different'", "poses.candidates=4"]), 30,
+                          character)
+    assert len(far) == 30 and far.meta["selection"] == "most_different" and far.meta["pool"] == 120
+    mix = sample_pose_set(load_config(None, ["poses.distribution='remix'", f"poses.remix_files=['{tmp_path}/w.npz']"]),
+                          20, character)
+    assert len(mix) == 20 and mix.meta["distribution"] == "remix"
+    assert np.all(character.self_penetration(mix.rotations, character.proxy_pairs_to_check()) <= 1.0)

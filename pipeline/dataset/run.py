@@ -222,15 +222,39 @@ def eval_pose_set(cfg: Config, character: Character) -> PoseSet:
 
 
 def sample_pose_set(cfg: Config, count: int, character: Character) -> PoseSet:
-    """Random poses from the config's [poses] section, without body self-intersections."""
+    """The random set from the config's [poses] section, without body self-intersections: drawn within the limits
+    (uniform / gaussian) or remixed from animations per bone group, then optionally thinned from a pool of
+    `candidates` x count to the `count` most different (poses.selection)."""
+    from poses.animation import AnimationError, load_animation
+    from poses.keyframes import rotation_features, standardise
+    from poses.selection import most_different, remix
+
+    p = cfg.poses
     pairs = character.proxy_pairs_to_check()
-    tol = cfg.poses.self_intersection_tol_cm
+    reject = lambda q: character.self_penetration(q, pairs) > p.self_intersection_tol_cm
+    pool = count * p.candidates if p.selection == "most_different" else count
     try:
-        ps, _ = sample_poses(count, cfg.poses.seed, cfg.poses.joints, character.bind_rotations,
-                             cfg.poses.distribution, cfg.poses.sigma,
-                             reject=lambda q: character.self_penetration(q, pairs) > tol)
+        if p.distribution == "remix":
+            frames = []
+            for path in p.remix_files:
+                try:
+                    frames.append(load_animation(path, cfg.knn.up_axis, cfg.knn.keep_heading,
+                                                 cfg.knn.bvh_joint_map).rotations)
+                except AnimationError as exc:
+                    raise UserError(str(exc)) from exc
+            q, rejected = remix(np.concatenate(frames), pool, p.seed, reject=reject)
+            ps = PoseSet(q, seed=p.seed, source="random", source_files=tuple(p.remix_files),
+                         meta={"distribution": "remix", "joints": list(p.joints), "drawn": pool + rejected,
+                               "rejected": rejected})
+        else:
+            ps, _ = sample_poses(pool, p.seed, p.joints, character.bind_rotations, p.distribution, p.sigma,
+                                 reject=reject)
     except ValueError as exc:
         raise UserError(f"{cfg.source}: {exc}") from exc
+    if p.selection == "most_different":
+        pick = np.sort(most_different(standardise(rotation_features(ps.rotations, list(p.joints))), count, p.seed))
+        ps = PoseSet(ps.rotations[pick], seed=p.seed, source=ps.source, source_files=ps.source_files,
+                     meta={**ps.meta, "selection": "most_different", "pool": pool})
     return ps
 
 
