@@ -130,6 +130,13 @@ def _view_parsers(sub) -> None:
     m.add_argument("--out", required=True, help="the merged cache (.h5); the USD caches are written beside it")
     m.add_argument("--no-usd", action="store_true", help="skip the USD caches")
     m.add_argument("--no-progress", action="store_true")
+    b = sub.add_parser("export-bvh", help="write a pose set (or a cache's set) as a BVH animation, frame i = pose i",
+                       description="The mannequin's skeleton (SMPL joint names, T-pose rest, cm, Y-up), one pose per "
+                                   "frame, for tools that read only BVH.")
+    b.add_argument("source", help="a pose set (.npz) or a cache (.h5)")
+    b.add_argument("--set", dest="set_name", default="random", help="the cache's pose set (random, keyframes, eval)")
+    b.add_argument("--out", required=True)
+    b.add_argument("--fps", type=float, default=30.0)
     c = sub.add_parser("validate", help="check a cache: schema, shapes, counts, NaN, status, USD against HDF5",
                        description="Exit 0 only when the cache is valid; otherwise each problem on a line, exit 1.")
     c.add_argument("cache")
@@ -191,6 +198,34 @@ def cmd_merge(args) -> int:
     summary["outputs"] = paths
     print(f"merged {len(args.shards)} shards")
     print(format_summary(summary))
+    return 0
+
+
+def cmd_export_bvh(args) -> int:
+    from poses.bvh_export import write_bvh
+    from poses.poseset import PoseSetError, load_pose_set
+    from sim.character import Character
+
+    check_output_file(args.out, "BVH file")
+    if args.fps <= 0:
+        raise UserError("--fps must be positive")
+    if args.source.endswith(".h5"):
+        from pipeline.caches.hdf5 import CacheError, CacheReader
+
+        try:
+            with CacheReader(args.source) as c:
+                if args.set_name not in c.set_names:
+                    raise UserError(f"{args.source}: no pose set {args.set_name!r} (sets: {', '.join(c.set_names)})")
+                rotations = c.rotations(args.set_name)
+        except CacheError as exc:
+            raise UserError(str(exc)) from exc
+    else:
+        try:
+            rotations = load_pose_set(args.source).rotations
+        except PoseSetError as exc:
+            raise UserError(str(exc)) from exc
+    write_bvh(args.out, rotations, Character().offsets, args.fps)
+    print(f"wrote {args.out}: {len(rotations)} frames (frame i = pose i) at {args.fps:g} fps")
     return 0
 
 
@@ -401,7 +436,7 @@ def cmd_poses(args) -> int:
 
 COMMANDS = {"dataset": cmd_dataset, "poses": cmd_poses, "knn-poses": cmd_knn, "walk": cmd_walk,
             "train": cmd_train, "view": cmd_view, "render": cmd_render, "bench": cmd_bench,
-            "validate": cmd_validate, "merge": cmd_merge}
+            "validate": cmd_validate, "merge": cmd_merge, "export-bvh": cmd_export_bvh}
 
 
 def main(argv: list[str] | None = None) -> int:

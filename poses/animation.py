@@ -36,10 +36,10 @@ MIXAMO_MAP = {
 # CMU differs only in the spine: LowerBack, Spine, Spine1 (Mixamo: Spine, Spine1, Spine2)
 CMU_MAP = {k: v for k, v in MIXAMO_MAP.items() if not k.startswith("Spine")} | {
     "LowerBack": "spine1", "Spine": "spine2", "Spine1": "spine3"}
-# Bone directions in SMPL's T-pose (Y-up, facing +Z, left is +X): joint -> (child joint, direction). A BVH whose
-# rest pose (its offsets) points a bone elsewhere (arms down, an A-pose) is compensated joint by joint.
+# Limb directions in SMPL's T-pose (Y-up, facing +Z, left is +X): joint -> (child joint, direction). A BVH whose
+# rest pose (its offsets) points a limb elsewhere (arms down, an A-pose) is compensated joint by joint. (Collars
+# and the spine are left alone: their rest direction differs from skeleton to skeleton even in a T-pose.)
 TPOSE_BONES = {
-    "left_collar": ("left_shoulder", (1.0, 0.0, 0.0)), "right_collar": ("right_shoulder", (-1.0, 0.0, 0.0)),
     "left_shoulder": ("left_elbow", (1.0, 0.0, 0.0)), "right_shoulder": ("right_elbow", (-1.0, 0.0, 0.0)),
     "left_elbow": ("left_wrist", (1.0, 0.0, 0.0)), "right_elbow": ("right_wrist", (-1.0, 0.0, 0.0)),
     "left_hip": ("left_knee", (0.0, -1.0, 0.0)), "right_hip": ("right_knee", (0.0, -1.0, 0.0)),

@@ -257,3 +257,22 @@ def test_bvh_rest_pose_other_than_t_pose_is_compensated(tmp_path, monkeypatch, d
         assert angle < 1.0, (j, angle)
     # the T-pose file needs no correction and says nothing
     assert not any("rest pose" in note for note in load_animation(str(tmp_path / "t.bvh")).notes)
+
+
+def test_pose_set_as_bvh_reads_back_the_same_rotations(tmp_path, capsys):
+    """export-bvh writes the mannequin's skeleton and one pose per frame; the BVH reader gives the poses back."""
+    from pipeline.cli import main
+    from poses.animation import load_bvh
+    from poses.sampler import sample_poses
+    from poses.skeleton import JOINT_NAMES
+    from sim.character import Character
+
+    ch = Character()
+    ps, _ = sample_poses(6, 2, ["spine1", "left_collar", "left_shoulder", "right_elbow", "neck"], ch.bind_rotations)
+    ps.save(str(tmp_path / "p.npz"))
+    assert main(["export-bvh", str(tmp_path / "p.npz"), "--out", str(tmp_path / "p.bvh")]) == 0
+    back = load_bvh(str(tmp_path / "p.bvh"), joint_map={n: n for n in JOINT_NAMES}, keep_heading=True)
+    assert back.notes == [] and back.rotations.shape == (6, 24, 4)
+    assert np.abs(np.abs(np.sum(back.rotations * rot.canonical(ps.rotations), axis=2)) - 1).max() < 1e-6
+    assert main(["export-bvh", str(tmp_path / "none.npz"), "--out", str(tmp_path / "x.bvh")]) == 2
+    assert "none.npz: pose-set file not found" in capsys.readouterr().err
