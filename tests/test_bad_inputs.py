@@ -113,15 +113,15 @@ def _setup(case: str, tmp) -> tuple[list[str], str]:
         data = (tmp / "c.h5").read_bytes()
         (tmp / "c.h5").write_bytes(data[: len(data) // 3])
         return ["train", "--data", str(tmp / "c.h5"), "--out", f"{out}/m.npz"], "c.h5"
-    if case == "corrupted cache":
+    if case in ("corrupted cache", "render a cache with damaged data"):
         make_cache(tmp / "c.h5", n_random=12, n_keys=2)
-        with h5py.File(tmp / "c.h5", "r") as f:
-            off = f["sets/random/deltas"].id.get_offset() if f["sets/random/deltas"].chunks is None else None
         data = bytearray((tmp / "c.h5").read_bytes())
-        mid = off if off else len(data) // 2
+        mid = len(data) // 2  # inside the pose data: the structure opens, a read fails
         data[mid: mid + 4096] = np.random.default_rng(1).bytes(min(4096, len(data) - mid))
         (tmp / "c.h5").write_bytes(bytes(data))
-        return ["train", "--data", str(tmp / "c.h5"), "--out", f"{out}/m.npz"], "c.h5"
+        if case == "corrupted cache":
+            return ["train", "--data", str(tmp / "c.h5"), "--out", f"{out}/m.npz"], "c.h5"
+        return ["render", "--cache", str(tmp / "c.h5"), "--out", f"{out}/s.png", "--poses", "0,5,11"], "c.h5"
     if case == "not a clothgen cache":
         with h5py.File(tmp / "other.h5", "w") as f:
             f["x"] = np.zeros(3)
@@ -144,7 +144,7 @@ CASES = ["missing garment", "empty garment", "binary garment", "unsupported garm
          "unknown preset", "unknown device", "missing pose file", "garbage pose file", "out under a file",
          "out is a file", "out not writable", "h5 path is a directory", "missing animation", "garbage animation",
          "broken BVH", "K zero", "K above the frame count", "missing cache", "truncated cache", "corrupted cache",
-         "not a clothgen cache", "render a corrupted cache", "render out is a directory", "view a missing cache"]
+         "not a clothgen cache", "render a corrupted cache", "render a cache with damaged data", "render out is a directory", "view a missing cache"]
 
 
 @pytest.mark.parametrize("case", CASES)

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import h5py
 import numpy as np
 
+from pipeline.errors import UserError
+
 SCHEMA = "clothgen.cache"
 SCHEMA_VERSION = 3
 REASON_LEN = 64
@@ -30,8 +32,8 @@ STATUS_FIELDS = {
 }
 
 
-class CacheError(ValueError):
-    """Missing, damaged or incompatible cache; the message names the file."""
+class CacheError(UserError, ValueError):
+    """Missing, damaged or incompatible cache; the message names the file (the CLI prints it as one line)."""
 
 
 class CacheWriteError(CacheError):

@@ -32,45 +32,54 @@ def run_learning_curve(cfg: Config, sizes: tuple[int, ...], components: tuple[in
     except CacheError as exc:
         raise UserError(f"{exc} (run `make dataset` first)") from exc
     with cache:
-        data = prepare(cfg, cache, say)
-        n_train = len(data.train_idx)
-        order = np.random.default_rng(cfg.train.random_state + 7).permutation(n_train)  # one order for every n
-        ks = tuple(components or (cfg.train.n_components,))
-        usable = sorted({n for n in sizes if n <= n_train})
-        if not usable:
-            raise UserError(f"{cfg.train.data}: the learning curve needs sizes up to the {n_train} training poses, "
-                            f"got {', '.join(map(str, sizes))}")
-        skipped = sorted(set(sizes) - set(usable))
-        if skipped:
-            say(f"  note: sizes {', '.join(map(str, skipped))} exceed the {n_train} training poses: left out")
-        rows = []
-        for k in ks:
-            for n in usable:
-                if k >= n:
-                    say(f"  K = {k}, n = {n}: skipped (K must be below n)")
-                    continue
-                idx = np.sort(data.train_idx[order[:n]])
-                est = make_estimator(cfg, k, n, data)
-                t0 = time.perf_counter()
-                est.fit(cache.rotations("random")[idx],
-                        lambda i0, i1, idx=idx: cache.deltas("random", idx[i0:i1]).astype(np.float64),
-                        data.key_rot, data.key_del)
-                model = GarmentModel(est, data.skinning)
-                row = {"poses": n, "n_components": k, "fit_s": time.perf_counter() - t0,
-                       "explained_variance": float(est.explained_variance_ratio_.sum()), "sets": {}}
-                for ev in data.eval_sets:
-                    if ev.name == "keyframes in the NN set":
-                        continue
-                    row["sets"][ev.name] = summarize_errors(vertex_errors_mm(model, ev))
-                rows.append(row)
-                first = next(iter(row["sets"].values()))
-                say(f"  K = {k:4d}, {n:5d} poses: PCA + MLP {first['PCA + MLP']['mean']:.2f} mm, PCA floor "
-                    f"{first['PCA reconstruction']['mean']:.2f} mm (held-out random), fit {row['fit_s']:.1f} s")
+        try:
+            rows, n_train, skipped = _curve(cfg, cache, sizes, components, say)
+        except CacheError as exc:  # damaged data found while reading it
+            raise UserError(str(exc)) from exc
     result = {"data": cfg.train.data, "train_poses": n_train, "rows": rows, "skipped_sizes": skipped}
     paths = _write(result, folder)
     for p in paths:
         say(f"wrote {p}")
     return result
+
+
+def _curve(cfg: Config, cache: CacheReader, sizes: tuple[int, ...], components: tuple[int, ...] | None,
+           say) -> tuple[list[dict], int, list[int]]:
+    data = prepare(cfg, cache, say)
+    n_train = len(data.train_idx)
+    order = np.random.default_rng(cfg.train.random_state + 7).permutation(n_train)  # one order for every n
+    ks = tuple(components or (cfg.train.n_components,))
+    usable = sorted({n for n in sizes if n <= n_train})
+    if not usable:
+        raise UserError(f"{cfg.train.data}: the learning curve needs sizes up to the {n_train} training poses, "
+                        f"got {', '.join(map(str, sizes))}")
+    skipped = sorted(set(sizes) - set(usable))
+    if skipped:
+        say(f"  note: sizes {', '.join(map(str, skipped))} exceed the {n_train} training poses: left out")
+    rows = []
+    for k in ks:
+        for n in usable:
+            if k >= n:
+                say(f"  K = {k}, n = {n}: skipped (K must be below n)")
+                continue
+            idx = np.sort(data.train_idx[order[:n]])
+            est = make_estimator(cfg, k, n, data)
+            t0 = time.perf_counter()
+            est.fit(cache.rotations("random")[idx],
+                    lambda i0, i1, idx=idx: cache.deltas("random", idx[i0:i1]).astype(np.float64),
+                    data.key_rot, data.key_del)
+            model = GarmentModel(est, data.skinning)
+            row = {"poses": n, "n_components": k, "fit_s": time.perf_counter() - t0,
+                   "explained_variance": float(est.explained_variance_ratio_.sum()), "sets": {}}
+            for ev in data.eval_sets:
+                if ev.name == "keyframes in the NN set":
+                    continue
+                row["sets"][ev.name] = summarize_errors(vertex_errors_mm(model, ev))
+            rows.append(row)
+            first = next(iter(row["sets"].values()))
+            say(f"  K = {k:4d}, {n:5d} poses: PCA + MLP {first['PCA + MLP']['mean']:.2f} mm, PCA floor "
+                f"{first['PCA reconstruction']['mean']:.2f} mm (held-out random), fit {row['fit_s']:.1f} s")
+    return rows, n_train, skipped
 
 
 def _write(result: dict, folder: str) -> list[str]:

@@ -26,6 +26,8 @@ from poses.skeleton import joint_indices
 from sim.character import Character
 from sim.skinning import SkinWeights, lbs
 
+from pipeline.errors import UserError
+
 MODEL_FORMAT = "clothgen.nearest_neighbor_model"
 MODEL_VERSION = 1
 ACTIVATIONS = {
@@ -36,8 +38,8 @@ ACTIVATIONS = {
 }
 
 
-class ModelError(ValueError):
-    """Missing, unreadable or incompatible model file."""
+class ModelError(UserError, ValueError):
+    """Missing, unreadable or incompatible model file (the CLI prints it as one line)."""
 
 
 @dataclass

@@ -115,7 +115,10 @@ def run_train(cfg: Config, out=None) -> dict:
     except CacheError as exc:
         raise UserError(f"{exc} (run `make dataset` first)") from exc
     with cache:
-        return _train(cfg, cache, out)
+        try:
+            return _train(cfg, cache, out)
+        except CacheError as exc:  # damaged data found while reading it
+            raise UserError(str(exc)) from exc
 
 
 @dataclass
