@@ -130,9 +130,11 @@ def _view_parsers(sub) -> None:
     m.add_argument("--out", required=True, help="the merged cache (.h5); the USD caches are written beside it")
     m.add_argument("--no-usd", action="store_true", help="skip the USD caches")
     m.add_argument("--no-progress", action="store_true")
-    b = sub.add_parser("export-bvh", help="write a pose set (or a cache's set) as a BVH animation, frame i = pose i",
+    b = sub.add_parser("export-anim", help="write a pose set (or a cache's set) as a skeletal animation, frame i = "
+                                           "pose i: USD SkelAnimation (.usda/.usdc, for Unreal) or BVH (.bvh)",
                        description="The mannequin's skeleton (SMPL joint names, T-pose rest, cm, Y-up), one pose per "
-                                   "frame, for tools that read only BVH.")
+                                   "frame: the training animation for Unreal's ML Deformer beside the geometry cache "
+                                   "(same numbering), or BVH for tools that read only BVH. The format follows --out.")
     b.add_argument("source", help="a pose set (.npz) or a cache (.h5)")
     b.add_argument("--set", dest="set_name", default="random", help="the cache's pose set (random, keyframes, eval)")
     b.add_argument("--out", required=True)
@@ -201,12 +203,14 @@ def cmd_merge(args) -> int:
     return 0
 
 
-def cmd_export_bvh(args) -> int:
+def cmd_export_anim(args) -> int:
     from poses.bvh_export import write_bvh
     from poses.poseset import PoseSetError, load_pose_set
     from sim.character import Character
 
-    check_output_file(args.out, "BVH file")
+    if not args.out.endswith((".bvh", ".usda", ".usdc", ".usd")):
+        raise UserError(f"--out {args.out}: use .bvh, or .usda / .usdc / .usd for a USD SkelAnimation")
+    check_output_file(args.out, "animation")
     if args.fps <= 0:
         raise UserError("--fps must be positive")
     if args.source.endswith(".h5"):
@@ -224,7 +228,13 @@ def cmd_export_bvh(args) -> int:
             rotations = load_pose_set(args.source).rotations
         except PoseSetError as exc:
             raise UserError(str(exc)) from exc
-    write_bvh(args.out, rotations, Character().offsets, args.fps)
+    ch = Character()
+    if args.out.endswith(".bvh"):
+        write_bvh(args.out, rotations, ch.offsets, args.fps)
+    else:
+        from pipeline.caches.usd_skel import write_skel_animation
+
+        write_skel_animation(args.out, rotations, ch.tpose_joints, ch.offsets, args.fps)
     print(f"wrote {args.out}: {len(rotations)} frames (frame i = pose i) at {args.fps:g} fps")
     return 0
 
@@ -436,7 +446,7 @@ def cmd_poses(args) -> int:
 
 COMMANDS = {"dataset": cmd_dataset, "poses": cmd_poses, "knn-poses": cmd_knn, "walk": cmd_walk,
             "train": cmd_train, "view": cmd_view, "render": cmd_render, "bench": cmd_bench,
-            "validate": cmd_validate, "merge": cmd_merge, "export-bvh": cmd_export_bvh}
+            "validate": cmd_validate, "merge": cmd_merge, "export-anim": cmd_export_anim}
 
 
 def main(argv: list[str] | None = None) -> int:

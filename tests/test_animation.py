@@ -270,9 +270,45 @@ def test_pose_set_as_bvh_reads_back_the_same_rotations(tmp_path, capsys):
     ch = Character()
     ps, _ = sample_poses(6, 2, ["spine1", "left_collar", "left_shoulder", "right_elbow", "neck"], ch.bind_rotations)
     ps.save(str(tmp_path / "p.npz"))
-    assert main(["export-bvh", str(tmp_path / "p.npz"), "--out", str(tmp_path / "p.bvh")]) == 0
+    assert main(["export-anim", str(tmp_path / "p.npz"), "--out", str(tmp_path / "p.bvh")]) == 0
     back = load_bvh(str(tmp_path / "p.bvh"), joint_map={n: n for n in JOINT_NAMES}, keep_heading=True)
     assert back.notes == [] and back.rotations.shape == (6, 24, 4)
     assert np.abs(np.abs(np.sum(back.rotations * rot.canonical(ps.rotations), axis=2)) - 1).max() < 1e-6
-    assert main(["export-bvh", str(tmp_path / "none.npz"), "--out", str(tmp_path / "x.bvh")]) == 2
+    assert main(["export-anim", str(tmp_path / "none.npz"), "--out", str(tmp_path / "x.bvh")]) == 2
     assert "none.npz: pose-set file not found" in capsys.readouterr().err
+
+
+def test_pose_set_as_usd_skel_animation(tmp_path):
+    """export-anim to .usda: a valid UsdSkel skeleton with one time code per pose holding the pose's rotations."""
+    from pxr import Usd, UsdSkel
+
+    from pipeline.cli import main
+    from poses.sampler import sample_poses
+    from sim.character import Character
+
+    ch = Character()
+    ps, _ = sample_poses(4, 5, ["spine2", "left_shoulder", "right_elbow"], ch.bind_rotations)
+    ps.save(str(tmp_path / "p.npz"))
+    assert main(["export-anim", str(tmp_path / "p.npz"), "--out", str(tmp_path / "p.usda"), "--fps", "24"]) == 0
+    stage = Usd.Stage.Open(str(tmp_path / "p.usda"))
+    skel = UsdSkel.Skeleton(stage.GetPrimAtPath("/Root/Skeleton"))
+    joints = list(skel.GetJointsAttr().Get())
+    assert len(joints) == 24 and joints[0] == "pelvis" and joints[-1].endswith("right_wrist/right_hand")
+    valid, why = UsdSkel.Topology(joints).Validate()
+    assert valid, why
+    query = UsdSkel.Cache().GetSkelQuery(skel)
+    assert query and query.GetAnimQuery() and query.HasBindPose()  # the animation is bound to the skeleton
+    # USD poses the skeleton where the mannequin's own forward kinematics puts it
+    for i in (1, 3):
+        m = query.ComputeJointSkelTransforms(Usd.TimeCode(i))
+        usd_joints = np.array([[m[k][3][0], m[k][3][1], m[k][3][2]] for k in range(len(m))])
+        fk = ch.fk(ps.rotations[i]).position.reshape(-1, 24, 3)[0]
+        assert np.abs(usd_joints - fk).max() < 1e-3
+    anim = UsdSkel.Animation(stage.GetPrimAtPath("/Root/Skeleton/Poses"))
+    rot_attr = anim.GetRotationsAttr()
+    assert rot_attr.GetTimeSamples() == [0.0, 1.0, 2.0, 3.0] and stage.GetTimeCodesPerSecond() == 24
+    for i in range(4):
+        got = np.array([[q.GetImaginary()[0], q.GetImaginary()[1], q.GetImaginary()[2], q.GetReal()]
+                        for q in rot_attr.Get(float(i))])
+        assert np.abs(np.abs(np.sum(got * ps.rotations[i], axis=1)) - 1).max() < 1e-6
+
