@@ -89,6 +89,15 @@ class SettledPoses:
             self.reasons[r] = other.reasons[o]
             self.ladder[r] = step
 
+    @staticmethod
+    def concat(batch_id: int, parts: list["SettledPoses"]) -> "SettledPoses":
+        """One output of several, in the order given."""
+        return SettledPoses(batch_id, np.concatenate([p.indices for p in parts]),
+                            np.concatenate([p.vertices for p in parts]), np.concatenate([p.deltas for p in parts]),
+                            {k: np.concatenate([p.status[k] for p in parts]) for k in parts[0].status},
+                            [r for p in parts for r in p.reasons], [x for p in parts for x in (p.ladder or [])],
+                            sum(p.retry_s for p in parts))
+
     def select(self, rows: np.ndarray) -> "SettledPoses":
         """The poses at `rows` (positions in this output) as an output of their own."""
         rows = np.asarray(rows, dtype=np.int64)
@@ -232,15 +241,16 @@ class PoseSettler:
                 report(batch_id, done - last[0])
                 last[0] = done
 
+        done: dict[int, SettledPoses] = {}  # each pose post-processed once, as it finishes
+
         def on_done(r) -> None:
-            one = self.postprocess(batch_id, indices[[r.index]], rotations[[r.index]], [r])
-            if not (self.job.retry.retries and self._retryable(one)[0]):
+            one = done[r.index] = self.postprocess(batch_id, indices[[r.index]], rotations[[r.index]], [r])
+            if early is not None and not (self.job.retry.retries and self._retryable(one)[0]):
                 early(one)
 
         starts, start_rot = self._starts(rotations)
-        res = self.settler.run_stream(starts, rotations, start_rot, on_frame=on_frame,
-                                      on_done=on_done if early is not None else None)
-        out = self.postprocess(batch_id, indices, rotations, res)
+        res = self.settler.run_stream(starts, rotations, start_rot, on_frame=on_frame, on_done=on_done)
+        out = SettledPoses.concat(batch_id, [done[i] for i in range(len(res))])
         # the batch occupied the process for as long as its slowest pose: share that time out
         out.status["wall_s"] = np.full(len(indices), max(r.wall_s for r in res) / len(indices))
         return self.retry(out, rotations) if self.job.retry.retries else out

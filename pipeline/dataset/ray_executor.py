@@ -53,15 +53,14 @@ def run_on_ray(cfg: Config, shards: int = 0, knn_file: str | None = None, addres
     except ImportError as exc:
         raise UserError("--executor ray needs Ray: pip install -e '.[ray]'") from exc
     from pipeline.dataset.merge import merge_shards
-    from pipeline.dataset.run import check_dataset_outputs, plan_run, write_usd_caches
+    from pipeline.dataset.run import plan_run, write_usd_caches
     from pipeline.dataset.summary import format_summary, summarize_status
     from pipeline.progress import progress_bar
 
     out = out or sys.stdout
     if shards < 0:
         raise UserError(f"--shards must be positive (0: automatic), got {shards}")
-    check_dataset_outputs(cfg)
-    plan = plan_run(cfg, knn_file)  # every input checked here, before a cluster is asked for anything
+    plan = plan_run(cfg, knn_file)  # every input and output checked here, before a cluster is asked for anything
     total = sum(int(len(s)) for s in plan.sets.values())
     t0 = time.perf_counter()
     started_here = not ray.is_initialized()
