@@ -16,7 +16,7 @@ POSES  ?=
 PORT   ?= 8080
 PYTEST_ARGS ?=
 
-.PHONY: help setup dataset knn-poses train view render bench test test-fast clean
+.PHONY: help setup dataset knn-poses train view render bench test test-fast test-clients sample-character clean
 
 help:
 	@echo "make dataset [CONFIG=configs/tshirt.toml] [KNN=poses/knn.npz] [ARGS='--poses 64']"
@@ -27,6 +27,7 @@ help:
 	@echo "make bench   (GPU: full sweep + scaling -> docs/benchmarks; CPU: a quick run)"
 	@echo "make test        (everything CI runs)"
 	@echo "make test-fast   (tests not marked integration: 1-2 minutes)"
+	@echo "make test-clients (Blender opens the USD cache; its own .venv-clients with bpy, Python 3.11)"
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -c 'import sys; assert (3, 10) <= sys.version_info[:2] < (3, 14), "clothgen needs Python 3.10-3.13"'
@@ -39,6 +40,9 @@ setup: $(STAMP)
 
 dataset: $(STAMP)
 	$(PY) -m pipeline dataset --config $(CONFIG) $(if $(KNN),--knn $(KNN)) $(ARGS)
+
+sample-character: $(STAMP)
+	$(PY) -m pipeline export-character --out out/mannequin_unreal.glb --names unreal
 
 walk.npz: | $(STAMP)
 	$(PY) -m pipeline walk --out $@
@@ -72,5 +76,20 @@ test: $(STAMP)
 test-fast: $(STAMP)
 	$(PY) -m pytest -m "not integration" $(PYTEST_ARGS)
 
+# Blender (the bpy module: Python 3.11 only, numpy 1.x) reads the USD cache in its own environment
+CLIENTS_VENV := .venv-clients
+CLIENTS_CACHE ?= out/clients/dataset.h5
+$(CLIENTS_VENV)/.installed: tests/clients/requirements.txt
+	$(PYTHON) -c 'import sys; assert sys.version_info[:2] == (3, 11), "bpy 4.3 needs Python 3.11 (PYTHON=python3.11)"'
+	$(PYTHON) -m venv $(CLIENTS_VENV)
+	$(CLIENTS_VENV)/bin/python -m pip install --quiet -r tests/clients/requirements.txt
+	touch $@
+
+$(CLIENTS_CACHE): | $(STAMP)
+	$(PY) -m pipeline dataset --device cpu --poses 3 --set run.workers=1 --out $(dir $(CLIENTS_CACHE))
+
+test-clients: $(CLIENTS_VENV)/.installed $(CLIENTS_CACHE)
+	CLOTHGEN_CLIENT_CACHE=$(CLIENTS_CACHE) $(CLIENTS_VENV)/bin/python -m pytest -p no:cacheprovider tests/clients
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) $(CLIENTS_VENV) build *.egg-info

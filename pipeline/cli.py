@@ -138,7 +138,18 @@ def _view_parsers(sub) -> None:
     b.add_argument("source", help="a pose set (.npz) or a cache (.h5)")
     b.add_argument("--set", dest="set_name", default="random", help="the cache's pose set (random, keyframes, eval)")
     b.add_argument("--out", required=True)
-    b.add_argument("--fps", type=float, default=30.0)
+    b.add_argument("--fps", type=float, default=24.0, help="frames per second (default 24: the geometry cache's)")
+    b.add_argument("--character", help="a skinned character file: write the animation on its skeleton (a cache "
+                                       "made on one uses it unasked)")
+    e = sub.add_parser("export-character", help="write the built-in mannequin and its garment as a skinned "
+                                                "character file (.glb/.gltf/.usda/.usdc): a sample for [character]",
+                       description="The mannequin in its bind pose, joints named by a default map, its capsule body "
+                                   "(outer surface) skinned rigidly per bone, the config's garment skinned with the "
+                                   "computed weights; read back by [character] path = ...")
+    e.add_argument("--out", required=True)
+    e.add_argument("--names", choices=["smpl", "mixamo", "unreal"], default="unreal")
+    e.add_argument("--no-garment", action="store_true")
+    e.add_argument("--config")
     c = sub.add_parser("validate", help="check a cache: schema, shapes, counts, NaN, status, USD against HDF5",
                        description="Exit 0 only when the cache is valid; otherwise each problem on a line, exit 1.")
     c.add_argument("cache")
@@ -183,7 +194,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def cmd_merge(args) -> int:
-    from sim.character import Character
 
     from pipeline.dataset.merge import merge_shards
     from pipeline.dataset.run import write_usd_caches
@@ -195,11 +205,35 @@ def cmd_merge(args) -> int:
     h5 = merge_shards(args.shards, args.out)
     paths = [h5]
     if not args.no_usd:
-        paths += write_usd_caches(h5, h5[:-3] + ".usdc", Character(), not args.no_progress)
+        paths += write_usd_caches(h5, h5[:-3] + ".usdc", not args.no_progress)
     summary = summarize_status(h5)
     summary["outputs"] = paths
     print(f"merged {len(args.shards)} shards")
     print(format_summary(summary))
+    return 0
+
+
+def cmd_export_character(args) -> int:
+    from sim.character import Character
+    from sim.skinning import compute_skin_weights
+
+    from pipeline.caches.character_export import mannequin_asset, write_character
+    from pipeline.config import load_config
+    from pipeline.dataset.run import load_authored_garment
+
+    if not args.out.endswith((".glb", ".gltf", ".usda", ".usdc", ".usd")):
+        raise UserError(f"--out {args.out}: use .glb, .gltf, .usda, .usdc or .usd")
+    check_output_file(args.out, "character file")
+    ch = Character()
+    if args.no_garment:
+        asset = mannequin_asset(ch, names=args.names)
+    else:
+        g = load_authored_garment(load_config(args.config))
+        asset = mannequin_asset(ch, g.vertices, g.faces, compute_skin_weights(g.vertices, g.faces, ch),
+                                names=args.names)
+    write_character(asset, args.out)
+    print(f"wrote {args.out}: {len(asset.joint_names)} joints ({args.names} names), meshes "
+          + ", ".join(f"{m.name} ({len(m.vertices)} vertices)" for m in asset.meshes.values()))
     return 0
 
 
@@ -208,19 +242,25 @@ def cmd_export_anim(args) -> int:
     from poses.poseset import PoseSetError, load_pose_set
     from sim.character import Character
 
+    from pipeline.config import load_config, recorded_config
+    from pipeline.dataset.character import load_character
+
     if not args.out.endswith((".bvh", ".usda", ".usdc", ".usd")):
         raise UserError(f"--out {args.out}: use .bvh, or .usda / .usdc / .usd for a USD SkelAnimation")
     check_output_file(args.out, "animation")
     if args.fps <= 0:
         raise UserError("--fps must be positive")
+    cfg = load_config(None)
     if args.source.endswith(".h5"):
-        from pipeline.caches.hdf5 import CacheError, CacheReader
+        from pipeline.caches.hdf5 import CacheError, CacheReader, character_of
 
         try:
             with CacheReader(args.source) as c:
                 if args.set_name not in c.set_names:
                     raise UserError(f"{args.source}: no pose set {args.set_name!r} (sets: {', '.join(c.set_names)})")
                 rotations = c.rotations(args.set_name)
+                ch = character_of(c.static())
+                cfg = recorded_config(c.attrs().get("config", "{}"), args.source)
         except CacheError as exc:
             raise UserError(str(exc)) from exc
     else:
@@ -228,14 +268,26 @@ def cmd_export_anim(args) -> int:
             rotations = load_pose_set(args.source).rotations
         except PoseSetError as exc:
             raise UserError(str(exc)) from exc
-    ch = Character()
+        ch = Character()
+    if args.character:
+        cfg = load_config(None, [("character.path", args.character)])
+    imported = load_character(cfg).imported if cfg.character.path else None
+    if imported is not None:
+        ch = imported.character
     if args.out.endswith(".bvh"):
         write_bvh(args.out, rotations, ch.offsets, args.fps)
+        where = "the pose-space skeleton (SMPL names)"
+    elif imported is not None:
+        from pipeline.caches.usd_skel import write_user_skel_animation
+
+        write_user_skel_animation(args.out, rotations, ch, imported.retarget, args.fps)
+        where = f"the skeleton of {cfg.character.path} ({len(imported.retarget.joint_names)} joints)"
     else:
         from pipeline.caches.usd_skel import write_skel_animation
 
         write_skel_animation(args.out, rotations, ch.tpose_joints, ch.offsets, args.fps)
-    print(f"wrote {args.out}: {len(rotations)} frames (frame i = pose i) at {args.fps:g} fps")
+        where = "the mannequin's skeleton"
+    print(f"wrote {args.out}: {len(rotations)} frames (frame i = pose i) at {args.fps:g} fps on {where}")
     return 0
 
 
@@ -426,9 +478,8 @@ def cmd_walk(args) -> int:
 
 
 def cmd_poses(args) -> int:
-    from sim.character import Character
-
     from pipeline.config import load_config
+    from pipeline.dataset.character import load_character
     from pipeline.dataset.run import sample_pose_set
 
     ov = _overrides(args) + _flag_edits(args, (("seed", "poses.seed"),))
@@ -437,7 +488,7 @@ def cmd_poses(args) -> int:
     count = cfg.poses.count if args.count is None else args.count
     if count <= 0:
         raise UserError(f"--count must be positive, got {count}")
-    ps = sample_pose_set(cfg, count, Character())
+    ps = sample_pose_set(cfg, count, load_character(cfg).character)
     ps.save(args.out)
     print(f"wrote {args.out}: {len(ps)} poses ({ps.meta['rejected']} of {ps.meta['drawn']} drawn rejected for body "
           f"self-intersection), seed {ps.seed}")
@@ -446,7 +497,8 @@ def cmd_poses(args) -> int:
 
 COMMANDS = {"dataset": cmd_dataset, "poses": cmd_poses, "knn-poses": cmd_knn, "walk": cmd_walk,
             "train": cmd_train, "view": cmd_view, "render": cmd_render, "bench": cmd_bench,
-            "validate": cmd_validate, "merge": cmd_merge, "export-anim": cmd_export_anim}
+            "validate": cmd_validate, "merge": cmd_merge, "export-anim": cmd_export_anim,
+            "export-character": cmd_export_character}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -55,6 +55,22 @@ class GarmentConfig:
 
 
 @dataclass(frozen=True)
+class CharacterConfig:
+    """A user's skinned character instead of the built-in mannequin (sim/character_file.py, README)."""
+
+    path: str = ""  # .glb / .gltf / .usd(a/c/z) with a skinned body; empty: the built-in mannequin
+    body: str = ""  # the body mesh (node or prim name); empty: the only skinned mesh
+    garment: str = ""  # a mesh of the same file to use as the garment, with its own skin weights; empty: [garment]
+    units: str = "auto"  # auto (glTF: m; USD: stage metersPerUnit), m, cm, mm, in
+    up_axis: str = "auto"  # auto (glTF: Y; USD: stage upAxis), Y, Z
+    joint_names: str = "auto"  # default name map: auto (best match), smpl, mixamo, cmu, unreal, none
+    joint_map: dict = field(default_factory=dict)  # user joint -> pose-space joint, "" holds it; over joint_names
+    colliders: str = "auto"  # auto: capsules stored in the file when it has them, else fitted; fit; file
+    capsules_per_bone: int = 2  # a flat or tapering bone gets two capsules
+    collider_percentile: float = 30.0  # capsule radius: this percentile of the surface's distance from the axis
+
+
+@dataclass(frozen=True)
 class PosesConfig:
     count: int = 5000  # production
     preview_count: int = 32
@@ -143,6 +159,7 @@ class Config:
     run: RunConfig = field(default_factory=RunConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     garment: GarmentConfig = field(default_factory=GarmentConfig)
+    character: CharacterConfig = field(default_factory=CharacterConfig)
     poses: PosesConfig = field(default_factory=PosesConfig)
     material: ClothMaterial = field(default_factory=ClothMaterial)
     contact: ContactSettings = field(default_factory=ContactSettings)
@@ -390,6 +407,17 @@ def _other_checks(cfg: Config) -> list[tuple[bool, str]]:
         (cfg.garment.offset == "auto" or all(isinstance(x, (int, float)) and not isinstance(x, bool)
                                              for x in cfg.garment.offset),
          'garment.offset must be a list of 3 numbers or "auto"'),
+        (cfg.character.units in ("auto", *UNIT_TO_CM), f"character.units must be auto or one of "
+                                                       f"{', '.join(UNIT_TO_CM)}, got {cfg.character.units!r}"),
+        (cfg.character.up_axis.upper() in ("AUTO", "Y", "Z"), f"character.up_axis must be auto, Y or Z, got "
+                                                              f"{cfg.character.up_axis!r}"),
+        (cfg.character.joint_names in ("auto", "none", "smpl", "mixamo", "cmu", "unreal"),
+         f"character.joint_names must be auto, none, smpl, mixamo, cmu or unreal, got {cfg.character.joint_names!r}"),
+        (cfg.character.capsules_per_bone in (1, 2), "character.capsules_per_bone must be 1 or 2"),
+        (cfg.character.colliders in ("auto", "fit", "file"), "character.colliders must be auto, fit or file"),
+        (0.0 < cfg.character.collider_percentile <= 100.0, "character.collider_percentile must be in (0, 100]"),
+        (not cfg.character.garment or bool(cfg.character.path), "character.garment names a mesh of character.path, "
+                                                                "which is empty"),
         (cfg.poses.sigma > 0, f"poses.sigma must be positive, got {cfg.poses.sigma}"),
         (cfg.poses.eval_count > 0, f"poses.eval_count must be positive, got {cfg.poses.eval_count}"),
         (cfg.poses.self_intersection_tol_cm >= 0, "poses.self_intersection_tol_cm must be >= 0"),

@@ -15,6 +15,7 @@ import numpy as np
 
 from . import rotations as rot
 from .poseset import PoseSetError, load_pose_set
+from .joint_map import CMU, MIXAMO, UNREAL
 from .skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, PARENTS
 
 # keys found in AMASS SMPL-H / SMPL-X files; the ones we do not use are reported, unknown keys are an error
@@ -24,18 +25,9 @@ AMASS_IGNORED = {"betas", "gender", "dmpls", "num_betas", "surface_model_type", 
                  "mocap_time_length"}
 AMASS_JOINTS = {72: 24, 156: 52, 165: 55}  # SMPL, SMPL+H, SMPL-X pose widths -> joints
 
-# Default BVH joint maps (BVH name -> SMPL joint). Mixamo files often prefix names with "mixamorig:".
-MIXAMO_MAP = {
-    "Hips": "pelvis", "Spine": "spine1", "Spine1": "spine2", "Spine2": "spine3", "Neck": "neck", "Head": "head",
-    "LeftShoulder": "left_collar", "LeftArm": "left_shoulder", "LeftForeArm": "left_elbow", "LeftHand": "left_wrist",
-    "RightShoulder": "right_collar", "RightArm": "right_shoulder", "RightForeArm": "right_elbow",
-    "RightHand": "right_wrist", "LeftUpLeg": "left_hip", "LeftLeg": "left_knee", "LeftFoot": "left_ankle",
-    "LeftToeBase": "left_foot", "RightUpLeg": "right_hip", "RightLeg": "right_knee", "RightFoot": "right_ankle",
-    "RightToeBase": "right_foot",
-}
-# CMU differs only in the spine: LowerBack, Spine, Spine1 (Mixamo: Spine, Spine1, Spine2)
-CMU_MAP = {k: v for k, v in MIXAMO_MAP.items() if not k.startswith("Spine")} | {
-    "LowerBack": "spine1", "Spine": "spine2", "Spine1": "spine3"}
+# Default BVH joint maps (BVH name -> SMPL joint): poses/joint_map.py's. Mixamo files often prefix names with
+# "mixamorig:".
+MIXAMO_MAP, CMU_MAP = MIXAMO, CMU
 # Limb directions in SMPL's T-pose (Y-up, facing +Z, left is +X): joint -> (child joint, direction). A BVH whose
 # rest pose (its offsets) points a limb elsewhere (arms down, an A-pose) is compensated joint by joint. (Collars
 # and the spine are left alone: their rest direction differs from skeleton to skeleton even in a T-pose.)
@@ -137,7 +129,7 @@ def load_bvh(path: str, joint_map: dict[str, str] | None = None, up_axis: str = 
     """BVH facing +Z: SMPL world rotations are the BVH joints' world rotations, corrected per bone where the file's
     rest pose (its offsets) is not a T-pose (arms down, an A-pose: `_rest_corrections`).
 
-    `joint_map` (BVH name -> SMPL name) extends the default map picked for the file (Mixamo or CMU naming).
+    `joint_map` (BVH name -> SMPL name) extends the default map picked for the file (Mixamo, CMU or Unreal naming).
     """
     import bvhio
 
@@ -150,7 +142,8 @@ def load_bvh(path: str, joint_map: dict[str, str] | None = None, up_axis: str = 
         raise AnimationError(f"{path}: the animation has zero frames")
     joints = [j for j, _, _ in bvh.Root.layout()]
     names = [j.Name.split(":")[-1] for j in joints]
-    base = max((MIXAMO_MAP, CMU_MAP), key=lambda m: (sum(n in m for n in names), m is CMU_MAP and "LowerBack" in names))
+    base = max((MIXAMO_MAP, CMU_MAP, UNREAL), key=lambda m: (sum(n in m for n in names),
+                                                             m is CMU_MAP and "LowerBack" in names))
     mapping = {**base, **(joint_map or {})}
     for bvh_name, smpl in mapping.items():
         if smpl not in JOINT_INDEX:

@@ -4,7 +4,8 @@
 # then poll: cp /tmp/results/* $OUT/. Each stage writes its results as it goes, so a machine taken back loses
 # only the stage in flight. Stages, most wanted first: the equilibrium study (docs/benchmarks/equilibrium.md),
 # a production-rate run of the default dataset (stopped with SIGINT after PROD_S seconds; the cache stays resumable),
-# then the sweep against the equilibrium reference (docs/benchmarks/README.md).
+# then the sweep against the equilibrium reference (docs/benchmarks/README.md); fidelity (issue 15): the
+# production set with keyframes and the eval animation, its PCA export (scripts/export_pca.py), train, learning curve.
 set -u
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity
@@ -52,14 +53,17 @@ mkdir -p "$RES/fidelity"
 python3 -m pipeline walk --out /tmp/walk.npz > /dev/null 2>&1
 python3 -m pipeline walk --motion reach --out /tmp/reach.npz > /dev/null 2>&1
 python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/fidelity/knn.log" 2>&1
-python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --eval /tmp/reach.npz --no-usd --no-progress \
+python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --eval /tmp/reach.npz --no-usd \
+  --poses "${FID_POSES:-5000}" \
   --batch "${BATCH:-1024}" --out /tmp/fid > "$RES/fidelity/dataset.log" 2>&1
 echo "fidelity dataset end $(date -u +%T) rc $?" >> "$RES/stages.txt"
+python3 scripts/export_pca.py /tmp/fid/dataset.h5 "$RES/pca" "${EXPORT_K:-128}" > "$RES/fidelity/export.log" 2>&1
+echo "fidelity export end $(date -u +%T) rc $?" >> "$RES/stages.txt"
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
   --report "$RES/fidelity/train_report.md" > "$RES/fidelity/train.log" 2>&1
 echo "fidelity train end $(date -u +%T) rc $?" >> "$RES/stages.txt"
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
-  --report "$RES/fidelity/train_report.md" --learning-curve 250,500,1000,2000,5000 --curve-components 32,64,128 \
+  --report "$RES/fidelity/train_report.md" --learning-curve ${CURVE_N:-250,500,1000,2000,4000} --curve-components ${CURVE_K:-64,128} \
   > "$RES/fidelity/learning_curve.log" 2>&1
 echo "fidelity curve end $(date -u +%T) rc $?" >> "$RES/stages.txt"
 fi

@@ -34,6 +34,10 @@ class Garment:
     faces: np.ndarray  # (F, 3) int64
     source: str
     notes: list[str] = field(default_factory=list)  # repairs made on load
+    # a garment whose file vertex order is kept (character.garment): file vertex i is simulated as vertex
+    # source_index[i] (duplicates at UV seams welded), and the file's own triangles
+    source_index: np.ndarray | None = None
+    source_faces: np.ndarray | None = None
 
 
 def resolve_path(path: str | None) -> str:

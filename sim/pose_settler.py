@@ -66,6 +66,7 @@ class SettleJob:
     device: str
     num_worlds: int
     retry: RetryPolicy = field(default_factory=lambda: RetryPolicy(retries=0))
+    character: Character = field(default_factory=Character)  # the built-in mannequin or an imported one
 
 
 @dataclass
@@ -151,7 +152,7 @@ class PoseSettler:
 
     def __init__(self, job: SettleJob):
         self.job = job
-        self.character = Character()
+        self.character = job.character
         self.settler = BatchSettler(job.authored, job.faces, self.character, job.num_worlds, job.material,
                                     job.contact, job.settings, job.device, job.proxy_indices)
         self.edges = unique_edges(job.faces)

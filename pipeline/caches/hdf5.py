@@ -81,6 +81,40 @@ class StaticData:
     proxy_radius: np.ndarray  # (C,)
     proxy_used: np.ndarray  # (C,) bool: simulated
     drape_status: dict
+    source_index: np.ndarray | None = None  # (V_file,) file vertex -> garment vertex (file order kept)
+    source_faces: np.ndarray | None = None  # (F_file, 3) the file's triangles
+
+
+def character_of(st: StaticData):
+    """The character a cache was made on (the built-in mannequin or an imported one): its skeleton and the
+    capsules it simulated with, as stored."""
+    from sim.character import Character
+    from sim.proxies import Capsule
+
+    caps = tuple(Capsule(n, int(b), tuple(map(float, a)), tuple(map(float, e)), float(r))
+                 for n, b, a, e, r in zip(st.proxy_names, st.proxy_bone, st.proxy_a, st.proxy_b, st.proxy_radius))
+    return Character(tpose_joints=np.asarray(st.tpose_joints, dtype=np.float64),
+                     bind_rotations=np.asarray(st.bind_rotations, dtype=np.float64), proxies=caps)
+
+
+@dataclass(frozen=True)
+class FileOrder:
+    """The garment as its source file numbers it, for outputs others line up with (USD caches for Unreal and
+    Blender): the file's vertex order and triangles where the cache keeps them, else the simulated mesh's."""
+
+    kind: str  # "file": vertex i is the garment file's vertex i; "simulated": the cache's own numbering
+    faces: np.ndarray
+    rest: np.ndarray
+    index: np.ndarray | None
+
+    def vertices(self, v: np.ndarray) -> np.ndarray:
+        return v if self.index is None else v[..., self.index, :]
+
+
+def file_order(st: StaticData) -> FileOrder:
+    if st.source_index is None:
+        return FileOrder("simulated", st.faces, st.rest_vertices, None)
+    return FileOrder("file", st.source_faces, st.rest_vertices[st.source_index], st.source_index)
 
 
 def _decode(values) -> tuple[str, ...]:
@@ -100,6 +134,8 @@ def read_static(f: h5py.File) -> StaticData:
         bind_matrices=k["bind_matrices"][...], proxy_names=_decode(p["names"][...]), proxy_bone=p["bone"][...],
         proxy_a=p["a"][...], proxy_b=p["b"][...], proxy_radius=p["radius"][...], proxy_used=p["used"][...],
         drape_status=json.loads(g.attrs["drape_status"]),
+        source_index=g["source_index"][...].astype(np.int64) if "source_index" in g else None,
+        source_faces=g["source_faces"][...].astype(np.int64) if "source_faces" in g else None,
     )
 
 
@@ -156,6 +192,9 @@ class CacheWriter:
         g.create_dataset("faces", data=s.faces.astype(np.int32))
         g.create_dataset("skin_indices", data=s.skin_indices.astype(np.int32))
         g.create_dataset("skin_weights", data=s.skin_weights.astype(np.float32))
+        if s.source_index is not None:
+            g.create_dataset("source_index", data=np.asarray(s.source_index, dtype=np.int32))
+            g.create_dataset("source_faces", data=np.asarray(s.source_faces, dtype=np.int32))
         k = f.create_group("skeleton")
         k.create_dataset("joint_names", data=_str_array(s.joint_names))
         k.create_dataset("parents", data=np.asarray(s.parents, dtype=np.int32))

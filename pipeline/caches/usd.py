@@ -19,7 +19,8 @@ def write_usd_cache(path: str, faces: np.ndarray, rest_vertices: np.ndarray, num
                     pose_vertices: Callable[[int, int], np.ndarray],
                     proxy_segments: Callable[[int, int], tuple[np.ndarray, np.ndarray]],
                     proxy_names: list[str], proxy_radius: np.ndarray, ok: np.ndarray,
-                    chunk: int = 64, fps: float = 24.0, progress: Callable[[int], None] | None = None) -> str:
+                    chunk: int = 64, fps: float = 24.0, progress: Callable[[int], None] | None = None,
+                    attributes: dict[str, str] | None = None) -> str:
     """Write the cache; `pose_vertices(i0, i1)` gives (n, V, 3) settled vertices, `proxy_segments(i0, i1)` gives
     capsule end points (n, C, 3) twice; both are read lazily in chunks so big sets never sit in memory whole."""
     from pxr import Gf, Sdf, Usd, UsdGeom, Vt
@@ -49,6 +50,8 @@ def write_usd_cache(path: str, faces: np.ndarray, rest_vertices: np.ndarray, num
     points = mesh.CreatePointsAttr()
     extent = mesh.CreateExtentAttr()
     ok_attr = mesh.GetPrim().CreateAttribute("clothgen:ok", Sdf.ValueTypeNames.Bool)
+    for key, value in (attributes or {}).items():  # e.g. clothgen:mode = preview (another vertex count)
+        mesh.GetPrim().CreateAttribute(key, Sdf.ValueTypeNames.String).Set(value)
     UsdGeom.Scope.Define(stage, "/Root/Body")
     caps = []
     for name, r in zip(proxy_names, proxy_radius):

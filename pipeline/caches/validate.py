@@ -9,7 +9,7 @@ import os
 import h5py
 import numpy as np
 
-from pipeline.caches.hdf5 import STATUS_FIELDS, CacheError, CacheReader, verify_complete
+from pipeline.caches.hdf5 import STATUS_FIELDS, CacheError, CacheReader, file_order, verify_complete
 
 
 def validate_cache(path: str, usd: bool = True, chunk: int = 64) -> list[str]:
@@ -102,6 +102,7 @@ def _check_usd(path: str) -> list[str]:
     from pxr import Usd, UsdGeom
 
     with CacheReader(path) as c:
+        order = file_order(c.static())  # the USD numbers the garment as its file does, where the cache knows it
         for name, usd in present.items():
             stage = Usd.Stage.Open(usd)
             prim = stage.GetPrimAtPath("/Root/Garment") if stage else None
@@ -116,7 +117,7 @@ def _check_usd(path: str) -> list[str]:
                 continue
             for i in sorted({0, n // 2, n - 1}):
                 usd_v = np.asarray(points.Get(float(i)), dtype=np.float64)
-                h5_v = c.vertices(name, i).astype(np.float64)
+                h5_v = order.vertices(c.vertices(name, i).astype(np.float64))
                 if usd_v.shape != h5_v.shape:
                     out.append(f"{usd}: pose {i} has {len(usd_v)} vertices, the HDF5 {len(h5_v)}")
                 elif np.abs(usd_v - h5_v).max() > 1e-4:

@@ -112,10 +112,7 @@ def run_on_ray(cfg: Config, shards: int = 0, knn_file: str | None = None, addres
     merge_shards(paths, h5)
     outputs = [h5]
     if cfg.output.usd:
-        from sim.character import Character
-
-        outputs += write_usd_caches(h5, os.path.join(cfg.output.dir, cfg.output.name + ".usdc"), Character(),
-                                    show_progress)
+        outputs += write_usd_caches(h5, os.path.join(cfg.output.dir, cfg.output.name + ".usdc"), show_progress)
     summary = summarize_status(h5)
     summary["outputs"] = outputs
     summary["wall_s"] = time.perf_counter() - t0

@@ -13,7 +13,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -25,14 +25,16 @@ from sim.garment import Garment, GarmentError, load_garment, mesh_quality, remes
 from sim.placement import clearing_offset, clearing_scale, garment_fit
 from sim.planner import plan_scene
 from sim.pose_settler import SettleJob
-from sim.skinning import compute_skin_weights
+from sim.skinning import SkinWeights, compute_skin_weights
 
-from pipeline.caches.hdf5 import CacheError, CacheReader, CacheWriter, StaticData, read_static, shard_mask
+from pipeline.caches.hdf5 import (CacheError, CacheReader, CacheWriter, StaticData, character_of, file_order,
+                                   read_static, shard_mask)
 from pipeline.caches.usd import proxy_segment_reader, write_usd_cache
 from pipeline.config import Config, shard_of
 from pipeline.errors import UserError
 from pipeline.outputs import check_output_dir, check_output_file
 from pipeline.progress import progress_bar
+from pipeline.dataset.character import RunCharacter, character_garment, load_character, transfer_weights
 from pipeline.dataset.settle_pool import settle_poses
 from pipeline.dataset.summary import format_summary, summarize_status
 from pipeline.versions import package_versions
@@ -55,6 +57,8 @@ class Plan:
     h5_path: str
     usd_path: str
     shard: tuple[int, int] = (0, 1)  # (i, N): this run settles the batches k with k % N == i
+    character: RunCharacter = field(default_factory=lambda: RunCharacter(Character(), None))
+    garment_skin: SkinWeights | None = None  # the garment's own weights (character.garment), on `garment`
 
 
 def resolve_device(requested: str) -> str:
@@ -77,14 +81,21 @@ def resolve_device(requested: str) -> str:
 def load_authored_garment(cfg: Config, preview_edge_cm: float = 0.0) -> Garment:
     """The config's garment as loaded (units, up axis, scale and offset applied; `garment.offset = "auto"`: the
     smallest translation that clears the body, noted in the garment's notes), or its isotropic remesh with edges
-    of `preview_edge_cm`; the one loader every command and bench stage uses."""
+    of `preview_edge_cm`; the one loader every command and bench stage uses. With `character.garment` it is that
+    mesh of the character file, as it is there."""
+    if cfg.character.garment:
+        authored, _ = character_garment(cfg, load_character(cfg))
+        try:
+            return remesh_isotropic(authored, preview_edge_cm) if preview_edge_cm > 0 else authored
+        except GarmentError as exc:
+            raise UserError(str(exc)) from exc
     g = cfg.garment
     auto = g.offset == "auto"
     try:
         authored = load_garment(g.path, prim=g.prim or None, units=g.units, up_axis=g.up_axis,
                                 offset=(0.0, 0.0, 0.0) if auto else tuple(g.offset), scale=g.scale)
         if auto:
-            t, fit = clearing_offset(Character(), authored.vertices)
+            t, fit = clearing_offset(load_character(cfg).character, authored.vertices)
             note = (f"garment.offset = auto: moved by [{t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}] cm (deepest vertex "
                     f"inside the body now {fit.max_depth_cm:.2f} cm, median gap {fit.median_gap_cm:.1f} cm)")
             authored = dataclasses.replace(authored, vertices=authored.vertices + t, notes=authored.notes + [note])
@@ -113,12 +124,18 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
     check_dataset_outputs(cfg)
     device = resolve_device(cfg.run.device)
     mode = cfg.run.mode if cfg.run.mode != "auto" else ("preview" if device == "cpu" else "production")
+    run_character = load_character(cfg)
+    character = run_character.character
     authored = load_authored_garment(cfg)
     try:
         garment = remesh_isotropic(authored, cfg.garment.preview_edge_cm) if mode == "preview" else authored
     except GarmentError as exc:
         raise UserError(str(exc)) from exc
-    character = Character()
+    garment_skin = None
+    if cfg.character.garment:
+        _, garment_skin = character_garment(cfg, run_character)
+        if garment_skin is not None and garment is not authored:
+            garment_skin = transfer_weights(garment_skin, authored.vertices, garment.vertices)
     check_fit(character, garment, cfg.garment.offset)
     for w in material_warnings(cfg):
         log.warning("%s: %s", cfg.source, w)
@@ -149,7 +166,7 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
     shard = shard_of(cfg)
     return Plan(device, mode, garment, authored, sets, batch, workers, continuous,
                 os.path.join(out.dir, out.name + shard_suffix(shard) + ".h5"),
-                os.path.join(out.dir, out.name + ".usdc"), shard)
+                os.path.join(out.dir, out.name + ".usdc"), shard, run_character, garment_skin)
 
 
 def shard_suffix(shard: tuple[int, int]) -> str:
@@ -308,7 +325,7 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
                  on_poses: Callable[[int], None] | None) -> dict:
     t_start = time.perf_counter()
     plan = plan_run(cfg, knn_file)
-    character = Character()
+    character = plan.character.character
     g = plan.garment
     q = mesh_quality(g.vertices, g.faces)
     print(f"clothgen dataset: {plan.mode} on {plan.device}; garment {g.name}: {int(q['vertices'])} vertices, "
@@ -316,6 +333,10 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
           f"{q['angle_min']:.1f} deg)", file=out)
     for note in plan.authored.notes:
         print(f"  garment: {note}", file=out)
+    for line in plan.character.describe():
+        print(f"  {line}", file=out)
+    if plan.garment_skin is not None:
+        print(f"  garment: skin weights from {cfg.character.path}", file=out)
     for name, ps in plan.sets.items():
         extra = ""
         if "rejected" in ps.meta:
@@ -342,7 +363,7 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
         else:
             rest, drape_status = rest_drape(cfg, g, character, plan.device)
             check_drape(cfg, g, drape_status)
-            skin = compute_skin_weights(rest, g.faces, character)
+            skin = plan.garment_skin or compute_skin_weights(rest, g.faces, character)
             scene = _plan_scene(cfg, character, rest, g, skin, plan)
             writer.write_static(_static_data(g, rest, drape_status, character, skin, scene["proxies"]))
             writer.file["garment"].attrs["scene_plan"] = json.dumps(scene)
@@ -359,7 +380,7 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
         settle = dataclasses.replace(cfg.settle, self_contact=bool(scene["self_contact"]))
         job = SettleJob(g.vertices, g.faces, rest, with_static.skin_indices, with_static.skin_weights,
                         np.asarray(scene["proxies"], dtype=np.int64), cfg.material, cfg.contact, settle,
-                        cfg.quality, plan.device, plan.batch_size, cfg.stability)
+                        cfg.quality, plan.device, plan.batch_size, cfg.stability, character)
         writer.set_attrs({"startup_s": time.perf_counter() - t_start})
         for name, ps in plan.sets.items():
             writer.create_set(name, ps.rotations, {"source": ps.source, "seed": -1 if ps.seed is None else ps.seed,
@@ -376,7 +397,7 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
         plan.sets["random"].save(pose_path)
         paths.append(pose_path)
     if cfg.output.usd and plan.shard[1] == 1:
-        paths += write_usd_caches(h5, plan.usd_path, character, show_progress)
+        paths += write_usd_caches(h5, plan.usd_path, show_progress)
     summary = summarize_status(h5)
     summary["outputs"] = paths
     summary["wall_s"] = time.perf_counter() - t_start
@@ -406,7 +427,8 @@ def _static_data(g: Garment, rest: np.ndarray, drape_status: dict, character: Ch
         parents=character.parents, tpose_joints=character.tpose_joints, bind_rotations=character.bind_rotations,
         bind_matrices=character.fk(character.bind_rotations).matrix,
         proxy_names=tuple(c.name for c in character.proxies), proxy_bone=bone, proxy_a=a, proxy_b=b,
-        proxy_radius=r, proxy_used=used, drape_status=drape_status,
+        proxy_radius=r, proxy_used=used, drape_status=drape_status, source_index=g.source_index,
+        source_faces=g.source_faces,
     )
 
 
@@ -445,11 +467,13 @@ def _settle_set(writer: CacheWriter, name: str, ps: PoseSet, job: SettleJob, pla
                       "retry_wall_s": float(attrs.get("retry_wall_s", 0.0)) + retry_s}, group=f"sets/{name}")
 
 
-def write_usd_caches(h5_path: str, usd_path: str, character: Character, show_progress: bool) -> list[str]:
-    """One USD per pose set: <name>.usdc for the random set, <name>_<set>.usdc for others."""
+def write_usd_caches(h5_path: str, usd_path: str, show_progress: bool) -> list[str]:
+    """One USD per pose set: <name>.usdc for the random set, <name>_<set>.usdc for others; the body is the
+    cache's own character."""
     paths = []
     with CacheReader(h5_path) as cache:
         st = cache.static()
+        character = character_of(st)
         used = np.asarray(st.proxy_used, dtype=bool)
         names = [n for n, u in zip(st.proxy_names, used) if u]
         for set_name in cache.set_names:
@@ -462,9 +486,12 @@ def write_usd_caches(h5_path: str, usd_path: str, character: Character, show_pro
                 pa, pb = seg(i0, i1)
                 return pa[:, used], pb[:, used]
 
+            order = file_order(st)
             with progress_bar(total=n, desc=f"usd {set_name}", enabled=show_progress) as bar:
-                write_usd_cache(path, st.faces, st.rest_vertices, n,
-                                lambda i0, i1, s=set_name: cache.vertices(s, slice(i0, i1)), proxies, names,
-                                st.proxy_radius[used], status["ok"], progress=bar.update)
+                write_usd_cache(path, order.faces, order.rest, n,
+                                lambda i0, i1, s=set_name: order.vertices(cache.vertices(s, slice(i0, i1))),
+                                proxies, names, st.proxy_radius[used], status["ok"], progress=bar.update,
+                                attributes={"clothgen:mode": str(cache.attrs().get("mode", "")),
+                                            "clothgen:vertex_order": order.kind})
             paths.append(path)
     return paths

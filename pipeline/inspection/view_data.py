@@ -10,12 +10,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sim.character import Character
 from sim.proxies import capsule_sdf
 from sim.quality import unique_edges
 from sim.skinning import SkinWeights, lbs
 
-from pipeline.caches.hdf5 import CacheReader
+from pipeline.caches.hdf5 import CacheReader, character_of
 
 # metric -> (label, unit, default colour range max)
 METRICS = {
@@ -45,7 +44,7 @@ class CacheView:
     def __init__(self, cache_path: str, model_path: str | None = None):
         self.cache = CacheReader(cache_path)
         self.static = self.cache.static()
-        self.character = Character(tpose_joints=self.static.tpose_joints, bind_rotations=self.static.bind_rotations)
+        self.character = character_of(self.static)
         self.skin = SkinWeights(self.static.skin_indices, self.static.skin_weights)
         self.edges = unique_edges(self.static.faces)
         self.used = np.asarray(self.static.proxy_used, dtype=bool)

@@ -1,0 +1,115 @@
+"""The run's character: the built-in mannequin, or the user's skinned character from `[character] path` (its
+skeleton mapped onto the pose space, capsules fitted to its body), and a garment taken from the same file with
+its own skin weights. Imports are cached per process: every command and worker that asks gets the same one."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from pipeline.config import CharacterConfig, Config
+from pipeline.errors import UserError
+from sim.character import Character
+from sim.character_file import CharacterFileError, read_character
+from sim.garment import Garment, GarmentError, validate_and_repair
+from sim.imported_character import ImportedCharacter, import_character
+from poses.joint_map import JointMapError, resolve_joint_map
+from sim.skinning import SkinWeights
+
+
+@dataclass(frozen=True)
+class RunCharacter:
+    character: Character
+    imported: ImportedCharacter | None  # None: the built-in mannequin
+    joint_preset: str = ""
+
+    def describe(self) -> list[str]:
+        """Lines for the run's header: the map used, held joints, collider fits."""
+        if self.imported is None:
+            return []
+        imp = self.imported
+        lines = [f"character: {len(imp.retarget.joint_names)} joints, names mapped by {self.joint_preset!r}; "
+                 + (f"{len(imp.character.proxies)} capsules fitted on {len(imp.fits)} bones" if imp.fits else
+                  f"{len(imp.character.proxies)} capsules from the file")]
+        if imp.held:
+            lines.append(f"character: held at the bind pose (no map): {', '.join(imp.held)}")
+        if imp.missing:
+            lines.append(f"character: pose-space joints the skeleton lacks (held): {', '.join(imp.missing)}")
+        lines += [f"character: {n}" for n in imp.notes]
+        lines += [f"character collider {f.describe()}" for f in imp.fits if f.poor]
+        return lines
+
+
+def load_character(cfg: Config) -> RunCharacter:
+    c = cfg.character
+    if not c.path:
+        return RunCharacter(Character(), None)
+    return _load(c.path, c.body, c.garment, c.units, c.up_axis, c.joint_names, tuple(sorted(c.joint_map.items())),
+                 c.capsules_per_bone, c.collider_percentile, c.colliders, tuple(cfg.poses.joints))
+
+
+@lru_cache(maxsize=4)
+def _load(path: str, body: str, garment: str, units: str, up_axis: str, preset: str, joint_map: tuple, capsules: int,
+          percentile: float, colliders: str, pose_joints: tuple) -> RunCharacter:
+    try:
+        asset = read_character(path, units, up_axis)
+        mapping, used = resolve_joint_map(asset.joint_names, preset, dict(joint_map), path)
+        imported = import_character(asset, asset.mesh(body, "body", garment), mapping, capsules, percentile,
+                                    colliders)
+    except (CharacterFileError, JointMapError) as exc:
+        raise UserError(str(exc)) from exc
+    needed = [j for j in pose_joints if j in imported.missing]
+    if needed:
+        raise UserError(f"{path}: poses.joints needs {', '.join(needed)}, which no joint of the skeleton maps to "
+                        f"(map {used!r}); add them to character.joint_map or drop them from poses.joints")
+    return RunCharacter(imported.character, imported, used)
+
+
+def _asset_mesh(c: CharacterConfig, run: RunCharacter):
+    asset = read_character(c.path, c.units, c.up_axis)
+    mesh = asset.mesh(c.garment, "garment")
+    if run.imported is not None and not np.allclose(asset.file_frame, run.imported.retarget.file_frame):
+        turn = run.imported.retarget.file_frame[:3, :3] @ np.linalg.inv(asset.file_frame[:3, :3])
+        mesh.vertices = mesh.vertices @ turn.T  # the same facing turn the body got
+    return mesh
+
+
+def character_garment(cfg: Config, run: RunCharacter) -> tuple[Garment, SkinWeights | None]:
+    """The garment mesh of `character.garment` (vertex order as in the file) and its skin weights collapsed onto
+    the pose space (None when the mesh is not skinned: they are computed as for any garment)."""
+    c = cfg.character
+    from scipy.spatial import cKDTree
+
+    try:
+        mesh = _asset_mesh(c, run)
+        v, f, notes = validate_and_repair(mesh.vertices, mesh.faces, c.path)
+    except (CharacterFileError, GarmentError) as exc:
+        raise UserError(str(exc)) from exc
+    # every file vertex is the simulated vertex at its place: seams welded, order kept for the outputs
+    dist, source_index = cKDTree(v).query(mesh.vertices)
+    used = np.zeros(len(mesh.vertices), dtype=bool)
+    used[mesh.faces.ravel()] = True
+    extent = float(np.linalg.norm(v.max(0) - v.min(0)))
+    if np.any(dist[used] > 1e-6 * extent):
+        raise UserError(f"{c.path}: garment mesh {mesh.name!r}: the repair moved vertices ({'; '.join(notes)}); "
+                        f"repair it in the DCC tool")
+    if len(v) != len(mesh.vertices):
+        notes = notes + [f"simulated as {len(v)} vertices; the outputs keep the file's {len(mesh.vertices)} in "
+                         f"its order"]
+    garment = Garment(mesh.name, v, f, c.path, notes, source_index.astype(np.int64), mesh.faces.copy())
+    if mesh.joints is None:
+        return garment, None
+    idx, w = run.imported.collapse_weights(mesh)
+    first = np.full(len(v), -1)
+    first[source_index[::-1]] = np.arange(len(source_index))[::-1]  # one file vertex per welded vertex
+    return garment, SkinWeights(idx[first], w[first])
+
+
+def transfer_weights(skin: SkinWeights, source: np.ndarray, target: np.ndarray) -> SkinWeights:
+    """Weights for `target` vertices from the nearest `source` vertex (a preview remesh of a skinned garment)."""
+    from scipy.spatial import cKDTree
+
+    _, near = cKDTree(source).query(target)
+    return SkinWeights(skin.indices[near], skin.weights[near])

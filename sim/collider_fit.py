@@ -1,0 +1,171 @@
+"""Capsule colliders fitted to a skinned body, bone by bone, with a report of how well each fits the surface.
+
+For each pose-space bone, the body vertices it drives most fix a frame: the axis runs to the bone's child joint (or
+along the points' principal direction), the section is measured across it. A round section gets one capsule whose
+radius is a low percentile of the distances from the axis (inside the surface, so cloth rests on the body, not above
+it); a wide, flat one (a torso) gets two side by side, as the built-in mannequin has; a section that changes along
+the bone (a forearm) is split in two. Each fit is checked against the bone's own vertices: the gap (surface outside
+the capsules) and the overshoot (capsule outside the surface), in cm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from poses.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
+
+from .character import Character
+from .proxies import Capsule, capsule_sdf
+
+MIN_VERTICES = 12  # a bone driving fewer vertices gets no collider
+FLAT_ASPECT = 1.3  # section width / depth above which two side-by-side capsules replace one
+TAPER = 1.35  # radius ratio along the bone above which it is split in two
+POOR_FIT_CM = 1.5
+OVERSHOOT_CM = 0.3  # a capsule may lie this far outside the body surface ...
+OUTSIDE_SHARE = 0.01  # ... at this share of the surface points near it  # a fit whose 90th-percentile |gap| passes this is reported as poor
+
+
+@dataclass(frozen=True)
+class ColliderFit:
+    bone: str
+    vertices: int  # body vertices the bone drives most
+    capsules: tuple[Capsule, ...]  # T-pose coordinates (as Character.proxies)
+    max_gap_cm: float  # largest distance of the bone's surface outside its capsules
+    max_overshoot_cm: float  # deepest a bone's surface point lies inside its capsules
+    p90_error_cm: float
+
+    @property
+    def poor(self) -> bool:
+        return self.p90_error_cm > POOR_FIT_CM
+
+    def describe(self) -> str:
+        verdict = "poor fit: consider the body mesh as collider here" if self.poor else "ok"
+        return (f"{self.bone}: {len(self.capsules)} capsule(s) on {self.vertices} vertices, max gap "
+                f"{self.max_gap_cm:.2f} cm, max overshoot {self.max_overshoot_cm:.2f} cm ({verdict})")
+
+
+def _frame(points: np.ndarray, axis_hint: np.ndarray | None) -> np.ndarray:
+    """Rows (a1, a2, a3): the bone axis, then the section's wide and narrow directions."""
+    centred = points - points.mean(axis=0)
+    if axis_hint is None:
+        _, _, vt = np.linalg.svd(centred, full_matrices=False)
+        a1 = vt[0]
+    else:
+        a1 = axis_hint / np.linalg.norm(axis_hint)
+    flat = centred - np.outer(centred @ a1, a1)
+    _, _, vt = np.linalg.svd(flat, full_matrices=False)
+    a2 = vt[0] - a1 * (vt[0] @ a1)
+    a2 /= np.linalg.norm(a2)
+    return np.stack([a1, a2, np.cross(a1, a2)])
+
+
+def _capsules_for(points: np.ndarray, frame: np.ndarray, percentile: float, allowed: int) -> list[tuple]:
+    """[(a, b, radius)] in the points' space. The section is measured on the bone's middle (20-80 % of its length):
+    near the joints the surface turns into the neighbouring bone's."""
+    local = points @ frame.T
+    t = local[:, 0]
+    t_lo, t_hi = t.min(), t.max()
+    u = (t - t_lo) / max(t_hi - t_lo, 1e-9)
+    mid = (u > 0.2) & (u < 0.8)
+    if mid.sum() < MIN_VERTICES:
+        mid = np.ones(len(t), dtype=bool)
+    lo, hi = np.percentile(local[mid, 1:], [2.0, 98.0], axis=0)
+    centre = 0.5 * (lo + hi)  # the middle of the section's extent (a median drifts where a neighbour cuts it)
+    sec = local[:, 1:] - centre
+    width, depth = 0.5 * (hi - lo)
+    if allowed >= 2 and width > FLAT_ASPECT * depth:  # two side by side: each as deep as the section
+        r = float(np.percentile(np.abs(sec[mid, 1]), 80.0))  # the front and back faces, a little inside
+        shift = max(width - r, 0.0)
+        return [_segment(np.array([0.0, centre[0] + s * shift, centre[1]]), t_lo, t_hi, r, frame)
+                for s in (-1.0, 1.0)]
+    radial = np.linalg.norm(sec, axis=1)
+    c = np.array([0.0, centre[0], centre[1]])
+    pulls = lambda r: (_end_pull(t, radial, t_lo, r), _end_pull(t, radial, t_hi, r))
+    if allowed >= 2:  # taper: split where the section changes
+        first, second = mid & (u < 0.5), mid & (u >= 0.5)
+        if first.sum() >= MIN_VERTICES and second.sum() >= MIN_VERTICES:
+            r_lo, r_hi = np.percentile(radial[first], percentile), np.percentile(radial[second], percentile)
+            if max(r_lo, r_hi) > TAPER * max(min(r_lo, r_hi), 1e-6):
+                t_mid = 0.5 * (t_lo + t_hi)
+                return [_segment(c, t_lo, t_mid, float(r_lo), frame, keep_end=True, pulls=pulls(float(r_lo))),
+                        _segment(c, t_mid, t_hi, float(r_hi), frame, keep_start=True, pulls=pulls(float(r_hi)))]
+    r = float(np.percentile(radial[mid], percentile))
+    return [_segment(c, t_lo, t_hi, r, frame, pulls=pulls(r))]
+
+
+CAP_RADIAL = 0.66  # median distance from the axis, as a share of r, of a hemispherical cap's outer r/2
+
+
+def _end_pull(t: np.ndarray, radial: np.ndarray, end: float, r: float) -> float:
+    """How far to pull a segment end in from the points' extreme `end`: r where the surface closes in a round cap,
+    0 where it is cut off still at full radius (the neighbouring bone takes over)."""
+    zone = np.abs(t - end) < 0.5 * r
+    if zone.sum() < 3 or r <= 0:
+        return r
+    closing = (1.0 - np.median(radial[zone]) / r) / (1.0 - CAP_RADIAL)
+    return float(np.clip(closing, 0.0, 1.0) * r)
+
+
+def _segment(c: np.ndarray, t0: float, t1: float, r: float, frame: np.ndarray, keep_start: bool = False,
+             keep_end: bool = False, pulls: tuple[float, float] | None = None) -> tuple:
+    """A capsule whose caps reach t0 and t1 (an inner end of a split keeps its place, so the halves meet)."""
+    p0, p1 = pulls if pulls is not None else (r, r)
+    s0 = t0 if keep_start else t0 + p0
+    s1 = t1 if keep_end else t1 - p1
+    if s1 < s0:
+        s0 = s1 = 0.5 * (t0 + t1)
+    a = (c + np.array([s0, 0.0, 0.0])) @ frame
+    b = (c + np.array([s1, 0.0, 0.0])) @ frame
+    return a, b, r
+
+
+def _inside_surface(capsule: tuple, surface: np.ndarray) -> tuple:
+    """Shrink a capsule until no more than OUTSIDE_SHARE of its bone's surface points lie deeper than
+    OVERSHOOT_CM inside it: a collider that pokes through the skin would push a garment authored on that skin."""
+    a, b, r = capsule
+    d = capsule_sdf(surface, a[None], b[None], np.array([r]))[:, 0]
+    near = d < r  # points the capsule could reach when shrunk
+    if near.sum() == 0:
+        return capsule
+    depth = -np.percentile(d[near], 100.0 * OUTSIDE_SHARE)
+    return a, b, float(max(r - max(depth - OVERSHOOT_CM, 0.0), 0.25 * r))
+
+
+def _axis_hint(j: int, bind_pos: np.ndarray) -> np.ndarray | None:
+    """The direction to the bone's only child joint, when it has one of nonzero length."""
+    kids = [c for c in range(NUM_JOINTS) if PARENTS[c] == j]
+    if len(kids) != 1:
+        return None
+    d = bind_pos[kids[0]] - bind_pos[j]
+    return d if np.linalg.norm(d) > 1.0 else None
+
+
+def fit_colliders(vertices: np.ndarray, faces: np.ndarray, indices: np.ndarray, weights: np.ndarray,
+                  character: Character, capsules_per_bone: int = 2, percentile: float = 30.0) -> list[ColliderFit]:
+    """Capsules per pose-space bone for a body in the bind pose (`indices`/`weights`: pose-space skin weights,
+    strongest first). `character` supplies the T-pose <-> bind maps."""
+    del faces  # the surface is judged at its vertices
+    bind = character.fk(character.bind_rotations)
+    bind_pos = bind.position
+    dominant = indices[np.arange(len(indices)), np.argmax(weights, axis=1)]
+    fits = []
+    for j in range(NUM_JOINTS):
+        sel = dominant == j
+        if sel.sum() < MIN_VERTICES:
+            continue
+        pts = vertices[sel]
+        frame = _frame(pts, _axis_hint(j, bind_pos))
+        caps = [_inside_surface(c, pts) for c in _capsules_for(pts, frame, percentile, capsules_per_bone)]
+        pa = np.array([c[0] for c in caps])
+        pb = np.array([c[1] for c in caps])
+        r = np.array([c[2] for c in caps])
+        sdf = capsule_sdf(pts, pa, pb, r).min(axis=1)
+        m = bind.matrix[j]  # T-pose -> bind for this bone
+        to_t = lambda p: tuple(float(x) for x in m[:, :3].T @ (p - m[:, 3]))
+        capsules = tuple(Capsule(f"{JOINT_NAMES[j]}_{k}", j, to_t(a), to_t(b), float(rad))
+                         for k, (a, b, rad) in enumerate(caps))
+        fits.append(ColliderFit(JOINT_NAMES[j], int(sel.sum()), capsules, float(max(sdf.max(), 0.0)),
+                                float(max(-sdf.min(), 0.0)), float(np.percentile(np.abs(sdf), 90.0))))
+    return fits

@@ -1,0 +1,306 @@
+"""Bring-your-own character (issue 16): glTF / UsdSkel reading, joint-name maps, fitted colliders, bad inputs."""
+
+import numpy as np
+import pytest
+
+from pipeline.caches.character_export import mannequin_asset, write_character
+from pipeline.config import load_config, validate
+from pipeline.errors import UserError
+from poses.skeleton import JOINT_INDEX, JOINT_NAMES
+from sim.character import Character
+from sim.character_file import CharacterFileError, SkinnedAsset, SkinnedMesh, read_character
+from sim.collider_fit import fit_colliders
+from sim.imported_character import collapse_weights, import_character
+from poses.joint_map import MIXAMO, JointMapError, resolve_joint_map
+from sim.skinning import SkinWeights
+
+
+@pytest.fixture(scope="module")
+def mannequin():
+    ch = Character()
+    rng = np.random.default_rng(0)
+    gv = rng.normal(size=(30, 3)) * 5 + [0, 120, 0]  # a stand-in garment: weights are what is checked
+    gf = np.array([[i, i + 1, i + 2] for i in range(28)])
+    idx = rng.integers(0, 20, size=(30, 4))
+    w = rng.random((30, 4))
+    w /= w.sum(axis=1, keepdims=True)
+    return ch, mannequin_asset(ch, gv, gf, SkinWeights(idx.astype(np.int32), w), names="unreal")
+
+
+@pytest.mark.parametrize("suffix", [".glb", ".gltf", ".usda"])
+def test_mannequin_round_trips_through_the_file(mannequin, tmp_path, suffix):
+    ch, asset = mannequin
+    path = str(tmp_path / f"mannequin{suffix}")
+    write_character(asset, path)
+    back = read_character(path)
+    order = [asset.joint_names.index(n) for n in back.joint_names]
+    assert np.abs(back.joint_positions - asset.joint_positions[order]).max() < 1e-4
+    mapping, preset = resolve_joint_map(back.joint_names)
+    assert preset == "unreal" and mapping["upperarm_l"] == "left_shoulder" and len(mapping) == 22
+    imp = import_character(back, back.mesh("", "body", "garment"), mapping)
+    assert len(imp.character.proxies) == len(ch.proxies) and not imp.fits  # the file's colliders, in T-pose space
+    for got, true in zip(imp.character.proxies, ch.proxies):
+        assert got.bone == true.bone and abs(got.radius - true.radius) < 1e-4
+        assert np.abs(np.subtract(got.a, true.a)).max() < 1e-3 and np.abs(np.subtract(got.b, true.b)).max() < 1e-3
+    assert imp.missing == ("left_hand", "right_hand")  # the export keeps their SMPL names: no Unreal entry
+    present = [j for j, n in enumerate(JOINT_NAMES) if n not in imp.missing]
+    assert np.abs(imp.character.tpose_joints[present] - ch.tpose_joints[present]).max() < 1e-4
+    assert np.abs(imp.character.bind_rotations - ch.bind_rotations).max() < 1e-6
+    any_note = " ".join(imp.notes)
+    assert "left_shoulder 50" in any_note  # the A-pose was recognised and straightened into the T-pose
+    g = back.mesh("garment", "garment")
+    assert len(g.vertices) == 30 and np.abs(g.vertices - asset.meshes["garment"].vertices).max() < 1e-4
+    idx, w = imp.collapse_weights(g)
+    dense = lambda i, ww: np.stack([np.bincount(i[v], ww[v], minlength=24) for v in range(len(i))])
+    ref = asset.meshes["garment"]
+    assert np.abs(dense(idx, w) - dense(ref.joints, ref.weights)).max() < 1e-6
+
+
+def test_limb_capsules_fit_the_limb(mannequin):
+    """The mannequin's body is its capsules: a fit on a limb gets that capsule back."""
+    ch, asset = mannequin
+    mapping, _ = resolve_joint_map(asset.joint_names)
+    imp = import_character(asset, asset.mesh("body", "body"), mapping, colliders="fit")
+    fits = {f.bone: f for f in imp.fits}
+    for bone, proxy in (("left_elbow", "forearm_l"), ("left_knee", "shin_l"), ("right_elbow", "forearm_r")):
+        true = next(c for c in ch.proxies if c.name == proxy)
+        got = fits[bone]
+        assert len(got.capsules) == 1 and abs(got.capsules[0].radius - true.radius) < 0.08 * true.radius, bone  # the mesh's chords lie inside
+        assert got.max_gap_cm < 0.6 and not got.poor, got.describe()
+
+
+def test_fitted_tube_has_its_radius_and_a_poor_fit_is_reported():
+    ch = Character()
+    t = np.linspace(0, 1, 40)
+    ang = np.linspace(0, 2 * np.pi, 24, endpoint=False)
+    tt, aa = np.meshgrid(t, ang, indexing="ij")
+    a, b = np.array([45.5, 136.5, -5.0]), np.array([70.5, 136.5, -5.0])  # T-pose forearm, bound with the arm down
+    m = ch.fk(ch.bind_rotations).matrix[JOINT_INDEX["left_elbow"]]
+    a, b = m[:, :3] @ a + m[:, 3], m[:, :3] @ b + m[:, 3]
+    axis = (b - a) / np.linalg.norm(b - a)
+    u = np.cross(axis, [0, 0, 1.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    pts = (a + np.outer(tt.ravel(), b - a) + 3.0 * (np.cos(aa.ravel())[:, None] * u + np.sin(aa.ravel())[:, None] * v))
+    idx = np.full((len(pts), 4), JOINT_INDEX["left_elbow"])
+    w = np.tile([1.0, 0, 0, 0], (len(pts), 1))
+    (fit,) = fit_colliders(pts, np.zeros((0, 3), int), idx, w, ch)
+    assert abs(fit.capsules[0].radius - 3.0) < 0.05 and fit.max_gap_cm < 0.1 and not fit.poor
+    bumpy = pts + np.outer(np.where(np.arange(len(pts)) % 3 == 0, 2.5, 0.0), np.ones(3)) * u  # ridges
+    (bad,) = fit_colliders(bumpy, np.zeros((0, 3), int), idx, w, ch, capsules_per_bone=1)
+    assert bad.poor and "poor fit" in bad.describe()
+
+
+def test_weights_collapse_onto_the_followed_joint():
+    follows = np.array([0, 3, 3, 9])  # user joints 1 and 2 both follow pose-space joint 3
+    idx, w = collapse_weights(np.array([[1, 2, 3, 0]]), np.array([[0.4, 0.3, 0.2, 0.1]]), follows)
+    assert idx[0, 0] == 3 and w[0, 0] == pytest.approx(0.7) and set(idx[0, :3]) == {3, 9, 0}
+
+
+def test_mixamo_names_are_recognised_and_a_config_map_overrides():
+    names = ["mixamorig:" + n for n in MIXAMO]
+    mapping, preset = resolve_joint_map(names)
+    assert preset == "mixamo" and mapping["mixamorig:LeftForeArm"] == "left_elbow"
+    mapping, _ = resolve_joint_map(names, extra={"mixamorig:LeftForeArm": ""})
+    assert "mixamorig:LeftForeArm" not in mapping
+    with pytest.raises(JointMapError, match="both map to 'left_elbow'"):
+        resolve_joint_map(names, extra={"mixamorig:LeftHand": "left_elbow"})
+    with pytest.raises(JointMapError, match="not a pose-space joint"):
+        resolve_joint_map(names, extra={"mixamorig:LeftHand": "left_paw"})
+    with pytest.raises(JointMapError, match="pelvis"):
+        resolve_joint_map(["a", "b"])
+
+
+def test_a_map_against_the_hierarchy_is_refused(mannequin):
+    _, asset = mannequin
+    mapping, _ = resolve_joint_map(asset.joint_names)
+    swapped = {**mapping, "lowerarm_l": "left_shoulder", "upperarm_l": "left_elbow"}
+    with pytest.raises(JointMapError, match="fix character.joint_map"):
+        import_character(asset, asset.mesh("body", "body"), swapped)
+
+
+def test_a_character_facing_away_is_turned_round(mannequin):
+    ch, asset = mannequin
+    turn = np.diag([-1.0, 1.0, -1.0])  # 180 degrees about +Y: faces -Z
+    bw = asset.bind_world.copy()
+    bw[:, :3, :3] = turn @ bw[:, :3, :3]
+    bw[:, :3, 3] = bw[:, :3, 3] @ turn.T
+    body = asset.meshes["body"]
+    away = SkinnedAsset("away", list(asset.joint_names), asset.parents, bw,
+                        {"body": SkinnedMesh("body", body.vertices @ turn.T, body.faces, body.joints, body.weights)})
+    mapping, _ = resolve_joint_map(away.joint_names)
+    imp = import_character(away, away.meshes["body"], mapping)
+    present = [j for j, n in enumerate(JOINT_NAMES) if n not in imp.missing]
+    assert np.abs(imp.character.tpose_joints[present] - ch.tpose_joints[present]).max() < 1e-6
+    assert any("turned" in n for n in imp.notes)
+
+
+def _write_bad(tmp_path, asset, name):
+    path = str(tmp_path / name)
+    write_character(asset, path)
+    return path
+
+
+def test_bad_character_files_get_one_clear_error_each(mannequin, tmp_path):
+    import trimesh
+
+    _, asset = mannequin
+    plain = str(tmp_path / "plain.glb")
+    trimesh.creation.box().export(plain)
+    with pytest.raises(CharacterFileError, match="no skin"):
+        read_character(plain)
+    with pytest.raises(CharacterFileError, match="not found"):
+        read_character(str(tmp_path / "none.glb"))
+    (tmp_path / "junk.glb").write_bytes(b"glTF not really")
+    with pytest.raises(CharacterFileError, match="junk.glb"):
+        read_character(str(tmp_path / "junk.glb"))
+    body = asset.meshes["body"]
+    heavy = SkinnedAsset("x", list(asset.joint_names), asset.parents, asset.bind_world,
+                         {"body": SkinnedMesh("body", body.vertices, body.faces, body.joints, body.weights * 1.2)})
+    with pytest.raises(CharacterFileError, match="do not sum to one"):
+        read_character(_write_bad(tmp_path, heavy, "heavy.glb"))
+    bw = asset.bind_world.copy()
+    bw[JOINT_INDEX["spine2"], :3, :3] = bw[JOINT_INDEX["spine2"], :3, :3] @ np.diag([1.0, 2.0, 1.0])
+    stretched = SkinnedAsset("x", list(asset.joint_names), asset.parents, bw, {"body": body})
+    with pytest.raises(CharacterFileError, match="non-uniform scale"):
+        read_character(_write_bad(tmp_path, stretched, "stretched.usda"))
+
+
+def test_config_errors_name_the_key_and_the_joint(mannequin, tmp_path):
+    from pipeline.dataset.character import load_character
+
+    _, asset = mannequin
+    path = _write_bad(tmp_path, asset, "m.glb")
+    with pytest.raises(UserError, match="character.garment"):
+        validate(load_config(None, [("character.garment", "shirt")]))
+    with pytest.raises(UserError, match="character.joint_names"):
+        validate(load_config(None, [("character.joint_names", "maya")]))
+    cfg = load_config(None, [("character.path", path), ("character.body", "body"),
+                             ("poses.joints", ["spine1", "left_hand"])])
+    with pytest.raises(UserError, match="poses.joints needs left_hand"):
+        load_character(cfg)
+
+
+@pytest.mark.integration
+def test_dataset_on_the_exported_mannequin_matches_the_built_in_one(tmp_path):
+    """The mannequin and its shirt written as a glTF character (Unreal joint names, the capsules stored in the
+    file, glTF's float32 metres) and settled on the same poses as the built-in run. What the cache stores of the
+    character (skeleton, bind pose, colliders) matches to float32. The settled shirts do not match exactly: the
+    float32 round trip moves the shirt by 1e-5 cm, the preview remesh turns that into up to 0.05 cm, and the drape
+    and settle into 0.35 cm mean, 4 cm at a fold (measured; issue 12's path dependence). Stated tolerance: 1 cm
+    mean per pose. A wrong skeleton, bind pose or collider placement moves the shirt by centimetres to tens."""
+    import h5py
+
+    from pipeline.dataset.run import run_dataset, load_authored_garment
+    from pipeline.caches.hdf5 import CacheReader, character_of
+    ch = Character()
+    shirt = load_authored_garment(load_config(None))
+    path = str(tmp_path / "mannequin.glb")
+    # the shirt unskinned: both runs compute its weights on their rest drape (file weights: the tests above)
+    write_character(mannequin_asset(ch, shirt.vertices, shirt.faces, None, names="unreal"), path)
+    common = [("run.device", "cpu"), ("run.workers", 1), ("poses.preview_count", 2), ("output.usd", False)]
+    runs = {}
+    for name, extra in (("built-in", []), ("imported", [("character.path", path), ("character.garment", "garment")])):
+        cfg = load_config(None, common + extra + [("output.dir", str(tmp_path / name))])
+        summary = run_dataset(cfg, None, show_progress=False)
+        runs[name] = str(tmp_path / name / "dataset.h5")
+        assert summary["sets"]["random"]["ok"] == 2, (name, summary)
+    with h5py.File(runs["built-in"]) as a, h5py.File(runs["imported"]) as b:
+        assert np.array_equal(a["sets/random/rotations"][...], b["sets/random/rotations"][...])
+        d = np.linalg.norm(a["sets/random/vertices"][...] - b["sets/random/vertices"][...], axis=2)
+    assert d.mean(axis=1).max() < 1.0, (d.mean(axis=1), d.max(axis=1))
+    with CacheReader(runs["imported"]) as c:
+        got = character_of(c.static())
+    assert [p.name for p in got.proxies] == [f"{JOINT_NAMES[c.bone]}_{k}" for k, c in enumerate(ch.proxies)]
+    present = [j for j, n in enumerate(JOINT_NAMES) if n not in ("left_hand", "right_hand")]
+    assert np.abs(got.tpose_joints[present] - ch.tpose_joints[present]).max() < 1e-3
+    assert np.abs(got.bind_rotations - ch.bind_rotations).max() < 1e-5
+    for a, b in zip(got.proxies, ch.proxies):
+        assert a.bone == b.bone and abs(a.radius - b.radius) < 1e-4 and np.abs(np.subtract(a.a, b.a)).max() < 1e-3
+
+
+def test_poses_written_on_the_users_skeleton_put_its_joints_where_the_simulation_had_them(mannequin, tmp_path):
+    """export-anim for an imported character: a SkelAnimation with the user's joint names in the file's units;
+    UsdSkel's own evaluation of it puts every mapped joint where the pose-space FK has it (metres, as the glTF)."""
+    from pxr import Usd, UsdSkel
+
+    from pipeline.caches.usd_skel import write_user_skel_animation
+    from poses.sampler import sample_poses
+
+    ch, asset = mannequin
+    glb = _write_bad(tmp_path, asset, "m.glb")
+    back = read_character(glb)
+    mapping, _ = resolve_joint_map(back.joint_names)
+    imp = import_character(back, back.mesh("body", "body"), mapping)
+    ps, _ = sample_poses(3, 1, ["spine1", "left_shoulder", "left_elbow", "right_hip", "neck"],
+                         imp.character.bind_rotations)
+    out = write_user_skel_animation(str(tmp_path / "anim.usda"), ps.rotations, imp.character, imp.retarget)
+    stage = Usd.Stage.Open(out)
+    cache = UsdSkel.Cache()
+    skel = UsdSkel.Skeleton(stage.GetPrimAtPath("/Root/Skeleton"))
+    query = cache.GetSkelQuery(skel)
+    names = [str(j).rsplit("/", 1)[-1] for j in query.GetJointOrder()]
+    assert names == list(back.joint_names)
+    fk = imp.character.fk(ps.rotations).position  # (3, 24, 3) cm
+    for i in range(3):
+        m = np.array([np.array(x) for x in query.ComputeJointSkelTransforms(float(i))])  # row vectors, metres
+        for u, n in enumerate(names):
+            if n in mapping:
+                assert np.abs(m[u, 3, :3] * 100.0 - fk[i, JOINT_INDEX[mapping[n]]]).max() < 1e-3, (i, n)
+
+
+def test_a_garment_split_at_seams_is_simulated_welded_and_written_in_file_order(mannequin, tmp_path):
+    """glTF splits vertices at UV seams: the duplicates are welded for the simulation, and every output keeps the
+    file's numbering (file vertex i -> simulated vertex source_index[i]); file weights follow."""
+    from pipeline.caches.hdf5 import StaticData, file_order
+    from pipeline.dataset.character import character_garment, load_character
+    from tests.meshes import grid_mesh
+
+    ch, asset = mannequin
+    v, f = grid_mesh(6, x=(-15.0, 15.0), y=(105.0, 135.0), z=12.0)
+    seam = np.flatnonzero(np.isclose(v[:, 0], v[:, 0].min() + (v[:, 0].max() - v[:, 0].min()) / 5 * 2))
+    dup = np.arange(len(v), len(v) + len(seam))
+    split_v = np.concatenate([v, v[seam]])
+    right = v[f].mean(axis=1)[:, 0] > v[seam[0], 0]  # faces right of the seam use the copies
+    copy_of = dict(zip(seam.tolist(), dup.tolist()))
+    split_f = np.array([[copy_of.get(int(x), int(x)) for x in t] if r else t for t, r in zip(f, right)])
+    rng = np.random.default_rng(3)
+    w = rng.random((len(split_v), 4))
+    j = rng.integers(0, 20, (len(split_v), 4))
+    w[dup], j[dup] = w[seam], j[seam]
+    w /= w.sum(axis=1, keepdims=True)
+    garment = SkinnedMesh("garment", split_v, split_f, j, w)
+    path = _write_bad(tmp_path, SkinnedAsset("x", list(asset.joint_names), asset.parents, asset.bind_world,
+                                             {"body": asset.meshes["body"], "garment": garment},
+                                             colliders=asset.colliders), "seams.glb")
+    cfg = load_config(None, [("character.path", path), ("character.garment", "garment")])
+    g, skin = character_garment(cfg, load_character(cfg))
+    assert len(g.vertices) == len(v) and len(g.source_index) == len(split_v)
+    assert np.abs(g.vertices[g.source_index] - split_v).max() < 1e-4  # every file vertex has its place
+    assert np.array_equal(g.source_faces, split_f)
+    assert {tuple(sorted(t)) for t in g.source_index[split_f]} == {tuple(sorted(t)) for t in g.faces}
+    assert "file's" in " ".join(g.notes)
+    mapped = load_character(cfg).imported.collapse_weights(read_character(path).meshes["garment"])
+    dense = lambda i, ww: np.stack([np.bincount(i[r], ww[r], minlength=24) for r in range(len(i))])
+    assert np.abs(dense(skin.indices, skin.weights)[g.source_index] - dense(*mapped)).max() < 1e-6
+    st = StaticData("g", path, g.vertices, g.vertices, g.faces, skin.indices, skin.weights, (), np.zeros(0),
+                    np.zeros((0, 3)), np.zeros((0, 4)), np.zeros((0, 3, 4)), (), np.zeros(0), np.zeros((0, 3)),
+                    np.zeros((0, 3)), np.zeros(0), np.zeros(0, bool), {}, g.source_index, g.source_faces)
+    order = file_order(st)
+    assert order.kind == "file" and order.vertices(np.stack([g.vertices] * 2)).shape == (2, len(split_v), 3)
+
+
+def test_an_unskinned_garment_far_from_the_body_is_refused(mannequin, tmp_path):
+    from pipeline.dataset.run import plan_run
+    from tests.meshes import grid_mesh
+
+    _, asset = mannequin
+    v, f = grid_mesh(6, x=(-15.0, 15.0), y=(300.0, 330.0), z=12.0)  # a metre above the head
+    path = _write_bad(tmp_path, SkinnedAsset("x", list(asset.joint_names), asset.parents, asset.bind_world,
+                                             {"body": asset.meshes["body"], "garment": SkinnedMesh("garment", v, f)},
+                                             colliders=asset.colliders), "far.glb")
+    cfg = load_config(None, [("character.path", path), ("character.garment", "garment"), ("run.device", "cpu"),
+                             ("output.dir", str(tmp_path / "out"))])
+    with pytest.raises(UserError, match="does not sit on the character"):
+        plan_run(cfg)
+    assert not (tmp_path / "out" / "dataset.h5").exists()
