@@ -1,0 +1,73 @@
+"""Compare learners for the pose -> PCA coefficient map on a PCA export (scripts/export_pca.py), on a CPU box.
+
+    python3 scripts/compare_learners.py EXPORT_DIR [K]
+
+Prints, per learner and evaluation set, the RMS vertex error in mm that follows from the coefficient error and
+the reconstruction floor: sqrt((|c_pred - c|^2 + floor_mse) / V) (the basis is orthonormal, so this is exact for
+the RMS; the mean per-vertex error `clothgen train` reports is a little lower). A ranking tool for issue 15:
+the winner is then confirmed by `clothgen train` on the full cache.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from poses import rotations as rot  # noqa: E402
+from poses.skeleton import joint_indices  # noqa: E402
+
+
+def features(q: np.ndarray, joints: list[str]) -> np.ndarray:
+    idx = joint_indices(joints)
+    q = rot.canonical(q.astype(np.float64))
+    return np.concatenate([rot.to_6d(q[:, j]) for j in idx], axis=1)
+
+
+def learners(seed: int = 0) -> dict:
+    from sklearn.kernel_ridge import KernelRidge
+    from sklearn.linear_model import Ridge
+    from sklearn.neural_network import MLPRegressor
+
+    mlp = lambda **kw: MLPRegressor(**{"hidden_layer_sizes": (256, 256), "activation": "tanh", "alpha": 1e-4,
+                                       "max_iter": 2000, "early_stopping": True, "n_iter_no_change": 50,
+                                       "random_state": seed, **kw})
+    return {
+        "ridge (linear)": Ridge(alpha=1.0),
+        "MLP 256x256 tanh (default)": mlp(),
+        "MLP 256x256 tanh alpha 1e-2": mlp(alpha=1e-2),
+        "MLP 512x512 tanh alpha 1e-2": mlp(hidden_layer_sizes=(512, 512), alpha=1e-2),
+        "MLP 256x256x256 relu alpha 1e-2": mlp(hidden_layer_sizes=(256, 256, 256), activation="relu", alpha=1e-2),
+        "kernel ridge RBF": KernelRidge(kernel="rbf", alpha=1e-2, gamma=None),
+    }
+
+
+def main(folder: str, k: int | None = None) -> None:
+    d = np.load(os.path.join(folder, "pca_data.npz"))
+    joints = [str(j) for j in d["joints"]]
+    v = len(d["mean"]) // 3
+    k = k or d["train_coeffs"].shape[1]
+    x_tr = features(d["train_rot"], joints)
+    mu, sd = x_tr.mean(0), np.where(x_tr.std(0) > 1e-8, x_tr.std(0), 1.0)
+    scale = float(np.sqrt(np.mean(d["train_coeffs"][:, 0] ** 2))) or 1.0
+    sets = [s for s in ("test", "eval", "keyframes") if f"{s}_coeffs" in d]
+    floor_rest = {s: (d[f"{s}_coeffs"][:, k:] ** 2).sum(1) for s in sets}  # components beyond K join the floor
+    print(f"{len(x_tr)} training poses, K = {k}, {v} vertices; RMS vertex error mm")
+    print(f"{'learner':36s} " + " ".join(f"{s:>10s}" for s in sets) + "    fit s")
+    rms = lambda s, pred: 10.0 * np.sqrt(np.mean(((pred - d[f"{s}_coeffs"][:, :k]) ** 2).sum(1)
+                                                 + floor_rest[s] + d[f"{s}_floor_mse"]) / v)
+    print(f"{'PCA floor':36s} " + " ".join(f"{rms(s, d[f'{s}_coeffs'][:, :k]):10.2f}" for s in sets))
+    print(f"{'mean delta':36s} " + " ".join(f"{rms(s, np.zeros((len(d[f'{s}_coeffs']), k))):10.2f}" for s in sets))
+    for name, model in learners().items():
+        t0 = time.perf_counter()
+        model.fit((x_tr - mu) / sd, d["train_coeffs"][:, :k] / scale)
+        fit_s = time.perf_counter() - t0
+        row = [rms(s, model.predict((features(d[f"{s}_rot"], joints) - mu) / sd) * scale) for s in sets]
+        print(f"{name:36s} " + " ".join(f"{r:10.2f}" for r in row) + f"  {fit_s:7.1f}", flush=True)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else None)
