@@ -349,7 +349,9 @@ def _read_usdskel(path: str) -> tuple[SkinnedAsset, float, str]:
     import json
 
     stored = skel.GetPrim().GetCustomDataByKey(COLLIDERS_KEY)
-    asset.colliders = _colliders_from({COLLIDERS_KEY: json.loads(stored)} if stored else {}, path)
+    to_world = lambda p: p @ skel_world[:3, :3] + skel_world[3, :3]  # skeleton space -> world, row vectors
+    asset.colliders = [(n, to_world(a), to_world(b), r) for n, a, b, r in
+                       _colliders_from({COLLIDERS_KEY: json.loads(stored)} if stored else {}, path)]
     bound = set()
     for target in bindings[0].GetSkinningTargets():
         prim = target.GetPrim()

@@ -1,11 +1,13 @@
 """Capsule colliders fitted to a skinned body, bone by bone, with a report of how well each fits the surface.
 
 For each pose-space bone, the body vertices it drives most fix a frame: the axis runs to the bone's child joint (or
-along the points' principal direction), the section is measured across it. A round section gets one capsule whose
-radius is a low percentile of the distances from the axis (inside the surface, so cloth rests on the body, not above
-it); a wide, flat one (a torso) gets two side by side, as the built-in mannequin has; a section that changes along
-the bone (a forearm) is split in two. Each fit is checked against the bone's own vertices: the gap (surface outside
-the capsules) and the overshoot (capsule outside the surface), in cm.
+its spine child, or along the points' principal direction), the section is measured across it. A first guess: a
+round section gets one capsule whose radius is a low percentile of the distances from the axis, a wide, flat one (a
+torso) two side by side, as the built-in mannequin has, a section that changes along the bone (a forearm) is split
+in two. Then least squares fits the capsules' ends and radii to the bone's surface, a capsule poking through the
+skin (its own bone's or any other's) weighted more than a gap, and a last shrink keeps it inside its bone's skin.
+Each fit is checked against the bone's own vertices: the gap (surface outside the capsules) and the overshoot
+(capsule outside the surface), in cm.
 """
 
 from __future__ import annotations
@@ -121,6 +123,56 @@ def _segment(c: np.ndarray, t0: float, t1: float, r: float, frame: np.ndarray, k
     return a, b, r
 
 
+OVERSHOOT_WEIGHT = 3.0  # the refit weighs a capsule poking through the skin this much more than a gap
+REFINE_POINTS = 1500  # the refit samples at most this many of the bone's vertices
+OTHER_POINTS = 6000  # ... and this many of the rest of the body's
+
+
+def _refine(caps: list[tuple], pts: np.ndarray, others: np.ndarray) -> list[tuple]:
+    """Least-squares fit of the capsules' ends and radii to the bone's surface points: residual = signed distance
+    to the union (positive outside), overshoot weighted more, so the capsules hug the skin from inside; and no
+    capsule may swallow the rest of the body's surface (`others`, points of other bones) by more than
+    OVERSHOOT_CM: it would poke through the skin there."""
+    from scipy.optimize import least_squares
+
+    rng = np.random.default_rng(0)
+    sample = pts if len(pts) <= REFINE_POINTS else pts[rng.choice(len(pts), REFINE_POINTS, replace=False)]
+    # all of the body: a capsule that grows may reach any part of it
+    near = others if len(others) <= OTHER_POINTS else others[rng.choice(len(others), OTHER_POINTS, replace=False)]
+    x0 = np.concatenate([np.concatenate([a, b, [r]]) for a, b, r in caps])
+    n = len(caps)
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        c = x.reshape(n, 7)
+        d = capsule_sdf(sample, c[:, 0:3], c[:, 3:6], np.abs(c[:, 6])).min(axis=1)
+        own = np.where(d < 0.0, OVERSHOOT_WEIGHT * d, d)
+        if not len(near):
+            return own
+        e = capsule_sdf(near, c[:, 0:3], c[:, 3:6], np.abs(c[:, 6])).min(axis=1)
+        return np.concatenate([own, OVERSHOOT_WEIGHT * np.minimum(e + OVERSHOOT_CM, 0.0)])
+
+    scale = max(float(np.ptp(sample, axis=0).max()), 1.0)
+    fit = least_squares(residual, x0, x_scale=scale * 0.1, max_nfev=200 * len(x0), loss="soft_l1",
+                        f_scale=0.5)
+    if not fit.success or np.mean(residual(fit.x) ** 2) >= np.mean(residual(x0) ** 2):
+        return caps
+    c = fit.x.reshape(n, 7)
+    return [(c[k, 0:3], c[k, 3:6], float(abs(c[k, 6]))) for k in range(n)]
+
+
+def _p90(caps: list[tuple], pts: np.ndarray) -> float:
+    d = capsule_sdf(pts, np.array([c[0] for c in caps]), np.array([c[1] for c in caps]),
+                    np.array([c[2] for c in caps])).min(axis=1)
+    return float(np.percentile(np.abs(d), 90.0))
+
+
+def _side_by_side(cap: tuple, frame: np.ndarray) -> list[tuple]:
+    """Two capsules in place of one, half a radius either side along the section's wide direction."""
+    a, b, r = cap
+    shift = 0.5 * r * frame[1]
+    return [(a - shift, b - shift, 0.8 * r), (a + shift, b + shift, 0.8 * r)]
+
+
 def _inside_surface(capsule: tuple, surface: np.ndarray) -> tuple:
     """Shrink a capsule until no more than OUTSIDE_SHARE of its bone's surface points lie deeper than
     OVERSHOOT_CM inside it: a collider that pokes through the skin would push a garment authored on that skin."""
@@ -133,9 +185,15 @@ def _inside_surface(capsule: tuple, surface: np.ndarray) -> tuple:
     return a, b, float(max(r - max(depth - OVERSHOOT_CM, 0.0), 0.25 * r))
 
 
+# bones with several children whose axis is the spine's: their sections are the torso's horizontal ones
+CHAIN_CHILD = {"pelvis": "spine1", "spine3": "neck"}
+
+
 def _axis_hint(j: int, bind_pos: np.ndarray) -> np.ndarray | None:
-    """The direction to the bone's only child joint, when it has one of nonzero length."""
+    """The direction to the bone's only child joint (or its spine child), when that bone has nonzero length."""
     kids = [c for c in range(NUM_JOINTS) if PARENTS[c] == j]
+    if JOINT_NAMES[j] in CHAIN_CHILD:
+        kids = [JOINT_NAMES.index(CHAIN_CHILD[JOINT_NAMES[j]])]
     if len(kids) != 1:
         return None
     d = bind_pos[kids[0]] - bind_pos[j]
@@ -143,9 +201,11 @@ def _axis_hint(j: int, bind_pos: np.ndarray) -> np.ndarray | None:
 
 
 def fit_colliders(vertices: np.ndarray, faces: np.ndarray, indices: np.ndarray, weights: np.ndarray,
-                  character: Character, capsules_per_bone: int = 2, percentile: float = 30.0) -> list[ColliderFit]:
+                  character: Character, capsules_per_bone: int = 2, percentile: float = 30.0,
+                  refine: bool = True) -> list[ColliderFit]:
     """Capsules per pose-space bone for a body in the bind pose (`indices`/`weights`: pose-space skin weights,
-    strongest first). `character` supplies the T-pose <-> bind maps."""
+    strongest first). `character` supplies the T-pose <-> bind maps. `refine`: the first guess is then fitted to
+    the bone's surface by least squares (capsule ends and radii)."""
     del faces  # the surface is judged at its vertices
     bind = character.fk(character.bind_rotations)
     bind_pos = bind.position
@@ -157,7 +217,15 @@ def fit_colliders(vertices: np.ndarray, faces: np.ndarray, indices: np.ndarray, 
             continue
         pts = vertices[sel]
         frame = _frame(pts, _axis_hint(j, bind_pos))
-        caps = [_inside_surface(c, pts) for c in _capsules_for(pts, frame, percentile, capsules_per_bone)]
+        caps = _capsules_for(pts, frame, percentile, capsules_per_bone)
+        if refine:
+            others = vertices[~sel]
+            caps = _refine(caps, pts, others)
+            if len(caps) == 1 and capsules_per_bone >= 2 and _p90(caps, pts) > POOR_FIT_CM:
+                pair = _refine(_side_by_side(caps[0], frame), pts, others)  # a flatter section than guessed
+                if _p90(pair, pts) < _p90(caps, pts):
+                    caps = pair
+        caps = [_inside_surface(c, pts) for c in caps]
         pa = np.array([c[0] for c in caps])
         pb = np.array([c[1] for c in caps])
         r = np.array([c[2] for c in caps])

@@ -69,6 +69,26 @@ def test_limb_capsules_fit_the_limb(mannequin):
         assert got.max_gap_cm < 0.6 and not got.poor, got.describe()
 
 
+def test_fitted_colliders_hold_a_garment_authored_on_the_body(tmp_path):
+    """The shirt sits 1-3 cm off the mannequin's skin: capsules fitted to that skin (least squares, overshoot
+    penalised against the whole body) must not cut it (a capsule that grew through the skin elsewhere did)."""
+    from pipeline.dataset.run import load_authored_garment, plan_run
+
+    ch = Character()
+    shirt = load_authored_garment(load_config(None))
+    path = str(tmp_path / "mannequin.glb")
+    asset = mannequin_asset(ch, shirt.vertices, shirt.faces, None, names="unreal")
+    asset.colliders = []  # nothing stored: fitted
+    write_character(asset, path)
+    cfg = load_config(None, [("character.path", path), ("character.garment", "garment"), ("run.device", "cpu"),
+                             ("output.dir", str(tmp_path / "out"))])
+    plan = plan_run(cfg)  # raises when the garment starts inside the body
+    fits = {f.bone: f for f in plan.character.imported.fits}
+    assert not fits["spine3"].poor and not fits["left_collar"].poor and not fits["pelvis"].poor
+    gap = plan.character.character.proxy_sdf(plan.authored.vertices)
+    assert np.percentile(gap, 1) > -0.3 and np.median(gap) < 3.0, (np.percentile(gap, 1), np.median(gap))
+
+
 def test_fitted_tube_has_its_radius_and_a_poor_fit_is_reported():
     ch = Character()
     t = np.linspace(0, 1, 40)
