@@ -324,3 +324,33 @@ def test_an_unskinned_garment_far_from_the_body_is_refused(mannequin, tmp_path):
     with pytest.raises(UserError, match="does not sit on the character"):
         plan_run(cfg)
     assert not (tmp_path / "out" / "dataset.h5").exists()
+
+
+def test_usd_caches_are_written_in_the_garment_files_vertex_order(tmp_path):
+    """A cache that records the garment file's numbering (source_index: file vertex -> simulated vertex) writes
+    its USD caches in that order, with the file's triangles, and `clothgen validate` compares them so."""
+    from pxr import Usd, UsdGeom
+
+    from pipeline.caches.hdf5 import CacheReader
+    from pipeline.caches.validate import validate_cache
+    from pipeline.dataset.run import write_usd_caches
+    from tests.meshes import grid_mesh
+    from tests.test_train import make_cache
+
+    _, faces = grid_mesh(8, x=(-12.0, 12.0), y=(105.0, 135.0), z=6.5)
+    v = 64
+    source_index = np.concatenate([np.arange(v)[::-1], [0, 5, 9]])  # reversed, and three seam duplicates
+    inverse = {int(s): i for i, s in enumerate(source_index[:v])}
+    source_faces = np.array([[inverse[int(x)] for x in t] for t in faces])
+    h5 = str(tmp_path / "c.h5")
+    make_cache(h5, n_random=6, n_keys=2, file_order=(source_index, source_faces))
+    write_usd_caches(h5, str(tmp_path / "c.usdc"), show_progress=False)
+    stage = Usd.Stage.Open(str(tmp_path / "c.usdc"))
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Root/Garment"))
+    assert mesh.GetPrim().GetAttribute("clothgen:vertex_order").Get() == "file"
+    with CacheReader(h5) as c:
+        sim = c.vertices("random", 3)
+    usd = np.asarray(mesh.GetPointsAttr().Get(3.0))
+    assert usd.shape == (v + 3, 3) and np.abs(usd - sim[source_index]).max() < 1e-5
+    assert np.array_equal(np.asarray(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3), source_faces)
+    assert validate_cache(h5) == []

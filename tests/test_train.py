@@ -24,7 +24,8 @@ def _feature(q):
     return np.concatenate([rot.to_6d(q[:, JOINT_INDEX[j]]) for j in JOINTS], axis=1)
 
 
-def make_cache(path, n_random=800, n_keys=12, mode="production", ok=True, seed=0, n_eval=0):
+def make_cache(path, n_random=800, n_keys=12, mode="production", ok=True, seed=0, n_eval=0, file_order=None):
+    """A synthetic cache; `file_order` = (source_index, source_faces) records a garment file's numbering."""
     rng = np.random.default_rng(seed)
     ch = Character()
     rest, faces = grid_mesh(8, x=(-12.0, 12.0), y=(105.0, 135.0), z=6.5)
@@ -43,7 +44,7 @@ def make_cache(path, n_random=800, n_keys=12, mode="production", ok=True, seed=0
     st = StaticData("grid", "synthetic", rest, rest, faces, skin.indices, skin.weights, ch.joint_names, ch.parents,
                     ch.tpose_joints, ch.bind_rotations, ch.fk(ch.bind_rotations).matrix,
                     tuple(c.name for c in ch.proxies), *ch.proxy_arrays()[:1], *ch.proxy_arrays()[1:],
-                    np.ones(len(ch.proxies), bool), {"converged": True})
+                    np.ones(len(ch.proxies), bool), {"converged": True}, *(file_order or (None, None)))
     w = CacheWriter(str(path), "synthetic", {"mode": mode, "config": {"poses": {"joints": JOINTS}}}, st)
     sets = [("random", rand, deltas_for(rand.rotations)), ("keyframes", keys, kd)]
     if n_eval:  # poses of another distribution: a stand-in for frames of an unseen animation
