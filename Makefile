@@ -88,8 +88,12 @@ $(CLIENTS_VENV)/.installed: tests/clients/requirements.txt
 $(CLIENTS_CACHE): | $(STAMP)
 	$(PY) -m pipeline dataset --device cpu --poses 3 --set run.workers=1 --out $(dir $(CLIENTS_CACHE))
 
+# Blender opens our USD cache; then Blender builds and exports a character that clothgen must read and settle
 test-clients: $(CLIENTS_VENV)/.installed $(CLIENTS_CACHE)
 	CLOTHGEN_CLIENT_CACHE=$(CLIENTS_CACHE) $(CLIENTS_VENV)/bin/python -m pytest -p no:cacheprovider tests/clients
+	$(PY) -c 'import json, sys; from sim.character import Character; from pipeline.caches.character_export import mannequin_spec; json.dump(mannequin_spec(Character()), open(sys.argv[1], "w"))' $(dir $(CLIENTS_CACHE))mannequin_spec.json
+	$(CLIENTS_VENV)/bin/python tests/clients/blender_character.py $(dir $(CLIENTS_CACHE))mannequin_spec.json $(dir $(CLIENTS_CACHE))blender_character.glb
+	CLOTHGEN_BLENDER_CHARACTER=$(dir $(CLIENTS_CACHE))blender_character.glb $(PY) -m pytest -p no:cacheprovider tests/test_character_import.py -k blender
 
 clean:
 	rm -rf $(VENV) $(CLIENTS_VENV) build *.egg-info

@@ -1,5 +1,7 @@
 """Bring-your-own character (issue 16): glTF / UsdSkel reading, joint-name maps, fitted colliders, bad inputs."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -354,3 +356,31 @@ def test_usd_caches_are_written_in_the_garment_files_vertex_order(tmp_path):
     assert usd.shape == (v + 3, 3) and np.abs(usd - sim[source_index]).max() < 1e-5
     assert np.array_equal(np.asarray(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3), source_faces)
     assert validate_cache(h5) == []
+
+
+BLENDER_CHARACTER = os.environ.get("CLOTHGEN_BLENDER_CHARACTER", "")
+
+
+@pytest.mark.skipif(not os.path.isfile(BLENDER_CHARACTER), reason="CLOTHGEN_BLENDER_CHARACTER names no file "
+                                                                  "(make test-clients writes one)")
+def test_a_character_exported_by_blender(tmp_path):
+    """A character made elsewhere: Blender built the armature, the skin (voxel remesh) and its bone-heat weights,
+    and wrote the GLB with its own exporter (tests/clients/blender_character.py). It must map (Mixamo names), be
+    recognised as A-posed, get good colliders, and carry the default shirt through a settle."""
+    from pipeline.dataset.run import run_dataset
+
+    asset = read_character(BLENDER_CHARACTER)
+    mapping, preset = resolve_joint_map(asset.joint_names)
+    assert preset == "mixamo" and len(mapping) == 22
+    imp = import_character(asset, asset.mesh("Body", "body"), mapping)
+    assert any("left_shoulder 50" in n for n in imp.notes)
+    ch = Character()
+    present = [j for j, n in enumerate(JOINT_NAMES) if n not in imp.missing]
+    assert np.abs(imp.character.tpose_joints[present] - ch.tpose_joints[present]).max() < 0.5  # cm, Blender's floats
+    poor = [f.bone for f in imp.fits if f.poor]
+    assert not poor, [f.describe() for f in imp.fits if f.poor]
+    cfg = load_config(None, [("character.path", BLENDER_CHARACTER), ("character.body", "Body"),
+                             ("run.device", "cpu"), ("run.workers", 1), ("poses.preview_count", 2),
+                             ("output.usd", False), ("output.dir", str(tmp_path))])
+    summary = run_dataset(cfg, None, show_progress=False)
+    assert summary["sets"]["random"]["ok"] == 2, summary

@@ -215,3 +215,31 @@ def _write_usdskel(asset: SkinnedAsset, path: str) -> str:
         layer.Save()
         del stage
     return path
+
+
+def mannequin_spec(character: Character, names: str = "mixamo") -> dict:
+    """The mannequin's bind-pose bones (head at the joint, tail at its main child) and capsules as plain numbers
+    (cm, Y-up, facing +Z): what tests/clients/blender_character.py builds a character from inside Blender."""
+    from sim.collider_fit import CHAIN_CHILD
+
+    table = {v: k for k, v in DEFAULT_MAPS[names].items()}
+    pos = character.fk(character.bind_rotations).position
+    bones = []
+    for j, name in enumerate(JOINT_NAMES):
+        if name not in table:
+            continue
+        kids = [c for c in range(NUM_JOINTS) if PARENTS[c] == j and JOINT_NAMES[c] in table]
+        if name in CHAIN_CHILD:
+            kids = [JOINT_NAMES.index(CHAIN_CHILD[name])]
+        tail = pos[kids[0]] if len(kids) == 1 else pos[j] + np.array([0.0, 8.0, 0.0])
+        if not kids:  # a leaf: on along its parent's bone
+            d = pos[j] - pos[PARENTS[j]]
+            tail = pos[j] + 8.0 * d / max(np.linalg.norm(d), 1e-9)
+        p = PARENTS[j]
+        while p >= 0 and JOINT_NAMES[p] not in table:
+            p = PARENTS[p]
+        bones.append({"name": table[name], "parent": table[JOINT_NAMES[p]] if p >= 0 else None,
+                      "head": pos[j].tolist(), "tail": np.asarray(tail).tolist()})
+    pa, pb, r = character.posed_proxies(character.bind_rotations)
+    capsules = [{"a": pa[0, k].tolist(), "b": pb[0, k].tolist(), "radius": float(r[k])} for k in range(len(r))]
+    return {"units": "cm", "up": "Y", "front": "+Z", "bones": bones, "capsules": capsules}

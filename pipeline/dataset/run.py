@@ -211,8 +211,9 @@ def _placement_hint(character: Character, garment: Garment, offset) -> str:
                 f"check garment.units and garment.up_axis")
     scaled = clearing_scale(character, garment.vertices)
     if scaled is not None:
-        return (f"no translation clears it, the garment is small for the mannequin: garment.scale = {scaled[0]:g} "
-                f"with garment.offset = \"auto\" would (mannequin: README, Conventions); also check garment.units")
+        return (f"no translation clears it, the garment is small for the character: garment.scale = {scaled[0]:g} "
+                f"with garment.offset = \"auto\" would (the built-in mannequin's measures: README, Conventions); "
+                f"also check garment.units")
     return "no translation or scale up to 1.3 clears it: check garment.units, garment.up_axis and the mesh"
 
 
