@@ -191,6 +191,29 @@ def load_bvh(path: str, joint_map: dict[str, str] | None = None, up_axis: str = 
     return Animation(_finish(q, path, up, keep_heading), fps, path, notes)
 
 
+def limb_corrections(rest: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """Per SMPL joint, the world rotation from its T-pose bone to a rest pose's: `rest` (24, 3) joint positions of
+    the rest pose, `present` (24,) which of them the source has. The TPOSE_BONES limbs are measured (a bone within
+    REST_TOLERANCE_DEG of the T-pose direction is taken as straight); every other joint, and a limb whose child is
+    missing, takes its parent's (a hand follows its forearm). Returns (rotations (24, 4), "bone degrees" moved)."""
+    corr = rot.identity((NUM_JOINTS,))
+    moved = []
+    for j, name in enumerate(JOINT_NAMES):
+        if PARENTS[j] >= 0:
+            corr[j] = corr[PARENTS[j]]
+        if name not in TPOSE_BONES or not present[j] or not present[JOINT_INDEX[TPOSE_BONES[name][0]]]:
+            continue
+        d = rest[JOINT_INDEX[TPOSE_BONES[name][0]]] - rest[j]
+        if np.linalg.norm(d) <= 1e-9:
+            continue
+        want = np.asarray(TPOSE_BONES[name][1], dtype=np.float64)
+        angle = np.degrees(np.arccos(np.clip(np.dot(d, want) / np.linalg.norm(d), -1.0, 1.0)))
+        corr[j] = rot.between(want, d) if angle > REST_TOLERANCE_DEG else rot.identity(())
+        if angle > REST_TOLERANCE_DEG:
+            moved.append(f"{name} {angle:.0f}")
+    return corr, moved
+
+
 def _rest_corrections(joints: list, parent_index: dict[int, int],
                       smpl_of: dict[int, str]) -> tuple[np.ndarray, list[str]]:
     """Per SMPL joint, the rotation from its T-pose bone to the BVH's rest bone (from the file's offsets): a BVH
@@ -202,21 +225,9 @@ def _rest_corrections(joints: list, parent_index: dict[int, int],
         off = np.array([j.Offset.x, j.Offset.y, j.Offset.z], dtype=np.float64)
         rest[i] = off if i not in parent_index else rest[parent_index[i]] + off
     bvh_of = {name: i for i, name in smpl_of.items()}
-    corr = rot.identity((NUM_JOINTS,))
-    moved = []
-    for j, name in enumerate(JOINT_NAMES):
-        p = PARENTS[j]
-        if name in TPOSE_BONES and name in bvh_of and TPOSE_BONES[name][0] in bvh_of:
-            d = rest[bvh_of[TPOSE_BONES[name][0]]] - rest[bvh_of[name]]
-            if np.linalg.norm(d) > 1e-9:
-                want = np.asarray(TPOSE_BONES[name][1])
-                angle = np.degrees(np.arccos(np.clip(np.dot(d, want) / np.linalg.norm(d), -1.0, 1.0)))
-                if angle > REST_TOLERANCE_DEG:
-                    corr[j] = rot.between(want, d)
-                    moved.append(f"{name} {angle:.0f}")
-                continue
-        if p >= 0 and name not in TPOSE_BONES:
-            corr[j] = corr[p]
+    present = np.array([name in bvh_of for name in JOINT_NAMES])
+    smpl_rest = np.array([rest[bvh_of[name]] if name in bvh_of else np.zeros(3) for name in JOINT_NAMES])
+    corr, moved = limb_corrections(smpl_rest, present)
     notes = [f"rest pose is not a T-pose (bones off by degrees: {', '.join(moved)}); compensated from the file's "
              f"offsets"] if moved else []
     return corr, notes

@@ -220,21 +220,28 @@ class Character:
         d = segment_segment_distance(pa[:, i], pb[:, i], pa[:, j], pb[:, j]) - r[i] - r[j]
         return np.maximum(-d.min(axis=1), 0.0) if len(pairs) else np.zeros(pa.shape[0])
 
-    def body_mesh(self, local_rotations: np.ndarray | None = None, sections: int = 16):
-        """A visual body surface: every proxy meshed as a capsule, posed; returns (vertices (V,3), faces (F,3))."""
+    def capsule_meshes(self, local_rotations: np.ndarray | None = None, sections: int = 16) -> list:
+        """Every proxy meshed as a capsule, posed (bind pose by default): [(vertices (V,3), faces (F,3))], one per
+        proxy, in proxy order."""
         import trimesh
 
         q = self.bind_rotations if local_rotations is None else local_rotations
         pa, pb, r = self.posed_proxies(q)
-        verts, faces, base = [], [], 0
+        out = []
         for k in range(len(r)):
             a, b = pa[0, k], pb[0, k]
             length = float(np.linalg.norm(b - a))
             cap = trimesh.creation.capsule(height=max(length, 1e-6), radius=float(r[k]), count=[sections, sections])
             # trimesh's capsule is centred on the origin along +Z, its sphere centres `height` apart
             m = capsule_frame(a, b)
-            v = cap.vertices @ m[:3, :3] + m[3, :3]
+            out.append((cap.vertices @ m[:3, :3] + m[3, :3], np.asarray(cap.faces)))
+        return out
+
+    def body_mesh(self, local_rotations: np.ndarray | None = None, sections: int = 16):
+        """A visual body surface: every proxy meshed as a capsule, posed; returns (vertices (V,3), faces (F,3))."""
+        verts, faces, base = [], [], 0
+        for v, f in self.capsule_meshes(local_rotations, sections):
             verts.append(v)
-            faces.append(cap.faces + base)
+            faces.append(f + base)
             base += len(v)
         return np.concatenate(verts), np.concatenate(faces)

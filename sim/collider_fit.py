@@ -19,7 +19,7 @@ import numpy as np
 from poses.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
 
 from .character import Character
-from .proxies import Capsule, capsule_sdf
+from .proxies import Capsule, capsule_from_bind, capsule_sdf
 
 MIN_VERTICES = 12  # a bone driving fewer vertices gets no collider
 FLAT_ASPECT = 1.3  # section width / depth above which two side-by-side capsules replace one
@@ -230,9 +230,7 @@ def fit_colliders(vertices: np.ndarray, faces: np.ndarray, indices: np.ndarray, 
         pb = np.array([c[1] for c in caps])
         r = np.array([c[2] for c in caps])
         sdf = capsule_sdf(pts, pa, pb, r).min(axis=1)
-        m = bind.matrix[j]  # T-pose -> bind for this bone
-        to_t = lambda p: tuple(float(x) for x in m[:, :3].T @ (p - m[:, 3]))
-        capsules = tuple(Capsule(f"{JOINT_NAMES[j]}_{k}", j, to_t(a), to_t(b), float(rad))
+        capsules = tuple(capsule_from_bind(f"{JOINT_NAMES[j]}_{k}", j, a, b, rad, bind.matrix[j])
                          for k, (a, b, rad) in enumerate(caps))
         fits.append(ColliderFit(JOINT_NAMES[j], int(sel.sum()), capsules, float(max(sdf.max(), 0.0)),
                                 float(max(-sdf.min(), 0.0)), float(np.percentile(np.abs(sdf), 90.0))))

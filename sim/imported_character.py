@@ -14,13 +14,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from poses import rotations as rot
-from poses.animation import REST_TOLERANCE_DEG, TPOSE_BONES
+from poses.animation import limb_corrections
 from poses.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, PARENTS
 
 from .character import Character
 from .character_file import SkinnedAsset, SkinnedMesh
 from .collider_fit import ColliderFit, fit_colliders
-from .proxies import Capsule
+from .proxies import Capsule, capsule_from_bind
 from poses.joint_map import JointMapError
 
 
@@ -103,21 +103,7 @@ def _facing_turn(p: np.ndarray) -> np.ndarray:
 
 def _tpose(bind_pos: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, np.ndarray, list[str]]:
     """(T-pose joint positions (24, 3), bind local rotations (24, 4), notes) from bind-pose positions."""
-    world = rot.identity((NUM_JOINTS,))
-    moved = []
-    for j, name in enumerate(JOINT_NAMES):
-        p = PARENTS[j]
-        world[j] = world[p] if p >= 0 else world[j]
-        if name in TPOSE_BONES and present[j] and present[JOINT_INDEX[TPOSE_BONES[name][0]]]:
-            d = bind_pos[JOINT_INDEX[TPOSE_BONES[name][0]]] - bind_pos[j]
-            want = np.asarray(TPOSE_BONES[name][1], dtype=np.float64)
-            if np.linalg.norm(d) > 1e-9:
-                angle = np.degrees(np.arccos(np.clip(np.dot(d, want) / np.linalg.norm(d), -1.0, 1.0)))
-                if angle > REST_TOLERANCE_DEG:
-                    world[j] = rot.between(want, d)
-                    moved.append(f"{name} {angle:.0f}")
-                else:
-                    world[j] = rot.identity(())
+    world, moved = limb_corrections(bind_pos, present)
     local = rot.identity((NUM_JOINTS,))
     tpose = np.zeros((NUM_JOINTS, 3))
     for j in range(NUM_JOINTS):
@@ -196,9 +182,7 @@ def _stored_capsules(asset: SkinnedAsset, follows: np.ndarray, base: Character) 
         if joint not in index:
             raise JointMapError(f"{asset.path}: stored collider {k} is on joint {joint!r}, not in the skeleton")
         j = int(follows[index[joint]])
-        m = bind[j]
-        to_t = lambda p: tuple(float(x) for x in m[:, :3].T @ (np.asarray(p) - m[:, 3]))
-        out.append(Capsule(f"{JOINT_NAMES[j]}_{k}", j, to_t(a), to_t(b), float(r)))
+        out.append(capsule_from_bind(f"{JOINT_NAMES[j]}_{k}", j, a, b, r, bind[j]))
     return tuple(out)
 
 

@@ -79,3 +79,12 @@ def capsule_frame(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     m[3, :3] = 0.5 * (np.asarray(a) + np.asarray(b))
     return m
 
+
+
+def capsule_from_bind(name: str, bone: int, a: np.ndarray, b: np.ndarray, radius: float,
+                      bind_matrix: np.ndarray) -> Capsule:
+    """A capsule measured in the bind pose, stored as Capsules are (T-pose coordinates): `bind_matrix` (3, 4) is the
+    bone's T-pose -> bind map."""
+    to_t = lambda p: tuple(float(x) for x in bind_matrix[:, :3].T @ (np.asarray(p, dtype=np.float64)
+                                                                  - bind_matrix[:, 3]))
+    return Capsule(name, bone, to_t(a), to_t(b), float(radius))

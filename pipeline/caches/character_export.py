@@ -22,8 +22,6 @@ def mannequin_asset(character: Character, garment_vertices: np.ndarray | None = 
     names), the capsule body skinned rigidly bone by bone, and the garment with `garment_skin` (SkinWeights)."""
     import trimesh
 
-    from sim.proxies import capsule_frame
-
     table = {v: k for k, v in DEFAULT_MAPS[names].items()} if names != "smpl" else {n: n for n in JOINT_NAMES}
     joint_names = [table.get(n, n) for n in JOINT_NAMES]
     bind = character.fk(character.bind_rotations)
@@ -40,13 +38,9 @@ def mannequin_asset(character: Character, garment_vertices: np.ndarray | None = 
     pa, pb, r = character.posed_proxies(character.bind_rotations)
     bone, *_ = character.proxy_arrays()
     verts, faces, joints, base = [], [], [], 0
-    for k in range(len(r)):
-        a, b = pa[0, k], pb[0, k]
-        cap = trimesh.creation.capsule(height=max(float(np.linalg.norm(b - a)), 1e-6), radius=float(r[k]),
-                                       count=[sections, sections])
-        m = capsule_frame(a, b)
-        v, f = trimesh.remesh.subdivide_to_size(cap.vertices, cap.faces, max_edge=max_edge_cm)  # rings along it
-        verts.append(v @ m[:3, :3] + m[3, :3])
+    for k, (cv, cf) in enumerate(character.capsule_meshes(sections=sections)):
+        v, f = trimesh.remesh.subdivide_to_size(cv, cf, max_edge=max_edge_cm)  # rings along it
+        verts.append(v)
         faces.append(f + base)
         joints.append(np.full(len(v), bone[k]))
         base += len(v)

@@ -9,7 +9,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from pipeline.config import CharacterConfig, Config
+from pipeline.config import Config
 from pipeline.errors import UserError
 from sim.character import Character
 from sim.character_file import CharacterFileError, read_character
@@ -24,6 +24,8 @@ class RunCharacter:
     character: Character
     imported: ImportedCharacter | None  # None: the built-in mannequin
     joint_preset: str = ""
+    garment: Garment | None = None  # character.garment, as the file has it (read with the body, turned with it)
+    garment_skin: SkinWeights | None = None  # its own weights on the pose space; None: not skinned
 
     def describe(self) -> list[str]:
         """Lines for the run's header: the map used, held joints, collider fits."""
@@ -64,28 +66,23 @@ def _load(path: str, body: str, garment: str, units: str, up_axis: str, preset: 
     if needed:
         raise UserError(f"{path}: poses.joints needs {', '.join(needed)}, which no joint of the skeleton maps to "
                         f"(map {used!r}); add them to character.joint_map or drop them from poses.joints")
-    return RunCharacter(imported.character, imported, used)
+    if not garment:
+        return RunCharacter(imported.character, imported, used)
+    try:
+        mesh = asset.mesh(garment, "garment")  # import_character turned it with the body
+    except CharacterFileError as exc:
+        raise UserError(str(exc)) from exc
+    return RunCharacter(imported.character, imported, used, *_welded_garment(path, mesh, imported))
 
 
-def _asset_mesh(c: CharacterConfig, run: RunCharacter):
-    asset = read_character(c.path, c.units, c.up_axis)
-    mesh = asset.mesh(c.garment, "garment")
-    if run.imported is not None and not np.allclose(asset.file_frame, run.imported.retarget.file_frame):
-        turn = run.imported.retarget.file_frame[:3, :3] @ np.linalg.inv(asset.file_frame[:3, :3])
-        mesh.vertices = mesh.vertices @ turn.T  # the same facing turn the body got
-    return mesh
-
-
-def character_garment(cfg: Config, run: RunCharacter) -> tuple[Garment, SkinWeights | None]:
-    """The garment mesh of `character.garment` (vertex order as in the file) and its skin weights collapsed onto
-    the pose space (None when the mesh is not skinned: they are computed as for any garment)."""
-    c = cfg.character
+def _welded_garment(path: str, mesh, imported: ImportedCharacter) -> tuple[Garment, SkinWeights | None]:
+    """The garment mesh as a Garment (seams welded for the simulation, the file's order kept in source_index) and
+    its skin weights collapsed onto the pose space (None when the mesh is not skinned: computed as for any)."""
     from scipy.spatial import cKDTree
 
     try:
-        mesh = _asset_mesh(c, run)
-        v, f, notes = validate_and_repair(mesh.vertices, mesh.faces, c.path)
-    except (CharacterFileError, GarmentError) as exc:
+        v, f, notes = validate_and_repair(mesh.vertices, mesh.faces, path)
+    except GarmentError as exc:
         raise UserError(str(exc)) from exc
     # every file vertex is the simulated vertex at its place: seams welded, order kept for the outputs
     dist, source_index = cKDTree(v).query(mesh.vertices)
@@ -93,18 +90,25 @@ def character_garment(cfg: Config, run: RunCharacter) -> tuple[Garment, SkinWeig
     used[mesh.faces.ravel()] = True
     extent = float(np.linalg.norm(v.max(0) - v.min(0)))
     if np.any(dist[used] > 1e-6 * extent):
-        raise UserError(f"{c.path}: garment mesh {mesh.name!r}: the repair moved vertices ({'; '.join(notes)}); "
+        raise UserError(f"{path}: garment mesh {mesh.name!r}: the repair moved vertices ({'; '.join(notes)}); "
                         f"repair it in the DCC tool")
     if len(v) != len(mesh.vertices):
         notes = notes + [f"simulated as {len(v)} vertices; the outputs keep the file's {len(mesh.vertices)} in "
                          f"its order"]
-    garment = Garment(mesh.name, v, f, c.path, notes, source_index.astype(np.int64), mesh.faces.copy())
+    garment = Garment(mesh.name, v, f, path, notes, source_index.astype(np.int64), mesh.faces.copy())
     if mesh.joints is None:
         return garment, None
-    idx, w = run.imported.collapse_weights(mesh)
+    idx, w = imported.collapse_weights(mesh)
     first = np.full(len(v), -1)
     first[source_index[::-1]] = np.arange(len(source_index))[::-1]  # one file vertex per welded vertex
     return garment, SkinWeights(idx[first], w[first])
+
+
+def character_garment(cfg: Config, run: RunCharacter) -> tuple[Garment, SkinWeights | None]:
+    """The garment of `character.garment` and its own skin weights (read once, with the character)."""
+    if run.garment is None:
+        raise UserError(f"{cfg.source}: character.garment names no mesh of a character file")
+    return run.garment, run.garment_skin
 
 
 def transfer_weights(skin: SkinWeights, source: np.ndarray, target: np.ndarray) -> SkinWeights:
