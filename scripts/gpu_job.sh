@@ -53,10 +53,12 @@ mkdir -p "$RES/fidelity"
 python3 -m pipeline walk --out /tmp/walk.npz > /dev/null 2>&1
 python3 -m pipeline walk --motion reach --out /tmp/reach.npz > /dev/null 2>&1
 python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/fidelity/knn.log" 2>&1
-python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --eval /tmp/reach.npz --no-usd \
-  --poses "${FID_POSES:-5000}" \
-  --batch "${BATCH:-1024}" --out /tmp/fid > "$RES/fidelity/dataset.log" 2>&1
+# FID_S: stop the settle (SIGINT: the .partial keeps every pose written) so that training still fits the session
+timeout -s INT "${FID_S:-100000}" python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --eval /tmp/reach.npz \
+  --no-usd --poses "${FID_POSES:-5000}" --batch "${BATCH:-1024}" --out /tmp/fid > "$RES/fidelity/dataset.log" 2>&1
 echo "fidelity dataset end $(date -u +%T) rc $?" >> "$RES/stages.txt"
+# an unfinished cache is trained on as it stands (train counts its unsettled poses apart from the failed ones)
+[[ -f /tmp/fid/dataset.h5 ]] || mv /tmp/fid/dataset.h5.partial /tmp/fid/dataset.h5
 python3 scripts/export_pca.py /tmp/fid/dataset.h5 "$RES/pca" "${EXPORT_K:-128}" > "$RES/fidelity/export.log" 2>&1
 echo "fidelity export end $(date -u +%T) rc $?" >> "$RES/stages.txt"
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \

@@ -122,6 +122,45 @@ def test_keyframe_set_is_a_second_group_with_provenance(tmp_path):
         assert c.status("keyframes")["done"].all()
 
 
+def test_continuous_batching_streams_all_sets_at_once(tmp_path, monkeypatch):
+    """Continuous batching settles every set in one stream (the small sets first), so the GPU's worlds do not
+    drain between sets; every settled pose lands in its own set's row, also when one chunk spans two sets."""
+    from pipeline.keyframe_poses import run_keyframe_poses
+    from poses.walk import write_walk
+    from sim.pose_settler import SettledPoses
+
+    write_walk(str(tmp_path / "walk.npz"), seconds=4.0)
+    cfg = _cfg(tmp_path, "mix", ["poses.preview_count=3", f"knn.out='{tmp_path}/knn.npz'", "knn.k=2",
+                                 "run.continuous='on'"])
+    run_keyframe_poses(cfg, [str(tmp_path / "walk.npz")])
+    calls = []
+
+    def fake_stream(job, batches, workers, continuous, on_done, sink):
+        calls.append([len(b[1]) for b in batches])
+        idx = np.concatenate([b[1] for b in batches])
+        rots = np.concatenate([b[2] for b in batches])
+        mark = rots[:, 1].sum(axis=-1)  # one number per pose: its rotations, written as the vertex offset
+        for i0 in range(0, len(idx), 3):  # chunks of 3: the first spans the 2 keyframes and a random pose
+            s = slice(i0, i0 + 3)
+            n = len(idx[s])
+            verts = job.drape[None] + mark[s, None, None]
+            status = {"ok": np.ones(n, dtype=bool), "converged": np.ones(n, dtype=bool)}
+            on_done(n)
+            sink(SettledPoses(0, idx[s], verts, verts - job.drape[None], status, [""] * n, ["base"] * n))
+
+    monkeypatch.setattr(dataset, "settle_poses", fake_stream)
+    dataset.run_dataset(cfg, knn_file=str(tmp_path / "knn.npz"), show_progress=False)
+    assert calls == [[5]]  # one stream of 2 keyframes + 3 random poses
+    with CacheReader(str(tmp_path / "mix.h5")) as c:
+        rest = c.static().rest_vertices
+        for name in ("keyframes", "random"):
+            got = c.vertices(name, slice(None)) - rest[None]
+            want = c.rotations(name)[:, 1].sum(axis=-1)
+            assert np.allclose(got, want[:, None, None], atol=1e-5), name
+            assert c.status(name)["done"].all()
+            assert c.set_attrs(name)["settle_wall_s"] > 0
+
+
 def test_continuous_batching_run(tmp_path):
     summary = dataset.run_dataset(_cfg(tmp_path, "cont", ["run.continuous='on'", "poses.preview_count=5"]),
                                   show_progress=False)

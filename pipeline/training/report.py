@@ -68,7 +68,8 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
 
     lines = ["# Training report", "",
              f"Cache `{summary['data']}`: {summary['usable']} usable random poses ({summary['failed']} failed, "
-             f"excluded); {summary['train']} for training, {summary['test']} held out. Garment: {summary['vertices']} "
+             f"excluded{'; ' + str(summary['unsettled']) + ' not settled yet' if summary.get('unsettled') else ''}); "
+             f"{summary['train']} for training, {summary['test']} held out. Garment: {summary['vertices']} "
              f"vertices.", "",
              f"PCA: K = {summary['n_components']} components explain {100 * summary['explained_variance']:.2f} % of "
              f"the rest-space delta variance. MLP: {summary['mlp_epochs']} epochs. Nearest-neighbour set: "

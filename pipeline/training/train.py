@@ -129,7 +129,8 @@ class TrainingData:
 
     train_idx: np.ndarray  # rows of the random set used for fitting
     test_idx: np.ndarray  # rows held out
-    failed: int  # random poses excluded (not ok)
+    failed: int  # random poses excluded: settled but not ok
+    unsettled: int  # random poses of an unfinished (.partial) cache not settled yet: neither used nor failed
     key_rot: np.ndarray | None  # (M, J, 4) keyframes of the NN set
     key_del: np.ndarray | None  # (M, V, 3)
     eval_sets: list[EvalSet]
@@ -144,14 +145,16 @@ def prepare(cfg: Config, cache: CacheReader, say=lambda m: None) -> TrainingData
         raise UserError(f"{t.data}: the cache has no random pose set")
     st = cache.static()
     status = cache.status("random")
-    ok = np.flatnonzero(status["ok"].astype(bool) & status["done"].astype(bool))
-    failed = len(status["ok"]) - len(ok)
+    done = status["done"].astype(bool)
+    ok = np.flatnonzero(status["ok"].astype(bool) & done)
+    failed = int(done.sum()) - len(ok)
+    unsettled = int((~done).sum())
     if len(ok) == 0:
         raise UserError(f"{t.data}: no converged poses in the random set (all {failed} failed)")
     if len(ok) < 5:
         raise UserError(f"{t.data}: only {len(ok)} usable poses; training needs at least 5")
-    say(f"clothgen train: {t.data}: {len(ok)} usable random poses ({failed} failed, excluded), "
-        f"{len(st.rest_vertices)} vertices")
+    say(f"clothgen train: {t.data}: {len(ok)} usable random poses ({failed} failed, excluded"
+        + (f"; {unsettled} not settled yet" if unsettled else "") + f"), {len(st.rest_vertices)} vertices")
     tr, te = _split(len(ok), t.test_fraction, t.random_state)
     train_idx, test_idx = ok[tr], ok[te]
     made_with = recorded_config(cache.attrs().get("config", "{}"), t.data)
@@ -185,7 +188,7 @@ def prepare(cfg: Config, cache: CacheReader, say=lambda m: None) -> TrainingData
             eval_sets.append(ev)
     skinning = SkinningData(st.rest_vertices, st.skin_indices, st.skin_weights, st.tpose_joints, st.bind_rotations,
                             st.faces)
-    return TrainingData(train_idx, test_idx, failed, key_rot, key_del, eval_sets, skinning,
+    return TrainingData(train_idx, test_idx, failed, unsettled, key_rot, key_del, eval_sets, skinning,
                         list(t.joints or made_with.poses.joints), len(st.rest_vertices))
 
 
@@ -247,7 +250,7 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
         errors_by_set[ev.name] = errs
         results[ev.name] = {"poses": len(ev.rotations), "errors_mm": summarize_errors(errs)}
     cost = inference_cost_us(model, rot_train, onnx_path if onnx_path in outputs else None)
-    summary = {"data": t.data, "usable": int(len(ok)), "failed": int(failed), "train": int(len(train_idx)),
+    summary = {"data": t.data, "usable": int(len(ok)), "failed": int(failed), "unsettled": data.unsettled, "train": int(len(train_idx)),
                "test": int(len(test_idx)), "n_components": k, "vertices": v,
                "explained_variance": float(estimator.explained_variance_ratio_.sum()), "fit_s": fit_s,
                "mlp_epochs": estimator.mlp_iterations_, "keyframes_nn": int(len(estimator.keys_)), "sets": results,
@@ -261,7 +264,8 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
 
 def format_train_summary(s: dict) -> str:
     lines = ["", "== training summary ==",
-             f"{s['train']} training poses, {s['test']} held out, {s['failed']} failed poses excluded; "
+             f"{s['train']} training poses, {s['test']} held out, {s['failed']} failed poses excluded"
+             + (f" ({s['unsettled']} not settled yet: an unfinished cache)" if s.get("unsettled") else "") + "; "
              f"K = {s['n_components']} components explain {100 * s['explained_variance']:.2f} %; "
              f"fit {s['fit_s']:.1f} s ({s['mlp_epochs']} MLP epochs); {s['keyframes_nn']} keyframes in the NN set"]
     for name, r in s["sets"].items():
