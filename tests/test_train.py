@@ -226,3 +226,23 @@ def test_learning_curve_falls_with_more_poses(tmp_path):
     text = (tmp_path / "learning_curve.md").read_text()
     assert "## held-out random poses" in text and (tmp_path / "learning_curve.png").stat().st_size > 5000
 
+
+
+def test_unfinished_cache_counts_unsettled_poses_apart_from_failed(tmp_path):
+    """A .partial cache trained as it stands: poses not settled yet are neither used nor called failed."""
+    import h5py
+
+    from pipeline.caches.hdf5 import CacheReader
+    from pipeline.training.train import prepare
+
+    make_cache(tmp_path / "c.h5", n_random=60, n_keys=4)
+    with h5py.File(tmp_path / "c.h5", "r+") as f:
+        st = f["sets/random/status"]
+        done, ok = st["done"][...], st["ok"][...]
+        done[50:] = False  # 10 poses not settled yet
+        ok[:3] = False  # 3 settled but failed
+        st["done"][...], st["ok"][...] = done, ok
+    with CacheReader(str(tmp_path / "c.h5")) as cache:
+        data = prepare(_cfg(tmp_path), cache)
+    assert data.failed == 3 and data.unsettled == 10
+    assert len(data.train_idx) + len(data.test_idx) == 47
