@@ -5,7 +5,7 @@ the pose -> coefficient map can be compared on a CPU box without the 400 MB of d
     python3 scripts/export_pca.py CACHE.h5 OUT_DIR [K]
 
 Writes OUT_DIR/pca_basis.npy (K, 3V float32), OUT_DIR/pca_data.npz (mean, coefficients per set, rotations,
-split, floor_mse and floor_mm per pose). Errors of a learner then follow without the basis in mean squares:
+split, floor_mse and floor_mm per pose, the garment's rest shape, faces and skin weights). Errors of a learner then follow without the basis in mean squares:
 |delta error|^2 = |coefficient error|^2 + floor_mse (the basis is orthonormal)."""
 
 from __future__ import annotations
@@ -31,8 +31,12 @@ def main(path: str, out: str, k: int = 128) -> None:
         deltas = cache.deltas("random", data.train_idx).reshape(len(data.train_idx), -1)
         pca = PCA(n_components=k, svd_solver="randomized", random_state=0).fit(deltas)
         del deltas
+        st = cache.static()
         arrays = {"mean": pca.mean_.astype(np.float32), "explained": pca.explained_variance_ratio_,
-                  "joints": np.array(data.joints), "train_idx": data.train_idx, "test_idx": data.test_idx}
+                  "joints": np.array(data.joints), "train_idx": data.train_idx, "test_idx": data.test_idx,
+                  # the garment, for region (per bone group) experiments on the reconstructed deltas
+                  "rest": st.rest_vertices, "faces": st.faces, "skin_indices": st.skin_indices,
+                  "skin_weights": st.skin_weights, "joint_names": np.array(st.joint_names)}
         sets = {"train": ("random", data.train_idx), "test": ("random", data.test_idx)}
         for name in ("keyframes", "eval"):
             if name in cache.set_names:
