@@ -246,3 +246,30 @@ def test_unfinished_cache_counts_unsettled_poses_apart_from_failed(tmp_path):
         data = prepare(_cfg(tmp_path), cache)
     assert data.failed == 3 and data.unsettled == 10
     assert len(data.train_idx) + len(data.test_idx) == 47
+
+
+def test_rbf_detail_gives_each_keyframe_its_residual_and_fades_between(trained, tmp_path):
+    """train.detail = rbf (Unreal's Detail Pose Model idea): at a keyframe the detail is exactly its residual, far
+    from every keyframe it fades to nothing; a saved model predicts the same."""
+    from pipeline.caches.hdf5 import CacheReader
+    from pipeline.training.model import GarmentModel
+
+    tmp, _ = trained
+    model = load_model(str(tmp / "model.npz"))
+    with CacheReader(str(tmp / "c.h5")) as cache:
+        key_rot, key_del = cache.rotations("keyframes"), cache.deltas("keyframes", slice(None))
+    est = model.estimator
+    est.set_params(detail="rbf")
+    est.set_keyframes(key_rot, key_del)
+    c = est.predict_coeffs(key_rot)
+    assert np.allclose(est.high_frequency(c), est.values_, atol=1e-4 * np.abs(est.values_).max())
+    far = c[:1] + 50.0 * est.key_spacing_
+    assert np.abs(est.high_frequency(far)).max() < 1e-6 * np.abs(est.values_).max()
+    GarmentModel(est, model.skinning).save(str(tmp_path / "rbf.npz"))
+    again = load_model(str(tmp_path / "rbf.npz")).estimator
+    assert again.detail == "rbf" and np.allclose(again.high_frequency(c), est.high_frequency(c))
+    # between two keyframes the blend is neither residual: a real interpolation, not a nearest pick
+    mid = 0.5 * (c[0] + c[1])[None]
+    nearest = est.set_params(detail="nearest").high_frequency(mid)
+    est.set_params(detail="rbf")
+    assert not np.allclose(est.high_frequency(mid), nearest)

@@ -19,7 +19,7 @@ from pipeline.errors import UserError
 from pipeline.training.model import GarmentModel
 from pipeline.training.train import make_estimator, prepare, report_path, summarize_errors, vertex_errors_mm
 
-SHOWN = ("PCA reconstruction", "PCA + MLP", "PCA + MLP + NN")
+SHOWN = ("PCA reconstruction", "PCA + MLP", "PCA + MLP + NN", "PCA + MLP + RBF detail")
 
 
 def run_learning_curve(cfg: Config, sizes: tuple[int, ...], components: tuple[int, ...] | None = None,

@@ -62,14 +62,18 @@ class NearestNeighborDeformer(BaseEstimator):
     n_components: PCA basis size; hidden_layers, activation, alpha (L2), learning_rate_init, max_iter, batch_size,
     validation_fraction (early stopping): the MLP; knn_k: nearest keyframes blended (inverse distance);
     nn_residual: a keyframe's value is its delta minus the prediction or minus the PCA reconstruction; nn_falloff:
-    the residual fades as exp(-(d / (falloff * key spacing))^2), 0: never; joints: the joints whose rotations are
+    the residual fades as exp(-(d / (falloff * key spacing))^2), 0: never; detail: how keyframe residuals are
+    blended: "nearest" (the knn_k nearest, inverse distance, faded by nn_falloff) or "rbf" (Unreal's Detail Pose
+    Model idea: Gaussian radial basis functions of width nn_falloff * key spacing (1 x when 0) on every keyframe,
+    weights solved so each keyframe gets exactly its own residual back); joints: the joints whose rotations are
     the pose features (`clothgen train` fills in the dataset's poses.joints when empty); random_state: PCA, MLP;
     incremental_pca_batch > 0: IncrementalPCA over batches of this size."""
 
     def __init__(self, n_components: int = 64, hidden_layers: tuple = (256, 256), activation: str = "tanh",
                  alpha: float = 1e-4, learning_rate_init: float = 1e-3, max_iter: int = 2000, batch_size: int = 256,
                  validation_fraction: float = 0.1, knn_k: int = 1, nn_residual: str = "prediction",
-                 nn_falloff: float = 1.0, joints: tuple = (), random_state: int = 0, incremental_pca_batch: int = 0):
+                 nn_falloff: float = 1.0, detail: str = "nearest", joints: tuple = (), random_state: int = 0,
+                 incremental_pca_batch: int = 0):
         self.n_components = n_components
         self.hidden_layers = hidden_layers
         self.activation = activation
@@ -81,6 +85,7 @@ class NearestNeighborDeformer(BaseEstimator):
         self.knn_k = knn_k
         self.nn_residual = nn_residual
         self.nn_falloff = nn_falloff
+        self.detail = detail
         self.joints = joints
         self.random_state = random_state
         self.incremental_pca_batch = incremental_pca_batch
@@ -91,6 +96,8 @@ class NearestNeighborDeformer(BaseEstimator):
             raise ValueError(f"train.activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
         if self.nn_residual not in ("prediction", "reconstruction"):
             raise ValueError(f"train.nn_residual must be prediction or reconstruction, got {self.nn_residual!r}")
+        if self.detail not in ("nearest", "rbf"):
+            raise ValueError(f"train.detail must be nearest or rbf, got {self.detail!r}")
         if self.knn_k < 1:
             raise ValueError(f"train.knn_k must be >= 1, got {self.knn_k}")
         if self.nn_falloff < 0:
@@ -197,6 +204,21 @@ class NearestNeighborDeformer(BaseEstimator):
         else:
             self.key_spacing_ = float(np.sqrt(np.mean(c * c))) if len(c) else 1.0
 
+    def _rbf_width(self) -> float:
+        return (self.nn_falloff or 1.0) * max(self.key_spacing_, 1e-12)
+
+    def _rbf_weights(self) -> np.ndarray:
+        """(M, 3V): the Gaussian RBF weights that give every keyframe its own residual back; a 1e-6 ridge keeps
+        the solve defined when two keyframes coincide. Derived from keys and values, so a loaded model has them."""
+        cached = getattr(self, "_rbf_cache", None)
+        if cached is not None and cached[0] is self.values_:
+            return cached[1]
+        d = np.linalg.norm(self.keys_[:, None] - self.keys_[None], axis=2)
+        phi = np.exp(-((d / self._rbf_width()) ** 2))
+        weights = np.linalg.solve(phi + 1e-6 * np.eye(len(phi)), self.values_)
+        self._rbf_cache = (self.values_, weights)
+        return weights
+
     # -- inference --------------------------------------------------------------------------------------------
     def _check(self) -> None:
         if not self.__sklearn_is_fitted__():
@@ -224,6 +246,8 @@ class NearestNeighborDeformer(BaseEstimator):
         if len(self.keys_) == 0:
             return np.zeros((len(coeffs), self.values_.shape[1]))
         d = np.linalg.norm(coeffs[:, None, :] - self.keys_[None], axis=2)
+        if self.detail == "rbf":
+            return np.exp(-((d / self._rbf_width()) ** 2)) @ self._rbf_weights()
         k = min(self.knn_k, len(self.keys_))
         idx = np.argsort(d, axis=1, kind="stable")[:, :k]
         dk = np.take_along_axis(d, idx, axis=1)

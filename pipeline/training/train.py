@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import os
 import sys
 import time
@@ -15,7 +16,7 @@ from pipeline.errors import UserError
 from pipeline.outputs import check_output_file
 from pipeline.training.model import GarmentModel, NearestNeighborDeformer, SkinningData
 
-METHODS = ("LBS only", "mean delta", "PCA reconstruction", "PCA + MLP", "PCA + MLP + NN")
+METHODS = ("LBS only", "mean delta", "PCA reconstruction", "PCA + MLP", "PCA + MLP + NN", "PCA + MLP + RBF detail")
 
 
 @dataclass
@@ -45,11 +46,21 @@ def vertex_errors_mm(model: GarmentModel, ev: EvalSet) -> dict[str, np.ndarray]:
         "PCA reconstruction": e.reconstruct_flat(flat).reshape(n, v, 3),
         "PCA + MLP": e.predict(ev.rotations, use_nn=False),
     }
-    if len(e.keys_):
-        cases["PCA + MLP + NN"] = e.predict(ev.rotations, use_nn=True)
+    if len(e.keys_):  # both ways of blending keyframe residuals, whichever train.detail the model uses
+        for label, detail in (("PCA + MLP + NN", "nearest"), ("PCA + MLP + RBF detail", "rbf")):
+            cases[label] = _with_detail(e, detail).predict(ev.rotations, use_nn=True)
     for name, d in cases.items():
         out[name] = 10.0 * np.linalg.norm(model.pose(ev.rotations, d) - ev.vertices, axis=2)
     return out
+
+
+def _with_detail(e, detail: str):
+    """The fitted estimator, or a shallow copy of it that blends keyframe residuals the other way."""
+    if e.detail == detail:
+        return e
+    other = copy.copy(e)
+    other.detail = detail
+    return other
 
 
 def summarize_errors(errors: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:

@@ -1,0 +1,115 @@
+"""One model for the whole garment against one per bone group (Unreal's Neural Morph Model "local mode"), on a PCA
+export (scripts/export_pca.py), on a CPU box.
+
+    python3 scripts/compare_regions.py EXPORT_DIR [K_GLOBAL] [K_REGION]
+
+The target is each pose's reconstruction in the exported basis (what any learner on that basis can reach); the
+RMS vertex error in mm adds the export's floor in quadrature. Regions: the bone groups of poses.selection; a
+vertex's share of a region is the sum of its skin weights on the region's bones, and the regional predictions are
+blended by those shares. Each region has its own PCA and its own MLP, fed only the rotations of its own joints and
+their ancestors (the torso all posed joints: raised arms lift the hem).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from poses.selection import BONE_GROUPS  # noqa: E402
+from poses.skeleton import JOINT_NAMES, PARENTS  # noqa: E402
+from scripts.compare_learners import features  # noqa: E402
+
+
+def region_shares(skin_indices: np.ndarray, skin_weights: np.ndarray, joint_names: list[str]) -> dict[str, np.ndarray]:
+    group_of = {j: g for g, js in BONE_GROUPS.items() for j in js}
+    shares: dict[str, np.ndarray] = {}
+    for g in BONE_GROUPS:
+        bones = [i for i, j in enumerate(joint_names) if group_of.get(j, "torso") == g]
+        shares[g] = np.where(np.isin(skin_indices, bones), skin_weights, 0.0).sum(axis=1)
+    return {g: s for g, s in shares.items() if s.max() > 0.05}
+
+
+def region_joints(group: str, feature_joints: list[str]) -> list[str]:
+    own = set(BONE_GROUPS[group])
+    keep = set()
+    for j in own:
+        i = JOINT_NAMES.index(j)
+        while i >= 0:
+            keep.add(JOINT_NAMES[i])
+            i = PARENTS[i]
+    if group == "torso":  # the torso is also moved by the arms (raised arms lift the hem): every posed joint
+        return list(feature_joints)
+    return [j for j in feature_joints if j in keep]
+
+
+def mlp(seed: int = 0, **kw):
+    from sklearn.neural_network import MLPRegressor
+
+    return MLPRegressor(**{"hidden_layer_sizes": (256, 256), "activation": "tanh", "alpha": 1e-4, "max_iter": 2000,
+                           "early_stopping": True, "n_iter_no_change": 50, "random_state": seed, **kw})
+
+
+def fit_predict(x_tr: np.ndarray, y_tr: np.ndarray, x_te: list[np.ndarray], k: int, seed: int = 0) -> list:
+    """PCA(k) of y_tr, an MLP x -> coefficients; the predictions (in y space) for each x in x_te."""
+    from sklearn.decomposition import PCA
+
+    pca = PCA(n_components=min(k, len(y_tr) - 1), svd_solver="randomized", random_state=seed).fit(y_tr)
+    c = pca.transform(y_tr)
+    scale = float(np.sqrt(np.mean(c[:, 0] ** 2))) or 1.0
+    mu, sd = x_tr.mean(axis=0), np.where(x_tr.std(axis=0) > 1e-8, x_tr.std(axis=0), 1.0)
+    net = mlp(seed).fit((x_tr - mu) / sd, c / scale)
+    return [pca.inverse_transform(net.predict((x - mu) / sd) * scale) for x in x_te]
+
+
+def main(folder: str, k_global: int = 64, k_region: int = 32) -> None:
+    d = np.load(os.path.join(folder, "pca_data.npz"))
+    basis = np.load(os.path.join(folder, "pca_basis.npy")).astype(np.float64)
+    mean = d["mean"].astype(np.float64)
+    joints = [str(j) for j in d["joints"]]
+    names = [str(j) for j in d["joint_names"]]
+    v = len(d["rest"])
+    sets = [n for n in ("test", "keyframes", "eval") if f"{n}_coeffs" in d]
+    y = {n: mean + d[f"{n}_coeffs"].astype(np.float64) @ basis for n in ["train", *sets]}
+    x = {n: features(d[f"{n}_rot"], joints) for n in ["train", *sets]}
+    shares = region_shares(d["skin_indices"], d["skin_weights"], names)
+    for g in [g for g in shares if g != "torso" and not region_joints(g, joints)]:
+        shares["torso"] = shares.get("torso", 0.0) + shares.pop(g)  # no posed joint of its own: the torso's part
+    total = sum(shares.values())
+    shares = {g: s / np.maximum(total, 1e-9) for g, s in shares.items()}
+
+    def rms_mm(name: str, pred: np.ndarray) -> float:
+        err = ((pred - y[name]) ** 2).sum(axis=1) + d[f"{name}_floor_mse"]
+        return float(10.0 * np.sqrt(err.mean() / v))
+
+    rows = []
+    t0 = time.perf_counter()
+    preds = fit_predict(x["train"], y["train"], [x[n] for n in sets], k_global)
+    rows.append((f"one model, K = {k_global}", time.perf_counter() - t0, [rms_mm(n, p) for n, p in zip(sets, preds)]))
+    t0 = time.perf_counter()
+    blend = {n: np.zeros_like(y[n]) for n in sets}
+    for g, s in shares.items():
+        support = np.flatnonzero(s > 1e-3)
+        cols = (3 * support[:, None] + np.arange(3)).ravel()
+        rj = region_joints(g, joints)
+        xs = {n: features(d[f"{n}_rot"], rj) for n in ["train", *sets]}
+        preds = fit_predict(xs["train"], y["train"][:, cols], [xs[n] for n in sets], k_region)
+        w = np.repeat(s[support], 3)
+        for n, p in zip(sets, preds):
+            blend[n][:, cols] += w * p
+        print(f"  region {g}: {len(support)} vertices, joints {', '.join(rj)}")
+    rows.append((f"per region, K = {k_region} each", time.perf_counter() - t0,
+                 [rms_mm(n, blend[n]) for n in sets]))
+    print(f"\n{len(y['train'])} training poses, {v} vertices; RMS vertex error mm (floor included)")
+    print(f"{'model':<30} {'fit s':>7} " + " ".join(f"{n:>10}" for n in sets))
+    print(f"{'PCA floor (export)':<30} {'':>7} " + " ".join(
+        f"{10 * np.sqrt(d[f'{n}_floor_mse'].mean() / v):10.2f}" for n in sets))
+    for name, fit_s, errs in rows:
+        print(f"{name:<30} {fit_s:7.1f} " + " ".join(f"{e:10.2f}" for e in errs))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], *(int(a) for a in sys.argv[2:4]))
