@@ -41,6 +41,8 @@ def _dataset_parser(sub) -> None:
     p.add_argument("--knn", help="keyframe pose set (.npz) for the nearest-neighbour part, simulated as set "
                                  "'keyframes'")
     p.add_argument("--no-usd", action="store_true", help="skip the USD cache")
+    p.add_argument("--restart", action="store_true", help="delete an unfinished cache (.partial) of another run "
+                                                          "instead of stopping with an error")
     p.add_argument("--eval", dest="eval_file", help="an animation whose frames are simulated as set 'eval' (poses "
                                                     "the model never sees in training; overrides poses.eval_file)")
     p.add_argument("--executor", choices=["local", "ray"], default="local",
@@ -350,7 +352,7 @@ def cmd_dataset(args) -> int:
             raise UserError("--executor ray makes its own shards: drop --shard / run.shard")
         summary = run_on_ray(cfg, args.shards, knn, args.address, show_progress=not args.no_progress)
     else:
-        summary = run_dataset(cfg, knn_file=knn, show_progress=not args.no_progress)
+        summary = run_dataset(cfg, knn_file=knn, show_progress=not args.no_progress, restart=args.restart)
     failed_all = all(d["ok"] == 0 for d in summary["sets"].values())
     return 1 if failed_all else 0
 

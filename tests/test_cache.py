@@ -55,7 +55,7 @@ def test_round_trip(tmp_path):
         assert r.file["sets/random/vertices"].compression == "gzip"
 
 
-def test_resume_keeps_finished_poses_and_restarts_on_other_config(tmp_path):
+def test_resume_keeps_finished_poses_and_never_drops_another_runs_partial_unasked(tmp_path):
     path = str(tmp_path / "c.h5")
     rots = np.tile([0, 0, 0, 1.0], (4, 24, 1))
     w = CacheWriter(path, "fp1", {}, _static())
@@ -67,11 +67,27 @@ def test_resume_keeps_finished_poses_and_restarts_on_other_config(tmp_path):
     w2.create_set("random", rots, {})
     assert list(w2.done_mask("random")) == [True, True, False, False]
     w2.close()
-    w3 = CacheWriter(path, "fp2", {}, _static())  # other config: start over
+    import os
+
+    with pytest.raises(CacheError, match=r"c\.h5\.partial: an unfinished cache of another run \(2 poses settled"):
+        CacheWriter(path, "fp2", {}, _static())  # other config: the two settled poses are not thrown away
+    assert os.path.exists(path + ".partial")
+    w3 = CacheWriter(path, "fp2", {}, _static(), restart=True)  # asked for: start over
     assert not w3.resumed
     w3.create_set("random", rots, {})
     assert not w3.done_mask("random").any()
     w3.close()
+
+
+def test_an_unreadable_partial_is_moved_aside_not_deleted(tmp_path):
+    path = str(tmp_path / "c.h5")
+    with open(path + ".partial", "wb") as f:
+        f.write(b"not hdf5: a crash mid-write")
+    w = CacheWriter(path, "fp1", {}, _static())
+    assert not w.resumed and w.set_aside == path + ".partial.unreadable"
+    w.close()
+    with open(path + ".partial.unreadable", "rb") as f:
+        assert f.read().startswith(b"not hdf5")
 
 
 def test_reader_rejects_other_files(tmp_path):

@@ -144,24 +144,39 @@ def _str_array(values) -> np.ndarray:
 
 
 class CacheWriter:
-    """Create or resume `<path>.partial`; `finish()` renames it to `path`."""
+    """Create or resume `<path>.partial`; `finish()` renames it to `path`.
 
-    def __init__(self, path: str, fingerprint: str, attrs: dict, static: StaticData | None = None):
+    A .partial of another run (other config, poses or clothgen version) is never thrown away unasked: it is an
+    error naming it, unless `restart`; one a crash left unreadable is moved aside to `<path>.partial.unreadable`."""
+
+    def __init__(self, path: str, fingerprint: str, attrs: dict, static: StaticData | None = None,
+                 restart: bool = False):
         self.path = path
         self.partial = path + ".partial"
         self.fingerprint = fingerprint
+        self.set_aside = ""
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         self.resumed = False
         if os.path.exists(self.partial):
             try:
                 with h5py.File(self.partial, "r") as f:
                     same = f.attrs.get("fingerprint") == fingerprint and "garment" in f
-            except OSError:
-                same = False  # a crash mid-write can leave it unreadable: start over
+                    done = sum(int(np.sum(f[f"sets/{n}/status/done"][...])) for n in f.get("sets", {}))
+                readable = True
+            except (OSError, KeyError):
+                same, readable, done = False, False, 0
             if same:
                 self.resumed = True
-            else:
+            elif not readable:  # a crash mid-write: keep it for inspection, start over
+                self.set_aside = self.partial + ".unreadable"
+                os.replace(self.partial, self.set_aside)
+            elif restart:
                 os.remove(self.partial)
+            else:
+                raise CacheError(
+                    f"{self.partial}: an unfinished cache of another run ({done} poses settled; its config, poses or "
+                    f"clothgen version differ from this run's). Resume it with the settings that started it, or "
+                    f"start over with --restart (it is deleted), or move it away")
         try:
             self.file = h5py.File(self.partial, "a")
         except OSError as exc:

@@ -44,7 +44,7 @@ def merge_shards(paths: list[str], out_path: str) -> str:
                  if k not in PER_SHARD_ATTRS + ("schema", "schema_version")}
         attrs.update(shard=[0, 1], merged_from=[os.path.basename(p) for p in paths],
                      wall_s=float(sum(float(f.attrs.get("wall_s", 0.0)) for f in shards)))
-        writer = CacheWriter(out_path, str(key), attrs, read_static(first))
+        writer = CacheWriter(out_path, str(key), attrs, read_static(first), restart=True)  # cheap to redo
         try:
             writer.file["garment"].attrs["scene_plan"] = first["garment"].attrs["scene_plan"]
             for name in first["sets"]:

@@ -311,19 +311,20 @@ def check_drape(cfg: Config, garment: Garment, status: dict) -> None:
 
 
 def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = True, out=None,
-                on_poses: Callable[[int], None] | None = None) -> dict:
+                on_poses: Callable[[int], None] | None = None, restart: bool = False) -> dict:
     """Generate the dataset; returns the summary dict (also printed). A failed write (disk full) stops the run
     with one clear line; the .partial cache keeps every pose written and the same command resumes it.
-    `on_poses(n)`: n more poses written (a distributed driver aggregates progress with it)."""
+    `on_poses(n)`: n more poses written (a distributed driver aggregates progress with it). `restart`: a .partial
+    of another run is deleted (otherwise: an error that names it)."""
     out = out or sys.stdout  # looked up per call: the caller may have replaced sys.stdout since import
     try:
-        return _run_dataset(cfg, knn_file, show_progress, out, on_poses)
+        return _run_dataset(cfg, knn_file, show_progress, out, on_poses, restart)
     except CacheError as exc:
         raise UserError(str(exc)) from exc
 
 
 def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
-                 on_poses: Callable[[int], None] | None) -> dict:
+                 on_poses: Callable[[int], None] | None, restart: bool) -> dict:
     t_start = time.perf_counter()
     plan = plan_run(cfg, knn_file)
     character = plan.character.character
@@ -354,7 +355,11 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
              "device": plan.device, "versions": package_versions(), "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
              "units": "cm", "up_axis": "Y", "merge_key": fp, "shard": list(plan.shard),
              "batch_size": plan.batch_size}
-    writer = CacheWriter(plan.h5_path, hashlib.sha256(f"{fp}{plan.shard}".encode()).hexdigest(), attrs)
+    writer = CacheWriter(plan.h5_path, hashlib.sha256(f"{fp}{plan.shard}".encode()).hexdigest(), attrs,
+                         restart=restart)
+    if writer.set_aside:
+        print(f"  note: {writer.partial} was unreadable (a crash mid-write?): moved to {writer.set_aside}, "
+              f"starting over", file=out)
     try:
         if writer.resumed:
             with_static = read_static(writer.file)
