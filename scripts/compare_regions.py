@@ -4,10 +4,9 @@ export (scripts/export_pca.py), on a CPU box.
     python3 scripts/compare_regions.py EXPORT_DIR [K_GLOBAL] [K_REGION]
 
 The target is each pose's reconstruction in the exported basis (what any learner on that basis can reach); the
-RMS vertex error in mm adds the export's floor in quadrature. Regions: the bone groups of poses.selection; a
-vertex's share of a region is the sum of its skin weights on the region's bones, and the regional predictions are
-blended by those shares. Each region has its own PCA and its own MLP, fed only the rotations of its own joints and
-their ancestors (the torso all posed joints: raised arms lift the hem).
+RMS vertex error in mm adds the export's floor in quadrature. Regions and their joints as train.regions =
+bone_groups has them (pipeline.training.regions); this script is the quick ranking, `clothgen train --set
+train.regions='bone_groups'` the confirmation on the full cache.
 """
 
 from __future__ import annotations
@@ -19,31 +18,8 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from poses.selection import BONE_GROUPS  # noqa: E402
-from poses.skeleton import JOINT_NAMES, PARENTS  # noqa: E402
+from pipeline.training.regions import region_joints, region_shares  # noqa: E402
 from scripts.compare_learners import features  # noqa: E402
-
-
-def region_shares(skin_indices: np.ndarray, skin_weights: np.ndarray, joint_names: list[str]) -> dict[str, np.ndarray]:
-    group_of = {j: g for g, js in BONE_GROUPS.items() for j in js}
-    shares: dict[str, np.ndarray] = {}
-    for g in BONE_GROUPS:
-        bones = [i for i, j in enumerate(joint_names) if group_of.get(j, "torso") == g]
-        shares[g] = np.where(np.isin(skin_indices, bones), skin_weights, 0.0).sum(axis=1)
-    return {g: s for g, s in shares.items() if s.max() > 0.05}
-
-
-def region_joints(group: str, feature_joints: list[str]) -> list[str]:
-    own = set(BONE_GROUPS[group])
-    keep = set()
-    for j in own:
-        i = JOINT_NAMES.index(j)
-        while i >= 0:
-            keep.add(JOINT_NAMES[i])
-            i = PARENTS[i]
-    if group == "torso":  # the torso is also moved by the arms (raised arms lift the hem): every posed joint
-        return list(feature_joints)
-    return [j for j in feature_joints if j in keep]
 
 
 def mlp(seed: int = 0, **kw):
@@ -70,16 +46,11 @@ def main(folder: str, k_global: int = 64, k_region: int = 32) -> None:
     basis = np.load(os.path.join(folder, "pca_basis.npy")).astype(np.float64)
     mean = d["mean"].astype(np.float64)
     joints = [str(j) for j in d["joints"]]
-    names = [str(j) for j in d["joint_names"]]
     v = len(d["rest"])
     sets = [n for n in ("test", "keyframes", "eval") if f"{n}_coeffs" in d]
     y = {n: mean + d[f"{n}_coeffs"].astype(np.float64) @ basis for n in ["train", *sets]}
     x = {n: features(d[f"{n}_rot"], joints) for n in ["train", *sets]}
-    shares = region_shares(d["skin_indices"], d["skin_weights"], names)
-    for g in [g for g in shares if g != "torso" and not region_joints(g, joints)]:
-        shares["torso"] = shares.get("torso", 0.0) + shares.pop(g)  # no posed joint of its own: the torso's part
-    total = sum(shares.values())
-    shares = {g: s / np.maximum(total, 1e-9) for g, s in shares.items()}
+    shares = region_shares(d["skin_indices"], d["skin_weights"], joints)
 
     def rms_mm(name: str, pred: np.ndarray) -> float:
         err = ((pred - y[name]) ** 2).sum(axis=1) + d[f"{name}_floor_mse"]

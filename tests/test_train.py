@@ -24,11 +24,12 @@ def _feature(q):
     return np.concatenate([rot.to_6d(q[:, JOINT_INDEX[j]]) for j in JOINTS], axis=1)
 
 
-def make_cache(path, n_random=800, n_keys=12, mode="production", ok=True, seed=0, n_eval=0, file_order=None):
+def make_cache(path, n_random=800, n_keys=12, mode="production", ok=True, seed=0, n_eval=0, file_order=None,
+               half_width=12.0, local=False):
     """A synthetic cache; `file_order` = (source_index, source_faces) records a garment file's numbering."""
     rng = np.random.default_rng(seed)
     ch = Character()
-    rest, faces = grid_mesh(8, x=(-12.0, 12.0), y=(105.0, 135.0), z=6.5)
+    rest, faces = grid_mesh(8, x=(-half_width, half_width), y=(105.0, 135.0), z=6.5)
     v = len(rest)
     skin = compute_skin_weights(rest, faces, ch)
     basis = np.linalg.qr(rng.normal(size=(3 * v, 3)))[0].T * 40.0  # three orthogonal shapes, cm scale
@@ -37,6 +38,24 @@ def make_cache(path, n_random=800, n_keys=12, mode="production", ok=True, seed=0
     def deltas_for(q):
         c = _feature(q) @ mix
         return (0.3 + c @ basis).reshape(len(q), v, 3)
+
+    if local:  # each region's vertices moved only by the region's own joints (what the per-region model assumes)
+        from pipeline.training.regions import region_joints, region_shares
+
+        shares = region_shares(skin.indices, skin.weights, JOINTS)
+        parts = [(np.repeat(sh, 3), region_joints(g, JOINTS) if g != "torso" else ["spine2"],
+                  np.linalg.qr(rng.normal(size=(3 * v, 2)))[0].T * 40.0) for g, sh in shares.items()]
+        mixes = [rng.normal(size=(6 * len(js), 2)) * 0.4 for _w, js, _b in parts]
+
+        def deltas_for(q):  # noqa: F811
+            from poses import rotations as rot
+            from poses.skeleton import JOINT_INDEX
+
+            out = 0.3
+            for (w, js, b), m in zip(parts, mixes):
+                f = np.concatenate([rot.to_6d(q[:, JOINT_INDEX[j]]) for j in js], axis=1)
+                out = out + w * ((f @ m) @ b)
+            return out.reshape(len(q), v, 3)
 
     rand, _ = sample_poses(n_random, seed, JOINTS, ch.bind_rotations)
     keys, _ = sample_poses(n_keys, seed + 1, JOINTS, ch.bind_rotations)
@@ -273,3 +292,46 @@ def test_rbf_detail_gives_each_keyframe_its_residual_and_fades_between(trained, 
     nearest = est.set_params(detail="nearest").high_frequency(mid)
     est.set_params(detail="rbf")
     assert not np.allclose(est.high_frequency(mid), nearest)
+
+
+def test_block_diagonal_mlp_is_the_regional_mlps_side_by_side():
+    from sklearn.neural_network import MLPRegressor
+
+    from pipeline.training.model import ACTIVATIONS, _block_diagonal
+
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(200, 12))
+    cols_a, cols_b = np.array([0, 1, 2, 3, 4, 5]), np.array([0, 1, 6, 7, 8, 9, 10, 11])
+    a = MLPRegressor(hidden_layer_sizes=(16, 8), activation="tanh", max_iter=50, random_state=0).fit(x[:, cols_a], rng.normal(size=(200, 3)))
+    b = MLPRegressor(hidden_layer_sizes=(16, 8), activation="tanh", max_iter=50, random_state=1).fit(x[:, cols_b], rng.normal(size=(200, 2)))
+    weights, biases = _block_diagonal([(cols_a, a), (cols_b, b)], 12)
+    h = x
+    for i, (w, bias) in enumerate(zip(weights, biases)):
+        h = h @ w + bias
+        if i < len(weights) - 1:
+            h = ACTIVATIONS["tanh"](h)
+    want = np.concatenate([a.predict(x[:, cols_a]), b.predict(x[:, cols_b])], axis=1)
+    assert np.allclose(h, want, atol=1e-10)
+
+
+def test_per_region_model_trains_saves_and_exports(tmp_path):
+    """train.regions = bone_groups (Unreal's local mode): one PCA + MLP per region of a garment that spans both
+    arms; it recovers the low-rank deltas, a saved model predicts the same, and the ONNX graph matches numpy."""
+    import onnxruntime as ort
+
+    make_cache(tmp_path / "c.h5", n_random=300, half_width=40.0, local=True)
+    s = run_train(_cfg(tmp_path, "train.regions='bone_groups'", "train.n_components=6"))
+    model = load_model(str(tmp_path / "model.npz"))
+    e = model.estimator
+    assert [r["name"] for r in e.region_info_] == ["torso", "left arm", "right arm"]
+    assert "left_shoulder" in e.region_info_[1]["joints"] and "right_shoulder" not in e.region_info_[1]["joints"]
+    assert e.basis_.shape[0] == 3 * 6  # n_components per region
+    r = s["sets"]["held-out random poses"]["errors_mm"]
+    # the torso covers every vertex a little, so its basis holds all six shapes; the blend reconstructs the deltas
+    assert r["PCA reconstruction"]["mean"] < 0.05 * r["mean delta"]["mean"]
+    assert r["PCA + MLP"]["mean"] < 0.3 * r["mean delta"]["mean"]  # each network learned its own region's map
+    ps, _ = sample_poses(5, 7, JOINTS, Character().bind_rotations)
+    feats = e.features(ps.rotations).astype(np.float32)
+    coeffs, low = ort.InferenceSession(str(tmp_path / "model.onnx")).run(None, {"features": feats})
+    want = e.predict(ps.rotations, use_nn=False).reshape(len(feats), -1)
+    assert np.abs(low - want).max() < 1e-3 * np.abs(want).max()

@@ -17,7 +17,8 @@ from pipeline.caches.hdf5 import CacheError, CacheReader
 from pipeline.config import Config
 from pipeline.errors import UserError
 from pipeline.training.model import GarmentModel
-from pipeline.training.train import make_estimator, prepare, report_path, summarize_errors, vertex_errors_mm
+from pipeline.training.train import (make_estimator, prepare, report_path, summarize_errors, vertex_errors_mm,
+                                     vertex_shares)
 
 SHOWN = ("PCA reconstruction", "PCA + MLP", "PCA + MLP + NN", "PCA + MLP + RBF detail")
 
@@ -57,6 +58,7 @@ def _curve(cfg: Config, cache: CacheReader, sizes: tuple[int, ...], components: 
     if skipped:
         say(f"  note: sizes {', '.join(map(str, skipped))} exceed the {n_train} training poses: left out")
     rows = []
+    shares = vertex_shares(cfg, data)
     for k in ks:
         for n in usable:
             if k >= n:
@@ -67,7 +69,7 @@ def _curve(cfg: Config, cache: CacheReader, sizes: tuple[int, ...], components: 
             t0 = time.perf_counter()
             est.fit(cache.rotations("random")[idx],
                     lambda i0, i1, idx=idx: cache.deltas("random", idx[i0:i1]).astype(np.float64),
-                    data.key_rot, data.key_del)
+                    data.key_rot, data.key_del, vertex_shares=shares)
             model = GarmentModel(est, data.skinning)
             row = {"poses": n, "n_components": k, "fit_s": time.perf_counter() - t0,
                    "explained_variance": float(est.explained_variance_ratio_.sum()), "sets": {}}

@@ -65,15 +65,17 @@ class NearestNeighborDeformer(BaseEstimator):
     the residual fades as exp(-(d / (falloff * key spacing))^2), 0: never; detail: how keyframe residuals are
     blended: "nearest" (the knn_k nearest, inverse distance, faded by nn_falloff) or "rbf" (Unreal's Detail Pose
     Model idea: Gaussian radial basis functions of width nn_falloff * key spacing (1 x when 0) on every keyframe,
-    weights solved so each keyframe gets exactly its own residual back); joints: the joints whose rotations are
+    weights solved so each keyframe gets exactly its own residual back); regions: "none" (one PCA and one MLP for
+    the garment) or "bone_groups" (one PCA of n_components and one MLP per bone group, each fed only its own joints,
+    blended by skin weight: pipeline.training.regions; fit then needs `vertex_shares`); joints: the joints whose rotations are
     the pose features (`clothgen train` fills in the dataset's poses.joints when empty); random_state: PCA, MLP;
     incremental_pca_batch > 0: IncrementalPCA over batches of this size."""
 
     def __init__(self, n_components: int = 64, hidden_layers: tuple = (256, 256), activation: str = "tanh",
                  alpha: float = 1e-4, learning_rate_init: float = 1e-3, max_iter: int = 2000, batch_size: int = 256,
                  validation_fraction: float = 0.1, knn_k: int = 1, nn_residual: str = "prediction",
-                 nn_falloff: float = 1.0, detail: str = "nearest", joints: tuple = (), random_state: int = 0,
-                 incremental_pca_batch: int = 0):
+                 nn_falloff: float = 1.0, detail: str = "nearest", regions: str = "none", joints: tuple = (),
+                 random_state: int = 0, incremental_pca_batch: int = 0):
         self.n_components = n_components
         self.hidden_layers = hidden_layers
         self.activation = activation
@@ -86,6 +88,7 @@ class NearestNeighborDeformer(BaseEstimator):
         self.nn_residual = nn_residual
         self.nn_falloff = nn_falloff
         self.detail = detail
+        self.regions = regions
         self.joints = joints
         self.random_state = random_state
         self.incremental_pca_batch = incremental_pca_batch
@@ -96,6 +99,8 @@ class NearestNeighborDeformer(BaseEstimator):
             raise ValueError(f"train.activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
         if self.nn_residual not in ("prediction", "reconstruction"):
             raise ValueError(f"train.nn_residual must be prediction or reconstruction, got {self.nn_residual!r}")
+        if self.regions not in ("none", "bone_groups"):
+            raise ValueError(f"train.regions must be none or bone_groups, got {self.regions!r}")
         if self.detail not in ("nearest", "rbf"):
             raise ValueError(f"train.detail must be nearest or rbf, got {self.detail!r}")
         if self.knn_k < 1:
@@ -120,12 +125,11 @@ class NearestNeighborDeformer(BaseEstimator):
     # -- training ---------------------------------------------------------------------------------------------
     def fit(self, X: np.ndarray, y: np.ndarray | Callable[[int, int], np.ndarray],
             key_rotations: np.ndarray | None = None, key_deltas: np.ndarray | None = None,
-            log: Callable[[str], None] | None = None) -> "NearestNeighborDeformer":
+            log: Callable[[str], None] | None = None,
+            vertex_shares: dict[str, np.ndarray] | None = None) -> "NearestNeighborDeformer":
         """X: rotations (N, J, 4); y: deltas (N, V, 3), or a reader y(i0, i1) for sets too big for memory;
-        key_rotations / key_deltas: the keyframes of the nearest-neighbour part (optional)."""
-        from sklearn.decomposition import PCA, IncrementalPCA
-        from sklearn.neural_network import MLPRegressor
-
+        key_rotations / key_deltas: the keyframes of the nearest-neighbour part (optional); vertex_shares: per
+        region, each vertex's share (V,) (regions = bone_groups)."""
         self._check_params()
         rotations, deltas = np.asarray(X, dtype=np.float64), y
         if rotations.ndim != 3 or rotations.shape[2] != 4:
@@ -137,6 +141,49 @@ class NearestNeighborDeformer(BaseEstimator):
         v = int(np.asarray(read(0, 1)).shape[1])
         if p.n_components >= n:
             raise ValueError(f"train.n_components = {p.n_components} needs more than {n} training poses")
+        x = self.features(rotations)
+        self.x_mean_ = x.mean(axis=0)
+        self.x_scale_ = np.where(x.std(axis=0) > 1e-8, x.std(axis=0), 1.0)
+        xs = (x - self.x_mean_) / self.x_scale_
+        self.x_min_, self.x_max_ = xs.min(axis=0), xs.max(axis=0)
+        if p.regions == "none":
+            coeffs = self._fit_pca(read, n, v)
+            parts = [("garment", np.arange(xs.shape[1]), coeffs)]
+            self.region_info_ = []
+        else:
+            if not vertex_shares:
+                raise ValueError("train.regions = bone_groups needs the garment's region shares (vertex_shares)")
+            parts = self._fit_region_pcas(read, n, v, vertex_shares)
+        say(f"PCA: {self.basis_.shape[0]} components explain {100 * self.explained_variance_ratio_.sum():.2f} % of "
+            f"the delta variance" + (f" ({len(parts)} regions: " + ", ".join(
+                f"{r['name']} {r['vertices']} vertices, joints {'/'.join(r['joints'])}" for r in self.region_info_)
+                + ")" if self.region_info_ else ""))
+        # one global output scale keeps the MSE proportional to the vertex error (the bases are orthonormal)
+        self.y_scale_ = float(np.sqrt(np.mean(parts[0][2][:, 0] ** 2))) or 1.0
+        nets = [self._fit_mlp(xs[:, cols], c / self.y_scale_) for _name, cols, c in parts]
+        self.weights_, self.biases_ = _block_diagonal([(cols, net) for (_n, cols, _c), net in zip(parts, nets)],
+                                                      xs.shape[1])
+        self.mlp_iterations_ = int(max(net.n_iter_ for net in nets))
+        scores = [max(net.validation_scores_) for net in nets if getattr(net, "validation_scores_", None)]
+        self.mlp_validation_ = float(np.mean(scores)) if scores else float("nan")
+        say(f"MLP: {self.mlp_iterations_} epochs" + (f", validation R^2 {self.mlp_validation_:.4f}" if scores else
+                                                     f", no early stopping ({n} poses)")
+            + (f" ({len(nets)} networks, one per region)" if len(nets) > 1 else ""))
+
+        self.keys_ = np.zeros((0, self.basis_.shape[0]))
+        self.values_ = np.zeros((0, 3 * v))
+        self.key_spacing_ = 1.0
+        if key_rotations is not None and len(key_rotations):
+            self.set_keyframes(key_rotations, key_deltas)
+            say(f"nearest neighbours: {len(self.keys_)} keyframes, k = {p.knn_k}, residual = {p.nn_residual}, "
+                f"detail = {p.detail}")
+        return self
+
+    def _fit_pca(self, read: Callable[[int, int], np.ndarray], n: int, v: int) -> np.ndarray:
+        """One PCA for the whole garment (IncrementalPCA over batches when asked); the training coefficients."""
+        from sklearn.decomposition import PCA, IncrementalPCA
+
+        p = self
         if p.incremental_pca_batch > 0:
             bs = max(p.incremental_pca_batch, p.n_components)
             pca = IncrementalPCA(n_components=p.n_components, batch_size=bs)
@@ -155,16 +202,59 @@ class NearestNeighborDeformer(BaseEstimator):
         self.mean_ = pca.mean_.astype(np.float64)
         self.basis_ = pca.components_.astype(np.float64)  # (K, 3V), orthonormal rows
         self.explained_variance_ratio_ = pca.explained_variance_ratio_.astype(np.float64)
-        say(f"PCA: {p.n_components} components explain {100 * self.explained_variance_ratio_.sum():.2f} % of the "
-            f"delta variance")
+        self.proj_, self.proj_offset_ = self.basis_, self.mean_ @ self.basis_.T
+        return coeffs
 
-        x = self.features(rotations)
-        self.x_mean_ = x.mean(axis=0)
-        self.x_scale_ = np.where(x.std(axis=0) > 1e-8, x.std(axis=0), 1.0)
-        xs = (x - self.x_mean_) / self.x_scale_
-        self.x_min_, self.x_max_ = xs.min(axis=0), xs.max(axis=0)
-        # one global output scale keeps the MSE proportional to the vertex error (the basis is orthonormal)
-        self.y_scale_ = float(np.sqrt(np.mean(coeffs[:, 0] ** 2))) or 1.0
+    def _fit_region_pcas(self, read: Callable[[int, int], np.ndarray], n: int, v: int,
+                         shares: dict[str, np.ndarray]) -> list[tuple[str, np.ndarray, np.ndarray]]:
+        """A PCA per region on the vertices it covers; the blended low-frequency part is still `mean + c @ basis`
+        (basis rows: each region's components scaled by its vertices' shares), so inference and the ONNX graph
+        are unchanged. proj_ / proj_offset_ project true deltas on the regional bases (the floor)."""
+        from sklearn.decomposition import PCA
+
+        from pipeline.training.regions import region_joints
+
+        p = self
+        flat = np.empty((n, 3 * v), dtype=np.float32)  # regions need the deltas in memory (float32: half the size)
+        for i0 in range(0, n, 512):
+            flat[i0:i0 + 512] = np.asarray(read(i0, min(n, i0 + 512))).reshape(-1, 3 * v)
+        joint_cols = {j: 6 * i + np.arange(6) for i, j in enumerate(self.joints)}
+        self.mean_ = np.zeros(3 * v)
+        basis, proj, offset, ratios, parts, self.region_info_ = [], [], [], [], [], []
+        total_var = float(flat.astype(np.float64).var(axis=0).sum()) or 1.0
+        for name, share in shares.items():
+            support = np.flatnonzero(share > 1e-3)
+            cols = (3 * support[:, None] + np.arange(3)).ravel()
+            sub = flat[:, cols].astype(np.float64)
+            pca = PCA(n_components=p.n_components, svd_solver="randomized", random_state=p.random_state)
+            c = pca.fit_transform(sub)
+            w = np.repeat(share[support], 3)
+            comp = np.zeros((p.n_components, 3 * v))
+            comp[:, cols] = pca.components_
+            proj.append(comp)
+            offset.append(pca.mean_ @ pca.components_.T)
+            scaled = np.zeros_like(comp)
+            scaled[:, cols] = pca.components_ * w
+            basis.append(scaled)
+            self.mean_[cols] += w * pca.mean_
+            ratios.append(pca.explained_variance_ratio_ * float(sub.var(axis=0).sum()) / total_var)
+            joints = region_joints(name, self.joints)
+            parts.append((name, np.concatenate([joint_cols[j] for j in joints]), c))
+            self.region_info_.append({"name": name, "vertices": int(len(support)), "joints": joints})
+        self.basis_, self.proj_, self.proj_offset_ = np.vstack(basis), np.vstack(proj), np.concatenate(offset)
+        # explained share of the blended reconstruction, spread over the components by the regions' own ratios
+        resid = sum(float(((flat[i0:i0 + 512] - self.reconstruct_flat(flat[i0:i0 + 512].astype(np.float64))) ** 2)
+                          .sum()) for i0 in range(0, n, 512))
+        explained = 1.0 - resid / (total_var * n)
+        r = np.concatenate(ratios)
+        self.explained_variance_ratio_ = r * explained / max(float(r.sum()), 1e-12)
+        return parts
+
+    def _fit_mlp(self, x: np.ndarray, y: np.ndarray):
+        from sklearn.neural_network import MLPRegressor
+
+        p = self
+        n = len(x)
         # early stopping needs a validation split of a useful size; tiny (preview) sets train to max_iter / tol
         early = n * p.validation_fraction >= 20
         fit_n = int(n * (1.0 - p.validation_fraction)) if early else n
@@ -173,21 +263,7 @@ class NearestNeighborDeformer(BaseEstimator):
                            batch_size=max(1, min(p.batch_size, fit_n)), early_stopping=early,
                            validation_fraction=p.validation_fraction, n_iter_no_change=50,
                            random_state=p.random_state)
-        mlp.fit(xs, coeffs / self.y_scale_)
-        self.weights_ = [w.astype(np.float64) for w in mlp.coefs_]
-        self.biases_ = [b.astype(np.float64) for b in mlp.intercepts_]
-        self.mlp_iterations_ = int(mlp.n_iter_)
-        self.mlp_validation_ = float(max(mlp.validation_scores_)) if early else float("nan")
-        say(f"MLP: {mlp.n_iter_} epochs, " + (f"validation R^2 {self.mlp_validation_:.4f}" if early else
-                                              f"no early stopping ({n} poses), final loss {mlp.loss_:.4g}"))
-
-        self.keys_ = np.zeros((0, p.n_components))
-        self.values_ = np.zeros((0, 3 * v))
-        self.key_spacing_ = 1.0
-        if key_rotations is not None and len(key_rotations):
-            self.set_keyframes(key_rotations, key_deltas)
-            say(f"nearest neighbours: {len(self.keys_)} keyframes, k = {p.knn_k}, residual = {p.nn_residual}")
-        return self
+        return mlp.fit(x, y)
 
     def set_keyframes(self, key_rotations: np.ndarray, key_deltas: np.ndarray) -> None:
         """key = the keyframe's predicted coefficients; value = its residual over the low-frequency part."""
@@ -238,8 +314,8 @@ class NearestNeighborDeformer(BaseEstimator):
         return h * self.y_scale_
 
     def reconstruct_flat(self, flat_deltas: np.ndarray) -> np.ndarray:
-        """PCA projection of true deltas (N, 3V): the best the basis can do."""
-        c = (flat_deltas - self.mean_) @ self.basis_.T
+        """PCA projection of true deltas (N, 3V): the best the basis (or the regional bases) can do."""
+        c = flat_deltas @ self.proj_.T - self.proj_offset_
         return self.mean_ + c @ self.basis_
 
     def high_frequency(self, coeffs: np.ndarray) -> np.ndarray:
@@ -272,7 +348,8 @@ class NearestNeighborDeformer(BaseEstimator):
         from sklearn.neural_network import MLPRegressor
 
         self._check()
-        mlp = MLPRegressor(hidden_layer_sizes=tuple(self.hidden_layers), activation=self.activation)
+        mlp = MLPRegressor(hidden_layer_sizes=tuple(int(w.shape[1]) for w in self.weights_[:-1]),
+                           activation=self.activation)
         mlp.coefs_ = [np.asarray(w) for w in self.weights_]
         mlp.intercepts_ = [np.asarray(b) for b in self.biases_]
         mlp.n_layers_ = len(self.weights_) + 1
@@ -309,12 +386,13 @@ class GarmentModel:
         params = {k: list(v) if isinstance(v, tuple) else v for k, v in e.get_params().items()}
         meta = {"format": MODEL_FORMAT, "version": MODEL_VERSION, "params": params,
                 "y_scale": e.y_scale_, "key_spacing": e.key_spacing_, "layers": len(e.weights_),
-                "mlp_iterations": e.mlp_iterations_, "mlp_validation_r2": e.mlp_validation_}
+                "mlp_iterations": e.mlp_iterations_, "mlp_validation_r2": e.mlp_validation_,
+                "regions": e.region_info_}
         s = self.skinning
         arrays = {"meta_json": np.asarray(json.dumps(meta)), "mean": e.mean_, "basis": e.basis_,
                   "explained_variance_ratio": e.explained_variance_ratio_, "x_mean": e.x_mean_,
                   "x_scale": e.x_scale_, "x_min": e.x_min_, "x_max": e.x_max_, "keys": e.keys_,
-                  "values": e.values_, "rest_vertices": s.rest_vertices, "skin_indices": s.skin_indices,
+                  "values": e.values_, "proj": e.proj_, "proj_offset": e.proj_offset_, "rest_vertices": s.rest_vertices, "skin_indices": s.skin_indices,
                   "skin_weights": s.skin_weights, "tpose_joints": s.tpose_joints,
                   "bind_rotations": s.bind_rotations, "faces": s.faces}
         for i, (w, b) in enumerate(zip(e.weights_, e.biases_)):
@@ -348,6 +426,35 @@ def load_model(path: str) -> GarmentModel:
         m.key_spacing_ = float(meta["key_spacing"])
         m.mlp_iterations_ = int(meta["mlp_iterations"])
         m.mlp_validation_ = float(meta["mlp_validation_r2"])
+        m.region_info_ = list(meta.get("regions", []))
+        if "proj" in data.files:
+            m.proj_, m.proj_offset_ = np.asarray(data["proj"]), np.asarray(data["proj_offset"])
+        else:  # a model saved before regions existed: one orthonormal basis
+            m.proj_, m.proj_offset_ = m.basis_, m.mean_ @ m.basis_.T
         skinning = SkinningData(*(np.asarray(data[k]) for k in ("rest_vertices", "skin_indices", "skin_weights",
                                                                  "tpose_joints", "bind_rotations", "faces")))
     return GarmentModel(m, skinning)
+
+
+def _block_diagonal(nets: list, n_features: int) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Several MLPs (each on its own feature columns, all of one depth and activation) as one: layer weights
+    block-diagonal, the first layer reading each net's columns; the outputs are the nets' outputs in order. The
+    same forward pass (numpy, ONNX) then runs one network or one per region."""
+    layers = len(nets[0][1].coefs_)
+    weights, biases = [], []
+    for layer in range(layers):
+        rows = n_features if layer == 0 else sum(net.coefs_[layer - 1].shape[1] for _c, net in nets)
+        cols = sum(net.coefs_[layer].shape[1] for _c, net in nets)
+        w = np.zeros((rows, cols))
+        r0 = c0 = 0
+        for feature_cols, net in nets:
+            wl = net.coefs_[layer]
+            if layer == 0:
+                w[feature_cols, c0:c0 + wl.shape[1]] = wl
+            else:
+                w[r0:r0 + wl.shape[0], c0:c0 + wl.shape[1]] = wl
+                r0 += wl.shape[0]
+            c0 += wl.shape[1]
+        weights.append(w)
+        biases.append(np.concatenate([net.intercepts_[layer] for _c, net in nets]).astype(np.float64))
+    return weights, biases

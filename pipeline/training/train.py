@@ -212,6 +212,15 @@ def make_estimator(cfg: Config, n_components: int, n_train: int, data: TrainingD
                                    incremental_pca_batch=max(4 * n_components, 256) if incremental else 0)
 
 
+def vertex_shares(cfg: Config, data: TrainingData) -> dict[str, np.ndarray] | None:
+    """The garment's region shares for train.regions = bone_groups (None otherwise)."""
+    if cfg.train.regions == "none":
+        return None
+    from pipeline.training.regions import region_shares
+
+    return region_shares(data.skinning.skin_indices, data.skinning.skin_weights, data.joints)
+
+
 def _train(cfg: Config, cache: CacheReader, out) -> dict:
     t = cfg.train
     report = report_path(cfg)
@@ -237,7 +246,8 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
         f"{'x'.join(map(str, t.hidden_layers))} {t.activation}); evaluating on {len(test_idx)} held-out poses")
     t0 = time.perf_counter()
     try:
-        estimator.fit(rot_train, reader, key_rot, key_del, log=lambda m: say("  " + m))
+        estimator.fit(rot_train, reader, key_rot, key_del, log=lambda m: say("  " + m),
+                      vertex_shares=vertex_shares(cfg, data))
     except ValueError as exc:
         raise UserError(f"{cfg.source}: {exc}") from exc
     fit_s = time.perf_counter() - t0
