@@ -68,6 +68,7 @@ class CharacterConfig:
     colliders: str = "auto"  # auto: capsules stored in the file when it has them, else fitted; fit; file
     capsules_per_bone: int = 2  # a flat or tapering bone gets two capsules
     collider_percentile: float = 30.0  # capsule radius: this percentile of the surface's distance from the axis
+    body_mesh: str = "none"  # the body's own surface as collider too: none, poor (bones whose capsules fit poorly), all
 
 
 @dataclass(frozen=True)
@@ -415,6 +416,7 @@ def _other_checks(cfg: Config) -> list[tuple[bool, str]]:
          f"character.joint_names must be auto, none, smpl, mixamo, cmu or unreal, got {cfg.character.joint_names!r}"),
         (cfg.character.capsules_per_bone in (1, 2), "character.capsules_per_bone must be 1 or 2"),
         (cfg.character.colliders in ("auto", "fit", "file"), "character.colliders must be auto, fit or file"),
+        (cfg.character.body_mesh in ("none", "poor", "all"), "character.body_mesh must be none, poor or all"),
         (0.0 < cfg.character.collider_percentile <= 100.0, "character.collider_percentile must be in (0, 100]"),
         (not cfg.character.garment or bool(cfg.character.path), "character.garment names a mesh of character.path, "
                                                                 "which is empty"),

@@ -64,6 +64,9 @@ echo "fidelity export end $(date -u +%T) rc $?" >> "$RES/stages.txt"
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
   --report "$RES/fidelity/train_report.md" > "$RES/fidelity/train.log" 2>&1
 echo "fidelity train end $(date -u +%T) rc $?" >> "$RES/stages.txt"
+python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_regions.npz --set "train.regions='bone_groups'" \
+  --report "$RES/fidelity/train_regions_report.md" > "$RES/fidelity/train_regions.log" 2>&1
+echo "fidelity train regions end $(date -u +%T) rc $?" >> "$RES/stages.txt"
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
   --report "$RES/fidelity/train_report.md" --learning-curve ${CURVE_N:-250,500,1000,2000,4000} --curve-components ${CURVE_K:-64,128} \
   > "$RES/fidelity/learning_curve.log" 2>&1

@@ -19,7 +19,7 @@ import numpy as np
 from poses import rotations as rot
 from poses.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, PARENTS, mirror_name
 
-from .proxies import Capsule, capsule_frame, capsule_sdf, segment_segment_distance
+from .proxies import Capsule, MeshCollider, capsule_frame, capsule_sdf, segment_segment_distance
 
 # T-pose joint positions (cm) of the left side and the midline; the right side is mirrored (x -> -x).
 _TPOSE_HALF = {
@@ -113,6 +113,9 @@ class Character:
     tpose_joints: np.ndarray = field(default_factory=_build_tpose)
     bind_rotations: np.ndarray = field(default_factory=_build_bind_pose)
     proxies: tuple[Capsule, ...] = field(default_factory=_build_proxies)
+    # pieces of the body surface that collide too (imported characters, character.mesh_colliders); the capsules
+    # stay inside the skin and serve the placement, planner and penetration checks
+    mesh_colliders: tuple[MeshCollider, ...] = ()
 
     @property
     def joint_names(self) -> tuple[str, ...]:

@@ -19,7 +19,7 @@ import numpy as np
 from poses.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
 
 from .character import Character
-from .proxies import Capsule, capsule_from_bind, capsule_sdf
+from .proxies import Capsule, MeshCollider, capsule_from_bind, capsule_sdf
 
 MIN_VERTICES = 12  # a bone driving fewer vertices gets no collider
 FLAT_ASPECT = 1.3  # section width / depth above which two side-by-side capsules replace one
@@ -43,7 +43,7 @@ class ColliderFit:
         return self.p90_error_cm > POOR_FIT_CM
 
     def describe(self) -> str:
-        verdict = "poor fit: consider the body mesh as collider here" if self.poor else "ok"
+        verdict = "poor fit: character.body_mesh = poor adds the body surface here" if self.poor else "ok"
         return (f"{self.bone}: {len(self.capsules)} capsule(s) on {self.vertices} vertices, max gap "
                 f"{self.max_gap_cm:.2f} cm, max overshoot {self.max_overshoot_cm:.2f} cm ({verdict})")
 
@@ -235,3 +235,24 @@ def fit_colliders(vertices: np.ndarray, faces: np.ndarray, indices: np.ndarray, 
         fits.append(ColliderFit(JOINT_NAMES[j], int(sel.sum()), capsules, float(max(sdf.max(), 0.0)),
                                 float(max(-sdf.min(), 0.0)), float(np.percentile(np.abs(sdf), 90.0))))
     return fits
+
+
+def mesh_colliders(vertices: np.ndarray, faces: np.ndarray, indices: np.ndarray, weights: np.ndarray,
+                   character: Character, bones: list[str]) -> tuple[MeshCollider, ...]:
+    """The body surface of each of `bones` as a rigid piece on that bone, in T-pose coordinates: every face with a
+    vertex the bone drives most (so neighbouring pieces overlap by one ring of faces and leave no crack at the
+    joint while the bones bend). The body is in the bind pose; `indices`/`weights` are pose-space skin weights."""
+    bind = character.fk(character.bind_rotations).matrix
+    dominant = indices[np.arange(len(indices)), np.argmax(weights, axis=1)]
+    out = []
+    for name in bones:
+        j = JOINT_NAMES.index(name)
+        keep = np.flatnonzero((dominant[faces] == j).any(axis=1))
+        if len(keep) == 0:
+            continue
+        used, local = np.unique(faces[keep], return_inverse=True)
+        m = bind[j]  # T-pose -> bind of this bone: rotation | translation
+        tpose = (vertices[used] - m[:, 3]) @ m[:, :3]
+        out.append(MeshCollider(f"{name}_mesh", j, tpose.astype(np.float32),
+                                local.reshape(-1, 3).astype(np.int32)))
+    return tuple(out)

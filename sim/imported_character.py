@@ -19,7 +19,7 @@ from poses.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, PARENTS
 
 from .character import Character
 from .character_file import SkinnedAsset, SkinnedMesh
-from .collider_fit import ColliderFit, fit_colliders
+from .collider_fit import ColliderFit, fit_colliders, mesh_colliders
 from .proxies import Capsule, capsule_from_bind
 from poses.joint_map import JointMapError
 
@@ -120,9 +120,11 @@ def _tpose(bind_pos: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def import_character(asset: SkinnedAsset, body: SkinnedMesh, joint_map: dict[str, str],
-                     capsules_per_bone: int = 2, percentile: float = 30.0, colliders: str = "auto") -> ImportedCharacter:
+                     capsules_per_bone: int = 2, percentile: float = 30.0, colliders: str = "auto",
+                     body_mesh: str = "none") -> ImportedCharacter:
     """Build the pose-space character; `joint_map` is resolve_joint_map's {user name: SMPL name}. `colliders`:
-    auto (those stored in the file when it has some, else fitted), fit, or file."""
+    auto (those stored in the file when it has some, else fitted), fit, or file. `body_mesh`: none, poor (the
+    bones whose capsule fit is poor also collide with their own piece of the body surface) or all."""
     if body.joints is None:
         raise JointMapError(f"{asset.path}: mesh {body.name!r} has no skin weights; the body must be skinned")
     smpl_index = np.array([JOINT_INDEX[joint_map[n]] if n in joint_map else -1 for n in asset.joint_names])
@@ -157,14 +159,28 @@ def import_character(asset: SkinnedAsset, body: SkinnedMesh, joint_map: dict[str
     base = Character(tpose_joints=tpose, bind_rotations=bind_rot, proxies=())
     if colliders == "file" and not asset.colliders:
         raise JointMapError(f"{asset.path}: character.colliders = file, but the file stores no colliders")
+    idx, w = collapse_weights(body.joints, body.weights, follows)
     if colliders != "fit" and asset.colliders:
         fits = []
         proxies = _stored_capsules(asset, follows, base)
     else:
-        idx, w = collapse_weights(body.joints, body.weights, follows)
         fits = fit_colliders(body.vertices, body.faces, idx, w, base, capsules_per_bone, percentile)
         proxies = tuple(c for f in fits for c in f.capsules)
-    character = Character(tpose_joints=tpose, bind_rotations=bind_rot, proxies=proxies)
+    if body_mesh == "all":
+        mesh_bones = sorted({JOINT_NAMES[c.bone] for c in proxies}, key=JOINT_NAMES.index)
+    elif body_mesh == "poor":
+        if not fits:
+            raise JointMapError(f"{asset.path}: character.body_mesh = poor needs fitted capsules to judge "
+                                f"(the file's stored colliders are used: set character.colliders = fit, or "
+                                f"body_mesh = all)")
+        mesh_bones = [f.bone for f in fits if f.poor]
+    else:
+        mesh_bones = []
+    pieces = mesh_colliders(body.vertices, body.faces, idx, w, base, mesh_bones)
+    if pieces:
+        notes.append(f"body mesh as collider on {', '.join(p.name[:-5] for p in pieces)} "
+                     f"({sum(len(p.faces) for p in pieces)} triangles)")
+    character = Character(tpose_joints=tpose, bind_rotations=bind_rot, proxies=proxies, mesh_colliders=pieces)
     retarget = Retarget(tuple(asset.joint_names), asset.parents.copy(), asset.bind_world.copy(), smpl_index, follows,
                         asset.file_frame.copy())
     missing = tuple(JOINT_NAMES[j] for j in range(NUM_JOINTS) if not present[j])

@@ -23,6 +23,17 @@ class Capsule:
     radius: float
 
 
+@dataclass(frozen=True, eq=False)
+class MeshCollider:
+    """A piece of the body's own surface, rigid on one bone, in T-pose world coordinates (cm): where capsules fit
+    the body poorly (hands, a face, a skirt's hips), the surface itself collides (Newton mesh shape)."""
+
+    name: str
+    bone: int
+    vertices: np.ndarray  # (n, 3) float32, T-pose coordinates
+    faces: np.ndarray  # (m, 3) int32
+
+
 def point_segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Distance from points p (..., 3) to segments (a, b) (broadcasting)."""
     ab = b - a

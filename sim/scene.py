@@ -1,4 +1,5 @@
-"""The batched Newton model: one world per pose, each with the garment and the kinematic body proxies.
+"""The batched Newton model: one world per pose, each with the garment and the kinematic body proxies (capsules,
+and pieces of the body mesh where a character has them: Character.mesh_colliders).
 
 All worlds sit at the origin (offsetting worlds costs float32 precision). Units: cm, g, s; gravity -981 cm/s^2 on Y.
 """
@@ -76,7 +77,8 @@ def build_batched_scene(vertices: np.ndarray, faces: np.ndarray, character: Char
         has_shape_collision=False, has_particle_collision=True, density=0.0,
     )
     body_of_joint = -np.ones(len(character.joint_names), dtype=np.int64)
-    for j in sorted(set(bone[proxy_indices].tolist())):
+    kept_bones = set(bone[proxy_indices].tolist())
+    for j in sorted(kept_bones):
         origin = character.tpose_joints[j]
         body_of_joint[j] = template.add_body(
             xform=wp.transform(wp.vec3(*origin), wp.quat_identity()), is_kinematic=True,
@@ -90,6 +92,11 @@ def build_batched_scene(vertices: np.ndarray, faces: np.ndarray, character: Char
             else:
                 template.add_shape_capsule(int(body_of_joint[j]), xform=xf, radius=float(r[k]), half_height=hh,
                                            cfg=cfg, label=name)
+        for piece in character.mesh_colliders:  # the body's own surface where capsules fit it poorly
+            if piece.bone == j:
+                mesh = newton.Mesh((piece.vertices - origin).astype(np.float32), piece.faces.ravel(),
+                                   compute_inertia=False, is_solid=False)
+                template.add_shape_mesh(int(body_of_joint[j]), mesh=mesh, cfg=cfg, label=piece.name)
     template.add_cloth_mesh(
         pos=wp.vec3(0.0, 0.0, 0.0), rot=wp.quat_identity(), scale=1.0, vel=wp.vec3(0.0, 0.0, 0.0),
         vertices=[wp.vec3(*p) for p in np.asarray(vertices, dtype=np.float32)],

@@ -276,7 +276,7 @@ def test_a_garment_split_at_seams_is_simulated_welded_and_written_in_file_order(
     file's numbering (file vertex i -> simulated vertex source_index[i]); file weights follow."""
     from pipeline.caches.hdf5 import StaticData, file_order
     from pipeline.dataset.character import character_garment, load_character
-    from tests.meshes import grid_mesh
+    from meshes import grid_mesh
 
     ch, asset = mannequin
     v, f = grid_mesh(6, x=(-15.0, 15.0), y=(105.0, 135.0), z=12.0)
@@ -314,7 +314,7 @@ def test_a_garment_split_at_seams_is_simulated_welded_and_written_in_file_order(
 
 def test_an_unskinned_garment_far_from_the_body_is_refused(mannequin, tmp_path):
     from pipeline.dataset.run import plan_run
-    from tests.meshes import grid_mesh
+    from meshes import grid_mesh
 
     _, asset = mannequin
     v, f = grid_mesh(6, x=(-15.0, 15.0), y=(300.0, 330.0), z=12.0)  # a metre above the head
@@ -336,7 +336,7 @@ def test_usd_caches_are_written_in_the_garment_files_vertex_order(tmp_path):
     from pipeline.caches.hdf5 import CacheReader
     from pipeline.caches.validate import validate_cache
     from pipeline.dataset.run import write_usd_caches
-    from tests.meshes import grid_mesh
+    from meshes import grid_mesh
     from tests.test_train import make_cache
 
     _, faces = grid_mesh(8, x=(-12.0, 12.0), y=(105.0, 135.0), z=6.5)
@@ -384,3 +384,52 @@ def test_a_character_exported_by_blender(tmp_path):
                              ("output.usd", False), ("output.dir", str(tmp_path))])
     summary = run_dataset(cfg, None, show_progress=False)
     assert summary["sets"]["random"]["ok"] == 2, summary
+
+
+def test_body_mesh_pieces_are_the_bones_own_skin():
+    """character.body_mesh: poor adds the body surface on exactly the bones whose capsules fit poorly; each piece,
+    carried from the T-pose to the bind pose by its bone, is the body's own surface there."""
+    ch = Character()
+    asset = mannequin_asset(ch, np.zeros((3, 3)), np.array([[0, 1, 2]]), None, names="unreal")
+    mapping, _ = resolve_joint_map(asset.joint_names)
+    body = asset.mesh("body", "body")
+    imp = import_character(asset, body, mapping, colliders="fit", body_mesh="poor")
+    poor = sorted(f.bone for f in imp.fits if f.poor)
+    pieces = imp.character.mesh_colliders
+    assert poor and sorted(JOINT_NAMES[p.bone] for p in pieces) == poor
+    bind = imp.character.fk(imp.character.bind_rotations).matrix
+    for p in pieces:
+        m = bind[p.bone]
+        posed = p.vertices.astype(np.float64) @ m[:, :3].T + m[:, 3]
+        d = np.linalg.norm(posed[:, None] - body.vertices[None], axis=2).min(axis=1)
+        assert d.max() < 1e-3, p.name  # every piece vertex is a body vertex
+        assert len(p.faces) > 20 and p.faces.max() < len(p.vertices)
+    every = import_character(asset, body, mapping, colliders="fit", body_mesh="all").character.mesh_colliders
+    assert {p.bone for p in every} == {c.bone for c in imp.character.proxies}
+    assert import_character(asset, body, mapping, colliders="fit").character.mesh_colliders == ()
+
+
+def test_cloth_rests_on_a_body_mesh_collider():
+    """Newton's mesh shape on a kinematic bone holds the cloth: a plate of body surface on the head bone, high
+    above the capsules, catches a falling square that falls through without it."""
+    import dataclasses
+
+    from sim.proxies import MeshCollider
+    from sim.scene import ClothMaterial, ContactSettings
+    from sim.settle import BatchSettler, SettleSettings
+    from meshes import grid_mesh
+
+    ch = Character()
+    plate = MeshCollider("head_mesh", JOINT_INDEX["head"],
+                         np.array([[-20, 250, -20], [20, 250, -20], [20, 250, 20], [-20, 250, 20]], np.float32),
+                         np.array([[0, 2, 1], [0, 3, 2]], np.int32))  # facing up
+    v, f = grid_mesh(6, (-10.0, 10.0), (-10.0, 10.0))
+    v = np.stack([v[:, 0], np.full(len(v), 253.0), v[:, 1]], axis=1)  # a horizontal square 3 cm above
+    s = dataclasses.replace(SettleSettings(), transition_s=0.0, max_frames=90, polish=False)
+    head = np.array([i for i, c in enumerate(ch.proxies) if c.name == "head"])
+    ends = {}
+    for name, character in (("plate", dataclasses.replace(ch, mesh_colliders=(plate,))), ("none", ch)):
+        settler = BatchSettler(v, f, character, 1, ClothMaterial(), ContactSettings(), s, "cpu", head)
+        ends[name] = settler.run(v, ch.bind_rotations[None]).positions[0]
+    assert 249.9 < ends["plate"][:, 1].min() and ends["plate"][:, 1].max() < 251.5, ends["plate"][:, 1]
+    assert ends["none"][:, 1].max() < 240.0  # no plate: nothing stops the fall

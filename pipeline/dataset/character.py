@@ -49,17 +49,17 @@ def load_character(cfg: Config) -> RunCharacter:
     if not c.path:
         return RunCharacter(Character(), None)
     return _load(c.path, c.body, c.garment, c.units, c.up_axis, c.joint_names, tuple(sorted(c.joint_map.items())),
-                 c.capsules_per_bone, c.collider_percentile, c.colliders, tuple(cfg.poses.joints))
+                 c.capsules_per_bone, c.collider_percentile, c.colliders, c.body_mesh, tuple(cfg.poses.joints))
 
 
 @lru_cache(maxsize=4)
 def _load(path: str, body: str, garment: str, units: str, up_axis: str, preset: str, joint_map: tuple, capsules: int,
-          percentile: float, colliders: str, pose_joints: tuple) -> RunCharacter:
+          percentile: float, colliders: str, body_mesh: str, pose_joints: tuple) -> RunCharacter:
     try:
         asset = read_character(path, units, up_axis)
         mapping, used = resolve_joint_map(asset.joint_names, preset, dict(joint_map), path)
         imported = import_character(asset, asset.mesh(body, "body", garment), mapping, capsules, percentile,
-                                    colliders)
+                                    colliders, body_mesh)
     except (CharacterFileError, JointMapError) as exc:
         raise UserError(str(exc)) from exc
     needed = [j for j in pose_joints if j in imported.missing]
