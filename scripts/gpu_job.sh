@@ -67,9 +67,11 @@ echo "fidelity train end $(date -u +%T) rc $?" >> "$RES/stages.txt"
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_regions.npz --set "train.regions='bone_groups'" \
   --report "$RES/fidelity/train_regions_report.md" > "$RES/fidelity/train_regions.log" 2>&1
 echo "fidelity train regions end $(date -u +%T) rc $?" >> "$RES/stages.txt"
+if [[ "${CURVE_N-x}" != "" ]]; then  # CURVE_N= (empty) skips the curve
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
   --report "$RES/fidelity/train_report.md" --learning-curve ${CURVE_N:-250,500,1000,2000,4000} --curve-components ${CURVE_K:-64,128} \
   > "$RES/fidelity/learning_curve.log" 2>&1
 echo "fidelity curve end $(date -u +%T) rc $?" >> "$RES/stages.txt"
+fi
 fi
 echo "all done $(date -u +%T)" >> "$RES/stages.txt"
