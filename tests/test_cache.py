@@ -77,6 +77,7 @@ def test_resume_keeps_finished_poses_and_never_drops_another_runs_partial_unaske
     w3.create_set("random", rots, {})
     assert not w3.done_mask("random").any()
     w3.close()
+    CacheWriter(path, "fp3", {}, _static()).close()  # nothing settled in it: replaced without asking
 
 
 def test_an_unreadable_partial_is_moved_aside_not_deleted(tmp_path):

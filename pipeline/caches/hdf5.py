@@ -146,8 +146,9 @@ def _str_array(values) -> np.ndarray:
 class CacheWriter:
     """Create or resume `<path>.partial`; `finish()` renames it to `path`.
 
-    A .partial of another run (other config, poses or clothgen version) is never thrown away unasked: it is an
-    error naming it, unless `restart`; one a crash left unreadable is moved aside to `<path>.partial.unreadable`."""
+    A .partial of another run (other config, poses or clothgen version) holding settled poses is never thrown away
+    unasked: it is an error naming it, unless `restart`; one a crash left unreadable is moved aside to
+    `<path>.partial.unreadable`."""
 
     def __init__(self, path: str, fingerprint: str, attrs: dict, static: StaticData | None = None,
                  restart: bool = False):
@@ -170,7 +171,7 @@ class CacheWriter:
             elif not readable:  # a crash mid-write: keep it for inspection, start over
                 self.set_aside = self.partial + ".unreadable"
                 os.replace(self.partial, self.set_aside)
-            elif restart:
+            elif restart or done == 0:  # asked for, or nothing settled to lose
                 os.remove(self.partial)
             else:
                 raise CacheError(
