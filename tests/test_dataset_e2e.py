@@ -161,6 +161,26 @@ def test_continuous_batching_streams_all_sets_at_once(tmp_path, monkeypatch):
             assert c.set_attrs(name)["settle_wall_s"] > 0
 
 
+def test_continuous_stream_of_two_sets_settles_both(tmp_path):
+    """The real continuous stream (not a stub) through two sets: every pose of both settled on the body (the
+    verdicts of these fast test settings are not the point: a pose may fail the penetration check)."""
+    from pipeline.keyframe_poses import run_keyframe_poses
+    from poses.walk import write_walk
+
+    write_walk(str(tmp_path / "walk.npz"), seconds=4.0)
+    cfg = _cfg(tmp_path, "cs", ["poses.preview_count=1", f"knn.out='{tmp_path}/knn.npz'", "knn.k=2",
+                                "run.continuous='on'"])
+    run_keyframe_poses(cfg, [str(tmp_path / "walk.npz")])
+    summary = dataset.run_dataset(cfg, knn_file=str(tmp_path / "knn.npz"), show_progress=False)
+    assert summary["sets"]["keyframes"]["poses"] == 2 and summary["sets"]["random"]["poses"] == 1
+    with CacheReader(str(tmp_path / "cs.h5")) as c:
+        for name in ("keyframes", "random"):
+            st = c.status(name)
+            assert st["done"].all() and st["converged"].all() and not st["non_finite"].any(), (name, st["reason"])
+            lowest = c.vertices(name, slice(None))[:, :, 1].min(axis=1)
+            assert (lowest > 80.0).all(), (name, lowest)  # on the body, not at its feet
+
+
 def test_continuous_batching_run(tmp_path):
     summary = dataset.run_dataset(_cfg(tmp_path, "cont", ["run.continuous='on'", "poses.preview_count=5"]),
                                   show_progress=False)
