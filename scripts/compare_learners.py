@@ -27,20 +27,27 @@ def features(q: np.ndarray, joints: list[str]) -> np.ndarray:
     return np.concatenate([rot.to_6d(q[:, j]) for j in idx], axis=1)
 
 
-def learners(seed: int = 0) -> dict:
-    from sklearn.kernel_ridge import KernelRidge
-    from sklearn.linear_model import Ridge
+def mlp(seed: int = 0, **kw):
+    """The default MLP of `clothgen train` (with early stopping), with overrides."""
     from sklearn.neural_network import MLPRegressor
 
-    mlp = lambda **kw: MLPRegressor(**{"hidden_layer_sizes": (256, 256), "activation": "tanh", "alpha": 1e-4,
-                                       "max_iter": 2000, "early_stopping": True, "n_iter_no_change": 50,
-                                       "random_state": seed, **kw})
+    return MLPRegressor(**{"hidden_layer_sizes": (256, 256), "activation": "tanh", "alpha": 1e-4, "max_iter": 2000,
+                           "early_stopping": True, "n_iter_no_change": 50, "random_state": seed, **kw})
+
+
+def learners(seed: int = 0) -> dict:
+    from functools import partial
+
+    from sklearn.kernel_ridge import KernelRidge
+    from sklearn.linear_model import Ridge
+
+    mlp_ = partial(mlp, seed)
     return {
         "ridge (linear)": Ridge(alpha=1.0),
-        "MLP 256x256 tanh (default)": mlp(),
-        "MLP 256x256 tanh alpha 1e-2": mlp(alpha=1e-2),
-        "MLP 512x512 tanh alpha 1e-2": mlp(hidden_layer_sizes=(512, 512), alpha=1e-2),
-        "MLP 256x256x256 relu alpha 1e-2": mlp(hidden_layer_sizes=(256, 256, 256), activation="relu", alpha=1e-2),
+        "MLP 256x256 tanh (default)": mlp_(),
+        "MLP 256x256 tanh alpha 1e-2": mlp_(alpha=1e-2),
+        "MLP 512x512 tanh alpha 1e-2": mlp_(hidden_layer_sizes=(512, 512), alpha=1e-2),
+        "MLP 256x256x256 relu alpha 1e-2": mlp_(hidden_layer_sizes=(256, 256, 256), activation="relu", alpha=1e-2),
         "kernel ridge RBF": KernelRidge(kernel="rbf", alpha=1e-2, gamma=None),
     }
 

@@ -19,14 +19,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from pipeline.training.regions import region_joints, region_shares  # noqa: E402
-from scripts.compare_learners import features  # noqa: E402
-
-
-def mlp(seed: int = 0, **kw):
-    from sklearn.neural_network import MLPRegressor
-
-    return MLPRegressor(**{"hidden_layer_sizes": (256, 256), "activation": "tanh", "alpha": 1e-4, "max_iter": 2000,
-                           "early_stopping": True, "n_iter_no_change": 50, "random_state": seed, **kw})
+from scripts.compare_learners import features, mlp  # noqa: E402
 
 
 def fit_predict(x_tr: np.ndarray, y_tr: np.ndarray, x_te: list[np.ndarray], k: int, seed: int = 0) -> list:

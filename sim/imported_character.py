@@ -159,8 +159,10 @@ def import_character(asset: SkinnedAsset, body: SkinnedMesh, joint_map: dict[str
     base = Character(tpose_joints=tpose, bind_rotations=bind_rot, proxies=())
     if colliders == "file" and not asset.colliders:
         raise JointMapError(f"{asset.path}: character.colliders = file, but the file stores no colliders")
-    idx, w = collapse_weights(body.joints, body.weights, follows)
-    if colliders != "fit" and asset.colliders:
+    stored = colliders != "fit" and bool(asset.colliders)
+    if not stored or body_mesh != "none":
+        idx, w = collapse_weights(body.joints, body.weights, follows)
+    if stored:
         fits = []
         proxies = _stored_capsules(asset, follows, base)
     else:
@@ -176,7 +178,7 @@ def import_character(asset: SkinnedAsset, body: SkinnedMesh, joint_map: dict[str
         mesh_bones = [f.bone for f in fits if f.poor]
     else:
         mesh_bones = []
-    pieces = mesh_colliders(body.vertices, body.faces, idx, w, base, mesh_bones)
+    pieces = mesh_colliders(body.vertices, body.faces, idx, w, base, mesh_bones) if mesh_bones else ()
     if pieces:
         notes.append(f"body mesh as collider on {', '.join(p.name[:-5] for p in pieces)} "
                      f"({sum(len(p.faces) for p in pieces)} triangles)")

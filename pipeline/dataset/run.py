@@ -392,11 +392,7 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
             writer.create_set(name, ps.rotations, {"source": ps.source, "seed": -1 if ps.seed is None else ps.seed,
                                                    "meta": ps.meta, "source_files": list(ps.source_files)},
                               ps.per_pose)
-        if plan.continuous:
-            _settle_stream(writer, plan.sets, job, plan, show_progress, on_poses)
-        else:
-            for name, ps in plan.sets.items():
-                _settle_set(writer, name, ps, job, plan, show_progress, on_poses)
+        _settle_sets(writer, plan.sets, job, plan, show_progress, on_poses)
         writer.set_attrs({"wall_s": time.perf_counter() - t_start})
         h5 = writer.finish()
     finally:
@@ -442,88 +438,48 @@ def _static_data(g: Garment, rest: np.ndarray, drape_status: dict, character: Ch
     )
 
 
-def _todo_batches(writer: CacheWriter, name: str, ps: PoseSet, plan: Plan) -> tuple[list, np.ndarray, np.ndarray]:
-    """This shard's batches of set `name` that still hold undone poses, the shard's mask and the done mask."""
-    done = writer.done_mask(name)
-    b = plan.batch_size
-    mine = shard_mask(len(ps), b, plan.shard)
-    batches = []
-    for k, i0 in enumerate(range(0, len(ps), b)):
-        idx = np.arange(i0, min(len(ps), i0 + b))
-        if mine[i0] and not done[idx].all():
-            batches.append((k, idx, ps.rotations[idx]))
-    return batches, mine, done
-
-
-def _settle_stream(writer: CacheWriter, sets: dict[str, PoseSet], job: SettleJob, plan: Plan, show_progress: bool,
-                   on_poses: Callable[[int], None] | None) -> None:
-    """All sets through one continuous stream, the smallest first: worlds never drain between sets. Settled one
-    after another, the 64 keyframes and the 64 eval frames each cost a whole pose-time with most worlds idle (about
-    190 s each for the full shirt on an H100). Each set's wall time is the stream's, shared by pose count."""
+def _settle_sets(writer: CacheWriter, sets: dict[str, PoseSet], job: SettleJob, plan: Plan, show_progress: bool,
+                 on_poses: Callable[[int], None] | None) -> None:
+    """Every set's undone batches (this shard's) in one `settle_poses` call, the smallest set first. Continuous
+    batching then streams all sets through the same worlds: settled one set after another, the 64 keyframes and
+    the 64 eval frames each cost a whole pose-time with most worlds idle (about 190 s each for the full shirt on an
+    H100). Fixed batches never span two sets, so the CPU path's results are those of one set at a time. Poses
+    travel with global indices (set offset + row) and are written back to their own set; each set's wall time is
+    the run's, shared by pose count."""
     names = sorted(sets, key=lambda n: (len(sets[n]), n))
-    offsets, idx_all, rot_all, total, initial = {}, [], [], 0, 0
-    base = 0
+    b = plan.batch_size
+    starts, batches, todo = [], [], {}
+    total = initial = n_batches = base = 0
     for name in names:
-        batches, mine, done = _todo_batches(writer, name, sets[name], plan)
-        offsets[name] = base
-        total += int(mine.sum())
-        initial += int(done[mine].sum())
-        for _k, idx, rots in batches:
-            idx_all.append(idx + base)
-            rot_all.append(rots)
-        base += len(sets[name])
-    if not idx_all:
+        ps = sets[name]
+        done = writer.done_mask(name)
+        mine = shard_mask(len(ps), b, plan.shard)
+        starts.append(base)
+        total, initial, todo[name] = total + int(mine.sum()), initial + int(done[mine].sum()), 0
+        for i0 in range(0, len(ps), b):
+            idx = np.arange(i0, min(len(ps), i0 + b))
+            if mine[i0] and not done[idx].all():
+                batches.append((n_batches, idx + base, ps.rotations[idx]))
+                todo[name] += len(idx)
+            n_batches += 1
+        base += len(ps)
+    if not batches:
         return
-    starts = np.array([offsets[n] for n in names])
-    todo_per_set = {n: 0 for n in names}
-    for idx in idx_all:
-        todo_per_set[names[int(np.searchsorted(starts, idx[0], side="right")) - 1]] += len(idx)
-    t0 = time.perf_counter()
-    verdicts: dict[int, bool] = {}
-    retry_s = {n: 0.0 for n in names}
-    with progress_bar(total=total, initial=initial, desc="settle " + "+".join(names), enabled=show_progress) as bar:
-        def write(res) -> None:
-            which = np.searchsorted(starts, res.indices, side="right") - 1
-            for w in np.unique(which):
-                rows = np.flatnonzero(which == w)
-                part = res.select(rows)
-                name = names[int(w)]
-                retry_s[name] += res.retry_s * len(rows) / len(res.indices)
-                writer.write_poses(name, part.indices - offsets[name], part.vertices, part.deltas, part.status,
-                                   part.reasons, part.ladder)
-            before = len(verdicts)
-            verdicts.update(zip(res.indices.tolist(), res.status["ok"].tolist()))
-            if on_poses is not None and len(verdicts) > before:
-                on_poses(len(verdicts) - before)
-            n_ok = sum(verdicts.values())
-            bar.set_postfix(ok=n_ok, failed=len(verdicts) - n_ok)
-
-        settle_poses(job, [(0, np.concatenate(idx_all), np.concatenate(rot_all))], plan.workers, True,
-                     bar.update, write)
-    wall = time.perf_counter() - t0
-    n_todo = sum(todo_per_set.values())
-    for name in names:
-        attrs = writer.file[f"sets/{name}"].attrs
-        writer.set_attrs({"settle_wall_s": float(attrs.get("settle_wall_s", 0.0)) + wall * todo_per_set[name] / n_todo,
-                          "retry_wall_s": float(attrs.get("retry_wall_s", 0.0)) + retry_s[name]},
-                         group=f"sets/{name}")
-
-
-def _settle_set(writer: CacheWriter, name: str, ps: PoseSet, job: SettleJob, plan: Plan, show_progress: bool,
-                on_poses: Callable[[int], None] | None) -> None:
-    batches, mine, done = _todo_batches(writer, name, ps, plan)
-    todo = sum(len(x[1]) for x in batches)
-    if todo == 0:
-        return
+    if plan.continuous:
+        batches = [(0, np.concatenate([x[1] for x in batches]), np.concatenate([x[2] for x in batches]))]
+    offsets = np.array(starts)
     t0 = time.perf_counter()
     verdicts: dict[int, bool] = {}  # latest ok per pose: a retry overwrites the first try
-    retry_s = 0.0
-    with progress_bar(total=int(mine.sum()), initial=int(done[mine].sum()), desc=f"settle {name}",
-                      enabled=show_progress) as bar:
+    retry_s = dict.fromkeys(names, 0.0)
+    with progress_bar(total=total, initial=initial, desc="settle " + "+".join(names), enabled=show_progress) as bar:
         def write(res) -> None:
-            nonlocal retry_s
-            retry_s += res.retry_s
-            writer.write_poses(name, res.indices, res.vertices, res.deltas, res.status, res.reasons, res.ladder)
+            which = np.searchsorted(offsets, res.indices, side="right") - 1
+            for w in np.unique(which):
+                rows = np.flatnonzero(which == w)
+                part, name = res.select(rows), names[int(w)]
+                retry_s[name] += res.retry_s * len(rows) / len(res.indices)
+                writer.write_poses(name, part.indices - offsets[w], part.vertices, part.deltas, part.status,
+                                   part.reasons, part.ladder)
             before = len(verdicts)
             verdicts.update(zip(res.indices.tolist(), res.status["ok"].tolist()))
             if on_poses is not None and len(verdicts) > before:  # a retry rewrites poses already counted
@@ -532,9 +488,13 @@ def _settle_set(writer: CacheWriter, name: str, ps: PoseSet, job: SettleJob, pla
             bar.set_postfix(ok=n_ok, failed=len(verdicts) - n_ok)
 
         settle_poses(job, batches, plan.workers, plan.continuous, bar.update, write)
-    attrs = writer.file[f"sets/{name}"].attrs
-    writer.set_attrs({"settle_wall_s": float(attrs.get("settle_wall_s", 0.0)) + time.perf_counter() - t0,
-                      "retry_wall_s": float(attrs.get("retry_wall_s", 0.0)) + retry_s}, group=f"sets/{name}")
+    wall = time.perf_counter() - t0
+    for name in names:
+        attrs = writer.file[f"sets/{name}"].attrs
+        share = todo[name] / sum(todo.values())
+        writer.set_attrs({"settle_wall_s": float(attrs.get("settle_wall_s", 0.0)) + wall * share,
+                          "retry_wall_s": float(attrs.get("retry_wall_s", 0.0)) + retry_s[name]},
+                         group=f"sets/{name}")
 
 
 def write_usd_caches(h5_path: str, usd_path: str, show_progress: bool) -> list[str]:

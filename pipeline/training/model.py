@@ -392,9 +392,11 @@ class GarmentModel:
         arrays = {"meta_json": np.asarray(json.dumps(meta)), "mean": e.mean_, "basis": e.basis_,
                   "explained_variance_ratio": e.explained_variance_ratio_, "x_mean": e.x_mean_,
                   "x_scale": e.x_scale_, "x_min": e.x_min_, "x_max": e.x_max_, "keys": e.keys_,
-                  "values": e.values_, "proj": e.proj_, "proj_offset": e.proj_offset_, "rest_vertices": s.rest_vertices, "skin_indices": s.skin_indices,
+                  "values": e.values_, "rest_vertices": s.rest_vertices, "skin_indices": s.skin_indices,
                   "skin_weights": s.skin_weights, "tpose_joints": s.tpose_joints,
                   "bind_rotations": s.bind_rotations, "faces": s.faces}
+        if e.region_info_:  # one global basis projects on itself (derived at load); regional bases are stored
+            arrays["proj"], arrays["proj_offset"] = e.proj_, e.proj_offset_
         for i, (w, b) in enumerate(zip(e.weights_, e.biases_)):
             arrays[f"w{i}"], arrays[f"b{i}"] = w, b
         save_npz_atomic(path, arrays)
@@ -429,7 +431,7 @@ def load_model(path: str) -> GarmentModel:
         m.region_info_ = list(meta.get("regions", []))
         if "proj" in data.files:
             m.proj_, m.proj_offset_ = np.asarray(data["proj"]), np.asarray(data["proj_offset"])
-        else:  # a model saved before regions existed: one orthonormal basis
+        else:  # one orthonormal basis
             m.proj_, m.proj_offset_ = m.basis_, m.mean_ @ m.basis_.T
         skinning = SkinningData(*(np.asarray(data[k]) for k in ("rest_vertices", "skin_indices", "skin_weights",
                                                                  "tpose_joints", "bind_rotations", "faces")))
