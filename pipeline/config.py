@@ -15,7 +15,7 @@ from typing import Any
 
 from sim.scene import ClothMaterial, ContactSettings
 from sim.drape import DrapeSettings
-from sim.pose_settler import RetryPolicy
+from sim.pose_settler import LADDER_STEPS, RetryPolicy
 from sim.quality import QualityThresholds
 from sim.settle import SettleSettings
 
@@ -371,8 +371,10 @@ def validate(cfg: Config) -> None:
         (cfg.knn.features in ("rotations", "coeffs"), "knn.features must be rotations or coeffs"),
         (all(isinstance(m, int) for m in cfg.knn.must_include), "knn.must_include must list frame indices"),
         (cfg.stability.retries >= 0, "stability.retries must be >= 0"),
-        (all(x in ("substeps", "transition", "iterations", "self_contact") for x in cfg.stability.ladder),
-         "stability.ladder: steps are substeps, transition, iterations, self_contact"),
+        (all(x in LADDER_STEPS for x in cfg.stability.ladder),
+         f"stability.ladder: steps are {', '.join(LADDER_STEPS)}"),
+        (all(isinstance(v, list) and all(x in LADDER_STEPS for x in v) for v in cfg.stability.ladders.values()),
+         f"stability.ladders: each is a list of steps ({', '.join(LADDER_STEPS)})"),
         (cfg.settle.explode_strain > 0, "settle.explode_strain must be positive"),
         (cfg.settle.explode_step_cm > 0, "settle.explode_step_cm must be positive"),
         (cfg.train.n_components > 0, "train.n_components must be positive"),
@@ -436,6 +438,8 @@ def _other_checks(cfg: Config) -> list[tuple[bool, str]]:
         (0 < q.max_drape_moved_share <= 1, "quality.max_drape_moved_share must be in (0, 1]"),
         (all(isinstance(k, str) and k in retry_kinds for k in cfg.stability.retry_on),
          f"stability.retry_on: failure kinds are {', '.join(retry_kinds)}"),
+        (all(k in retry_kinds for k in cfg.stability.ladders),
+         f"stability.ladders: keys are failure kinds ({', '.join(retry_kinds)})"),
         (cfg.settle.consecutive_frames >= 1, "settle.consecutive_frames must be >= 1"),
         (cfg.settle.energy_growth_frames >= 1, "settle.energy_growth_frames must be >= 1"),
         (cfg.knn.up_axis.upper() in ("AUTO", "Y", "Z"), "knn.up_axis must be auto, Y or Z"),

@@ -21,12 +21,16 @@ from .skinning import SkinWeights, inverse_lbs, lbs
 @dataclass(frozen=True)
 class RetryPolicy:
     """The config's [stability] section: what happens to a pose that fails. Each retry adds the next step of the
-    ladder: substeps (half dt), transition (twice as slow), iterations (twice), self_contact (on)."""
+    ladder: substeps (half dt), transition (twice as slow), iterations (twice), self_contact (on), contact (body
+    contact 4x stiffer). `ladders` gives a failure kind a ladder of its own (chosen by the pose's first failure)."""
 
     retries: int = 2  # extra attempts per failed pose; 0: none
     ladder: list = field(default_factory=lambda: ["substeps", "transition", "iterations", "self_contact"])
     retry_on: list = field(default_factory=lambda: ["non-finite", "explosion", "not converged", "edge strain",
                                                     "penetration"])
+    # a converged pose that ends inside the body is a force balance, not an instability: a smaller dt or a slower
+    # path only picks another fold (4 of 17 recovered on the CPU preview); a stiffer contact holds the cloth out
+    ladders: dict = field(default_factory=lambda: {"penetration": ["contact", "substeps"]})
 
 
 LADDER_STEPS = {
@@ -35,6 +39,7 @@ LADDER_STEPS = {
                                                 max_frames=s.max_frames + int(s.transition_s * s.fps)),
     "iterations": lambda s: dataclasses.replace(s, iterations=2 * s.iterations),
     "self_contact": lambda s: dataclasses.replace(s, self_contact=True),
+    "contact": lambda s: dataclasses.replace(s, contact_scale=4.0 * s.contact_scale),
 }
 
 
@@ -178,31 +183,41 @@ class PoseSettler:
         return np.array([not ok and failure_kind(r) in kinds
                          for ok, r in zip(out.status["ok"], out.reasons)], dtype=bool)
 
+    def _ladder_of(self, reason: str) -> tuple[str, ...]:
+        policy = self.job.retry
+        return tuple(policy.ladders.get(failure_kind(reason), policy.ladder))
+
     def retry(self, out: SettledPoses, rotations: np.ndarray) -> SettledPoses:
-        """Re-settle the failed poses of `out` on the fallback ladder; a pose keeps the first attempt that passes
-        (or its last attempt). `rotations` are the poses of `out`, row for row."""
+        """Re-settle the failed poses of `out` on the fallback ladder (the one of each pose's first failure kind);
+        a pose keeps the first attempt that passes (or its last attempt). `rotations` are the poses of `out`, row
+        for row."""
         base = self.settler.settings
         todo = np.flatnonzero(self._retryable(out))
         if len(todo) == 0:
             return out
+        ladders = {int(r): self._ladder_of(out.reasons[r]) for r in todo}
         t0 = time.perf_counter()
         try:
             for attempt in range(1, self.job.retry.retries + 1):
+                still = []
+                for ladder in sorted({ladders[int(r)] for r in todo}):
+                    group = np.array([r for r in todo if ladders[int(r)] == ladder], dtype=np.int64)
+                    settings, step = ladder_settings(base, list(ladder), attempt)
+                    settler = self._settler_for(settings, len(group))
+                    starts, start_rot = self._starts(rotations[group])
+                    res = []
+                    for i0 in range(0, len(group), settler.num_worlds):
+                        sl = slice(i0, i0 + settler.num_worlds)
+                        part = settler.run_stream(starts[sl] if starts.ndim == 3 else starts, rotations[group][sl],
+                                                  None if start_rot is None else start_rot[sl])
+                        res += [dataclasses.replace(r, index=r.index + i0) for r in part]
+                    again = self.postprocess(out.batch_id, out.indices[group], rotations[group], res)
+                    again.status["attempts"][:] = attempt + 1
+                    out.take(group, again, np.arange(len(group)), step)
+                    still += list(group[self._retryable(again)])
+                todo = np.array(sorted(still), dtype=np.int64)
                 if len(todo) == 0:
                     break
-                settings, step = ladder_settings(base, list(self.job.retry.ladder), attempt)
-                settler = self._settler_for(settings, len(todo))
-                starts, start_rot = self._starts(rotations[todo])
-                res = []
-                for i0 in range(0, len(todo), settler.num_worlds):
-                    sl = slice(i0, i0 + settler.num_worlds)
-                    part = settler.run_stream(starts[sl] if starts.ndim == 3 else starts, rotations[todo][sl],
-                                              None if start_rot is None else start_rot[sl])
-                    res += [dataclasses.replace(r, index=r.index + i0) for r in part]
-                again = self.postprocess(out.batch_id, out.indices[todo], rotations[todo], res)
-                again.status["attempts"][:] = attempt + 1
-                out.take(todo, again, np.arange(len(todo)), step)
-                todo = todo[self._retryable(again)]
         finally:
             self.settler.configure(base)
         out.retry_s += time.perf_counter() - t0

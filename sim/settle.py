@@ -61,6 +61,9 @@ class SettleSettings:
     self_contact_margin: float = 0.3  # cm: detection reach (>= the radius)
     use_cuda_graph: bool = True
     tile_solve: bool = True  # Newton's tiled elasticity kernel (CUDA only); fixed when the solver is built
+    # body contact stiffness = contact.stiffness x this (the fallback ladder's "contact" step for a pose that
+    # ends inside the body: at equilibrium the depth is the pressing force over the stiffness, whatever dt)
+    contact_scale: float = 1.0
 
     @property
     def dt(self) -> float:
@@ -138,6 +141,9 @@ class BatchSettler:
                                      integrate_with_external_rigid_solver=True,
                                      particle_enable_tile_solve=settings.tile_solve, **kw)
         self.meter = ResidualMeter(model, self.solver, self.contacts, contact.stiffness, contact.friction, device)
+        self._contact_stiffness = float(contact.stiffness)
+        self._shape_ke = model.shape_material_ke.numpy().copy()
+        self._apply_contact_scale()
         self.state_in = model.state()
         self.state_out = model.state()
         self.control = model.control()
@@ -175,7 +181,17 @@ class BatchSettler:
             raise ValueError("self-contact and tile solve are fixed when the solver is built; make a new BatchSettler")
         self.settings = settings
         self.solver.iterations = settings.iterations
-        self._graph = None  # the captured frame depends on substeps and dt
+        self._apply_contact_scale()
+        self._graph = None  # the captured frame depends on substeps, dt and the contact stiffness
+
+    def _apply_contact_scale(self) -> None:
+        scale = float(self.settings.contact_scale)
+        ke = self._contact_stiffness * scale
+        # VBD averages the particle side (soft_contact_ke, a launch argument: baked into a captured graph) with the
+        # shape's material: both are scaled, so the contact is `scale` x stiffer and the residual weighs it so
+        self.model.soft_contact_ke = ke
+        self.model.shape_material_ke.assign((self._shape_ke * scale).astype(self._shape_ke.dtype))
+        self.meter.ke = ke
 
     # -- one frame -------------------------------------------------------------------------------------------
     def _drive(self, state) -> None:

@@ -195,3 +195,22 @@ def test_nan_in_one_world_is_caught_and_labelled(character, tiny):
     # the cache never holds NaN (the NaN vertex is zeroed), and the failed pose holds no training deltas
     assert np.isfinite(pos[1]).all() and (deltas[1] == 0).all() and (deltas[0] != 0).any()
 
+
+
+def test_penetration_is_retried_with_a_stiffer_contact(character, tiny):
+    """A converged pose that ends inside the body gets its own ladder: body contact 4x stiffer holds the cloth
+    further out (the depth is force over stiffness), and the base contact is back for the next batch."""
+    q = character.bind_rotations[None]
+    s = dataclasses.replace(FAST, transition_s=0.0)
+    strict = QualityThresholds(max_penetration_cm=0.0)  # any vertex centre inside a capsule fails
+    base = dataclasses.replace(_job(character, tiny, settings=s, worlds=1), thresholds=strict)
+    plain = PoseSettler(base).run(0, np.arange(1), q, None)
+    assert plain.reasons[0].startswith("penetration"), plain.reasons
+    worker = PoseSettler(dataclasses.replace(base, retry=RetryPolicy(1, ["substeps"], ["penetration"],
+                                                                     {"penetration": ["contact"]})))
+    out = worker.run(0, np.arange(1), q, None)
+    assert out.ladder[0] == "contact" and out.status["attempts"][0] == 2
+    assert out.status["max_penetration_cm"][0] < 0.5 * plain.status["max_penetration_cm"][0]
+    assert worker.settler.settings == s and worker.settler.model.soft_contact_ke == ContactSettings().stiffness
+    assert worker.settler.meter.ke == ContactSettings().stiffness
+    assert np.allclose(worker.settler.model.shape_material_ke.numpy(), ContactSettings().stiffness)
