@@ -116,6 +116,8 @@ def test_typed_edits_keep_paths_with_quotes_and_backslashes(tmp_path):
 @pytest.mark.parametrize("edit,match", [
     (("poses.sigma", 0.0), "poses.sigma must be positive"),
     (("stability.retry_on", ["explosion", "gremlins"]), "stability.retry_on: failure kinds are"),
+    (("stability.ladders", {"gremlins": ["contact"]}), "stability.ladders: keys are failure kinds"),
+    (("stability.ladders", {"penetration": ["prayer"]}), "stability.ladders: each is a list of steps"),
     (("drape.max_frames", 0), "drape.max_frames must be >= 1"),
     (("drape.tolerance_cm", -1.0), "drape.tolerance_cm must be positive"),
     (("quality.max_strain", 0.0), "quality.max_strain must be positive"),
