@@ -1,0 +1,70 @@
+"""Which poses to simulate: one model per pose source (same config, same pose count, same K), each scored on the same
+held-out caches: frames of an animation no source saw, and uniform draws of other seeds (issue 15, item 5).
+
+    python3 scripts/compare_pose_sources.py --k 16 --test REF.h5 uniform=A.h5 most_different=B.h5 remix=C.h5
+
+Each NAME=cache is a `clothgen dataset` output whose random set came from that source (poses.distribution /
+poses.selection); the model is `clothgen train` on it (PCA + MLP, no keyframe residuals: the sources differ only
+in their random set). REF.h5 holds the held-out sets: its `eval` set and its `random` set, whose poses must not be
+in any source (checked). Vertex error in mm, in world space, over ok poses; the LBS-only row is the floor to beat.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from pipeline.training.model import load_model  # noqa: E402
+
+
+def ok_poses(path: str, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(rotations, vertices) of the ok poses of set `name`."""
+    with h5py.File(path, "r") as f:
+        g = f[f"sets/{name}"]
+        ok = np.flatnonzero(g["status/ok"][...].astype(bool))
+        return g["rotations"][...][ok], g["vertices"][...][ok]
+
+
+def error_mm(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    e = np.linalg.norm(pred - truth, axis=2) * 10.0  # cm -> mm
+    return float(e.mean()), float(np.percentile(e, 95))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--k", type=int, default=16, help="PCA components of every model")
+    ap.add_argument("--test", required=True, help="cache with the held-out sets (eval, random)")
+    ap.add_argument("sources", nargs="+", help="NAME=cache.h5, one per pose source")
+    args = ap.parse_args()
+    tests = {"eval animation": ok_poses(args.test, "eval"), "uniform, other draws": ok_poses(args.test, "random")}
+    rows = []
+    model = None
+    for spec in args.sources:
+        name, path = spec.split("=", 1)
+        rot, _ = ok_poses(path, "random")
+        gap = np.abs(rot[:, None] - tests["uniform, other draws"][0][None]).max(axis=(2, 3)).min()
+        if gap < 1e-4:
+            sys.exit(f"{path}: shares a pose with {args.test}'s random set; the held-out set must be unseen")
+        out = os.path.splitext(path)[0] + f"_model_k{args.k}.npz"
+        subprocess.run([sys.executable, "-m", "pipeline", "train", "--data", path, "--out", out,
+                        "--set", f"train.n_components={args.k}", "--set", "train.onnx=false",
+                        "--set", "train.test_fraction=0.05"], check=True, capture_output=True,
+                       cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        model = load_model(out)
+        rows.append((name, len(rot), {t: error_mm(model.predict(q, use_nn=False), v) for t, (q, v) in tests.items()}))
+    rows.append(("LBS only (no model)", "", {t: error_mm(model.pose(q, np.zeros((len(q),) + v.shape[1:])), v)
+                                             for t, (q, v) in tests.items()}))
+    print("| source | ok poses | " + " | ".join(f"{t}: mean / p95 mm" for t in tests) + " |")
+    print("| --- | --- | " + " | ".join("---" for _ in tests) + " |")
+    for name, n, errs in rows:
+        print(f"| {name} | {n} | " + " | ".join(f"{errs[t][0]:.1f} / {errs[t][1]:.1f}" for t in tests) + " |")
+
+
+if __name__ == "__main__":
+    main()
