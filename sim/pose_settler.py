@@ -29,7 +29,8 @@ class RetryPolicy:
     retry_on: list = field(default_factory=lambda: ["non-finite", "explosion", "not converged", "edge strain",
                                                     "penetration"])
     # a converged pose that ends inside the body is a force balance, not an instability: a smaller dt or a slower
-    # path only picks another fold (4 of 17 recovered on the CPU preview); a stiffer contact holds the cloth out
+    # path only picks another fold (the CPU preview: 13 of 17 retries still ended inside); a stiffer contact holds
+    # the cloth out (11 of those 11 random poses, README)
     ladders: dict = field(default_factory=lambda: {"penetration": ["contact", "substeps"]})
 
 
