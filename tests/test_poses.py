@@ -167,7 +167,7 @@ def test_remix_takes_each_bone_group_from_a_frame(character):
 
 def test_pose_sources_from_the_config(character, tmp_path):
     from pipeline.config import load_config
-    from pipeline.dataset.run import sample_pose_set
+    from pipeline.dataset.run import describe_pose_set, sample_pose_set
     from poses.walk import write_walk
 
     write_walk(str(tmp_path / "w.npz"), seconds=4.0)
@@ -178,3 +178,6 @@ def test_pose_sources_from_the_config(character, tmp_path):
                           20, character)
     assert len(mix) == 20 and mix.meta["distribution"] == "remix"
     assert np.all(character.self_penetration(mix.rotations, character.proxy_pairs_to_check()) <= 1.0)
+    # the run header says which source it was, not just "random"
+    assert describe_pose_set(far).startswith("30 poses from random (uniform; the 30 most different of 120)")
+    assert describe_pose_set(mix).startswith("20 poses from random (remix of w.npz)")

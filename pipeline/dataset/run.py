@@ -239,6 +239,22 @@ def eval_pose_set(cfg: Config, character: Character) -> PoseSet:
                    per_pose={"frame_index": pick}, source_files=(path,))
 
 
+def describe_pose_set(ps: PoseSet) -> str:
+    """The run header's line for a pose set: how many, where from (for random poses: which distribution and
+    selection, so a remix or a greedy pick is not mistaken for uniform draws), how many were rejected."""
+    how = []
+    if ps.meta.get("distribution") == "remix":
+        how.append("remix of " + ", ".join(os.path.basename(f) for f in ps.source_files))
+    elif ps.meta.get("distribution"):
+        how.append(str(ps.meta["distribution"]))
+    if ps.meta.get("selection") == "most_different":
+        how.append(f"the {len(ps)} most different of {ps.meta['pool']}")
+    text = f"{len(ps)} poses from {ps.source}" + (f" ({'; '.join(how)})" if how else "")
+    if "rejected" in ps.meta:
+        text += f" ({ps.meta['rejected']} of {ps.meta['drawn']} drawn rejected for body self-intersection)"
+    return text
+
+
 def sample_pose_set(cfg: Config, count: int, character: Character) -> PoseSet:
     """The random set from the config's [poses] section, without body self-intersections: drawn within the limits
     (uniform / gaussian) or remixed from animations per bone group, then optionally thinned from a pool of
@@ -340,10 +356,7 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
     if plan.garment_skin is not None:
         print(f"  garment: skin weights from {cfg.character.path}", file=out)
     for name, ps in plan.sets.items():
-        extra = ""
-        if "rejected" in ps.meta:
-            extra = f" ({ps.meta['rejected']} of {ps.meta['drawn']} drawn rejected for body self-intersection)"
-        print(f"  pose set {name!r}: {len(ps)} poses from {ps.source}{extra}", file=out)
+        print(f"  pose set {name!r}: {describe_pose_set(ps)}", file=out)
     how = "continuous batching" if plan.continuous else f"fixed batches, {plan.workers} worker process(es)"
     print(f"  {plan.batch_size} worlds per model, {how}", file=out)
 
