@@ -21,19 +21,21 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from pipeline.training.model import load_model  # noqa: E402
+from pipeline.training.train import EvalSet, summarize_errors, vertex_errors_mm  # noqa: E402
 
 
-def ok_poses(path: str, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """(rotations, vertices) of the ok poses of set `name`."""
+def held_out(path: str, name: str, label: str) -> EvalSet:
+    """The ok poses of set `name` as an evaluation set."""
     with h5py.File(path, "r") as f:
         g = f[f"sets/{name}"]
         ok = np.flatnonzero(g["status/ok"][...].astype(bool))
-        return g["rotations"][...][ok], g["vertices"][...][ok]
+        return EvalSet(label, g["rotations"][...][ok], g["vertices"][...][ok], g["deltas"][...][ok])
 
 
-def error_mm(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
-    e = np.linalg.norm(pred - truth, axis=2) * 10.0  # cm -> mm
-    return float(e.mean()), float(np.percentile(e, 95))
+def random_rotations(path: str) -> np.ndarray:
+    with h5py.File(path, "r") as f:
+        g = f["sets/random"]
+        return g["rotations"][...][g["status/ok"][...].astype(bool)]
 
 
 def main() -> None:
@@ -42,14 +44,13 @@ def main() -> None:
     ap.add_argument("--test", required=True, help="cache with the held-out sets (eval, random)")
     ap.add_argument("sources", nargs="+", help="NAME=cache.h5, one per pose source")
     args = ap.parse_args()
-    tests = {"eval animation": ok_poses(args.test, "eval"), "uniform, other draws": ok_poses(args.test, "random")}
+    tests = [held_out(args.test, "eval", "eval animation"), held_out(args.test, "random", "uniform, other draws")]
     rows = []
-    model = None
+    lbs = {}
     for spec in args.sources:
         name, path = spec.split("=", 1)
-        rot, _ = ok_poses(path, "random")
-        gap = np.abs(rot[:, None] - tests["uniform, other draws"][0][None]).max(axis=(2, 3)).min()
-        if gap < 1e-4:
+        rot = random_rotations(path)
+        if np.abs(rot[:, None] - tests[1].rotations[None]).max(axis=(2, 3)).min() < 1e-4:
             sys.exit(f"{path}: shares a pose with {args.test}'s random set; the held-out set must be unseen")
         out = os.path.splitext(path)[0] + f"_model_k{args.k}.npz"
         subprocess.run([sys.executable, "-m", "pipeline", "train", "--data", path, "--out", out,
@@ -57,13 +58,15 @@ def main() -> None:
                         "--set", "train.test_fraction=0.05"], check=True, capture_output=True,
                        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         model = load_model(out)
-        rows.append((name, len(rot), {t: error_mm(model.predict(q, use_nn=False), v) for t, (q, v) in tests.items()}))
-    rows.append(("LBS only (no model)", "", {t: error_mm(model.pose(q, np.zeros((len(q),) + v.shape[1:])), v)
-                                             for t, (q, v) in tests.items()}))
-    print("| source | ok poses | " + " | ".join(f"{t}: mean / p95 mm" for t in tests) + " |")
-    print("| --- | --- | " + " | ".join("---" for _ in tests) + " |")
+        scores = {t.name: summarize_errors(vertex_errors_mm(model, t)) for t in tests}
+        rows.append((name, len(rot), {t: s["PCA + MLP"] for t, s in scores.items()}))
+        lbs = {t: s["LBS only"] for t, s in scores.items()}  # the same for every model: skinning alone
+    rows.append(("LBS only (no model)", "", lbs))
+    names = [t.name for t in tests]
+    print("| source | ok poses | " + " | ".join(f"{t}: mean / p95 mm" for t in names) + " |")
+    print("| --- | --- | " + " | ".join("---" for _ in names) + " |")
     for name, n, errs in rows:
-        print(f"| {name} | {n} | " + " | ".join(f"{errs[t][0]:.1f} / {errs[t][1]:.1f}" for t in tests) + " |")
+        print(f"| {name} | {n} | " + " | ".join(f"{errs[t]['mean']:.1f} / {errs[t]['p95']:.1f}" for t in names) + " |")
 
 
 if __name__ == "__main__":

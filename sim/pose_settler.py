@@ -201,18 +201,10 @@ class PoseSettler:
         try:
             for attempt in range(1, self.job.retry.retries + 1):
                 still = []
-                for ladder in sorted({ladders[int(r)] for r in todo}):
+                for ladder in sorted(set(ladders[int(r)] for r in todo)):
                     group = np.array([r for r in todo if ladders[int(r)] == ladder], dtype=np.int64)
                     settings, step = ladder_settings(base, list(ladder), attempt)
-                    settler = self._settler_for(settings, len(group))
-                    starts, start_rot = self._starts(rotations[group])
-                    res = []
-                    for i0 in range(0, len(group), settler.num_worlds):
-                        sl = slice(i0, i0 + settler.num_worlds)
-                        part = settler.run_stream(starts[sl] if starts.ndim == 3 else starts, rotations[group][sl],
-                                                  None if start_rot is None else start_rot[sl])
-                        res += [dataclasses.replace(r, index=r.index + i0) for r in part]
-                    again = self.postprocess(out.batch_id, out.indices[group], rotations[group], res)
+                    again = self._settle_again(out, rotations, group, settings)
                     again.status["attempts"][:] = attempt + 1
                     out.take(group, again, np.arange(len(group)), step)
                     still += list(group[self._retryable(again)])
@@ -223,6 +215,19 @@ class PoseSettler:
             self.settler.configure(base)
         out.retry_s += time.perf_counter() - t0
         return out
+
+    def _settle_again(self, out: SettledPoses, rotations: np.ndarray, rows: np.ndarray,
+                      settings: SettleSettings) -> SettledPoses:
+        """The poses at `rows` of `out` settled again with `settings`, post-processed."""
+        settler = self._settler_for(settings, len(rows))
+        starts, start_rot = self._starts(rotations[rows])
+        res = []
+        for i0 in range(0, len(rows), settler.num_worlds):
+            sl = slice(i0, i0 + settler.num_worlds)
+            part = settler.run_stream(starts[sl] if starts.ndim == 3 else starts, rotations[rows][sl],
+                                      None if start_rot is None else start_rot[sl])
+            res += [dataclasses.replace(r, index=r.index + i0) for r in part]
+        return self.postprocess(out.batch_id, out.indices[rows], rotations[rows], res)
 
     def _settler_for(self, settings: SettleSettings, count: int) -> BatchSettler:
         """A settler for `count` retried poses. On a GPU a frame costs about the same for 10 poses as for all the
