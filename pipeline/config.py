@@ -345,6 +345,7 @@ def validate(cfg: Config) -> None:
         (cfg.settle.transition_s >= 0, "settle.transition_s must be >= 0"),
         (cfg.settle.collide_every >= 1, "settle.collide_every must be >= 1"),
         (cfg.settle.start in ("transition", "skinned"), "settle.start must be transition or skinned"),
+        (cfg.settle.unbiased_from in ("still", "start"), "settle.unbiased_from must be still or start"),
         (_shard_ok(cfg.run.shard), f"run.shard must be \"i/N\" with 0 <= i < N, got {cfg.run.shard!r}"),
         (cfg.run.continuous in ("auto", "on", "off"), "run.continuous must be auto, on or off"),
         (cfg.settle.stages >= 1, "settle.stages must be >= 1"),
@@ -436,6 +437,9 @@ def _other_checks(cfg: Config) -> list[tuple[bool, str]]:
         (q.max_slide_cm > 0, "quality.max_slide_cm must be positive"),
         (q.max_drape_shift_cm > 0, "quality.max_drape_shift_cm must be positive"),
         (0 < q.max_drape_moved_share <= 1, "quality.max_drape_moved_share must be in (0, 1]"),
+        (q.max_force_residual == 0 or q.max_force_residual >= cfg.settle.equilibrium_tol,
+         f"quality.max_force_residual must be 0 (off) or at least settle.equilibrium_tol "
+         f"({cfg.settle.equilibrium_tol:g}): a pose the settle calls balanced would fail it"),
         (all(isinstance(k, str) and k in retry_kinds for k in cfg.stability.retry_on),
          f"stability.retry_on: failure kinds are {', '.join(retry_kinds)}"),
         (all(k in retry_kinds for k in cfg.stability.ladders),

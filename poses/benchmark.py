@@ -24,8 +24,9 @@ def benchmark_poses(joints: list[str], bind_rotations: np.ndarray, reject: Calla
     rand, _ = sample_poses(n_random, seed, joints, bind_rotations, reject=reject)
     walk, _ = walk_cycle(20.0, 30.0)
     walk[:, 0] = rot.identity((len(walk),))  # upright: the heading is removed when animations are loaded
-    pick = pick_keyframes(standardise(rotation_features(walk, joints)), n_keys, seed=seed)
-    keys = walk[pick.frames]
+    keys = np.zeros((0, *walk.shape[1:]))
+    if n_keys > 0:
+        keys = walk[pick_keyframes(standardise(rotation_features(walk, joints)), n_keys, seed=seed).frames]
     limits = default_limits()
     rng = np.random.default_rng(seed + 1)
     lim = []
@@ -38,6 +39,6 @@ def benchmark_poses(joints: list[str], bind_rotations: np.ndarray, reject: Calla
                                                np.array([t]))[0]
         if not reject(q[None])[0]:
             lim.append(rot.canonical(q))
-    q = np.concatenate([rand.rotations, keys, np.stack(lim)])
+    q = np.concatenate([rand.rotations, keys, np.array(lim).reshape(-1, *bind_rotations.shape)])
     labels = ["random"] * n_random + ["keyframe"] * n_keys + ["limits"] * n_limits
     return q, labels

@@ -5,7 +5,8 @@
 # only the stage in flight. Stages, most wanted first: the equilibrium study (docs/benchmarks/equilibrium.md),
 # a production-rate run of the default dataset (stopped with SIGINT after PROD_S seconds; the cache stays resumable),
 # then the sweep against the equilibrium reference (docs/benchmarks/README.md); fidelity (issue 15): the
-# production set with keyframes and the eval animation, its PCA export (scripts/export_pca.py), train, learning curve.
+# production set with keyframes and the eval animation, its PCA export (scripts/export_pca.py), train, learning curve;
+# unbiased: the default dataset for UB_S seconds with settle.unbiased_from = start, then = still (rate, pass rate).
 set -u
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity
@@ -14,22 +15,10 @@ mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$RES/gpu.txt" 2>&1
 python3 -c "import warp, newton; print('warp', warp.__version__, 'newton', newton.__version__)" >> "$RES/gpu.txt" 2>&1
-if want equilibrium; then
-echo "equilibrium start $(date -u +%T)" >> "$RES/stages.txt"
-python3 -m pipeline bench --stage equilibrium --device cuda --substeps "${EQ_SUBSTEPS:-10,20,40}" --results "$RES" \
-  > "$RES/equilibrium.log" 2>&1
-echo "equilibrium end $(date -u +%T) rc $?" >> "$RES/stages.txt"
-fi
-if want production; then
-python3 -m pipeline walk --out /tmp/walk.npz > /dev/null 2>&1
-python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/knn.log" 2>&1
-echo "production start $(date -u +%T)" >> "$RES/stages.txt"
-timeout -s INT "${PROD_S:-300}" python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --no-usd \
-  --batch "${BATCH:-1024}" --out /tmp/prod > "$RES/production.log" 2>&1
-echo "production end $(date -u +%T) rc $?" >> "$RES/stages.txt"
-python3 - "$RES" <<'PY' >> "$RES/production.log" 2>&1
+summarize_cache() {  # $1: a dataset folder (finished or .partial): per set done / ok / converged / frames / residual
+python3 - "$1" <<'PY'
 import sys, glob, h5py, numpy as np
-for path in glob.glob("/tmp/prod/*.h5*"):
+for path in glob.glob(sys.argv[1] + "/*.h5*"):
     with h5py.File(path, "r") as f:
         for name in f["sets"]:
             st = f[f"sets/{name}/status"]
@@ -40,12 +29,27 @@ for path in glob.glob("/tmp/prod/*.h5*"):
                   f"frames mean {st['frames'][...][done].mean():.1f} residual p90-vertex median "
                   f"{np.median(fr) if len(fr) else float('nan'):.3f}")
 PY
+}
+if want equilibrium; then
+echo "equilibrium start $(date -u +%T)" >> "$RES/stages.txt"
+python3 -m pipeline bench --stage equilibrium --device cuda --substeps "${EQ_SUBSTEPS:-10,20,40}" --results "$RES" \
+  > "$RES/equilibrium.log" 2>&1
+rc=$?; echo "equilibrium end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
+fi
+if want production; then
+python3 -m pipeline walk --out /tmp/walk.npz > /dev/null 2>&1
+python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/knn.log" 2>&1
+echo "production start $(date -u +%T)" >> "$RES/stages.txt"
+timeout -s INT "${PROD_S:-300}" python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --no-usd \
+  --batch "${BATCH:-1024}" --out /tmp/prod > "$RES/production.log" 2>&1
+rc=$?; echo "production end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
+summarize_cache /tmp/prod >> "$RES/production.log" 2>&1
 fi
 if want sweep; then
 echo "sweep start $(date -u +%T)" >> "$RES/stages.txt"
 python3 -m pipeline bench --stage sweep --device cuda --results "$RES" --budget "${SWEEP_BUDGET:-420}" \
   > "$RES/sweep.log" 2>&1
-echo "sweep end $(date -u +%T) rc $?" >> "$RES/stages.txt"
+rc=$?; echo "sweep end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
 fi
 if want fidelity; then  # issue 15: production set + keyframes + the unseen reach animation, train, learning curve
 echo "fidelity start $(date -u +%T)" >> "$RES/stages.txt"
@@ -56,22 +60,31 @@ python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/fi
 # FID_S: stop the settle (SIGINT: the .partial keeps every pose written) so that training still fits the session
 timeout -s INT "${FID_S:-100000}" python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --eval /tmp/reach.npz \
   --no-usd --poses "${FID_POSES:-5000}" --batch "${BATCH:-1024}" --out /tmp/fid > "$RES/fidelity/dataset.log" 2>&1
-echo "fidelity dataset end $(date -u +%T) rc $?" >> "$RES/stages.txt"
+rc=$?; echo "fidelity dataset end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
 # an unfinished cache is trained on as it stands (train counts its unsettled poses apart from the failed ones)
 [[ -f /tmp/fid/dataset.h5 ]] || mv /tmp/fid/dataset.h5.partial /tmp/fid/dataset.h5
 python3 scripts/export_pca.py /tmp/fid/dataset.h5 "$RES/pca" "${EXPORT_K:-128}" > "$RES/fidelity/export.log" 2>&1
-echo "fidelity export end $(date -u +%T) rc $?" >> "$RES/stages.txt"
+rc=$?; echo "fidelity export end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
   --report "$RES/fidelity/train_report.md" > "$RES/fidelity/train.log" 2>&1
-echo "fidelity train end $(date -u +%T) rc $?" >> "$RES/stages.txt"
+rc=$?; echo "fidelity train end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_regions.npz --set "train.regions='bone_groups'" \
   --report "$RES/fidelity/train_regions_report.md" > "$RES/fidelity/train_regions.log" 2>&1
-echo "fidelity train regions end $(date -u +%T) rc $?" >> "$RES/stages.txt"
+rc=$?; echo "fidelity train regions end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
 if [[ "${CURVE_N-x}" != "" ]]; then  # CURVE_N= (empty) skips the curve
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
   --report "$RES/fidelity/train_report.md" --learning-curve ${CURVE_N:-250,500,1000,2000,4000} --curve-components ${CURVE_K:-64,128} \
   > "$RES/fidelity/learning_curve.log" 2>&1
-echo "fidelity curve end $(date -u +%T) rc $?" >> "$RES/stages.txt"
+rc=$?; echo "fidelity curve end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
 fi
+fi
+if want unbiased; then  # issue 12: the unbiased guess from the start against once still, end to end (UB_S s each)
+for mode in start still; do
+echo "unbiased $mode start $(date -u +%T)" >> "$RES/stages.txt"
+timeout -s INT "${UB_S:-200}" python3 -m pipeline dataset --device cuda --no-usd --batch "${BATCH:-1024}" \
+  --set "settle.unbiased_from='$mode'" --out /tmp/ub_$mode > "$RES/unbiased_$mode.log" 2>&1
+rc=$?; echo "unbiased $mode end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
+summarize_cache /tmp/ub_$mode >> "$RES/unbiased_$mode.log" 2>&1
+done
 fi
 echo "all done $(date -u +%T)" >> "$RES/stages.txt"

@@ -35,7 +35,7 @@ class DrapeError(ValueError):
 
 # settle settings a drape does not read (it has no transition, stages or start of its own): left out of its key
 DRAPE_IGNORES = ("transition_s", "stages", "stage_max_frames", "max_frames", "tolerance_cm", "consecutive_frames",
-                 "start")
+                 "start", "unbiased_from")
 # a garment in free fall feels only gravity: its net force is its weight at every vertex
 FALLING_RESIDUAL = 0.9
 
@@ -77,8 +77,11 @@ def settle_rest_drape(garment: Garment, character: Character, material: ClothMat
             rest = data["rest"].astype(np.float64)
             return rest, {**json.loads(str(data["status"])), **placement_shift(rest, garment.vertices),
                           "cached": True}
+    # the drape starts in the air, where the unbiased guess is slow to fall (a slowly sagging shirt looks still
+    # and unheld after 15 frames: H100, 10 substeps), so it switches to that guess only once still
     s = dataclasses.replace(settle, transition_s=0.0, stages=1, max_frames=drape.max_frames,
-                            tolerance_cm=drape.tolerance_cm, consecutive_frames=drape.consecutive_frames)
+                            tolerance_cm=drape.tolerance_cm, consecutive_frames=drape.consecutive_frames,
+                            unbiased_from="still")
     settler = BatchSettler(garment.vertices, garment.faces, character, 1, material, contact, s, device)
     r = settler.run(garment.vertices, character.bind_rotations[None])
     if r.non_finite[0]:
@@ -87,7 +90,7 @@ def settle_rest_drape(garment: Garment, character: Character, material: ClothMat
     status = {"converged": bool(r.converged[0]), "frames": int(r.frames[0]),
               "residual_cm": float(r.residual_cm[0]), "force_residual": float(r.force_residual[0]),
               "force_residual_p99": float(r.force_residual_p99[0]), "wall_s": r.wall_s,
-              **placement_shift(rest, garment.vertices)}
+              "failure": r.failure[0] if r.failure else "", **placement_shift(rest, garment.vertices)}
     store(cached, {"rest": rest, "status": np.array(json.dumps(status))})
     return rest, status
 
@@ -105,6 +108,9 @@ def drape_problem(garment: Garment, status: dict, thresholds: QualityThresholds)
                 f"it does not stay on the body; check garment.offset, garment.units and its size"), ""
     if status["converged"]:
         return "", ""
+    if status.get("failure"):  # stopped in flight (an explosion verdict), not at the frame cap
+        return (f"{garment.source}: the rest drape stopped after {status['frames']} frames: {status['failure']}; "
+                f"check the material and settle settings (settle.substeps, settle.energy_growth_frames)"), ""
     residual = status.get("force_residual", np.inf)
     if residual >= FALLING_RESIDUAL:
         return (f"{garment.source}: the rest drape did not come to rest in {status['frames']} frames: nothing holds "

@@ -26,8 +26,8 @@ class RetryPolicy:
 
     retries: int = 2  # extra attempts per failed pose; 0: none
     ladder: list = field(default_factory=lambda: ["substeps", "transition", "iterations", "self_contact"])
-    retry_on: list = field(default_factory=lambda: ["non-finite", "explosion", "not converged", "edge strain",
-                                                    "penetration"])
+    retry_on: list = field(default_factory=lambda: ["non-finite", "explosion", "not converged", "unbalanced",
+                                                    "edge strain", "penetration"])
     # a converged pose that ends inside the body is a force balance, not an instability: a smaller dt or a slower
     # path only picks another fold (the CPU preview: 13 of 17 retries still ended inside); a stiffer contact holds
     # the cloth out (11 of those 11 random poses, README)
@@ -115,11 +115,14 @@ class SettledPoses:
 
 def assess(results: list[PoseResult], rotations: np.ndarray, character: Character, authored: np.ndarray,
            edges: np.ndarray, skin: SkinWeights, drape: np.ndarray, proxy_indices: np.ndarray,
-           thresholds: QualityThresholds) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray], list[str]]:
+           thresholds: QualityThresholds, polished: bool = True
+           ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray], list[str]]:
     """The verdict on settled poses: (positions (n, V, 3) with non-finite ones zeroed, rest-space deltas from the
     rest drape `drape` (n, V, 3; zero for a failed pose), the status columns of the cache, and a reason per pose
     ('' when ok)).
-    `rotations` are the poses of `results`, row for row; `authored` is the garment as loaded (its edge lengths are the unstretched ones)."""
+    `rotations` are the poses of `results`, row for row; `authored` is the garment as loaded (its edge lengths are
+    the unstretched ones). `polished`: the settle ended on the equilibrium polish, so its force residual is held to
+    the threshold."""
     positions = np.stack([r.positions for r in results])
     non_finite = np.array([r.non_finite for r in results])
     converged = np.array([r.converged for r in results])
@@ -132,14 +135,15 @@ def assess(results: list[PoseResult], rotations: np.ndarray, character: Characte
     deltas = rest_pos - drape[None]
     deltas[non_finite] = 0.0
     slide = np.median(np.linalg.norm(deltas, axis=2), axis=1)
+    force = np.array([r.force_residual for r in results])
     ok, reasons = judge(converged, frames, non_finite, pen, strain.max(axis=1), thresholds,
-                        [r.failure for r in results], slide)
+                        [r.failure for r in results], slide, force if polished else None)
     deltas[~ok] = 0.0  # a failed pose keeps its settled vertices (to look at) but holds no training data
     status = {
         "ok": ok, "converged": converged, "non_finite": non_finite, "frames": frames,
         "solver_steps": np.array([r.solver_steps for r in results]),
         "residual_cm": np.array([r.residual_cm for r in results]),
-        "force_residual": np.array([r.force_residual for r in results]),
+        "force_residual": force,
         "force_residual_p99": np.array([r.force_residual_p99 for r in results]),
         "force_residual_max": np.array([r.force_residual_max for r in results]),
         "max_step_cm": np.array([r.max_step_cm for r in results]),
@@ -176,7 +180,8 @@ class PoseSettler:
         """Quality checks and rest-space deltas of settled poses."""
         j = self.job
         pos, deltas, status, reasons = assess(results, rotations, self.character, j.authored, self.edges,
-                                              self.skin, j.drape, j.proxy_indices, j.thresholds)
+                                              self.skin, j.drape, j.proxy_indices, j.thresholds,
+                                              j.settings.polish)
         return SettledPoses(batch_id, indices, pos, deltas, status, reasons, ["base"] * len(results))
 
     def _retryable(self, out: SettledPoses) -> np.ndarray:

@@ -22,10 +22,15 @@ class QualityThresholds:
     max_slide_cm: float = 30.0  # (at the joint limits a shirt that stays on ends up to ~16 cm from its LBS)
     max_drape_shift_cm: float = 10.0  # the rest drape may move the authored garment this far (median) and no more
     max_drape_moved_share: float = 0.25  # ... and move at most this share of its vertices more than 5 cm
+    # net force on the settle's equilibrium-percentile vertex over its weight (sim.equilibrium) above which a pose
+    # that came to rest is not in equilibrium; checked only for a polished settle (without the polish the residual
+    # is the known dt bias). Polished full shirt, 20 substeps: at most 0.55 over 32 poses (H100); CPU preview <= 0.1;
+    # a pose that stopped polishing on the frame cap at 10 substeps: 5.1 (docs/benchmarks/equilibrium.json). 0: off
+    max_force_residual: float = 2.0
 
 
 # what `judge` and the settle loop name a failure: the reason's text before the colon
-FAILURE_KINDS = ("non-finite", "explosion", "not converged", "edge strain", "slid off", "penetration")
+FAILURE_KINDS = ("non-finite", "explosion", "not converged", "unbalanced", "edge strain", "slid off", "penetration")
 
 
 def failure_kind(reason: str) -> str:
@@ -61,11 +66,13 @@ def edge_strain(positions: np.ndarray, authored: np.ndarray, edges: np.ndarray) 
 
 def judge(converged: np.ndarray, frames: np.ndarray, non_finite: np.ndarray, max_penetration: np.ndarray,
           max_strain: np.ndarray, thresholds: QualityThresholds, failures: list[str] | None = None,
-          slide_cm: np.ndarray | None = None) -> tuple[np.ndarray, list[str]]:
+          slide_cm: np.ndarray | None = None,
+          force_residual: np.ndarray | None = None) -> tuple[np.ndarray, list[str]]:
     """ok flag and a reason per pose ('' when ok), `kind: detail`; the first failing check names the reason.
 
     `failures` are the settle loop's own verdicts (explosion, oscillation, ...), which take precedence.
     `slide_cm`: per pose, the median distance of the settled garment from the skinned rest drape (rest space).
+    `force_residual`: per pose, the net force / weight at the equilibrium-percentile vertex (None: not checked).
     """
     ok = np.zeros(len(converged), dtype=bool)
     reasons = []
@@ -81,6 +88,10 @@ def judge(converged: np.ndarray, frames: np.ndarray, non_finite: np.ndarray, max
             r = f"slid off: median {slide_cm[i]:.3g} cm from the skinned drape > {thresholds.max_slide_cm:g} cm"
         elif not converged[i]:
             r = f"not converged: {int(frames[i])} frames"
+        elif (force_residual is not None and thresholds.max_force_residual > 0
+              and not force_residual[i] <= thresholds.max_force_residual):
+            r = (f"unbalanced: net force {force_residual[i]:.3g} x weight at rest > "
+                 f"{thresholds.max_force_residual:g}")
         elif max_penetration[i] > thresholds.max_penetration_cm:
             r = f"penetration: {max_penetration[i]:.3g} cm > {thresholds.max_penetration_cm:g} cm"
         else:

@@ -4,8 +4,9 @@ Newton's VBD starts each step's iterations at the inertial target y = x + v dt +
 by g dt², and a few Gauss-Seidel sweeps never fully remove it: the steady state of the time stepping sags below
 the static equilibrium by an amount that depends on dt (docs/benchmarks/equilibrium.md). Starting from x + v dt
 instead (the target y unchanged) makes a state at rest a fixed point only where the net force is zero, whatever
-dt and the iteration count. From the start of a fall that guess is slow (gravity enters only through y), so a world
-is switched to it once it is on the body and nearly still: `polish` is a per-world device flag, read by a kernel
+dt and the iteration count. From the start of a fall that guess is slow (gravity enters only through y), so the
+rest drape, which starts in the air, is switched to it once nearly still; a pose, which starts on the body, uses it
+from its first step by default (`settle.unbiased_from`). `polish` is a per-world device flag, read by a kernel
 inside the step, so a captured CUDA graph stays valid when worlds switch.
 
 This overrides SolverVBD._initialize_particles, a private method of Newton 1.8.0 (pinned; tests/test_equilibrium.py

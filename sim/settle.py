@@ -3,10 +3,11 @@
 Per world the body moves from the start pose to its target pose in `stages` equal steps (joint-space slerp, eased,
 `transition_s` in all); after each step it holds while the garment comes to rest. A world is still once, for
 `consecutive_frames` frames in a row, at most (100 - percentile)% of its vertices moved more than `tolerance_cm` in
-one frame. With `polish` on, a still world is then switched to the unbiased guess (sim.quasistatic) and holds until
-the equilibrium residual (sim.equilibrium: net force over weight) is below `equilibrium_tol` at the same
-percentile, for `consecutive_frames` frames (or has polished `polish_max_frames` while still: the measure has a
-floor on fine meshes): that state is the static equilibrium on the pose, not the dt-dependent fixed point of the
+one frame. With `polish` on, a still world then holds, on the unbiased guess (sim.quasistatic: from its first step
+with `unbiased_from = "start"`, the default, or switched on now with "still"), until the equilibrium residual
+(sim.equilibrium: net force over weight) is below `equilibrium_tol` at the same percentile, for
+`consecutive_frames` frames (or has polished `polish_max_frames` while still: the measure has a floor on fine
+meshes): that state is the static equilibrium on the pose, not the dt-dependent fixed point of the
 time stepping. Only then does the next stage start; after the last one the world has converged.
 Converged or broken worlds are frozen (their particles made inactive) so they stop costing solver work.
 """
@@ -40,6 +41,11 @@ class SettleSettings:
     percentile: float = 99.0  # share of vertices that must be under the tolerance
     consecutive_frames: int = 5
     polish: bool = True  # end each stage with the unbiased guess until the force residual is below equilibrium_tol
+    # when VBD's guess drops g dt² (sim.quasistatic): "start" = from a pose's first step, so the path to the pose
+    # has no dt-dependent sag either (friction kept part of it: H100, full shirt, the garment hung 1.2 cm lower with
+    # "still"; CPU full shirt, 5 vs 20 substeps: lowest points 0.1 cm apart, 2-12 cm with "still"; README);
+    # "still" = only once a world is still (the polish). The rest drape, which starts in the air, always uses "still"
+    unbiased_from: str = "start"
     equilibrium_tol: float = 0.1  # net force / weight at the equilibrium_percentile vertex that counts as balanced
     equilibrium_percentile: float = 90.0  # (contact pinches and jitter leave a floor near 1 at p99: docs/benchmarks)
     # a still world that polishes this long without getting under equilibrium_tol is done anyway (its residual is
@@ -83,6 +89,7 @@ class BatchResult:
     force_residual: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n,) percentile net force / weight
     force_residual_p99: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n,)
     force_residual_max: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (n,)
+    failure: list = field(default_factory=list)  # (n,) why a world stopped early ('' when it did not)
 
 
 @dataclass
@@ -302,7 +309,7 @@ class BatchSettler:
             if start_polish.any() or advance.any():
                 if advance.any():
                     self.stage_end.assign(slots.stage_end)
-                self.solver.polish.assign(slots.polish)
+                self.solver.polish.assign(slots.unbiased())
             nonfin = self.non_finite.numpy() > 0
             slots.watch_energy(busy, self.kinetic.numpy())
             failure = self._failure_verdicts(busy, nonfin, self.max_strain.numpy(), slots.last_max, slots.rise,
@@ -354,7 +361,7 @@ class BatchSettler:
             slots.start_stage(np.flatnonzero(reset), 1)
             feed.upload()
             self.stage_end.assign(slots.stage_end)
-            self.solver.polish.assign(slots.polish)
+            self.solver.polish.assign(slots.unbiased())
             self.reset_mask.assign(reset)
             wp.launch(kernels.reset_worlds, dim=self.model.particle_count, device=self.device,
                       inputs=[self.reset_mask, feed.start_dev, int(feed.per_pose_start), v, self.state_in.particle_q,
@@ -417,6 +424,7 @@ class BatchSettler:
             force_residual=np.array([r.force_residual for r in res]),
             force_residual_p99=np.array([r.force_residual_p99 for r in res]),
             force_residual_max=np.array([r.force_residual_max for r in res]),
+            failure=[r.failure for r in res],
         )
 
 
@@ -539,6 +547,13 @@ class _WorldSlots:
         if advance.any():
             self.start_stage(np.flatnonzero(advance), self.stage[advance] + 1)
         return start_polish, advance, busy & stage_done & last_stage
+
+    def unbiased(self) -> np.ndarray:
+        """(w,) int32 per-world flags of the solver's unbiased guess: the polishing worlds, or every world with
+        `unbiased_from = "start"`."""
+        if self.s.unbiased_from == "start":
+            return np.ones_like(self.polish)
+        return self.polish
 
     def watch_energy(self, busy: np.ndarray, ke: np.ndarray) -> None:
         """Kinetic energy rising on the held pose (an explosion in the making) and the displacement history."""

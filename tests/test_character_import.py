@@ -425,7 +425,7 @@ def test_cloth_rests_on_a_body_mesh_collider():
                          np.array([[0, 2, 1], [0, 3, 2]], np.int32))  # facing up
     v, f = grid_mesh(6, (-10.0, 10.0), (-10.0, 10.0))
     v = np.stack([v[:, 0], np.full(len(v), 253.0), v[:, 1]], axis=1)  # a horizontal square 3 cm above
-    s = dataclasses.replace(SettleSettings(), transition_s=0.0, max_frames=90, polish=False)
+    s = dataclasses.replace(SettleSettings(), transition_s=0.0, max_frames=90, polish=False, unbiased_from="still")
     head = np.array([i for i, c in enumerate(ch.proxies) if c.name == "head"])
     ends = {}
     for name, character in (("plate", dataclasses.replace(ch, mesh_colliders=(plate,))), ("none", ch)):

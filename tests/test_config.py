@@ -73,6 +73,10 @@ def test_rest_drape_checks_name_the_garment():
                              "shift_cm": 3.0})
     check_drape(cfg, g, {"converged": False, "frames": 300, "residual_cm": 0.02, "force_residual": 0.4,
                          "shift_cm": 3.0})
+    # stopped in flight by a verdict: the error names the verdict, not a frame cap it never reached
+    with pytest.raises(UserError, match=r"tube\.obj: the rest drape stopped after 16 frames: explosion: kinetic"):
+        check_drape(cfg, g, {"converged": False, "frames": 16, "residual_cm": 0.03, "force_residual": 3.3,
+                             "shift_cm": 0.2, "failure": "explosion: kinetic energy rose 15 frames in a row"})
     check_drape(cfg, g, {"converged": True, "frames": 90, "residual_cm": 0.001, "force_residual": 0.05,
                          "shift_cm": 3.3})
     # a skirt that slid down a little in the median but with half of it far from where it was put
@@ -101,6 +105,22 @@ def test_a_pose_far_from_its_skinned_drape_fails_as_slid_off():
     assert reasons[2].startswith("slid off: median 80 cm")
 
 
+def test_a_pose_at_rest_but_out_of_balance_fails_as_unbalanced():
+    from sim.quality import QualityThresholds, failure_kind, judge
+
+    n = 4
+    force = np.array([0.05, 1.9, 5.1, np.nan])  # balanced, at the floor, stopped polishing on the cap, unmeasured
+    ok, reasons = judge(np.ones(n, bool), np.full(n, 90), np.zeros(n, bool), np.zeros(n), np.zeros(n),
+                        QualityThresholds(), force_residual=force)
+    assert ok.tolist() == [True, True, False, False]
+    assert failure_kind(reasons[2]) == "unbalanced" and "5.1 x weight" in reasons[2]
+    # not checked without the polish (its residual is the dt bias), or when switched off
+    assert judge(np.ones(n, bool), np.full(n, 90), np.zeros(n, bool), np.zeros(n), np.zeros(n),
+                 QualityThresholds())[0].all()
+    assert judge(np.ones(n, bool), np.full(n, 90), np.zeros(n, bool), np.zeros(n), np.zeros(n),
+                 QualityThresholds(max_force_residual=0.0), force_residual=force)[0].all()
+
+
 def test_typed_edits_keep_paths_with_quotes_and_backslashes(tmp_path):
     # a flag value goes in as it is: no TOML string is written and parsed again
     odd = str(tmp_path / 'my "out" dir\\with back\\slashes')
@@ -122,6 +142,7 @@ def test_typed_edits_keep_paths_with_quotes_and_backslashes(tmp_path):
     (("drape.tolerance_cm", -1.0), "drape.tolerance_cm must be positive"),
     (("quality.max_strain", 0.0), "quality.max_strain must be positive"),
     (("quality.max_slide_cm", -5.0), "quality.max_slide_cm must be positive"),
+    (("quality.max_force_residual", 0.05), "quality.max_force_residual must be 0 .off. or at least"),
     (("garment.units", "furlong"), "garment.units must be auto or one of"),
     (("garment.up_axis", "W"), "garment.up_axis must be auto, Y or Z"),
     (("poses.joints", ["left_shoulder", "tail"]), r"poses.joints: unknown joint\(s\) \['tail'\]"),

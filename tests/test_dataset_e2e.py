@@ -215,6 +215,9 @@ def test_rest_drape_is_cached_by_content(tmp_path, monkeypatch, character):
     stiffer = dataclasses.replace(cfg, material=dataclasses.replace(cfg.material, stretch_stiffness=2e5))
     _, status3 = rest_drape(stiffer, g, character, "cpu")
     assert "cached" not in status3 and len(list((tmp_path / "rest_drape").glob("*.npz"))) == 2
+    # the drape always switches to the unbiased guess once still, so the poses' unbiased_from shares its drape
+    start = dataclasses.replace(cfg, settle=dataclasses.replace(cfg.settle, unbiased_from="start"))
+    assert rest_drape(start, g, character, "cpu")[1]["cached"]
 
 
 def test_disk_full_stops_cleanly_and_resumes(tmp_path, monkeypatch, full_run):

@@ -87,7 +87,7 @@ def test_polish_removes_the_time_step_sag_bias():
     out = {}
     for polish in (False, True):
         for substeps in (5, 20):
-            r, _ = _settle(ch, v, f, substeps=substeps, polish=polish)
+            r, _ = _settle(ch, v, f, substeps=substeps, polish=polish, unbiased_from="still")
             assert not r.non_finite[0]
             out[polish, substeps] = r
     for substeps in (5, 20):
@@ -106,8 +106,8 @@ def test_polished_equilibrium_stays_put_at_another_time_step():
     ch, v, f = _square_over_head()
     moved = {}
     for polish in (True, False):
-        first, _ = _settle(ch, v, f, substeps=5, polish=polish)
-        again, _ = _settle(ch, v, f, start=first.positions[0], substeps=20, polish=polish)
+        first, _ = _settle(ch, v, f, substeps=5, polish=polish, unbiased_from="still")
+        again, _ = _settle(ch, v, f, start=first.positions[0], substeps=20, polish=polish, unbiased_from="still")
         moved[polish] = 10.0 * np.linalg.norm(again.positions[0] - first.positions[0], axis=1).mean()
     # measured: 2.2 mm against 11.3 mm; what is left is the slack of equilibrium_tol (0.1 x weight at p90)
     assert moved[True] < 3.0, moved
@@ -151,3 +151,28 @@ def test_two_stage_settle_holds_between_stages():
         assert r.converged[0] and r.force_residual[0] <= settler.settings.equilibrium_tol
         frames[stages] = int(r.frames[0])
     assert frames[2] >= frames[1] + settler.settings.consecutive_frames, frames
+
+
+def test_unbiased_guess_from_the_start_settles_in_balance():
+    """`unbiased_from = "start"` flags every world from its first step (the path has no g dt² sag either); the
+    square still falls onto the head and ends balanced at 5 and at 20 substeps. With the default only a still world
+    is flagged, so its first frames run on Newton's own guess."""
+    from sim.scene import ClothMaterial, ContactSettings
+    from sim.settle import BatchSettler, SettleSettings
+
+    ch, v, f = _square_over_head()
+    for unbiased_from, first_flag in (("start", 1), ("still", 0)):
+        seen = []
+        s = dataclasses.replace(SettleSettings(), transition_s=0.0, max_frames=400, unbiased_from=unbiased_from)
+        head = [i for i, c in enumerate(ch.proxies) if c.name in ("head", "neck")]
+        settler = BatchSettler(v, f, ch, 1, ClothMaterial(), ContactSettings(), s, "cpu", np.array(head))
+        r = settler.run(v, ch.bind_rotations[None], on_frame=lambda frame, _d: seen.append(
+            int(settler.solver.polish.numpy()[0])) if frame == 1 else None)
+        assert seen == [first_flag], (unbiased_from, seen)
+        assert r.converged[0] and not r.non_finite[0]
+        assert r.force_residual[0] <= 0.1, (unbiased_from, r.force_residual)
+    for substeps in (5, 20):
+        r, _ = _settle(ch, v, f, substeps=substeps, unbiased_from="start")
+        assert r.converged[0] and r.force_residual[0] <= 0.1, (substeps, r.force_residual)
+        # it fell onto the head rather than hanging in the air where it started
+        assert r.positions[0][:, 1].min() < v[:, 1].min() - 3.0

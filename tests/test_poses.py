@@ -181,3 +181,15 @@ def test_pose_sources_from_the_config(character, tmp_path):
     # the run header says which source it was, not just "random"
     assert describe_pose_set(far).startswith("30 poses from random (uniform; the 30 most different of 120)")
     assert describe_pose_set(mix).startswith("20 poses from random (remix of w.npz)")
+
+
+def test_benchmark_poses_take_any_mix_including_none_of_a_kind():
+    from poses.benchmark import benchmark_poses
+    from sim.character import Character
+
+    bind = Character().bind_rotations
+    keep = lambda q: np.zeros(len(q), dtype=bool)  # noqa: E731 - reject nothing
+    q, labels = benchmark_poses(["left_shoulder", "right_elbow"], bind, keep, 2, 0, 1)
+    assert q.shape == (3, *bind.shape) and labels == ["random", "random", "limits"]
+    q, labels = benchmark_poses(["left_shoulder", "right_elbow"], bind, keep, 1, 2, 0)
+    assert q.shape == (3, *bind.shape) and labels == ["random", "keyframe", "keyframe"]

@@ -194,6 +194,14 @@ def test_nan_in_one_world_is_caught_and_labelled(character, tiny):
     assert reasons[1].startswith("non-finite") and not status["ok"][1] and status["ok"][0]
     # the cache never holds NaN (the NaN vertex is zeroed), and the failed pose holds no training deltas
     assert np.isfinite(pos[1]).all() and (deltas[1] == 0).all() and (deltas[0] != 0).any()
+    # a pose that came to rest out of balance (net force 9x its weight) fails when the settle polished, and only then
+    assert res[0].force_residual < QualityThresholds().max_force_residual
+    off = [dataclasses.replace(res[0], force_residual=9.0)]
+    args = (poses[:1], character, tiny.vertices, unique_edges(tiny.faces),
+            SkinWeights(job.skin_indices, job.skin_weights), job.drape, job.proxy_indices, QualityThresholds())
+    _, deltas, status, reasons = assess(off, *args)
+    assert failure_kind(reasons[0]) == "unbalanced" and not status["ok"][0] and (deltas[0] == 0).all()
+    assert assess(off, *args, polished=False)[2]["ok"][0]
 
 
 

@@ -88,7 +88,7 @@ def surface_deviation_mm(points: np.ndarray, ref_vertices: np.ndarray, ref_faces
 
 
 def measure(cfg: Config, character: Character, setup: Setup, run: dict, poses: np.ndarray, ref: dict,
-            ref_setup: Setup, fixed_frames: bool = False) -> dict:
+            ref_setup: Setup, fixed_frames: bool = False, polished: bool = True) -> dict:
     pos = run["positions"]
     if setup.name == ref_setup.name:
         dev = 10.0 * np.linalg.norm(pos - ref["positions"], axis=2)
@@ -100,7 +100,7 @@ def measure(cfg: Config, character: Character, setup: Setup, run: dict, poses: n
                                        failure="" if r.failure.startswith("not converged") else r.failure)
                    for r in results]
     _, _, status, reasons = assess(results, poses, character, setup.vertices, setup.edges, setup.skin, setup.drape,
-                                   setup.proxies, cfg.quality)
+                                   setup.proxies, cfg.quality, polished)
     ok, converged = status["ok"], status["converged"]
     strain, pen = status["max_strain"], status["max_penetration_cm"]
     n = len(pos)

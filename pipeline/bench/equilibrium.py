@@ -1,6 +1,7 @@
 """`clothgen bench --stage equilibrium`: does the settled shape depend on the time step, and why?
 
-On a few benchmark poses, for each substep count and with the equilibrium polish on and off:
+On a few benchmark poses, for each substep count and with the equilibrium polish on and off (and the unbiased
+guess from the first step, `settle.unbiased_from = "start"`):
 - the settled shapes' mean distance from each other (per vertex, mm) and their equilibrium residual;
 - a continuation test: the polished results at the smallest and the largest substep count are each settled again at
   the other one, starting where they ended. A state that barely moves there while staying far from the other
@@ -77,10 +78,12 @@ def run_equilibrium_study(cfg: Config, device: str, quick: bool = False, substep
            "friction": cfg.contact.friction, "variants": {}, "quick": quick}
     t0 = time.perf_counter()
     runs: dict = {}
-    for polish in (True, False):
-        name = "polished" if polish else "no polish"
+    variants = (("polished", {"polish": True, "unbiased_from": "still"}),
+                ("unbiased from the start", {"polish": True, "unbiased_from": "start"}),
+                ("no polish", {"polish": False, "unbiased_from": "still"}))
+    for name, over in variants:
         for n in subs:
-            r = _settle(cfg, g, poses, device, {"substeps": n, "polish": polish})
+            r = _settle(cfg, g, poses, device, {"substeps": n, **over})
             runs[name, n] = r
             log(f"{name}, {n} substeps: frames {r['frames'].tolist()}, residual {np.round(r['force_residual'], 3)}"
                 f" ({time.perf_counter() - t0:.0f} s)")
@@ -97,15 +100,17 @@ def run_equilibrium_study(cfg: Config, device: str, quick: bool = False, substep
             "lowest_cm": {str(n): runs[name, n]["positions"][:, :, 1].min(axis=1).tolist() for n in subs},
         }
     lo, hi = subs[0], subs[-1]
-    a, b = runs["polished", lo], runs["polished", hi]
+    default = "unbiased from the start" if cfg.settle.unbiased_from == "start" else "polished"
+    a, b = runs[default, lo], runs[default, hi]
     a2 = _settle(cfg, g, poses, device, {"substeps": hi}, starts=a["positions"])
     b2 = _settle(cfg, g, poses, device, {"substeps": lo}, starts=b["positions"])
     gap = mean_mm(a["positions"], b["positions"])
     moved_a, moved_b = mean_mm(a2["positions"], a["positions"]), mean_mm(b2["positions"], b["positions"])
     gap_after = mean_mm(a2["positions"], b2["positions"])
     several = (gap_after > SEVERAL_MM) & (np.maximum(moved_a, moved_b) < gap_after / 3.0)
-    out["continuation"] = {"from_to": [lo, hi], "gap_mm": gap.tolist(), "moved_lo_at_hi_mm": moved_a.tolist(),
-                           "moved_hi_at_lo_mm": moved_b.tolist(), "gap_after_mm": gap_after.tolist(),
+    out["continuation"] = {"variant": default, "from_to": [lo, hi], "gap_mm": gap.tolist(),
+                           "moved_lo_at_hi_mm": moved_a.tolist(), "moved_hi_at_lo_mm": moved_b.tolist(),
+                           "gap_after_mm": gap_after.tolist(),
                            "residual_after": [a2["force_residual"].tolist(), b2["force_residual"].tolist()],
                            "several_equilibria": int(several.sum())}
     log(f"continuation: gap {np.round(gap, 1)} mm; {lo} continued at {hi} moved {np.round(moved_a, 1)}, {hi} at "
@@ -115,7 +120,7 @@ def run_equilibrium_study(cfg: Config, device: str, quick: bool = False, substep
     f0 = _settle(cfg, g, poses, device, {"substeps": mid}, {"friction": 0.0})
     lo0 = _settle(cfg, g, poses, device, {"substeps": lo}, {"friction": 0.0}) if lo != mid else f0
     out["friction0"] = {"substeps": mid, "vs_friction_mm": mean_mm(f0["positions"],
-                                                                   runs["polished", mid]["positions"]).tolist(),
+                                                                   runs[default, mid]["positions"]).tolist(),
                         f"pair_{lo}_{mid}_mm": mean_mm(lo0["positions"], f0["positions"]).tolist(),
                         "rest_pair_mm": float(mean_mm(lo0["rest"], f0["rest"])),
                         "residual": f0["force_residual"].tolist(), "residual_p99": f0["force_residual_p99"].tolist(),
@@ -153,7 +158,8 @@ def write_equilibrium_report(data: dict, out_dir: str) -> str:
                      + ", ".join(f"{x:.1f}" for x in v["rest_pairs_mm"].values()) + " |")
     c = data["continuation"]
     lo, hi = c["from_to"]
-    lines += ["", f"Continuation: the polished {lo}- and {hi}-substep results ({f(c['gap_mm'])} mm apart) settled "
+    lines += ["", f"Continuation: the {c.get('variant', 'polished')} {lo}- and {hi}-substep results "
+              f"({f(c['gap_mm'])} mm apart) settled "
               f"again at the other substep count move {f(c['moved_lo_at_hi_mm'])} and {f(c['moved_hi_at_lo_mm'])} mm "
               f"and stay {f(c['gap_after_mm'])} mm apart: **{c['several_equilibria']} of {data['poses']} poses have "
               f"several equilibria** (balanced states more than {SEVERAL_MM:g} mm apart that each stay put at either "

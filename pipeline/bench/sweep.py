@@ -39,11 +39,11 @@ REFERENCE_ARRAYS = ("positions", "converged", "frames", "steps", "non_finite", "
 
 # Unreal's Chaos Cloth Generator: reset, a fixed 200 frames at 1/30 s, no convergence test
 CHAOS = dict(fps=30.0, substeps=20, max_frames=200, tolerance_cm=1e-9, consecutive_frames=10**6, polish=False,
-             stages=1)
+             stages=1, unbiased_from="still")
 
 
 # GarmentCodeData's policy: 60 fps x 10 substeps, stop when the cloth is static (no equilibrium polish)
-GARMENTCODE = dict(fps=60.0, substeps=10, polish=False, stages=1)
+GARMENTCODE = dict(fps=60.0, substeps=10, polish=False, stages=1, unbiased_from="still")
 
 
 def sweep_rows() -> list[tuple[str, dict, str, str]]:
@@ -52,10 +52,15 @@ def sweep_rows() -> list[tuple[str, dict, str, str]]:
         ("default (20 substeps x 3 it)", {}, "full", "planned"),
         ("Chaos policy: reset, 200 frames at 1/30 s", CHAOS, "full", "planned"),
         ("GarmentCodeData policy: 60 fps x 10 substeps, until static", GARMENTCODE, "full", "planned"),
-        ("no polish, one stage (the old default)", {"polish": False, "stages": 1}, "full", "planned"),
+        ("no polish, one stage (the old default)", {"polish": False, "stages": 1, "unbiased_from": "still"}, "full",
+         "planned"),
         ("10 substeps x 3 it", {"substeps": 10}, "full", "planned"),
         ("40 substeps x 3 it", {"substeps": 40}, "full", "planned"),
         ("5 substeps x 3 it", {"substeps": 5}, "full", "planned"),
+        # the default takes the unbiased guess from a pose's first step; before 2026-12-15 only once still (the
+        # path then sagged by a dt-dependent amount that friction partly kept)
+        ("unbiased only once still (the previous default)", {"unbiased_from": "still"}, "full", "planned"),
+        ("10 substeps, unbiased only once still", {"substeps": 10, "unbiased_from": "still"}, "full", "planned"),
         ("4 stages (quasi-static path)", {"stages": 4, "max_frames": 960, "stage_max_frames": 240}, "full",
          "planned"),
         ("10 substeps, 4 stages", {"substeps": 10, "stages": 4, "max_frames": 960, "stage_max_frames": 240}, "full",
@@ -166,7 +171,8 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
         except Exception as exc:  # a configuration the solver rejects is a result too
             out["rows"].append({"name": name, "error": f"{type(exc).__name__}: {exc}"})
             continue
-        m = measure(cfg, ch, s, run, poses, ref, setups["full"], fixed_frames=settings.tolerance_cm < 1e-6)
+        m = measure(cfg, ch, s, run, poses, ref, setups["full"], fixed_frames=settings.tolerance_cm < 1e-6,
+                    polished=settings.polish)
         m.update(name=name, resolution=res, scene=scene, capsules=int(len(proxies)), overrides=over,
                  vertices={res: int(len(s.vertices))}, **{
             k: getattr(settings, k) for k in ("substeps", "iterations", "tolerance_cm", "fps", "collide_every",
