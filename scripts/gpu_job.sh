@@ -6,7 +6,7 @@
 # a production-rate run of the default dataset (stopped with SIGINT after PROD_S seconds; the cache stays resumable),
 # then the sweep against the equilibrium reference (docs/benchmarks/README.md); fidelity (issue 15): the
 # production set with keyframes and the eval animation, its PCA export (scripts/export_pca.py), train, learning curve;
-# unbiased: the default dataset for UB_S seconds with settle.unbiased_from = start, then = still (rate, pass rate).
+# unbiased: the default dataset for UB_S seconds with settle.unbiased_from = start and = still, side by side.
 set -u
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity
@@ -78,13 +78,15 @@ python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
 rc=$?; echo "fidelity curve end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
 fi
 fi
-if want unbiased; then  # issue 12: the unbiased guess from the start against once still, end to end (UB_S s each)
+if want unbiased; then  # issue 12: unbiased guess from the start vs once still, side by side on the one card
+# (same GPU share; at 1024 worlds the first poses finish only after ~200 s, so 256 worlds each: unbiased_path.md)
+echo "unbiased start $(date -u +%T)" >> "$RES/stages.txt"
 for mode in start still; do
-echo "unbiased $mode start $(date -u +%T)" >> "$RES/stages.txt"
-timeout -s INT "${UB_S:-200}" python3 -m pipeline dataset --device cuda --no-usd --batch "${BATCH:-1024}" \
-  --set "settle.unbiased_from='$mode'" --out /tmp/ub_$mode > "$RES/unbiased_$mode.log" 2>&1
-rc=$?; echo "unbiased $mode end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
-summarize_cache /tmp/ub_$mode >> "$RES/unbiased_$mode.log" 2>&1
+timeout -s INT "${UB_S:-290}" python3 -m pipeline dataset --device cuda --no-usd --batch "${UB_BATCH:-256}" \
+  --set "settle.unbiased_from='$mode'" --out /tmp/ub_$mode > "$RES/unbiased_$mode.log" 2>&1 &
 done
+wait
+echo "unbiased end $(date -u +%T)" >> "$RES/stages.txt"
+for mode in start still; do summarize_cache /tmp/ub_$mode >> "$RES/unbiased_$mode.log" 2>&1; done
 fi
 echo "all done $(date -u +%T)" >> "$RES/stages.txt"

@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from pipeline.bench.common import benchmark_poses
-from pipeline.bench.equilibrium import _settle, mean_mm
+from pipeline.bench.equilibrium import mean_mm, settle_variant
 from pipeline.config import load_config
 from pipeline.dataset.run import load_authored_garment
 from sim.character import Character
@@ -47,7 +47,7 @@ def main() -> None:
     for mode in args.modes.split(","):
         for n in subs:
             t0 = time.perf_counter()
-            r = runs[mode, n] = _settle(cfg, g, poses, args.device, {"substeps": n, "unbiased_from": mode})
+            r = runs[mode, n] = settle_variant(cfg, g, poses, args.device, {"substeps": n, "unbiased_from": mode})
             print(f"| {mode} | {n} | {r['frames'].tolist()} | {np.round(r['force_residual'], 3).tolist()} | "
                   f"{np.round(r['positions'][:, :, 1].min(axis=1), 2).tolist()} | {time.perf_counter() - t0:.0f} |",
                   flush=True)

@@ -77,8 +77,9 @@ def settle_rest_drape(garment: Garment, character: Character, material: ClothMat
             rest = data["rest"].astype(np.float64)
             return rest, {**json.loads(str(data["status"])), **placement_shift(rest, garment.vertices),
                           "cached": True}
-    # the drape starts in the air, where the unbiased guess is slow to fall (a slowly sagging shirt looks still
-    # and unheld after 15 frames: H100, 10 substeps), so it switches to that guess only once still
+    # the drape starts in the air, where the unbiased guess is slow to fall: its kinetic energy rises frame after
+    # frame and trips the explosion verdict (H100, full shirt, 10 substeps: after 15 frames), so it switches to that
+    # guess only once still
     s = dataclasses.replace(settle, transition_s=0.0, stages=1, max_frames=drape.max_frames,
                             tolerance_cm=drape.tolerance_cm, consecutive_frames=drape.consecutive_frames,
                             unbiased_from="still")

@@ -24,8 +24,9 @@ def _square_over_head(n: int = 9, size: float = 24.0):
     return ch, v, f
 
 
-def _settle(ch, v, f, start=None, **settings):
-    """Settle the square on the bind pose; `start` (V, 3): settle again from there, the body already in place."""
+def _settle(ch, v, f, start=None, watch=None, **settings):
+    """Settle the square on the bind pose; `start` (V, 3): settle again from there, the body already in place;
+    `watch(settler, frame)` is called after every frame."""
     from sim.scene import ClothMaterial, ContactSettings
     from sim.settle import BatchSettler, SettleSettings
 
@@ -34,9 +35,10 @@ def _settle(ch, v, f, start=None, **settings):
     head = [i for i, c in enumerate(ch.proxies) if c.name in ("head", "neck")]
     settler = BatchSettler(v, f, ch, 1, ClothMaterial(), ContactSettings(), s, "cpu", np.array(head))
     bind = ch.bind_rotations[None]
+    on_frame = (lambda frame, _done: watch(settler, frame)) if watch else None
     if start is None:
-        return settler.run(v, bind), settler
-    return settler.run(np.asarray(start, np.float32), bind, start_rotations=bind), settler
+        return settler.run(v, bind, on_frame=on_frame), settler
+    return settler.run(np.asarray(start, np.float32), bind, start_rotations=bind, on_frame=on_frame), settler
 
 
 def test_residual_of_a_cloth_at_rest_shape_in_the_air_is_its_weight():
@@ -155,24 +157,19 @@ def test_two_stage_settle_holds_between_stages():
 
 def test_unbiased_guess_from_the_start_settles_in_balance():
     """`unbiased_from = "start"` flags every world from its first step (the path has no g dt² sag either); the
-    square still falls onto the head and ends balanced at 5 and at 20 substeps. With the default only a still world
+    square still falls onto the head and ends balanced at 5 and at 20 substeps. With "still" only a still world
     is flagged, so its first frames run on Newton's own guess."""
-    from sim.scene import ClothMaterial, ContactSettings
-    from sim.settle import BatchSettler, SettleSettings
-
     ch, v, f = _square_over_head()
-    for unbiased_from, first_flag in (("start", 1), ("still", 0)):
+    for unbiased_from, substeps, first_flag in (("start", 5, 1), ("start", 20, 1), ("still", 20, 0)):
         seen = []
-        s = dataclasses.replace(SettleSettings(), transition_s=0.0, max_frames=400, unbiased_from=unbiased_from)
-        head = [i for i, c in enumerate(ch.proxies) if c.name in ("head", "neck")]
-        settler = BatchSettler(v, f, ch, 1, ClothMaterial(), ContactSettings(), s, "cpu", np.array(head))
-        r = settler.run(v, ch.bind_rotations[None], on_frame=lambda frame, _d: seen.append(
-            int(settler.solver.polish.numpy()[0])) if frame == 1 else None)
+
+        def first_frame_flag(settler, frame):
+            if frame == 1:
+                seen.append(int(settler.solver.polish.numpy()[0]))
+
+        r, _ = _settle(ch, v, f, substeps=substeps, unbiased_from=unbiased_from, watch=first_frame_flag)
         assert seen == [first_flag], (unbiased_from, seen)
         assert r.converged[0] and not r.non_finite[0]
-        assert r.force_residual[0] <= 0.1, (unbiased_from, r.force_residual)
-    for substeps in (5, 20):
-        r, _ = _settle(ch, v, f, substeps=substeps, unbiased_from="start")
-        assert r.converged[0] and r.force_residual[0] <= 0.1, (substeps, r.force_residual)
-        # it fell onto the head rather than hanging in the air where it started
-        assert r.positions[0][:, 1].min() < v[:, 1].min() - 3.0
+        assert r.force_residual[0] <= 0.1, (unbiased_from, substeps, r.force_residual)
+        if unbiased_from == "start":  # it fell onto the head rather than hanging in the air where it started
+            assert r.positions[0][:, 1].min() < v[:, 1].min() - 3.0

@@ -27,8 +27,8 @@ from pipeline.config import Config
 SEVERAL_MM = 2.0  # two balanced states further apart than this (mean per vertex) are different equilibria
 
 
-def _settle(cfg: Config, garment, poses: np.ndarray, device: str, settle_over: dict, contact_over: dict | None = None,
-            starts: np.ndarray | None = None) -> dict:
+def settle_variant(cfg: Config, garment, poses: np.ndarray, device: str, settle_over: dict,
+                   contact_over: dict | None = None, starts: np.ndarray | None = None) -> dict:
     """Rest drape and settle of every pose with the given overrides (in one batch); `starts` continues settled
     shapes with the body already at the pose."""
     from sim.character import Character
@@ -83,7 +83,7 @@ def run_equilibrium_study(cfg: Config, device: str, quick: bool = False, substep
                 ("no polish", {"polish": False, "unbiased_from": "still"}))
     for name, over in variants:
         for n in subs:
-            r = _settle(cfg, g, poses, device, {"substeps": n, **over})
+            r = settle_variant(cfg, g, poses, device, {"substeps": n, **over})
             runs[name, n] = r
             log(f"{name}, {n} substeps: frames {r['frames'].tolist()}, residual {np.round(r['force_residual'], 3)}"
                 f" ({time.perf_counter() - t0:.0f} s)")
@@ -102,8 +102,8 @@ def run_equilibrium_study(cfg: Config, device: str, quick: bool = False, substep
     lo, hi = subs[0], subs[-1]
     default = "unbiased from the start" if cfg.settle.unbiased_from == "start" else "polished"
     a, b = runs[default, lo], runs[default, hi]
-    a2 = _settle(cfg, g, poses, device, {"substeps": hi}, starts=a["positions"])
-    b2 = _settle(cfg, g, poses, device, {"substeps": lo}, starts=b["positions"])
+    a2 = settle_variant(cfg, g, poses, device, {"substeps": hi}, starts=a["positions"])
+    b2 = settle_variant(cfg, g, poses, device, {"substeps": lo}, starts=b["positions"])
     gap = mean_mm(a["positions"], b["positions"])
     moved_a, moved_b = mean_mm(a2["positions"], a["positions"]), mean_mm(b2["positions"], b["positions"])
     gap_after = mean_mm(a2["positions"], b2["positions"])
@@ -117,8 +117,8 @@ def run_equilibrium_study(cfg: Config, device: str, quick: bool = False, substep
         f"{lo} moved {np.round(moved_b, 1)}; still apart {np.round(gap_after, 1)}: {int(several.sum())} of "
         f"{len(poses)} poses have several equilibria")
     mid = 20 if 20 in subs else subs[len(subs) // 2]
-    f0 = _settle(cfg, g, poses, device, {"substeps": mid}, {"friction": 0.0})
-    lo0 = _settle(cfg, g, poses, device, {"substeps": lo}, {"friction": 0.0}) if lo != mid else f0
+    f0 = settle_variant(cfg, g, poses, device, {"substeps": mid}, {"friction": 0.0})
+    lo0 = settle_variant(cfg, g, poses, device, {"substeps": lo}, {"friction": 0.0}) if lo != mid else f0
     out["friction0"] = {"substeps": mid, "vs_friction_mm": mean_mm(f0["positions"],
                                                                    runs[default, mid]["positions"]).tolist(),
                         f"pair_{lo}_{mid}_mm": mean_mm(lo0["positions"], f0["positions"]).tolist(),
