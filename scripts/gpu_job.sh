@@ -68,15 +68,16 @@ rc=$?; echo "fidelity export end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
   --report "$RES/fidelity/train_report.md" > "$RES/fidelity/train.log" 2>&1
 rc=$?; echo "fidelity train end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
-python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_regions.npz --set "train.regions='bone_groups'" \
-  --report "$RES/fidelity/train_regions_report.md" > "$RES/fidelity/train_regions.log" 2>&1
-rc=$?; echo "fidelity train regions end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
+cp /tmp/fid/model.* "$RES/fidelity/" 2>/dev/null  # small (the PCA basis): for inference timings elsewhere
 if [[ "${CURVE_N-x}" != "" ]]; then  # CURVE_N= (empty) skips the curve
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
   --report "$RES/fidelity/train_report.md" --learning-curve ${CURVE_N:-250,500,1000,2000,4000} --curve-components ${CURVE_K:-64,128} \
   > "$RES/fidelity/learning_curve.log" 2>&1
 rc=$?; echo "fidelity curve end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
 fi
+python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_regions.npz --set "train.regions='bone_groups'" \
+  --report "$RES/fidelity/train_regions_report.md" > "$RES/fidelity/train_regions.log" 2>&1
+rc=$?; echo "fidelity train regions end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
 fi
 if want unbiased; then  # issue 12: unbiased guess from the start vs once still, side by side on the one card
 # (same GPU share; at 1024 worlds the first poses finish only after ~200 s, so 256 worlds each: unbiased_path.md)
