@@ -85,6 +85,11 @@ class PosesConfig:
     eval_file: str = ""  # an animation (AMASS / BVH / pose set) whose frames are simulated as the set "eval": poses
     eval_count: int = 64  # the model never saw in any form; this many evenly spaced frames of it
     remix_files: list = field(default_factory=list)  # animations whose frames distribution = "remix" recombines
+    # this many random poses (evenly spread over the set) settled a second time, in other worlds and batches, as
+    # the set "repeat": the same pose settles into a slightly different equilibrium (docs/benchmarks/
+    # equilibria_cpu.md), and `train` reports that scatter as the floor under any model's error; 0: none
+    repeat_count: int = 32
+    preview_repeat_count: int = 0  # the CPU preview: off (it would double a small set's time)
     selection: str = "random"  # random, or most_different: greedy farthest-point pick from candidates x count poses
     candidates: int = 8
 
@@ -425,6 +430,8 @@ def _other_checks(cfg: Config) -> list[tuple[bool, str]]:
                                                                 "which is empty"),
         (cfg.poses.sigma > 0, f"poses.sigma must be positive, got {cfg.poses.sigma}"),
         (cfg.poses.eval_count > 0, f"poses.eval_count must be positive, got {cfg.poses.eval_count}"),
+        (cfg.poses.repeat_count >= 0 and cfg.poses.preview_repeat_count >= 0,
+         "poses.repeat_count and poses.preview_repeat_count must be >= 0"),
         (cfg.poses.self_intersection_tol_cm >= 0, "poses.self_intersection_tol_cm must be >= 0"),
         (bool(cfg.poses.joints) and all(j in JOINT_INDEX for j in cfg.poses.joints),
          f"poses.joints: unknown joint(s) {[j for j in cfg.poses.joints if j not in JOINT_INDEX]} (known: "

@@ -103,6 +103,29 @@ def test_interrupted_run_resumes_to_the_same_cache(full_run, tmp_path, monkeypat
         assert np.array_equal(a.static().rest_vertices, b.static().rest_vertices)
 
 
+def test_repeat_set_settles_the_same_poses_again_in_other_worlds(tmp_path):
+    """poses.preview_repeat_count: random poses again, in reverse order (so in other world slots), paired back by
+    `random_index`; train measures the path noise from the pairs."""
+    from pipeline.training.train import repeat_scatter_mm
+
+    cfg = _cfg(tmp_path, "rep", ["poses.preview_count=2", "poses.preview_repeat_count=2", "output.usd=false"])
+    summary = dataset.run_dataset(cfg, show_progress=False)
+    assert summary["sets"]["repeat"]["poses"] == 2
+    with CacheReader(str(tmp_path / "rep.h5")) as c:
+        idx = c.per_pose("repeat", "random_index")
+        assert idx.tolist() == [1, 0]
+        assert np.array_equal(c.rotations("repeat"), c.rotations("random")[idx])
+        assert c.status("repeat")["done"].all()
+        r = repeat_scatter_mm(c)
+        ok = c.status("random")["ok"].astype(bool)[idx] & c.status("repeat")["ok"].astype(bool)
+        assert r["pairs"] == int(ok.sum())
+        if r["pairs"]:
+            # the same pose settled twice lands within the path noise (a few mm), far closer than two different
+            # poses: a pairing gone wrong would compare pose 0 with pose 1
+            other = 10.0 * np.linalg.norm(c.vertices("random", [0]) - c.vertices("random", [1]), axis=-1).mean()
+            assert r["max_mm"] < 20.0 < other
+
+
 def test_keyframe_set_is_a_second_group_with_provenance(tmp_path):
     from pipeline.keyframe_poses import run_keyframe_poses
     from poses.walk import write_walk

@@ -25,8 +25,9 @@ def _feature(q):
 
 
 def make_cache(path, n_random=800, n_keys=12, mode="production", ok=True, seed=0, n_eval=0, file_order=None,
-               half_width=12.0, local=False):
-    """A synthetic cache; `file_order` = (source_index, source_faces) records a garment file's numbering."""
+               half_width=12.0, local=False, n_repeat=0):
+    """A synthetic cache; `file_order` = (source_index, source_faces) records a garment file's numbering;
+    `n_repeat` random poses again as the set "repeat", each settled 3 mm off (x) and the first one failed."""
     rng = np.random.default_rng(seed)
     ch = Character()
     rest, faces = grid_mesh(8, x=(-half_width, half_width), y=(105.0, 135.0), z=6.5)
@@ -77,6 +78,19 @@ def make_cache(path, n_random=800, n_keys=12, mode="production", ok=True, seed=0
         status["ok"][:] = ok
         status["converged"][:] = ok
         w.write_poses(name, np.arange(n), verts, d, status, [""] * n)
+    if n_repeat:
+        from pipeline.dataset.run import repeat_pose_set
+
+        rep = repeat_pose_set(rand, n_repeat)
+        idx = rep.per_pose["random_index"]
+        w.create_set("repeat", rep.rotations, {}, rep.per_pose)
+        d = deltas_for(rand.rotations)[idx]
+        verts = lbs(rest[None] + d, SkinWeights(skin.indices, skin.weights), ch.skinning_matrices(rep.rotations))
+        status = {k: np.zeros(len(idx), dtype=t) for k, t in STATUS_FIELDS.items() if k != "done"}
+        status["ok"][:] = ok
+        status["ok"][0] = False
+        w.write_poses("repeat", np.arange(len(idx)), verts + np.array([0.3, 0.0, 0.0]), d, status,
+                      ["explode"] + [""] * (len(idx) - 1))
     w.finish()
 
 
@@ -89,7 +103,7 @@ def _cfg(tmp_path, *extra):
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("train")
-    make_cache(tmp / "c.h5", n_eval=20)
+    make_cache(tmp / "c.h5", n_eval=20, n_repeat=6)
     summary = run_train(_cfg(tmp))
     return tmp, summary
 
@@ -119,6 +133,30 @@ def test_report_and_exports(trained):
     assert s["inference_us"]["deltas (MLP + PCA + NN), numpy, 1 frame"] > 0
     assert "low-frequency deltas, ONNX Runtime, 64 frames" in s["inference_us"]
     assert "vertices > 5 mm" in text
+
+
+def test_path_noise_of_the_repeat_set_is_reported(trained):
+    """The repeat set against the random poses it repeats: the pairs both ok, their distance in mm."""
+    from pipeline.training.train import repeat_scatter_line
+
+    tmp, s = trained
+    r = s["repeat_scatter"]
+    assert r["pairs"] == 5  # the failed repeat is left out
+    assert r["mean_mm"] == pytest.approx(3.0, abs=1e-3) and r["max_mm"] == pytest.approx(3.0, abs=1e-3)
+    assert r["floor_mm"] == pytest.approx(3.0 / np.sqrt(2.0), abs=1e-3)
+    assert "5 poses settled twice end 3.00 mm apart" in (tmp / "report.md").read_text()
+    assert "not measured" in repeat_scatter_line(None)
+
+
+def test_repeat_set_spreads_over_the_random_poses_in_reverse():
+    from pipeline.dataset.run import repeat_pose_set
+    from poses.poseset import PoseSet
+
+    ps = PoseSet(rotations=np.random.default_rng(0).normal(size=(10, 3, 4)))
+    rep = repeat_pose_set(ps, 4)
+    assert rep.per_pose["random_index"].tolist() == [9, 6, 3, 0]
+    assert np.array_equal(rep.rotations, ps.rotations[[9, 6, 3, 0]])
+    assert len(repeat_pose_set(ps, 50)) == 10 and repeat_pose_set(ps, 0) is None
 
 
 def test_save_load_round_trip_and_onnx(trained):

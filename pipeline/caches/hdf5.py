@@ -421,6 +421,11 @@ class CacheReader:
         with _reading(self.path, f"the deltas of set {name!r}"):
             return self.file[f"sets/{name}/deltas"][index]
 
+    def per_pose(self, name: str, key: str) -> np.ndarray:
+        """A per-pose array a pose set was written with (e.g. the repeat set's `random_index`)."""
+        with _reading(self.path, f"{key!r} of set {name!r}"):
+            return self.file[f"sets/{name}/{key}"][...]
+
     def set_attrs(self, name: str) -> dict:
         with _reading(self.path, f"the attributes of set {name!r}"):
             return dict(self.file[f"sets/{name}"].attrs)

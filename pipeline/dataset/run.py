@@ -104,7 +104,8 @@ def load_authored_garment(cfg: Config, preview_edge_cm: float = 0.0) -> Garment:
         raise UserError(str(exc)) from exc
 
 
-def check_dataset_outputs(cfg: Config, set_names: tuple[str, ...] = ("random", "keyframes", "eval")) -> None:
+def check_dataset_outputs(cfg: Config, set_names: tuple[str, ...] = ("random", "keyframes", "eval", "repeat")
+                          ) -> None:
     """Every file the run will write can be written: checked before any input is loaded or pose settled."""
     out = cfg.output
     check_output_dir(out.dir, "output folder (output.dir)")
@@ -148,6 +149,10 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
     else:
         count = cfg.poses.preview_count if mode == "preview" else cfg.poses.count
         sets["random"] = sample_pose_set(cfg, count, character)
+    repeat = repeat_pose_set(sets["random"], cfg.poses.preview_repeat_count if mode == "preview"
+                             else cfg.poses.repeat_count)
+    if repeat is not None:
+        sets["repeat"] = repeat
     if knn_file:
         try:
             sets["keyframes"] = load_pose_set(knn_file)
@@ -215,6 +220,19 @@ def _placement_hint(character: Character, garment: Garment, offset) -> str:
                 f"with garment.offset = \"auto\" would (the built-in mannequin's measures: README, Conventions); "
                 f"also check garment.units")
     return "no translation or scale up to 1.3 clears it: check garment.units, garment.up_axis and the mesh"
+
+
+def repeat_pose_set(random: PoseSet, count: int) -> PoseSet | None:
+    """`count` poses of the random set, evenly spread and in reverse order, settled again as the set `repeat`
+    (None for 0). Reversed, each lands in another world slot than the first time, so the two results differ by the
+    path noise alone (docs/benchmarks/equilibria_cpu.md: on the CPU the slot is what changes the path; a repeat
+    that lands in its first slot repeats its result); `random_index` pairs each with its original."""
+    count = min(count, len(random))
+    if count <= 0:
+        return None
+    idx = np.unique(np.linspace(0, len(random) - 1, count).round().astype(np.int64))[::-1].copy()
+    return PoseSet(rotations=random.rotations[idx], joint_names=random.joint_names, seed=random.seed,
+                   source="repeat:random", meta={"of": "random"}, per_pose={"random_index": idx})
 
 
 def eval_pose_set(cfg: Config, character: Character) -> PoseSet:

@@ -17,8 +17,8 @@ from pipeline.caches.hdf5 import CacheError, CacheReader
 from pipeline.config import Config
 from pipeline.errors import UserError
 from pipeline.training.model import GarmentModel
-from pipeline.training.train import (make_estimator, prepare, report_path, summarize_errors, vertex_errors_mm,
-                                     vertex_shares)
+from pipeline.training.train import (make_estimator, prepare, repeat_scatter_line, repeat_scatter_mm, report_path,
+                                     summarize_errors, vertex_errors_mm, vertex_shares)
 
 SHOWN = ("PCA reconstruction", "PCA + MLP", "PCA + MLP + NN", "PCA + MLP + RBF detail")
 
@@ -35,9 +35,11 @@ def run_learning_curve(cfg: Config, sizes: tuple[int, ...], components: tuple[in
     with cache:
         try:
             rows, n_train, skipped = _curve(cfg, cache, sizes, components, say)
+            scatter = repeat_scatter_mm(cache)
         except CacheError as exc:  # damaged data found while reading it
             raise UserError(str(exc)) from exc
-    result = {"data": cfg.train.data, "train_poses": n_train, "rows": rows, "skipped_sizes": skipped}
+    result = {"data": cfg.train.data, "train_poses": n_train, "rows": rows, "skipped_sizes": skipped,
+              "repeat_scatter": scatter}
     paths = _write(result, folder)
     for p in paths:
         say(f"wrote {p}")
@@ -95,7 +97,8 @@ def _write(result: dict, folder: str) -> list[str]:
     sets = list(dict.fromkeys(s for r in rows for s in r["sets"]))
     lines = ["# Learning curve", "", f"Cache `{result['data']}`, {result['train_poses']} training poses; each row is "
              f"fitted on the first n of them (one fixed order) and judged on the held-out sets. Mean vertex error, "
-             f"mm (in brackets: share of vertices over 5 mm).", ""]
+             f"mm (in brackets: share of vertices over 5 mm).", "",
+             repeat_scatter_line(result.get("repeat_scatter")) + ".", ""]
     for name in sets:
         lines += [f"## {name}", "", "| K | poses | " + " | ".join(SHOWN) + " | fit s |",
                   "| --- | --- |" + " --- |" * (len(SHOWN) + 1)]

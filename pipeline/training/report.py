@@ -17,6 +17,8 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from pipeline.training.train import repeat_scatter_line
+
     base = os.path.splitext(path)[0]
     img_dir = base + "_files"
     os.makedirs(img_dir, exist_ok=True)
@@ -75,7 +77,7 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
              f"the rest-space delta variance. MLP: {summary['mlp_epochs']} epochs. Nearest-neighbour set: "
              f"{summary['keyframes_nn']} keyframes. Fit time {summary['fit_s']:.1f} s.", "",
              "Vertex error against the simulation, world space, mm (PCA reconstruction is the floor the basis allows).",
-             ""]
+             "", repeat_scatter_line(summary.get("repeat_scatter")) + ".", ""]
     for name, r in summary["sets"].items():
         lines += [f"## {name} ({r['poses']} poses)", "", "| method | mean | p95 | max | vertices > 5 mm |",
                   "| --- | --- | --- | --- | --- |"]

@@ -203,6 +203,27 @@ def prepare(cfg: Config, cache: CacheReader, say=lambda m: None) -> TrainingData
                         list(t.joints or made_with.poses.joints), len(st.rest_vertices))
 
 
+def repeat_scatter_mm(cache: CacheReader) -> dict | None:
+    """How far the same pose settles apart when simulated twice (the cache's `repeat` set against the random poses
+    it repeats; world space, mm, mean per vertex): the path noise of the data. A model judged against one of the two
+    settles cannot be expected to do better than about scatter / sqrt(2). None without a repeat set."""
+    if "repeat" not in cache.set_names:
+        return None
+    rst, st = cache.status("repeat"), cache.status("random")
+    idx = cache.per_pose("repeat", "random_index").astype(np.int64)
+    both = np.flatnonzero(rst["ok"].astype(bool) & rst["done"].astype(bool)
+                          & st["ok"].astype(bool)[idx] & st["done"].astype(bool)[idx])
+    if len(both) == 0:
+        return {"pairs": 0}
+    orig = idx[both]  # h5py reads rows only in increasing order: read sorted, then line the two up
+    order = np.argsort(orig)
+    first = np.empty((len(orig),) + cache.vertices("random", [0]).shape[1:])
+    first[order] = cache.vertices("random", orig[order])
+    d = 10.0 * np.linalg.norm(cache.vertices("repeat", both).astype(np.float64) - first, axis=-1).mean(axis=1)
+    return {"pairs": int(len(both)), "mean_mm": float(d.mean()), "p95_mm": float(np.percentile(d, 95)),
+            "max_mm": float(d.max()), "floor_mm": float(d.mean() / np.sqrt(2.0))}
+
+
 def make_estimator(cfg: Config, n_components: int, n_train: int, data: TrainingData) -> NearestNeighborDeformer:
     """The [train] estimator for `n_train` poses: IncrementalPCA when their deltas would pass train.memory_mb."""
     t = cfg.train
@@ -275,12 +296,23 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
                "test": int(len(test_idx)), "n_components": k, "vertices": v,
                "explained_variance": float(estimator.explained_variance_ratio_.sum()), "fit_s": fit_s,
                "mlp_epochs": estimator.mlp_iterations_, "keyframes_nn": int(len(estimator.keys_)), "sets": results,
-               "inference_us": cost, "outputs": outputs, "onnx_error": onnx_error}
+               "inference_us": cost, "outputs": outputs, "onnx_error": onnx_error,
+               "repeat_scatter": repeat_scatter_mm(cache)}
     from pipeline.training.report import write_report
 
     summary["outputs"].append(write_report(report, model, summary, eval_sets, errors_by_set))
     say(format_train_summary(summary))
     return summary
+
+
+def repeat_scatter_line(r: dict | None) -> str:
+    """One line on the data's path noise for the summary and the report."""
+    if r is None:
+        return "path noise: not measured (no repeat set; poses.repeat_count)"
+    if not r["pairs"]:
+        return "path noise: no repeated pose settled ok twice"
+    return (f"path noise: {r['pairs']} poses settled twice end {r['mean_mm']:.2f} mm apart (mean per vertex; p95 "
+            f"{r['p95_mm']:.2f}, max {r['max_mm']:.2f}): no model can be judged below about {r['floor_mm']:.2f} mm")
 
 
 def format_train_summary(s: dict) -> str:
@@ -294,6 +326,7 @@ def format_train_summary(s: dict) -> str:
         for method, e in r["errors_mm"].items():
             lines.append(f"  {method:<22}                 {e['mean']:7.2f} {e['p95']:7.2f} {e['max']:7.2f} "
                          f"{100 * e['over_5mm']:6.1f} %")
+    lines.append(repeat_scatter_line(s.get("repeat_scatter")))
     lines.append(f"inference on this CPU ({s['vertices']} vertices): "
                  + ", ".join(f"{k} {v:.0f} us" for k, v in s["inference_us"].items()))
     if s.get("onnx_error"):
