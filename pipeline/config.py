@@ -85,7 +85,7 @@ class PosesConfig:
     eval_file: str = ""  # an animation (AMASS / BVH / pose set) whose frames are simulated as the set "eval": poses
     eval_count: int = 64  # the model never saw in any form; this many evenly spaced frames of it
     remix_files: list = field(default_factory=list)  # animations whose frames distribution = "remix" recombines
-    # this many random poses (evenly spread over the set) settled a second time, in other worlds and batches, as
+    # the first this many random poses settled a second time, in reverse order (other world slots), as
     # the set "repeat": the same pose settles into a slightly different equilibrium (docs/benchmarks/
     # equilibria_cpu.md), and `train` reports that scatter as the floor under any model's error; 0: none
     repeat_count: int = 32

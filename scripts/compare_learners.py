@@ -39,7 +39,8 @@ def learners(seed: int = 0) -> dict:
     from functools import partial
 
     from sklearn.kernel_ridge import KernelRidge
-    from sklearn.linear_model import Ridge
+    from sklearn.linear_model import Ridge, RidgeCV
+    from sklearn.model_selection import GridSearchCV
 
     mlp_ = partial(mlp, seed)
     return {
@@ -49,6 +50,11 @@ def learners(seed: int = 0) -> dict:
         "MLP 512x512 tanh alpha 1e-2": mlp_(hidden_layer_sizes=(512, 512), alpha=1e-2),
         "MLP 256x256x256 relu alpha 1e-2": mlp_(hidden_layer_sizes=(256, 256, 256), activation="relu", alpha=1e-2),
         "kernel ridge RBF": KernelRidge(kernel="rbf", alpha=1e-2, gamma=None),
+        # the width and the regularisation picked by 5-fold cross-validation on the training poses alone
+        "kernel ridge RBF, CV-tuned": GridSearchCV(KernelRidge(kernel="rbf"), {
+            "alpha": [1e-3, 1e-2, 1e-1, 1.0], "gamma": [0.002, 0.005, 0.01, 0.02, 0.05]}, cv=5,
+            scoring="neg_mean_squared_error"),
+        "ridge, CV-tuned": RidgeCV(alphas=np.logspace(-3, 3, 13)),
     }
 
 

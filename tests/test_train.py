@@ -148,14 +148,14 @@ def test_path_noise_of_the_repeat_set_is_reported(trained):
     assert "not measured" in repeat_scatter_line(None)
 
 
-def test_repeat_set_spreads_over_the_random_poses_in_reverse():
+def test_repeat_set_is_the_first_random_poses_in_reverse():
     from pipeline.dataset.run import repeat_pose_set
     from poses.poseset import PoseSet
 
     ps = PoseSet(rotations=np.random.default_rng(0).normal(size=(10, 3, 4)))
     rep = repeat_pose_set(ps, 4)
-    assert rep.per_pose["random_index"].tolist() == [9, 6, 3, 0]
-    assert np.array_equal(rep.rotations, ps.rotations[[9, 6, 3, 0]])
+    assert rep.per_pose["random_index"].tolist() == [3, 2, 1, 0]
+    assert np.array_equal(rep.rotations, ps.rotations[[3, 2, 1, 0]])
     assert len(repeat_pose_set(ps, 50)) == 10 and repeat_pose_set(ps, 0) is None
 
 
@@ -299,10 +299,16 @@ def test_unfinished_cache_counts_unsettled_poses_apart_from_failed(tmp_path):
         done[50:] = False  # 10 poses not settled yet
         ok[:3] = False  # 3 settled but failed
         st["done"][...], st["ok"][...] = done, ok
+        kst = f["sets/keyframes/status"]
+        kdone, kok = kst["done"][...], kst["ok"][...]
+        kdone[3], kok[3], kok[2] = False, False, False  # one keyframe in flight when the run stopped, one failed
+        kst["done"][...], kst["ok"][...] = kdone, kok
+    said = []
     with CacheReader(str(tmp_path / "c.h5")) as cache:
-        data = prepare(_cfg(tmp_path), cache)
+        data = prepare(_cfg(tmp_path), cache, said.append)
     assert data.failed == 3 and data.unsettled == 10
     assert len(data.train_idx) + len(data.test_idx) == 47
+    assert "keyframes: 2 usable (1 failed, excluded; 1 not settled yet)" in "\n".join(said)
 
 
 def test_rbf_detail_gives_each_keyframe_its_residual_and_fades_between(trained, tmp_path):

@@ -223,14 +223,17 @@ def _placement_hint(character: Character, garment: Garment, offset) -> str:
 
 
 def repeat_pose_set(random: PoseSet, count: int) -> PoseSet | None:
-    """`count` poses of the random set, evenly spread and in reverse order, settled again as the set `repeat`
-    (None for 0). Reversed, each lands in another world slot than the first time, so the two results differ by the
-    path noise alone (docs/benchmarks/equilibria_cpu.md: on the CPU the slot is what changes the path; a repeat
-    that lands in its first slot repeats its result); `random_index` pairs each with its original."""
+    """The first `count` poses of the random set, in reverse order, settled again as the set `repeat` (None for 0).
+    Reversed, each lands in another world slot than the first time (on the CPU always, when the batch size and
+    the count are even),
+    so the two results differ by the path noise alone (docs/benchmarks/equilibria_cpu.md: on the CPU the slot is
+    what changes the path). The first ones, not a spread: the random poses are independent draws, and a run cut
+    short has settled the first ones (an H100 run stopped at 504 of 5000 paired 3 of 32 spread repeats).
+    `random_index` pairs each with its original."""
     count = min(count, len(random))
     if count <= 0:
         return None
-    idx = np.unique(np.linspace(0, len(random) - 1, count).round().astype(np.int64))[::-1].copy()
+    idx = np.arange(count, dtype=np.int64)[::-1].copy()
     return PoseSet(rotations=random.rotations[idx], joint_names=random.joint_names, seed=random.seed,
                    source="repeat:random", meta={"of": "random"}, per_pose={"random_index": idx})
 

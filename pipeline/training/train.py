@@ -150,6 +150,13 @@ class TrainingData:
     vertices: int
 
 
+def _excluded(status: dict, usable: np.ndarray) -> str:
+    """'N failed, excluded' (+ the poses an unfinished cache has not settled yet, which did not fail)."""
+    unsettled = int((~status["done"].astype(bool)).sum())
+    failed = len(status["ok"]) - len(usable) - unsettled
+    return f"{failed} failed, excluded" + (f"; {unsettled} not settled yet" if unsettled else "")
+
+
 def prepare(cfg: Config, cache: CacheReader, say=lambda m: None) -> TrainingData:
     t = cfg.train
     if "random" not in cache.set_names:
@@ -175,7 +182,7 @@ def prepare(cfg: Config, cache: CacheReader, say=lambda m: None) -> TrainingData
     if "keyframes" in cache.set_names:
         kst = cache.status("keyframes")
         kok = np.flatnonzero(kst["ok"].astype(bool) & kst["done"].astype(bool))
-        say(f"  keyframes: {len(kok)} usable ({len(kst['ok']) - len(kok)} failed, excluded)")
+        say(f"  keyframes: {len(kok)} usable ({_excluded(kst, kok)})")
         if len(kok):
             nn_i, out_i = _split(len(kok), t.keyframe_test_fraction, t.random_state + 1, minimum=0)
             if len(kok) < 2:
@@ -192,7 +199,7 @@ def prepare(cfg: Config, cache: CacheReader, say=lambda m: None) -> TrainingData
     if "eval" in cache.set_names:  # frames of an animation the keyframes did not come from: never seen in any form
         est = cache.status("eval")
         eok = np.flatnonzero(est["ok"].astype(bool) & est["done"].astype(bool))
-        say(f"  eval animation: {len(eok)} usable frames ({len(est['ok']) - len(eok)} failed, excluded)")
+        say(f"  eval animation: {len(eok)} usable frames ({_excluded(est, eok)})")
         if len(eok):
             ev = _read_set(cache, "eval", eok)
             ev.name = "eval animation (never seen)"
