@@ -13,33 +13,24 @@ in which contact forces are summed). Printed beside it: how far LBS alone moves 
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
 
-from pipeline.bench.common import benchmark_poses
 from pipeline.bench.equilibrium import mean_mm, settle_variant
-from pipeline.config import load_config
-from pipeline.dataset.run import load_authored_garment
+from pipeline.bench.probe import load_probe, probe_parser
 from poses import rotations as rot
 from sim.character import Character
 from sim.skinning import compute_skin_weights, inverse_lbs, lbs
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="configs/tshirt.toml")
-    ap.add_argument("--device", default="cpu")
+    ap = probe_parser(__doc__)
     ap.add_argument("--angles", default="0.5,2", help="comma list of joint perturbations, degrees")
-    ap.add_argument("--edge-cm", type=float, default=2.6, help="remesh edge (0: the full garment)")
-    ap.add_argument("--poses", default="2,1,1", help="random, keyframe, limit poses of the benchmark set")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    cfg = load_config(args.config, [])
-    g = load_authored_garment(cfg, args.edge_cm)
+    cfg, g, poses, labels = load_probe(args)
     ch = Character()
-    poses, labels = benchmark_poses(cfg, ch, *map(int, args.poses.split(",")))
     angles = [float(a) for a in args.angles.split(",")]
     rng = np.random.default_rng(args.seed)
     n, j = poses.shape[:2]
@@ -49,7 +40,7 @@ def main() -> None:
         axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
         batch.append(rot.normalize(rot.multiply(poses, rot.from_rotvec(axis * np.radians(a)))))
     allp = np.concatenate(batch)
-    print(f"{n} poses ({', '.join(labels)}), {len(g.vertices)} vertices, device {args.device}; angles {angles} deg")
+    print(f"angles {angles} deg")
     t0 = time.perf_counter()
     r = settle_variant(cfg, g, allp, args.device, {})
     skin = compute_skin_weights(r["rest"], g.faces, ch)  # as the dataset does: on the rest drape

@@ -11,33 +11,21 @@ static friction alone can hold a continuum of states.
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import time
 
 import numpy as np
 
-from pipeline.bench.common import benchmark_poses
 from pipeline.bench.equilibrium import mean_mm, settle_variant
-from pipeline.config import load_config
-from pipeline.dataset.run import load_authored_garment
-from sim.character import Character
+from pipeline.bench.probe import load_probe, probe_parser
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="configs/tshirt.toml")
-    ap.add_argument("--device", default="cpu")
+    ap = probe_parser(__doc__)
     ap.add_argument("--substeps", default="10,20", help="the two substep counts A and B")
     ap.add_argument("--frictions", default="0.3,0", help="comma list of contact frictions")
-    ap.add_argument("--edge-cm", type=float, default=2.6, help="remesh edge (0: the full garment)")
-    ap.add_argument("--poses", default="2,1,1", help="random, keyframe, limit poses of the benchmark set")
     args = ap.parse_args()
-    cfg = load_config(args.config, [])
-    g = load_authored_garment(cfg, args.edge_cm)
-    poses, labels = benchmark_poses(cfg, Character(), *map(int, args.poses.split(",")))
+    cfg, g, poses, labels = load_probe(args)
     lo, hi = (int(n) for n in args.substeps.split(","))
-    print(f"{len(poses)} poses ({', '.join(labels)}), {len(g.vertices)} vertices, device {args.device}")
     print("| friction | A-B mm | M from A | result from M | result from A | result from B | residual A / B / M |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for mu in (float(f) for f in args.frictions.split(",")):

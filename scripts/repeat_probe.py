@@ -8,29 +8,17 @@ equilibria_cpu.md).
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
 
-from pipeline.bench.common import benchmark_poses
 from pipeline.bench.equilibrium import mean_mm, settle_variant
-from pipeline.config import load_config
-from pipeline.dataset.run import load_authored_garment
-from sim.character import Character
+from pipeline.bench.probe import load_probe, probe_parser
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="configs/tshirt.toml")
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument("--edge-cm", type=float, default=0.0, help="remesh edge (0: the full garment)")
-    ap.add_argument("--poses", default="1,1,0", help="random, keyframe, limit poses of the benchmark set")
-    args = ap.parse_args()
-    cfg = load_config(args.config, [])
-    g = load_authored_garment(cfg, args.edge_cm)
-    poses, labels = benchmark_poses(cfg, Character(), *map(int, args.poses.split(",")))
-    print(f"{len(poses)} poses ({', '.join(labels)}), {len(g.vertices)} vertices, device {args.device}", flush=True)
+    args = probe_parser(__doc__, edge_cm=0.0, poses="1,1,0").parse_args()
+    cfg, g, poses, labels = load_probe(args)
     t0 = time.perf_counter()
     a = settle_variant(cfg, g, poses, args.device, {})
     b = settle_variant(cfg, g, poses[::-1].copy(), args.device, {})

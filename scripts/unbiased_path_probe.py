@@ -11,36 +11,23 @@ docs/benchmarks/unbiased_path.md.
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
 import itertools
 import time
 
 import numpy as np
 
-from pipeline.bench.common import benchmark_poses
 from pipeline.bench.equilibrium import mean_mm, settle_variant
-from pipeline.config import load_config
-from pipeline.dataset.run import load_authored_garment
-from sim.character import Character
+from pipeline.bench.probe import load_probe, probe_parser
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default="configs/tshirt.toml")
-    ap.add_argument("--device", default="cpu")
+    ap = probe_parser(__doc__)
     ap.add_argument("--substeps", default="5,20", help="comma list of substep counts")
     ap.add_argument("--modes", default="still,start", help="settle.unbiased_from values to compare")
-    ap.add_argument("--edge-cm", type=float, default=2.6, help="remesh edge (0: the full garment)")
-    ap.add_argument("--poses", default="2,1,1", help="random, keyframe, limit poses of the benchmark set")
     ap.add_argument("--max-frames", type=int, default=300)
     args = ap.parse_args()
-    cfg = load_config(args.config, [])
-    cfg = dataclasses.replace(cfg, settle=dataclasses.replace(cfg.settle, max_frames=args.max_frames))
-    g = load_authored_garment(cfg, args.edge_cm)
-    poses, labels = benchmark_poses(cfg, Character(), *map(int, args.poses.split(",")))
+    cfg, g, poses, labels = load_probe(args, max_frames=args.max_frames)
     subs = [int(n) for n in args.substeps.split(",")]
-    print(f"{len(poses)} poses ({', '.join(labels)}), {len(g.vertices)} vertices, device {args.device}")
     print("| unbiased_from | substeps | frames (per pose) | residual p90 | lowest point cm | wall s |")
     print("| --- | --- | --- | --- | --- | --- |")
     runs = {}
