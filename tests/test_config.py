@@ -20,6 +20,7 @@ def test_overrides_apply_and_are_typed():
     (["settle.iteratons=3"], "unknown key settle.iteratons"),
     (["nosuch.x=1"], "unknown section"),
     (["poses.count=-5"], "poses.count must be positive"),
+    (["poses.repeat_count=-1"], "poses.repeat_count and poses.preview_repeat_count must be >= 0"),
     (["run.solver='magic'"], "unknown solver 'magic'"),
     (["settle.batch_size=8"], "settle.batch_size is now run.batch_size"),
     (["settle.iterations=1.5"], "expected an integer"),
