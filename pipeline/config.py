@@ -392,6 +392,7 @@ def validate(cfg: Config) -> None:
         (cfg.train.activation in ("relu", "tanh", "logistic", "identity"), "train.activation: relu, tanh, logistic "
                                                                            "or identity"),
         (all(isinstance(h, int) and h > 0 for h in cfg.train.hidden_layers), "train.hidden_layers: positive ints"),
+        (cfg.train.learner in ("mlp", "kernel_ridge"), f"train.learner: mlp or kernel_ridge, got {cfg.train.learner!r}"),
     ]
     checks += _other_checks(cfg)
     for ok, msg in checks:

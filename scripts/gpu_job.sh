@@ -6,7 +6,8 @@
 # Stages, most wanted first: the equilibrium study (docs/benchmarks/equilibrium.md),
 # a production-rate run of the default dataset (stopped with SIGINT after PROD_S seconds; the cache stays resumable),
 # then the sweep against the equilibrium reference (docs/benchmarks/README.md); fidelity (issue 15): the
-# production set with keyframes and the eval animation, its PCA export (scripts/export_pca.py), train, learning curve;
+# production set with keyframes and the eval animation, its PCA export (scripts/export_pca.py), train, learning curve,
+# train with the kernel ridge learner, train per region;
 # unbiased: the default dataset for UB_S seconds with settle.unbiased_from = start and = still, side by side.
 set -u
 RES=${RES:-/tmp/results}
@@ -82,6 +83,9 @@ python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
   > "$RES/fidelity/learning_curve.log" 2>&1
 rc=$?; echo "fidelity curve end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 fi
+python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr.npz --set "train.learner='kernel_ridge'" \
+  --report "$RES/fidelity/train_kernel_ridge_report.md" > "$RES/fidelity/train_kernel_ridge.log" 2>&1
+rc=$?; echo "fidelity train kernel ridge end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_regions.npz --set "train.regions='bone_groups'" \
   --report "$RES/fidelity/train_regions_report.md" > "$RES/fidelity/train_regions.log" 2>&1
 rc=$?; echo "fidelity train regions end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle

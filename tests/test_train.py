@@ -379,3 +379,33 @@ def test_per_region_model_trains_saves_and_exports(tmp_path):
     coeffs, low = ort.InferenceSession(str(tmp_path / "model.onnx")).run(None, {"features": feats})
     want = e.predict(ps.rotations, use_nn=False).reshape(len(feats), -1)
     assert np.abs(low - want).max() < 1e-3 * np.abs(want).max()
+
+
+def test_kernel_ridge_learner_trains_saves_and_exports(tmp_path):
+    """train.learner = kernel_ridge: the width and ridge picked by cross-validation from the grid, the smooth
+    low-rank map recovered, a saved model predicting the same, and the hand-made ONNX kernel graph matching numpy
+    (also for poses outside the training range, where the features are clamped)."""
+    import onnxruntime as ort
+
+    from pipeline.training.model import KR_ALPHAS, KR_GAMMA_TIMES_FEATURES
+
+    make_cache(tmp_path / "c.h5", n_random=300)
+    s = run_train(_cfg(tmp_path, "train.learner='kernel_ridge'"))
+    assert s["learner"].startswith("kernel ridge")
+    r = s["sets"]["held-out random poses"]["errors_mm"]
+    assert r["PCA + MLP"]["mean"] < 0.1 * r["mean delta"]["mean"]
+    model = load_model(str(tmp_path / "model.npz"))
+    e = model.estimator
+    assert e.learner == "kernel_ridge" and e.kr_alpha_ in KR_ALPHAS
+    assert any(np.isclose(e.kr_gamma_ * len(e.x_mean_), c) for c in KR_GAMMA_TIMES_FEATURES)
+    assert not e.weights_ and e.kr_support_.shape == (len(e.kr_dual_), len(e.x_mean_))
+    ps, _ = sample_poses(6, 5, JOINTS, Character().bind_rotations)
+    q = np.concatenate([ps.rotations, np.roll(ps.rotations, 1, axis=2)])  # the second half: far outside the range
+    assert np.array_equal(model.predict(q), load_model(str(tmp_path / "model.npz")).predict(q))
+    feats = e.features(q).astype(np.float32)
+    coeffs, low = ort.InferenceSession(str(tmp_path / "model.onnx")).run(None, {"features": feats})
+    assert np.abs(coeffs - e.predict_coeffs(q)).max() < 1e-3 * np.abs(e.predict_coeffs(q)).max()
+    want = e.predict(q, use_nn=False).reshape(len(feats), -1)
+    assert np.abs(low - want).max() < 1e-3 * np.abs(want).max()
+    with pytest.raises(UserError, match="kernel_ridge works with train.regions = none only"):
+        run_train(_cfg(tmp_path, "train.learner='kernel_ridge'", "train.regions='bone_groups'"))

@@ -30,6 +30,8 @@ from pipeline.errors import UserError
 
 MODEL_FORMAT = "clothgen.nearest_neighbor_model"
 MODEL_VERSION = 1
+KR_ALPHAS = (1e-3, 1e-2, 1e-1, 1.0)  # kernel ridge: the ridge values cross-validation picks from
+KR_GAMMA_TIMES_FEATURES = (0.1, 0.3, 0.6, 1.2, 3.0)  # and the RBF widths, gamma x number of features
 ACTIVATIONS = {
     "relu": lambda x: np.maximum(x, 0.0),
     "tanh": np.tanh,
@@ -67,15 +69,17 @@ class NearestNeighborDeformer(BaseEstimator):
     Model idea: Gaussian radial basis functions of width nn_falloff * key spacing (1 x when 0) on every keyframe,
     weights solved so each keyframe gets exactly its own residual back); regions: "none" (one PCA and one MLP for
     the garment) or "bone_groups" (one PCA of n_components and one MLP per bone group, each fed only its own joints,
-    blended by skin weight: pipeline.training.regions; fit then needs `vertex_shares`); joints: the joints whose rotations are
+    blended by skin weight: pipeline.training.regions; fit then needs `vertex_shares`); learner: "mlp" or
+    "kernel_ridge" (pose -> coefficients by RBF kernel ridge regression, width and regularisation chosen by 5-fold
+    cross-validation on the training poses: docs/benchmarks/fidelity.md; regions = none only); joints: the joints whose rotations are
     the pose features (`clothgen train` fills in the dataset's poses.joints when empty); random_state: PCA, MLP;
     incremental_pca_batch > 0: IncrementalPCA over batches of this size."""
 
     def __init__(self, n_components: int = 64, hidden_layers: tuple = (256, 256), activation: str = "tanh",
                  alpha: float = 1e-4, learning_rate_init: float = 1e-3, max_iter: int = 2000, batch_size: int = 256,
                  validation_fraction: float = 0.1, knn_k: int = 1, nn_residual: str = "prediction",
-                 nn_falloff: float = 1.0, detail: str = "nearest", regions: str = "none", joints: tuple = (),
-                 random_state: int = 0, incremental_pca_batch: int = 0):
+                 nn_falloff: float = 1.0, detail: str = "nearest", regions: str = "none", learner: str = "mlp",
+                 joints: tuple = (), random_state: int = 0, incremental_pca_batch: int = 0):
         self.n_components = n_components
         self.hidden_layers = hidden_layers
         self.activation = activation
@@ -89,6 +93,7 @@ class NearestNeighborDeformer(BaseEstimator):
         self.nn_falloff = nn_falloff
         self.detail = detail
         self.regions = regions
+        self.learner = learner
         self.joints = joints
         self.random_state = random_state
         self.incremental_pca_batch = incremental_pca_batch
@@ -101,6 +106,10 @@ class NearestNeighborDeformer(BaseEstimator):
             raise ValueError(f"train.nn_residual must be prediction or reconstruction, got {self.nn_residual!r}")
         if self.regions not in ("none", "bone_groups"):
             raise ValueError(f"train.regions must be none or bone_groups, got {self.regions!r}")
+        if self.learner not in ("mlp", "kernel_ridge"):
+            raise ValueError(f"train.learner must be mlp or kernel_ridge, got {self.learner!r}")
+        if self.learner == "kernel_ridge" and self.regions != "none":
+            raise ValueError("train.learner = kernel_ridge works with train.regions = none only")
         if self.detail not in ("nearest", "rbf"):
             raise ValueError(f"train.detail must be nearest or rbf, got {self.detail!r}")
         if self.knn_k < 1:
@@ -160,16 +169,14 @@ class NearestNeighborDeformer(BaseEstimator):
                 + ")" if self.region_info_ else ""))
         # one global output scale keeps the MSE proportional to the vertex error (the bases are orthonormal)
         self.y_scale_ = float(np.sqrt(np.mean(parts[0][2][:, 0] ** 2))) or 1.0
-        nets = [self._fit_mlp(xs[:, cols], c / self.y_scale_) for _name, cols, c in parts]
-        self.weights_, self.biases_ = _block_diagonal([(cols, net) for (_n, cols, _c), net in zip(parts, nets)],
-                                                      xs.shape[1])
-        self.mlp_iterations_ = int(max(net.n_iter_ for net in nets))
-        scores = [max(net.validation_scores_) for net in nets if getattr(net, "validation_scores_", None)]
-        self.mlp_validation_ = float(np.mean(scores)) if scores else float("nan")
-        say(f"MLP: {self.mlp_iterations_} epochs" + (f", validation R^2 {self.mlp_validation_:.4f}" if scores else
-                                                     f", no early stopping ({n} poses)")
-            + (f" ({len(nets)} networks, one per region)" if len(nets) > 1 else ""))
-
+        self.kr_support_ = self.kr_dual_ = None
+        self.kr_gamma_ = self.kr_alpha_ = float("nan")
+        if p.learner == "kernel_ridge":
+            self._fit_kernel_ridge(xs, parts[0][2] / self.y_scale_, say)
+            self.weights_, self.biases_ = [], []
+            self.mlp_iterations_, self.mlp_validation_ = 0, float("nan")
+        else:
+            self._fit_mlps(xs, parts, say)
         self.keys_ = np.zeros((0, self.basis_.shape[0]))
         self.values_ = np.zeros((0, 3 * v))
         self.key_spacing_ = 1.0
@@ -178,6 +185,18 @@ class NearestNeighborDeformer(BaseEstimator):
             say(f"nearest neighbours: {len(self.keys_)} keyframes, k = {p.knn_k}, residual = {p.nn_residual}, "
                 f"detail = {p.detail}")
         return self
+
+    def _fit_mlps(self, xs: np.ndarray, parts: list, say) -> None:
+        """One MLP per part (the garment, or each region on its own joints), stored as one block-diagonal MLP."""
+        nets = [self._fit_mlp(xs[:, cols], c / self.y_scale_) for _name, cols, c in parts]
+        self.weights_, self.biases_ = _block_diagonal([(cols, net) for (_n, cols, _c), net in zip(parts, nets)],
+                                                      xs.shape[1])
+        self.mlp_iterations_ = int(max(net.n_iter_ for net in nets))
+        scores = [max(net.validation_scores_) for net in nets if getattr(net, "validation_scores_", None)]
+        self.mlp_validation_ = float(np.mean(scores)) if scores else float("nan")
+        say(f"MLP: {self.mlp_iterations_} epochs" + (f", validation R^2 {self.mlp_validation_:.4f}" if scores else
+                                                     f", no early stopping ({len(xs)} poses)")
+            + (f" ({len(nets)} networks, one per region)" if len(nets) > 1 else ""))
 
     def _fit_pca(self, read: Callable[[int, int], np.ndarray], n: int, v: int) -> np.ndarray:
         """One PCA for the whole garment (IncrementalPCA over batches when asked); the training coefficients."""
@@ -250,6 +269,24 @@ class NearestNeighborDeformer(BaseEstimator):
         self.explained_variance_ratio_ = r * explained / max(float(r.sum()), 1e-12)
         return parts
 
+    def _fit_kernel_ridge(self, xs: np.ndarray, y: np.ndarray, say) -> None:
+        """RBF kernel ridge regression of the scaled coefficients on the standardised features; the kernel width
+        (as a multiple of 1 / features, so the grid fits any joint count) and the ridge by 5-fold CV."""
+        from sklearn.kernel_ridge import KernelRidge
+        from sklearn.model_selection import GridSearchCV, KFold
+
+        f = xs.shape[1]
+        grid = {"alpha": list(KR_ALPHAS), "gamma": [c / f for c in KR_GAMMA_TIMES_FEATURES]}
+        folds = KFold(n_splits=min(5, len(xs)), shuffle=True, random_state=self.random_state)
+        search = GridSearchCV(KernelRidge(kernel="rbf"), grid, cv=folds, scoring="neg_mean_squared_error")
+        search.fit(xs, y)
+        best = search.best_estimator_
+        self.kr_support_ = xs.copy()
+        self.kr_dual_ = np.asarray(best.dual_coef_, dtype=np.float64).reshape(len(xs), -1)
+        self.kr_gamma_, self.kr_alpha_ = float(best.gamma), float(best.alpha)
+        say(f"kernel ridge: RBF gamma {self.kr_gamma_:.4g} (= {self.kr_gamma_ * f:.2g} / features), alpha "
+            f"{self.kr_alpha_:g}, by 5-fold cross-validation over {len(xs)} poses")
+
     def _fit_mlp(self, x: np.ndarray, y: np.ndarray):
         from sklearn.neural_network import MLPRegressor
 
@@ -306,6 +343,10 @@ class NearestNeighborDeformer(BaseEstimator):
         self._check()
         x = (self.features(rotations) - self.x_mean_) / self.x_scale_
         h = np.clip(x, self.x_min_, self.x_max_)  # no extrapolation beyond the training range
+        if self.learner == "kernel_ridge":
+            s = self.kr_support_
+            d2 = (h * h).sum(1)[:, None] + (s * s).sum(1)[None] - 2.0 * h @ s.T
+            return (np.exp(-self.kr_gamma_ * np.maximum(d2, 0.0)) @ self.kr_dual_) * self.y_scale_
         act = ACTIVATIONS[self.activation]
         for i, (w, b) in enumerate(zip(self.weights_, self.biases_)):
             h = h @ w + b
@@ -387,7 +428,7 @@ class GarmentModel:
         meta = {"format": MODEL_FORMAT, "version": MODEL_VERSION, "params": params,
                 "y_scale": e.y_scale_, "key_spacing": e.key_spacing_, "layers": len(e.weights_),
                 "mlp_iterations": e.mlp_iterations_, "mlp_validation_r2": e.mlp_validation_,
-                "regions": e.region_info_}
+                "regions": e.region_info_, "kr_gamma": e.kr_gamma_, "kr_alpha": e.kr_alpha_}
         s = self.skinning
         arrays = {"meta_json": np.asarray(json.dumps(meta)), "mean": e.mean_, "basis": e.basis_,
                   "explained_variance_ratio": e.explained_variance_ratio_, "x_mean": e.x_mean_,
@@ -399,6 +440,8 @@ class GarmentModel:
             arrays["proj"], arrays["proj_offset"] = e.proj_, e.proj_offset_
         for i, (w, b) in enumerate(zip(e.weights_, e.biases_)):
             arrays[f"w{i}"], arrays[f"b{i}"] = w, b
+        if e.learner == "kernel_ridge":
+            arrays["kr_support"], arrays["kr_dual"] = e.kr_support_, e.kr_dual_
         save_npz_atomic(path, arrays)
 
 
@@ -429,6 +472,9 @@ def load_model(path: str) -> GarmentModel:
         m.mlp_iterations_ = int(meta["mlp_iterations"])
         m.mlp_validation_ = float(meta["mlp_validation_r2"])
         m.region_info_ = list(meta.get("regions", []))
+        m.kr_gamma_, m.kr_alpha_ = float(meta.get("kr_gamma", "nan")), float(meta.get("kr_alpha", "nan"))
+        m.kr_support_ = np.asarray(data["kr_support"]) if "kr_support" in data.files else None
+        m.kr_dual_ = np.asarray(data["kr_dual"]) if "kr_dual" in data.files else None
         if "proj" in data.files:
             m.proj_, m.proj_offset_ = np.asarray(data["proj"]), np.asarray(data["proj_offset"])
         else:  # one orthonormal basis

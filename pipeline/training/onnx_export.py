@@ -1,6 +1,6 @@
 """ONNX export of the low-frequency path: pose features -> clamp/standardise -> MLP -> coefficients -> deltas.
 
-skl2onnx converts the trained MLPRegressor; small hand-made graphs before (standardise and clamp to the training
+skl2onnx converts the trained MLPRegressor (train.learner = kernel_ridge: a hand-made kernel graph instead); small hand-made graphs before (standardise and clamp to the training
 range) and after (output scale, PCA basis and mean) are joined to it with onnx.compose. The nearest-neighbour lookup
 stays outside the graph, as in the engine.
 Inputs: `features` (N, 6 * joints) float32, the 6D rotations of the model's joints (`NearestNeighborDeformer.features`).
@@ -37,9 +37,12 @@ def export_onnx(model, path: str, opset: int = 17) -> str:
         [helper.make_tensor_value_info("x", TensorProto.FLOAT, [None, d])],
         [const("x_mean", model.x_mean_), const("x_scale", model.x_scale_), const("x_min", model.x_min_),
          const("x_max", model.x_max_)])
-    mlp = convert_sklearn(model.mlp_estimator(), initial_types=[("x", FloatTensorType([None, d]))],
-                          final_types=[("y_mlp", FloatTensorType([None, k]))], target_opset=opset)
-    _fix_output_width(mlp, k)
+    if model.learner == "kernel_ridge":
+        mlp = _kernel_ridge_model(model, opset)
+    else:
+        mlp = convert_sklearn(model.mlp_estimator(), initial_types=[("x", FloatTensorType([None, d]))],
+                              final_types=[("y_mlp", FloatTensorType([None, k]))], target_opset=opset)
+        _fix_output_width(mlp, k)
     mlp_out = mlp.graph.output[0].name
     post = helper.make_graph(
         [helper.make_node("Mul", ["y", "y_scale"], ["coeffs"]), helper.make_node("MatMul", ["coeffs", "basis"], ["t3"]),
@@ -60,6 +63,33 @@ def export_onnx(model, path: str, opset: int = 17) -> str:
     with atomic_path(path) as tmp:
         onnx.save(merged, tmp)
     return path
+
+
+def _kernel_ridge_model(model, opset: int):
+    """x (N, F) -> y_kr (N, K): exp(-gamma |x - s|^2) @ dual over the support poses s, with |x - s|^2 expanded as
+    |x|^2 + |s|^2 - 2 x.s (matrix products only; clamped at 0 like the numpy path)."""
+    from onnx import TensorProto, helper, numpy_helper
+
+    s = np.asarray(model.kr_support_, dtype=np.float64)
+    d, k = s.shape[1], model.kr_dual_.shape[1]
+
+    def const(name, arr):
+        t = numpy_helper.from_array(np.asarray(arr, dtype=np.float32))
+        t.name = name
+        return t
+
+    g = helper.make_graph(
+        [helper.make_node("Mul", ["x", "x"], ["xx"]), helper.make_node("MatMul", ["xx", "ones"], ["x2"]),
+         helper.make_node("MatMul", ["x", "support_t"], ["xs"]), helper.make_node("Mul", ["xs", "minus_two"], ["m"]),
+         helper.make_node("Add", ["m", "x2"], ["t"]), helper.make_node("Add", ["t", "s2"], ["d2_raw"]),
+         helper.make_node("Max", ["d2_raw", "zero"], ["d2"]), helper.make_node("Mul", ["d2", "minus_gamma"], ["e"]),
+         helper.make_node("Exp", ["e"], ["kern"]), helper.make_node("MatMul", ["kern", "dual"], ["y_kr"])],
+        "kernel_ridge", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [None, d])],
+        [helper.make_tensor_value_info("y_kr", TensorProto.FLOAT, [None, k])],
+        [const("ones", np.ones((d, 1))), const("support_t", s.T), const("minus_two", np.asarray(-2.0)),
+         const("s2", (s * s).sum(1)[None]), const("zero", np.asarray(0.0)),
+         const("minus_gamma", np.asarray(-model.kr_gamma_)), const("dual", model.kr_dual_)])
+    return helper.make_model(g, opset_imports=[helper.make_opsetid("", opset)], ir_version=8)
 
 
 def _fix_output_width(model, k: int) -> None:

@@ -74,7 +74,7 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
              f"{summary['train']} for training, {summary['test']} held out. Garment: {summary['vertices']} "
              f"vertices.", "",
              f"PCA: K = {summary['n_components']} components explain {100 * summary['explained_variance']:.2f} % of "
-             f"the rest-space delta variance. MLP: {summary['mlp_epochs']} epochs. Nearest-neighbour set: "
+             f"the rest-space delta variance. Learner (the rows 'PCA + MLP'): {summary['learner']}. Nearest-neighbour set: "
              f"{summary['keyframes_nn']} keyframes. Fit time {summary['fit_s']:.1f} s.", "",
              "Vertex error against the simulation, world space, mm (PCA reconstruction is the floor the basis allows).",
              "", repeat_scatter_line(summary.get("repeat_scatter")) + ".", ""]

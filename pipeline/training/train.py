@@ -270,8 +270,10 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
     incremental = estimator.incremental_pca_batch > 0
     rot_train = cache.rotations("random")[train_idx]
     reader = lambda i0, i1: cache.deltas("random", train_idx[i0:i1]).astype(np.float64)
-    say(f"  training on {len(train_idx)} poses ({'IncrementalPCA' if incremental else 'PCA'}, K = {k}, MLP "
-        f"{'x'.join(map(str, t.hidden_layers))} {t.activation}); evaluating on {len(test_idx)} held-out poses")
+    learner = ("kernel ridge (RBF)" if t.learner == "kernel_ridge"
+               else f"MLP {'x'.join(map(str, t.hidden_layers))} {t.activation}")
+    say(f"  training on {len(train_idx)} poses ({'IncrementalPCA' if incremental else 'PCA'}, K = {k}, {learner}); "
+        f"evaluating on {len(test_idx)} held-out poses")
     t0 = time.perf_counter()
     try:
         estimator.fit(rot_train, reader, key_rot, key_del, log=lambda m: say("  " + m),
@@ -304,12 +306,19 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
                "explained_variance": float(estimator.explained_variance_ratio_.sum()), "fit_s": fit_s,
                "mlp_epochs": estimator.mlp_iterations_, "keyframes_nn": int(len(estimator.keys_)), "sets": results,
                "inference_us": cost, "outputs": outputs, "onnx_error": onnx_error,
-               "repeat_scatter": repeat_scatter_mm(cache)}
+               "repeat_scatter": repeat_scatter_mm(cache), "learner": learner_summary(estimator)}
     from pipeline.training.report import write_report
 
     summary["outputs"].append(write_report(report, model, summary, eval_sets, errors_by_set))
     say(format_train_summary(summary))
     return summary
+
+
+def learner_summary(e) -> str:
+    """What maps the pose to the coefficients (the rows "PCA + MLP" of the tables are this learner's)."""
+    if e.learner == "kernel_ridge":
+        return f"kernel ridge, RBF gamma {e.kr_gamma_:.4g}, alpha {e.kr_alpha_:g} (5-fold CV)"
+    return f"MLP {'x'.join(str(w.shape[1]) for w in e.weights_[:-1])} {e.activation}, {e.mlp_iterations_} epochs"
 
 
 def repeat_scatter_line(r: dict | None) -> str:
@@ -327,7 +336,7 @@ def format_train_summary(s: dict) -> str:
              f"{s['train']} training poses, {s['test']} held out, {s['failed']} failed poses excluded"
              + (f" ({s['unsettled']} not settled yet: an unfinished cache)" if s.get("unsettled") else "") + "; "
              f"K = {s['n_components']} components explain {100 * s['explained_variance']:.2f} %; "
-             f"fit {s['fit_s']:.1f} s ({s['mlp_epochs']} MLP epochs); {s['keyframes_nn']} keyframes in the NN set"]
+             f"fit {s['fit_s']:.1f} s ({s['learner']}); {s['keyframes_nn']} keyframes in the NN set"]
     for name, r in s["sets"].items():
         lines.append(f"{name} ({r['poses']} poses), vertex error mm:   mean     p95     max   > 5 mm")
         for method, e in r["errors_mm"].items():
