@@ -393,6 +393,8 @@ def validate(cfg: Config) -> None:
                                                                            "or identity"),
         (all(isinstance(h, int) and h > 0 for h in cfg.train.hidden_layers), "train.hidden_layers: positive ints"),
         (cfg.train.learner in ("mlp", "kernel_ridge"), f"train.learner: mlp or kernel_ridge, got {cfg.train.learner!r}"),
+        (cfg.train.learner != "kernel_ridge" or cfg.train.regions == "none",
+         "train.learner = kernel_ridge works with train.regions = none only"),
     ]
     checks += _other_checks(cfg)
     for ok, msg in checks:

@@ -71,8 +71,8 @@ class NearestNeighborDeformer(BaseEstimator):
     the garment) or "bone_groups" (one PCA of n_components and one MLP per bone group, each fed only its own joints,
     blended by skin weight: pipeline.training.regions; fit then needs `vertex_shares`); learner: "mlp" or
     "kernel_ridge" (pose -> coefficients by RBF kernel ridge regression, width and regularisation chosen by 5-fold
-    cross-validation on the training poses: docs/benchmarks/fidelity.md; regions = none only); joints: the joints whose rotations are
-    the pose features (`clothgen train` fills in the dataset's poses.joints when empty); random_state: PCA, MLP;
+    cross-validation on the training poses: docs/benchmarks/fidelity.md; regions = none only); joints: the joints
+    whose rotations are the pose features (`clothgen train` fills in the dataset's poses.joints when empty); random_state: PCA, MLP;
     incremental_pca_batch > 0: IncrementalPCA over batches of this size."""
 
     def __init__(self, n_components: int = 64, hidden_layers: tuple = (256, 256), activation: str = "tanh",

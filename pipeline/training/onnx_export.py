@@ -1,7 +1,7 @@
 """ONNX export of the low-frequency path: pose features -> clamp/standardise -> MLP -> coefficients -> deltas.
 
-skl2onnx converts the trained MLPRegressor (train.learner = kernel_ridge: a hand-made kernel graph instead); small hand-made graphs before (standardise and clamp to the training
-range) and after (output scale, PCA basis and mean) are joined to it with onnx.compose. The nearest-neighbour lookup
+skl2onnx converts the trained MLPRegressor (train.learner = kernel_ridge: a hand-made kernel graph instead); small
+hand-made graphs before (standardise and clamp to the training range) and after (output scale, PCA basis and mean) are joined to it with onnx.compose. The nearest-neighbour lookup
 stays outside the graph, as in the engine.
 Inputs: `features` (N, 6 * joints) float32, the 6D rotations of the model's joints (`NearestNeighborDeformer.features`).
 Outputs: `coeffs` (N, K) and `low_frequency_deltas` (N, 3 V), rest space, cm.
@@ -17,26 +17,19 @@ from poses.atomic import atomic_path
 def export_onnx(model, path: str, opset: int = 17) -> str:
     """`model`: a fitted NearestNeighborDeformer (trained now or loaded from a file). Written atomically."""
     import onnx
-    from onnx import TensorProto, compose, helper, numpy_helper
+    from onnx import TensorProto, compose, helper
     from skl2onnx import convert_sklearn
     from skl2onnx.common.data_types import FloatTensorType
 
     d = len(model.x_mean_)
     k = model.basis_.shape[0]
-    f32 = lambda a: numpy_helper.from_array(np.asarray(a, dtype=np.float32))
-
-    def const(name, arr):
-        t = f32(arr)
-        t.name = name
-        return t
-
     pre = helper.make_graph(
         [helper.make_node("Sub", ["features", "x_mean"], ["t0"]), helper.make_node("Div", ["t0", "x_scale"], ["t1"]),
          helper.make_node("Max", ["t1", "x_min"], ["t2"]), helper.make_node("Min", ["t2", "x_max"], ["x"])],
         "standardise", [helper.make_tensor_value_info("features", TensorProto.FLOAT, [None, d])],
         [helper.make_tensor_value_info("x", TensorProto.FLOAT, [None, d])],
-        [const("x_mean", model.x_mean_), const("x_scale", model.x_scale_), const("x_min", model.x_min_),
-         const("x_max", model.x_max_)])
+        [_const("x_mean", model.x_mean_), _const("x_scale", model.x_scale_), _const("x_min", model.x_min_),
+         _const("x_max", model.x_max_)])
     if model.learner == "kernel_ridge":
         mlp = _kernel_ridge_model(model, opset)
     else:
@@ -50,7 +43,7 @@ def export_onnx(model, path: str, opset: int = 17) -> str:
         "reconstruct", [helper.make_tensor_value_info("y", TensorProto.FLOAT, [None, k])],
         [helper.make_tensor_value_info("coeffs", TensorProto.FLOAT, [None, k]),
          helper.make_tensor_value_info("low_frequency_deltas", TensorProto.FLOAT, [None, model.basis_.shape[1]])],
-        [const("y_scale", np.asarray(model.y_scale_)), const("basis", model.basis_), const("mean", model.mean_)])
+        [_const("y_scale", np.asarray(model.y_scale_)), _const("basis", model.basis_), _const("mean", model.mean_)])
     # the hand-made graphs use the same operator set version skl2onnx chose for the MLP
     main = next((o.version for o in mlp.opset_import if o.domain in ("", "ai.onnx")), opset)
     opsets = [helper.make_opsetid("", main)]
@@ -65,19 +58,22 @@ def export_onnx(model, path: str, opset: int = 17) -> str:
     return path
 
 
+def _const(name: str, arr):
+    """A named float32 initializer."""
+    from onnx import numpy_helper
+
+    t = numpy_helper.from_array(np.asarray(arr, dtype=np.float32))
+    t.name = name
+    return t
+
+
 def _kernel_ridge_model(model, opset: int):
     """x (N, F) -> y_kr (N, K): exp(-gamma |x - s|^2) @ dual over the support poses s, with |x - s|^2 expanded as
     |x|^2 + |s|^2 - 2 x.s (matrix products only; clamped at 0 like the numpy path)."""
-    from onnx import TensorProto, helper, numpy_helper
+    from onnx import TensorProto, helper
 
     s = np.asarray(model.kr_support_, dtype=np.float64)
     d, k = s.shape[1], model.kr_dual_.shape[1]
-
-    def const(name, arr):
-        t = numpy_helper.from_array(np.asarray(arr, dtype=np.float32))
-        t.name = name
-        return t
-
     g = helper.make_graph(
         [helper.make_node("Mul", ["x", "x"], ["xx"]), helper.make_node("MatMul", ["xx", "ones"], ["x2"]),
          helper.make_node("MatMul", ["x", "support_t"], ["xs"]), helper.make_node("Mul", ["xs", "minus_two"], ["m"]),
@@ -86,9 +82,9 @@ def _kernel_ridge_model(model, opset: int):
          helper.make_node("Exp", ["e"], ["kern"]), helper.make_node("MatMul", ["kern", "dual"], ["y_kr"])],
         "kernel_ridge", [helper.make_tensor_value_info("x", TensorProto.FLOAT, [None, d])],
         [helper.make_tensor_value_info("y_kr", TensorProto.FLOAT, [None, k])],
-        [const("ones", np.ones((d, 1))), const("support_t", s.T), const("minus_two", np.asarray(-2.0)),
-         const("s2", (s * s).sum(1)[None]), const("zero", np.asarray(0.0)),
-         const("minus_gamma", np.asarray(-model.kr_gamma_)), const("dual", model.kr_dual_)])
+        [_const("ones", np.ones((d, 1))), _const("support_t", s.T), _const("minus_two", np.asarray(-2.0)),
+         _const("s2", (s * s).sum(1)[None]), _const("zero", np.asarray(0.0)),
+         _const("minus_gamma", np.asarray(-model.kr_gamma_)), _const("dual", model.kr_dual_)])
     return helper.make_model(g, opset_imports=[helper.make_opsetid("", opset)], ir_version=8)
 
 

@@ -224,8 +224,7 @@ def repeat_scatter_mm(cache: CacheReader) -> dict | None:
         return {"pairs": 0}
     orig = idx[both]  # h5py reads rows only in increasing order: read sorted, then line the two up
     order = np.argsort(orig)
-    first = np.empty((len(orig),) + cache.vertices("random", [0]).shape[1:])
-    first[order] = cache.vertices("random", orig[order])
+    first = cache.vertices("random", orig[order])[np.argsort(order)].astype(np.float64)
     d = 10.0 * np.linalg.norm(cache.vertices("repeat", both).astype(np.float64) - first, axis=-1).mean(axis=1)
     return {"pairs": int(len(both)), "mean_mm": float(d.mean()), "p95_mm": float(np.percentile(d, 95)),
             "max_mm": float(d.max()), "floor_mm": float(d.mean() / np.sqrt(2.0))}
