@@ -365,6 +365,7 @@ def validate(cfg: Config) -> None:
         (cfg.contact.stiffness > 0, "contact.stiffness must be positive"),
         (cfg.contact.friction >= 0, "contact.friction must be >= 0"),
         (cfg.contact.gap >= 0, "contact.gap must be >= 0"),
+        (cfg.contact.max_per_particle >= 0, "contact.max_per_particle must be >= 0 (0: Newton's default)"),
         (cfg.garment.preview_edge_cm > 0, "garment.preview_edge_cm must be positive"),
         (cfg.scene.reach_cm > 0, "scene.reach_cm must be positive"),
         (cfg.garment.offset == "auto" or len(cfg.garment.offset) == 3,
@@ -395,6 +396,8 @@ def validate(cfg: Config) -> None:
         (cfg.train.learner in ("mlp", "kernel_ridge"), f"train.learner: mlp or kernel_ridge, got {cfg.train.learner!r}"),
         (cfg.train.learner != "kernel_ridge" or cfg.train.regions == "none",
          "train.learner = kernel_ridge works with train.regions = none only"),
+        (cfg.train.features in ("local_6d", "body_matrix"),
+         f"train.features: local_6d or body_matrix, got {cfg.train.features!r}"),
     ]
     checks += _other_checks(cfg)
     for ok, msg in checks:

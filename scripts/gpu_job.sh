@@ -6,8 +6,9 @@
 # Stages, most wanted first: the equilibrium study (docs/benchmarks/equilibrium.md),
 # a production-rate run of the default dataset (stopped with SIGINT after PROD_S seconds; the cache stays resumable),
 # then the sweep against the equilibrium reference (docs/benchmarks/README.md); fidelity (issue 15): the
-# production set with keyframes and the eval animation, its PCA export (scripts/export_pca.py), train, learning curve,
-# train with the kernel ridge learner, train per region;
+# production set with keyframes and the eval animation (settled in FID_CHUNKS, a PCA export after each:
+# scripts/export_pca.py), train, train with the kernel ridge learner (local, then body_matrix features), learning
+# curve, train per region;
 # unbiased: the default dataset for UB_S seconds with settle.unbiased_from = start and = still, side by side.
 set -u
 RES=${RES:-/tmp/results}
@@ -63,29 +64,39 @@ mkdir -p "$RES/fidelity"
 python3 -m pipeline walk --out /tmp/walk.npz > /dev/null 2>&1
 python3 -m pipeline walk --motion reach --out /tmp/reach.npz > /dev/null 2>&1
 python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/fidelity/knn.log" 2>&1
-# FID_S: stop the settle (SIGINT: the .partial keeps every pose written) so that training still fits the session
-timeout -s INT "${FID_S:-100000}" python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --eval /tmp/reach.npz \
-  --no-usd --poses "${FID_POSES:-5000}" --batch "${BATCH:-1024}" --out /tmp/fid > "$RES/fidelity/dataset.log" 2>&1
-rc=$?; echo "fidelity dataset end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
+# FID_CHUNKS: settle in chunks of these many seconds (SIGINT: the .partial keeps every pose written; the same
+# command resumes it), with a PCA export of what is settled after each, so a machine taken back still leaves data
+# for scripts/compare_learners.py; then training on what the chunks finished
+for chunk in $(echo "${FID_CHUNKS:-100000}" | tr , " "); do
+timeout -s INT "$chunk" python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --eval /tmp/reach.npz \
+  --no-usd --poses "${FID_POSES:-5000}" --batch "${BATCH:-1024}" --out /tmp/fid >> "$RES/fidelity/dataset.log" 2>&1
+rc=$?; echo "fidelity dataset chunk $chunk end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
 sleep 20  # SIGINT: the writer closes the .partial before h5py can open it
-summarize_cache /tmp/fid > "$RES/fidelity/dataset_summary.txt" 2>&1; bundle
+summarize_cache /tmp/fid > "$RES/fidelity/dataset_summary.txt" 2>&1
+cache=/tmp/fid/dataset.h5; [[ -f $cache ]] || cache=/tmp/fid/dataset.h5.partial
+python3 scripts/export_pca.py "$cache" "$RES/pca" "${EXPORT_K:-128}" > "$RES/fidelity/export.log" 2>&1
+echo "fidelity export end $(date -u +%T) rc $?" >> "$RES/stages.txt"; bundle
+[[ -f /tmp/fid/dataset.h5 ]] && break
+done
 # an unfinished cache is trained on as it stands (train counts its unsettled poses apart from the failed ones)
 [[ -f /tmp/fid/dataset.h5 ]] || mv /tmp/fid/dataset.h5.partial /tmp/fid/dataset.h5
-python3 scripts/export_pca.py /tmp/fid/dataset.h5 "$RES/pca" "${EXPORT_K:-128}" > "$RES/fidelity/export.log" 2>&1
-rc=$?; echo "fidelity export end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
   --report "$RES/fidelity/train_report.md" > "$RES/fidelity/train.log" 2>&1
 rc=$?; echo "fidelity train end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 cp /tmp/fid/model.* "$RES/fidelity/" 2>/dev/null  # small (the PCA basis): for inference timings elsewhere
+python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr.npz --set "train.learner='kernel_ridge'" \
+  --report "$RES/fidelity/train_kernel_ridge_report.md" > "$RES/fidelity/train_kernel_ridge.log" 2>&1
+rc=$?; echo "fidelity train kernel ridge end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
+python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr_body.npz \
+  --set "train.learner='kernel_ridge'" --set "train.features='body_matrix'" \
+  --report "$RES/fidelity/train_kr_body_report.md" > "$RES/fidelity/train_kr_body.log" 2>&1
+rc=$?; echo "fidelity train kernel ridge body_matrix end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 if [[ "${CURVE_N-x}" != "" ]]; then  # CURVE_N= (empty) skips the curve
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
   --report "$RES/fidelity/train_report.md" --learning-curve ${CURVE_N:-250,500,1000,2000,4000} --curve-components ${CURVE_K:-64,128} \
   > "$RES/fidelity/learning_curve.log" 2>&1
 rc=$?; echo "fidelity curve end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 fi
-python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr.npz --set "train.learner='kernel_ridge'" \
-  --report "$RES/fidelity/train_kernel_ridge_report.md" > "$RES/fidelity/train_kernel_ridge.log" 2>&1
-rc=$?; echo "fidelity train kernel ridge end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_regions.npz --set "train.regions='bone_groups'" \
   --report "$RES/fidelity/train_regions_report.md" > "$RES/fidelity/train_regions.log" 2>&1
 rc=$?; echo "fidelity train regions end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle

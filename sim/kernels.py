@@ -224,3 +224,9 @@ def closest_distance(mesh: wp.uint64, points: wp.array[wp.vec3], max_dist: float
         out[i] = wp.length(points[i] - wp.mesh_eval_position(mesh, q.face, q.u, q.v))
     else:
         out[i] = max_dist
+
+
+@wp.kernel
+def track_peak_count(count: wp.array[wp.int32], peak: wp.array[wp.int32]):
+    """Keep the largest contact count seen (Newton counts every contact found, also those past the capacity)."""
+    wp.atomic_max(peak, 0, count[0])

@@ -36,6 +36,10 @@ class ContactSettings:
     friction: float = 0.3
     gap: float = 0.5  # cm of detection slack beyond the particle radius
     friction_epsilon: float = 0.01  # cm/s: below this sliding speed friction acts as static (VBD's smoothing)
+    # body-contact slots per cloth particle (Newton's soft_contact_max = this x all particles); 0 = Newton's
+    # default, one slot per particle-proxy pair. Several of Newton's per-step launches span every slot, used or not.
+    # The settle tracks the peak count and stops with ContactCapacityError rather than drop contacts.
+    max_per_particle: float = 0.0
 
 
 @dataclass

@@ -112,6 +112,17 @@ class PoseResult:
     force_residual_max: float = float("nan")
 
 
+class ContactCapacityError(RuntimeError):
+    """More body contacts than `contact.max_per_particle` leaves slots for: Newton would drop the rest."""
+
+
+def soft_contact_capacity(contact: ContactSettings, particle_count: int) -> int | None:
+    """Newton's soft_contact_max for these settings (None: its default, a slot per particle-proxy pair)."""
+    if contact.max_per_particle <= 0:
+        return None
+    return max(1, int(np.ceil(contact.max_per_particle * particle_count)))
+
+
 class BatchSettler:
     """Owns one batched model of `num_worlds` worlds and settles any number of poses through it.
 
@@ -133,8 +144,10 @@ class BatchSettler:
         model = self.scene.model
         self.model = model
         self.pipeline = newton.CollisionPipeline(model, soft_contact_gap=contact.gap,
+                                                 soft_contact_max=soft_contact_capacity(contact, model.particle_count),
                                                  include_static_kinematic_pairs=False, verify_buffers=False)
         self.contacts = self.pipeline.contacts()
+        self.contact_peak = wp.zeros(1, dtype=wp.int32, device=device)
         kw = {}
         if settings.self_contact:
             # Newton's margin + gap convention: margin = interaction distance (our radius), gap = the extra
@@ -216,7 +229,7 @@ class BatchSettler:
                       device=self.device)
             self._drive(self.state_out)
             if step % s.collide_every == 0:
-                self.pipeline.collide(self.state_in, self.contacts)
+                self._collide()
             self.solver.step(self.state_in, self.state_out, self.control, self.contacts, dt)
             if s.damping_rate > 0.0:
                 wp.launch(kernels.damp_velocity, dim=self.model.particle_count, device=self.device,
@@ -243,9 +256,26 @@ class BatchSettler:
                       inputs=[self.state_in.particle_q, self.model.edge_indices, self.model.edge_rest_length,
                               self.model.particle_world, self.world_active, self.max_strain])
         # the equilibrium residual needs the contacts of the frame's final state
-        self.pipeline.collide(self.state_in, self.contacts)
+        self._collide()
         self.meter.evaluate(self.state_in.particle_q, self.state_in.body_q, self.world_active,
                             float(s.equilibrium_tol))
+
+    def _collide(self) -> None:
+        self.pipeline.collide(self.state_in, self.contacts)
+        wp.launch(kernels.track_peak_count, dim=1, device=self.device,
+                  inputs=[self.contacts.soft_contact_count, self.contact_peak])
+
+    def check_contact_capacity(self) -> int:
+        """The peak body-contact count so far; raises ContactCapacityError if contacts were dropped."""
+        peak = int(self.contact_peak.numpy()[0])
+        capacity = int(self.pipeline.soft_contact_max)
+        if peak > capacity:
+            raise ContactCapacityError(
+                f"{peak} body contacts in one step, {capacity} slots ({capacity / self.model.particle_count:g} per "
+                f"particle): contacts past the capacity are dropped and the cloth would sink into the body; raise "
+                f"contact.max_per_particle to at least {np.ceil(10 * peak / self.model.particle_count) / 10:g} "
+                f"(0: a slot per particle-proxy pair)")
+        return peak
 
     def _frame(self) -> None:
         cuda = wp.get_device(self.device).is_cuda
@@ -302,6 +332,7 @@ class BatchSettler:
         while done_count < n:
             frame += 1
             self._frame()
+            self.check_contact_capacity()
             busy = slots.pose >= 0
             slots.last_max[busy] = self.max_disp.numpy()[busy]
             start_polish, advance, converged_now = slots.step(busy, self.above_tol.numpy(),

@@ -115,3 +115,26 @@ def test_self_contact_keeps_layers_apart(character, self_contact):
         assert gap.min() > 0.1, gap
     else:
         assert np.median(gap) < 0.1, gap
+
+
+def test_sized_contact_capacity_settles_the_same(character, coarse_shirt, poses, settled):
+    """contact.max_per_particle shrinks Newton's contact buffers (and the launches over them) far below a slot per
+    particle-proxy pair; while the peak fits, the CPU settle is the same to the bit."""
+    settings = SettleSettings(max_frames=120, transition_s=0.3)
+    s = BatchSettler(coarse_shirt.vertices, coarse_shirt.faces, character, 3, ClothMaterial(),
+                     ContactSettings(max_per_particle=2.0), settings, "cpu")
+    assert s.pipeline.soft_contact_max < s.pipeline.soft_contact_pair_count / 4
+    sized = s.run(coarse_shirt.vertices, poses)
+    assert 0 < s.check_contact_capacity() <= s.pipeline.soft_contact_max
+    np.testing.assert_array_equal(sized.positions, settled.positions)
+
+
+def test_contact_overflow_stops_the_settle(character, coarse_shirt, poses):
+    """Too few contact slots: the settle stops with an error naming the setting instead of dropping contacts."""
+    from sim.settle import ContactCapacityError
+
+    settings = SettleSettings(max_frames=5, transition_s=0.3)
+    s = BatchSettler(coarse_shirt.vertices, coarse_shirt.faces, character, 3, ClothMaterial(),
+                     ContactSettings(max_per_particle=0.01), settings, "cpu")
+    with pytest.raises(ContactCapacityError, match="contact.max_per_particle"):
+        s.run(coarse_shirt.vertices, poses)

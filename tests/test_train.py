@@ -171,7 +171,7 @@ def test_save_load_round_trip_and_onnx(trained):
 
     export_onnx(model.estimator, str(tmp_path_onnx := tmp / "from_saved.onnx"))  # a saved model exports too
     e = model.estimator
-    feats = e.features(ps.rotations).astype(np.float32)
+    feats = e.pose_features(ps.rotations).astype(np.float32)
     want = e.predict(ps.rotations, use_nn=False).reshape(len(feats), -1)
     for path in (tmp / "model.onnx", tmp_path_onnx):
         coeffs, low = ort.InferenceSession(str(path)).run(None, {"features": feats})
@@ -375,7 +375,7 @@ def test_per_region_model_trains_saves_and_exports(tmp_path):
     assert r["PCA reconstruction"]["mean"] < 0.05 * r["mean delta"]["mean"]
     assert r["PCA + MLP"]["mean"] < 0.3 * r["mean delta"]["mean"]  # each network learned its own region's map
     ps, _ = sample_poses(5, 7, JOINTS, Character().bind_rotations)
-    feats = e.features(ps.rotations).astype(np.float32)
+    feats = e.pose_features(ps.rotations).astype(np.float32)
     coeffs, low = ort.InferenceSession(str(tmp_path / "model.onnx")).run(None, {"features": feats})
     want = e.predict(ps.rotations, use_nn=False).reshape(len(feats), -1)
     assert np.abs(low - want).max() < 1e-3 * np.abs(want).max()
@@ -402,10 +402,56 @@ def test_kernel_ridge_learner_trains_saves_and_exports(tmp_path):
     ps, _ = sample_poses(6, 5, JOINTS, Character().bind_rotations)
     q = np.concatenate([ps.rotations, np.roll(ps.rotations, 1, axis=2)])  # the second half: far outside the range
     assert np.array_equal(model.predict(q), load_model(str(tmp_path / "model.npz")).predict(q))
-    feats = e.features(q).astype(np.float32)
+    feats = e.pose_features(q).astype(np.float32)
     coeffs, low = ort.InferenceSession(str(tmp_path / "model.onnx")).run(None, {"features": feats})
     assert np.abs(coeffs - e.predict_coeffs(q)).max() < 1e-3 * np.abs(e.predict_coeffs(q)).max()
     want = e.predict(q, use_nn=False).reshape(len(feats), -1)
     assert np.abs(low - want).max() < 1e-3 * np.abs(want).max()
     with pytest.raises(UserError, match="kernel_ridge works with train.regions = none only"):
         run_train(_cfg(tmp_path, "train.learner='kernel_ridge'", "train.regions='bone_groups'"))
+
+
+def test_body_matrix_features_carry_the_parents_turns():
+    """train.features = body_matrix: a joint's block is its rotation in the pelvis frame, so a turn of spine1
+    shows in every joint above it (local 6D features of those joints do not change), and a turn of the pelvis
+    itself shows nowhere unless the pelvis is one of the joints."""
+    from poses import rotations as rot
+    from poses.skeleton import JOINT_INDEX
+
+    from pipeline.training.model import pose_features
+
+    ch = Character()
+    q = np.tile(rot.identity((len(ch.bind_rotations),)), (2, 1, 1))
+    turn = rot.from_rotvec([0.0, 0.0, 0.6])
+    q[1, JOINT_INDEX["spine1"]] = turn
+    q[1, JOINT_INDEX["left_elbow"]] = rot.from_rotvec([0.0, 0.9, 0.0])
+    joints = ["spine1", "left_shoulder", "left_elbow"]
+    body = pose_features(q, joints, "body_matrix").reshape(2, 3, 3, 3)
+    local = pose_features(q, joints, "local_6d").reshape(2, 3, 6)
+    assert np.allclose(body[1, 1], rot.to_matrix(turn))  # the shoulder did not turn, its parents did
+    assert np.allclose(body[1, 2], rot.to_matrix(rot.multiply(turn, rot.from_rotvec([0.0, 0.9, 0.0]))))
+    assert np.allclose(local[1, 1], local[0, 1])
+    tilted = q.copy()
+    tilted[:, JOINT_INDEX["pelvis"]] = rot.from_rotvec([0.4, 0.0, 0.0])
+    assert np.allclose(pose_features(tilted, joints, "body_matrix"), pose_features(q, joints, "body_matrix"))
+    assert not np.allclose(pose_features(tilted, ["pelvis"] + joints, "body_matrix")[:, 9:],
+                           pose_features(q, ["pelvis"] + joints, "body_matrix")[:, 9:])
+
+
+def test_body_matrix_model_trains_saves_and_exports(tmp_path):
+    """A model on body_matrix features learns the map, keeps its feature kind through save / load (inference
+    must build the same features) and its ONNX graph takes the 9-wide blocks."""
+    import onnxruntime as ort
+
+    make_cache(tmp_path / "c.h5", n_random=300)
+    s = run_train(_cfg(tmp_path, "train.features='body_matrix'", "train.learner='kernel_ridge'"))
+    r = s["sets"]["held-out random poses"]["errors_mm"]
+    assert r["PCA + MLP"]["mean"] < 0.1 * r["mean delta"]["mean"]
+    e = load_model(str(tmp_path / "model.npz")).estimator
+    assert e.features == "body_matrix" and len(e.x_mean_) == 9 * len(JOINTS)
+    ps, _ = sample_poses(5, 3, JOINTS, Character().bind_rotations)
+    feats = e.pose_features(ps.rotations).astype(np.float32)
+    coeffs, low = ort.InferenceSession(str(tmp_path / "model.onnx")).run(None, {"features": feats})
+    assert np.abs(coeffs - e.predict_coeffs(ps.rotations)).max() < 1e-3 * np.abs(e.predict_coeffs(ps.rotations)).max()
+    with pytest.raises(UserError, match="train.features"):
+        run_train(_cfg(tmp_path, "train.features='global'"))

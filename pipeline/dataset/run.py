@@ -24,6 +24,7 @@ from sim.drape import DrapeError, drape_problem, settle_rest_drape
 from sim.garment import Garment, GarmentError, load_garment, mesh_quality, remesh_isotropic, resolve_path
 from sim.placement import clearing_offset, clearing_scale, garment_fit
 from sim.planner import plan_scene
+from sim.settle import ContactCapacityError
 from sim.pose_settler import SettleJob
 from sim.skinning import SkinWeights, compute_skin_weights
 
@@ -315,9 +316,13 @@ def sample_pose_set(cfg: Config, count: int, character: Character) -> PoseSet:
 
 def fingerprint(cfg: Config, plan: Plan) -> str:
     """What a cache depends on: the config, mode, device kind, batching, the garment file, the poses and the
-    version. The shard is not in it (`clothgen merge` joins caches of the same fingerprint); the writer adds it."""
+    version. The shard is not in it (`clothgen merge` joins caches of the same fingerprint); the writer adds it.
+    Nor is the contact capacity: it sizes buffers, not results, and raising it is how a stopped run resumes."""
     h = hashlib.sha256()
-    h.update(json.dumps({**cfg.to_dict(), "run": {**cfg.to_dict()["run"], "shard": ""}}, sort_keys=True).encode())
+    d = cfg.to_dict()
+    d["run"] = {**d["run"], "shard": ""}
+    d["contact"] = {k: v for k, v in d["contact"].items() if k != "max_per_particle"}
+    h.update(json.dumps(d, sort_keys=True).encode())
     h.update(json.dumps([plan.mode, plan.device.split(":")[0], plan.batch_size]).encode())
     path = resolve_path(cfg.garment.path)
     with open(path, "rb") as fh:
@@ -358,6 +363,9 @@ def run_dataset(cfg: Config, knn_file: str | None = None, show_progress: bool = 
         return _run_dataset(cfg, knn_file, show_progress, out, on_poses, restart)
     except CacheError as exc:
         raise UserError(str(exc)) from exc
+    except ContactCapacityError as exc:
+        raise UserError(f"{cfg.source}: {exc}. The finished poses are kept in the .partial cache: the same command "
+                        f"with the larger value resumes it") from exc
 
 
 def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,

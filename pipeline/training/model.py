@@ -22,7 +22,7 @@ from sklearn.base import BaseEstimator
 
 from poses import rotations as rot
 from poses.atomic import save_npz_atomic
-from poses.skeleton import joint_indices
+from poses.skeleton import PARENTS, joint_indices
 from sim.character import Character
 from sim.skinning import SkinWeights, lbs
 
@@ -31,7 +31,26 @@ from pipeline.errors import UserError
 MODEL_FORMAT = "clothgen.nearest_neighbor_model"
 MODEL_VERSION = 1
 KR_ALPHAS = (1e-3, 1e-2, 1e-1, 1.0)  # kernel ridge: the ridge values cross-validation picks from
-KR_GAMMA_TIMES_FEATURES = (0.1, 0.3, 0.6, 1.2, 3.0)  # and the RBF widths, gamma x number of features
+KR_GAMMA_TIMES_FEATURES = (0.03, 0.1, 0.3, 0.6, 1.2, 3.0)  # and the RBF widths, gamma x number of features
+FEATURE_WIDTH = {"local_6d": 6, "body_matrix": 9}  # train.features: numbers per joint
+
+
+def pose_features(rotations: np.ndarray, joints, kind: str = "local_6d") -> np.ndarray:
+    """(N, width * joints) features of local rotations (N, J, 4), one block per joint (train.features).
+    body_matrix: the joint's rotation in the pelvis frame (its chain of local rotations from the pelvis down),
+    row-major 3x3; the pelvis's own turn is left out unless the pelvis is one of `joints`."""
+    idx = joint_indices(list(joints), "train.joints")
+    q = rot.canonical(np.asarray(rotations, dtype=np.float64))
+    if kind == "local_6d":
+        return np.concatenate([rot.to_6d(q[:, j]) for j in idx], axis=1)
+    chain = q.copy()
+    if 0 not in idx:
+        chain[:, 0] = rot.identity((len(q),))
+    for j in range(1, q.shape[1]):  # parents come first
+        chain[:, j] = rot.normalize(rot.multiply(chain[:, PARENTS[j]], q[:, j]))
+    return np.concatenate([rot.to_matrix(chain[:, j]).reshape(len(q), 9) for j in idx], axis=1)
+
+
 ACTIVATIONS = {
     "relu": lambda x: np.maximum(x, 0.0),
     "tanh": np.tanh,
@@ -72,14 +91,17 @@ class NearestNeighborDeformer(BaseEstimator):
     blended by skin weight: pipeline.training.regions; fit then needs `vertex_shares`); learner: "mlp" or
     "kernel_ridge" (pose -> coefficients by RBF kernel ridge regression, width and regularisation chosen by 5-fold
     cross-validation on the training poses: docs/benchmarks/fidelity.md; regions = none only); joints: the joints
-    whose rotations are the pose features (`clothgen train` fills in the dataset's poses.joints when empty); random_state: PCA, MLP;
+    whose rotations are the pose features (`clothgen train` fills in the dataset's poses.joints when empty);
+    features: "local_6d" (each joint's rotation relative to its parent, 6D) or "body_matrix" (each joint's rotation
+    in the pelvis frame, its parents' turns included, as a 3x3 matrix: how an arm hangs, whatever the joints that
+    made it; the pelvis's own turn counts only when it is one of the joints); random_state: PCA, MLP;
     incremental_pca_batch > 0: IncrementalPCA over batches of this size."""
 
     def __init__(self, n_components: int = 64, hidden_layers: tuple = (256, 256), activation: str = "tanh",
                  alpha: float = 1e-4, learning_rate_init: float = 1e-3, max_iter: int = 2000, batch_size: int = 256,
                  validation_fraction: float = 0.1, knn_k: int = 1, nn_residual: str = "prediction",
                  nn_falloff: float = 1.0, detail: str = "nearest", regions: str = "none", learner: str = "mlp",
-                 joints: tuple = (), random_state: int = 0, incremental_pca_batch: int = 0):
+                 joints: tuple = (), features: str = "local_6d", random_state: int = 0, incremental_pca_batch: int = 0):
         self.n_components = n_components
         self.hidden_layers = hidden_layers
         self.activation = activation
@@ -95,6 +117,7 @@ class NearestNeighborDeformer(BaseEstimator):
         self.regions = regions
         self.learner = learner
         self.joints = joints
+        self.features = features
         self.random_state = random_state
         self.incremental_pca_batch = incremental_pca_batch
 
@@ -110,6 +133,8 @@ class NearestNeighborDeformer(BaseEstimator):
             raise ValueError(f"train.learner must be mlp or kernel_ridge, got {self.learner!r}")
         if self.learner == "kernel_ridge" and self.regions != "none":
             raise ValueError("train.learner = kernel_ridge works with train.regions = none only")
+        if self.features not in FEATURE_WIDTH:
+            raise ValueError(f"train.features must be one of {sorted(FEATURE_WIDTH)}, got {self.features!r}")
         if self.detail not in ("nearest", "rbf"):
             raise ValueError(f"train.detail must be nearest or rbf, got {self.detail!r}")
         if self.knn_k < 1:
@@ -125,11 +150,10 @@ class NearestNeighborDeformer(BaseEstimator):
         return hasattr(self, "basis_")
 
     # -- features ---------------------------------------------------------------------------------------------
-    def features(self, rotations: np.ndarray) -> np.ndarray:
-        """Pose features (N, 6 * joints): continuous 6D rotations of the garment's joints."""
-        idx = joint_indices(list(self.joints), "train.joints")
-        q = rot.canonical(np.asarray(rotations, dtype=np.float64))
-        return np.concatenate([rot.to_6d(q[:, j]) for j in idx], axis=1)
+    def pose_features(self, rotations: np.ndarray) -> np.ndarray:
+        """Pose features (N, width * joints) of local rotations (N, J, 4), as `features` says: the 6D local
+        rotations or the pelvis-frame rotation matrices of the model's joints, one block per joint."""
+        return pose_features(rotations, self.joints, self.features)
 
     # -- training ---------------------------------------------------------------------------------------------
     def fit(self, X: np.ndarray, y: np.ndarray | Callable[[int, int], np.ndarray],
@@ -150,7 +174,7 @@ class NearestNeighborDeformer(BaseEstimator):
         v = int(np.asarray(read(0, 1)).shape[1])
         if p.n_components >= n:
             raise ValueError(f"train.n_components = {p.n_components} needs more than {n} training poses")
-        x = self.features(rotations)
+        x = self.pose_features(rotations)
         self.x_mean_ = x.mean(axis=0)
         self.x_scale_ = np.where(x.std(axis=0) > 1e-8, x.std(axis=0), 1.0)
         xs = (x - self.x_mean_) / self.x_scale_
@@ -237,7 +261,8 @@ class NearestNeighborDeformer(BaseEstimator):
         flat = np.empty((n, 3 * v), dtype=np.float32)  # regions need the deltas in memory (float32: half the size)
         for i0 in range(0, n, 512):
             flat[i0:i0 + 512] = np.asarray(read(i0, min(n, i0 + 512))).reshape(-1, 3 * v)
-        joint_cols = {j: 6 * i + np.arange(6) for i, j in enumerate(self.joints)}
+        width = FEATURE_WIDTH[self.features]
+        joint_cols = {j: width * i + np.arange(width) for i, j in enumerate(self.joints)}
         self.mean_ = np.zeros(3 * v)
         basis, proj, offset, ratios, parts, self.region_info_ = [], [], [], [], [], []
         total_var = float(flat.astype(np.float64).var(axis=0).sum()) or 1.0
@@ -341,7 +366,7 @@ class NearestNeighborDeformer(BaseEstimator):
 
     def predict_coeffs(self, rotations: np.ndarray) -> np.ndarray:
         self._check()
-        x = (self.features(rotations) - self.x_mean_) / self.x_scale_
+        x = (self.pose_features(rotations) - self.x_mean_) / self.x_scale_
         h = np.clip(x, self.x_min_, self.x_max_)  # no extrapolation beyond the training range
         if self.learner == "kernel_ridge":
             s = self.kr_support_

@@ -3,7 +3,8 @@
 skl2onnx converts the trained MLPRegressor (train.learner = kernel_ridge: a hand-made kernel graph instead); small
 hand-made graphs before (standardise and clamp to the training range) and after (output scale, PCA basis and mean) are joined to it with onnx.compose. The nearest-neighbour lookup
 stays outside the graph, as in the engine.
-Inputs: `features` (N, 6 * joints) float32, the 6D rotations of the model's joints (`NearestNeighborDeformer.features`).
+Inputs: `features` (N, width * joints) float32: the model's joint rotations as `train.features` says (6D local or
+3x3 pelvis-frame matrices: `NearestNeighborDeformer.pose_features`).
 Outputs: `coeffs` (N, K) and `low_frequency_deltas` (N, 3 V), rest space, cm.
 """
 

@@ -85,7 +85,7 @@ def inference_cost_us(model: GarmentModel, rotations: np.ndarray, onnx_path: str
 
             sess = ort.InferenceSession(onnx_path, providers=["CPUExecutionProvider"])
             for n in (1, 64):
-                x = e.features(rotations[np.arange(n) % len(rotations)]).astype(np.float32)
+                x = e.pose_features(rotations[np.arange(n) % len(rotations)]).astype(np.float32)
                 fns[f"low-frequency deltas, ONNX Runtime, {n} frame{'s' if n > 1 else ''}"] = \
                     lambda x=x: sess.run(None, {"features": x})
         except ImportError:
