@@ -1,6 +1,6 @@
 """Compare learners for the pose -> PCA coefficient map on a PCA export (scripts/export_pca.py), on a CPU box.
 
-    python3 scripts/compare_learners.py EXPORT_DIR [K]
+    python3 scripts/compare_learners.py EXPORT_DIR [K] [FEATURES]     # FEATURES: local_6d (default) or body_matrix
 
 Prints, per learner and evaluation set, the RMS vertex error in mm that follows from the coefficient error and
 the reconstruction floor: sqrt((|c_pred - c|^2 + floor_mse) / V) (the basis is orthonormal, so this is exact for
@@ -17,14 +17,7 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from poses import rotations as rot  # noqa: E402
-from poses.skeleton import joint_indices  # noqa: E402
-
-
-def features(q: np.ndarray, joints: list[str]) -> np.ndarray:
-    idx = joint_indices(joints)
-    q = rot.canonical(q.astype(np.float64))
-    return np.concatenate([rot.to_6d(q[:, j]) for j in idx], axis=1)
+from pipeline.training.model import KR_ALPHAS, KR_GAMMA_TIMES_FEATURES, pose_features  # noqa: E402
 
 
 def mlp(seed: int = 0, **kw):
@@ -35,7 +28,7 @@ def mlp(seed: int = 0, **kw):
                            "early_stopping": True, "n_iter_no_change": 50, "random_state": seed, **kw})
 
 
-def learners(seed: int = 0) -> dict:
+def learners(n_features: int, seed: int = 0) -> dict:
     from functools import partial
 
     from sklearn.kernel_ridge import KernelRidge
@@ -52,29 +45,30 @@ def learners(seed: int = 0) -> dict:
         "kernel ridge RBF": KernelRidge(kernel="rbf", alpha=1e-2, gamma=None),
         # the width and the regularisation picked by 5-fold cross-validation on the training poses alone
         "kernel ridge RBF, CV-tuned": GridSearchCV(KernelRidge(kernel="rbf"), {
-            "alpha": [1e-3, 1e-2, 1e-1, 1.0], "gamma": [0.002, 0.005, 0.01, 0.02, 0.05]}, cv=5,
+            "alpha": list(KR_ALPHAS), "gamma": [c / n_features for c in KR_GAMMA_TIMES_FEATURES]}, cv=5,
             scoring="neg_mean_squared_error"),
         "ridge, CV-tuned": RidgeCV(alphas=np.logspace(-3, 3, 13)),
     }
 
 
-def main(folder: str, k: int | None = None) -> None:
+def main(folder: str, k: int | None = None, kind: str = "local_6d") -> None:
     d = np.load(os.path.join(folder, "pca_data.npz"))
     joints = [str(j) for j in d["joints"]]
     v = len(d["mean"]) // 3
     k = k or d["train_coeffs"].shape[1]
+    features = lambda q, js: pose_features(q, js, kind)  # noqa: E731
     x_tr = features(d["train_rot"], joints)
     mu, sd = x_tr.mean(0), np.where(x_tr.std(0) > 1e-8, x_tr.std(0), 1.0)
     scale = float(np.sqrt(np.mean(d["train_coeffs"][:, 0] ** 2))) or 1.0
     sets = [s for s in ("test", "eval", "keyframes") if f"{s}_coeffs" in d]
     floor_rest = {s: (d[f"{s}_coeffs"][:, k:] ** 2).sum(1) for s in sets}  # components beyond K join the floor
-    print(f"{len(x_tr)} training poses, K = {k}, {v} vertices; RMS vertex error mm")
+    print(f"{len(x_tr)} training poses, K = {k}, {v} vertices, features {kind}; RMS vertex error mm")
     print(f"{'learner':36s} " + " ".join(f"{s:>10s}" for s in sets) + "    fit s")
     rms = lambda s, pred: 10.0 * np.sqrt(np.mean(((pred - d[f"{s}_coeffs"][:, :k]) ** 2).sum(1)
                                                  + floor_rest[s] + d[f"{s}_floor_mse"]) / v)
     print(f"{'PCA floor':36s} " + " ".join(f"{rms(s, d[f'{s}_coeffs'][:, :k]):10.2f}" for s in sets))
     print(f"{'mean delta':36s} " + " ".join(f"{rms(s, np.zeros((len(d[f'{s}_coeffs']), k))):10.2f}" for s in sets))
-    for name, model in learners().items():
+    for name, model in learners(x_tr.shape[1]).items():
         t0 = time.perf_counter()
         model.fit((x_tr - mu) / sd, d["train_coeffs"][:, :k] / scale)
         fit_s = time.perf_counter() - t0
@@ -83,4 +77,5 @@ def main(folder: str, k: int | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else None)
+    main(sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 and sys.argv[2] != "0" else None,
+         sys.argv[3] if len(sys.argv) > 3 else "local_6d")
