@@ -75,7 +75,7 @@ sleep 20  # SIGINT: the writer closes the .partial before h5py can open it
 summarize_cache /tmp/fid > "$RES/fidelity/dataset_summary.txt" 2>&1
 cache=/tmp/fid/dataset.h5; [[ -f $cache ]] || cache=/tmp/fid/dataset.h5.partial
 python3 scripts/export_pca.py "$cache" "$RES/pca" "${EXPORT_K:-128}" > "$RES/fidelity/export.log" 2>&1
-echo "fidelity export end $(date -u +%T) rc $?" >> "$RES/stages.txt"; bundle
+rc=$?; echo "fidelity export end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 [[ -f /tmp/fid/dataset.h5 ]] && break
 done
 # an unfinished cache is trained on as it stands (train counts its unsettled poses apart from the failed ones)
