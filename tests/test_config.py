@@ -171,3 +171,18 @@ def test_config_pickles_for_worker_processes():
 
     cfg = load_config("configs/tshirt.toml", ["train.n_components=8"])
     assert pickle.loads(pickle.dumps(cfg)) == cfg
+
+
+def test_contact_capacity_is_not_part_of_the_cache_fingerprint():
+    """A run stopped for too few contact slots resumes its .partial with a larger contact.max_per_particle (it sizes
+    buffers, not results); any setting that changes results still makes another cache."""
+    from types import SimpleNamespace
+
+    from pipeline.dataset.run import fingerprint
+
+    plan = SimpleNamespace(mode="preview", device="cpu", batch_size=4, sets={})
+    base = fingerprint(load_config(None), plan)
+    assert fingerprint(load_config(None, ["contact.max_per_particle=3.0"]), plan) == base
+    assert fingerprint(load_config(None, ["contact.friction=0.2"]), plan) != base
+    with pytest.raises(UserError, match="contact.max_per_particle"):
+        load_config(None, ["contact.max_per_particle=-1.0"])

@@ -361,3 +361,12 @@ def test_ray_shards_with_one_killed_equal_one_process(tmp_path, monkeypatch):
         for key in ("vertices", "deltas"):
             assert np.array_equal(getattr(a, key)("random", slice(None)), getattr(b, key)("random", slice(None)))
         assert np.array_equal(a.status("random")["ok"], b.status("random")["ok"])
+
+
+def test_too_few_contact_slots_stop_the_run_with_one_clear_error(tmp_path):
+    """More body contacts than contact.max_per_particle leaves room for: the run stops (no cloth sunk into the
+    body through dropped contacts) with an error naming the setting and how to resume, and no finished cache."""
+    with pytest.raises(UserError, match=r"raise contact.max_per_particle to at least [0-9.]+ .*resumes it"):
+        dataset.run_dataset(_cfg(tmp_path, extra=["contact.max_per_particle=0.01", "output.usd=false"]),
+                            show_progress=False)
+    assert not (tmp_path / "dataset.h5").exists()
