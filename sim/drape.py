@@ -44,7 +44,9 @@ def drape_cache_path(garment: Garment, character: Character, material: ClothMate
                      settle: SettleSettings, drape: DrapeSettings, device_name: str, versions: dict) -> str:
     """Content key of a rest drape: the mesh, the body, every setting the drape reads, the device and the versions."""
     settings = {k: v for k, v in dataclasses.asdict(settle).items() if k not in DRAPE_IGNORES}
-    meta = (json.dumps({"material": dataclasses.asdict(material), "contact": dataclasses.asdict(contact),
+    # the contact capacity sizes buffers, not results (as in the dataset's fingerprint)
+    contact_keys = {k: v for k, v in dataclasses.asdict(contact).items() if k != "max_per_particle"}
+    meta = (json.dumps({"material": dataclasses.asdict(material), "contact": contact_keys,
                         "settle": settings, "drape": dataclasses.asdict(drape)}, sort_keys=True)
             + json.dumps([device_name, versions, "rest-v2"], sort_keys=True))
     key = content_key([np.asarray(garment.vertices, np.float64), np.asarray(garment.faces, np.int64),
