@@ -44,7 +44,7 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
 
 def penetration(positions: np.ndarray, rotations: np.ndarray, character: Character,
                 proxy_indices: np.ndarray | None = None) -> np.ndarray:
-    """Deepest vertex inside the (simulated) proxies per pose, cm, >= 0."""
+    """Deepest vertex inside the (simulated) proxies or the body-mesh pieces per pose, cm, >= 0."""
     pa, pb, r = character.posed_proxies(rotations)
     if proxy_indices is not None:
         pa, pb, r = pa[:, proxy_indices], pb[:, proxy_indices], r[proxy_indices]
@@ -53,7 +53,78 @@ def penetration(positions: np.ndarray, rotations: np.ndarray, character: Charact
         if not np.all(np.isfinite(x)):
             out[i] = np.inf
             continue
-        out[i] = max(0.0, -float(capsule_sdf(x, pa[i], pb[i], r).min()))
+        if len(r):
+            out[i] = max(0.0, -float(capsule_sdf(x, pa[i], pb[i], r).min()))
+    if character.mesh_colliders:
+        out = np.maximum(out, mesh_piece_penetration(positions, rotations, character))
+    return out
+
+
+MESH_REACH_CM = 3.0  # a body-mesh piece is searched only for cloth vertices this close to its bounding box
+
+
+def mesh_piece_penetration(positions: np.ndarray, rotations: np.ndarray, character: Character) -> np.ndarray:
+    """Deepest vertex behind a body-mesh piece (Character.mesh_colliders, posed rigidly with its bone) per pose, cm.
+    A vertex counts when its closest point lies inside a face and it sits behind that face (outward normals):
+    the pieces are open where they were cut from the body, and near such a rim or a convex edge the side is
+    ambiguous, so those vertices are left to the capsules."""
+    m = character.fk(np.asarray(rotations).reshape(-1, len(character.offsets), 4)).matrix  # (N, J, 3, 4)
+    out = np.zeros(len(positions))
+    for piece in character.mesh_colliders:
+        for i, x in enumerate(positions):
+            if not np.all(np.isfinite(x)):
+                out[i] = np.inf
+                continue
+            verts = piece.vertices.astype(np.float64) @ m[i, piece.bone, :, :3].T + m[i, piece.bone, :, 3]
+            near = np.flatnonzero(np.all((x > verts.min(0) - MESH_REACH_CM) & (x < verts.max(0) + MESH_REACH_CM),
+                                         axis=1))
+            if len(near) == 0:
+                continue
+            tri = verts[piece.faces]  # (F, 3, 3)
+            normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+            normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+            for c0 in range(0, len(near), 64):  # (64, F, 3) temporaries
+                p = x[near[c0:c0 + 64]]
+                closest = closest_point_on_triangles(p, tri)  # (P, F, 3)
+                dist = np.linalg.norm(p[:, None] - closest, axis=2)
+                f = np.argmin(dist, axis=1)
+                k = np.arange(len(p))
+                d = dist[k, f]
+                side = np.einsum("pk,pk->p", p - closest[k, f], normal[f])
+                inside = (side < 0.0) & (-side > 0.9 * d)  # behind the face, along its normal
+                if inside.any():
+                    out[i] = max(out[i], float(d[inside].max()))
+    return out
+
+
+def closest_point_on_triangles(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """(P, F, 3) closest point of each triangle (F, 3, 3) to each point (P, 3) (Ericson, Real-Time Collision
+    Detection, 5.1.5, vectorised over points and triangles)."""
+    a, b, c = (tri[None, :, k] for k in range(3))
+    p = points[:, None]
+    ab, ac, ap = b - a, c - a, p - a
+    dot = lambda u, v: np.einsum("pfk,pfk->pf", *np.broadcast_arrays(u, v))  # noqa: E731
+    d1, d2 = dot(ab, ap), dot(ac, ap)
+    bp, cp = p - b, p - c
+    d3, d4, d5, d6 = dot(ab, bp), dot(ac, bp), dot(ab, cp), dot(ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    denom = np.where(np.abs(va + vb + vc) > 1e-30, va + vb + vc, 1e-30)
+    v, w = vb / denom, vc / denom
+    out = a + ab * v[..., None] + ac * w[..., None]  # inside the face
+    safe = lambda x, y: x / np.where(np.abs(y) > 1e-30, y, 1e-30)  # noqa: E731
+    # edges (checked in reverse of their priority, so the vertex regions below override them)
+    t_bc = safe(d4 - d3, (d4 - d3) + (d5 - d6))
+    on_bc = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
+    out = np.where(on_bc[..., None], b + (c - b) * t_bc[..., None], out)
+    t_ac = safe(d2, d2 - d6)
+    on_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+    out = np.where(on_ac[..., None], a + ac * t_ac[..., None], out)
+    t_ab = safe(d1, d1 - d3)
+    on_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+    out = np.where(on_ab[..., None], a + ab * t_ab[..., None], out)
+    out = np.where(((d6 >= 0) & (d5 <= d6))[..., None], np.broadcast_to(c, out.shape), out)
+    out = np.where(((d3 >= 0) & (d4 <= d3))[..., None], np.broadcast_to(b, out.shape), out)
+    out = np.where(((d1 <= 0) & (d2 <= 0))[..., None], np.broadcast_to(a, out.shape), out)
     return out
 
 

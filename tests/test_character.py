@@ -87,3 +87,51 @@ def test_capsule_frame_puts_the_axis_ends_on_the_segment():
         ends = np.array([[0, 0, -half, 1.0], [0, 0, half, 1.0]]) @ m  # row vectors, as USD
         assert np.allclose(ends[0, :3], a) and np.allclose(ends[1, :3], b)
         assert np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3))  # a rotation
+
+
+def test_penetration_sees_the_body_mesh_pieces_posed_with_their_bone():
+    """A cloth vertex behind a body-mesh piece (imported characters: character.body_mesh) counts as penetration,
+    wherever the piece's bone has moved it; one in front of it, or far from it, does not."""
+    import dataclasses
+
+    import pytest
+    import trimesh
+
+    from sim.character import Character
+    from sim.proxies import MeshCollider
+    from sim.quality import penetration
+
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=5.0)
+    centre = np.array([80.0, 95.0, 40.0])  # beside the hips, clear of every capsule
+    piece = MeshCollider("ball_mesh", JOINT_INDEX["pelvis"], (ball.vertices + centre).astype(np.float32),
+                         ball.faces.astype(np.int32))
+    ch = dataclasses.replace(Character(), mesh_colliders=(piece,))
+    q = np.stack([ch.bind_rotations, ch.bind_rotations])
+    q[1, JOINT_INDEX["pelvis"]] = rot.from_rotvec([0.0, np.pi / 2, 0.0])
+    m = ch.fk(q).matrix[:, JOINT_INDEX["pelvis"]]
+    posed = lambda i, p: p @ m[i, :, :3].T + m[i, :, 3]
+    for i in range(2):
+        inside = posed(i, centre + np.array([[4.0, 0.0, 0.0], [0.0, 3.0, 0.0]]))  # 1 and 2 cm deep
+        outside = posed(i, centre + np.array([[6.0, 0.0, 0.0], [0.0, 0.0, -7.0]]))
+        depth = penetration(np.stack([inside, outside]), q[[i, i]], ch)
+        assert depth[0] == pytest.approx(2.0, abs=0.1) and depth[1] == 0.0, (i, depth)
+    # the unposed spot of the ball is empty once the pelvis has turned it away
+    assert penetration(centre[None, None] + np.array([[[4.0, 0.0, 0.0]]]), q[1:], ch)[0] == 0.0
+
+
+def test_closest_point_on_triangles_matches_a_dense_sample():
+    """The vectorised point-triangle closest point (face, edge and vertex regions) against the best of a dense
+    barycentric sample of each triangle."""
+    from sim.quality import closest_point_on_triangles
+
+    rng = np.random.default_rng(3)
+    tri = rng.normal(size=(6, 3, 3))
+    pts = 2.0 * rng.normal(size=(40, 3))
+    got = np.linalg.norm(pts[:, None] - closest_point_on_triangles(pts, tri), axis=2)
+    u, v = np.meshgrid(np.linspace(0, 1, 201), np.linspace(0, 1, 201))
+    keep = u + v <= 1.0
+    bary = np.stack([1 - u[keep] - v[keep], u[keep], v[keep]], axis=1)  # (S, 3)
+    samples = np.einsum("sk,fkd->fsd", bary, tri)  # (F, S, 3)
+    want = np.linalg.norm(pts[:, None, None] - samples[None], axis=3).min(axis=2)
+    assert (got <= want + 1e-9).all()  # never farther than a sampled point
+    assert np.abs(got - want).max() < 0.02  # and as close as the sample resolves
