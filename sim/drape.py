@@ -16,7 +16,7 @@ from .character import Character
 from .content_cache import cache_path, content_key, store
 from .garment import Garment
 from .quality import QualityThresholds
-from .scene import ClothMaterial, ContactSettings
+from .scene import ClothMaterial, ContactSettings, contact_result_keys
 from .settle import BatchSettler, SettleSettings
 
 
@@ -44,8 +44,7 @@ def drape_cache_path(garment: Garment, character: Character, material: ClothMate
                      settle: SettleSettings, drape: DrapeSettings, device_name: str, versions: dict) -> str:
     """Content key of a rest drape: the mesh, the body, every setting the drape reads, the device and the versions."""
     settings = {k: v for k, v in dataclasses.asdict(settle).items() if k not in DRAPE_IGNORES}
-    # the contact capacity sizes buffers, not results (as in the dataset's fingerprint)
-    contact_keys = {k: v for k, v in dataclasses.asdict(contact).items() if k != "max_per_particle"}
+    contact_keys = contact_result_keys(dataclasses.asdict(contact))  # the capacity only sizes buffers
     meta = (json.dumps({"material": dataclasses.asdict(material), "contact": contact_keys,
                         "settle": settings, "drape": dataclasses.asdict(drape)}, sort_keys=True)
             + json.dumps([device_name, versions, "rest-v2"], sort_keys=True))

@@ -73,8 +73,7 @@ def mesh_piece_penetration(positions: np.ndarray, rotations: np.ndarray, charact
     for piece in character.mesh_colliders:
         for i, x in enumerate(positions):
             if not np.all(np.isfinite(x)):
-                out[i] = np.inf
-                continue
+                continue  # penetration() calls it infinite
             verts = piece.vertices.astype(np.float64) @ m[i, piece.bone, :, :3].T + m[i, piece.bone, :, 3]
             near = np.flatnonzero(np.all((x > verts.min(0) - MESH_REACH_CM) & (x < verts.max(0) + MESH_REACH_CM),
                                          axis=1))

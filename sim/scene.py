@@ -42,6 +42,16 @@ class ContactSettings:
     max_per_particle: float = 0.0
 
 
+# contact settings that size buffers, not results: left out of every content key (rest drape, cache fingerprint),
+# so raising the capacity after a ContactCapacityError resumes the run
+CONTACT_CAPACITY_KEYS = ("max_per_particle",)
+
+
+def contact_result_keys(contact: dict) -> dict:
+    """The contact settings (as a dict) that change results: what content keys hash."""
+    return {k: v for k, v in contact.items() if k not in CONTACT_CAPACITY_KEYS}
+
+
 @dataclass
 class BatchedScene:
     model: "object"

@@ -143,8 +143,8 @@ class BatchSettler:
                                                        device, proxy_indices)
         model = self.scene.model
         self.model = model
-        self.pipeline = newton.CollisionPipeline(model, soft_contact_gap=contact.gap,
-                                                 soft_contact_max=soft_contact_capacity(contact, model.particle_count),
+        capacity = soft_contact_capacity(contact, model.particle_count)
+        self.pipeline = newton.CollisionPipeline(model, soft_contact_gap=contact.gap, soft_contact_max=capacity,
                                                  include_static_kinematic_pairs=False, verify_buffers=False)
         self.contacts = self.pipeline.contacts()
         self.contact_peak = wp.zeros(1, dtype=wp.int32, device=device)
@@ -160,11 +160,10 @@ class BatchSettler:
         self.solver = QuasiStaticVBD(model, iterations=settings.iterations, friction_epsilon=contact.friction_epsilon,
                                      integrate_with_external_rigid_solver=True,
                                      particle_enable_tile_solve=settings.tile_solve, **kw)
-        if contact.max_per_particle > 0 and \
-                self.solver.body_particle_contact_penalty_k.shape[0] > self.pipeline.soft_contact_max:
+        if capacity is not None and self.solver.body_particle_contact_penalty_k.shape[0] > capacity:
             # Newton 1.8 sizes the solver's per-contact state for every particle-proxy pair; a private method
             # (pinned, like QuasiStaticVBD) sizes it to the capacity instead (its launches follow the capacity)
-            self.solver._init_body_particle_contact_state(self.pipeline.soft_contact_max)
+            self.solver._init_body_particle_contact_state(capacity)
         self.meter = ResidualMeter(model, self.solver, self.contacts, contact.stiffness, contact.friction, device)
         self._contact_stiffness = float(contact.stiffness)
         self._shape_ke = model.shape_material_ke.numpy().copy()

@@ -436,6 +436,8 @@ def test_body_matrix_features_carry_the_parents_turns():
     assert np.allclose(pose_features(tilted, joints, "body_matrix"), pose_features(q, joints, "body_matrix"))
     assert not np.allclose(pose_features(tilted, ["pelvis"] + joints, "body_matrix")[:, 9:],
                            pose_features(q, ["pelvis"] + joints, "body_matrix")[:, 9:])
+    with pytest.raises(ValueError, match="train.features"):  # an unknown kind is not read as body_matrix
+        pose_features(q, joints, "global")
 
 
 def test_body_matrix_model_trains_saves_and_exports(tmp_path):

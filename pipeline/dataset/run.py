@@ -24,8 +24,9 @@ from sim.drape import DrapeError, drape_problem, settle_rest_drape
 from sim.garment import Garment, GarmentError, load_garment, mesh_quality, remesh_isotropic, resolve_path
 from sim.placement import clearing_offset, clearing_scale, garment_fit
 from sim.planner import plan_scene
-from sim.settle import ContactCapacityError
 from sim.pose_settler import SettleJob
+from sim.scene import contact_result_keys
+from sim.settle import ContactCapacityError
 from sim.skinning import SkinWeights, compute_skin_weights
 
 from pipeline.caches.hdf5 import (CacheError, CacheReader, CacheWriter, StaticData, character_of, file_order,
@@ -321,7 +322,7 @@ def fingerprint(cfg: Config, plan: Plan) -> str:
     h = hashlib.sha256()
     d = cfg.to_dict()
     d["run"] = {**d["run"], "shard": ""}
-    d["contact"] = {k: v for k, v in d["contact"].items() if k != "max_per_particle"}
+    d["contact"] = contact_result_keys(d["contact"])
     h.update(json.dumps(d, sort_keys=True).encode())
     h.update(json.dumps([plan.mode, plan.device.split(":")[0], plan.batch_size]).encode())
     path = resolve_path(cfg.garment.path)

@@ -43,6 +43,8 @@ def pose_features(rotations: np.ndarray, joints, kind: str = "local_6d") -> np.n
     q = rot.canonical(np.asarray(rotations, dtype=np.float64))
     if kind == "local_6d":
         return np.concatenate([rot.to_6d(q[:, j]) for j in idx], axis=1)
+    if kind != "body_matrix":
+        raise ValueError(f"train.features must be one of {sorted(FEATURE_WIDTH)}, got {kind!r}")
     chain = q.copy()
     if 0 not in idx:
         chain[:, 0] = rot.identity((len(q),))
