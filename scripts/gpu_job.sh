@@ -3,7 +3,7 @@
 #   setsid nohup bash scripts/gpu_job.sh > /tmp/job.log 2>&1 < /dev/null &
 # then poll: cp /tmp/bundle.tgz $OUT/ (every small result, rebuilt after each stage; pca_basis.npy on its own).
 # Each stage writes its results as it goes, so a machine taken back loses only the stage in flight.
-# Stages, most wanted first: the equilibrium study (docs/benchmarks/equilibrium.md),
+# Stages, most wanted first: contact (scripts/contact_capacity_bench.py); the equilibrium study (docs/benchmarks/equilibrium.md),
 # a production-rate run of the default dataset (stopped with SIGINT after PROD_S seconds; the cache stays resumable),
 # then the sweep against the equilibrium reference (docs/benchmarks/README.md); fidelity (issue 15): the
 # production set with keyframes and the eval animation (settled in FID_CHUNKS, a PCA export after each:
@@ -19,8 +19,8 @@ export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$RES/gpu.txt" 2>&1
 python3 -c "import warp, newton; print('warp', warp.__version__, 'newton', newton.__version__)" >> "$RES/gpu.txt" 2>&1
 bundle() {  # the small results in one file (a poll brings back only a few files): cp /tmp/bundle.tgz $OUT/
-(cd "$RES" && tar czf /tmp/bundle.tgz.part --exclude='model*.npz' --exclude='*.onnx' --exclude='pca_basis.npy' . \
-  && mv /tmp/bundle.tgz.part /tmp/bundle.tgz)
+(cd "$RES" && tar czf /tmp/bundle.tgz.part.$BASHPID --exclude='model*.npz' --exclude='*.onnx' --exclude='pca_basis.npy' . \
+  && mv /tmp/bundle.tgz.part.$BASHPID /tmp/bundle.tgz)
 }
 summarize_cache() {  # $1: a dataset folder (finished or .partial): per set done / ok / converged / frames / residual
 python3 - "$1" <<'PY'
@@ -37,6 +37,13 @@ for path in glob.glob(sys.argv[1] + "/*.h5*"):
                   f"{np.median(fr) if len(fr) else float('nan'):.3f}")
 PY
 }
+contact_bench() {  # issue 12: contact slots sized to need vs Newton's sizing, side by side in one process
+echo "contact start $(date -u +%T)" >> "$RES/stages.txt"
+python3 scripts/contact_capacity_bench.py --device cuda --worlds "${CONTACT_WORLDS:-256}" --frames "${CONTACT_FRAMES:-20}" \
+  --edge-cm 0 > "$RES/contact_capacity.log" 2>&1
+rc=$?; echo "contact end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
+}
+want contact && contact_bench
 if want equilibrium; then
 echo "equilibrium start $(date -u +%T)" >> "$RES/stages.txt"
 python3 -m pipeline bench --stage equilibrium --device cuda --substeps "${EQ_SUBSTEPS:-10,20,40}" --results "$RES" \
@@ -78,6 +85,9 @@ python3 scripts/export_pca.py "$cache" "$RES/pca" "${EXPORT_K:-128}" > "$RES/fid
 rc=$?; echo "fidelity export end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 [[ -f /tmp/fid/dataset.h5 ]] && break
 done
+# contact_bg: the contact bench on the idle GPU while the CPU trains (the bench's two capacities share one process,
+# so their ratio stays fair; its absolute times may carry the CPU load)
+want contact_bg && contact_bench &
 # an unfinished cache is trained on as it stands (train counts its unsettled poses apart from the failed ones)
 [[ -f /tmp/fid/dataset.h5 ]] || mv /tmp/fid/dataset.h5.partial /tmp/fid/dataset.h5
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
@@ -96,6 +106,12 @@ python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
   --report "$RES/fidelity/train_report.md" --learning-curve ${CURVE_N:-250,500,1000,2000,4000} --curve-components ${CURVE_K:-64,128} \
   > "$RES/fidelity/learning_curve.log" 2>&1
 rc=$?; echo "fidelity curve end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
+mkdir -p "$RES/fidelity/kr_body"  # the same curve for kernel ridge on body_matrix features (its own folder)
+python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr_body.npz \
+  --set "train.learner='kernel_ridge'" --set "train.features='body_matrix'" \
+  --report "$RES/fidelity/kr_body/train_report.md" --learning-curve ${CURVE_N:-250,500,1000,2000,4000} \
+  --curve-components ${CURVE_K:-64,128} > "$RES/fidelity/kr_body/learning_curve.log" 2>&1
+rc=$?; echo "fidelity curve kernel ridge body_matrix end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 fi
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_regions.npz --set "train.regions='bone_groups'" \
   --report "$RES/fidelity/train_regions_report.md" > "$RES/fidelity/train_regions.log" 2>&1
@@ -112,5 +128,6 @@ wait
 echo "unbiased end $(date -u +%T)" >> "$RES/stages.txt"; bundle
 for mode in start still; do summarize_cache /tmp/ub_$mode >> "$RES/unbiased_$mode.log" 2>&1; done
 fi
+wait
 echo "all done $(date -u +%T)" >> "$RES/stages.txt"
 bundle
