@@ -398,6 +398,10 @@ def validate(cfg: Config) -> None:
          "train.learner = kernel_ridge works with train.regions = none only"),
         (cfg.train.features in ("local_6d", "body_matrix"),
          f"train.features: local_6d or body_matrix, got {cfg.train.features!r}"),
+        (cfg.train.joint_relevance in ("none", "cv"),
+         f"train.joint_relevance: none or cv, got {cfg.train.joint_relevance!r}"),
+        (cfg.train.joint_relevance == "none" or cfg.train.learner == "kernel_ridge",
+         "train.joint_relevance = cv works with train.learner = kernel_ridge only"),
     ]
     checks += _other_checks(cfg)
     for ok, msg in checks:

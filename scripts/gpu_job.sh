@@ -94,24 +94,30 @@ python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
   --report "$RES/fidelity/train_report.md" > "$RES/fidelity/train.log" 2>&1
 rc=$?; echo "fidelity train end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 cp /tmp/fid/model.* "$RES/fidelity/" 2>/dev/null  # small (the PCA basis): for inference timings elsewhere
+KR_BODY=(--set "train.learner='kernel_ridge'" --set "train.features='body_matrix'")
+python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr_body_cv.npz "${KR_BODY[@]}" \
+  --set "train.joint_relevance='cv'" --report "$RES/fidelity/train_kr_body_cv_report.md" \
+  > "$RES/fidelity/train_kr_body_cv.log" 2>&1
+rc=$?; echo "fidelity train kernel ridge body_matrix joint_relevance end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
+bundle
+python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr_body.npz "${KR_BODY[@]}" \
+  --report "$RES/fidelity/train_kr_body_report.md" > "$RES/fidelity/train_kr_body.log" 2>&1
+rc=$?; echo "fidelity train kernel ridge body_matrix end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr.npz --set "train.learner='kernel_ridge'" \
   --report "$RES/fidelity/train_kernel_ridge_report.md" > "$RES/fidelity/train_kernel_ridge.log" 2>&1
 rc=$?; echo "fidelity train kernel ridge end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
-python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr_body.npz \
-  --set "train.learner='kernel_ridge'" --set "train.features='body_matrix'" \
-  --report "$RES/fidelity/train_kr_body_report.md" > "$RES/fidelity/train_kr_body.log" 2>&1
-rc=$?; echo "fidelity train kernel ridge body_matrix end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
-if [[ "${CURVE_N-x}" != "" ]]; then  # CURVE_N= (empty) skips the curve
+if [[ "${CURVE_N-x}" != "" ]]; then  # CURVE_N= (empty) skips the curves
+mkdir -p "$RES/fidelity/kr_body_cv"  # the curve of the candidate learner first (its own folder), then the MLP's
+python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr_body_cv.npz "${KR_BODY[@]}" \
+  --set "train.joint_relevance='cv'" --report "$RES/fidelity/kr_body_cv/train_report.md" \
+  --learning-curve ${CURVE_N:-250,500,1000,2000,4000} --curve-components ${CURVE_K:-64,128} \
+  > "$RES/fidelity/kr_body_cv/learning_curve.log" 2>&1
+rc=$?; echo "fidelity curve kernel ridge body_matrix joint_relevance end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
+bundle
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
   --report "$RES/fidelity/train_report.md" --learning-curve ${CURVE_N:-250,500,1000,2000,4000} --curve-components ${CURVE_K:-64,128} \
   > "$RES/fidelity/learning_curve.log" 2>&1
 rc=$?; echo "fidelity curve end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
-mkdir -p "$RES/fidelity/kr_body"  # the same curve for kernel ridge on body_matrix features (its own folder)
-python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr_body.npz \
-  --set "train.learner='kernel_ridge'" --set "train.features='body_matrix'" \
-  --report "$RES/fidelity/kr_body/train_report.md" --learning-curve ${CURVE_N:-250,500,1000,2000,4000} \
-  --curve-components ${CURVE_K:-64,128} > "$RES/fidelity/kr_body/learning_curve.log" 2>&1
-rc=$?; echo "fidelity curve kernel ridge body_matrix end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 fi
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_regions.npz --set "train.regions='bone_groups'" \
   --report "$RES/fidelity/train_regions_report.md" > "$RES/fidelity/train_regions.log" 2>&1

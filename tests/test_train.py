@@ -457,3 +457,48 @@ def test_body_matrix_model_trains_saves_and_exports(tmp_path):
     assert np.abs(coeffs - e.predict_coeffs(ps.rotations)).max() < 1e-3 * np.abs(e.predict_coeffs(ps.rotations)).max()
     with pytest.raises(UserError, match="train.features"):
         run_train(_cfg(tmp_path, "train.features='global'"))
+
+
+def test_joint_relevance_drops_a_joint_that_does_not_move_the_garment(tmp_path):
+    """train.joint_relevance = cv: deltas moved by the shoulder alone, with the elbow turning at random too. The
+    search weighs the elbow down, the held-out error falls below the equal-weight kernel's, and the weights
+    (folded into x_scale_) survive save / load and the ONNX graph."""
+    import onnxruntime as ort
+
+    from pipeline.training.model import NearestNeighborDeformer
+    from pipeline.training.onnx_export import export_onnx
+    from poses import rotations as rot
+    from poses.skeleton import JOINT_INDEX
+
+    rng = np.random.default_rng(3)
+    n, v = 260, 30
+    q = np.tile(rot.identity((24,)), (n, 1, 1))
+    q[:, JOINT_INDEX["left_shoulder"]] = rot.from_rotvec(rng.uniform(-0.8, 0.8, size=(n, 3)))
+    q[:, JOINT_INDEX["left_elbow"]] = rot.from_rotvec(rng.uniform(-1.5, 1.5, size=(n, 3)))
+    basis = np.linalg.qr(rng.normal(size=(3 * v, 3)))[0].T * 20.0
+    r = rot.to_6d(q[:, JOINT_INDEX["left_shoulder"]])
+    y = (np.stack([np.sin(2 * r[:, 0]), r[:, 1] * r[:, 4], np.cos(3 * r[:, 2])], 1) @ basis).reshape(n, v, 3)
+    tr, te = np.arange(220), np.arange(220, n)
+    kw = dict(n_components=3, learner="kernel_ridge", joints=("left_shoulder", "left_elbow"))
+    plain = NearestNeighborDeformer(**kw).fit(q[tr], y[tr])
+    weighed = NearestNeighborDeformer(**kw, joint_relevance="cv").fit(q[tr], y[tr])
+    w_shoulder, w_elbow = weighed.joint_weights_
+    assert w_elbow < 0.5 * w_shoulder
+    err = lambda e: np.abs(e.predict(q[te], use_nn=False) - y[te]).mean()  # noqa: E731
+    assert err(weighed) < 0.5 * err(plain)
+    assert np.array_equal(plain.joint_weights_, [1.0, 1.0])
+
+    from pipeline.training.model import GarmentModel, SkinningData
+
+    skin = SkinningData(np.zeros((v, 3)), np.zeros((v, 4), dtype=np.int32), np.tile([1.0, 0, 0, 0], (v, 1)),
+                        Character().tpose_joints, Character().bind_rotations, np.zeros((1, 3), dtype=np.int32))
+    GarmentModel(weighed, skin).save(str(tmp_path / "m.npz"))
+    back = load_model(str(tmp_path / "m.npz")).estimator
+    assert np.allclose(back.joint_weights_, weighed.joint_weights_)
+    assert np.array_equal(back.predict_coeffs(q[te]), weighed.predict_coeffs(q[te]))
+    export_onnx(back, str(tmp_path / "m.onnx"))
+    coeffs, _low = ort.InferenceSession(str(tmp_path / "m.onnx")).run(
+        None, {"features": back.pose_features(q[te]).astype(np.float32)})
+    assert np.abs(coeffs - back.predict_coeffs(q[te])).max() < 1e-3 * np.abs(back.predict_coeffs(q[te])).max()
+    with pytest.raises(UserError, match="joint_relevance = cv works with train.learner = kernel_ridge only"):
+        run_train(_cfg(tmp_path, "train.joint_relevance='cv'"))

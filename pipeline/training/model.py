@@ -33,6 +33,9 @@ MODEL_VERSION = 1
 KR_ALPHAS = (1e-3, 1e-2, 1e-1, 1.0)  # kernel ridge: the ridge values cross-validation picks from
 KR_GAMMA_TIMES_FEATURES = (0.03, 0.1, 0.3, 0.6, 1.2, 3.0)  # and the RBF widths, gamma x number of features
 FEATURE_WIDTH = {"local_6d": 6, "body_matrix": 9}  # train.features: numbers per joint
+RELEVANCE_FACTORS = (0.0, 0.5, 0.7, 1.4, 2.0)  # train.joint_relevance = cv: the steps tried on each joint's weight
+RELEVANCE_POSES = 1000  # the weight search cross-validates on at most this many training poses (its cost is cubic)
+RELEVANCE_ROUNDS = 3  # passes over the joints, fewer when a pass improves nothing
 
 
 def pose_features(rotations: np.ndarray, joints, kind: str = "local_6d") -> np.ndarray:
@@ -96,14 +99,18 @@ class NearestNeighborDeformer(BaseEstimator):
     whose rotations are the pose features (`clothgen train` fills in the dataset's poses.joints when empty);
     features: "local_6d" (each joint's rotation relative to its parent, 6D) or "body_matrix" (each joint's rotation
     in the pelvis frame, its parents' turns included, as a 3x3 matrix: how an arm hangs, whatever the joints that
-    made it; the pelvis's own turn counts only when it is one of the joints); random_state: PCA, MLP;
+    made it; the pelvis's own turn counts only when it is one of the joints); joint_relevance (kernel ridge only):
+    "none" (every joint weighs the same in the kernel) or "cv" (a weight per joint, searched by 5-fold CV: a joint
+    that does not move the garment, an elbow under a T-shirt, drops out; the weights fold into x_scale_, so
+    inference and the ONNX graph are unchanged); random_state: PCA, MLP;
     incremental_pca_batch > 0: IncrementalPCA over batches of this size."""
 
     def __init__(self, n_components: int = 64, hidden_layers: tuple = (256, 256), activation: str = "tanh",
                  alpha: float = 1e-4, learning_rate_init: float = 1e-3, max_iter: int = 2000, batch_size: int = 256,
                  validation_fraction: float = 0.1, knn_k: int = 1, nn_residual: str = "prediction",
                  nn_falloff: float = 1.0, detail: str = "nearest", regions: str = "none", learner: str = "mlp",
-                 joints: tuple = (), features: str = "local_6d", random_state: int = 0, incremental_pca_batch: int = 0):
+                 joints: tuple = (), features: str = "local_6d", joint_relevance: str = "none", random_state: int = 0,
+                 incremental_pca_batch: int = 0):
         self.n_components = n_components
         self.hidden_layers = hidden_layers
         self.activation = activation
@@ -120,6 +127,7 @@ class NearestNeighborDeformer(BaseEstimator):
         self.learner = learner
         self.joints = joints
         self.features = features
+        self.joint_relevance = joint_relevance
         self.random_state = random_state
         self.incremental_pca_batch = incremental_pca_batch
 
@@ -137,6 +145,10 @@ class NearestNeighborDeformer(BaseEstimator):
             raise ValueError("train.learner = kernel_ridge works with train.regions = none only")
         if self.features not in FEATURE_WIDTH:
             raise ValueError(f"train.features must be one of {sorted(FEATURE_WIDTH)}, got {self.features!r}")
+        if self.joint_relevance not in ("none", "cv"):
+            raise ValueError(f"train.joint_relevance must be none or cv, got {self.joint_relevance!r}")
+        if self.joint_relevance != "none" and self.learner != "kernel_ridge":
+            raise ValueError("train.joint_relevance = cv works with train.learner = kernel_ridge only")
         if self.detail not in ("nearest", "rbf"):
             raise ValueError(f"train.detail must be nearest or rbf, got {self.detail!r}")
         if self.knn_k < 1:
@@ -197,7 +209,14 @@ class NearestNeighborDeformer(BaseEstimator):
         self.y_scale_ = float(np.sqrt(np.mean(parts[0][2][:, 0] ** 2))) or 1.0
         self.kr_support_ = self.kr_dual_ = None
         self.kr_gamma_ = self.kr_alpha_ = float("nan")
+        self.joint_weights_ = np.ones(len(self.joints))
         if p.learner == "kernel_ridge":
+            if p.joint_relevance == "cv":
+                self.joint_weights_ = self._search_joint_weights(xs, parts[0][2] / self.y_scale_, say)
+                per_feature = np.repeat(np.maximum(self.joint_weights_, 1e-6), FEATURE_WIDTH[p.features])
+                self.x_scale_ = self.x_scale_ / per_feature  # a weight of 0 leaves that joint's features ~0
+                xs = xs * per_feature
+                self.x_min_, self.x_max_ = xs.min(axis=0), xs.max(axis=0)
             self._fit_kernel_ridge(xs, parts[0][2] / self.y_scale_, say)
             self.weights_, self.biases_ = [], []
             self.mlp_iterations_, self.mlp_validation_ = 0, float("nan")
@@ -313,6 +332,54 @@ class NearestNeighborDeformer(BaseEstimator):
         self.kr_gamma_, self.kr_alpha_ = float(best.gamma), float(best.alpha)
         say(f"kernel ridge: RBF gamma {self.kr_gamma_:.4g} (= {self.kr_gamma_ * f:.2g} / features), alpha "
             f"{self.kr_alpha_:g}, by 5-fold cross-validation over {len(xs)} poses")
+
+    def _search_joint_weights(self, xs: np.ndarray, y: np.ndarray, say) -> np.ndarray:
+        """A weight per joint for the RBF kernel (automatic relevance, cheaply): coordinate descent over
+        RELEVANCE_FACTORS on each joint's weight, with the ridge and width, scored by 5-fold CV on at most
+        RELEVANCE_POSES training poses. The weights come back with a root-mean-square of 1, so the kernel width
+        grid of the final fit still applies."""
+        from sklearn.kernel_ridge import KernelRidge
+        from sklearn.model_selection import KFold
+
+        rng = np.random.default_rng(self.random_state)
+        pick = np.sort(rng.permutation(len(xs))[:RELEVANCE_POSES])
+        x, t = xs[pick], y[pick]
+        width = FEATURE_WIDTH[self.features]
+        folds = list(KFold(n_splits=min(5, len(x)), shuffle=True, random_state=self.random_state).split(x))
+
+        def cv_mse(weights: np.ndarray, alpha: float, gamma: float) -> float:
+            xw = x * np.repeat(weights, width)
+            err = 0.0
+            for tr, te in folds:
+                m = KernelRidge(kernel="rbf", alpha=alpha, gamma=gamma).fit(xw[tr], t[tr])
+                err += float(((m.predict(xw[te]) - t[te]) ** 2).sum())
+            return err / len(x)
+
+        f = x.shape[1]
+        alpha, gamma = 1e-2, 0.1 / f
+        weights = np.ones(len(self.joints))
+        start = best = cv_mse(weights, alpha, gamma)
+        for _ in range(RELEVANCE_ROUNDS):
+            before = best
+            for j in range(len(weights)):
+                for factor in RELEVANCE_FACTORS:
+                    trial = weights.copy()
+                    trial[j] *= factor
+                    if trial.max() <= 0:
+                        continue
+                    e = cv_mse(trial, alpha, gamma)
+                    if e < best:
+                        best, weights = e, trial
+            for a, g in ((alpha / 3, gamma), (alpha * 3, gamma), (alpha, gamma / 1.5), (alpha, gamma * 1.5)):
+                e = cv_mse(weights, a, g)
+                if e < best:
+                    best, alpha, gamma = e, a, g
+            if best >= before * (1 - 1e-4):
+                break
+        weights = weights / np.sqrt(np.mean(weights ** 2))
+        say(f"joint relevance (5-fold CV on {len(x)} poses, MSE {start:.4g} -> {best:.4g}): " + ", ".join(
+            f"{j} {w:.2f}" for j, w in zip(self.joints, weights)))
+        return weights
 
     def _fit_mlp(self, x: np.ndarray, y: np.ndarray):
         from sklearn.neural_network import MLPRegressor
@@ -455,7 +522,8 @@ class GarmentModel:
         meta = {"format": MODEL_FORMAT, "version": MODEL_VERSION, "params": params,
                 "y_scale": e.y_scale_, "key_spacing": e.key_spacing_, "layers": len(e.weights_),
                 "mlp_iterations": e.mlp_iterations_, "mlp_validation_r2": e.mlp_validation_,
-                "regions": e.region_info_, "kr_gamma": e.kr_gamma_, "kr_alpha": e.kr_alpha_}
+                "regions": e.region_info_, "kr_gamma": e.kr_gamma_, "kr_alpha": e.kr_alpha_,
+                "joint_weights": [float(w) for w in e.joint_weights_]}
         s = self.skinning
         arrays = {"meta_json": np.asarray(json.dumps(meta)), "mean": e.mean_, "basis": e.basis_,
                   "explained_variance_ratio": e.explained_variance_ratio_, "x_mean": e.x_mean_,
@@ -500,6 +568,7 @@ def load_model(path: str) -> GarmentModel:
         m.mlp_validation_ = float(meta["mlp_validation_r2"])
         m.region_info_ = list(meta.get("regions", []))
         m.kr_gamma_, m.kr_alpha_ = float(meta.get("kr_gamma", "nan")), float(meta.get("kr_alpha", "nan"))
+        m.joint_weights_ = np.asarray(meta.get("joint_weights", [1.0] * len(m.joints)), dtype=np.float64)
         m.kr_support_ = np.asarray(data["kr_support"]) if "kr_support" in data.files else None
         m.kr_dual_ = np.asarray(data["kr_dual"]) if "kr_dual" in data.files else None
         if "proj" in data.files:

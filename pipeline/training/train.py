@@ -316,7 +316,9 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
 def learner_summary(e) -> str:
     """What maps the pose to the coefficients (the rows "PCA + MLP" of the tables are this learner's)."""
     if e.learner == "kernel_ridge":
-        return f"kernel ridge, RBF gamma {e.kr_gamma_:.4g}, alpha {e.kr_alpha_:g} (5-fold CV)"
+        weights = ("" if e.joint_relevance == "none" else "; joint weights " + ", ".join(
+            f"{j} {w:.2f}" for j, w in zip(e.joints, e.joint_weights_)))
+        return f"kernel ridge, RBF gamma {e.kr_gamma_:.4g}, alpha {e.kr_alpha_:g} (5-fold CV){weights}"
     return f"MLP {'x'.join(str(w.shape[1]) for w in e.weights_[:-1])} {e.activation}, {e.mlp_iterations_} epochs"
 
 
