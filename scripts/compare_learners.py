@@ -17,7 +17,8 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from pipeline.training.model import KR_ALPHAS, KR_GAMMA_TIMES_FEATURES, pose_features  # noqa: E402
+from pipeline.training.model import (FEATURE_WIDTH, KR_ALPHAS, KR_GAMMA_TIMES_FEATURES, pose_features,  # noqa: E402
+                                     search_joint_weights)
 
 
 def mlp(seed: int = 0, **kw):
@@ -28,7 +29,30 @@ def mlp(seed: int = 0, **kw):
                            "early_stopping": True, "n_iter_no_change": 50, "random_state": seed, **kw})
 
 
-def learners(n_features: int, seed: int = 0) -> dict:
+class JointRelevanceKernelRidge:
+    """train.joint_relevance = cv as `clothgen train` fits it: joint weights searched, then the CV grid."""
+
+    def __init__(self, width: int, seed: int = 0):
+        self.width, self.seed = width, seed
+
+    def fit(self, x: np.ndarray, y: np.ndarray) -> "JointRelevanceKernelRidge":
+        from sklearn.kernel_ridge import KernelRidge
+        from sklearn.model_selection import GridSearchCV, KFold
+
+        weights = search_joint_weights(x, y, self.width, self.seed)[0]
+        self.per_feature = np.repeat(weights, self.width)
+        f = x.shape[1]
+        self.search = GridSearchCV(KernelRidge(kernel="rbf"), {
+            "alpha": list(KR_ALPHAS), "gamma": [c / f for c in KR_GAMMA_TIMES_FEATURES]},
+            cv=KFold(5, shuffle=True, random_state=self.seed), scoring="neg_mean_squared_error")
+        self.search.fit(x * self.per_feature, y)
+        return self
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        return self.search.predict(x * self.per_feature)
+
+
+def learners(n_features: int, seed: int = 0, width: int = 6) -> dict:
     from functools import partial
 
     from sklearn.kernel_ridge import KernelRidge
@@ -48,6 +72,7 @@ def learners(n_features: int, seed: int = 0) -> dict:
             "alpha": list(KR_ALPHAS), "gamma": [c / n_features for c in KR_GAMMA_TIMES_FEATURES]}, cv=5,
             scoring="neg_mean_squared_error"),
         "ridge, CV-tuned": RidgeCV(alphas=np.logspace(-3, 3, 13)),
+        "kernel ridge, CV + joint relevance": JointRelevanceKernelRidge(width, seed),
     }
 
 
@@ -68,7 +93,7 @@ def main(folder: str, k: int | None = None, kind: str = "local_6d") -> None:
                                                  + floor_rest[s] + d[f"{s}_floor_mse"]) / v)
     print(f"{'PCA floor':36s} " + " ".join(f"{rms(s, d[f'{s}_coeffs'][:, :k]):10.2f}" for s in sets))
     print(f"{'mean delta':36s} " + " ".join(f"{rms(s, np.zeros((len(d[f'{s}_coeffs']), k))):10.2f}" for s in sets))
-    for name, model in learners(x_tr.shape[1]).items():
+    for name, model in learners(x_tr.shape[1], width=FEATURE_WIDTH[kind]).items():
         t0 = time.perf_counter()
         model.fit((x_tr - mu) / sd, d["train_coeffs"][:, :k] / scale)
         fit_s = time.perf_counter() - t0

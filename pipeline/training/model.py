@@ -64,6 +64,52 @@ ACTIVATIONS = {
 }
 
 
+def search_joint_weights(xs: np.ndarray, y: np.ndarray, width: int,
+                         random_state: int = 0) -> tuple[np.ndarray, float, float, int]:
+    """A weight per joint for the RBF kernel (automatic relevance, cheaply): coordinate descent over
+    RELEVANCE_FACTORS on each joint's weight, with the ridge and width, scored by 5-fold CV on at most
+    RELEVANCE_POSES of the standardised features xs (N, width * joints) and targets y (N, K). Returns the weights
+    (root-mean-square 1, so the width grid of the final fit still applies), the CV MSE before and after, and the
+    poses used."""
+    from sklearn.kernel_ridge import KernelRidge
+    from sklearn.model_selection import KFold
+
+    rng = np.random.default_rng(random_state)
+    pick = np.sort(rng.permutation(len(xs))[:RELEVANCE_POSES])
+    x, t = xs[pick], y[pick]
+    folds = list(KFold(n_splits=min(5, len(x)), shuffle=True, random_state=random_state).split(x))
+
+    def cv_mse(weights: np.ndarray, alpha: float, gamma: float) -> float:
+        xw = x * np.repeat(weights, width)
+        err = 0.0
+        for tr, te in folds:
+            m = KernelRidge(kernel="rbf", alpha=alpha, gamma=gamma).fit(xw[tr], t[tr])
+            err += float(((m.predict(xw[te]) - t[te]) ** 2).sum())
+        return err / len(x)
+
+    alpha, gamma = 1e-2, 0.1 / x.shape[1]
+    weights = np.ones(x.shape[1] // width)
+    start = best = cv_mse(weights, alpha, gamma)
+    for _ in range(RELEVANCE_ROUNDS):
+        before = best
+        for j in range(len(weights)):
+            for factor in RELEVANCE_FACTORS:
+                trial = weights.copy()
+                trial[j] *= factor
+                if trial.max() <= 0:
+                    continue
+                e = cv_mse(trial, alpha, gamma)
+                if e < best:
+                    best, weights = e, trial
+        for a, g in ((alpha / 3, gamma), (alpha * 3, gamma), (alpha, gamma / 1.5), (alpha, gamma * 1.5)):
+            e = cv_mse(weights, a, g)
+            if e < best:
+                best, alpha, gamma = e, a, g
+        if best >= before * (1 - 1e-4):
+            break
+    return weights / np.sqrt(np.mean(weights ** 2)), start, best, len(x)
+
+
 class ModelError(UserError, ValueError):
     """Missing, unreadable or incompatible model file (the CLI prints it as one line)."""
 
@@ -212,7 +258,10 @@ class NearestNeighborDeformer(BaseEstimator):
         self.joint_weights_ = np.ones(len(self.joints))
         if p.learner == "kernel_ridge":
             if p.joint_relevance == "cv":
-                self.joint_weights_ = self._search_joint_weights(xs, parts[0][2] / self.y_scale_, say)
+                self.joint_weights_, start, best, used = search_joint_weights(
+                    xs, parts[0][2] / self.y_scale_, FEATURE_WIDTH[p.features], self.random_state)
+                say(f"joint relevance (5-fold CV on {used} poses, MSE {start:.4g} -> {best:.4g}): " + ", ".join(
+                    f"{j} {w:.2f}" for j, w in zip(self.joints, self.joint_weights_)))
                 per_feature = np.repeat(np.maximum(self.joint_weights_, 1e-6), FEATURE_WIDTH[p.features])
                 self.x_scale_ = self.x_scale_ / per_feature  # a weight of 0 leaves that joint's features ~0
                 xs = xs * per_feature
@@ -332,54 +381,6 @@ class NearestNeighborDeformer(BaseEstimator):
         self.kr_gamma_, self.kr_alpha_ = float(best.gamma), float(best.alpha)
         say(f"kernel ridge: RBF gamma {self.kr_gamma_:.4g} (= {self.kr_gamma_ * f:.2g} / features), alpha "
             f"{self.kr_alpha_:g}, by 5-fold cross-validation over {len(xs)} poses")
-
-    def _search_joint_weights(self, xs: np.ndarray, y: np.ndarray, say) -> np.ndarray:
-        """A weight per joint for the RBF kernel (automatic relevance, cheaply): coordinate descent over
-        RELEVANCE_FACTORS on each joint's weight, with the ridge and width, scored by 5-fold CV on at most
-        RELEVANCE_POSES training poses. The weights come back with a root-mean-square of 1, so the kernel width
-        grid of the final fit still applies."""
-        from sklearn.kernel_ridge import KernelRidge
-        from sklearn.model_selection import KFold
-
-        rng = np.random.default_rng(self.random_state)
-        pick = np.sort(rng.permutation(len(xs))[:RELEVANCE_POSES])
-        x, t = xs[pick], y[pick]
-        width = FEATURE_WIDTH[self.features]
-        folds = list(KFold(n_splits=min(5, len(x)), shuffle=True, random_state=self.random_state).split(x))
-
-        def cv_mse(weights: np.ndarray, alpha: float, gamma: float) -> float:
-            xw = x * np.repeat(weights, width)
-            err = 0.0
-            for tr, te in folds:
-                m = KernelRidge(kernel="rbf", alpha=alpha, gamma=gamma).fit(xw[tr], t[tr])
-                err += float(((m.predict(xw[te]) - t[te]) ** 2).sum())
-            return err / len(x)
-
-        f = x.shape[1]
-        alpha, gamma = 1e-2, 0.1 / f
-        weights = np.ones(len(self.joints))
-        start = best = cv_mse(weights, alpha, gamma)
-        for _ in range(RELEVANCE_ROUNDS):
-            before = best
-            for j in range(len(weights)):
-                for factor in RELEVANCE_FACTORS:
-                    trial = weights.copy()
-                    trial[j] *= factor
-                    if trial.max() <= 0:
-                        continue
-                    e = cv_mse(trial, alpha, gamma)
-                    if e < best:
-                        best, weights = e, trial
-            for a, g in ((alpha / 3, gamma), (alpha * 3, gamma), (alpha, gamma / 1.5), (alpha, gamma * 1.5)):
-                e = cv_mse(weights, a, g)
-                if e < best:
-                    best, alpha, gamma = e, a, g
-            if best >= before * (1 - 1e-4):
-                break
-        weights = weights / np.sqrt(np.mean(weights ** 2))
-        say(f"joint relevance (5-fold CV on {len(x)} poses, MSE {start:.4g} -> {best:.4g}): " + ", ".join(
-            f"{j} {w:.2f}" for j, w in zip(self.joints, weights)))
-        return weights
 
     def _fit_mlp(self, x: np.ndarray, y: np.ndarray):
         from sklearn.neural_network import MLPRegressor
