@@ -103,9 +103,6 @@ bundle
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr_body.npz "${KR_BODY[@]}" \
   --report "$RES/fidelity/train_kr_body_report.md" > "$RES/fidelity/train_kr_body.log" 2>&1
 rc=$?; echo "fidelity train kernel ridge body_matrix end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
-python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr.npz --set "train.learner='kernel_ridge'" \
-  --report "$RES/fidelity/train_kernel_ridge_report.md" > "$RES/fidelity/train_kernel_ridge.log" 2>&1
-rc=$?; echo "fidelity train kernel ridge end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 if [[ "${CURVE_N-x}" != "" ]]; then  # CURVE_N= (empty) skips the curves
 mkdir -p "$RES/fidelity/kr_body_cv"  # the curve of the candidate learner first (its own folder), then the MLP's
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr_body_cv.npz "${KR_BODY[@]}" \
@@ -119,6 +116,9 @@ python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
   > "$RES/fidelity/learning_curve.log" 2>&1
 rc=$?; echo "fidelity curve end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 fi
+python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr.npz --set "train.learner='kernel_ridge'" \
+  --report "$RES/fidelity/train_kernel_ridge_report.md" > "$RES/fidelity/train_kernel_ridge.log" 2>&1
+rc=$?; echo "fidelity train kernel ridge end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_regions.npz --set "train.regions='bone_groups'" \
   --report "$RES/fidelity/train_regions_report.md" > "$RES/fidelity/train_regions.log" 2>&1
 rc=$?; echo "fidelity train regions end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
