@@ -394,6 +394,8 @@ def test_kernel_ridge_learner_trains_saves_and_exports(tmp_path):
     assert s["learner"].startswith("kernel ridge")
     r = s["sets"]["held-out random poses"]["errors_mm"]
     assert r["PCA + MLP"]["mean"] < 0.1 * r["mean delta"]["mean"]
+    report = (tmp_path / "report.md").read_text()
+    assert "| PCA + kernel ridge + NN |" in report and "MLP" not in report  # its rows name the learner that made them
     model = load_model(str(tmp_path / "model.npz"))
     e = model.estimator
     assert e.learner == "kernel_ridge" and e.kr_alpha_ in KR_ALPHAS

@@ -17,8 +17,8 @@ from pipeline.caches.hdf5 import CacheError, CacheReader
 from pipeline.config import Config
 from pipeline.errors import UserError
 from pipeline.training.model import GarmentModel
-from pipeline.training.train import (make_estimator, prepare, repeat_scatter_line, repeat_scatter_mm, report_path,
-                                     summarize_errors, vertex_errors_mm, vertex_shares)
+from pipeline.training.train import (make_estimator, method_label, prepare, repeat_scatter_line, repeat_scatter_mm,
+                                     report_path, summarize_errors, vertex_errors_mm, vertex_shares)
 
 SHOWN = ("PCA reconstruction", "PCA + MLP", "PCA + MLP + NN", "PCA + MLP + RBF detail")
 
@@ -38,7 +38,7 @@ def run_learning_curve(cfg: Config, sizes: tuple[int, ...], components: tuple[in
             scatter = repeat_scatter_mm(cache)
         except CacheError as exc:  # damaged data found while reading it
             raise UserError(str(exc)) from exc
-    result = {"data": cfg.train.data, "train_poses": n_train, "rows": rows, "skipped_sizes": skipped,
+    result = {"data": cfg.train.data, "learner": learner_label(cfg), "train_poses": n_train, "rows": rows, "skipped_sizes": skipped,
               "repeat_scatter": scatter}
     paths = _write(result, folder)
     for p in paths:
@@ -81,7 +81,8 @@ def _curve(cfg: Config, cache: CacheReader, sizes: tuple[int, ...], components: 
                 row["sets"][ev.name] = summarize_errors(vertex_errors_mm(model, ev))
             rows.append(row)
             first = next(iter(row["sets"].values()))
-            say(f"  K = {k:4d}, {n:5d} poses: PCA + MLP {first['PCA + MLP']['mean']:.2f} mm, PCA floor "
+            say(f"  K = {k:4d}, {n:5d} poses: {method_label('PCA + MLP', learner_label(cfg))} "
+                f"{first['PCA + MLP']['mean']:.2f} mm, PCA floor "
                 f"{first['PCA reconstruction']['mean']:.2f} mm (held-out random), fit {row['fit_s']:.1f} s")
     return rows, n_train, skipped
 
@@ -94,13 +95,14 @@ def _write(result: dict, folder: str) -> list[str]:
 
     os.makedirs(folder, exist_ok=True)
     rows = result["rows"]
+    label = lambda m: method_label(m, result.get("learner", "MLP"))  # noqa: E731
     sets = list(dict.fromkeys(s for r in rows for s in r["sets"]))
     lines = ["# Learning curve", "", f"Cache `{result['data']}`, {result['train_poses']} training poses; each row is "
              f"fitted on the first n of them (one fixed order) and judged on the held-out sets. Mean vertex error, "
              f"mm (in brackets: share of vertices over 5 mm).", "",
              repeat_scatter_line(result.get("repeat_scatter")) + ".", ""]
     for name in sets:
-        lines += [f"## {name}", "", "| K | poses | " + " | ".join(SHOWN) + " | fit s |",
+        lines += [f"## {name}", "", "| K | poses | " + " | ".join(label(m) for m in SHOWN) + " | fit s |",
                   "| --- | --- |" + " --- |" * (len(SHOWN) + 1)]
         for r in rows:
             e = r["sets"].get(name)
@@ -115,7 +117,7 @@ def _write(result: dict, folder: str) -> list[str]:
             rk = [r for r in rows if r["n_components"] == k and name in r["sets"]]
             n = [r["poses"] for r in rk]
             for m, style in (("PCA + MLP", "-o"), ("PCA reconstruction", ":")):
-                ax.plot(n, [r["sets"][name][m]["mean"] for r in rk], style, label=f"{m}, K = {k}")
+                ax.plot(n, [r["sets"][name][m]["mean"] for r in rk], style, label=f"{label(m)}, K = {k}")
         ax.set_xscale("log")
         ax.set_xlabel("training poses")
         ax.set_ylabel("mean vertex error (mm)")
@@ -131,3 +133,9 @@ def _write(result: dict, folder: str) -> list[str]:
     md = write_text_atomic(os.path.join(folder, "learning_curve.md"), "\n".join(lines))
     js = write_json_atomic(os.path.join(folder, "learning_curve.json"), result)
     return [md, js, png]
+
+
+def learner_label(cfg: Config) -> str:
+    """The learner's name for the curve's tables (method_label)."""
+    t = cfg.train
+    return "kernel ridge" if t.learner == "kernel_ridge" else f"MLP {'x'.join(map(str, t.hidden_layers))} {t.activation}"

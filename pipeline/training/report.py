@@ -17,7 +17,9 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.training.train import repeat_scatter_line
+    from pipeline.training.train import method_label, repeat_scatter_line
+
+    label = lambda m: method_label(m, summary["learner"])  # noqa: E731
 
     base = os.path.splitext(path)[0]
     img_dir = base + "_files"
@@ -32,7 +34,7 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
         x = np.arange(len(methods))
         ax.bar(x - 0.2, [r["errors_mm"][m]["mean"] for m in methods], 0.4, label="mean")
         ax.bar(x + 0.2, [r["errors_mm"][m]["p95"] for m in methods], 0.4, label="p95")
-        ax.set_xticks(x, methods, rotation=30, ha="right", fontsize=8)
+        ax.set_xticks(x, [label(m) for m in methods], rotation=30, ha="right", fontsize=8)
         ax.set_ylabel("vertex error (mm)")
         ax.set_title(f"{name} ({r['poses']} poses)", fontsize=9)
         ax.legend(fontsize=8)
@@ -56,7 +58,7 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
     per_pose = errs[best].mean(axis=1)
     picks = {"median": int(np.argsort(per_pose)[len(per_pose) // 2]), "worst": int(per_pose.argmax())}
     vmax = float(np.percentile(errs[best], 99.5))
-    for label, i in picks.items():
+    for pick, i in picks.items():
         fig, axes = plt.subplots(1, 2, figsize=(8, 5))
         for ax, view in zip(axes, ("front", "back")):
             pc = draw_mesh(ax, held.vertices[i], model.skinning.faces, view, values=errs[best][i], cmap="inferno",
@@ -64,9 +66,9 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
             frame_axes(ax, held.vertices[i], view)
             ax.set_title(view, fontsize=9)
         fig.colorbar(pc, ax=axes, shrink=0.7, label="vertex error (mm)")
-        fig.suptitle(f"{label} held-out pose ({best}): mean {per_pose[i]:.2f} mm, max {errs[best][i].max():.2f} mm",
+        fig.suptitle(f"{pick} held-out pose ({label(best)}): mean {per_pose[i]:.2f} mm, max {errs[best][i].max():.2f} mm",
                      fontsize=10)
-        images[f"heat_{label}"] = _save(fig, img_dir, f"heat_{label}.png")
+        images[f"heat_{pick}"] = _save(fig, img_dir, f"heat_{pick}.png")
 
     lines = ["# Training report", "",
              f"Cache `{summary['data']}`: {summary['usable']} usable random poses ({summary['failed']} failed, "
@@ -74,7 +76,7 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
              f"{summary['train']} for training, {summary['test']} held out. Garment: {summary['vertices']} "
              f"vertices.", "",
              f"PCA: K = {summary['n_components']} components explain {100 * summary['explained_variance']:.2f} % of "
-             f"the rest-space delta variance. Learner (the rows 'PCA + MLP'): {summary['learner']}. Nearest-neighbour set: "
+             f"the rest-space delta variance. Learner: {summary['learner']}. Nearest-neighbour set: "
              f"{summary['keyframes_nn']} keyframes. Fit time {summary['fit_s']:.1f} s.", "",
              "Vertex error against the simulation, world space, mm (PCA reconstruction is the floor the basis allows).",
              "", repeat_scatter_line(summary.get("repeat_scatter")) + ".", ""]
@@ -82,7 +84,7 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
         lines += [f"## {name} ({r['poses']} poses)", "", "| method | mean | p95 | max | vertices > 5 mm |",
                   "| --- | --- | --- | --- | --- |"]
         for m, e in r["errors_mm"].items():
-            lines.append(f"| {m} | {e['mean']:.2f} | {e['p95']:.2f} | {e['max']:.2f} | "
+            lines.append(f"| {label(m)} | {e['mean']:.2f} | {e['p95']:.2f} | {e['max']:.2f} | "
                          f"{100 * e.get('over_5mm', float('nan')):.1f} % |")
         lines.append("")
     lines += ["## Inference cost (this CPU, median of 200 calls, per call)", "", "| step | microseconds |",

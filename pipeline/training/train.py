@@ -75,9 +75,10 @@ def inference_cost_us(model: GarmentModel, rotations: np.ndarray, onnx_path: str
     (MLP + PCA + NN), numpy deltas + LBS, and the ONNX low-frequency graph (onnxruntime) when it is there."""
     e = model.estimator
     fns = {}
+    learner = "kernel ridge" if e.learner == "kernel_ridge" else "MLP"
     for n in (1, 64):
         q = rotations[np.arange(n) % len(rotations)]
-        fns[f"deltas (MLP + PCA + NN), numpy, {n} frame{'s' if n > 1 else ''}"] = lambda q=q: e.predict(q)
+        fns[f"deltas ({learner} + PCA + NN), numpy, {n} frame{'s' if n > 1 else ''}"] = lambda q=q: e.predict(q)
         fns[f"deltas + LBS, numpy, {n} frame{'s' if n > 1 else ''}"] = lambda q=q: model.predict(q)
     if onnx_path is not None:
         try:
@@ -313,8 +314,14 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
     return summary
 
 
+def method_label(method: str, learner: str) -> str:
+    """A method's name as tables and plots print it: the result keys say "MLP" for whichever learner made them
+    (train.learner), the printed name says kernel ridge where it was one."""
+    return method.replace("MLP", "kernel ridge") if learner.startswith("kernel ridge") else method
+
+
 def learner_summary(e) -> str:
-    """What maps the pose to the coefficients (the rows "PCA + MLP" of the tables are this learner's)."""
+    """What maps the pose to the coefficients (the results keyed "PCA + MLP" are this learner's)."""
     if e.learner == "kernel_ridge":
         weights = ("" if e.joint_relevance == "none" else "; joint weights " + ", ".join(
             f"{j} {w:.2f}" for j, w in zip(e.joints, e.joint_weights_)))
@@ -341,7 +348,7 @@ def format_train_summary(s: dict) -> str:
     for name, r in s["sets"].items():
         lines.append(f"{name} ({r['poses']} poses), vertex error mm:   mean     p95     max   > 5 mm")
         for method, e in r["errors_mm"].items():
-            lines.append(f"  {method:<22}                 {e['mean']:7.2f} {e['p95']:7.2f} {e['max']:7.2f} "
+            lines.append(f"  {method_label(method, s['learner']):<31}        {e['mean']:7.2f} {e['p95']:7.2f} {e['max']:7.2f} "
                          f"{100 * e['over_5mm']:6.1f} %")
     lines.append(repeat_scatter_line(s.get("repeat_scatter")))
     lines.append(f"inference on this CPU ({s['vertices']} vertices): "
