@@ -326,6 +326,8 @@ def recorded_config(text: str, source: str) -> Config:
 
 def validate(cfg: Config) -> None:
     """Value checks that the type check cannot make; each error names the key."""
+    from pipeline.training.model import REGIONS_NEED_MLP
+
     src = cfg.source
     checks = [
         (cfg.run.mode in ("auto", "preview", "production"), "run.mode must be auto, preview or production"),
@@ -394,14 +396,11 @@ def validate(cfg: Config) -> None:
                                                                            "or identity"),
         (all(isinstance(h, int) and h > 0 for h in cfg.train.hidden_layers), "train.hidden_layers: positive ints"),
         (cfg.train.learner in ("mlp", "kernel_ridge"), f"train.learner: mlp or kernel_ridge, got {cfg.train.learner!r}"),
-        (cfg.train.learner != "kernel_ridge" or cfg.train.regions == "none",
-         "train.learner = kernel_ridge works with train.regions = none only"),
+        (cfg.train.learner != "kernel_ridge" or cfg.train.regions == "none", REGIONS_NEED_MLP),
         (cfg.train.features in ("local_6d", "body_matrix"),
          f"train.features: local_6d or body_matrix, got {cfg.train.features!r}"),
         (cfg.train.joint_relevance in ("none", "cv"),
          f"train.joint_relevance: none or cv, got {cfg.train.joint_relevance!r}"),
-        (cfg.train.joint_relevance == "none" or cfg.train.learner == "kernel_ridge",
-         "train.joint_relevance = cv works with train.learner = kernel_ridge only"),
     ]
     checks += _other_checks(cfg)
     for ok, msg in checks:

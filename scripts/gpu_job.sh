@@ -7,8 +7,7 @@
 # a production-rate run of the default dataset (stopped with SIGINT after PROD_S seconds; the cache stays resumable),
 # then the sweep against the equilibrium reference (docs/benchmarks/README.md); fidelity (issue 15): the
 # production set with keyframes and the eval animation (settled in FID_CHUNKS, a PCA export after each:
-# scripts/export_pca.py), train, train with the kernel ridge learner (local, then body_matrix features), learning
-# curve, train per region;
+# scripts/export_pca.py), train with the defaults and the other learners and features, learning curves, regions;
 # unbiased: the default dataset for UB_S seconds with settle.unbiased_from = start and = still, side by side.
 set -u
 RES=${RES:-/tmp/results}
@@ -90,38 +89,24 @@ done
 want contact_bg && contact_bench &
 # an unfinished cache is trained on as it stands (train counts its unsettled poses apart from the failed ones)
 [[ -f /tmp/fid/dataset.h5 ]] || mv /tmp/fid/dataset.h5.partial /tmp/fid/dataset.h5
-python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
-  --report "$RES/fidelity/train_report.md" > "$RES/fidelity/train.log" 2>&1
-rc=$?; echo "fidelity train end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
+fit() {  # $1: a name (model, report and log files); the rest: train's --set / --learning-curve arguments
+python3 -m pipeline train --data /tmp/fid/dataset.h5 --out "/tmp/fid/$1.npz" --report "$RES/fidelity/$1/train_report.md" \
+  "${@:2}" > "$RES/fidelity/$1.log" 2>&1
+rc=$?; echo "fidelity train $1 end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
+}
+MLP=(--set "train.learner='mlp'" --set "train.features='local_6d'" --set "train.joint_relevance='none'")
+CURVE=(--learning-curve ${CURVE_N:-250,500,1000,2000,4000} --curve-components ${CURVE_K:-64,128})
+fit model  # the defaults: kernel ridge, body_matrix features, joint relevance by CV
 cp /tmp/fid/model.* "$RES/fidelity/" 2>/dev/null  # small (the PCA basis): for inference timings elsewhere
-KR_BODY=(--set "train.learner='kernel_ridge'" --set "train.features='body_matrix'")
-python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr_body_cv.npz "${KR_BODY[@]}" \
-  --set "train.joint_relevance='cv'" --report "$RES/fidelity/train_kr_body_cv_report.md" \
-  > "$RES/fidelity/train_kr_body_cv.log" 2>&1
-rc=$?; echo "fidelity train kernel ridge body_matrix joint_relevance end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
-bundle
-python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr_body.npz "${KR_BODY[@]}" \
-  --report "$RES/fidelity/train_kr_body_report.md" > "$RES/fidelity/train_kr_body.log" 2>&1
-rc=$?; echo "fidelity train kernel ridge body_matrix end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
-if [[ "${CURVE_N-x}" != "" ]]; then  # CURVE_N= (empty) skips the curves
-mkdir -p "$RES/fidelity/kr_body_cv"  # the curve of the candidate learner first (its own folder), then the MLP's
-python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr_body_cv.npz "${KR_BODY[@]}" \
-  --set "train.joint_relevance='cv'" --report "$RES/fidelity/kr_body_cv/train_report.md" \
-  --learning-curve ${CURVE_N:-250,500,1000,2000,4000} --curve-components ${CURVE_K:-64,128} \
-  > "$RES/fidelity/kr_body_cv/learning_curve.log" 2>&1
-rc=$?; echo "fidelity curve kernel ridge body_matrix joint_relevance end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
-bundle
-python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model.npz \
-  --report "$RES/fidelity/train_report.md" --learning-curve ${CURVE_N:-250,500,1000,2000,4000} --curve-components ${CURVE_K:-64,128} \
-  > "$RES/fidelity/learning_curve.log" 2>&1
-rc=$?; echo "fidelity curve end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
+fit mlp "${MLP[@]}"  # the defaults before 2026-12-15 (third session)
+fit kr_body_equal --set "train.joint_relevance='none'"
+if [[ "${CURVE_N-x}" != "" ]]; then  # CURVE_N= (empty) skips the curves (learning_curve.md beside each report)
+fit curve_model "${CURVE[@]}"
+fit curve_mlp "${MLP[@]}" "${CURVE[@]}"
 fi
-python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_kr.npz --set "train.learner='kernel_ridge'" \
-  --report "$RES/fidelity/train_kernel_ridge_report.md" > "$RES/fidelity/train_kernel_ridge.log" 2>&1
-rc=$?; echo "fidelity train kernel ridge end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
-python3 -m pipeline train --data /tmp/fid/dataset.h5 --out /tmp/fid/model_regions.npz --set "train.regions='bone_groups'" \
-  --report "$RES/fidelity/train_regions_report.md" > "$RES/fidelity/train_regions.log" 2>&1
-rc=$?; echo "fidelity train regions end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
+fit mlp_relevance --set "train.learner='mlp'" --set "train.joint_relevance='cv'"
+fit kr_local_equal --set "train.features='local_6d'" --set "train.joint_relevance='none'"
+fit regions_mlp "${MLP[@]}" --set "train.regions='bone_groups'"
 fi
 if want unbiased; then  # issue 12: unbiased guess from the start vs once still, side by side on the one card
 # (same GPU share; at 1024 worlds the first poses finish only after ~200 s, so 256 worlds each: unbiased_path.md)

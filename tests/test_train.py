@@ -108,6 +108,15 @@ def trained(tmp_path_factory):
     return tmp, summary
 
 
+@pytest.fixture(scope="module")
+def trained_mlp(tmp_path_factory):
+    """The MLP learner (train.learner = mlp), whose ONNX graph skl2onnx writes."""
+    tmp = tmp_path_factory.mktemp("train_mlp")
+    make_cache(tmp / "c.h5", n_random=400)
+    summary = run_train(_cfg(tmp, "train.learner='mlp'", "train.features='local_6d'", "train.joint_relevance='none'"))
+    return tmp, summary
+
+
 def test_recovers_the_low_rank_part(trained):
     _, s = trained
     r = s["sets"]["held-out random poses"]["errors_mm"]
@@ -127,10 +136,10 @@ def test_nearest_neighbours_cut_the_keyframe_error(trained):
 def test_report_and_exports(trained):
     tmp, s = trained
     text = (tmp / "report.md").read_text()
-    for word in ("LBS only", "PCA + MLP + NN", "Inference cost", "heat_worst.png", "explained_variance.png"):
+    for word in ("LBS only", "PCA + kernel ridge + NN", "Inference cost", "heat_worst.png", "explained_variance.png"):
         assert word in text
     assert (tmp / "report_files" / "heat_median.png").stat().st_size > 5000
-    assert s["inference_us"]["deltas (MLP + PCA + NN), numpy, 1 frame"] > 0
+    assert s["inference_us"]["deltas (kernel ridge + PCA + NN), numpy, 1 frame"] > 0
     assert "low-frequency deltas, ONNX Runtime, 64 frames" in s["inference_us"]
     assert "vertices > 5 mm" in text
 
@@ -159,10 +168,12 @@ def test_repeat_set_is_the_first_random_poses_in_reverse():
     assert len(repeat_pose_set(ps, 50)) == 10 and repeat_pose_set(ps, 0) is None
 
 
-def test_save_load_round_trip_and_onnx(trained):
+@pytest.mark.parametrize("fixture", ["trained", "trained_mlp"])
+def test_save_load_round_trip_and_onnx(fixture, request):
     import onnxruntime as ort
 
-    tmp, _ = trained
+    tmp, s = request.getfixturevalue(fixture)
+    assert s["learner"].startswith("kernel ridge" if fixture == "trained" else "MLP")
     model = load_model(str(tmp / "model.npz"))
     again = load_model(str(tmp / "model.npz"))
     ps, _ = sample_poses(7, 99, JOINTS, Character().bind_rotations)
@@ -175,7 +186,8 @@ def test_save_load_round_trip_and_onnx(trained):
     want = e.predict(ps.rotations, use_nn=False).reshape(len(feats), -1)
     for path in (tmp / "model.onnx", tmp_path_onnx):
         coeffs, low = ort.InferenceSession(str(path)).run(None, {"features": feats})
-        assert np.allclose(coeffs, e.predict_coeffs(ps.rotations), atol=1e-3)
+        c = e.predict_coeffs(ps.rotations)
+        assert np.abs(coeffs - c).max() < 1e-4 * np.abs(c).max()  # float32 against float64
         assert np.abs(low - want).max() < 1e-3 * np.abs(want).max()
 
 
@@ -364,7 +376,7 @@ def test_per_region_model_trains_saves_and_exports(tmp_path):
     import onnxruntime as ort
 
     make_cache(tmp_path / "c.h5", n_random=300, half_width=40.0, local=True)
-    s = run_train(_cfg(tmp_path, "train.regions='bone_groups'", "train.n_components=6"))
+    s = run_train(_cfg(tmp_path, "train.regions='bone_groups'", "train.learner='mlp'", "train.n_components=6"))
     model = load_model(str(tmp_path / "model.npz"))
     e = model.estimator
     assert [r["name"] for r in e.region_info_] == ["torso", "left arm", "right arm"]
@@ -409,7 +421,7 @@ def test_kernel_ridge_learner_trains_saves_and_exports(tmp_path):
     assert np.abs(coeffs - e.predict_coeffs(q)).max() < 1e-3 * np.abs(e.predict_coeffs(q)).max()
     want = e.predict(q, use_nn=False).reshape(len(feats), -1)
     assert np.abs(low - want).max() < 1e-3 * np.abs(want).max()
-    with pytest.raises(UserError, match="kernel_ridge works with train.regions = none only"):
+    with pytest.raises(UserError, match="trains one MLP per region"):
         run_train(_cfg(tmp_path, "train.learner='kernel_ridge'", "train.regions='bone_groups'"))
 
 
@@ -482,7 +494,7 @@ def test_joint_relevance_drops_a_joint_that_does_not_move_the_garment(tmp_path):
     y = (np.stack([np.sin(2 * r[:, 0]), r[:, 1] * r[:, 4], np.cos(3 * r[:, 2])], 1) @ basis).reshape(n, v, 3)
     tr, te = np.arange(220), np.arange(220, n)
     kw = dict(n_components=3, learner="kernel_ridge", joints=("left_shoulder", "left_elbow"))
-    plain = NearestNeighborDeformer(**kw).fit(q[tr], y[tr])
+    plain = NearestNeighborDeformer(**kw, joint_relevance="none").fit(q[tr], y[tr])
     weighed = NearestNeighborDeformer(**kw, joint_relevance="cv").fit(q[tr], y[tr])
     w_shoulder, w_elbow = weighed.joint_weights_
     assert w_elbow < 0.5 * w_shoulder
@@ -502,5 +514,5 @@ def test_joint_relevance_drops_a_joint_that_does_not_move_the_garment(tmp_path):
     coeffs, _low = ort.InferenceSession(str(tmp_path / "m.onnx")).run(
         None, {"features": back.pose_features(q[te]).astype(np.float32)})
     assert np.abs(coeffs - back.predict_coeffs(q[te])).max() < 1e-3 * np.abs(back.predict_coeffs(q[te])).max()
-    with pytest.raises(UserError, match="joint_relevance = cv works with train.learner = kernel_ridge only"):
-        run_train(_cfg(tmp_path, "train.joint_relevance='cv'"))
+    with pytest.raises(UserError, match="train.joint_relevance: none or cv"):
+        run_train(_cfg(tmp_path, "train.joint_relevance='auto'"))

@@ -33,6 +33,7 @@ MODEL_VERSION = 1
 KR_ALPHAS = (1e-3, 1e-2, 1e-1, 1.0)  # kernel ridge: the ridge values cross-validation picks from
 KR_GAMMA_TIMES_FEATURES = (0.03, 0.1, 0.3, 0.6, 1.2, 3.0)  # and the RBF widths, gamma x number of features
 FEATURE_WIDTH = {"local_6d": 6, "body_matrix": 9}  # train.features: numbers per joint
+REGIONS_NEED_MLP = "train.regions = bone_groups trains one MLP per region: set train.learner = 'mlp' with it"
 RELEVANCE_FACTORS = (0.0, 0.5, 0.7, 1.4, 2.0)  # train.joint_relevance = cv: the steps tried on each joint's weight
 RELEVANCE_POSES = 1000  # the weight search cross-validates on at most this many training poses (its cost is cubic)
 RELEVANCE_ROUNDS = 3  # passes over the joints, fewer when a pass improves nothing
@@ -154,8 +155,8 @@ class NearestNeighborDeformer(BaseEstimator):
     def __init__(self, n_components: int = 64, hidden_layers: tuple = (256, 256), activation: str = "tanh",
                  alpha: float = 1e-4, learning_rate_init: float = 1e-3, max_iter: int = 2000, batch_size: int = 256,
                  validation_fraction: float = 0.1, knn_k: int = 1, nn_residual: str = "prediction",
-                 nn_falloff: float = 1.0, detail: str = "nearest", regions: str = "none", learner: str = "mlp",
-                 joints: tuple = (), features: str = "local_6d", joint_relevance: str = "none", random_state: int = 0,
+                 nn_falloff: float = 1.0, detail: str = "nearest", regions: str = "none", learner: str = "kernel_ridge",
+                 joints: tuple = (), features: str = "body_matrix", joint_relevance: str = "cv", random_state: int = 0,
                  incremental_pca_batch: int = 0):
         self.n_components = n_components
         self.hidden_layers = hidden_layers
@@ -188,13 +189,11 @@ class NearestNeighborDeformer(BaseEstimator):
         if self.learner not in ("mlp", "kernel_ridge"):
             raise ValueError(f"train.learner must be mlp or kernel_ridge, got {self.learner!r}")
         if self.learner == "kernel_ridge" and self.regions != "none":
-            raise ValueError("train.learner = kernel_ridge works with train.regions = none only")
+            raise ValueError(REGIONS_NEED_MLP)
         if self.features not in FEATURE_WIDTH:
             raise ValueError(f"train.features must be one of {sorted(FEATURE_WIDTH)}, got {self.features!r}")
         if self.joint_relevance not in ("none", "cv"):
             raise ValueError(f"train.joint_relevance must be none or cv, got {self.joint_relevance!r}")
-        if self.joint_relevance != "none" and self.learner != "kernel_ridge":
-            raise ValueError("train.joint_relevance = cv works with train.learner = kernel_ridge only")
         if self.detail not in ("nearest", "rbf"):
             raise ValueError(f"train.detail must be nearest or rbf, got {self.detail!r}")
         if self.knn_k < 1:
@@ -256,16 +255,17 @@ class NearestNeighborDeformer(BaseEstimator):
         self.kr_support_ = self.kr_dual_ = None
         self.kr_gamma_ = self.kr_alpha_ = float("nan")
         self.joint_weights_ = np.ones(len(self.joints))
+        if p.joint_relevance == "cv":  # every region's coefficients are the search's targets
+            self.joint_weights_, start, best, used = search_joint_weights(
+                xs, np.concatenate([c for _n, _c, c in parts], axis=1) / self.y_scale_, FEATURE_WIDTH[p.features],
+                self.random_state)
+            say(f"joint relevance (5-fold CV on {used} poses, MSE {start:.4g} -> {best:.4g}): " + ", ".join(
+                f"{j} {w:.2f}" for j, w in zip(self.joints, self.joint_weights_)))
+            per_feature = np.repeat(np.maximum(self.joint_weights_, 1e-6), FEATURE_WIDTH[p.features])
+            self.x_scale_ = self.x_scale_ / per_feature  # a weight of 0 leaves that joint's features ~0
+            xs = xs * per_feature
+            self.x_min_, self.x_max_ = xs.min(axis=0), xs.max(axis=0)
         if p.learner == "kernel_ridge":
-            if p.joint_relevance == "cv":
-                self.joint_weights_, start, best, used = search_joint_weights(
-                    xs, parts[0][2] / self.y_scale_, FEATURE_WIDTH[p.features], self.random_state)
-                say(f"joint relevance (5-fold CV on {used} poses, MSE {start:.4g} -> {best:.4g}): " + ", ".join(
-                    f"{j} {w:.2f}" for j, w in zip(self.joints, self.joint_weights_)))
-                per_feature = np.repeat(np.maximum(self.joint_weights_, 1e-6), FEATURE_WIDTH[p.features])
-                self.x_scale_ = self.x_scale_ / per_feature  # a weight of 0 leaves that joint's features ~0
-                xs = xs * per_feature
-                self.x_min_, self.x_max_ = xs.min(axis=0), xs.max(axis=0)
             self._fit_kernel_ridge(xs, parts[0][2] / self.y_scale_, say)
             self.weights_, self.biases_ = [], []
             self.mlp_iterations_, self.mlp_validation_ = 0, float("nan")
