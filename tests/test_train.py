@@ -475,7 +475,7 @@ def test_body_matrix_model_trains_saves_and_exports(tmp_path):
 
 def test_joint_relevance_drops_a_joint_that_does_not_move_the_garment(tmp_path):
     """train.joint_relevance = cv: deltas moved by the shoulder alone, with the elbow turning at random too. The
-    search weighs the elbow down, the held-out error falls below the equal-weight kernel's, and the weights
+    search weighs the elbow down, the held-out error falls below the equal-weight kernel's (and MLP's), and the weights
     (folded into x_scale_) survive save / load and the ONNX graph."""
     import onnxruntime as ort
 
@@ -501,6 +501,10 @@ def test_joint_relevance_drops_a_joint_that_does_not_move_the_garment(tmp_path):
     err = lambda e: np.abs(e.predict(q[te], use_nn=False) - y[te]).mean()  # noqa: E731
     assert err(weighed) < 0.5 * err(plain)
     assert np.array_equal(plain.joint_weights_, [1.0, 1.0])
+    mlp = dict(kw, learner="mlp", hidden_layers=(64, 64), max_iter=1500)  # the MLP gains from the weights too
+    mlp_plain = NearestNeighborDeformer(**mlp, joint_relevance="none").fit(q[tr], y[tr])
+    mlp_weighed = NearestNeighborDeformer(**mlp, joint_relevance="cv").fit(q[tr], y[tr])
+    assert err(mlp_weighed) < 0.8 * err(mlp_plain)
 
     from pipeline.training.model import GarmentModel, SkinningData
 
