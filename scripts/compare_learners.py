@@ -17,8 +17,8 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from pipeline.training.model import (FEATURE_WIDTH, KR_ALPHAS, KR_GAMMA_TIMES_FEATURES, pose_features,  # noqa: E402
-                                     search_joint_weights)
+from pipeline.training.model import (FEATURE_WIDTH, KR_ALPHAS, KR_GAMMA_TIMES_FEATURES,  # noqa: E402
+                                     cv_kernel_ridge, pose_features, search_joint_weights)
 
 
 def mlp(seed: int = 0, **kw):
@@ -36,20 +36,13 @@ class JointRelevanceKernelRidge:
         self.width, self.seed = width, seed
 
     def fit(self, x: np.ndarray, y: np.ndarray) -> "JointRelevanceKernelRidge":
-        from sklearn.kernel_ridge import KernelRidge
-        from sklearn.model_selection import GridSearchCV, KFold
-
         weights = search_joint_weights(x, y, self.width, self.seed)[0]
         self.per_feature = np.repeat(weights, self.width)
-        f = x.shape[1]
-        self.search = GridSearchCV(KernelRidge(kernel="rbf"), {
-            "alpha": list(KR_ALPHAS), "gamma": [c / f for c in KR_GAMMA_TIMES_FEATURES]},
-            cv=KFold(5, shuffle=True, random_state=self.seed), scoring="neg_mean_squared_error")
-        self.search.fit(x * self.per_feature, y)
+        self.model = cv_kernel_ridge(x * self.per_feature, y, self.seed)
         return self
 
     def predict(self, x: np.ndarray) -> np.ndarray:
-        return self.search.predict(x * self.per_feature)
+        return self.model.predict(x * self.per_feature)
 
 
 def learners(n_features: int, seed: int = 0, width: int = 6) -> dict:

@@ -38,8 +38,8 @@ def run_learning_curve(cfg: Config, sizes: tuple[int, ...], components: tuple[in
             scatter = repeat_scatter_mm(cache)
         except CacheError as exc:  # damaged data found while reading it
             raise UserError(str(exc)) from exc
-    result = {"data": cfg.train.data, "learner": learner_label(cfg), "train_poses": n_train, "rows": rows, "skipped_sizes": skipped,
-              "repeat_scatter": scatter}
+    result = {"data": cfg.train.data, "learner": cfg.train.learner, "train_poses": n_train, "rows": rows,
+              "skipped_sizes": skipped, "repeat_scatter": scatter}
     paths = _write(result, folder)
     for p in paths:
         say(f"wrote {p}")
@@ -81,7 +81,7 @@ def _curve(cfg: Config, cache: CacheReader, sizes: tuple[int, ...], components: 
                 row["sets"][ev.name] = summarize_errors(vertex_errors_mm(model, ev))
             rows.append(row)
             first = next(iter(row["sets"].values()))
-            say(f"  K = {k:4d}, {n:5d} poses: {method_label('PCA + MLP', learner_label(cfg))} "
+            say(f"  K = {k:4d}, {n:5d} poses: {method_label('PCA + MLP', cfg.train.learner)} "
                 f"{first['PCA + MLP']['mean']:.2f} mm, PCA floor "
                 f"{first['PCA reconstruction']['mean']:.2f} mm (held-out random), fit {row['fit_s']:.1f} s")
     return rows, n_train, skipped
@@ -95,7 +95,7 @@ def _write(result: dict, folder: str) -> list[str]:
 
     os.makedirs(folder, exist_ok=True)
     rows = result["rows"]
-    label = lambda m: method_label(m, result.get("learner", "MLP"))  # noqa: E731
+    label = lambda m: method_label(m, result.get("learner", "mlp"))  # noqa: E731
     sets = list(dict.fromkeys(s for r in rows for s in r["sets"]))
     lines = ["# Learning curve", "", f"Cache `{result['data']}`, {result['train_poses']} training poses; each row is "
              f"fitted on the first n of them (one fixed order) and judged on the held-out sets. Mean vertex error, "
@@ -133,9 +133,3 @@ def _write(result: dict, folder: str) -> list[str]:
     md = write_text_atomic(os.path.join(folder, "learning_curve.md"), "\n".join(lines))
     js = write_json_atomic(os.path.join(folder, "learning_curve.json"), result)
     return [md, js, png]
-
-
-def learner_label(cfg: Config) -> str:
-    """The learner's name for the curve's tables (method_label)."""
-    t = cfg.train
-    return "kernel ridge" if t.learner == "kernel_ridge" else f"MLP {'x'.join(map(str, t.hidden_layers))} {t.activation}"

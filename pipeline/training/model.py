@@ -111,6 +111,18 @@ def search_joint_weights(xs: np.ndarray, y: np.ndarray, width: int,
     return weights / np.sqrt(np.mean(weights ** 2)), start, best, len(x)
 
 
+def cv_kernel_ridge(xs: np.ndarray, y: np.ndarray, random_state: int = 0):
+    """An RBF KernelRidge fitted on xs -> y with the ridge (KR_ALPHAS) and the width (KR_GAMMA_TIMES_FEATURES /
+    features) picked by 5-fold CV."""
+    from sklearn.kernel_ridge import KernelRidge
+    from sklearn.model_selection import GridSearchCV, KFold
+
+    grid = {"alpha": list(KR_ALPHAS), "gamma": [c / xs.shape[1] for c in KR_GAMMA_TIMES_FEATURES]}
+    folds = KFold(n_splits=min(5, len(xs)), shuffle=True, random_state=random_state)
+    search = GridSearchCV(KernelRidge(kernel="rbf"), grid, cv=folds, scoring="neg_mean_squared_error")
+    return search.fit(xs, y).best_estimator_
+
+
 class ModelError(UserError, ValueError):
     """Missing, unreadable or incompatible model file (the CLI prints it as one line)."""
 
@@ -146,8 +158,8 @@ class NearestNeighborDeformer(BaseEstimator):
     whose rotations are the pose features (`clothgen train` fills in the dataset's poses.joints when empty);
     features: "local_6d" (each joint's rotation relative to its parent, 6D) or "body_matrix" (each joint's rotation
     in the pelvis frame, its parents' turns included, as a 3x3 matrix: how an arm hangs, whatever the joints that
-    made it; the pelvis's own turn counts only when it is one of the joints); joint_relevance (kernel ridge only):
-    "none" (every joint weighs the same in the kernel) or "cv" (a weight per joint, searched by 5-fold CV: a joint
+    made it; the pelvis's own turn counts only when it is one of the joints); joint_relevance: "none" (every joint
+    weighs the same) or "cv" (a weight per joint, searched by 5-fold CV of a kernel ridge, for either learner: a joint
     that does not move the garment, an elbow under a T-shirt, drops out; the weights fold into x_scale_, so
     inference and the ONNX graph are unchanged); random_state: PCA, MLP;
     incremental_pca_batch > 0: IncrementalPCA over batches of this size."""
@@ -367,15 +379,8 @@ class NearestNeighborDeformer(BaseEstimator):
     def _fit_kernel_ridge(self, xs: np.ndarray, y: np.ndarray, say) -> None:
         """RBF kernel ridge regression of the scaled coefficients on the standardised features; the kernel width
         (as a multiple of 1 / features, so the grid fits any joint count) and the ridge by 5-fold CV."""
-        from sklearn.kernel_ridge import KernelRidge
-        from sklearn.model_selection import GridSearchCV, KFold
-
         f = xs.shape[1]
-        grid = {"alpha": list(KR_ALPHAS), "gamma": [c / f for c in KR_GAMMA_TIMES_FEATURES]}
-        folds = KFold(n_splits=min(5, len(xs)), shuffle=True, random_state=self.random_state)
-        search = GridSearchCV(KernelRidge(kernel="rbf"), grid, cv=folds, scoring="neg_mean_squared_error")
-        search.fit(xs, y)
-        best = search.best_estimator_
+        best = cv_kernel_ridge(xs, y, self.random_state)
         self.kr_support_ = xs.copy()
         self.kr_dual_ = np.asarray(best.dual_coef_, dtype=np.float64).reshape(len(xs), -1)
         self.kr_gamma_, self.kr_alpha_ = float(best.gamma), float(best.alpha)

@@ -19,7 +19,7 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
 
     from pipeline.training.train import method_label, repeat_scatter_line
 
-    label = lambda m: method_label(m, summary["learner"])  # noqa: E731
+    label = lambda m: method_label(m, model.estimator.learner)  # noqa: E731
 
     base = os.path.splitext(path)[0]
     img_dir = base + "_files"
@@ -66,8 +66,8 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
             frame_axes(ax, held.vertices[i], view)
             ax.set_title(view, fontsize=9)
         fig.colorbar(pc, ax=axes, shrink=0.7, label="vertex error (mm)")
-        fig.suptitle(f"{pick} held-out pose ({label(best)}): mean {per_pose[i]:.2f} mm, max {errs[best][i].max():.2f} mm",
-                     fontsize=10)
+        fig.suptitle(f"{pick} held-out pose ({label(best)}): mean {per_pose[i]:.2f} mm, max "
+                     f"{errs[best][i].max():.2f} mm", fontsize=10)
         images[f"heat_{pick}"] = _save(fig, img_dir, f"heat_{pick}.png")
 
     lines = ["# Training report", "",

@@ -75,11 +75,11 @@ def inference_cost_us(model: GarmentModel, rotations: np.ndarray, onnx_path: str
     (MLP + PCA + NN), numpy deltas + LBS, and the ONNX low-frequency graph (onnxruntime) when it is there."""
     e = model.estimator
     fns = {}
-    learner = "kernel ridge" if e.learner == "kernel_ridge" else "MLP"
     for n in (1, 64):
         q = rotations[np.arange(n) % len(rotations)]
-        fns[f"deltas ({learner} + PCA + NN), numpy, {n} frame{'s' if n > 1 else ''}"] = lambda q=q: e.predict(q)
-        fns[f"deltas + LBS, numpy, {n} frame{'s' if n > 1 else ''}"] = lambda q=q: model.predict(q)
+        frames = f"{n} frame{'s' if n > 1 else ''}"
+        fns[f"deltas ({LEARNER_NAMES[e.learner]} + PCA + NN), numpy, {frames}"] = lambda q=q: e.predict(q)
+        fns[f"deltas + LBS, numpy, {frames}"] = lambda q=q: model.predict(q)
     if onnx_path is not None:
         try:
             import onnxruntime as ort
@@ -306,7 +306,8 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
                "explained_variance": float(estimator.explained_variance_ratio_.sum()), "fit_s": fit_s,
                "mlp_epochs": estimator.mlp_iterations_, "keyframes_nn": int(len(estimator.keys_)), "sets": results,
                "inference_us": cost, "outputs": outputs, "onnx_error": onnx_error,
-               "repeat_scatter": repeat_scatter_mm(cache), "learner": learner_summary(estimator)}
+               "repeat_scatter": repeat_scatter_mm(cache), "learner": learner_summary(estimator),
+               "learner_kind": estimator.learner}
     from pipeline.training.report import write_report
 
     summary["outputs"].append(write_report(report, model, summary, eval_sets, errors_by_set))
@@ -314,19 +315,23 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
     return summary
 
 
+LEARNER_NAMES = {"mlp": "MLP", "kernel_ridge": "kernel ridge"}  # train.learner -> the name tables print
+
+
 def method_label(method: str, learner: str) -> str:
-    """A method's name as tables and plots print it: the result keys say "MLP" for whichever learner made them
-    (train.learner), the printed name says kernel ridge where it was one."""
-    return method.replace("MLP", "kernel ridge") if learner.startswith("kernel ridge") else method
+    """A method's name as tables and plots print it: the result keys say "MLP" for whichever learner made them,
+    the printed name says which it was (`learner`: train.learner)."""
+    return method.replace("MLP", LEARNER_NAMES.get(learner, learner))
 
 
 def learner_summary(e) -> str:
     """What maps the pose to the coefficients (the results keyed "PCA + MLP" are this learner's)."""
+    weights = ("" if e.joint_relevance == "none" else "; joint weights " + ", ".join(
+        f"{j} {w:.2f}" for j, w in zip(e.joints, e.joint_weights_)))
     if e.learner == "kernel_ridge":
-        weights = ("" if e.joint_relevance == "none" else "; joint weights " + ", ".join(
-            f"{j} {w:.2f}" for j, w in zip(e.joints, e.joint_weights_)))
         return f"kernel ridge, RBF gamma {e.kr_gamma_:.4g}, alpha {e.kr_alpha_:g} (5-fold CV){weights}"
-    return f"MLP {'x'.join(str(w.shape[1]) for w in e.weights_[:-1])} {e.activation}, {e.mlp_iterations_} epochs"
+    return (f"MLP {'x'.join(str(w.shape[1]) for w in e.weights_[:-1])} {e.activation}, {e.mlp_iterations_} "
+            f"epochs{weights}")
 
 
 def repeat_scatter_line(r: dict | None) -> str:
@@ -348,8 +353,8 @@ def format_train_summary(s: dict) -> str:
     for name, r in s["sets"].items():
         lines.append(f"{name} ({r['poses']} poses), vertex error mm:   mean     p95     max   > 5 mm")
         for method, e in r["errors_mm"].items():
-            lines.append(f"  {method_label(method, s['learner']):<31}        {e['mean']:7.2f} {e['p95']:7.2f} {e['max']:7.2f} "
-                         f"{100 * e['over_5mm']:6.1f} %")
+            lines.append(f"  {method_label(method, s['learner_kind']):<31}        {e['mean']:7.2f} {e['p95']:7.2f} "
+                         f"{e['max']:7.2f} {100 * e['over_5mm']:6.1f} %")
     lines.append(repeat_scatter_line(s.get("repeat_scatter")))
     lines.append(f"inference on this CPU ({s['vertices']} vertices): "
                  + ", ".join(f"{k} {v:.0f} us" for k, v in s["inference_us"].items()))
