@@ -94,19 +94,28 @@ python3 -m pipeline train --data /tmp/fid/dataset.h5 --out "/tmp/fid/$1.npz" --r
   "${@:2}" > "$RES/fidelity/$1.log" 2>&1
 rc=$?; echo "fidelity train $1 end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 }
+FITS=()
+bgfit() { fit "$@" & FITS+=($!); }  # a fit in the background; wait_fits waits for those (not the contact bench)
+wait_fits() { [[ ${#FITS[@]} -gt 0 ]] && wait "${FITS[@]}"; FITS=(); }
 MLP=(--set "train.learner='mlp'" --set "train.features='local_6d'" --set "train.joint_relevance='none'")
 CURVE=(--learning-curve ${CURVE_N:-250,500,1000,2000,4000} --curve-components ${CURVE_K:-64,128})
-fit model  # the defaults: kernel ridge, body_matrix features, joint relevance by CV
+# three fits at a time (FIT_THREADS BLAS threads each; 16 cores): the wanted rows land sooner on a machine
+# that may be taken back
+export OMP_NUM_THREADS=${FIT_THREADS:-5} OPENBLAS_NUM_THREADS=${FIT_THREADS:-5} MKL_NUM_THREADS=${FIT_THREADS:-5}
+bgfit model  # the defaults: kernel ridge, body_matrix features, joint relevance by CV
+bgfit mlp "${MLP[@]}"  # the defaults before 2026-12-15 (third session)
+bgfit kr_body_equal --set "train.joint_relevance='none'"
+wait_fits
 cp /tmp/fid/model.* "$RES/fidelity/" 2>/dev/null  # small (the PCA basis): for inference timings elsewhere
-fit mlp "${MLP[@]}"  # the defaults before 2026-12-15 (third session)
-fit kr_body_equal --set "train.joint_relevance='none'"
 if [[ "${CURVE_N-x}" != "" ]]; then  # CURVE_N= (empty) skips the curves (learning_curve.md beside each report)
-fit curve_model "${CURVE[@]}"
-fit curve_mlp "${MLP[@]}" "${CURVE[@]}"
+bgfit curve_model "${CURVE[@]}"
+bgfit curve_mlp "${MLP[@]}" "${CURVE[@]}"
 fi
-fit mlp_relevance --set "train.learner='mlp'" --set "train.joint_relevance='cv'"
-fit kr_local_equal --set "train.features='local_6d'" --set "train.joint_relevance='none'"
-fit regions_mlp "${MLP[@]}" --set "train.regions='bone_groups'"
+bgfit mlp_relevance --set "train.learner='mlp'" --set "train.joint_relevance='cv'"
+wait_fits
+bgfit kr_local_equal --set "train.features='local_6d'" --set "train.joint_relevance='none'"
+bgfit regions_mlp "${MLP[@]}" --set "train.regions='bone_groups'"
+wait_fits
 fi
 if want unbiased; then  # issue 12: unbiased guess from the start vs once still, side by side on the one card
 # (same GPU share; at 1024 worlds the first poses finish only after ~200 s, so 256 worlds each: unbiased_path.md)
