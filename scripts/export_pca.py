@@ -4,8 +4,9 @@ the pose -> coefficient map can be compared on a CPU box without the 400 MB of d
 
     python3 scripts/export_pca.py CACHE.h5 OUT_DIR [K]
 
-Writes OUT_DIR/pca_basis.npy (K, 3V float32), OUT_DIR/pca_data.npz (mean, coefficients per set, rotations,
-split, floor_mse and floor_mm per pose, the garment's rest shape, faces and skin weights). Errors of a learner then follow without the basis in mean squares:
+Writes OUT_DIR/pca_basis.npy (K, 3V float32; float16 above 15 MiB), OUT_DIR/pca_data.npz (mean, coefficients
+per set, rotations, split, floor_mse and floor_mm per pose, the garment's rest shape, faces and skin weights).
+Errors of a learner then follow without the basis in mean squares:
 |delta error|^2 = |coefficient error|^2 + floor_mse (the basis is orthonormal)."""
 
 from __future__ import annotations
@@ -56,7 +57,10 @@ def main(path: str, out: str, k: int = 128) -> None:
             arrays[f"{name}_floor_mm"] = np.concatenate(mm)
             arrays[f"{name}_rot"] = (rot if group == "random" else cache.rotations(group))[idx]
             arrays[f"{name}_index"] = idx
-    np.save(os.path.join(out, "pca_basis.npy"), pca.components_.astype(np.float32))
+    # a poll brings back files of at most 16 MiB: a larger basis travels in float16 (1e-3 relative, far below the
+    # floor; the coefficients and floors above are computed in float64 before this)
+    basis = pca.components_.astype(np.float32)
+    np.save(os.path.join(out, "pca_basis.npy"), basis if basis.nbytes < 15 * 2 ** 20 else basis.astype(np.float16))
     np.savez_compressed(os.path.join(out, "pca_data.npz"), **arrays)
     print(f"exported K = {k} ({pca.explained_variance_ratio_.sum():.4f} of the variance), sets "
           + ", ".join(f"{n} {len(i)}" for n, (_, i) in sets.items()))
