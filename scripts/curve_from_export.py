@@ -1,0 +1,61 @@
+"""A learning curve from a PCA export (scripts/export_pca.py), on a CPU box: the error of the default learner
+(kernel ridge, body_matrix features, joint relevance by CV) and of the old default (MLP 256x256 tanh, local 6D) for
+growing training sets and several PCA sizes, on the export's held-out, eval and keyframe sets. The fallback for
+issue 15's curve when the GPU machine that made the cache is gone; `clothgen train --learning-curve` on the cache
+itself is the full measure (mean per-vertex error, its own PCA per size).
+
+    python3 scripts/curve_from_export.py EXPORT_DIR [SIZES] [KS]      # e.g. 250,500,1000,2000,0 64,128,256
+
+Sizes are the first N training poses (0: all); K truncates the export's basis (the export's own K at most). The
+error is the RMS vertex error in mm, floor included (compare_learners.py says why it is exact)."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from compare_learners import JointRelevanceKernelRidge, mlp  # noqa: E402
+from pipeline.training.model import FEATURE_WIDTH, pose_features  # noqa: E402
+
+LEARNERS = {"kernel ridge + relevance, body_matrix (default)": ("body_matrix", lambda w: JointRelevanceKernelRidge(w)),
+            "MLP 256x256 tanh, local 6D (old default)": ("local_6d", lambda w: mlp())}
+
+
+def main(folder: str, sizes: list[int], ks: list[int]) -> None:
+    d = np.load(os.path.join(folder, "pca_data.npz"))
+    joints = [str(j) for j in d["joints"]]
+    v = len(d["mean"]) // 3
+    k_max = d["train_coeffs"].shape[1]
+    n_all = len(d["train_coeffs"])
+    sets = [s for s in ("test", "eval", "keyframes") if f"{s}_coeffs" in d]
+    print(f"{n_all} training poses, {v} vertices, export K = {k_max}; RMS vertex error mm, floor included")
+    print("| learner | poses | K | " + " | ".join(sets) + " | floor " + " / ".join(sets) + " | fit s |")
+    print("| --- | --- | --- | " + " | ".join("---" for _ in sets) + " | --- | --- |")
+    for k in (min(k, k_max) for k in ks):
+        floor = {s: (d[f"{s}_coeffs"][:, k:] ** 2).sum(1) + d[f"{s}_floor_mse"] for s in sets}
+        rms = lambda s, pred: 10.0 * np.sqrt(np.mean(((pred - d[f"{s}_coeffs"][:, :k]) ** 2).sum(1)  # noqa: E731
+                                                     + floor[s]) / v)
+        floor_txt = " / ".join(f"{10.0 * np.sqrt(np.mean(floor[s]) / v):.2f}" for s in sets)
+        for n in (min(n or n_all, n_all) for n in sizes):
+            for name, (kind, make) in LEARNERS.items():
+                x = pose_features(d["train_rot"][:n], joints, kind)
+                mu, sd = x.mean(0), np.where(x.std(0) > 1e-8, x.std(0), 1.0)
+                y = d["train_coeffs"][:n, :k]
+                scale = float(np.sqrt(np.mean(y[:, 0] ** 2))) or 1.0
+                t0 = time.perf_counter()
+                model = make(FEATURE_WIDTH[kind]).fit((x - mu) / sd, y / scale)
+                fit_s = time.perf_counter() - t0
+                row = [rms(s, model.predict((pose_features(d[f"{s}_rot"], joints, kind) - mu) / sd) * scale)
+                       for s in sets]
+                print(f"| {name} | {n} | {k} | " + " | ".join(f"{r:.2f}" for r in row) + f" | {floor_txt} | "
+                      f"{fit_s:.1f} |", flush=True)
+
+
+if __name__ == "__main__":
+    ints = lambda i, default: [int(t) for t in (sys.argv[i] if len(sys.argv) > i else default).split(",")]  # noqa: E731
+    main(sys.argv[1], ints(2, "250,500,1000,2000,0"), ints(3, "64,128,256"))
