@@ -227,6 +227,20 @@ def closest_distance(mesh: wp.uint64, points: wp.array[wp.vec3], max_dist: float
 
 
 @wp.kernel
+def closest_face_uv(mesh: wp.uint64, points: wp.array[wp.vec3], max_dist: float, face: wp.array[wp.int32],
+                    uv: wp.array[wp.vec2]):
+    """The nearest triangle of a mesh to each point and the barycentric (u, v) of the nearest point on it
+    (position = u p0 + v p1 + (1 - u - v) p2); face -1 when none is within max_dist."""
+    i = wp.tid()
+    q = wp.mesh_query_point_no_sign(mesh, points[i], max_dist)
+    if q.result:
+        face[i] = q.face
+        uv[i] = wp.vec2(q.u, q.v)
+    else:
+        face[i] = -1
+
+
+@wp.kernel
 def track_peak_count(count: wp.array[wp.int32], peak: wp.array[wp.int32]):
     """Keep the largest contact count seen (Newton counts every contact found, also those past the capacity)."""
     wp.atomic_max(peak, 0, count[0])

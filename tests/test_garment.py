@@ -164,3 +164,34 @@ def test_scale_is_about_the_bounding_box_centre(tmp_path):
     assert np.allclose(ca, cb) and np.allclose(np.ptp(b.vertices, axis=0), 2 * np.ptp(a.vertices, axis=0))
     with pytest.raises(GarmentError, match="garment.scale must be positive"):
         load_garment(str(tmp_path / "g.obj"), units="cm", scale=0.0)
+
+
+def _tube(n_around: int, radius: float = 8.0) -> tuple[np.ndarray, np.ndarray]:
+    """Three quarters of a tube (an open sleeve) of n_around + 1 x n_up vertices, cm."""
+    from tests.meshes import grid_mesh
+
+    v, f = grid_mesh(n_around + 1, x=(0.0, 1.0), y=(0.0, 20.0))
+    a = v[:, 0] * 1.5 * np.pi
+    return np.stack([radius * np.cos(a), v[:, 1], radius * np.sin(a)], 1), f
+
+
+def test_fine_mesh_embedded_in_a_coarse_one_follows_its_motion():
+    """Coarse-to-fine start shapes (sim.embedding): a fine tube tied to a coarse one comes back where it was on the
+    rest shape (the offsets carry the chord sag, millimetres here) and follows a rigid motion of the coarse tube.
+    Fails if the barycentric corners are mismatched, the normal offset has the wrong sign, or the deformed
+    triangles' normals are not the ones used."""
+    from sim.embedding import SurfaceEmbedding
+
+    fine_v, _ = _tube(24)
+    coarse_v, coarse_f = _tube(6)
+    emb = SurfaceEmbedding.fit(fine_v, coarse_v, coarse_f)
+    assert np.abs(emb.offsets).max() > 0.2  # the chord sag of 6 facets over 270 degrees, r = 8 cm: 0.6 cm: it matters
+    err = np.linalg.norm(emb.apply(coarse_v) - fine_v, axis=1)
+    assert np.median(err) < 1e-3 and err.max() < 0.05
+    c, s = np.cos(0.7), np.sin(0.7)
+    r = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]) @ np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
+    t = np.array([3.0, -40.0, 12.0])
+    moved = emb.apply(np.stack([coarse_v @ r.T + t, coarse_v]))  # a batch: the first moved, the second not
+    assert np.median(np.linalg.norm(moved[0] - (fine_v @ r.T + t), axis=1)) < 1e-3
+    assert np.linalg.norm(moved[0] - (fine_v @ r.T + t), axis=1).max() < 0.05
+    assert np.allclose(moved[1], emb.apply(coarse_v))

@@ -1,0 +1,57 @@
+"""Coarse-to-fine settling (issue 12, item 4): settle a coarse remesh of the garment on each pose, embed the fine
+mesh in it (sim.embedding), and finish at full resolution with the body already at the pose. Against the direct
+settle of the fine mesh: frames at full resolution, the cost in vertex-frames, and how far the two results are apart
+(mean mm per vertex; the direct settle's own path noise is the scale: docs/benchmarks/equilibria_cpu.md).
+
+    python scripts/coarse_to_fine_probe.py --edge-cm 0 --coarse-edge-cm 2.6 --poses 2,1,1     # the full shirt, CPU
+    python scripts/coarse_to_fine_probe.py --edge-cm 2.6 --coarse-edge-cm 5 --poses 2,1,1     # quick
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.bench.equilibrium import mean_mm, settle_variant
+from pipeline.bench.probe import load_probe, probe_parser
+from pipeline.dataset.run import load_authored_garment
+from sim.embedding import SurfaceEmbedding
+
+
+def row(name: str, r: dict, verts: int) -> str:
+    return (f"| {name} | {verts} | {r['frames'].tolist()} | {int(r['converged'].sum())}/{len(r['frames'])} | "
+            f"{np.round(r['force_residual'], 3).tolist()} | {np.round(r['positions'][:, :, 1].min(axis=1), 2).tolist()}"
+            f" | {r['wall_s']:.0f} |")
+
+
+def main() -> None:
+    ap = probe_parser(__doc__, edge_cm=0.0)
+    ap.add_argument("--coarse-edge-cm", type=float, default=2.6)
+    args = ap.parse_args()
+    cfg, fine_g, poses, _ = load_probe(args)
+    coarse_g = load_authored_garment(cfg, args.coarse_edge_cm)
+    vf, vc = len(fine_g.vertices), len(coarse_g.vertices)
+    print(f"coarse mesh {vc} vertices ({args.coarse_edge_cm:g} cm)", flush=True)
+    print("| run | vertices | frames (per pose) | converged | residual p90 | lowest point cm | wall s |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    coarse = settle_variant(cfg, coarse_g, poses, args.device, {})
+    print(row("coarse", coarse, vc), flush=True)
+    emb = SurfaceEmbedding.fit(fine_g.vertices, coarse_g.vertices, coarse_g.faces)
+    starts = emb.apply(coarse["positions"])
+    fine = settle_variant(cfg, fine_g, poses, args.device, {}, starts=starts)
+    print(row("fine, from the coarse result", fine, vf), flush=True)
+    direct = settle_variant(cfg, fine_g, poses, args.device, {})
+    print(row("fine, direct", direct, vf), flush=True)
+    cost_c2f = vc * coarse["frames"].sum() + vf * fine["frames"].sum()
+    cost_direct = vf * direct["frames"].sum()
+    print(f"\nembedding offsets: median {np.median(np.abs(emb.offsets)) * 10:.2f} mm, max "
+          f"{np.abs(emb.offsets).max() * 10:.2f} mm")
+    print(f"vertex-frames: coarse-to-fine {cost_c2f:.3g}, direct {cost_direct:.3g} ({cost_direct / cost_c2f:.2f}x)")
+    for name, a, b in (("embedded start vs its fine result", starts, fine["positions"]),
+                       ("coarse-to-fine vs direct", fine["positions"], direct["positions"]),
+                       ("embedded start vs direct", starts, direct["positions"])):
+        d = mean_mm(a, b)
+        print(f"{name}: mean mm per pose {np.round(d, 1).tolist()}, mean {d.mean():.1f}")
+
+
+if __name__ == "__main__":
+    main()
