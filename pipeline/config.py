@@ -359,6 +359,8 @@ def validate(cfg: Config) -> None:
         (cfg.settle.stage_max_frames >= 1, "settle.stage_max_frames must be >= 1"),
         (cfg.settle.equilibrium_tol > 0, "settle.equilibrium_tol must be positive"),
         (cfg.settle.polish_max_frames >= 1, "settle.polish_max_frames must be >= 1"),
+        (cfg.settle.polish_stall_frames >= 0, "settle.polish_stall_frames must be >= 0 (0: off)"),
+        (cfg.settle.coarse_edge_cm >= 0, "settle.coarse_edge_cm must be >= 0 (0: off)"),
         (0.0 < cfg.settle.equilibrium_percentile <= 100.0, "settle.equilibrium_percentile must be in (0, 100]"),
         (cfg.material.density > 0, "material.density must be positive"),
         (cfg.material.stretch_stiffness > 0, "material.stretch_stiffness must be positive"),

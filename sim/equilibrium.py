@@ -89,6 +89,7 @@ def vertex_residual(
     residual: wp.array[float],
     above_tol: wp.array[int],
     max_residual: wp.array[float],
+    log_sum: wp.array[float],
     internal: wp.array[wp.vec3],
 ):
     """|elastic + bending + contact + gravity| per vertex (the tangential part inside mu * N forgiven), over m |g|."""
@@ -131,6 +132,7 @@ def vertex_residual(
     if r > tol:
         wp.atomic_add(above_tol, w, 1)
     wp.atomic_max(max_residual, w, r)
+    wp.atomic_add(log_sum, w, wp.log(wp.min(r, 1.0e6) + 1.0e-3))
 
 
 class ResidualMeter:
@@ -151,10 +153,14 @@ class ResidualMeter:
             self.residual = wp.zeros(n, dtype=float)
             self.above_tol = wp.zeros(w, dtype=int)
             self.max_residual = wp.zeros(w, dtype=float)
+            # sum over a world's vertices of log(residual): its geometric mean, the stall test's measure (a count
+            # over the tolerance saturates while far from balance; a mean is ruled by a few contact pinches)
+            self.log_sum = wp.zeros(w, dtype=float)
             self.internal = wp.zeros(n, dtype=wp.vec3)  # membrane + bending force per vertex (dyn)
 
     def evaluate(self, q: wp.array, body_q: wp.array, world_active: wp.array, tol: float) -> None:
-        """Fill `residual` (per vertex), `above_tol` (vertices over tol per world) and `max_residual` (per world).
+        """Fill `residual` (per vertex), `above_tol` (vertices over tol per world), `max_residual` and `log_sum`
+        (per world).
 
         The contact list must have been built (`collide`) for the state `q`, `body_q`."""
         m, c = self.model, self.contacts
@@ -162,6 +168,7 @@ class ResidualMeter:
         self.push_norm.zero_()
         self.above_tol.zero_()
         self.max_residual.zero_()
+        self.log_sum.zero_()
         if c.soft_contact_max > 0:
             wp.launch(contact_push, dim=c.soft_contact_max, device=self.device,
                       inputs=[q, m.particle_world, world_active, m.particle_radius, c.soft_contact_count,
@@ -173,4 +180,4 @@ class ResidualMeter:
                           m.tri_materials, m.tri_areas, m.edge_indices, m.edge_rest_angle, m.edge_rest_length,
                           m.edge_bending_properties, m.tet_indices, m.tet_poses, m.tet_materials,
                           self.solver.particle_adjacency, self.push, self.push_norm, self.mu, float(tol),
-                          self.residual, self.above_tol, self.max_residual, self.internal])
+                          self.residual, self.above_tol, self.max_residual, self.log_sum, self.internal])

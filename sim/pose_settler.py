@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .character import Character
+from .embedding import SurfaceEmbedding
 from .quality import QualityThresholds, edge_strain, failure_kind, judge, penetration, unique_edges
 from .scene import ClothMaterial, ContactSettings
 from .settle import BatchSettler, PoseResult, SettleSettings
@@ -56,6 +57,21 @@ def ladder_settings(base: SettleSettings, ladder: list[str], attempt: int) -> tu
 
 
 @dataclass
+class CoarseStage:
+    """Coarse-to-fine settling (settle.coarse_edge_cm): every pose first settles on a coarse remesh of the garment
+    (the whole path: transition, hold, polish), the fine garment starts from that shape through the embedding, with
+    the body already on the pose, and only finishes at full resolution (CPU, full shirt: 1.4-1.6x fewer
+    vertex-frames, scripts/coarse_to_fine_probe.py)."""
+
+    authored: np.ndarray  # (Vc, 3) cm, the coarse remesh as loaded
+    faces: np.ndarray  # (Fc, 3)
+    drape: np.ndarray  # (Vc, 3) its own rest drape: where its poses start
+    embedding: SurfaceEmbedding  # the fine garment in the coarse one (rest space)
+    num_worlds: int  # worlds of the coarse model (a GPU needs more of the smaller worlds to fill)
+    block: int = 0  # continuous batching: poses per coarse-then-fine block (0: 8 x the fine worlds)
+
+
+@dataclass
 class SettleJob:
     """Everything a pose settler needs: the garment, the body scene, settings and verdict thresholds; picklable."""
 
@@ -73,6 +89,7 @@ class SettleJob:
     num_worlds: int
     retry: RetryPolicy = field(default_factory=lambda: RetryPolicy(retries=0))
     character: Character = field(default_factory=Character)  # the built-in mannequin or an imported one
+    coarse: CoarseStage | None = None  # coarse-to-fine settling; None: every pose settles at full resolution
 
 
 @dataclass
@@ -163,18 +180,42 @@ class PoseSettler:
     def __init__(self, job: SettleJob):
         self.job = job
         self.character = job.character
+        settings = job.settings
+        self.coarse_settler: BatchSettler | None = None
+        self.coarse_frames = 0  # frames the coarse stage simulated (per world), for the cost of a pose
+        if job.coarse is not None:
+            # the fine stage starts on the pose from the coarse result: no transition of its own
+            settings = dataclasses.replace(settings, start="skinned")
+            self.coarse_settler = BatchSettler(job.coarse.authored, job.coarse.faces, self.character,
+                                               job.coarse.num_worlds, job.material, job.contact, job.settings,
+                                               job.device, job.proxy_indices)
         self.settler = BatchSettler(job.authored, job.faces, self.character, job.num_worlds, job.material,
-                                    job.contact, job.settings, job.device, job.proxy_indices)
+                                    job.contact, settings, job.device, job.proxy_indices)
         self.edges = unique_edges(job.faces)
         self.skin = SkinWeights(job.skin_indices, job.skin_weights)
         self._retry_settlers: dict[tuple[bool, int], BatchSettler] = {}
 
     def _starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        """Start shapes and start body poses for the configured start strategy."""
+        """Start shapes and start body poses for the configured start strategy (coarse-to-fine: the coarse
+        stage's results, embedded, on the pose)."""
+        if self.coarse_settler is not None:
+            return self._coarse_starts(rotations), rotations
         if self.job.settings.start == "skinned":
             m = self.character.skinning_matrices(rotations)
             return lbs(self.job.drape, self.skin, m).astype(np.float32), rotations
         return self.job.drape, None
+
+    def _coarse_starts(self, rotations: np.ndarray) -> np.ndarray:
+        """(n, V, 3) fine start shapes: each pose settled on the coarse remesh, the fine garment embedded in it. A
+        coarse result that is not finite gives way to the skinned rest drape (the fine stage then judges)."""
+        c = self.job.coarse
+        res = self.coarse_settler.run_stream(c.drape, rotations)
+        self.coarse_frames += int(sum(r.frames for r in res))
+        starts = c.embedding.apply(np.stack([r.positions for r in res]))
+        bad = ~np.isfinite(starts).all(axis=(1, 2))
+        if bad.any():
+            starts[bad] = lbs(self.job.drape, self.skin, self.character.skinning_matrices(rotations[bad]))
+        return starts.astype(np.float32)
 
     def postprocess(self, batch_id: int, indices: np.ndarray, rotations: np.ndarray, results: list) -> SettledPoses:
         """Quality checks and rest-space deltas of settled poses."""
@@ -289,7 +330,6 @@ class PoseSettler:
         GIL) while the GPU keeps settling, and handed to `sink` between frames."""
         from concurrent.futures import ThreadPoolExecutor
 
-        starts, start_rot = self._starts(rotations)
         pending: list = []
         futures: list = []
         first_pending = [0.0]
@@ -327,8 +367,16 @@ class PoseSettler:
             while futures and (block or futures[0].done()):
                 keep(futures.pop(0).result())
 
+        # coarse-to-fine goes in blocks (coarse stage, then fine stage, of a block of poses): results keep coming
+        # and a stop loses at most a block's coarse work; a fine stream drains at each block's end
+        c = self.job.coarse
+        block = len(indices) if c is None else (c.block or 8 * self.settler.num_worlds)
         with ThreadPoolExecutor(max_workers=1) as pool:
-            self.settler.run_stream(starts, rotations, start_rot, on_done=on_done, on_frame=on_frame)
+            for b0 in range(0, len(indices), block):
+                starts, start_rot = self._starts(rotations[b0:b0 + block])
+                shift = (lambda r, b0=b0: on_done(dataclasses.replace(r, index=r.index + b0)))
+                self.settler.run_stream(starts, rotations[b0:b0 + block], start_rot, on_frame=on_frame,
+                                        on_done=shift if b0 else on_done)
             if pending:
                 submit()
             hand_over(block=True)

@@ -6,9 +6,10 @@ Per world the body moves from the start pose to its target pose in `stages` equa
 one frame. With `polish` on, a still world then holds, on the unbiased guess (sim.quasistatic: from its first step
 with `unbiased_from = "start"`, the default, or switched on now with "still"), until the equilibrium residual
 (sim.equilibrium: net force over weight) is below `equilibrium_tol` at the same percentile, for
-`consecutive_frames` frames (or has polished `polish_max_frames` while still: the measure has a floor on fine
-meshes): that state is the static equilibrium on the pose, not the dt-dependent fixed point of the
-time stepping. Only then does the next stage start; after the last one the world has converged.
+`consecutive_frames` frames (or has polished `polish_max_frames` while still, or its residual has stalled for
+`polish_stall_frames`: the measure has a floor on fine meshes): that state is the static equilibrium on the pose,
+not the dt-dependent fixed point of the time stepping. Only then does the next stage start; after the last one the
+world has converged.
 Converged or broken worlds are frozen (their particles made inactive) so they stop costing solver work.
 """
 
@@ -51,6 +52,10 @@ class SettleSettings:
     # a still world that polishes this long without getting under equilibrium_tol is done anyway (its residual is
     # recorded): on the full shirt the measure's own float32 floor is about 0.4 at p90 (docs/benchmarks)
     polish_max_frames: int = 60
+    # ... or whose residual has stalled: its geometric mean over the vertices not 2 % lower for this many polish
+    # frames (0: off). On the full shirt the residual reaches its floor before the world is still, and the 60 capped
+    # frames moved the garment 0.1-0.25 mm (CPU trace, scripts/polish_trace_probe.py) at a third of its frames
+    polish_stall_frames: int = 10
     # velocity decay rate (1/s): each step multiplies velocities by exp(-rate dt), the same damping per second at
     # any substep count (a per-step factor damped 10 substeps half as much as 20). 12.06/s = 0.99 a step at 1/1200 s
     damping_rate: float = 12.06
@@ -67,6 +72,9 @@ class SettleSettings:
     self_contact_margin: float = 0.3  # cm: detection reach (>= the radius)
     use_cuda_graph: bool = True
     tile_solve: bool = True  # Newton's tiled elasticity kernel (CUDA only); fixed when the solver is built
+    # coarse-to-fine (sim.pose_settler.CoarseStage): > 0 settles each pose first on a remesh with edges this long
+    # (cm), then finishes the garment at full resolution from there; 0: full resolution all the way
+    coarse_edge_cm: float = 0.0
     # body contact stiffness = contact.stiffness x this (the fallback ladder's "contact" step for a pose that
     # ends inside the body: at equilibrium the depth is the pressing force over the stiffness, whatever dt)
     contact_scale: float = 1.0
@@ -339,8 +347,9 @@ class BatchSettler:
             self.check_contact_capacity()
             busy = slots.pose >= 0
             slots.last_max[busy] = self.max_disp.numpy()[busy]
-            start_polish, advance, converged_now = slots.step(busy, self.above_tol.numpy(),
-                                                              self.meter.above_tol.numpy())
+            start_polish, advance, converged_now = slots.step(
+                busy, self.above_tol.numpy(), self.meter.above_tol.numpy(),
+                self.meter.log_sum.numpy() / self.scene.particles_per_world)
             if start_polish.any() or advance.any():
                 if advance.any():
                     self.stage_end.assign(slots.stage_end)
@@ -522,6 +531,8 @@ class _WorldSlots:
         self.stage_frames = np.zeros(w, dtype=np.int64)
         self.polish = np.zeros(w, dtype=np.int32)
         self.polish_frames = np.zeros(w, dtype=np.int64)
+        self.best_res = np.full(w, np.inf)  # lowest mean log residual while polishing
+        self.since_best = np.zeros(w, dtype=np.int64)  # polish frames since it last fell by 2 %
         self.stage_end = np.zeros(w, dtype=np.float32)
         self.t0 = np.zeros(w)
         self.last_max = np.zeros(w)
@@ -551,11 +562,15 @@ class _WorldSlots:
         self.eq_streak[slots] = 0
         self.polish[slots] = 0
         self.polish_frames[slots] = 0
+        self.best_res[slots] = np.inf
+        self.since_best[slots] = 0
         self.stage_end[slots] = np.float32(self.stage_s) * stage
 
-    def step(self, busy: np.ndarray, above: np.ndarray, above_res: np.ndarray) -> tuple[np.ndarray, ...]:
+    def step(self, busy: np.ndarray, above: np.ndarray, above_res: np.ndarray,
+             log_res: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
         """One frame of the state machine from the counts of vertices over the displacement and residual
-        tolerances: (worlds that start polishing, worlds that go on to their next stage, worlds converged)."""
+        tolerances and each world's mean log residual (None: no stall test): (worlds that start polishing, worlds
+        that go on to their next stage, worlds converged)."""
         s = self.s
         self.frames[busy] += 1
         self.stage_frames[busy] += 1
@@ -569,8 +584,14 @@ class _WorldSlots:
             balanced = polishing & quiet & (above_res <= self.allowed_res)
             self.eq_streak = np.where(balanced, self.eq_streak + 1, 0)
             self.polish_frames[polishing] += 1
+            stalled = np.zeros(len(busy), dtype=bool)
+            if log_res is not None and s.polish_stall_frames > 0:
+                improved = polishing & (log_res < self.best_res + np.log(0.98))
+                self.best_res = np.where(improved, log_res, self.best_res)
+                self.since_best = np.where(improved, 0, self.since_best + polishing)
+                stalled = self.since_best >= s.polish_stall_frames
             stage_done = (self.eq_streak >= s.consecutive_frames) | (
-                polishing & still & (self.polish_frames >= s.polish_max_frames))
+                polishing & still & ((self.polish_frames >= s.polish_max_frames) | stalled))
         else:
             start_polish = np.zeros(len(busy), dtype=bool)
             stage_done = still.copy()

@@ -173,3 +173,37 @@ def test_unbiased_guess_from_the_start_settles_in_balance():
         assert r.force_residual[0] <= 0.1, (unbiased_from, substeps, r.force_residual)
         if unbiased_from == "start":  # it fell onto the head rather than hanging in the air where it started
             assert r.positions[0][:, 1].min() < v[:, 1].min() - 3.0
+
+
+def _frames_to_converge(log_res_of_frame, **settings) -> list[int]:
+    """Drive the settle's state machine (sim.settle._WorldSlots) for two worlds that are still from the first frame
+    and never under equilibrium_tol; `log_res_of_frame(frame)` gives their mean log residual. Returns the frame
+    each world converged on."""
+    from sim.settle import SettleSettings, _WorldSlots
+
+    s = dataclasses.replace(SettleSettings(), start="skinned", consecutive_frames=2, polish_max_frames=50,
+                            **settings)
+    slots = _WorldSlots(2, 100, s)
+    slots.start_stage(np.arange(2), 1)
+    slots.pose[:] = [0, 1]
+    done = [0, 0]
+    for frame in range(1, 80):
+        busy = slots.pose >= 0
+        _, _, converged = slots.step(busy, np.zeros(2, dtype=np.int32), np.full(2, 50, dtype=np.int32),
+                                     log_res_of_frame(frame))
+        for w in np.flatnonzero(converged):
+            done[w] = frame
+            slots.pose[w] = -1
+    return done
+
+
+def test_polish_ends_when_the_residual_stalls():
+    """A still world whose residual has stopped falling (the full shirt's float32 floor) ends its polish after
+    polish_stall_frames; one whose residual keeps falling polishes on to polish_max_frames; with the stall test
+    off both run to the cap. Fails if the stall test is not wired in, stops an improving world, or counts frames
+    before the polish."""
+    falling = lambda f: np.array([0.0, -0.05 * f])  # noqa: E731  world 0 flat, world 1 falling 5 % a frame
+    stall_at, falls_at = _frames_to_converge(falling, polish_stall_frames=4)
+    assert stall_at == 2 + 1 + 4, stall_at  # still at frame 2, polishing from 3: best there, 4 frames without
+    assert falls_at >= 50, falls_at
+    assert _frames_to_converge(falling, polish_stall_frames=0) == [52, 52]

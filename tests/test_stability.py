@@ -222,3 +222,50 @@ def test_penetration_is_retried_with_a_stiffer_contact(character, tiny):
     assert worker.settler.settings == s and worker.settler.model.soft_contact_ke == ContactSettings().stiffness
     assert worker.settler.meter.ke == ContactSettings().stiffness
     assert np.allclose(worker.settler.model.shape_material_ke.numpy(), ContactSettings().stiffness)
+
+
+def test_coarse_to_fine_settles_each_pose_from_its_coarse_result(character, shirt, tiny):
+    """settle.coarse_edge_cm (sim.pose_settler.CoarseStage): each pose settles on a coarser remesh first, and the
+    fine garment finishes from there, on the same pose. The stream path
+    (blocks of 2 of 3 poses) gives each pose its own result, the same as the fixed batch does. Fails if the fine
+    stage does not start on the coarse result (it would end where the direct settle does), if the embedding
+    misplaces the garment, or if a later block's results land on an earlier block's poses."""
+    from sim.embedding import SurfaceEmbedding
+    from sim.garment import remesh_isotropic
+    from sim.pose_settler import CoarseStage
+
+    q = np.tile(character.bind_rotations, (3, 1, 1))  # three poses that move the shirt (the bind pose would not)
+    q[0, JOINT_INDEX["left_shoulder"]] = rot.from_rotvec([0.0, 0.0, -0.5])
+    q[1, JOINT_INDEX["spine2"]] = rot.from_rotvec([0.3, 0.0, 0.0])
+    q[2, JOINT_INDEX["right_shoulder"]] = rot.from_rotvec([0.0, 0.0, 0.6])
+    q[2, JOINT_INDEX["spine1"]] = rot.from_rotvec([0.0, 0.3, 0.0])
+    coarse = remesh_isotropic(shirt, 9.0)
+    assert len(coarse.vertices) < len(tiny.vertices) / 2
+    drape = BatchSettler(coarse.vertices, coarse.faces, character, 1, ClothMaterial(), ContactSettings(),
+                         dataclasses.replace(FAST, transition_s=0.0, max_frames=200), "cpu")
+    stage = CoarseStage(coarse.vertices, coarse.faces, drape.run(coarse.vertices, character.bind_rotations[None])
+                        .positions[0], SurfaceEmbedding.fit(tiny.vertices, coarse.vertices, coarse.faces), 3, block=2)
+    direct = PoseSettler(_job(character, tiny, worlds=3)).run(0, np.arange(3), q, None)
+    job = dataclasses.replace(_job(character, tiny, worlds=3), coarse=stage)
+    settler = PoseSettler(job)
+    fine_starts = []
+    plain_run = settler.settler.run_stream
+    settler.settler.run_stream = lambda starts, *a, **k: fine_starts.append(starts) or plain_run(starts, *a, **k)
+    fixed = settler.run(0, np.arange(3), q, None)
+    assert fixed.status["ok"].all(), fixed.reasons
+    _check(fixed, tiny.vertices, tiny.faces)
+    # the fine stage starts on the pose (no transition) from the coarse results, embedded
+    assert settler.settler.settings.start == "skinned" and settler.coarse_frames > 0
+    np.testing.assert_allclose(fine_starts[0], PoseSettler(job)._coarse_starts(q), atol=1e-5)
+    assert np.linalg.norm(fine_starts[0] - tiny.rest, axis=2).mean() > 1.0  # a pose's shape, not the rest drape
+    apart_cm = np.linalg.norm(fixed.vertices - direct.vertices, axis=2).mean(axis=1)
+    assert apart_cm.max() < 1.5, apart_cm  # another path, the same pose: equilibria a few mm apart, not a misfit
+    streamed = {}
+    PoseSettler(job).stream(np.arange(3), q, lambda n: None,
+                            lambda out: streamed.update({int(i): out.vertices[k] for k, i in enumerate(out.indices)}))
+    assert sorted(streamed) == [0, 1, 2]
+    # each streamed pose is its own fixed-batch result (to a fraction of a mm: the batch's make-up moves results a
+    # little, README), not another pose's (centimetres away)
+    apart = np.array([[np.linalg.norm(streamed[i] - fixed.vertices[j], axis=1).mean() for j in range(3)]
+                      for i in range(3)])
+    assert (np.diag(apart) < 0.1).all() and (np.diag(apart) < 0.2 * (apart + 1e9 * np.eye(3)).min(axis=1)).all(), apart

@@ -58,8 +58,12 @@ def make_setup(cfg: Config, character: Character, name: str, garment, poses: np.
 def settle_all(cfg: Config, character: Character, setup: Setup, settings: SettleSettings, poses: np.ndarray,
                device: str, settler: BatchSettler | None = None, proxies: np.ndarray | None = None,
                worlds: int | None = None) -> tuple[dict, BatchSettler]:
-    """Settle every benchmark pose once (all in one model), returning positions and measurements."""
+    """Settle every benchmark pose once (all in one model), returning positions and measurements. With
+    `settings.coarse_edge_cm` each pose settles on that remesh first and finishes on `setup`'s mesh (the time and
+    the solver steps are both stages')."""
     w = worlds or len(poses)
+    if settings.coarse_edge_cm > 0:
+        return _settle_coarse_to_fine(cfg, character, setup, settings, poses, device, settler, proxies, w)
     if settler is None:
         settler = BatchSettler(setup.vertices, setup.faces, character, w, cfg.material, cfg.contact, settings, device,
                                setup.proxies if proxies is None else proxies)
@@ -74,6 +78,44 @@ def settle_all(cfg: Config, character: Character, setup: Setup, settings: Settle
             "force_residual_p99": np.array([r.force_residual_p99 for r in res]),
             "frames": np.array([r.frames for r in res]), "steps": np.array([r.solver_steps for r in res]),
             "non_finite": np.array([r.non_finite for r in res]), "wall_s": wall, "results": res}, settler
+
+
+_COARSE_SETUPS: dict = {}  # (edge, vertices' bytes) -> (Setup, SurfaceEmbedding): one rest drape per remesh
+
+
+def _settle_coarse_to_fine(cfg: Config, character: Character, setup: Setup, settings: SettleSettings,
+                           poses: np.ndarray, device: str, settler: BatchSettler | None, proxies: np.ndarray | None,
+                           worlds: int) -> tuple[dict, BatchSettler]:
+    """settle_all's coarse-to-fine path (sim.pose_settler.CoarseStage, as a dataset run settles)."""
+    from sim.embedding import SurfaceEmbedding
+    from sim.garment import Garment, remesh_isotropic
+
+    key = (settings.coarse_edge_cm, setup.vertices.tobytes())
+    if key not in _COARSE_SETUPS:
+        coarse_g = remesh_isotropic(Garment(setup.name, setup.vertices, setup.faces, setup.name),
+                                    settings.coarse_edge_cm)
+        _COARSE_SETUPS[key] = (make_setup(cfg, character, f"{setup.name} coarse", coarse_g, poses, device),
+                               SurfaceEmbedding.fit(setup.vertices, coarse_g.vertices, coarse_g.faces))
+    coarse, embedding = _COARSE_SETUPS[key]
+    plain = dataclasses.replace(settings, coarse_edge_cm=0.0)
+    t0 = time.perf_counter()
+    first, _ = settle_all(cfg, character, coarse, plain, poses, device, worlds=worlds)
+    starts = embedding.apply(first["positions"]).astype(np.float32)
+    fine_settings = dataclasses.replace(plain, start="skinned")
+    if settler is None:
+        settler = BatchSettler(setup.vertices, setup.faces, character, worlds, cfg.material, cfg.contact,
+                               fine_settings, device, setup.proxies if proxies is None else proxies)
+    else:
+        settler.configure(fine_settings)
+    res = settler.run_stream(starts, poses, poses)
+    wall = time.perf_counter() - t0
+    return {"positions": np.stack([r.positions for r in res]), "converged": np.array([r.converged for r in res]),
+            "force_residual": np.array([r.force_residual for r in res]),
+            "force_residual_p99": np.array([r.force_residual_p99 for r in res]),
+            "frames": np.array([r.frames for r in res]),
+            "steps": np.array([r.solver_steps for r in res]) + first["steps"],
+            "coarse_frames": first["frames"], "non_finite": np.array([r.non_finite for r in res]),
+            "wall_s": wall, "results": res}, settler
 
 
 def surface_deviation_mm(points: np.ndarray, ref_vertices: np.ndarray, ref_faces: np.ndarray) -> np.ndarray:

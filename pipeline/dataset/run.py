@@ -24,7 +24,8 @@ from sim.drape import DrapeError, drape_problem, settle_rest_drape
 from sim.garment import Garment, GarmentError, load_garment, mesh_quality, remesh_isotropic, resolve_path
 from sim.placement import clearing_offset, clearing_scale, garment_fit
 from sim.planner import plan_scene
-from sim.pose_settler import SettleJob
+from sim.embedding import SurfaceEmbedding
+from sim.pose_settler import CoarseStage, SettleJob
 from sim.scene import contact_result_keys
 from sim.settle import ContactCapacityError
 from sim.skinning import SkinWeights, compute_skin_weights
@@ -427,9 +428,10 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
               f"{drape_status['frames']} frames; body gap median {np.median(gap):.2f} cm, min {gap.min():.2f} cm",
               file=out)
         settle = dataclasses.replace(cfg.settle, self_contact=bool(scene["self_contact"]))
+        coarse = coarse_stage(cfg, g, character, plan, out) if cfg.settle.coarse_edge_cm > 0 else None
         job = SettleJob(g.vertices, g.faces, rest, with_static.skin_indices, with_static.skin_weights,
                         np.asarray(scene["proxies"], dtype=np.int64), cfg.material, cfg.contact, settle,
-                        cfg.quality, plan.device, plan.batch_size, cfg.stability, character)
+                        cfg.quality, plan.device, plan.batch_size, cfg.stability, character, coarse)
         writer.set_attrs({"startup_s": time.perf_counter() - t_start})
         for name, ps in plan.sets.items():
             writer.create_set(name, ps.rotations, {"source": ps.source, "seed": -1 if ps.seed is None else ps.seed,
@@ -452,6 +454,24 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
     summary["wall_s"] = time.perf_counter() - t_start
     print(format_summary(summary), file=out)
     return summary
+
+
+def coarse_stage(cfg: Config, g: Garment, character: Character, plan: Plan, out=sys.stdout) -> CoarseStage:
+    """settle.coarse_edge_cm: the coarse remesh every pose settles on first, its rest drape, and the garment
+    embedded in it; on a GPU the coarse model gets 4x the worlds (its worlds are smaller)."""
+    edge = cfg.settle.coarse_edge_cm
+    coarse = load_authored_garment(cfg, edge)
+    if len(coarse.vertices) >= len(g.vertices):
+        raise UserError(f"settle.coarse_edge_cm = {edge:g} gives {len(coarse.vertices)} vertices, not fewer than the "
+                        f"garment's {len(g.vertices)}: choose a longer edge, or 0 to settle at full resolution")
+    rest, status = rest_drape(cfg, coarse, character, plan.device)
+    check_drape(cfg, coarse, status)
+    worlds = plan.batch_size * (4 if plan.device.startswith("cuda") else 1)
+    print(f"  coarse-to-fine: every pose first on a {len(coarse.vertices)}-vertex remesh ({edge:g} cm edges, "
+          f"{worlds} worlds; its rest drape {'converged' if status['converged'] else 'NOT converged'} in "
+          f"{status['frames']} frames), then finished at full resolution", file=out)
+    return CoarseStage(coarse.vertices, coarse.faces, rest,
+                       SurfaceEmbedding.fit(g.vertices, coarse.vertices, coarse.faces), worlds)
 
 
 def _plan_scene(cfg: Config, character: Character, rest: np.ndarray, g: Garment, skin, plan: Plan) -> dict:
