@@ -11,10 +11,14 @@
 # unbiased: the default dataset for UB_S seconds with settle.unbiased_from = start and = still, side by side.
 set -u
 RES=${RES:-/tmp/results}
-STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity
+STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity,
+# contact, contact_bg, c2f, unbiased
 want() { [[ ",$STAGES," == *",$1,"* ]]; }
 mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
+# the remeshes (pymeshlab is not on the GPU machine): here, mkdir -p .gpucache && cp -r ~/.cache/clothgen/remesh
+# .gpucache/ (ignored: .git/info/exclude), and carry .gpucache with the job's call
+[[ -d $PWD/.gpucache/remesh ]] && export CLOTHGEN_CACHE_DIR=$PWD/.gpucache
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv > "$RES/gpu.txt" 2>&1
 python3 -c "import warp, newton; print('warp', warp.__version__, 'newton', newton.__version__)" >> "$RES/gpu.txt" 2>&1
 bundle() {  # the small results in one file (a poll brings back only a few files): cp /tmp/bundle.tgz $OUT/
@@ -57,6 +61,17 @@ timeout -s INT "${PROD_S:-300}" python3 -m pipeline dataset --device cuda --knn 
   --batch "${BATCH:-1024}" --out /tmp/prod > "$RES/production.log" 2>&1
 rc=$?; echo "production end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 summarize_cache /tmp/prod >> "$RES/production.log" 2>&1
+fi
+if want c2f; then  # issue 12: coarse-to-fine (each pose first on the 2.6 cm preview mesh) against the defaults,
+# one after the other on the same card, C2F_S seconds each (SIGINT; the progress bar's last rate is the figure)
+for mode in default c2f; do
+edge=0; [[ $mode == c2f ]] && edge=2.6
+echo "c2f $mode start $(date -u +%T)" >> "$RES/stages.txt"
+timeout -s INT "${C2F_S:-240}" python3 -m pipeline dataset --device cuda --no-usd --batch "${BATCH:-256}" \
+  --set "settle.coarse_edge_cm=$edge" --out /tmp/c2f_$mode > "$RES/c2f_$mode.log" 2>&1
+echo "c2f $mode end $(date -u +%T) rc $?" >> "$RES/stages.txt"; bundle
+summarize_cache /tmp/c2f_$mode >> "$RES/c2f_$mode.log" 2>&1
+done
 fi
 if want sweep; then
 echo "sweep start $(date -u +%T)" >> "$RES/stages.txt"

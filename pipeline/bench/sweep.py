@@ -54,6 +54,10 @@ def sweep_rows() -> list[tuple[str, dict, str, str]]:
         ("GarmentCodeData policy: 60 fps x 10 substeps, until static", GARMENTCODE, "full", "planned"),
         ("no polish, one stage (the old default)", {"polish": False, "stages": 1, "unbiased_from": "still"}, "full",
          "planned"),
+        # the polish ended on the frame cap (60) before it stopped once the residual stalls (2026-12-16)
+        ("polish to its frame cap (no stall test, the previous default)", {"polish_stall_frames": 0}, "full",
+         "planned"),
+        ("coarse-to-fine: each pose first on the preview mesh (2.6 cm)", {"coarse_edge_cm": 2.6}, "full", "planned"),
         ("10 substeps x 3 it", {"substeps": 10}, "full", "planned"),
         ("40 substeps x 3 it", {"substeps": 40}, "full", "planned"),
         ("5 substeps x 3 it", {"substeps": 5}, "full", "planned"),
