@@ -35,6 +35,8 @@ def _setup(case: str, tmp) -> tuple[list[str], str]:
     if case == "binary garment":
         (tmp / "bin.obj").write_bytes(np.random.default_rng(0).bytes(4000))
         return ds + s(f"garment.path='{tmp}/bin.obj'"), "bin.obj"
+    if case == "coarse-to-fine mesh not coarser":  # the CPU preview's edges are 2.6 cm
+        return ds + s("settle.coarse_edge_cm=3.0") + s("poses.preview_count=2"), "settle.coarse_edge_cm = 3 is not"
     if case == "unsupported garment format":
         (tmp / "g.xyz").write_text("1 2 3\n")
         return ds + s(f"garment.path='{tmp}/g.xyz'"), "g.xyz: unsupported garment format"
@@ -144,7 +146,8 @@ CASES = ["missing garment", "empty garment", "binary garment", "unsupported garm
          "unknown preset", "unknown device", "missing pose file", "garbage pose file", "out under a file",
          "out is a file", "out not writable", "h5 path is a directory", "missing animation", "garbage animation",
          "broken BVH", "K zero", "K above the frame count", "missing cache", "truncated cache", "corrupted cache",
-         "not a clothgen cache", "render a corrupted cache", "render a cache with damaged data", "render out is a directory", "view a missing cache"]
+         "not a clothgen cache", "render a corrupted cache", "render a cache with damaged data", "render out is a directory", "view a missing cache",
+         "coarse-to-fine mesh not coarser"]
 
 
 @pytest.mark.parametrize("case", CASES)

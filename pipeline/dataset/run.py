@@ -26,6 +26,7 @@ from sim.placement import clearing_offset, clearing_scale, garment_fit
 from sim.planner import plan_scene
 from sim.embedding import SurfaceEmbedding
 from sim.pose_settler import CoarseStage, SettleJob
+from sim.quality import unique_edges
 from sim.scene import contact_result_keys
 from sim.settle import ContactCapacityError
 from sim.skinning import SkinWeights, compute_skin_weights
@@ -399,6 +400,8 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
              "device": plan.device, "versions": package_versions(), "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
              "units": "cm", "up_axis": "Y", "merge_key": fp, "shard": list(plan.shard),
              "batch_size": plan.batch_size}
+    # before the cache is opened: a bad coarse_edge_cm stops the run with nothing written
+    coarse = coarse_stage(cfg, g, character, plan, out) if cfg.settle.coarse_edge_cm > 0 else None
     writer = CacheWriter(plan.h5_path, hashlib.sha256(f"{fp}{plan.shard}".encode()).hexdigest(), attrs,
                          restart=restart)
     if writer.set_aside:
@@ -428,7 +431,6 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
               f"{drape_status['frames']} frames; body gap median {np.median(gap):.2f} cm, min {gap.min():.2f} cm",
               file=out)
         settle = dataclasses.replace(cfg.settle, self_contact=bool(scene["self_contact"]))
-        coarse = coarse_stage(cfg, g, character, plan, out) if cfg.settle.coarse_edge_cm > 0 else None
         job = SettleJob(g.vertices, g.faces, rest, with_static.skin_indices, with_static.skin_weights,
                         np.asarray(scene["proxies"], dtype=np.int64), cfg.material, cfg.contact, settle,
                         cfg.quality, plan.device, plan.batch_size, cfg.stability, character, coarse)
@@ -460,6 +462,12 @@ def coarse_stage(cfg: Config, g: Garment, character: Character, plan: Plan, out=
     """settle.coarse_edge_cm: the coarse remesh every pose settles on first, its rest drape, and the garment
     embedded in it; on a GPU the coarse model gets 4x the worlds (its worlds are smaller)."""
     edge = cfg.settle.coarse_edge_cm
+    e = unique_edges(g.faces)
+    median = float(np.median(np.linalg.norm(g.vertices[e[:, 0]] - g.vertices[e[:, 1]], axis=1)))
+    if edge <= 1.5 * median:  # checked before remeshing: a fine remesh of a full garment takes minutes
+        raise UserError(f"settle.coarse_edge_cm = {edge:g} is not coarser than the garment (median edge "
+                        f"{median:.2f} cm): choose at least {1.5 * median:.2g} cm, or 0 to settle at full "
+                        f"resolution")
     coarse = load_authored_garment(cfg, edge)
     if len(coarse.vertices) >= len(g.vertices):
         raise UserError(f"settle.coarse_edge_cm = {edge:g} gives {len(coarse.vertices)} vertices, not fewer than the "
