@@ -60,8 +60,8 @@ def ladder_settings(base: SettleSettings, ladder: list[str], attempt: int) -> tu
 class CoarseStage:
     """Coarse-to-fine settling (settle.coarse_edge_cm): every pose first settles on a coarse remesh of the garment
     (the whole path: transition, hold, polish), the fine garment starts from that shape through the embedding, with
-    the body already on the pose, and only finishes at full resolution (CPU, full shirt: 1.4-1.6x fewer
-    vertex-frames, scripts/coarse_to_fine_probe.py)."""
+    the body already on the pose, and only finishes at full resolution (CPU, full shirt, 2 poses: 1.4x fewer
+    vertex-frames, and another equilibrium 8.6 mm from the direct settle: docs/benchmarks/settle_cost_cpu.md)."""
 
     authored: np.ndarray  # (Vc, 3) cm, the coarse remesh as loaded
     faces: np.ndarray  # (Fc, 3)
@@ -182,7 +182,7 @@ class PoseSettler:
         self.character = job.character
         settings = job.settings
         self.coarse_settler: BatchSettler | None = None
-        self.coarse_frames = 0  # frames the coarse stage simulated (per world), for the cost of a pose
+        self.coarse_frames = 0  # frames the coarse stage simulated, all poses together (probes and tests read it)
         if job.coarse is not None:
             # the fine stage starts on the pose from the coarse result: no transition of its own
             settings = dataclasses.replace(settings, start="skinned")

@@ -181,6 +181,8 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
                  vertices={res: int(len(s.vertices))}, **{
             k: getattr(settings, k) for k in ("substeps", "iterations", "tolerance_cm", "fps", "collide_every",
                                               "start", "self_contact", "use_cuda_graph", "tile_solve")})
+        if "coarse_frames" in run:  # coarse-to-fine: frames_per_pose are the fine stage's
+            m["coarse_frames_per_pose"] = float(run["coarse_frames"].mean())
         out["rows"].append(m)
         if save:
             save(out)
