@@ -69,7 +69,7 @@ edge=0; [[ $mode == c2f ]] && edge=2.6
 echo "c2f $mode start $(date -u +%T)" >> "$RES/stages.txt"
 timeout -s INT "${C2F_S:-240}" python3 -m pipeline dataset --device cuda --no-usd --batch "${BATCH:-256}" \
   --set "settle.coarse_edge_cm=$edge" --out /tmp/c2f_$mode > "$RES/c2f_$mode.log" 2>&1
-echo "c2f $mode end $(date -u +%T) rc $?" >> "$RES/stages.txt"; bundle
+rc=$?; echo "c2f $mode end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 summarize_cache /tmp/c2f_$mode >> "$RES/c2f_$mode.log" 2>&1
 done
 fi

@@ -207,3 +207,17 @@ def test_polish_ends_when_the_residual_stalls():
     assert stall_at == 2 + 1 + 4, stall_at  # still at frame 2, polishing from 3: best there, 4 frames without
     assert falls_at >= 50, falls_at
     assert _frames_to_converge(falling, polish_stall_frames=0) == [52, 52]
+
+
+def test_a_real_settle_stops_polishing_once_its_residual_stalls():
+    """End to end (the meter's per-world log sum on the device, read each frame): with a tolerance no state can
+    meet, the polish stops about polish_stall_frames after it starts, where without the stall test it runs to its
+    cap, and the extra frames barely move the cloth. Fails if the log sum is not reset each frame or not read."""
+    ch, v, f = _square_over_head()
+    over = dict(equilibrium_tol=1e-5, polish_max_frames=120)
+    stalled, _ = _settle(ch, v, f, polish_stall_frames=10, **over)
+    capped, _ = _settle(ch, v, f, polish_stall_frames=0, **over)
+    assert stalled.converged[0] and capped.converged[0]
+    assert capped.frames[0] - stalled.frames[0] > 80, (stalled.frames, capped.frames)
+    moved_mm = 10.0 * np.linalg.norm(capped.positions[0] - stalled.positions[0], axis=1).mean()
+    assert moved_mm < 1.0, moved_mm

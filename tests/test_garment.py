@@ -168,7 +168,7 @@ def test_scale_is_about_the_bounding_box_centre(tmp_path):
 
 def _tube(n_around: int, radius: float = 8.0) -> tuple[np.ndarray, np.ndarray]:
     """Three quarters of a tube (an open sleeve) of n_around + 1 x n_up vertices, cm."""
-    from tests.meshes import grid_mesh
+    from meshes import grid_mesh
 
     v, f = grid_mesh(n_around + 1, x=(0.0, 1.0), y=(0.0, 20.0))
     a = v[:, 0] * 1.5 * np.pi
