@@ -26,7 +26,6 @@ from sim.placement import clearing_offset, clearing_scale, garment_fit
 from sim.planner import plan_scene
 from sim.embedding import SurfaceEmbedding
 from sim.pose_settler import CoarseStage, SettleJob
-from sim.quality import unique_edges
 from sim.scene import contact_result_keys
 from sim.settle import ContactCapacityError
 from sim.skinning import SkinWeights, compute_skin_weights
@@ -462,8 +461,7 @@ def coarse_stage(cfg: Config, g: Garment, character: Character, plan: Plan, out=
     """settle.coarse_edge_cm: the coarse remesh every pose settles on first, its rest drape, and the garment
     embedded in it; on a GPU the coarse model gets 4x the worlds (its worlds are smaller)."""
     edge = cfg.settle.coarse_edge_cm
-    e = unique_edges(g.faces)
-    median = float(np.median(np.linalg.norm(g.vertices[e[:, 0]] - g.vertices[e[:, 1]], axis=1)))
+    median = mesh_quality(g.vertices, g.faces)["edge_median"]
     if edge <= 1.5 * median:  # checked before remeshing: a fine remesh of a full garment takes minutes
         raise UserError(f"settle.coarse_edge_cm = {edge:g} is not coarser than the garment (median edge "
                         f"{median:.2f} cm): choose at least {1.5 * median:.2g} cm, or 0 to settle at full "
