@@ -5,11 +5,18 @@ settle of the fine mesh: frames at full resolution, the cost in vertex-frames, a
 
     python scripts/coarse_to_fine_probe.py --edge-cm 0 --coarse-edge-cm 2.6 --poses 2,1,1     # the full shirt, CPU
     python scripts/coarse_to_fine_probe.py --edge-cm 2.6 --coarse-edge-cm 5 --poses 2,1,1     # quick
+    python scripts/coarse_to_fine_probe.py --edge-cm 0 --poses 3,2,2 --fine 20x3,5x2,10x1 --no-direct
+
+--fine: the fine stage's substeps x iterations (settle.fine_substeps / fine_iterations), each from the same coarse
+results; the first is the one compared with the direct settle and the others are compared with it.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+import dataclasses
+import time
 
 from pipeline.bench.equilibrium import mean_mm, settle_variant
 from pipeline.bench.probe import load_probe, probe_parser
@@ -23,9 +30,27 @@ def row(name: str, r: dict, verts: int) -> str:
             f" | {r['wall_s']:.0f} |")
 
 
+def settle_fine(cfg, garment, poses: np.ndarray, starts: np.ndarray, device: str, substeps: int,
+                iterations: int) -> dict:
+    """The fine stage from `starts` (the body already on the pose), as a dataset run's CoarseStage runs it."""
+    from sim.character import Character
+    from sim.settle import BatchSettler
+
+    s = dataclasses.replace(cfg.settle, fine_substeps=substeps, fine_iterations=iterations).fine_stage()
+    settler = BatchSettler(garment.vertices, garment.faces, Character(), len(poses), cfg.material, cfg.contact, s,
+                           device)
+    t0 = time.perf_counter()
+    r = settler.run(starts, poses, start_rotations=poses)
+    return {"positions": r.positions, "converged": r.converged, "frames": r.frames,
+            "force_residual": r.force_residual, "wall_s": time.perf_counter() - t0}
+
+
 def main() -> None:
     ap = probe_parser(__doc__, edge_cm=0.0)
     ap.add_argument("--coarse-edge-cm", type=float, default=2.6)
+    ap.add_argument("--fine", default="0x0", help="fine stages, substeps x iterations (0x0: the settle's own)")
+    ap.add_argument("--no-direct", action="store_true", help="skip the direct settle of the fine mesh")
+    ap.add_argument("--coarse", default="0x0", help="the coarse stage's substeps x iterations (0x0: the settle's own)")
     args = ap.parse_args()
     cfg, fine_g, poses, _ = load_probe(args)
     coarse_g = load_authored_garment(cfg, args.coarse_edge_cm)
@@ -33,22 +58,38 @@ def main() -> None:
     print(f"coarse mesh {vc} vertices ({args.coarse_edge_cm:g} cm)", flush=True)
     print("| run | vertices | frames (per pose) | converged | residual p90 | lowest point cm | wall s |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
-    coarse = settle_variant(cfg, coarse_g, poses, args.device, {})
+    csub, cit = map(int, args.coarse.split("x"))
+    coarse = settle_variant(cfg, coarse_g, poses, args.device, {"substeps": csub or cfg.settle.substeps,
+                                                                 "iterations": cit or cfg.settle.iterations})
     print(row("coarse", coarse, vc), flush=True)
     emb = SurfaceEmbedding.fit(fine_g.vertices, coarse_g.vertices, coarse_g.faces)
-    starts = emb.apply(coarse["positions"])
-    fine = settle_variant(cfg, fine_g, poses, args.device, {}, starts=starts)
-    print(row("fine, from the coarse result", fine, vf), flush=True)
-    direct = settle_variant(cfg, fine_g, poses, args.device, {})
-    print(row("fine, direct", direct, vf), flush=True)
-    cost_c2f = vc * coarse["frames"].sum() + vf * fine["frames"].sum()
-    cost_direct = vf * direct["frames"].sum()
+    starts = emb.apply(coarse["positions"]).astype(np.float32)
+    fines = {}
+    for v in args.fine.split(","):
+        sub, it = map(int, v.split("x"))
+        sub, it = sub or cfg.settle.substeps, it or cfg.settle.iterations
+        fines[(sub, it)] = f = settle_fine(cfg, fine_g, poses, starts, args.device, sub, it)
+        print(row(f"fine {sub} x {it}, from the coarse result", f, vf), flush=True)
+    print("\n| fine stage | iteration-frames | substep-frames | mm from the first fine stage (per pose) | mean |")
+    print("| --- | --- | --- | --- | --- |")
+    (sub0, it0), first = next(iter(fines.items()))
+    for (sub, it), f in fines.items():
+        d = mean_mm(f["positions"], first["positions"])
+        print(f"| {sub} x {it} | {int(f['frames'].sum()) * sub * it} | {int(f['frames'].sum()) * sub} | "
+              f"{np.round(d, 1).tolist()} | {d.mean():.2f} |")
     print(f"\nembedding offsets: median {np.median(np.abs(emb.offsets)) * 10:.2f} mm, max "
           f"{np.abs(emb.offsets).max() * 10:.2f} mm")
-    print(f"vertex-frames: coarse-to-fine {cost_c2f:.3g}, direct {cost_direct:.3g} ({cost_direct / cost_c2f:.2f}x)")
-    for name, a, b in (("embedded start vs its fine result", starts, fine["positions"]),
-                       ("coarse-to-fine vs direct", fine["positions"], direct["positions"]),
-                       ("embedded start vs direct", starts, direct["positions"])):
+    pairs = [("embedded start vs its fine result", starts, first["positions"])]
+    if not args.no_direct:
+        direct = settle_variant(cfg, fine_g, poses, args.device, {})
+        print(row("fine, direct", direct, vf), flush=True)
+        cost_c2f = vc * coarse["frames"].sum() + vf * first["frames"].sum()
+        cost_direct = vf * direct["frames"].sum()
+        print(f"vertex-frames ({sub0} x {it0}): coarse-to-fine {cost_c2f:.3g}, direct {cost_direct:.3g} "
+              f"({cost_direct / cost_c2f:.2f}x)")
+        pairs += [("coarse-to-fine vs direct", first["positions"], direct["positions"]),
+                  ("embedded start vs direct", starts, direct["positions"])]
+    for name, a, b in pairs:
         d = mean_mm(a, b)
         print(f"{name}: mean mm per pose {np.round(d, 1).tolist()}, mean {d.mean():.1f}")
 

@@ -63,12 +63,15 @@ rc=$?; echo "production end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 summarize_cache /tmp/prod >> "$RES/production.log" 2>&1
 fi
 if want c2f; then  # issue 12: coarse-to-fine (each pose first on the 2.6 cm preview mesh) against the defaults,
-# one after the other on the same card, C2F_S seconds each (SIGINT; the progress bar's last rate is the figure)
-for mode in default c2f; do
-edge=0; [[ $mode == c2f ]] && edge=2.6
+# one after the other on the same card, C2F_S seconds each (SIGINT; the progress bar's last rate is the figure);
+# c2f_5x2: the fine stage at 5 substeps x 2 iterations
+for mode in default c2f c2f_5x2; do
+over=(--set settle.coarse_edge_cm=0)
+[[ $mode == c2f* ]] && over=(--set settle.coarse_edge_cm=2.6)
+[[ $mode == c2f_5x2 ]] && over+=(--set settle.fine_substeps=5 --set settle.fine_iterations=2)
 echo "c2f $mode start $(date -u +%T)" >> "$RES/stages.txt"
 timeout -s INT "${C2F_S:-240}" python3 -m pipeline dataset --device cuda --no-usd --batch "${BATCH:-256}" \
-  --set "settle.coarse_edge_cm=$edge" --out /tmp/c2f_$mode > "$RES/c2f_$mode.log" 2>&1
+  "${over[@]}" --out /tmp/c2f_$mode > "$RES/c2f_$mode.log" 2>&1
 rc=$?; echo "c2f $mode end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 summarize_cache /tmp/c2f_$mode >> "$RES/c2f_$mode.log" 2>&1
 done

@@ -185,7 +185,7 @@ class PoseSettler:
         self.coarse_frames = 0  # frames the coarse stage simulated, all poses together (probes and tests read it)
         if job.coarse is not None:
             # the fine stage starts on the pose from the coarse result: no transition of its own
-            settings = dataclasses.replace(settings, start="skinned")
+            settings = settings.fine_stage()
             self.coarse_settler = BatchSettler(job.coarse.authored, job.coarse.faces, self.character,
                                                job.coarse.num_worlds, job.material, job.contact, job.settings,
                                                job.device, job.proxy_indices)

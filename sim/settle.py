@@ -15,6 +15,7 @@ Converged or broken worlds are frozen (their particles made inactive) so they st
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -75,6 +76,11 @@ class SettleSettings:
     # coarse-to-fine (sim.pose_settler.CoarseStage): > 0 settles each pose first on a remesh with edges this long
     # (cm), then finishes the garment at full resolution from there; 0: full resolution all the way
     coarse_edge_cm: float = 0.0
+    # the fine stage's substeps and iterations (0: substeps / iterations). It starts on the pose next to its
+    # equilibrium, where fewer, longer steps are stable (the full shirt's first frame explodes at 5 substeps from
+    # the rest drape, not from the embedded coarse result): docs/benchmarks/settle_cost_cpu.md
+    fine_substeps: int = 0
+    fine_iterations: int = 0
     # body contact stiffness = contact.stiffness x this (the fallback ladder's "contact" step for a pose that
     # ends inside the body: at equilibrium the depth is the pressing force over the stiffness, whatever dt)
     contact_scale: float = 1.0
@@ -82,6 +88,14 @@ class SettleSettings:
     @property
     def dt(self) -> float:
         return 1.0 / (self.fps * self.substeps)
+
+    def fine_stage(self) -> "SettleSettings":
+        """The settings coarse-to-fine's full-resolution stage runs with: from the embedded coarse result, the
+        body already on the pose, at the fine stage's own substeps and iterations."""
+        return dataclasses.replace(self, start="skinned", coarse_edge_cm=0.0,
+                                   substeps=self.fine_substeps or self.substeps,
+                                   iterations=self.fine_iterations or self.iterations,
+                                   fine_substeps=0, fine_iterations=0)
 
 
 @dataclass

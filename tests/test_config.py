@@ -25,6 +25,7 @@ def test_overrides_apply_and_are_typed():
     (["settle.batch_size=8"], "settle.batch_size is now run.batch_size"),
     (["settle.iterations=1.5"], "expected an integer"),
     (["settle.fps"], "expected section.key=value"),
+    (["settle.fine_substeps=5"], "they need settle.coarse_edge_cm > 0"),  # it would be ignored
 ])
 def test_bad_values_name_the_key(override, message):
     with pytest.raises(UserError, match=message):

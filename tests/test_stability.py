@@ -269,3 +269,14 @@ def test_coarse_to_fine_settles_each_pose_from_its_coarse_result(character, shir
     apart = np.array([[np.linalg.norm(streamed[i] - fixed.vertices[j], axis=1).mean() for j in range(3)]
                       for i in range(3)])
     assert (np.diag(apart) < 0.1).all() and (np.diag(apart) < 0.2 * (apart + 1e9 * np.eye(3)).min(axis=1)).all(), apart
+    # settle.fine_substeps / fine_iterations: the fine stage alone takes fewer, longer steps (the coarse stage
+    # keeps the base ones) and still ends on each pose's equilibrium, near the base fine stage's
+    few = dataclasses.replace(job, settings=dataclasses.replace(FAST, fine_substeps=5, fine_iterations=2))
+    light = PoseSettler(few)
+    assert light.coarse_settler.settings.substeps == FAST.substeps
+    cheap = light.run(0, np.arange(3), q, None)
+    assert cheap.status["ok"].all(), cheap.reasons
+    assert (cheap.status["solver_steps"] == 5 * cheap.status["frames"]).all()
+    moved_cm = np.linalg.norm(cheap.vertices - fixed.vertices, axis=2).mean(axis=1)
+    # its own steps (1.3 mm apart when written), the same equilibria (the direct settle is 3-5 mm from the base)
+    assert (moved_cm > 1e-3).all() and moved_cm.max() < 0.6, moved_cm

@@ -101,7 +101,7 @@ def _settle_coarse_to_fine(cfg: Config, character: Character, setup: Setup, sett
     t0 = time.perf_counter()
     first, _ = settle_all(cfg, character, coarse, plain, poses, device, worlds=worlds)
     starts = embedding.apply(first["positions"]).astype(np.float32)
-    fine_settings = dataclasses.replace(plain, start="skinned")
+    fine_settings = settings.fine_stage()
     if settler is None:
         settler = BatchSettler(setup.vertices, setup.faces, character, worlds, cfg.material, cfg.contact,
                                fine_settings, device, setup.proxies if proxies is None else proxies)

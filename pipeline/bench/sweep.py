@@ -58,6 +58,12 @@ def sweep_rows() -> list[tuple[str, dict, str, str]]:
         ("polish to its frame cap (no stall test, the previous default)", {"polish_stall_frames": 0}, "full",
          "planned"),
         ("coarse-to-fine: each pose first on the preview mesh (2.6 cm)", {"coarse_edge_cm": 2.6}, "full", "planned"),
+        # the fine stage starts next to its equilibrium: fewer, longer steps are stable there (CPU: 3-5x fewer
+        # iterations, docs/benchmarks/settle_cost_cpu.md)
+        ("coarse-to-fine, fine stage 5 substeps x 2 it", {"coarse_edge_cm": 2.6, "fine_substeps": 5,
+                                                         "fine_iterations": 2}, "full", "planned"),
+        ("coarse-to-fine, fine stage 10 substeps x 1 it", {"coarse_edge_cm": 2.6, "fine_substeps": 10,
+                                                          "fine_iterations": 1}, "full", "planned"),
         ("10 substeps x 3 it", {"substeps": 10}, "full", "planned"),
         ("40 substeps x 3 it", {"substeps": 40}, "full", "planned"),
         ("5 substeps x 3 it", {"substeps": 5}, "full", "planned"),
