@@ -65,7 +65,7 @@ fi
 if want c2f; then  # issue 12: coarse-to-fine (each pose first on the 2.6 cm preview mesh) against the defaults,
 # one after the other on the same card, C2F_S seconds each (SIGINT; the progress bar's last rate is the figure);
 # c2f_5x2: the fine stage at 5 substeps x 2 iterations
-for mode in default c2f c2f_5x2; do
+for mode in ${C2F_MODES:-default c2f c2f_5x2}; do
 over=(--set settle.coarse_edge_cm=0)
 [[ $mode == c2f* ]] && over=(--set settle.coarse_edge_cm=2.6)
 [[ $mode == c2f_5x2 ]] && over+=(--set settle.fine_substeps=5 --set settle.fine_iterations=2)
