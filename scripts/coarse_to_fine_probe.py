@@ -15,9 +15,6 @@ from __future__ import annotations
 
 import numpy as np
 
-import dataclasses
-import time
-
 from pipeline.bench.equilibrium import mean_mm, settle_variant
 from pipeline.bench.probe import load_probe, probe_parser
 from pipeline.dataset.run import load_authored_garment
@@ -28,21 +25,6 @@ def row(name: str, r: dict, verts: int) -> str:
     return (f"| {name} | {verts} | {r['frames'].tolist()} | {int(r['converged'].sum())}/{len(r['frames'])} | "
             f"{np.round(r['force_residual'], 3).tolist()} | {np.round(r['positions'][:, :, 1].min(axis=1), 2).tolist()}"
             f" | {r['wall_s']:.0f} |")
-
-
-def settle_fine(cfg, garment, poses: np.ndarray, starts: np.ndarray, device: str, substeps: int,
-                iterations: int) -> dict:
-    """The fine stage from `starts` (the body already on the pose), as a dataset run's CoarseStage runs it."""
-    from sim.character import Character
-    from sim.settle import BatchSettler
-
-    s = dataclasses.replace(cfg.settle, fine_substeps=substeps, fine_iterations=iterations).fine_stage()
-    settler = BatchSettler(garment.vertices, garment.faces, Character(), len(poses), cfg.material, cfg.contact, s,
-                           device)
-    t0 = time.perf_counter()
-    r = settler.run(starts, poses, start_rotations=poses)
-    return {"positions": r.positions, "converged": r.converged, "frames": r.frames,
-            "force_residual": r.force_residual, "wall_s": time.perf_counter() - t0}
 
 
 def main() -> None:
@@ -68,7 +50,9 @@ def main() -> None:
     for v in args.fine.split(","):
         sub, it = map(int, v.split("x"))
         sub, it = sub or cfg.settle.substeps, it or cfg.settle.iterations
-        fines[(sub, it)] = f = settle_fine(cfg, fine_g, poses, starts, args.device, sub, it)
+        # as a dataset run's fine stage (SettleSettings.fine_stage): from the starts, the body on the pose
+        fines[(sub, it)] = f = settle_variant(cfg, fine_g, poses, args.device, {"substeps": sub, "iterations": it},
+                                              starts=starts)
         print(row(f"fine {sub} x {it}, from the coarse result", f, vf), flush=True)
     print("\n| fine stage | iteration-frames | substep-frames | mm from the first fine stage (per pose) | mean |")
     print("| --- | --- | --- | --- | --- |")

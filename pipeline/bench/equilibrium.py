@@ -30,7 +30,7 @@ SEVERAL_MM = 2.0  # two balanced states further apart than this (mean per vertex
 def settle_variant(cfg: Config, garment, poses: np.ndarray, device: str, settle_over: dict,
                    contact_over: dict | None = None, starts: np.ndarray | None = None) -> dict:
     """Rest drape and settle of every pose with the given overrides (in one batch); `starts` continues settled
-    shapes with the body already at the pose."""
+    shapes with the body already at the pose (no rest drape then: "rest" is None)."""
     from sim.character import Character
     from sim.settle import BatchSettler
 
@@ -39,7 +39,7 @@ def settle_variant(cfg: Config, garment, poses: np.ndarray, device: str, settle_
     ch = Character()
     c = dataclasses.replace(cfg, settle=dataclasses.replace(cfg.settle, **settle_over),
                             contact=dataclasses.replace(cfg.contact, **(contact_over or {})))
-    rest, drape = rest_drape(c, garment, ch, device)
+    rest, drape = rest_drape(c, garment, ch, device) if starts is None else (None, {})
     s = c.settle if starts is None else dataclasses.replace(c.settle, start="skinned")
     settler = BatchSettler(garment.vertices, garment.faces, ch, len(poses), c.material, c.contact, s, device)
     t0 = time.perf_counter()
