@@ -183,6 +183,9 @@ class PoseSettler:
         settings = job.settings
         self.coarse_settler: BatchSettler | None = None
         self.coarse_frames = 0  # frames the coarse stage simulated, all poses together (probes and tests read it)
+        # coarse-to-fine: each pose's fine start, by pose index, until its verdict is final (a retried pose finishes
+        # again from its own coarse result: rerun, the coarse stage would give the same shape at the same cost)
+        self._coarse_kept: dict[int, np.ndarray] = {}
         if job.coarse is not None:
             # the fine stage starts on the pose from the coarse result: no transition of its own
             settings = settings.fine_stage()
@@ -195,27 +198,46 @@ class PoseSettler:
         self.skin = SkinWeights(job.skin_indices, job.skin_weights)
         self._retry_settlers: dict[tuple[bool, int], BatchSettler] = {}
 
-    def _starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    def _starts(self, rotations: np.ndarray, indices: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray | None]:
         """Start shapes and start body poses for the configured start strategy (coarse-to-fine: the coarse
-        stage's results, embedded, on the pose)."""
+        stage's results, embedded, on the pose; `indices`, the poses' indices, keep them for a retry)."""
         if self.coarse_settler is not None:
-            return self._coarse_starts(rotations), rotations
+            return self._coarse_starts(rotations, indices), rotations
         if self.job.settings.start == "skinned":
             m = self.character.skinning_matrices(rotations)
             return lbs(self.job.drape, self.skin, m).astype(np.float32), rotations
         return self.job.drape, None
 
-    def _coarse_starts(self, rotations: np.ndarray) -> np.ndarray:
+    def _coarse_starts(self, rotations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
         """(n, V, 3) fine start shapes: each pose settled on the coarse remesh, the fine garment embedded in it. A
-        coarse result that is not finite gives way to the skinned rest drape (the fine stage then judges)."""
+        coarse result that is not finite gives way to the skinned rest drape (the fine stage then judges). Poses
+        of `indices` whose start is kept (a retry) are not settled again; the others' starts are kept."""
         c = self.job.coarse
-        res = self.coarse_settler.run_stream(c.drape, rotations)
-        self.coarse_frames += int(sum(r.frames for r in res))
-        starts = c.embedding.apply(np.stack([r.positions for r in res]))
-        bad = ~np.isfinite(starts).all(axis=(1, 2))
-        if bad.any():
-            starts[bad] = lbs(self.job.drape, self.skin, self.character.skinning_matrices(rotations[bad]))
-        return starts.astype(np.float32)
+        keys = None if indices is None else [int(i) for i in indices]
+        todo = np.arange(len(rotations)) if keys is None else np.array(
+            [k for k, i in enumerate(keys) if i not in self._coarse_kept], dtype=np.int64)
+        starts = np.empty((len(rotations), len(self.job.authored), 3), dtype=np.float32)
+        if len(todo):
+            res = self.coarse_settler.run_stream(c.drape, rotations[todo])
+            self.coarse_frames += int(sum(r.frames for r in res))
+            new = c.embedding.apply(np.stack([r.positions for r in res]))
+            bad = ~np.isfinite(new).all(axis=(1, 2))
+            if bad.any():
+                new[bad] = lbs(self.job.drape, self.skin, self.character.skinning_matrices(rotations[todo][bad]))
+            starts[todo] = new
+        if keys is not None:
+            for k, i in enumerate(keys):
+                if i in self._coarse_kept:
+                    starts[k] = self._coarse_kept[i]
+                else:
+                    self._coarse_kept[i] = starts[k].copy()  # a copy: a view would keep the whole block
+        return starts
+
+    def _release(self, indices: np.ndarray) -> None:
+        """Forget the kept coarse starts of poses whose verdict is final."""
+        for i in indices:
+            self._coarse_kept.pop(int(i), None)
 
     def postprocess(self, batch_id: int, indices: np.ndarray, rotations: np.ndarray, results: list) -> SettledPoses:
         """Quality checks and rest-space deltas of settled poses."""
@@ -266,7 +288,7 @@ class PoseSettler:
                       settings: SettleSettings) -> SettledPoses:
         """The poses at `rows` of `out` settled again with `settings`, post-processed."""
         settler = self._settler_for(settings, len(rows))
-        starts, start_rot = self._starts(rotations[rows])
+        starts, start_rot = self._starts(rotations[rows], out.indices[rows])
         res = []
         for i0 in range(0, len(rows), settler.num_worlds):
             sl = slice(i0, i0 + settler.num_worlds)
@@ -316,12 +338,17 @@ class PoseSettler:
             if early is not None and not (self.job.retry.retries and self._retryable(one)[0]):
                 early(one)
 
-        starts, start_rot = self._starts(rotations)
+        starts, start_rot = self._starts(rotations, indices if self.job.retry.retries else None)
         res = self.settler.run_stream(starts, rotations, start_rot, on_frame=on_frame, on_done=on_done)
         out = SettledPoses.concat(batch_id, [done[i] for i in range(len(res))])
         # the batch occupied the process for as long as its slowest pose: share that time out
         out.status["wall_s"] = np.full(len(indices), max(r.wall_s for r in res) / len(indices))
-        return self.retry(out, rotations) if self.job.retry.retries else out
+        if not self.job.retry.retries:
+            return out
+        try:
+            return self.retry(out, rotations)
+        finally:
+            self._release(indices)
 
     def stream(self, indices: np.ndarray, rotations: np.ndarray, report: Callable[[int], None],
                sink: Callable[[SettledPoses], None], chunk: int = 64, max_wait_s: float = 2.0) -> None:
@@ -359,7 +386,9 @@ class PoseSettler:
             # a pose the ladder will retry is written after its retry: written now, a resumed run would skip it
             again = self._retryable(out) if self.job.retry.retries else np.zeros(len(out.indices), dtype=bool)
             if (~again).any():
-                sink(out.select(np.flatnonzero(~again)))
+                final = out.select(np.flatnonzero(~again))
+                self._release(final.indices)
+                sink(final)
             if again.any():
                 failed.append(out)
 
@@ -373,7 +402,8 @@ class PoseSettler:
         block = len(indices) if c is None else (c.block or 8 * self.settler.num_worlds)
         with ThreadPoolExecutor(max_workers=1) as pool:
             for b0 in range(0, len(indices), block):
-                starts, start_rot = self._starts(rotations[b0:b0 + block])
+                starts, start_rot = self._starts(rotations[b0:b0 + block],
+                                                 indices[b0:b0 + block] if self.job.retry.retries else None)
                 shift = (lambda r, b0=b0: on_done(dataclasses.replace(r, index=r.index + b0)))
                 self.settler.run_stream(starts, rotations[b0:b0 + block], start_rot, on_frame=on_frame,
                                         on_done=shift if b0 else on_done)
@@ -385,3 +415,4 @@ class PoseSettler:
         for out in failed:
             local = np.array([position[int(i)] for i in out.indices])
             sink(self.retry(out, rotations[local]))
+            self._release(out.indices)

@@ -280,3 +280,13 @@ def test_coarse_to_fine_settles_each_pose_from_its_coarse_result(character, shir
     moved_cm = np.linalg.norm(cheap.vertices - fixed.vertices, axis=2).mean(axis=1)
     # its own steps (1.3 mm apart when written), the same equilibria (the direct settle is 3-5 mm from the base)
     assert (moved_cm > 1e-3).all() and moved_cm.max() < 0.6, moved_cm
+    # a retried pose finishes again from its own coarse result: the fallback ladder does not rerun the coarse stage
+    # (a net force limit no pose meets: every pose is retried once, in the fixed batch and in the stream)
+    strict = dataclasses.replace(few, thresholds=QualityThresholds(max_force_residual=1e-6),
+                                 retry=RetryPolicy(1, ["iterations"], ["unbalanced"]))
+    again = PoseSettler(strict)
+    retried = again.run(0, np.arange(3), q, None)
+    assert (retried.status["attempts"] == 2).all() and retried.ladder == ["iterations"] * 3, retried.ladder
+    assert again.coarse_frames == light.coarse_frames and not again._coarse_kept
+    again.stream(np.arange(3), q, lambda n: None, lambda out: None)
+    assert again.coarse_frames == 2 * light.coarse_frames and not again._coarse_kept
