@@ -168,7 +168,7 @@ def assess(results: list[PoseResult], rotations: np.ndarray, character: Characte
         "mean_strain": np.abs(np.where(np.isfinite(strain), strain, 0.0)).mean(axis=1),
         "max_compression": -strain.min(axis=1), "wall_s": np.array([r.wall_s for r in results]),
         "inverse_lbs_cond": cond.max(axis=1), "attempts": np.ones(len(results), dtype=np.int32),
-        "slide_cm": slide,
+        "slide_cm": slide, "coarse_frames": np.array([r.coarse_frames for r in results], dtype=np.int32),
     }
     return pos, deltas, status, reasons
 
@@ -183,9 +183,9 @@ class PoseSettler:
         settings = job.settings
         self.coarse_settler: BatchSettler | None = None
         self.coarse_frames = 0  # frames the coarse stage simulated, all poses together (probes and tests read it)
-        # coarse-to-fine: each pose's fine start, by pose index, until its verdict is final (a retried pose finishes
-        # again from its own coarse result: rerun, the coarse stage would give the same shape at the same cost)
-        self._coarse_kept: dict[int, np.ndarray] = {}
+        # coarse-to-fine: each pose's fine start and coarse frames, by pose index, until its verdict is final (a
+        # retried pose finishes again from its own coarse result: rerun, the coarse stage would give the same shape)
+        self._coarse_kept: dict[int, tuple[np.ndarray, int]] = {}
         if job.coarse is not None:
             # the fine stage starts on the pose from the coarse result: no transition of its own
             settings = settings.fine_stage()
@@ -199,18 +199,23 @@ class PoseSettler:
         self._retry_settlers: dict[tuple[bool, int], BatchSettler] = {}
 
     def _starts(self, rotations: np.ndarray, indices: np.ndarray | None = None
-                ) -> tuple[np.ndarray, np.ndarray | None]:
-        """Start shapes and start body poses for the configured start strategy (coarse-to-fine: the coarse
-        stage's results, embedded, on the pose; `indices`, the poses' indices, keep them for a retry)."""
+                ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """Start shapes, start body poses and coarse-stage frames per pose (zero without one) for the configured
+        start strategy (coarse-to-fine: the coarse stage's results, embedded, on the pose; `indices`, the poses'
+        indices, keep them for a retry)."""
+        none = np.zeros(len(rotations), dtype=np.int64)
         if self.coarse_settler is not None:
-            return self._coarse_starts(rotations, indices), rotations
+            starts, frames = self._coarse_starts(rotations, indices)
+            return starts, rotations, frames
         if self.job.settings.start == "skinned":
             m = self.character.skinning_matrices(rotations)
-            return lbs(self.job.drape, self.skin, m).astype(np.float32), rotations
-        return self.job.drape, None
+            return lbs(self.job.drape, self.skin, m).astype(np.float32), rotations, none
+        return self.job.drape, None, none
 
-    def _coarse_starts(self, rotations: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
-        """(n, V, 3) fine start shapes: each pose settled on the coarse remesh, the fine garment embedded in it. A
+    def _coarse_starts(self, rotations: np.ndarray, indices: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """(n, V, 3) fine start shapes and (n,) coarse frames: each pose settled on the coarse remesh, the fine
+        garment embedded in it. A
         coarse result that is not finite gives way to the skinned rest drape (the fine stage then judges). Poses
         of `indices` whose start is kept (a retry) are not settled again; the others' starts are kept."""
         c = self.job.coarse
@@ -218,6 +223,7 @@ class PoseSettler:
         todo = np.arange(len(rotations)) if keys is None else np.array(
             [k for k, i in enumerate(keys) if i not in self._coarse_kept], dtype=np.int64)
         starts = np.empty((len(rotations), len(self.job.authored), 3), dtype=np.float32)
+        frames = np.zeros(len(rotations), dtype=np.int64)
         if len(todo):
             res = self.coarse_settler.run_stream(c.drape, rotations[todo])
             self.coarse_frames += int(sum(r.frames for r in res))
@@ -226,13 +232,14 @@ class PoseSettler:
             if bad.any():
                 new[bad] = lbs(self.job.drape, self.skin, self.character.skinning_matrices(rotations[todo][bad]))
             starts[todo] = new
+            frames[todo] = [r.frames for r in res]
         if keys is not None:
             for k, i in enumerate(keys):
                 if i in self._coarse_kept:
-                    starts[k] = self._coarse_kept[i]
+                    starts[k], frames[k] = self._coarse_kept[i]
                 else:
-                    self._coarse_kept[i] = starts[k].copy()  # a copy: a view would keep the whole block
-        return starts
+                    self._coarse_kept[i] = (starts[k].copy(), int(frames[k]))  # a copy: a view keeps the block
+        return starts, frames
 
     def _release(self, indices: np.ndarray) -> None:
         """Forget the kept coarse starts of poses whose verdict is final."""
@@ -288,13 +295,14 @@ class PoseSettler:
                       settings: SettleSettings) -> SettledPoses:
         """The poses at `rows` of `out` settled again with `settings`, post-processed."""
         settler = self._settler_for(settings, len(rows))
-        starts, start_rot = self._starts(rotations[rows], out.indices[rows])
+        starts, start_rot, coarse = self._starts(rotations[rows], out.indices[rows])
         res = []
         for i0 in range(0, len(rows), settler.num_worlds):
             sl = slice(i0, i0 + settler.num_worlds)
             part = settler.run_stream(starts[sl] if starts.ndim == 3 else starts, rotations[rows][sl],
                                       None if start_rot is None else start_rot[sl])
-            res += [dataclasses.replace(r, index=r.index + i0) for r in part]
+            res += [dataclasses.replace(r, index=r.index + i0, coarse_frames=int(coarse[r.index + i0]))
+                    for r in part]
         return self.postprocess(out.batch_id, out.indices[rows], rotations[rows], res)
 
     def _settler_for(self, settings: SettleSettings, count: int) -> BatchSettler:
@@ -333,12 +341,14 @@ class PoseSettler:
 
         done: dict[int, SettledPoses] = {}  # each pose post-processed once, as it finishes
 
+        starts, start_rot, coarse = self._starts(rotations, indices if self.job.retry.retries else None)
+
         def on_done(r) -> None:
+            r = dataclasses.replace(r, coarse_frames=int(coarse[r.index]))
             one = done[r.index] = self.postprocess(batch_id, indices[[r.index]], rotations[[r.index]], [r])
             if early is not None and not (self.job.retry.retries and self._retryable(one)[0]):
                 early(one)
 
-        starts, start_rot = self._starts(rotations, indices if self.job.retry.retries else None)
         res = self.settler.run_stream(starts, rotations, start_rot, on_frame=on_frame, on_done=on_done)
         out = SettledPoses.concat(batch_id, [done[i] for i in range(len(res))])
         # the batch occupied the process for as long as its slowest pose: share that time out
@@ -402,11 +412,12 @@ class PoseSettler:
         block = len(indices) if c is None else (c.block or 8 * self.settler.num_worlds)
         with ThreadPoolExecutor(max_workers=1) as pool:
             for b0 in range(0, len(indices), block):
-                starts, start_rot = self._starts(rotations[b0:b0 + block],
-                                                 indices[b0:b0 + block] if self.job.retry.retries else None)
-                shift = (lambda r, b0=b0: on_done(dataclasses.replace(r, index=r.index + b0)))
+                starts, start_rot, coarse = self._starts(rotations[b0:b0 + block],
+                                                         indices[b0:b0 + block] if self.job.retry.retries else None)
+                shift = (lambda r, b0=b0, coarse=coarse: on_done(dataclasses.replace(
+                    r, index=r.index + b0, coarse_frames=int(coarse[r.index]))))
                 self.settler.run_stream(starts, rotations[b0:b0 + block], start_rot, on_frame=on_frame,
-                                        on_done=shift if b0 else on_done)
+                                        on_done=shift)
             if pending:
                 submit()
             hand_over(block=True)

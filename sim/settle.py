@@ -132,6 +132,7 @@ class PoseResult:
     force_residual: float = float("nan")
     force_residual_p99: float = float("nan")
     force_residual_max: float = float("nan")
+    coarse_frames: int = 0  # coarse-to-fine: the frames of the pose's coarse stage (sim.pose_settler.CoarseStage)
 
 
 class ContactCapacityError(RuntimeError):

@@ -108,3 +108,32 @@ def test_reader_rejects_other_files(tmp_path):
     (tmp_path / "text.h5").write_text("not hdf5")
     with pytest.raises(CacheError, match="not a readable HDF5"):
         CacheReader(str(tmp_path / "text.h5"))
+
+
+def test_a_version_3_cache_reads_with_its_newer_status_columns_zero(tmp_path):
+    """Schema 4 added `coarse_frames`: a cache written before reads (its column zero) and validates, while a
+    version 4 cache without the column is reported as damaged."""
+    from pipeline.caches.validate import validate_cache
+    from pipeline.dataset.summary import format_summary, summarize_status
+
+    path = str(tmp_path / "c.h5")
+    w = CacheWriter(path, "fp1", {}, _static())
+    w.create_set("random", np.tile([0, 0, 0, 1.0], (2, 24, 1)), {})
+    st = _status(2)
+    st["coarse_frames"] = np.array([7, 9], dtype=np.int32)
+    w.write_poses("random", np.arange(2), np.ones((2, 30, 3)), np.ones((2, 30, 3)), st, ["", ""])
+    w.finish()
+    with CacheReader(path) as r:
+        assert list(r.status("random")["coarse_frames"]) == [7, 9]
+    assert "after 8.0 on the coarse mesh" in format_summary(summarize_status(path))  # the frames a pose cost
+    with h5py.File(path, "a") as f:
+        del f["sets/random/status/coarse_frames"]
+    assert any("status lacks coarse_frames" in p for p in validate_cache(path, usd=False))
+    with h5py.File(path, "a") as f:
+        f.attrs["schema_version"] = 3
+    with CacheReader(path) as r:
+        status = r.status("random")
+        assert list(status["coarse_frames"]) == [0, 0] and status["frames"].dtype == np.int32
+        assert list(status["frames"]) == [1, 1]
+    assert not any("status lacks" in p for p in validate_cache(path, usd=False))
+    assert "coarse mesh" not in format_summary(summarize_status(path))

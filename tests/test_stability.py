@@ -256,7 +256,10 @@ def test_coarse_to_fine_settles_each_pose_from_its_coarse_result(character, shir
     _check(fixed, tiny.vertices, tiny.faces)
     # the fine stage starts on the pose (no transition) from the coarse results, embedded
     assert settler.settler.settings.start == "skinned" and settler.coarse_frames > 0
-    np.testing.assert_allclose(fine_starts[0], PoseSettler(job)._coarse_starts(q), atol=1e-5)
+    # the cache's coarse_frames: each pose's own coarse-stage frames (none for a direct settle)
+    assert fixed.status["coarse_frames"].sum() == settler.coarse_frames and (fixed.status["coarse_frames"] > 0).all()
+    assert (direct.status["coarse_frames"] == 0).all()
+    np.testing.assert_allclose(fine_starts[0], PoseSettler(job)._coarse_starts(q)[0], atol=1e-5)
     assert np.linalg.norm(fine_starts[0] - tiny.rest, axis=2).mean() > 1.0  # a pose's shape, not the rest drape
     apart_cm = np.linalg.norm(fixed.vertices - direct.vertices, axis=2).mean(axis=1)
     assert apart_cm.max() < 1.5, apart_cm  # another path, the same pose: equilibria a few mm apart, not a misfit
@@ -288,5 +291,6 @@ def test_coarse_to_fine_settles_each_pose_from_its_coarse_result(character, shir
     retried = again.run(0, np.arange(3), q, None)
     assert (retried.status["attempts"] == 2).all() and retried.ladder == ["iterations"] * 3, retried.ladder
     assert again.coarse_frames == light.coarse_frames and not again._coarse_kept
+    assert (retried.status["coarse_frames"] == cheap.status["coarse_frames"]).all()  # kept with the start
     again.stream(np.arange(3), q, lambda n: None, lambda out: None)
     assert again.coarse_frames == 2 * light.coarse_frames and not again._coarse_kept

@@ -19,7 +19,8 @@ import numpy as np
 from pipeline.errors import UserError
 
 SCHEMA = "clothgen.cache"
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
+READABLE_VERSIONS = (3, 4)  # a version 3 cache reads as one whose newer status columns are zero
 REASON_LEN = 64
 LADDER_LEN = 48
 STATUS_FIELDS = {
@@ -29,7 +30,14 @@ STATUS_FIELDS = {
     "max_compression": np.float32, "wall_s": np.float32, "inverse_lbs_cond": np.float32, "attempts": np.int32,
     "force_residual": np.float32, "force_residual_p99": np.float32, "force_residual_max": np.float32,
     "slide_cm": np.float32,
+    "coarse_frames": np.int32,  # coarse-to-fine: the pose's coarse-stage frames (0: none); `frames`: the fine stage's
 }
+STATUS_SINCE = {"coarse_frames": 4}  # status columns newer than version 3: the schema version that added them
+
+
+def status_fields(version: int) -> list[str]:
+    """The status columns a cache of schema `version` holds."""
+    return [k for k in STATUS_FIELDS if STATUS_SINCE.get(k, 0) <= version]
 
 
 class CacheError(UserError, ValueError):
@@ -382,9 +390,11 @@ class CacheReader:
         if schema != SCHEMA:
             self.file.close()
             raise CacheError(f"{path}: not a clothgen cache (schema {schema!r})")
-        if int(version) != SCHEMA_VERSION:
+        if version is None or int(version) not in READABLE_VERSIONS:
             self.file.close()
-            raise CacheError(f"{path}: cache schema version {version}, this clothgen reads {SCHEMA_VERSION}")
+            raise CacheError(f"{path}: cache schema version {version}, this clothgen reads "
+                             f"{', '.join(map(str, READABLE_VERSIONS))}")
+        self.version = int(version)
 
     def __enter__(self) -> "CacheReader":
         return self
@@ -405,6 +415,9 @@ class CacheReader:
         with _reading(self.path, f"the status of set {name!r}"):
             st = self.file[f"sets/{name}/status"]
             out = {k: st[k][...] for k in st.keys()}
+            n = len(out["done"])
+            for k in set(STATUS_FIELDS) - set(status_fields(self.version)):  # an older cache: zero
+                out[k] = np.zeros(n, dtype=STATUS_FIELDS[k])
             out["reason"] = np.asarray([r.decode() for r in out["reason"]])
             out["ladder"] = np.asarray([r.decode() for r in out["ladder"]])
             return out

@@ -9,7 +9,7 @@ import os
 import h5py
 import numpy as np
 
-from pipeline.caches.hdf5 import STATUS_FIELDS, CacheError, CacheReader, file_order, verify_complete
+from pipeline.caches.hdf5 import CacheError, CacheReader, file_order, status_fields, verify_complete
 
 
 def validate_cache(path: str, usd: bool = True, chunk: int = 64) -> list[str]:
@@ -51,7 +51,7 @@ def _check_set(c: CacheReader, name: str, v: int, j: int, chunk: int) -> list[st
     for key in ("vertices", "deltas"):
         if g[key].shape != (n, v, 3):
             out.append(f"{key} shape {g[key].shape}, expected ({n}, {v}, 3)")
-    missing = [k for k in (*STATUS_FIELDS, "reason", "ladder") if k not in g["status"]]
+    missing = [k for k in (*status_fields(c.version), "reason", "ladder") if k not in g["status"]]
     if missing:
         return out + [f"status lacks {', '.join(missing)}"]
     st = c.status(name)

@@ -95,7 +95,8 @@ def _merge_set(writer: CacheWriter, name: str, shards: list[h5py.File], paths: l
         if not done[mine].all():
             raise UserError(f"{p}: shard {i}/{n_shards} is not finished ({int((~done[mine]).sum())} of its poses "
                             f"not simulated): run it again to resume")
-        st = {k: g[f"status/{k}"][...][mine] for k in STATUS_FIELDS if k != "done"}
+        st = {k: g[f"status/{k}"][...][mine] if k in g["status"] else np.zeros(len(mine), dtype=dt)
+              for k, dt in STATUS_FIELDS.items() if k != "done"}  # a column an older shard lacks: zero
         reasons = [r.decode() for r in g["status/reason"][...][mine]]
         ladder = [r.decode() for r in g["status/ladder"][...][mine]]
         for j0 in range(0, len(mine), 256):

@@ -30,8 +30,8 @@ from sim.scene import contact_result_keys
 from sim.settle import ContactCapacityError
 from sim.skinning import SkinWeights, compute_skin_weights
 
-from pipeline.caches.hdf5 import (CacheError, CacheReader, CacheWriter, StaticData, character_of, file_order,
-                                   read_static, shard_mask)
+from pipeline.caches.hdf5 import (SCHEMA_VERSION, CacheError, CacheReader, CacheWriter, StaticData, character_of,
+                                   file_order, read_static, shard_mask)
 from pipeline.caches.usd import proxy_segment_reader, write_usd_cache
 from pipeline.config import Config, shard_of
 from pipeline.errors import UserError
@@ -333,6 +333,7 @@ def fingerprint(cfg: Config, plan: Plan) -> str:
         h.update(name.encode())
         h.update(np.ascontiguousarray(ps.rotations).tobytes())
     h.update(package_versions()["clothgen"].encode())
+    h.update(str(SCHEMA_VERSION).encode())  # a .partial of another cache layout is not resumed into
     return h.hexdigest()
 
 

@@ -31,6 +31,7 @@ def summarize_status(h5_path: str) -> dict:
                 "retried": int((st["attempts"] > 1).sum()), "recovered": int(((st["attempts"] > 1) & ok).sum()),
                 "frames_mean": float(st["frames"].mean()) if n else 0.0,
                 "solver_steps_mean": float(st["solver_steps"].mean()) if n else 0.0,
+                "coarse_frames_mean": float(st["coarse_frames"].mean()) if n else 0.0,
                 "penetration_cm": pct(pen), "max_strain": pct(strain),
                 "force_residual": pct(st["force_residual"][ok]), "force_residual_p99": pct(st["force_residual_p99"][ok]),
                 "mean_strain": float(st["mean_strain"][fin].mean()) if fin.any() else float("nan"),
@@ -59,7 +60,9 @@ def format_summary(s: dict) -> str:
         lines.append(f"  equilibrium residual (net force / weight, ok poses): p90 vertex: median {r[50]:.3f}  "
                      f"worst {r[100]:.3f}; p99 vertex: median {r99[50]:.3f}")
         rate = d["poses"] / d["settle_wall_s"] if d["settle_wall_s"] > 0 else float("nan")
-        lines.append(f"  frames per pose {d['frames_mean']:.1f} ({d['solver_steps_mean']:.0f} solver steps); "
+        coarse = d.get("coarse_frames_mean", 0.0)
+        coarse = f", after {coarse:.1f} on the coarse mesh" if coarse else ""
+        lines.append(f"  frames per pose {d['frames_mean']:.1f} ({d['solver_steps_mean']:.0f} solver steps{coarse}); "
                      f"settle {d['settle_wall_s']:.1f} s = {rate:.2f} poses/s, of which retries "
                      f"{d['retry_wall_s']:.1f} s")
     if "wall_s" in s:
