@@ -76,6 +76,9 @@ timeout -s INT "${C2F_S:-240}" python3 -m pipeline dataset --device cuda --no-us
 rc=$?; echo "c2f $mode end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 summarize_cache /tmp/c2f_$mode >> "$RES/c2f_$mode.log" 2>&1
 done
+# the same seed, so the same poses: how far each mode settles them from the defaults (poses ok in both)
+c2f_dirs=(); for mode in ${C2F_MODES:-default c2f c2f_5x2}; do c2f_dirs+=(/tmp/c2f_$mode); done
+python3 scripts/compare_caches.py "${c2f_dirs[@]}" > "$RES/c2f_compare.md" 2>&1; bundle
 fi
 if want sweep; then
 echo "sweep start $(date -u +%T)" >> "$RES/stages.txt"

@@ -137,3 +137,39 @@ def test_a_version_3_cache_reads_with_its_newer_status_columns_zero(tmp_path):
         assert list(status["frames"]) == [1, 1]
     assert not any("status lacks" in p for p in validate_cache(path, usd=False))
     assert "coarse mesh" not in format_summary(summarize_status(path))
+
+
+def test_compare_caches_measures_two_runs_on_the_poses_ok_in_both(tmp_path):
+    """scripts/compare_caches.py (the GPU job's coarse-to-fine check): the distance between two runs' settled
+    poses, over the poses ok in both; poses of another seed are refused."""
+    import importlib.util
+
+    from pipeline.errors import UserError
+
+    spec = importlib.util.spec_from_file_location("compare_caches", "scripts/compare_caches.py")
+    cc = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(cc)
+    rots = np.tile([0, 0, 0, 1.0], (3, 24, 1))
+    verts = np.random.default_rng(2).normal(size=(3, 30, 3))
+
+    def cache(name, shift, ok, rotations=rots):
+        w = CacheWriter(str(tmp_path / name / "dataset.h5"), "fp", {}, _static())
+        w.create_set("random", rotations, {})
+        st = _status(3)
+        st["ok"] = np.array(ok)
+        w.write_poses("random", np.arange(3), verts + shift, verts, st, ["", "", ""])
+        w.finish()
+        return str(tmp_path / name)
+
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir(), (tmp_path / "c").mkdir()
+    a = cache("a", 0.0, [True, True, True])
+    b = cache("b", np.array([0.1, 0.05, 0.0]), [True, False, True])  # every vertex moved 1.1 mm, 0.5 mm up
+    (row,) = cc.compare(a, b)
+    assert row["poses"] == 2  # pose 1 failed in b
+    assert row["mean_mm"] == pytest.approx(10.0 * np.linalg.norm([0.1, 0.05, 0.0]), rel=1e-5)
+    assert row["lowest_up_cm"] == pytest.approx(0.05, abs=1e-6)
+    other = rots.copy()
+    other[0, 3] = [0.0, 0.0, 0.38268343, 0.92387953]
+    c = cache("c", 0.0, [True, True, True], other)
+    with pytest.raises(UserError, match="other poses"):
+        cc.compare(a, c)
