@@ -64,7 +64,8 @@ rc=$?; echo "production end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 summarize_cache /tmp/prod >> "$RES/production.log" 2>&1
 fi
 if want c2f; then  # issue 12: coarse-to-fine (each pose first on the 2.6 cm preview mesh) against the defaults,
-# one after the other on the same card, C2F_S seconds each (SIGINT; the progress bar's last rate is the figure);
+# one after the other on the same card, C2F_S seconds each (SIGINT; the progress bar's last rate is the figure),
+# or C2F_POSES poses each to the end (the summary's settle rate; C2F_S then only caps a run);
 # c2f_5x2: the fine stage at 5 substeps x 2 iterations
 for mode in ${C2F_MODES:-default c2f c2f_5x2}; do
 over=(--set settle.coarse_edge_cm=0)
@@ -72,7 +73,7 @@ over=(--set settle.coarse_edge_cm=0)
 [[ $mode == c2f_5x2 ]] && over+=(--set settle.fine_substeps=5 --set settle.fine_iterations=2)
 echo "c2f $mode start $(date -u +%T)" >> "$RES/stages.txt"
 timeout -s INT "${C2F_S:-240}" python3 -m pipeline dataset --device cuda --no-usd --batch "${BATCH:-256}" \
-  "${over[@]}" --out /tmp/c2f_$mode > "$RES/c2f_$mode.log" 2>&1
+  ${C2F_POSES:+--poses $C2F_POSES} "${over[@]}" --out /tmp/c2f_$mode > "$RES/c2f_$mode.log" 2>&1
 rc=$?; echo "c2f $mode end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 summarize_cache /tmp/c2f_$mode >> "$RES/c2f_$mode.log" 2>&1
 done
