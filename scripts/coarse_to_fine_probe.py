@@ -33,6 +33,8 @@ def main() -> None:
     ap.add_argument("--fine", default="0x0", help="fine stages, substeps x iterations (0x0: the settle's own)")
     ap.add_argument("--no-direct", action="store_true", help="skip the direct settle of the fine mesh")
     ap.add_argument("--coarse", default="0x0", help="the coarse stage's substeps x iterations (0x0: the settle's own)")
+    ap.add_argument("--save", help="write the first fine stage's results (positions, frames) to this .npz")
+    ap.add_argument("--against", help="a --save file of another run on the same poses: how far this one ends from it")
     args = ap.parse_args()
     cfg, fine_g, poses, _ = load_probe(args)
     coarse_g = load_authored_garment(cfg, args.coarse_edge_cm)
@@ -41,6 +43,7 @@ def main() -> None:
     print("| run | vertices | frames (per pose) | converged | residual p90 | lowest point cm | wall s |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
     csub, cit = map(int, args.coarse.split("x"))
+    csub_it = (csub or cfg.settle.substeps) * (cit or cfg.settle.iterations)
     coarse = settle_variant(cfg, coarse_g, poses, args.device, {"substeps": csub or cfg.settle.substeps,
                                                                  "iterations": cit or cfg.settle.iterations})
     print(row("coarse", coarse, vc), flush=True)
@@ -73,9 +76,20 @@ def main() -> None:
               f"({cost_direct / cost_c2f:.2f}x)")
         pairs += [("coarse-to-fine vs direct", first["positions"], direct["positions"]),
                   ("embedded start vs direct", starts, direct["positions"])]
+    if args.against:
+        other = np.load(args.against)
+        pairs.append((f"coarse-to-fine vs {args.against}", first["positions"], other["positions"]))
+        print(f"iteration-frames at full resolution, this run / {args.against}: "
+              f"{int(first['frames'].sum()) * sub0 * it0} / {int(other['fine_iteration_frames'])}; "
+              f"coarse vertex-iterations {vc * int(coarse['frames'].sum()) * csub_it:.3g} / "
+              f"{float(other['coarse_vertex_iterations']):.3g}")
     for name, a, b in pairs:
         d = mean_mm(a, b)
         print(f"{name}: mean mm per pose {np.round(d, 1).tolist()}, mean {d.mean():.1f}")
+    if args.save:
+        np.savez(args.save, positions=first["positions"], frames=first["frames"], coarse_frames=coarse["frames"],
+                 fine_iteration_frames=int(first["frames"].sum()) * sub0 * it0,
+                 coarse_vertex_iterations=vc * int(coarse["frames"].sum()) * csub_it)
 
 
 if __name__ == "__main__":
