@@ -37,7 +37,8 @@ for path in glob.glob(sys.argv[1] + "/*.h5*"):
             fr = st["force_residual"][...][ok]
             print(f"{path} {name}: done {done.sum()} ok {ok.sum()} converged {st['converged'][...][done].sum()} "
                   f"frames mean {st['frames'][...][done].mean():.1f} coarse frames mean "
-                  f"{st['coarse_frames'][...][done].mean() if 'coarse_frames' in st else 0:.1f} residual p90-vertex median "
+                  f"{st['coarse_frames'][...][done].mean() if 'coarse_frames' in st else 0:.1f} "
+                  f"residual p90-vertex median "
                   f"{np.median(fr) if len(fr) else float('nan'):.3f}")
 PY
 }

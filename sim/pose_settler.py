@@ -215,9 +215,9 @@ class PoseSettler:
     def _coarse_starts(self, rotations: np.ndarray, indices: np.ndarray | None = None
                        ) -> tuple[np.ndarray, np.ndarray]:
         """(n, V, 3) fine start shapes and (n,) coarse frames: each pose settled on the coarse remesh, the fine
-        garment embedded in it. A
-        coarse result that is not finite gives way to the skinned rest drape (the fine stage then judges). Poses
-        of `indices` whose start is kept (a retry) are not settled again; the others' starts are kept."""
+        garment embedded in it. A coarse result that is not finite gives way to the skinned rest drape (the fine
+        stage then judges). Poses of `indices` whose start is kept (a retry) are not settled again; the others'
+        starts are kept."""
         c = self.job.coarse
         keys = None if indices is None else [int(i) for i in indices]
         todo = np.arange(len(rotations)) if keys is None else np.array(
