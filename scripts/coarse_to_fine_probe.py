@@ -27,6 +27,12 @@ def row(name: str, r: dict, verts: int) -> str:
             f" | {r['wall_s']:.0f} |")
 
 
+def steps(text: str, cfg) -> tuple[int, int]:
+    """'SxI' as (substeps, iterations); a 0 is the config's own."""
+    sub, it = map(int, text.split("x"))
+    return sub or cfg.settle.substeps, it or cfg.settle.iterations
+
+
 def main() -> None:
     ap = probe_parser(__doc__, edge_cm=0.0)
     ap.add_argument("--coarse-edge-cm", type=float, default=2.6)
@@ -42,24 +48,23 @@ def main() -> None:
     print(f"coarse mesh {vc} vertices ({args.coarse_edge_cm:g} cm)", flush=True)
     print("| run | vertices | frames (per pose) | converged | residual p90 | lowest point cm | wall s |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
-    csub, cit = map(int, args.coarse.split("x"))
-    csub_it = (csub or cfg.settle.substeps) * (cit or cfg.settle.iterations)
-    coarse = settle_variant(cfg, coarse_g, poses, args.device, {"substeps": csub or cfg.settle.substeps,
-                                                                 "iterations": cit or cfg.settle.iterations})
+    csub, cit = steps(args.coarse, cfg)
+    coarse = settle_variant(cfg, coarse_g, poses, args.device, {"substeps": csub, "iterations": cit})
+    coarse_cost = vc * int(coarse["frames"].sum()) * csub * cit  # vertex-iterations
     print(row("coarse", coarse, vc), flush=True)
     emb = SurfaceEmbedding.fit(fine_g.vertices, coarse_g.vertices, coarse_g.faces)
     starts = emb.apply(coarse["positions"]).astype(np.float32)
     fines = {}
     for v in args.fine.split(","):
-        sub, it = map(int, v.split("x"))
-        sub, it = sub or cfg.settle.substeps, it or cfg.settle.iterations
-        # as a dataset run's fine stage (SettleSettings.fine_stage): from the starts, the body on the pose
-        fines[(sub, it)] = f = settle_variant(cfg, fine_g, poses, args.device, {"substeps": sub, "iterations": it},
-                                              starts=starts)
+        sub, it = steps(v, cfg)
+        # a dataset run's fine stage (SettleSettings.fine_stage): from the starts, the body on the pose
+        fines[(sub, it)] = f = settle_variant(cfg, fine_g, poses, args.device,
+                                              {"fine_substeps": sub, "fine_iterations": it}, starts=starts)
         print(row(f"fine {sub} x {it}, from the coarse result", f, vf), flush=True)
     print("\n| fine stage | iteration-frames | substep-frames | mm from the first fine stage (per pose) | mean |")
     print("| --- | --- | --- | --- | --- |")
     (sub0, it0), first = next(iter(fines.items()))
+    fine_cost = int(first["frames"].sum()) * sub0 * it0  # iteration-frames
     for (sub, it), f in fines.items():
         d = mean_mm(f["positions"], first["positions"])
         print(f"| {sub} x {it} | {int(f['frames'].sum()) * sub * it} | {int(f['frames'].sum()) * sub} | "
@@ -80,16 +85,14 @@ def main() -> None:
         other = np.load(args.against)
         pairs.append((f"coarse-to-fine vs {args.against}", first["positions"], other["positions"]))
         print(f"iteration-frames at full resolution, this run / {args.against}: "
-              f"{int(first['frames'].sum()) * sub0 * it0} / {int(other['fine_iteration_frames'])}; "
-              f"coarse vertex-iterations {vc * int(coarse['frames'].sum()) * csub_it:.3g} / "
+              f"{fine_cost} / {int(other['fine_iteration_frames'])}; coarse vertex-iterations {coarse_cost:.3g} / "
               f"{float(other['coarse_vertex_iterations']):.3g}")
     for name, a, b in pairs:
         d = mean_mm(a, b)
         print(f"{name}: mean mm per pose {np.round(d, 1).tolist()}, mean {d.mean():.1f}")
     if args.save:
         np.savez(args.save, positions=first["positions"], frames=first["frames"], coarse_frames=coarse["frames"],
-                 fine_iteration_frames=int(first["frames"].sum()) * sub0 * it0,
-                 coarse_vertex_iterations=vc * int(coarse["frames"].sum()) * csub_it)
+                 fine_iteration_frames=fine_cost, coarse_vertex_iterations=coarse_cost)
 
 
 if __name__ == "__main__":

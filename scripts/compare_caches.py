@@ -40,15 +40,15 @@ def compare(base: str, other: str) -> list[dict]:
                 raise UserError(f"{other}: set {name!r} holds other poses than {base} (another seed or pose count)")
             sa, sb = a.status(name), b.status(name)
             both = np.flatnonzero(sa["done"] & sa["ok"] & sb["done"] & sb["ok"])
-            row = {"set": name, "poses": len(both), "mean_mm": np.nan, "p95_mm": np.nan, "max_mm": np.nan,
-                   "lowest_up_cm": np.nan, "frames_base": float(sa["frames"][both].mean()) if len(both) else np.nan,
-                   "frames_other": float(sb["frames"][both].mean()) if len(both) else np.nan,
-                   "coarse_frames_other": float(sb["coarse_frames"][both].mean()) if len(both) else np.nan}
+            row = dict.fromkeys(("mean_mm", "p95_mm", "max_mm", "lowest_up_cm", "frames_base", "frames_other",
+                                 "coarse_frames_other"), np.nan)
+            row.update(set=name, poses=len(both))
             if len(both):
+                row.update(frames_base=float(sa["frames"][both].mean()), frames_other=float(sb["frames"][both].mean()),
+                           coarse_frames_other=float(sb["coarse_frames"][both].mean()))
                 apart, lowest = [], []
                 for i0 in range(0, len(both), 64):  # a slice at a time: a 5000-pose set is 400 MB
-                    rows_ = both[i0:i0 + 64]
-                    va, vb = a.vertices(name, rows_), b.vertices(name, rows_)
+                    va, vb = a.vertices(name, both[i0:i0 + 64]), b.vertices(name, both[i0:i0 + 64])
                     apart.append(10.0 * np.linalg.norm(va - vb, axis=2).mean(axis=1))
                     lowest.append(vb[..., 1].min(axis=1) - va[..., 1].min(axis=1))
                 apart, lowest = np.concatenate(apart), np.concatenate(lowest)

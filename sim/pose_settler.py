@@ -201,8 +201,8 @@ class PoseSettler:
     def _starts(self, rotations: np.ndarray, indices: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
         """Start shapes, start body poses and coarse-stage frames per pose (zero without one) for the configured
-        start strategy (coarse-to-fine: the coarse stage's results, embedded, on the pose; `indices`, the poses'
-        indices, keep them for a retry)."""
+        start strategy (coarse-to-fine: the coarse stage's results, embedded, on the pose; with retries on, kept
+        by the poses' `indices` for a retry)."""
         none = np.zeros(len(rotations), dtype=np.int64)
         if self.coarse_settler is not None:
             starts, frames = self._coarse_starts(rotations, indices)
@@ -219,7 +219,7 @@ class PoseSettler:
         stage then judges). Poses of `indices` whose start is kept (a retry) are not settled again; the others'
         starts are kept."""
         c = self.job.coarse
-        keys = None if indices is None else [int(i) for i in indices]
+        keys = None if indices is None or not self.job.retry.retries else [int(i) for i in indices]
         todo = np.arange(len(rotations)) if keys is None else np.array(
             [k for k, i in enumerate(keys) if i not in self._coarse_kept], dtype=np.int64)
         starts = np.empty((len(rotations), len(self.job.authored), 3), dtype=np.float32)
@@ -341,7 +341,7 @@ class PoseSettler:
 
         done: dict[int, SettledPoses] = {}  # each pose post-processed once, as it finishes
 
-        starts, start_rot, coarse = self._starts(rotations, indices if self.job.retry.retries else None)
+        starts, start_rot, coarse = self._starts(rotations, indices)
 
         def on_done(r) -> None:
             r = dataclasses.replace(r, coarse_frames=int(coarse[r.index]))
@@ -412,8 +412,7 @@ class PoseSettler:
         block = len(indices) if c is None else (c.block or 8 * self.settler.num_worlds)
         with ThreadPoolExecutor(max_workers=1) as pool:
             for b0 in range(0, len(indices), block):
-                starts, start_rot, coarse = self._starts(rotations[b0:b0 + block],
-                                                         indices[b0:b0 + block] if self.job.retry.retries else None)
+                starts, start_rot, coarse = self._starts(rotations[b0:b0 + block], indices[b0:b0 + block])
                 shift = (lambda r, b0=b0, coarse=coarse: on_done(dataclasses.replace(
                     r, index=r.index + b0, coarse_frames=int(coarse[r.index]))))
                 self.settler.run_stream(starts, rotations[b0:b0 + block], start_rot, on_frame=on_frame,

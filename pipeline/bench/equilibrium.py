@@ -30,7 +30,8 @@ SEVERAL_MM = 2.0  # two balanced states further apart than this (mean per vertex
 def settle_variant(cfg: Config, garment, poses: np.ndarray, device: str, settle_over: dict,
                    contact_over: dict | None = None, starts: np.ndarray | None = None) -> dict:
     """Rest drape and settle of every pose with the given overrides (in one batch); `starts` continues settled
-    shapes with the body already at the pose (no rest drape then: "rest" is None)."""
+    shapes with the body already at the pose, as coarse-to-fine's fine stage does (`SettleSettings.fine_stage`; no
+    rest drape then: "rest" is None)."""
     from sim.character import Character
     from sim.settle import BatchSettler
 
@@ -40,7 +41,7 @@ def settle_variant(cfg: Config, garment, poses: np.ndarray, device: str, settle_
     c = dataclasses.replace(cfg, settle=dataclasses.replace(cfg.settle, **settle_over),
                             contact=dataclasses.replace(cfg.contact, **(contact_over or {})))
     rest, drape = rest_drape(c, garment, ch, device) if starts is None else (None, {})
-    s = c.settle if starts is None else dataclasses.replace(c.settle, start="skinned")
+    s = c.settle if starts is None else c.settle.fine_stage()
     settler = BatchSettler(garment.vertices, garment.faces, ch, len(poses), c.material, c.contact, s, device)
     t0 = time.perf_counter()
     if starts is None:

@@ -60,8 +60,7 @@ def format_summary(s: dict) -> str:
         lines.append(f"  equilibrium residual (net force / weight, ok poses): p90 vertex: median {r[50]:.3f}  "
                      f"worst {r[100]:.3f}; p99 vertex: median {r99[50]:.3f}")
         rate = d["poses"] / d["settle_wall_s"] if d["settle_wall_s"] > 0 else float("nan")
-        coarse = d.get("coarse_frames_mean", 0.0)
-        coarse = f", after {coarse:.1f} on the coarse mesh" if coarse else ""
+        coarse = f", after {d['coarse_frames_mean']:.1f} on the coarse mesh" if d["coarse_frames_mean"] else ""
         lines.append(f"  frames per pose {d['frames_mean']:.1f} ({d['solver_steps_mean']:.0f} solver steps{coarse}); "
                      f"settle {d['settle_wall_s']:.1f} s = {rate:.2f} poses/s, of which retries "
                      f"{d['retry_wall_s']:.1f} s")
