@@ -7,6 +7,7 @@ settle of the fine mesh: frames at full resolution, the cost in vertex-frames, a
     python scripts/coarse_to_fine_probe.py --edge-cm 2.6 --coarse-edge-cm 5 --poses 2,1,1     # quick
     python scripts/coarse_to_fine_probe.py --edge-cm 0 --poses 3,2,2 --fine 20x3,5x2,10x1 --no-direct
 
+--finish SxI settles the first fine stage's results again at SxI (a long-step stage finished at shorter steps).
 --fine: the fine stage's substeps x iterations (settle.fine_substeps / fine_iterations), each from the same coarse
 results; the first is the one compared with the direct settle and the others are compared with it.
 """
@@ -19,6 +20,10 @@ from pipeline.bench.equilibrium import mean_mm, settle_variant
 from pipeline.bench.probe import load_probe, probe_parser
 from pipeline.dataset.run import load_authored_garment
 from sim.embedding import SurfaceEmbedding
+
+
+HEADER = ("| run | vertices | frames (per pose) | converged | residual p90 | lowest point cm | wall s |\n"
+          "| --- | --- | --- | --- | --- | --- | --- |")
 
 
 def row(name: str, r: dict, verts: int) -> str:
@@ -41,13 +46,14 @@ def main() -> None:
     ap.add_argument("--coarse", default="0x0", help="the coarse stage's substeps x iterations (0x0: the settle's own)")
     ap.add_argument("--save", help="write the first fine stage's results (positions, frames) to this .npz")
     ap.add_argument("--against", help="a --save file of another run on the same poses: how far this one ends from it")
+    ap.add_argument("--finish", help="substeps x iterations: settle the first fine stage's results again at these "
+                    "(a long-step fine stage finished at shorter steps)")
     args = ap.parse_args()
     cfg, fine_g, poses, _ = load_probe(args)
     coarse_g = load_authored_garment(cfg, args.coarse_edge_cm)
     vf, vc = len(fine_g.vertices), len(coarse_g.vertices)
     print(f"coarse mesh {vc} vertices ({args.coarse_edge_cm:g} cm)", flush=True)
-    print("| run | vertices | frames (per pose) | converged | residual p90 | lowest point cm | wall s |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print(HEADER)
     csub, cit = steps(args.coarse, cfg)
     coarse = settle_variant(cfg, coarse_g, poses, args.device, {"substeps": csub, "iterations": cit})
     coarse_cost = vc * int(coarse["frames"].sum()) * csub * cit  # vertex-iterations
@@ -69,6 +75,17 @@ def main() -> None:
         d = mean_mm(f["positions"], first["positions"])
         print(f"| {sub} x {it} | {int(f['frames'].sum()) * sub * it} | {int(f['frames'].sum()) * sub} | "
               f"{np.round(d, 1).tolist()} | {d.mean():.2f} |")
+    if args.finish:
+        sub, it = steps(args.finish, cfg)
+        fin = settle_variant(cfg, fine_g, poses, args.device, {"fine_substeps": sub, "fine_iterations": it},
+                             starts=first["positions"])
+        print(f"\n{HEADER}\n{row(f'first fine stage finished at {sub} x {it}', fin, vf)}", flush=True)
+        d = mean_mm(fin["positions"], first["positions"])
+        print(f"the finish: {int(fin['frames'].sum()) * sub * it} iteration-frames, moved the garment "
+              f"{np.round(d, 1).tolist()} mm (mean {d.mean():.2f})")
+        if args.against:
+            d = mean_mm(fin["positions"], np.load(args.against)["positions"])
+            print(f"finished vs {args.against}: mean mm per pose {np.round(d, 1).tolist()}, mean {d.mean():.1f}")
     print(f"\nembedding offsets: median {np.median(np.abs(emb.offsets)) * 10:.2f} mm, max "
           f"{np.abs(emb.offsets).max() * 10:.2f} mm")
     pairs = [("embedded start vs its fine result", starts, first["positions"])]
