@@ -71,13 +71,16 @@ def settle_all(cfg: Config, character: Character, setup: Setup, settings: Settle
         settler.configure(settings)
     t0 = time.perf_counter()
     res = settler.run_stream(setup.drape, poses)
-    wall = time.perf_counter() - t0
-    pos = np.stack([r.positions for r in res])
-    return {"positions": pos, "converged": np.array([r.converged for r in res]),
+    return _measured(res, time.perf_counter() - t0), settler
+
+
+def _measured(res: list, wall_s: float) -> dict:
+    """settle_all's measurements of its PoseResults."""
+    return {"positions": np.stack([r.positions for r in res]), "converged": np.array([r.converged for r in res]),
             "force_residual": np.array([r.force_residual for r in res]),
             "force_residual_p99": np.array([r.force_residual_p99 for r in res]),
             "frames": np.array([r.frames for r in res]), "steps": np.array([r.solver_steps for r in res]),
-            "non_finite": np.array([r.non_finite for r in res]), "wall_s": wall, "results": res}, settler
+            "non_finite": np.array([r.non_finite for r in res]), "wall_s": wall_s, "results": res}
 
 
 _COARSE_SETUPS: dict = {}  # (edge, vertices' bytes) -> (Setup, SurfaceEmbedding): one rest drape per remesh
@@ -108,14 +111,9 @@ def _settle_coarse_to_fine(cfg: Config, character: Character, setup: Setup, sett
     else:
         settler.configure(fine_settings)
     res = settler.run_stream(starts, poses, poses)
-    wall = time.perf_counter() - t0
-    return {"positions": np.stack([r.positions for r in res]), "converged": np.array([r.converged for r in res]),
-            "force_residual": np.array([r.force_residual for r in res]),
-            "force_residual_p99": np.array([r.force_residual_p99 for r in res]),
-            "frames": np.array([r.frames for r in res]),
-            "steps": np.array([r.solver_steps for r in res]) + first["steps"],
-            "coarse_frames": first["frames"], "non_finite": np.array([r.non_finite for r in res]),
-            "wall_s": wall, "results": res}, settler
+    out = _measured(res, time.perf_counter() - t0)
+    out.update(steps=out["steps"] + first["steps"], coarse_frames=first["frames"])  # both stages' solver steps
+    return out, settler
 
 
 def surface_deviation_mm(points: np.ndarray, ref_vertices: np.ndarray, ref_faces: np.ndarray) -> np.ndarray:
