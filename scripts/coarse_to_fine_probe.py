@@ -7,9 +7,9 @@ settle of the fine mesh: frames at full resolution, the cost in vertex-frames, a
     python scripts/coarse_to_fine_probe.py --edge-cm 2.6 --coarse-edge-cm 5 --poses 2,1,1     # quick
     python scripts/coarse_to_fine_probe.py --edge-cm 0 --poses 3,2,2 --fine 20x3,5x2,10x1 --no-direct
 
---finish SxI settles the first fine stage's results again at SxI (a long-step stage finished at shorter steps).
 --fine: the fine stage's substeps x iterations (settle.fine_substeps / fine_iterations), each from the same coarse
 results; the first is the one compared with the direct settle and the others are compared with it.
+--finish SxI settles the first fine stage's results again at SxI (a long-step stage finished at shorter steps).
 """
 
 from __future__ import annotations
@@ -50,6 +50,7 @@ def main() -> None:
                     "(a long-step fine stage finished at shorter steps)")
     args = ap.parse_args()
     cfg, fine_g, poses, _ = load_probe(args)
+    other = np.load(args.against) if args.against else None
     coarse_g = load_authored_garment(cfg, args.coarse_edge_cm)
     vf, vc = len(fine_g.vertices), len(coarse_g.vertices)
     print(f"coarse mesh {vc} vertices ({args.coarse_edge_cm:g} cm)", flush=True)
@@ -83,8 +84,8 @@ def main() -> None:
         d = mean_mm(fin["positions"], first["positions"])
         print(f"the finish: {int(fin['frames'].sum()) * sub * it} iteration-frames, moved the garment "
               f"{np.round(d, 1).tolist()} mm (mean {d.mean():.2f})")
-        if args.against:
-            d = mean_mm(fin["positions"], np.load(args.against)["positions"])
+        if other is not None:
+            d = mean_mm(fin["positions"], other["positions"])
             print(f"finished vs {args.against}: mean mm per pose {np.round(d, 1).tolist()}, mean {d.mean():.1f}")
     print(f"\nembedding offsets: median {np.median(np.abs(emb.offsets)) * 10:.2f} mm, max "
           f"{np.abs(emb.offsets).max() * 10:.2f} mm")
@@ -98,8 +99,7 @@ def main() -> None:
               f"({cost_direct / cost_c2f:.2f}x)")
         pairs += [("coarse-to-fine vs direct", first["positions"], direct["positions"]),
                   ("embedded start vs direct", starts, direct["positions"])]
-    if args.against:
-        other = np.load(args.against)
+    if other is not None:
         pairs.append((f"coarse-to-fine vs {args.against}", first["positions"], other["positions"]))
         print(f"iteration-frames at full resolution, this run / {args.against}: "
               f"{fine_cost} / {int(other['fine_iteration_frames'])}; coarse vertex-iterations {coarse_cost:.3g} / "
