@@ -117,3 +117,28 @@ def test_stability_report_keeps_one_map_per_mesh(tmp_path):
     assert "**2/0/0**" in text  # the default cell, bold
     assert text.count("0/0/2 (explosion)") == 2  # each map's failed cell
     assert (tmp_path / "stability_2.6cm.png").stat().st_size > 0 and (tmp_path / "stability_5cm.png").exists()
+
+
+def test_settle_all_coarse_to_fine_counts_both_stages():
+    """The sweep's coarse-to-fine rows: the fine mesh settled from its coarse result, both stages' steps counted."""
+    import dataclasses
+
+    from pipeline.bench.common import benchmark_poses, make_setup, settle_all
+    from pipeline.dataset.run import load_authored_garment
+    from sim.character import Character
+
+    cfg = load_config("configs/tshirt.toml")
+    ch = Character()
+    poses, _ = benchmark_poses(cfg, ch, 1, 0, 0)
+    setup = make_setup(cfg, ch, "7 cm", load_authored_garment(cfg, 7.0), poses, "cpu")
+    c2f = dataclasses.replace(cfg.settle, coarse_edge_cm=11.0, fine_substeps=5, fine_iterations=2, max_frames=60)
+    out, _ = settle_all(cfg, ch, setup, c2f, poses, "cpu")
+    direct, _ = settle_all(cfg, ch, setup, dataclasses.replace(c2f, coarse_edge_cm=0.0), poses, "cpu")
+    assert out["positions"].shape == direct["positions"].shape == (1, len(setup.vertices), 3)
+    assert out["coarse_frames"][0] > 0 and "coarse_frames" not in direct
+    # the fine stage at 5 substeps, the coarse one at the settle's 20: each stage's steps at its own rate
+    assert out["steps"][0] == 5 * out["frames"][0] + cfg.settle.substeps * out["coarse_frames"][0]
+    assert direct["steps"][0] == cfg.settle.substeps * direct["frames"][0]
+    # on the body, not at its feet: the lowest point within 3 cm of the direct settle's
+    low = lambda r: r["positions"][0, :, 1].min()
+    assert abs(low(out) - low(direct)) < 3.0
