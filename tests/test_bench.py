@@ -1,14 +1,18 @@
 """The benchmark's bookkeeping (Pareto front, presets, report) and a quick CPU run of its stages."""
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 
 from pipeline.bench import report, sweep
+from pipeline.bench.common import benchmark_poses, make_setup, settle_all
 from pipeline.config import load_config
+from pipeline.dataset.run import load_authored_garment
 from pipeline.errors import UserError
 from pipeline.presets import preset_edits
+from sim.character import Character
 
 
 def _row(name, t, d, failed=0, **kw):
@@ -121,12 +125,6 @@ def test_stability_report_keeps_one_map_per_mesh(tmp_path):
 
 def test_settle_all_coarse_to_fine_counts_both_stages():
     """The sweep's coarse-to-fine rows: the fine mesh settled from its coarse result, both stages' steps counted."""
-    import dataclasses
-
-    from pipeline.bench.common import benchmark_poses, make_setup, settle_all
-    from pipeline.dataset.run import load_authored_garment
-    from sim.character import Character
-
     cfg = load_config("configs/tshirt.toml")
     ch = Character()
     poses, _ = benchmark_poses(cfg, ch, 1, 0, 0)
