@@ -38,6 +38,12 @@ def steps(text: str, cfg) -> tuple[int, int]:
     return sub or cfg.settle.substeps, it or cfg.settle.iterations
 
 
+def fine_stage(cfg, fine_g, poses, device: str, sub: int, it: int, starts: np.ndarray) -> tuple[dict, int]:
+    """A dataset run's fine stage (SettleSettings.fine_stage) from starts at sub x it, and its iteration-frames."""
+    r = settle_variant(cfg, fine_g, poses, device, {"fine_substeps": sub, "fine_iterations": it}, starts=starts)
+    return r, int(r["frames"].sum()) * sub * it
+
+
 def main() -> None:
     ap = probe_parser(__doc__, edge_cm=0.0)
     ap.add_argument("--coarse-edge-cm", type=float, default=2.6)
@@ -64,25 +70,21 @@ def main() -> None:
     fines = {}
     for v in args.fine.split(","):
         sub, it = steps(v, cfg)
-        # a dataset run's fine stage (SettleSettings.fine_stage): from the starts, the body on the pose
-        fines[(sub, it)] = f = settle_variant(cfg, fine_g, poses, args.device,
-                                              {"fine_substeps": sub, "fine_iterations": it}, starts=starts)
+        fines[(sub, it)] = f, _ = fine_stage(cfg, fine_g, poses, args.device, sub, it, starts)
         print(row(f"fine {sub} x {it}, from the coarse result", f, vf), flush=True)
     print("\n| fine stage | iteration-frames | substep-frames | mm from the first fine stage (per pose) | mean |")
     print("| --- | --- | --- | --- | --- |")
-    (sub0, it0), first = next(iter(fines.items()))
-    fine_cost = int(first["frames"].sum()) * sub0 * it0  # iteration-frames
-    for (sub, it), f in fines.items():
+    (sub0, it0), (first, fine_cost) = next(iter(fines.items()))
+    for (sub, it), (f, cost) in fines.items():
         d = mean_mm(f["positions"], first["positions"])
-        print(f"| {sub} x {it} | {int(f['frames'].sum()) * sub * it} | {int(f['frames'].sum()) * sub} | "
+        print(f"| {sub} x {it} | {cost} | {int(f['frames'].sum()) * sub} | "
               f"{np.round(d, 1).tolist()} | {d.mean():.2f} |")
     if args.finish:
         sub, it = steps(args.finish, cfg)
-        fin = settle_variant(cfg, fine_g, poses, args.device, {"fine_substeps": sub, "fine_iterations": it},
-                             starts=first["positions"])
+        fin, fin_cost = fine_stage(cfg, fine_g, poses, args.device, sub, it, first["positions"])
         print(f"\n{HEADER}\n{row(f'first fine stage finished at {sub} x {it}', fin, vf)}", flush=True)
         d = mean_mm(fin["positions"], first["positions"])
-        print(f"the finish: {int(fin['frames'].sum()) * sub * it} iteration-frames, moved the garment "
+        print(f"the finish: {fin_cost} iteration-frames, moved the garment "
               f"{np.round(d, 1).tolist()} mm (mean {d.mean():.2f})")
         if other is not None:
             d = mean_mm(fin["positions"], other["positions"])

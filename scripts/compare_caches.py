@@ -48,7 +48,8 @@ def compare(base: str, other: str) -> list[dict]:
                            coarse_frames_other=float(sb["coarse_frames"][both].mean()))
                 apart, lowest = [], []
                 for i0 in range(0, len(both), 64):  # a slice at a time: a 5000-pose set is 400 MB
-                    va, vb = a.vertices(name, both[i0:i0 + 64]), b.vertices(name, both[i0:i0 + 64])
+                    part = both[i0:i0 + 64]
+                    va, vb = a.vertices(name, part), b.vertices(name, part)
                     apart.append(10.0 * np.linalg.norm(va - vb, axis=2).mean(axis=1))
                     lowest.append(vb[..., 1].min(axis=1) - va[..., 1].min(axis=1))
                 apart, lowest = np.concatenate(apart), np.concatenate(lowest)
