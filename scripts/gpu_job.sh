@@ -97,9 +97,13 @@ python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/fi
 # FID_CHUNKS: settle in chunks of these many seconds (SIGINT: the .partial keeps every pose written; the same
 # command resumes it), with a PCA export of what is settled after each, so a machine taken back still leaves data
 # for scripts/compare_learners.py; then training on what the chunks finished
+# FID_SET: settle overrides for the dataset, space-separated key=value (e.g. the coarse-to-fine 5 x 2 settle:
+# "settle.coarse_edge_cm=2.6 settle.fine_substeps=5 settle.fine_iterations=2"); recorded in the cache's config
+fid_over=(); for kv in ${FID_SET:-}; do fid_over+=(--set "$kv"); done
 for chunk in $(echo "${FID_CHUNKS:-100000}" | tr , " "); do
 timeout -s INT "$chunk" python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --eval /tmp/reach.npz \
-  --no-usd --poses "${FID_POSES:-5000}" --batch "${BATCH:-1024}" --out /tmp/fid >> "$RES/fidelity/dataset.log" 2>&1
+  --no-usd --poses "${FID_POSES:-5000}" --batch "${BATCH:-1024}" "${fid_over[@]}" --out /tmp/fid \
+  >> "$RES/fidelity/dataset.log" 2>&1
 rc=$?; echo "fidelity dataset chunk $chunk end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
 sleep 20  # SIGINT: the writer closes the .partial before h5py can open it
 summarize_cache /tmp/fid > "$RES/fidelity/dataset_summary.txt" 2>&1
