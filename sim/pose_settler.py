@@ -183,9 +183,6 @@ class PoseSettler:
         settings = job.settings
         self.coarse_settler: BatchSettler | None = None
         self.coarse_frames = 0  # frames the coarse stage simulated, all poses together (probes and tests read it)
-        # coarse-to-fine: each pose's fine start and coarse frames, by pose index, until its verdict is final (a
-        # retried pose finishes again from its own coarse result: rerun, the coarse stage would give the same shape)
-        self._coarse_kept: dict[int, tuple[np.ndarray, int]] = {}
         if job.coarse is not None:
             # the fine stage starts on the pose from the coarse result: no transition of its own
             settings = settings.fine_stage()
@@ -198,53 +195,32 @@ class PoseSettler:
         self.skin = SkinWeights(job.skin_indices, job.skin_weights)
         self._retry_settlers: dict[tuple[bool, int], BatchSettler] = {}
 
-    def _starts(self, rotations: np.ndarray, indices: np.ndarray | None = None
+    def _starts(self, rotations: np.ndarray, direct: bool = False
                 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
         """Start shapes, start body poses and coarse-stage frames per pose (zero without one) for the configured
-        start strategy (coarse-to-fine: the coarse stage's results, embedded, on the pose; with retries on, kept
-        by the poses' `indices` for a retry)."""
+        start strategy (coarse-to-fine: the coarse stage's results, embedded, on the pose; `direct`: the start of
+        a settle at full resolution all the way, as without a coarse stage)."""
         none = np.zeros(len(rotations), dtype=np.int64)
-        if self.coarse_settler is not None:
-            starts, frames = self._coarse_starts(rotations, indices)
+        if self.coarse_settler is not None and not direct:
+            starts, frames = self._coarse_starts(rotations)
             return starts, rotations, frames
         if self.job.settings.start == "skinned":
             m = self.character.skinning_matrices(rotations)
             return lbs(self.job.drape, self.skin, m).astype(np.float32), rotations, none
         return self.job.drape, None, none
 
-    def _coarse_starts(self, rotations: np.ndarray, indices: np.ndarray | None = None
-                       ) -> tuple[np.ndarray, np.ndarray]:
+    def _coarse_starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(n, V, 3) fine start shapes and (n,) coarse frames: each pose settled on the coarse remesh, the fine
         garment embedded in it. A coarse result that is not finite gives way to the skinned rest drape (the fine
-        stage then judges). Poses of `indices` whose start is kept (a retry) are not settled again; the others'
-        starts are kept."""
+        stage then judges)."""
         c = self.job.coarse
-        keys = None if indices is None or not self.job.retry.retries else [int(i) for i in indices]
-        todo = np.arange(len(rotations)) if keys is None else np.array(
-            [k for k, i in enumerate(keys) if i not in self._coarse_kept], dtype=np.int64)
-        starts = np.empty((len(rotations), len(self.job.authored), 3), dtype=np.float32)
-        frames = np.zeros(len(rotations), dtype=np.int64)
-        if len(todo):
-            res = self.coarse_settler.run_stream(c.drape, rotations[todo])
-            self.coarse_frames += int(sum(r.frames for r in res))
-            new = c.embedding.apply(np.stack([r.positions for r in res]))
-            bad = ~np.isfinite(new).all(axis=(1, 2))
-            if bad.any():
-                new[bad] = lbs(self.job.drape, self.skin, self.character.skinning_matrices(rotations[todo][bad]))
-            starts[todo] = new
-            frames[todo] = [r.frames for r in res]
-        if keys is not None:
-            for k, i in enumerate(keys):
-                if i in self._coarse_kept:
-                    starts[k], frames[k] = self._coarse_kept[i]
-                else:
-                    self._coarse_kept[i] = (starts[k].copy(), int(frames[k]))  # a copy: a view keeps the block
-        return starts, frames
-
-    def _release(self, indices: np.ndarray) -> None:
-        """Forget the kept coarse starts of poses whose verdict is final."""
-        for i in indices:
-            self._coarse_kept.pop(int(i), None)
+        res = self.coarse_settler.run_stream(c.drape, rotations)
+        self.coarse_frames += int(sum(r.frames for r in res))
+        starts = c.embedding.apply(np.stack([r.positions for r in res])).astype(np.float32)
+        bad = ~np.isfinite(starts).all(axis=(1, 2))
+        if bad.any():
+            starts[bad] = lbs(self.job.drape, self.skin, self.character.skinning_matrices(rotations[bad]))
+        return starts, np.array([r.frames for r in res], dtype=np.int64)
 
     def postprocess(self, batch_id: int, indices: np.ndarray, rotations: np.ndarray, results: list) -> SettledPoses:
         """Quality checks and rest-space deltas of settled poses."""
@@ -266,8 +242,13 @@ class PoseSettler:
     def retry(self, out: SettledPoses, rotations: np.ndarray) -> SettledPoses:
         """Re-settle the failed poses of `out` on the fallback ladder (the one of each pose's first failure kind);
         a pose keeps the first attempt that passes (or its last attempt). `rotations` are the poses of `out`, row
-        for row."""
-        base = self.settler.settings
+        for row. Coarse-to-fine retries settle at full resolution all the way (the ladder on the base settings,
+        recorded as 'direct+...'): a coarse start that went through the body stays through it whatever the fine
+        stage does (5 / 9 cm shirt, CPU: 0 of 3 penetrating poses recovered from their coarse start, 3 of 3
+        directly)."""
+        main = self.settler.settings
+        direct = self.coarse_settler is not None
+        base = self.job.settings if direct else main
         todo = np.flatnonzero(self._retryable(out))
         if len(todo) == 0:
             return out
@@ -279,7 +260,8 @@ class PoseSettler:
                 for ladder in sorted(set(ladders[int(r)] for r in todo)):
                     group = np.array([r for r in todo if ladders[int(r)] == ladder], dtype=np.int64)
                     settings, step = ladder_settings(base, list(ladder), attempt)
-                    again = self._settle_again(out, rotations, group, settings)
+                    again = self._settle_again(out, rotations, group, settings, direct)
+                    step = "direct+" + step if direct else step
                     again.status["attempts"][:] = attempt + 1
                     out.take(group, again, np.arange(len(group)), step)
                     still += list(group[self._retryable(again)])
@@ -287,15 +269,16 @@ class PoseSettler:
                 if len(todo) == 0:
                     break
         finally:
-            self.settler.configure(base)
+            self.settler.configure(main)
         out.retry_s += time.perf_counter() - t0
         return out
 
     def _settle_again(self, out: SettledPoses, rotations: np.ndarray, rows: np.ndarray,
-                      settings: SettleSettings) -> SettledPoses:
-        """The poses at `rows` of `out` settled again with `settings`, post-processed."""
+                      settings: SettleSettings, direct: bool) -> SettledPoses:
+        """The poses at `rows` of `out` settled again with `settings` (`direct`: at full resolution all the way),
+        post-processed."""
         settler = self._settler_for(settings, len(rows))
-        starts, start_rot, coarse = self._starts(rotations[rows], out.indices[rows])
+        starts, start_rot, coarse = self._starts(rotations[rows], direct)
         res = []
         for i0 in range(0, len(rows), settler.num_worlds):
             sl = slice(i0, i0 + settler.num_worlds)
@@ -341,7 +324,7 @@ class PoseSettler:
 
         done: dict[int, SettledPoses] = {}  # each pose post-processed once, as it finishes
 
-        starts, start_rot, coarse = self._starts(rotations, indices)
+        starts, start_rot, coarse = self._starts(rotations)
 
         def on_done(r) -> None:
             r = dataclasses.replace(r, coarse_frames=int(coarse[r.index]))
@@ -355,10 +338,7 @@ class PoseSettler:
         out.status["wall_s"] = np.full(len(indices), max(r.wall_s for r in res) / len(indices))
         if not self.job.retry.retries:
             return out
-        try:
-            return self.retry(out, rotations)
-        finally:
-            self._release(indices)
+        return self.retry(out, rotations)
 
     def stream(self, indices: np.ndarray, rotations: np.ndarray, report: Callable[[int], None],
                sink: Callable[[SettledPoses], None], chunk: int = 64, max_wait_s: float = 2.0) -> None:
@@ -396,9 +376,7 @@ class PoseSettler:
             # a pose the ladder will retry is written after its retry: written now, a resumed run would skip it
             again = self._retryable(out) if self.job.retry.retries else np.zeros(len(out.indices), dtype=bool)
             if (~again).any():
-                final = out.select(np.flatnonzero(~again))
-                self._release(final.indices)
-                sink(final)
+                sink(out.select(np.flatnonzero(~again)))
             if again.any():
                 failed.append(out)
 
@@ -412,7 +390,7 @@ class PoseSettler:
         block = len(indices) if c is None else (c.block or 8 * self.settler.num_worlds)
         with ThreadPoolExecutor(max_workers=1) as pool:
             for b0 in range(0, len(indices), block):
-                starts, start_rot, coarse = self._starts(rotations[b0:b0 + block], indices[b0:b0 + block])
+                starts, start_rot, coarse = self._starts(rotations[b0:b0 + block])
                 shift = (lambda r, b0=b0, coarse=coarse: on_done(dataclasses.replace(
                     r, index=r.index + b0, coarse_frames=int(coarse[r.index]))))
                 self.settler.run_stream(starts, rotations[b0:b0 + block], start_rot, on_frame=on_frame,
@@ -425,4 +403,3 @@ class PoseSettler:
         for out in failed:
             local = np.array([position[int(i)] for i in out.indices])
             sink(self.retry(out, rotations[local]))
-            self._release(out.indices)

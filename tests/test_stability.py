@@ -283,14 +283,18 @@ def test_coarse_to_fine_settles_each_pose_from_its_coarse_result(character, shir
     moved_cm = np.linalg.norm(cheap.vertices - fixed.vertices, axis=2).mean(axis=1)
     # its own steps (1.3 mm apart when written), the same equilibria (the direct settle is 3-5 mm from the base)
     assert (moved_cm > 1e-3).all() and moved_cm.max() < 0.6, moved_cm
-    # a retried pose finishes again from its own coarse result: the fallback ladder does not rerun the coarse stage
-    # (a net force limit no pose meets: every pose is retried once, in the fixed batch and in the stream)
+    # a retried pose settles again at full resolution all the way, at the base settings with the ladder's step: its
+    # coarse start may be what failed (a net force limit no pose meets: every pose is retried once, in the fixed
+    # batch and in the stream)
     strict = dataclasses.replace(few, thresholds=QualityThresholds(max_force_residual=1e-6),
                                  retry=RetryPolicy(1, ["iterations"], ["unbalanced"]))
     again = PoseSettler(strict)
     retried = again.run(0, np.arange(3), q, None)
-    assert (retried.status["attempts"] == 2).all() and retried.ladder == ["iterations"] * 3, retried.ladder
-    assert again.coarse_frames == light.coarse_frames and not again._coarse_kept
-    assert (retried.status["coarse_frames"] == cheap.status["coarse_frames"]).all()  # kept with the start
+    assert (retried.status["attempts"] == 2).all() and retried.ladder == ["direct+iterations"] * 3, retried.ladder
+    assert again.coarse_frames == light.coarse_frames  # the coarse stage ran once, for the first attempt
+    assert (retried.status["coarse_frames"] == 0).all()  # the retry's own record: a direct settle
+    assert (retried.status["solver_steps"] == FAST.substeps * retried.status["frames"]).all()  # not the fine 5
+    assert np.linalg.norm(retried.vertices - direct.vertices, axis=2).mean(axis=1).max() < 0.5  # where direct ends
+    assert again.settler.settings == light.settler.settings  # the fine stage's settings back for the next poses
     again.stream(np.arange(3), q, lambda n: None, lambda out: None)
-    assert again.coarse_frames == 2 * light.coarse_frames and not again._coarse_kept
+    assert again.coarse_frames == 2 * light.coarse_frames
