@@ -229,7 +229,8 @@ def test_coarse_to_fine_settles_each_pose_from_its_coarse_result(character, shir
     fine garment finishes from there, on the same pose. The stream path
     (blocks of 2 of 3 poses) gives each pose its own result, the same as the fixed batch does. Fails if the fine
     stage does not start on the coarse result (it would end where the direct settle does), if the embedding
-    misplaces the garment, or if a later block's results land on an earlier block's poses."""
+    misplaces the garment, if a later block's results land on an earlier block's poses, or if a retry starts again
+    from the coarse result instead of settling directly (a coarse start through the body stays through it)."""
     from sim.embedding import SurfaceEmbedding
     from sim.garment import remesh_isotropic
     from sim.pose_settler import CoarseStage
