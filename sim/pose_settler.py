@@ -195,19 +195,21 @@ class PoseSettler:
         self.skin = SkinWeights(job.skin_indices, job.skin_weights)
         self._retry_settlers: dict[tuple[bool, int], BatchSettler] = {}
 
-    def _starts(self, rotations: np.ndarray, direct: bool = False
-                ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    def _starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
         """Start shapes, start body poses and coarse-stage frames per pose (zero without one) for the configured
-        start strategy (coarse-to-fine: the coarse stage's results, embedded, on the pose; `direct`: the start of
-        a settle at full resolution all the way, as without a coarse stage)."""
-        none = np.zeros(len(rotations), dtype=np.int64)
-        if self.coarse_settler is not None and not direct:
+        start strategy (coarse-to-fine: the coarse stage's results, embedded, on the pose)."""
+        if self.coarse_settler is not None:
             starts, frames = self._coarse_starts(rotations)
             return starts, rotations, frames
+        return (*self._direct_starts(rotations), np.zeros(len(rotations), dtype=np.int64))
+
+    def _direct_starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Start shapes and start body poses of a settle at full resolution all the way (as without a coarse
+        stage): what every retry starts from."""
         if self.job.settings.start == "skinned":
             m = self.character.skinning_matrices(rotations)
-            return lbs(self.job.drape, self.skin, m).astype(np.float32), rotations, none
-        return self.job.drape, None, none
+            return lbs(self.job.drape, self.skin, m).astype(np.float32), rotations
+        return self.job.drape, None
 
     def _coarse_starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(n, V, 3) fine start shapes and (n,) coarse frames: each pose settled on the coarse remesh, the fine
@@ -260,7 +262,7 @@ class PoseSettler:
                 for ladder in sorted(set(ladders[int(r)] for r in todo)):
                     group = np.array([r for r in todo if ladders[int(r)] == ladder], dtype=np.int64)
                     settings, step = ladder_settings(base, list(ladder), attempt)
-                    again = self._settle_again(out, rotations, group, settings, direct)
+                    again = self._settle_again(out, rotations, group, settings)
                     step = "direct+" + step if direct else step
                     again.status["attempts"][:] = attempt + 1
                     out.take(group, again, np.arange(len(group)), step)
@@ -274,18 +276,17 @@ class PoseSettler:
         return out
 
     def _settle_again(self, out: SettledPoses, rotations: np.ndarray, rows: np.ndarray,
-                      settings: SettleSettings, direct: bool) -> SettledPoses:
-        """The poses at `rows` of `out` settled again with `settings` (`direct`: at full resolution all the way),
-        post-processed."""
+                      settings: SettleSettings) -> SettledPoses:
+        """The poses at `rows` of `out` settled again with `settings` at full resolution all the way (no coarse
+        stage: its results record no coarse frames), post-processed."""
         settler = self._settler_for(settings, len(rows))
-        starts, start_rot, coarse = self._starts(rotations[rows], direct)
+        starts, start_rot = self._direct_starts(rotations[rows])
         res = []
         for i0 in range(0, len(rows), settler.num_worlds):
             sl = slice(i0, i0 + settler.num_worlds)
             part = settler.run_stream(starts[sl] if starts.ndim == 3 else starts, rotations[rows][sl],
                                       None if start_rot is None else start_rot[sl])
-            res += [dataclasses.replace(r, index=r.index + i0, coarse_frames=int(coarse[r.index + i0]))
-                    for r in part]
+            res += [dataclasses.replace(r, index=r.index + i0) for r in part]
         return self.postprocess(out.batch_id, out.indices[rows], rotations[rows], res)
 
     def _settler_for(self, settings: SettleSettings, count: int) -> BatchSettler:
