@@ -515,7 +515,9 @@ def _settle_sets(writer: CacheWriter, sets: dict[str, PoseSet], job: SettleJob, 
     the 64 eval frames each cost a whole pose-time with most worlds idle (about 190 s each for the full shirt on an
     H100). Fixed batches never span two sets, so the CPU path's results are those of one set at a time. Poses
     travel with global indices (set offset + row) and are written back to their own set; each set's wall time is
-    the run's, shared by pose count."""
+    the run's, shared by pose count. Resumed, the stream settles only the poses not yet written (it once re-settled
+    every unfinished batch whole: a resumed GPU run spent its time on poses it had); a fixed batch reruns whole, so
+    the CPU's results stay bit-identical to an uninterrupted run's."""
     names = sorted(sets, key=lambda n: (len(sets[n]), n))
     b = plan.batch_size
     starts, batches, todo = [], [], {}
@@ -529,6 +531,9 @@ def _settle_sets(writer: CacheWriter, sets: dict[str, PoseSet], job: SettleJob, 
         for i0 in range(0, len(ps), b):
             idx = np.arange(i0, min(len(ps), i0 + b))
             if mine[i0] and not done[idx].all():
+                if plan.continuous:  # a stream keeps no batch whole: settle only the poses not yet written
+                    idx = idx[~done[idx]]
+                initial -= int(done[idx].sum())  # a fixed batch reruns whole: its done poses count again
                 batches.append((n_batches, idx + base, ps.rotations[idx]))
                 todo[name] += len(idx)
             n_batches += 1

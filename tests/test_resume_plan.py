@@ -1,0 +1,60 @@
+"""Which poses a resumed run settles again: on the GPU's continuous stream only the missing ones; in fixed CPU
+batches every unfinished batch whole (so its results stay those of an uninterrupted run)."""
+
+from types import SimpleNamespace
+
+import numpy as np
+import pipeline.dataset.run as dataset
+from poses.poseset import PoseSet
+
+
+class _Writer:
+    """The part of CacheWriter that _settle_sets reads: done flags per set, and set attributes."""
+
+    def __init__(self, done: dict[str, np.ndarray]):
+        self.done = done
+        self.file = {f"sets/{n}": SimpleNamespace(attrs={}) for n in done}
+
+    def done_mask(self, name: str) -> np.ndarray:
+        return self.done[name]
+
+    def set_attrs(self, attrs: dict, group: str) -> None:
+        self.file[group].attrs.update(attrs)
+
+
+def _plan_settled(monkeypatch, continuous: bool) -> tuple[list[np.ndarray], int]:
+    """Settle sets 'a' (6 poses) and 'b' (3 poses) in batches of 4 with some poses already done, as a resumed run:
+    the global indices handed to settle_poses, and the progress bar's starting count."""
+    done = {"a": np.array([1, 0, 1, 1, 1, 1, 1, 1, 1], bool)[:6], "b": np.array([1, 1, 0], bool)}
+    sets = {n: PoseSet(np.tile([1.0, 0, 0, 0], (len(d), 3, 1))) for n, d in done.items()}
+    handed, bars = [], []
+    monkeypatch.setattr(dataset, "settle_poses",
+                        lambda job, batches, workers, cont, on_done, sink: handed.extend(b[1] for b in batches))
+    real_bar = dataset.progress_bar
+
+    def bar(total, initial, desc, enabled):
+        bars.append(initial)
+        return real_bar(total=total, initial=initial, desc=desc, enabled=False)
+
+    monkeypatch.setattr(dataset, "progress_bar", bar)
+    plan = SimpleNamespace(batch_size=4, shard=(0, 1), continuous=continuous, workers=1)
+    dataset._settle_sets(_Writer(done), sets, None, plan, False, None)
+    return handed, bars[0]
+
+
+def test_a_resumed_stream_settles_only_the_poses_not_yet_written(monkeypatch):
+    """Set order is smallest first: 'b' holds global 0-2, 'a' 3-8. Undone: b[2] -> 2, a[1] -> 4. The old code
+    handed over every pose of each unfinished batch (0-2 and 3-6), settling five finished poses again: on an H100
+    a resumed 5000-pose run spent 250 s re-settling the poses it already had and added 7 new ones."""
+    handed, initial = _plan_settled(monkeypatch, continuous=True)
+    assert np.concatenate(handed).tolist() == [2, 4]
+    assert initial == 7  # every written pose counts as done from the start
+
+
+def test_fixed_batches_rerun_each_unfinished_batch_whole(monkeypatch):
+    """CPU: batch a[0:4] (one pose missing) and b[0:3] run again whole; a[4:6] is complete and skipped. The bar
+    starts at the poses of the skipped batches only, so it ends at the total, not past it."""
+    handed, initial = _plan_settled(monkeypatch, continuous=False)
+    assert [h.tolist() for h in handed] == [[0, 1, 2], [3, 4, 5, 6]]
+    assert initial == 2
+
