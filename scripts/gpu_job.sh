@@ -10,6 +10,14 @@
 # scripts/export_pca.py), train with the defaults and the other learners and features, learning curves, regions;
 # unbiased: the default dataset for UB_S seconds with settle.unbiased_from = start and = still, side by side.
 set -u
+# The device tool copies the work tree again on every call, so a job that imports from it meets a tree being
+# rewritten by the next poll (ModuleNotFoundError mid-run, 2026-12-17): the job runs from its own copy, JOB_DIR.
+JOB_DIR=${JOB_DIR:-/root/job}
+if [[ $PWD != "$JOB_DIR" ]]; then
+  rm -rf "$JOB_DIR" && mkdir -p "$JOB_DIR" && cp -r pipeline poses sim scripts configs pyproject.toml "$JOB_DIR/" || exit 1
+  [[ -d .gpucache ]] && cp -r .gpucache "$JOB_DIR/"
+  cd "$JOB_DIR" && exec bash scripts/gpu_job.sh "$@"
+fi
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity,
 # contact, contact_bg, c2f, unbiased
