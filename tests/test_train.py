@@ -287,8 +287,10 @@ def test_learning_curve_falls_with_more_poses(tmp_path):
     make_cache(tmp_path / "c.h5", n_random=400, n_keys=8, n_eval=20)
     cfg = _cfg(tmp_path, "train.max_iter=800")
     res = run_learning_curve(cfg, (20, 80, 320, 5000), (3, 6))
-    assert res["skipped_sizes"] == [5000] and {(r["n_components"], r["poses"]) for r in res["rows"]} == {
-        (3, 20), (3, 80), (3, 320), (6, 20), (6, 80), (6, 320)}
+    n = res["train_poses"]  # 5000 is more than the cache has: the curve ends at all its training poses instead
+    assert 320 < n < 400 and res["skipped_sizes"] == [5000]
+    assert {(r["n_components"], r["poses"]) for r in res["rows"]} == {
+        (3, 20), (3, 80), (3, 320), (3, n), (6, 20), (6, 80), (6, 320), (6, n)}
     err = {(r["n_components"], r["poses"]): r["sets"]["held-out random poses"]["PCA + MLP"]["mean"] for r in res["rows"]}
     assert err[(3, 320)] < err[(3, 20)]  # more poses, a better model
     assert "eval animation (never seen)" in res["rows"][0]["sets"]

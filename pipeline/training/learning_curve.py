@@ -53,12 +53,11 @@ def _curve(cfg: Config, cache: CacheReader, sizes: tuple[int, ...], components: 
     order = np.random.default_rng(cfg.train.random_state + 7).permutation(n_train)  # one order for every n
     ks = tuple(components or (cfg.train.n_components,))
     usable = sorted({n for n in sizes if n <= n_train})
-    if not usable:
-        raise UserError(f"{cfg.train.data}: the learning curve needs sizes up to the {n_train} training poses, "
-                        f"got {', '.join(map(str, sizes))}")
     skipped = sorted(set(sizes) - set(usable))
-    if skipped:
-        say(f"  note: sizes {', '.join(map(str, skipped))} exceed the {n_train} training poses: left out")
+    if skipped:  # a cache cut short still gets the curve's end point: all the poses it has
+        usable = sorted(set(usable) | {n_train})
+        say(f"  note: sizes {', '.join(map(str, skipped))} exceed the {n_train} training poses: left out, the "
+            f"curve ends at all {n_train}")
     rows = []
     shares = vertex_shares(cfg, data)
     for k in ks:
