@@ -384,6 +384,9 @@ def test_per_region_model_trains_saves_and_exports(tmp_path):
     assert [r["name"] for r in e.region_info_] == ["torso", "left arm", "right arm"]
     assert "left_shoulder" in e.region_info_[1]["joints"] and "right_shoulder" not in e.region_info_[1]["joints"]
     assert e.basis_.shape[0] == 3 * 6  # n_components per region
+    from pipeline.training.train import learner_summary
+    hidden = "x".join(map(str, e.hidden_layers))  # each network's own width, not the block-diagonal store's
+    assert learner_summary(e).startswith(f"3 MLPs (one per region), each {hidden} ")
     r = s["sets"]["held-out random poses"]["errors_mm"]
     # the torso covers every vertex a little, so its basis holds all six shapes; the blend reconstructs the deltas
     assert r["PCA reconstruction"]["mean"] < 0.05 * r["mean delta"]["mean"]

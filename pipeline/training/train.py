@@ -330,8 +330,10 @@ def learner_summary(e) -> str:
         f"{j} {w:.2f}" for j, w in zip(e.joints, e.joint_weights_)))
     if e.learner == "kernel_ridge":
         return f"kernel ridge, RBF gamma {e.kr_gamma_:.4g}, alpha {e.kr_alpha_:g} (5-fold CV){weights}"
-    return (f"MLP {'x'.join(str(w.shape[1]) for w in e.weights_[:-1])} {e.activation}, {e.mlp_iterations_} "
-            f"epochs{weights}")
+    nets = max(1, len(e.region_info_))  # regions: one MLP each, stored as one block-diagonal MLP
+    widths = "x".join(str(w.shape[1] // nets) for w in e.weights_[:-1])
+    return (f"{f'{nets} MLPs (one per region), each' if nets > 1 else 'MLP'} {widths} {e.activation}, "
+            f"{e.mlp_iterations_} epochs{weights}")
 
 
 def repeat_scatter_line(r: dict | None) -> str:
