@@ -4,6 +4,7 @@ batches every unfinished batch whole (so its results stay those of an uninterrup
 from types import SimpleNamespace
 
 import numpy as np
+
 import pipeline.dataset.run as dataset
 from poses.poseset import PoseSet
 
@@ -25,7 +26,7 @@ class _Writer:
 def _plan_settled(monkeypatch, continuous: bool) -> tuple[list[np.ndarray], int]:
     """Settle sets 'a' (6 poses) and 'b' (3 poses) in batches of 4 with some poses already done, as a resumed run:
     the global indices handed to settle_poses, and the progress bar's starting count."""
-    done = {"a": np.array([1, 0, 1, 1, 1, 1, 1, 1, 1], bool)[:6], "b": np.array([1, 1, 0], bool)}
+    done = {"a": np.array([1, 0, 1, 1, 1, 1], bool), "b": np.array([1, 1, 0], bool)}
     sets = {n: PoseSet(np.tile([1.0, 0, 0, 0], (len(d), 3, 1))) for n, d in done.items()}
     handed, bars = [], []
     monkeypatch.setattr(dataset, "settle_poses",
@@ -57,4 +58,3 @@ def test_fixed_batches_rerun_each_unfinished_batch_whole(monkeypatch):
     handed, initial = _plan_settled(monkeypatch, continuous=False)
     assert [h.tolist() for h in handed] == [[0, 1, 2], [3, 4, 5, 6]]
     assert initial == 2
-
