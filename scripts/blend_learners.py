@@ -1,0 +1,70 @@
+"""Averages of learners on a PCA export (scripts/export_pca.py), on a CPU box: does a blend of the default kernel
+ridge and MLPs beat each alone? (issue 15; docs/benchmarks/fidelity.md.)
+
+    python3 scripts/blend_learners.py EXPORT_DIR [K]
+
+Fits kernel ridge as `train` does (body_matrix features, joint relevance by CV), the old default MLP (local 6D),
+and two MLPs on the body_matrix features scaled by kernel ridge's joint weights; then prints every pair's average
+and the average of all four. RMS vertex error in mm, floor included, as compare_learners.py measures it."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from compare_learners import JointRelevanceKernelRidge, mlp  # noqa: E402
+from pipeline.training.model import FEATURE_WIDTH, pose_features  # noqa: E402
+
+SETS = ("test", "eval", "keyframes")
+
+
+def main(folder: str, k: int) -> None:
+    d = np.load(os.path.join(folder, "pca_data.npz"))
+    joints = [str(j) for j in d["joints"]]
+    v = len(d["mean"]) // 3
+    floor = {s: (d[f"{s}_coeffs"][:, k:] ** 2).sum(1) + d[f"{s}_floor_mse"] for s in SETS}
+
+    def rms(s: str, pred: np.ndarray) -> float:
+        return 10.0 * float(np.sqrt(np.mean(((pred - d[f"{s}_coeffs"][:, :k]) ** 2).sum(1) + floor[s]) / v))
+
+    def features(kind: str) -> tuple[np.ndarray, dict]:
+        x = pose_features(d["train_rot"], joints, kind)
+        mu, sd = x.mean(0), np.where(x.std(0) > 1e-8, x.std(0), 1.0)
+        return (x - mu) / sd, {s: (pose_features(d[f"{s}_rot"], joints, kind) - mu) / sd for s in SETS}
+
+    y = d["train_coeffs"][:, :k]
+    scale = float(np.sqrt(np.mean(y[:, 0] ** 2))) or 1.0
+    body, local = features("body_matrix"), features("local_6d")
+    preds: dict[str, dict] = {}
+
+    def run(name: str, tag: str, model, data: tuple[np.ndarray, dict], weights: np.ndarray | float = 1.0) -> None:
+        t0 = time.perf_counter()
+        model.fit(data[0] * weights, y / scale)
+        preds[tag] = {s: model.predict(data[1][s] * weights) * scale for s in SETS}
+        name = f"{tag}: {name}"
+        print(f"{name:60s} " + " ".join(f"{rms(s, preds[tag][s]):8.2f}" for s in SETS)
+              + f" {time.perf_counter() - t0:8.1f}", flush=True)
+
+    print(f"{len(y)} training poses, K = {k}; RMS vertex error mm, floor included")
+    print(f"{'learner':60s} " + " ".join(f"{s:>8s}" for s in SETS) + "    fit s")
+    kr = JointRelevanceKernelRidge(FEATURE_WIDTH["body_matrix"])
+    run("kernel ridge, body_matrix + relevance (default)", "KR", kr, body)
+    run("MLP 256x256 tanh, local 6D (old default)", "MLP", mlp(), local)
+    run("MLP 256x256 tanh, body_matrix x KR weights", "MLP-body", mlp(), body, kr.per_feature)
+    run("MLP 512x512x512 relu a1e-2, body x KR weights", "deep-relu",
+        mlp(hidden_layer_sizes=(512, 512, 512), activation="relu", alpha=1e-2), body, kr.per_feature)
+    names = list(preds)
+    blends = [(f"average: {a} + {b}", (a, b)) for i, a in enumerate(names) for b in names[i + 1:]]
+    for label, members in blends + [("average of all four", tuple(names))]:
+        print(f"{label:60s} " + " ".join(f"{rms(s, np.mean([preds[m][s] for m in members], 0)):8.2f}"
+                                          for s in SETS))
+    print(f"{'PCA floor':60s} " + " ".join(f"{rms(s, d[f'{s}_coeffs'][:, :k]):8.2f}" for s in SETS))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 else 64)
