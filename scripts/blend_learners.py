@@ -17,8 +17,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from compare_learners import JointRelevanceKernelRidge, mlp  # noqa: E402
-from pipeline.training.model import FEATURE_WIDTH, pose_features  # noqa: E402
+from compare_learners import JointRelevanceKernelRidge, mlp, rms_error_mm, standardized_features  # noqa: E402
+from pipeline.training.model import FEATURE_WIDTH  # noqa: E402
 
 SETS = ("test", "eval", "keyframes")
 
@@ -26,20 +26,11 @@ SETS = ("test", "eval", "keyframes")
 def main(folder: str, k: int) -> None:
     d = np.load(os.path.join(folder, "pca_data.npz"))
     joints = [str(j) for j in d["joints"]]
-    v = len(d["mean"]) // 3
-    floor = {s: (d[f"{s}_coeffs"][:, k:] ** 2).sum(1) + d[f"{s}_floor_mse"] for s in SETS}
-
-    def rms(s: str, pred: np.ndarray) -> float:
-        return 10.0 * float(np.sqrt(np.mean(((pred - d[f"{s}_coeffs"][:, :k]) ** 2).sum(1) + floor[s]) / v))
-
-    def features(kind: str) -> tuple[np.ndarray, dict]:
-        x = pose_features(d["train_rot"], joints, kind)
-        mu, sd = x.mean(0), np.where(x.std(0) > 1e-8, x.std(0), 1.0)
-        return (x - mu) / sd, {s: (pose_features(d[f"{s}_rot"], joints, kind) - mu) / sd for s in SETS}
+    rms = lambda s, pred: rms_error_mm(d, s, pred, k)  # noqa: E731
 
     y = d["train_coeffs"][:, :k]
     scale = float(np.sqrt(np.mean(y[:, 0] ** 2))) or 1.0
-    body, local = features("body_matrix"), features("local_6d")
+    body, local = (standardized_features(d, joints, kind, SETS) for kind in ("body_matrix", "local_6d"))
     preds: dict[str, dict] = {}
 
     def run(name: str, tag: str, model, data: tuple[np.ndarray, dict], weights: np.ndarray | float = 1.0) -> None:

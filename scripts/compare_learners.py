@@ -21,6 +21,21 @@ from pipeline.training.model import (FEATURE_WIDTH, KR_ALPHAS, KR_GAMMA_TIMES_FE
                                      cv_kernel_ridge, pose_features, search_joint_weights)
 
 
+def standardized_features(d, joints: list[str], kind: str, sets, n: int | None = None) -> tuple[np.ndarray, dict]:
+    """The first n training poses' features, standardised, and each evaluation set's features on the same scale."""
+    x = pose_features(d["train_rot"][:n], joints, kind)
+    mu, sd = x.mean(0), np.where(x.std(0) > 1e-8, x.std(0), 1.0)
+    return (x - mu) / sd, {s: (pose_features(d[f"{s}_rot"], joints, kind) - mu) / sd for s in sets}
+
+
+def rms_error_mm(d, s: str, pred: np.ndarray, k: int) -> float:
+    """Set s's RMS vertex error in mm for predicted coefficients (n, k): coefficient error plus the floor (the
+    components beyond k and the export's own reconstruction error)."""
+    v = len(d["mean"]) // 3
+    floor = (d[f"{s}_coeffs"][:, k:] ** 2).sum(1) + d[f"{s}_floor_mse"]
+    return 10.0 * float(np.sqrt(np.mean(((pred - d[f"{s}_coeffs"][:, :k]) ** 2).sum(1) + floor) / v))
+
+
 def mlp(seed: int = 0, **kw):
     """The default MLP of `clothgen train` (with early stopping), with overrides."""
     from sklearn.neural_network import MLPRegressor
@@ -74,23 +89,19 @@ def main(folder: str, k: int | None = None, kind: str = "local_6d") -> None:
     joints = [str(j) for j in d["joints"]]
     v = len(d["mean"]) // 3
     k = k or d["train_coeffs"].shape[1]
-    features = lambda q, js: pose_features(q, js, kind)  # noqa: E731
-    x_tr = features(d["train_rot"], joints)
-    mu, sd = x_tr.mean(0), np.where(x_tr.std(0) > 1e-8, x_tr.std(0), 1.0)
     scale = float(np.sqrt(np.mean(d["train_coeffs"][:, 0] ** 2))) or 1.0
     sets = [s for s in ("test", "eval", "keyframes") if f"{s}_coeffs" in d]
-    floor_rest = {s: (d[f"{s}_coeffs"][:, k:] ** 2).sum(1) for s in sets}  # components beyond K join the floor
+    x_tr, x_sets = standardized_features(d, joints, kind, sets)
     print(f"{len(x_tr)} training poses, K = {k}, {v} vertices, features {kind}; RMS vertex error mm")
     print(f"{'learner':36s} " + " ".join(f"{s:>10s}" for s in sets) + "    fit s")
-    rms = lambda s, pred: 10.0 * np.sqrt(np.mean(((pred - d[f"{s}_coeffs"][:, :k]) ** 2).sum(1)
-                                                 + floor_rest[s] + d[f"{s}_floor_mse"]) / v)
+    rms = lambda s, pred: rms_error_mm(d, s, pred, k)  # noqa: E731
     print(f"{'PCA floor':36s} " + " ".join(f"{rms(s, d[f'{s}_coeffs'][:, :k]):10.2f}" for s in sets))
     print(f"{'mean delta':36s} " + " ".join(f"{rms(s, np.zeros((len(d[f'{s}_coeffs']), k))):10.2f}" for s in sets))
     for name, model in learners(x_tr.shape[1], width=FEATURE_WIDTH[kind]).items():
         t0 = time.perf_counter()
-        model.fit((x_tr - mu) / sd, d["train_coeffs"][:, :k] / scale)
+        model.fit(x_tr, d["train_coeffs"][:, :k] / scale)
         fit_s = time.perf_counter() - t0
-        row = [rms(s, model.predict((features(d[f"{s}_rot"], joints) - mu) / sd) * scale) for s in sets]
+        row = [rms(s, model.predict(x_sets[s]) * scale) for s in sets]
         print(f"{name:36s} " + " ".join(f"{r:10.2f}" for r in row) + f"  {fit_s:7.1f}", flush=True)
 
 

@@ -19,8 +19,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from compare_learners import JointRelevanceKernelRidge, mlp  # noqa: E402
-from pipeline.training.model import FEATURE_WIDTH, pose_features  # noqa: E402
+from compare_learners import JointRelevanceKernelRidge, mlp, rms_error_mm, standardized_features  # noqa: E402
+from pipeline.training.model import FEATURE_WIDTH  # noqa: E402
 
 LEARNERS = {"kernel ridge + relevance, body_matrix (default)": ("body_matrix", lambda w: JointRelevanceKernelRidge(w)),
             "MLP 256x256 tanh, local 6D (old default)": ("local_6d", lambda w: mlp())}
@@ -37,21 +37,16 @@ def main(folder: str, sizes: list[int], ks: list[int]) -> None:
     print("| learner | poses | K | " + " | ".join(sets) + " | floor " + " / ".join(sets) + " | fit s |")
     print("| --- | --- | --- | " + " | ".join("---" for _ in sets) + " | --- | --- |")
     for k in (min(k, k_max) for k in ks):
-        floor = {s: (d[f"{s}_coeffs"][:, k:] ** 2).sum(1) + d[f"{s}_floor_mse"] for s in sets}
-        rms = lambda s, pred: 10.0 * np.sqrt(np.mean(((pred - d[f"{s}_coeffs"][:, :k]) ** 2).sum(1)  # noqa: E731
-                                                     + floor[s]) / v)
-        floor_txt = " / ".join(f"{10.0 * np.sqrt(np.mean(floor[s]) / v):.2f}" for s in sets)
+        floor_txt = " / ".join(f"{rms_error_mm(d, s, d[f'{s}_coeffs'][:, :k], k):.2f}" for s in sets)
         for n in (min(n or n_all, n_all) for n in sizes):
             for name, (kind, make) in LEARNERS.items():
-                x = pose_features(d["train_rot"][:n], joints, kind)
-                mu, sd = x.mean(0), np.where(x.std(0) > 1e-8, x.std(0), 1.0)
+                x, x_sets = standardized_features(d, joints, kind, sets, n)
                 y = d["train_coeffs"][:n, :k]
                 scale = float(np.sqrt(np.mean(y[:, 0] ** 2))) or 1.0
                 t0 = time.perf_counter()
-                model = make(FEATURE_WIDTH[kind]).fit((x - mu) / sd, y / scale)
+                model = make(FEATURE_WIDTH[kind]).fit(x, y / scale)
                 fit_s = time.perf_counter() - t0
-                row = [rms(s, model.predict((pose_features(d[f"{s}_rot"], joints, kind) - mu) / sd) * scale)
-                       for s in sets]
+                row = [rms_error_mm(d, s, model.predict(x_sets[s]) * scale, k) for s in sets]
                 print(f"| {name} | {n} | {k} | " + " | ".join(f"{r:.2f}" for r in row) + f" | {floor_txt} | "
                       f"{fit_s:.1f} |", flush=True)
 
