@@ -20,7 +20,7 @@ if [[ $PWD != "$JOB_DIR" ]]; then
 fi
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity,
-# contact, contact_bg, c2f, unbiased
+# contact, contact_bg, sweep_bg, c2f, unbiased
 want() { [[ ",$STAGES," == *",$1,"* ]]; }
 mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -90,12 +90,13 @@ done
 c2f_dirs=(); for mode in ${C2F_MODES:-default c2f c2f_5x2}; do c2f_dirs+=(/tmp/c2f_$mode); done
 python3 scripts/compare_caches.py "${c2f_dirs[@]}" > "$RES/c2f_compare.md" 2>&1; bundle
 fi
-if want sweep; then
+sweep_stage() {  # issue 12: the settings against the equilibrium reference (resumable: sweep.json in $RES)
 echo "sweep start $(date -u +%T)" >> "$RES/stages.txt"
 python3 -m pipeline bench --stage sweep --device cuda --results "$RES" --budget "${SWEEP_BUDGET:-420}" \
   > "$RES/sweep.log" 2>&1
 rc=$?; echo "sweep end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
-fi
+}
+want sweep && sweep_stage
 if want fidelity; then  # issue 15: production set + keyframes + the unseen reach animation, train, learning curve
 echo "fidelity start $(date -u +%T)" >> "$RES/stages.txt"
 mkdir -p "$RES/fidelity"
@@ -123,6 +124,8 @@ done
 # contact_bg: the contact bench on the idle GPU while the CPU trains (the bench's two capacities share one process,
 # so their ratio stays fair; its absolute times may carry the CPU load)
 want contact_bg && contact_bench &
+# sweep_bg: the sweep on the idle GPU while the CPU trains (its rows share the same CPU load, so their ratios hold)
+want sweep_bg && sweep_stage &
 # an unfinished cache is trained on as it stands (train counts its unsettled poses apart from the failed ones)
 [[ -f /tmp/fid/dataset.h5 ]] || mv /tmp/fid/dataset.h5.partial /tmp/fid/dataset.h5
 fit() {  # $1: a name (model, report and log files); the rest: train's --set / --learning-curve arguments
@@ -138,15 +141,16 @@ CURVE=(--learning-curve ${CURVE_N:-250,500,1000,2000,4000} --curve-components ${
 # three fits at a time (FIT_THREADS BLAS threads each; 16 cores): the wanted rows land sooner on a machine
 # that may be taken back
 export OMP_NUM_THREADS=${FIT_THREADS:-5} OPENBLAS_NUM_THREADS=${FIT_THREADS:-5} MKL_NUM_THREADS=${FIT_THREADS:-5}
+# the defaults and the two learning curves first (the curves decide the learner); then the other options
 bgfit model  # the defaults: kernel ridge, body_matrix features, joint relevance by CV
-bgfit mlp "${MLP[@]}"  # the defaults before 2026-12-15 (third session)
-bgfit kr_body_equal --set "train.joint_relevance='none'"
-wait_fits
-cp /tmp/fid/model.* "$RES/fidelity/" 2>/dev/null  # small (the PCA basis): for inference timings elsewhere
 if [[ "${CURVE_N-x}" != "" ]]; then  # CURVE_N= (empty) skips the curves (learning_curve.md beside each report)
 bgfit curve_model "${CURVE[@]}"
 bgfit curve_mlp "${MLP[@]}" "${CURVE[@]}"
 fi
+wait_fits
+cp /tmp/fid/model.* "$RES/fidelity/" 2>/dev/null  # small (the PCA basis): for inference timings elsewhere
+bgfit mlp "${MLP[@]}"  # the defaults before 2026-12-15 (third session)
+bgfit kr_body_equal --set "train.joint_relevance='none'"
 bgfit mlp_relevance --set "train.learner='mlp'" --set "train.joint_relevance='cv'"
 wait_fits
 bgfit kr_local_equal --set "train.features='local_6d'" --set "train.joint_relevance='none'"
