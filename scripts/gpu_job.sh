@@ -117,9 +117,13 @@ rc=$?; echo "fidelity dataset chunk $chunk end $(date -u +%T) rc $rc" >> "$RES/s
 sleep 20  # SIGINT: the writer closes the .partial before h5py can open it
 summarize_cache /tmp/fid > "$RES/fidelity/dataset_summary.txt" 2>&1
 cache=/tmp/fid/dataset.h5; [[ -f $cache ]] || cache=/tmp/fid/dataset.h5.partial
+export_stage() {
 python3 scripts/export_pca.py "$cache" "$RES/pca" "${EXPORT_K:-128}" > "$RES/fidelity/export.log" 2>&1
 rc=$?; echo "fidelity export end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
-[[ -f /tmp/fid/dataset.h5 ]] && break
+}
+# the finished set's export runs beside the training (both only read the cache); a chunk's export before the next
+[[ -f /tmp/fid/dataset.h5 ]] && { export_stage & break; }
+export_stage
 done
 # contact_bg: the contact bench on the idle GPU while the CPU trains (the bench's two capacities share one process,
 # so their ratio stays fair; its absolute times may carry the CPU load)
