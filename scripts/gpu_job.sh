@@ -75,11 +75,14 @@ fi
 if want c2f; then  # issue 12: coarse-to-fine (each pose first on the 2.6 cm preview mesh) against the defaults,
 # one after the other on the same card, C2F_S seconds each (SIGINT; the progress bar's last rate is the figure),
 # or C2F_POSES poses each to the end (the summary's settle rate; C2F_S then only caps a run);
-# c2f_5x2: the fine stage at 5 substeps x 2 iterations
+# c2f_5x2: the fine stage at 5 substeps x 2 iterations; knobs: see below
 for mode in ${C2F_MODES:-default c2f c2f_5x2}; do
 over=(--set settle.coarse_edge_cm=0)
 [[ $mode == c2f* ]] && over=(--set settle.coarse_edge_cm=2.6)
 [[ $mode == c2f_5x2 ]] && over+=(--set settle.fine_substeps=5 --set settle.fine_iterations=2)
+# knobs: the three settings the 2026-12-13 sweep found free of accuracy cost (then under the older defaults), together
+[[ $mode == knobs ]] && over+=(--set settle.tolerance_cm=0.02 --set settle.transition_s=0.3 \
+  --set settle.collide_every=4)
 echo "c2f $mode start $(date -u +%T)" >> "$RES/stages.txt"
 timeout -s INT "${C2F_S:-240}" python3 -m pipeline dataset --device cuda --no-usd --batch "${BATCH:-256}" \
   ${C2F_POSES:+--poses $C2F_POSES} "${over[@]}" --out /tmp/c2f_$mode > "$RES/c2f_$mode.log" 2>&1
