@@ -80,9 +80,9 @@ for mode in ${C2F_MODES:-default c2f c2f_5x2}; do
 over=(--set settle.coarse_edge_cm=0)
 [[ $mode == c2f* ]] && over=(--set settle.coarse_edge_cm=2.6)
 [[ $mode == c2f_5x2 ]] && over+=(--set settle.fine_substeps=5 --set settle.fine_iterations=2)
-# knobs: the three settings the 2026-12-13 sweep found free of accuracy cost (then under the older defaults), together
-[[ $mode == knobs ]] && over+=(--set settle.tolerance_cm=0.02 --set settle.transition_s=0.3 \
-  --set settle.collide_every=4)
+# knobs: two of the three settings the 2026-12-13 sweep found free of accuracy cost (then under the older defaults)
+# that stay within the path noise under today's (CPU preview, settle_cost_cpu.md); transition 0.3 s does not
+[[ $mode == knobs ]] && over+=(--set settle.tolerance_cm=0.02 --set settle.collide_every=4)
 echo "c2f $mode start $(date -u +%T)" >> "$RES/stages.txt"
 timeout -s INT "${C2F_S:-240}" python3 -m pipeline dataset --device cuda --no-usd --batch "${BATCH:-256}" \
   ${C2F_POSES:+--poses $C2F_POSES} "${over[@]}" --out /tmp/c2f_$mode > "$RES/c2f_$mode.log" 2>&1
