@@ -144,7 +144,7 @@ FITS=()
 bgfit() { fit "$@" & FITS+=($!); }  # a fit in the background; wait_fits waits for those (not the contact bench)
 wait_fits() { [[ ${#FITS[@]} -gt 0 ]] && wait "${FITS[@]}"; FITS=(); }
 MLP=(--set "train.learner='mlp'" --set "train.features='local_6d'" --set "train.joint_relevance='none'")
-CURVE=(--learning-curve ${CURVE_N:-250,500,1000,2000,4000} --curve-components ${CURVE_K:-64,128})
+CURVE=(--learning-curve ${CURVE_N:-250,500,1000,2000,5000} --curve-components ${CURVE_K:-64,128})
 # three fits at a time (FIT_THREADS BLAS threads each; 16 cores): the wanted rows land sooner on a machine
 # that may be taken back
 export OMP_NUM_THREADS=${FIT_THREADS:-5} OPENBLAS_NUM_THREADS=${FIT_THREADS:-5} MKL_NUM_THREADS=${FIT_THREADS:-5}
