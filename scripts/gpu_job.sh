@@ -112,6 +112,10 @@ python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/fi
 # FID_SET: settle overrides for the dataset, space-separated key=value (e.g. the coarse-to-fine 5 x 2 settle:
 # "settle.coarse_edge_cm=2.6 settle.fine_substeps=5 settle.fine_iterations=2"); recorded in the cache's config
 fid_over=(); for kv in ${FID_SET:-}; do fid_over+=(--set "$kv"); done
+export_stage() {  # a PCA export of $cache (what is settled so far), for scripts/compare_learners.py on a CPU box
+python3 scripts/export_pca.py "$cache" "$RES/pca" "${EXPORT_K:-128}" > "$RES/fidelity/export.log" 2>&1
+rc=$?; echo "fidelity export end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
+}
 for chunk in $(echo "${FID_CHUNKS:-100000}" | tr , " "); do
 timeout -s INT "$chunk" python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --eval /tmp/reach.npz \
   --no-usd --poses "${FID_POSES:-5000}" --batch "${BATCH:-1024}" "${fid_over[@]}" --out /tmp/fid \
@@ -120,10 +124,6 @@ rc=$?; echo "fidelity dataset chunk $chunk end $(date -u +%T) rc $rc" >> "$RES/s
 sleep 20  # SIGINT: the writer closes the .partial before h5py can open it
 summarize_cache /tmp/fid > "$RES/fidelity/dataset_summary.txt" 2>&1
 cache=/tmp/fid/dataset.h5; [[ -f $cache ]] || cache=/tmp/fid/dataset.h5.partial
-export_stage() {
-python3 scripts/export_pca.py "$cache" "$RES/pca" "${EXPORT_K:-128}" > "$RES/fidelity/export.log" 2>&1
-rc=$?; echo "fidelity export end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
-}
 # the finished set's export runs beside the training (both only read the cache); a chunk's export before the next
 [[ -f /tmp/fid/dataset.h5 ]] && { export_stage & break; }
 export_stage
