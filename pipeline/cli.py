@@ -10,6 +10,7 @@ import numpy as np
 
 from pipeline.errors import UserError
 from pipeline.outputs import check_output_file
+from sim.errors import EngineVersionError
 
 DEFAULT_CONFIG = "configs/tshirt.toml"
 
@@ -94,10 +95,13 @@ def _walk_parser(sub) -> None:
 
 
 def _train_parser(sub) -> None:
-    p = sub.add_parser("train", help="fit the PCA + MLP + nearest-neighbour model on a cache and report its error",
+    p = sub.add_parser("train", help="fit the PCA + kernel ridge (or MLP) + nearest-neighbour model on a cache and "
+                                     "report its error",
                        description="Train the ML-Deformer nearest-neighbour model on the cache's random set (PCA basis "
-                                   "+ MLP) and keyframe set (nearest-neighbour residuals), evaluate it on held-out "
-                                   "poses, save the model (.npz, and .onnx) and write a Markdown report with plots.")
+                                   "+ a learner for the pose -> coefficient map: kernel ridge by default, "
+                                   "train.learner = mlp for an MLP) and keyframe set (nearest-neighbour residuals), "
+                                   "evaluate it on held-out poses, save the model (.npz, and .onnx) and write a "
+                                   "Markdown report with plots.")
     _add_config_args(p)
     p.add_argument("--data", help="cache to train on (overrides train.data, default out/dataset.h5)")
     p.add_argument("--out", help="model file (overrides train.out, default out/model.npz)")
@@ -222,7 +226,7 @@ def cmd_export_character(args) -> int:
 
     from pipeline.caches.character_export import mannequin_asset, write_character
     from pipeline.config import load_config
-    from pipeline.dataset.run import load_authored_garment
+    from pipeline.dataset.inputs import load_authored_garment
 
     if not args.out.endswith((".glb", ".gltf", ".usda", ".usdc", ".usd")):
         raise UserError(f"--out {args.out}: use .glb, .gltf, .usda, .usdc or .usd")
@@ -421,6 +425,7 @@ def cmd_view(args) -> int:
 
 
 def cmd_render(args) -> int:
+    from pipeline.caches.hdf5 import CacheError
     from pipeline.inspection.contact_sheet import render_contact_sheet
 
     check_output_file(args.out, "contact sheet")
@@ -436,6 +441,8 @@ def cmd_render(args) -> int:
             poses = sorted(set(np.linspace(0, max(n - 1, 0), min(12, max(n, 1))).round().astype(int).tolist()))
         try:
             out = render_contact_sheet(view, args.set_name, poses, args.out, args.color, args.vmax, args.cols)
+        except CacheError as exc:  # a damaged read names the cache itself
+            raise UserError(str(exc)) from exc
         except ValueError as exc:
             raise UserError(f"{args.cache}: {exc}") from exc
     finally:
@@ -447,7 +454,7 @@ def cmd_render(args) -> int:
 def cmd_bench(args) -> int:
     from pipeline.bench import run_bench
     from pipeline.config import load_config
-    from pipeline.dataset.run import resolve_device
+    from pipeline.dataset.inputs import resolve_device
 
     ints = lambda v, flag: _int_list(v, flag) if v else None
     cfg = load_config(_config_path(args), _overrides(args))
@@ -483,7 +490,7 @@ def cmd_walk(args) -> int:
 def cmd_poses(args) -> int:
     from pipeline.config import load_config
     from pipeline.dataset.character import load_character
-    from pipeline.dataset.run import sample_pose_set
+    from pipeline.dataset.inputs import sample_pose_set
 
     ov = _overrides(args) + _flag_edits(args, (("seed", "poses.seed"),))
     cfg = load_config(_config_path(args), ov)
@@ -510,7 +517,7 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s: %(message)s")
     try:
         return COMMANDS[args.command](args)
-    except UserError as exc:
+    except (UserError, EngineVersionError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

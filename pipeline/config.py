@@ -13,11 +13,9 @@ import tomllib
 from dataclasses import dataclass, field
 from typing import Any
 
-from sim.scene import ClothMaterial, ContactSettings
-from sim.drape import DrapeSettings
-from sim.pose_settler import LADDER_STEPS, RetryPolicy
-from sim.quality import QualityThresholds
-from sim.settle import SettleSettings
+from poses.skeleton import JOINT_INDEX
+from sim.settings import (FAILURE_KINDS, LADDER_STEPS, UNIT_TO_CM, ClothMaterial, ContactSettings, DrapeSettings,
+                          QualityThresholds, RetryPolicy, SettleSettings)
 
 from pipeline.errors import UserError
 
@@ -121,9 +119,12 @@ class KeyframeConfig:
     out: str = "poses/knn.npz"
 
 
+REGIONS_NEED_MLP = "train.regions = bone_groups trains one MLP per region: set train.learner = 'mlp' with it"
+
+
 @dataclass(frozen=True)
-class _TrainRun:
-    """`clothgen train`'s own keys; the model's keys come from the estimator (see TrainConfig)."""
+class TrainRun:
+    """`clothgen train`'s own keys: the data, the outputs and the held-out fractions."""
 
     data: str = "out/dataset.h5"
     out: str = "out/model.npz"
@@ -134,30 +135,38 @@ class _TrainRun:
     onnx: bool = True  # also write <out>.onnx (the low-frequency path)
 
 
-def _estimator_fields() -> list[tuple[str, type, Any]]:
-    """The [train] keys that configure the model: NearestNeighborDeformer's __init__ parameters, one list (tuples
-    become lists in TOML; incremental_pca_batch is chosen by memory_mb)."""
-    import inspect
+@dataclass(frozen=True)
+class ModelParams:
+    """The [train] keys that configure the model: NearestNeighborDeformer's __init__ parameters, same names and
+    defaults (tuples are lists in TOML; incremental_pca_batch is chosen by memory_mb). Kept here, not read off the
+    estimator, so that a config loads without scikit-learn; tests/test_config.py checks that the two agree."""
 
-    from pipeline.training.model import NearestNeighborDeformer
+    n_components: int = 64
+    hidden_layers: list = field(default_factory=lambda: [256, 256])
+    activation: str = "tanh"
+    alpha: float = 1e-4
+    learning_rate_init: float = 1e-3
+    max_iter: int = 2000
+    batch_size: int = 256
+    validation_fraction: float = 0.1
+    knn_k: int = 1
+    nn_residual: str = "prediction"
+    nn_falloff: float = 1.0
+    detail: str = "nearest"
+    regions: str = "none"
+    learner: str = "kernel_ridge"
+    joints: list = field(default_factory=list)
+    features: str = "body_matrix"
+    joint_relevance: str = "cv"
+    random_state: int = 0
 
-    out = []
-    for name, p in inspect.signature(NearestNeighborDeformer.__init__).parameters.items():
-        if name in ("self", "incremental_pca_batch"):
-            continue
-        default = list(p.default) if isinstance(p.default, tuple) else p.default
-        out.append((name, type(default), field(default_factory=lambda d=default: list(d)) if isinstance(default, list)
-                    else field(default=default)))
-    return out
+    def estimator_params(self) -> dict[str, Any]:
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(ModelParams)}
 
 
-# `clothgen train`: the PCA + MLP + nearest-neighbour model from a cache ([train] section)
-TrainConfig = dataclasses.make_dataclass(
-    "TrainConfig", _estimator_fields(), bases=(_TrainRun,), frozen=True, namespace={
-        "__doc__": "`clothgen train`: the model's parameters (NearestNeighborDeformer's, same names) and the run's "
-                   "data, outputs and held-out fractions.",
-        "estimator_params": lambda self: {n: getattr(self, n) for n, _, _ in _estimator_fields()}})
-TrainConfig.__module__ = __name__  # picklable (worker processes, Ray tasks): make_dataclass names it `types.`
+@dataclass(frozen=True)
+class TrainConfig(ModelParams, TrainRun):
+    """`clothgen train` (the [train] section): the model's parameters and the run's data, outputs, fractions."""
 
 
 @dataclass(frozen=True)
@@ -326,8 +335,6 @@ def recorded_config(text: str, source: str) -> Config:
 
 def validate(cfg: Config) -> None:
     """Value checks that the type check cannot make; each error names the key."""
-    from pipeline.training.model import REGIONS_NEED_MLP
-
     src = cfg.source
     checks = [
         (cfg.run.mode in ("auto", "preview", "production"), "run.mode must be auto, preview or production"),
@@ -416,12 +423,7 @@ def validate(cfg: Config) -> None:
 
 def _other_checks(cfg: Config) -> list[tuple[bool, str]]:
     """The sections the first list does not cover: garment, poses, drape, quality, stability, knn, train."""
-    from sim.garment import UNIT_TO_CM
-
-    from poses.skeleton import JOINT_INDEX
-
-    from sim.quality import FAILURE_KINDS as retry_kinds
-
+    retry_kinds = FAILURE_KINDS
     q, d = cfg.quality, cfg.drape
     return [
         (cfg.garment.units in ("auto", *UNIT_TO_CM), f"garment.units must be auto or one of {', '.join(UNIT_TO_CM)}, "

@@ -15,8 +15,10 @@ def quiet_warp() -> None:
 
     import warp as wp
 
+    from .newton_compat import warp_runtime_started
+
     wp.config.log_level = wp.LOG_WARNING
-    if getattr(wp._src.context, "runtime", None) is not None:  # already started
+    if warp_runtime_started():
         return
     with tempfile.TemporaryFile(mode="w+b") as caught:
         saved = os.dup(2)

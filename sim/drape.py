@@ -8,25 +8,14 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-from dataclasses import dataclass
 
 import numpy as np
 
 from .character import Character
 from .content_cache import cache_path, content_key, store
 from .garment import Garment
-from .quality import QualityThresholds
-from .scene import ClothMaterial, ContactSettings, contact_result_keys
-from .settle import BatchSettler, SettleSettings
-
-
-@dataclass(frozen=True)
-class DrapeSettings:
-    """The config's [drape] section: the drape replaces the pose settle's transition, frame cap and tolerance."""
-
-    max_frames: int = 300
-    tolerance_cm: float = 0.005
-    consecutive_frames: int = 10
+from .settings import ClothMaterial, ContactSettings, DrapeSettings, QualityThresholds, SettleSettings, contact_result_keys
+from .settle import BatchSettler
 
 
 class DrapeError(ValueError):

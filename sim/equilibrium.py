@@ -15,9 +15,8 @@ from __future__ import annotations
 
 import warp as wp
 
-# Newton 1.8's VBD force functions (pinned in pyproject.toml; tests/test_equilibrium.py checks them)
-from newton._src.solvers.vbd.particle_vbd_kernels import accumulate_elasticity_force_and_hessian
-from newton._src.utils.mesh import MeshAdjacencyData
+# Newton 1.8's VBD force functions (private: sim.newton_compat; tests/test_equilibrium.py checks them)
+from .newton_compat import MeshAdjacencyData, accumulate_elasticity_force_and_hessian
 
 
 @wp.kernel

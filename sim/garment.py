@@ -13,12 +13,12 @@ import numpy as np
 import trimesh
 
 from .content_cache import cache_path, content_key, store
+from .settings import UNIT_TO_CM
 
 log = logging.getLogger(__name__)
 
 DEFAULT_GARMENT = "newton:unisex_shirt.usd"
 DEFAULT_PRIM = "/root/shirt"
-UNIT_TO_CM = {"m": 100.0, "cm": 1.0, "mm": 0.1, "in": 2.54}
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".stl", ".off")
 USD_SUFFIXES = (".usd", ".usda", ".usdc", ".usdz")
 

@@ -13,47 +13,11 @@ import numpy as np
 
 from .character import Character
 from .embedding import SurfaceEmbedding
-from .quality import QualityThresholds, edge_strain, failure_kind, judge, penetration, unique_edges
-from .scene import ClothMaterial, ContactSettings
-from .settle import BatchSettler, PoseResult, SettleSettings
+from .quality import edge_strain, judge, penetration, unique_edges
+from .settings import (LADDER_STEPS, ClothMaterial, ContactSettings, QualityThresholds, RetryPolicy,  # noqa: F401
+                       SettleSettings, failure_kind, ladder_settings)
+from .settle import BatchSettler, PoseResult
 from .skinning import SkinWeights, inverse_lbs, lbs
-
-
-@dataclass(frozen=True)
-class RetryPolicy:
-    """The config's [stability] section: what happens to a pose that fails. Each retry adds the next step of the
-    ladder: substeps (half dt), transition (twice as slow), iterations (twice), self_contact (on), contact (body
-    contact 4x stiffer). `ladders` gives a failure kind a ladder of its own (chosen by the pose's first failure)."""
-
-    retries: int = 2  # extra attempts per failed pose; 0: none
-    ladder: list = field(default_factory=lambda: ["substeps", "transition", "iterations", "self_contact"])
-    retry_on: list = field(default_factory=lambda: ["non-finite", "explosion", "not converged", "unbalanced",
-                                                    "edge strain", "penetration"])
-    # a converged pose that ends inside the body is a force balance, not an instability: a smaller dt or a slower
-    # path only picks another fold (the CPU preview: 13 of 17 retries still ended inside); a stiffer contact holds
-    # the cloth out (11 of those 11 random poses, README)
-    ladders: dict = field(default_factory=lambda: {"penetration": ["contact", "substeps"]})
-
-
-LADDER_STEPS = {
-    "substeps": lambda s: dataclasses.replace(s, substeps=2 * s.substeps),
-    "transition": lambda s: dataclasses.replace(s, transition_s=max(2.0 * s.transition_s, 0.5),
-                                                max_frames=s.max_frames + int(s.transition_s * s.fps)),
-    "iterations": lambda s: dataclasses.replace(s, iterations=2 * s.iterations),
-    "self_contact": lambda s: dataclasses.replace(s, self_contact=True),
-    "contact": lambda s: dataclasses.replace(s, contact_scale=4.0 * s.contact_scale),
-}
-
-
-def ladder_settings(base: SettleSettings, ladder: list[str], attempt: int) -> tuple[SettleSettings, str]:
-    """Settings of retry `attempt` (1, 2, ...): the first `attempt` steps of the ladder applied together, and
-    half as many frames again for each attempt (a safer setting is also a slower one)."""
-    s = base
-    steps = ladder[:attempt]
-    for step in steps:
-        s = LADDER_STEPS[step](s)
-    s = dataclasses.replace(s, max_frames=int(s.max_frames * 1.5 ** attempt))
-    return s, "+".join(steps) or "base"
 
 
 @dataclass

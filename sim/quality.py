@@ -3,39 +3,13 @@ verdict (ok, or the reason it failed). Thresholds come from the config."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 
 import numpy as np
 import trimesh
 
 from .character import Character
 from .proxies import capsule_sdf
-
-
-@dataclass(frozen=True)
-class QualityThresholds:
-    """The config's [quality] section."""
-
-    max_penetration_cm: float = 0.5  # deeper than this inside a proxy: failed
-    max_strain: float = 0.5  # an edge stretched by more than 50 %: failed (explosion or snag)
-    # a pose whose garment ends this far (median over vertices, rest space) from the skinned rest drape has slid off
-    max_slide_cm: float = 30.0  # (at the joint limits a shirt that stays on ends up to ~16 cm from its LBS)
-    max_drape_shift_cm: float = 10.0  # the rest drape may move the authored garment this far (median) and no more
-    max_drape_moved_share: float = 0.25  # ... and move at most this share of its vertices more than 5 cm
-    # net force on the settle's equilibrium-percentile vertex over its weight (sim.equilibrium) above which a pose
-    # that came to rest is not in equilibrium; checked only for a polished settle (without the polish the residual
-    # is the known dt bias). Polished full shirt, 20 substeps: at most 0.55 over 32 poses (H100); CPU preview <= 0.1;
-    # a pose that stopped polishing on the frame cap at 10 substeps: 5.1 (docs/benchmarks/equilibrium.json). 0: off
-    max_force_residual: float = 2.0
-
-
-# what `judge` and the settle loop name a failure: the reason's text before the colon
-FAILURE_KINDS = ("non-finite", "explosion", "not converged", "unbalanced", "edge strain", "slid off", "penetration")
-
-
-def failure_kind(reason: str) -> str:
-    """The kind of a failure reason (`kind: detail`), '' for a pose that passed."""
-    return reason.split(":", 1)[0].strip()
+from .settings import FAILURE_KINDS, QualityThresholds, failure_kind  # noqa: F401  (re-exported)
 
 
 def unique_edges(faces: np.ndarray) -> np.ndarray:

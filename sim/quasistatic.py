@@ -9,15 +9,16 @@ rest drape, which starts in the air, is switched to it once nearly still; a pose
 from its first step by default (`settle.unbiased_from`). `polish` is a per-world device flag, read by a kernel
 inside the step, so a captured CUDA graph stays valid when worlds switch.
 
-This overrides SolverVBD._initialize_particles, a private method of Newton 1.8.0 (pinned; tests/test_equilibrium.py
-checks that the override still runs and removes the bias).
+The guess is changed in sim.newton_compat's hook after SolverVBD's own (a private method of Newton 1.8.0, pinned
+there; tests/test_equilibrium.py checks that the hook still runs and removes the bias).
 """
 
 from __future__ import annotations
 
 import warp as wp
 from newton import ParticleFlags
-from newton.solvers import SolverVBD
+
+from .newton_compat import VBDWithGuessHook
 
 
 @wp.kernel
@@ -44,21 +45,19 @@ def unbiased_guess(
     q[i] = x
 
 
-class QuasiStaticVBD(SolverVBD):
+class QuasiStaticVBD(VBDWithGuessHook):
     """SolverVBD whose worlds flagged in `polish` (device int32 array, one entry per world) use the unbiased guess."""
 
     def __init__(self, model, *args, **kwargs):
         super().__init__(model, *args, **kwargs)
         self.polish = wp.zeros(max(1, model.world_count), dtype=wp.int32, device=model.device)
 
-    def _initialize_particles(self, state_in, state_out, contacts, dt):
-        super()._initialize_particles(state_in, state_out, contacts, dt)
+    def after_initial_guess(self, state_in, contacts, dt):
         if self.model.particle_count == 0:
             return
+        q_prev, reference, displacement = self.guess_buffers()
         wp.launch(unbiased_guess, dim=self.model.particle_count, device=self.device,
                   inputs=[dt, self.polish, self.model.particle_world, self.model.particle_flags,
-                          self.model.particle_inv_mass, self.particle_q_prev, state_in.particle_qd,
-                          self.pos_prev_collision_detection, self.particle_displacements, state_in.particle_q])
-        if self.particle_enable_self_contact:
-            # the new guess must be made penetration-free like the old one
-            self._penetration_free_truncation(state_in, contacts)
+                          self.model.particle_inv_mass, q_prev, state_in.particle_qd, reference, displacement,
+                          state_in.particle_q])
+        self.truncate_for_self_contact(state_in, contacts)  # the new guess made penetration-free like the old one

@@ -12,44 +12,7 @@ import numpy as np
 import warp as wp
 
 from .character import Character
-
-
-@dataclass(frozen=True)
-class ClothMaterial:
-    """Cloth constants in cm-g-s units: stiffness in dyn/cm (= g/s^2), bending in dyn*cm."""
-
-    density: float = 0.02  # g/cm^2 (200 g/m^2 jersey)
-    stretch_stiffness: float = 1.0e5  # tri_ke (100 N/m: cotton jersey)
-    area_stiffness: float = 1.0e5  # tri_ka
-    stretch_damping: float = 1.5e-2  # tri_kd
-    bending_stiffness: float = 5.0  # edge_ke
-    bending_damping: float = 1.0e-2  # edge_kd
-    particle_radius: float = 0.3  # cm: the cloth's contact thickness
-    # False: bending keeps the authored shape (collar, hems) as its rest state; True: pulls every fold flat
-    flat_rest_angle: bool = False
-
-
-@dataclass(frozen=True)
-class ContactSettings:
-    stiffness: float = 1.0e5  # dyn/cm
-    damping: float = 10.0
-    friction: float = 0.3
-    gap: float = 0.5  # cm of detection slack beyond the particle radius
-    friction_epsilon: float = 0.01  # cm/s: below this sliding speed friction acts as static (VBD's smoothing)
-    # body-contact slots per cloth particle (Newton's soft_contact_max = this x all particles); 0 = Newton's
-    # default, one slot per particle-proxy pair. Several of Newton's per-step launches span every slot, used or not.
-    # The settle tracks the peak count and stops with ContactCapacityError rather than drop contacts.
-    max_per_particle: float = 0.0
-
-
-# contact settings that size buffers, not results: left out of every content key (rest drape, cache fingerprint),
-# so raising the capacity after a ContactCapacityError resumes the run
-CONTACT_CAPACITY_KEYS = ("max_per_particle",)
-
-
-def contact_result_keys(contact: dict) -> dict:
-    """The contact settings (as a dict) that change results: what content keys hash."""
-    return {k: v for k, v in contact.items() if k not in CONTACT_CAPACITY_KEYS}
+from .settings import CONTACT_CAPACITY_KEYS, ClothMaterial, ContactSettings, contact_result_keys  # noqa: F401
 
 
 @dataclass

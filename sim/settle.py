@@ -15,7 +15,6 @@ Converged or broken worlds are frozen (their particles made inactive) so they st
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,76 +25,10 @@ import warp as wp
 from . import kernels
 from .character import Character
 from .equilibrium import ResidualMeter
+from .newton_compat import size_body_contact_state
 from .quasistatic import QuasiStaticVBD
-from .scene import BatchedScene, ClothMaterial, ContactSettings, build_batched_scene
-
-
-@dataclass(frozen=True)
-class SettleSettings:
-    fps: float = 60.0  # frames per simulated second; convergence is tested once per frame
-    substeps: int = 20  # solver steps per frame (small steps: VBD's few iterations leave less sag bias)
-    iterations: int = 3  # VBD iterations per step
-    transition_s: float = 0.5  # rest pose -> target pose (all stages together)
-    stages: int = 1  # the pose is reached in this many steps, each brought to rest before the next
-    stage_max_frames: int = 90  # an intermediate stage moves on after this many frames even if not at rest
-    max_frames: int = 240  # cap, transition included
-    tolerance_cm: float = 0.01  # per-frame vertex displacement counted as still moving
-    percentile: float = 99.0  # share of vertices that must be under the tolerance
-    consecutive_frames: int = 5
-    polish: bool = True  # end each stage with the unbiased guess until the force residual is below equilibrium_tol
-    # when VBD's guess drops g dt² (sim.quasistatic): "start" = from a pose's first step, so the path to the pose
-    # has no dt-dependent sag either (friction kept part of it: H100, full shirt, the garment hung 1.2 cm lower with
-    # "still"; CPU full shirt, 5 vs 20 substeps: lowest points 0.1 cm apart, 2-12 cm with "still"; README);
-    # "still" = only once a world is still (the polish). The rest drape, which starts in the air, always uses "still"
-    unbiased_from: str = "start"
-    equilibrium_tol: float = 0.1  # net force / weight at the equilibrium_percentile vertex that counts as balanced
-    equilibrium_percentile: float = 90.0  # (contact pinches and jitter leave a floor near 1 at p99: docs/benchmarks)
-    # a still world that polishes this long without getting under equilibrium_tol is done anyway (its residual is
-    # recorded): on the full shirt the measure's own float32 floor is about 0.4 at p90 (docs/benchmarks)
-    polish_max_frames: int = 60
-    # ... or whose residual has stalled: its geometric mean over the vertices not 2 % lower for this many polish
-    # frames (0: off). On the full shirt the residual reaches its floor before the world is still, and the 60 capped
-    # frames moved the garment 0.1-0.25 mm (CPU trace, scripts/polish_trace_probe.py) at a third of its frames
-    polish_stall_frames: int = 10
-    # velocity decay rate (1/s): each step multiplies velocities by exp(-rate dt), the same damping per second at
-    # any substep count (a per-step factor damped 10 substeps half as much as 20). 12.06/s = 0.99 a step at 1/1200 s
-    damping_rate: float = 12.06
-    collide_every: int = 1  # body-contact detection every N substeps (the gap must cover the motion between)
-    # "transition": start from the rest drape on the bind pose and move the body to the pose;
-    # "skinned": start from the rest drape skinned (LBS) into the pose, the body already there
-    start: str = "transition"
-    # explosion detection, per world and frame: any of these stops the pose as failed (the ladder may retry it)
-    explode_strain: float = 1.0  # an edge stretched to twice its length
-    explode_step_cm: float = 10.0  # a vertex moving 10 cm in one frame (6 m/s at 60 fps)
-    energy_growth_frames: int = 15  # kinetic energy rising this many frames in a row on the held pose
-    self_contact: bool = False
-    self_contact_radius: float = 0.2  # cm: distance at which cloth layers push apart
-    self_contact_margin: float = 0.3  # cm: detection reach (>= the radius)
-    use_cuda_graph: bool = True
-    tile_solve: bool = True  # Newton's tiled elasticity kernel (CUDA only); fixed when the solver is built
-    # coarse-to-fine (sim.pose_settler.CoarseStage): > 0 settles each pose first on a remesh with edges this long
-    # (cm), then finishes the garment at full resolution from there; 0: full resolution all the way
-    coarse_edge_cm: float = 0.0
-    # the fine stage's substeps and iterations (0: substeps / iterations). It starts on the pose next to its
-    # equilibrium, where fewer, longer steps are stable (the full shirt's first frame explodes at 5 substeps from
-    # the rest drape, not from the embedded coarse result): docs/benchmarks/settle_cost_cpu.md
-    fine_substeps: int = 0
-    fine_iterations: int = 0
-    # body contact stiffness = contact.stiffness x this (the fallback ladder's "contact" step for a pose that
-    # ends inside the body: at equilibrium the depth is the pressing force over the stiffness, whatever dt)
-    contact_scale: float = 1.0
-
-    @property
-    def dt(self) -> float:
-        return 1.0 / (self.fps * self.substeps)
-
-    def fine_stage(self) -> "SettleSettings":
-        """The settings coarse-to-fine's full-resolution stage runs with: from the embedded coarse result, the
-        body already on the pose, at the fine stage's own substeps and iterations."""
-        return dataclasses.replace(self, start="skinned", coarse_edge_cm=0.0,
-                                   substeps=self.fine_substeps or self.substeps,
-                                   iterations=self.fine_iterations or self.iterations,
-                                   fine_substeps=0, fine_iterations=0)
+from .scene import BatchedScene, build_batched_scene
+from .settings import ClothMaterial, ContactSettings, SettleSettings  # noqa: F401  (re-exported)
 
 
 @dataclass
@@ -184,9 +117,7 @@ class BatchSettler:
                                      integrate_with_external_rigid_solver=True,
                                      particle_enable_tile_solve=settings.tile_solve, **kw)
         if capacity is not None and self.solver.body_particle_contact_penalty_k.shape[0] > capacity:
-            # Newton 1.8 sizes the solver's per-contact state for every particle-proxy pair; a private method
-            # (pinned, like QuasiStaticVBD) sizes it to the capacity instead (its launches follow the capacity)
-            self.solver._init_body_particle_contact_state(capacity)
+            size_body_contact_state(self.solver, capacity)  # its launches follow the capacity
         self.meter = ResidualMeter(model, self.solver, self.contacts, contact.stiffness, contact.friction, device)
         self._contact_stiffness = float(contact.stiffness)
         self._shape_ke = model.shape_material_ke.numpy().copy()

@@ -63,7 +63,7 @@ def run_equilibrium_study(cfg: Config, device: str, quick: bool = False, substep
     from sim.character import Character
 
     from pipeline.bench.common import benchmark_poses, device_name
-    from pipeline.dataset.run import load_authored_garment
+    from pipeline.dataset.inputs import load_authored_garment
 
     ch = Character()
     if edge_cm is None:

@@ -1,4 +1,5 @@
-"""What the settle probes in scripts/ share: their common arguments and the benchmark poses on the garment."""
+"""What the settle probes (scripts/probes/, scripts/contact_capacity_bench.py) share: their common arguments and
+the benchmark poses on the garment."""
 
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ def load_probe(args: argparse.Namespace, **settle_over) -> tuple[Config, object,
 
     from pipeline.bench.common import benchmark_poses
     from pipeline.config import load_config
-    from pipeline.dataset.run import load_authored_garment
+    from pipeline.dataset.inputs import load_authored_garment
 
     cfg = load_config(args.config, [])
     if settle_over:

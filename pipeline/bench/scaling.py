@@ -15,7 +15,7 @@ from sim.settle import BatchSettler
 
 from pipeline.bench.common import benchmark_poses, device_name, make_setup
 from pipeline.config import Config
-from pipeline.dataset.run import load_authored_garment
+from pipeline.dataset.inputs import load_authored_garment
 
 
 def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float = 480.0, log=print,

@@ -53,7 +53,8 @@ def run_stability_map(cfg: Config, device: str, quick: bool, workers: int = 2, l
     from sim.skinning import compute_skin_weights
 
     from pipeline.bench.common import benchmark_poses
-    from pipeline.dataset.run import load_authored_garment, rest_drape
+    from pipeline.dataset.inputs import load_authored_garment
+    from pipeline.dataset.run import rest_drape
 
     ch = Character()
     if edge_cm is None:

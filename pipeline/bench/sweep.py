@@ -20,7 +20,7 @@ from sim.settle import SettleSettings
 
 from pipeline.bench.common import benchmark_poses, device_name, make_setup, measure, settle_all
 from pipeline.config import Config
-from pipeline.dataset.run import load_authored_garment
+from pipeline.dataset.inputs import load_authored_garment
 
 
 # The equilibrium reference: small steps, many iterations, the polish on, judged by its force residual (reported)
@@ -125,7 +125,7 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
     full = load_authored_garment(cfg)
     base = cfg.settle
     if quick:  # CI-sized: a coarse mesh stands in for the full one, short settles
-        full = remesh_isotropic(full, 5.0)
+        full = remesh_isotropic(full, 8.0)
         base = dataclasses.replace(base, substeps=10, max_frames=50, transition_s=0.2)
         cfg = dataclasses.replace(cfg, drape=dataclasses.replace(cfg.drape, max_frames=40))
     setups = {"full": make_setup(cfg, ch, "full", full, poses, device)}
@@ -165,7 +165,7 @@ def run_sweep(cfg: Config, device: str, quick: bool = False, budget_s: float = 4
             continue
         if res not in setups:
             try:
-                g = remesh_isotropic(full, 7.0 if quick else cfg.garment.preview_edge_cm)
+                g = remesh_isotropic(full, 11.0 if quick else cfg.garment.preview_edge_cm)
             except ImportError as exc:  # pymeshlab missing and no cached remesh (e.g. on a bare GPU machine)
                 out["rows"].append({"name": name, "error": f"no preview mesh: {exc}"})
                 continue
@@ -203,9 +203,9 @@ def _equilibrium_reference(cfg: Config, ch: Character, setup, base: SettleSettin
     """(reference run, per-vertex deviation of the tighter check from it (mm), key, reference settings, check
     settings); read back from `resume_dir` when the same reference was settled before."""
     ref_settings = dataclasses.replace(base, **REFERENCE) if not quick else dataclasses.replace(
-        base, substeps=15, iterations=4, tolerance_cm=0.005, max_frames=60)
+        base, substeps=12, iterations=4, tolerance_cm=0.005, max_frames=50)
     check = dataclasses.replace(base, **REFERENCE_CHECK) if not quick else dataclasses.replace(
-        ref_settings, substeps=20, iterations=5)
+        ref_settings, substeps=16, iterations=4)
     key = _reference_key(cfg, poses, setup.vertices, ref_settings, check, device=device)
     ref_path = os.path.join(resume_dir, "sweep_reference.npz") if resume_dir else None
     ref, d = _load_reference(ref_path, key)

@@ -8,7 +8,7 @@ import numpy as np
 
 from poses.atomic import atomic_path
 
-from pipeline.inspection.render import draw_mesh, frame_axes
+from pipeline.render import draw_mesh, frame_axes
 from pipeline.inspection.view_data import METRICS, CacheView, pose_verdict
 
 TILE_INCHES = (3.0, 4.0)

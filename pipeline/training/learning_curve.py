@@ -17,10 +17,11 @@ from pipeline.caches.hdf5 import CacheError, CacheReader
 from pipeline.config import Config
 from pipeline.errors import UserError
 from pipeline.training.model import GarmentModel
-from pipeline.training.train import (make_estimator, method_label, prepare, repeat_scatter_line, repeat_scatter_mm,
-                                     report_path, summarize_errors, vertex_errors_mm, vertex_shares)
+from pipeline.training.labels import method_label, repeat_scatter_line
+from pipeline.training.train import (make_estimator, prepare, repeat_scatter_mm, report_path, summarize_errors,
+                                     vertex_errors_mm, vertex_shares)
 
-SHOWN = ("PCA reconstruction", "PCA + MLP", "PCA + MLP + NN", "PCA + MLP + RBF detail")
+SHOWN = ("PCA reconstruction", "PCA + learner", "PCA + learner + NN", "PCA + learner + RBF detail")
 
 
 def run_learning_curve(cfg: Config, sizes: tuple[int, ...], components: tuple[int, ...] | None = None,
@@ -80,8 +81,8 @@ def _curve(cfg: Config, cache: CacheReader, sizes: tuple[int, ...], components: 
                 row["sets"][ev.name] = summarize_errors(vertex_errors_mm(model, ev))
             rows.append(row)
             first = next(iter(row["sets"].values()))
-            say(f"  K = {k:4d}, {n:5d} poses: {method_label('PCA + MLP', cfg.train.learner)} "
-                f"{first['PCA + MLP']['mean']:.2f} mm, PCA floor "
+            say(f"  K = {k:4d}, {n:5d} poses: {method_label('PCA + learner', cfg.train.learner)} "
+                f"{first['PCA + learner']['mean']:.2f} mm, PCA floor "
                 f"{first['PCA reconstruction']['mean']:.2f} mm (held-out random), fit {row['fit_s']:.1f} s")
     return rows, n_train, skipped
 
@@ -115,7 +116,7 @@ def _write(result: dict, folder: str) -> list[str]:
         for k in sorted({r["n_components"] for r in rows}):
             rk = [r for r in rows if r["n_components"] == k and name in r["sets"]]
             n = [r["poses"] for r in rk]
-            for m, style in (("PCA + MLP", "-o"), ("PCA reconstruction", ":")):
+            for m, style in (("PCA + learner", "-o"), ("PCA reconstruction", ":")):
                 ax.plot(n, [r["sets"][name][m]["mean"] for r in rk], style, label=f"{label(m)}, K = {k}")
         ax.set_xscale("log")
         ax.set_xlabel("training poses")

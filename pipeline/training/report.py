@@ -8,7 +8,7 @@ import numpy as np
 
 from poses.atomic import write_text_atomic
 
-from pipeline.inspection.render import draw_mesh, frame_axes
+from pipeline.render import draw_mesh, frame_axes
 
 
 def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict) -> str:
@@ -17,7 +17,7 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.training.train import method_label, repeat_scatter_line
+    from pipeline.training.labels import method_label, repeat_scatter_line
 
     label = lambda m: method_label(m, model.estimator.learner)  # noqa: E731
 
@@ -54,7 +54,7 @@ def write_report(path: str, model, summary: dict, eval_sets, errors_by_set: dict
     # heat maps on the garment: median and worst held-out pose of the best method
     held = eval_sets[0]
     errs = errors_by_set[held.name]
-    best = "PCA + MLP + NN" if "PCA + MLP + NN" in errs else "PCA + MLP"
+    best = "PCA + learner + NN" if "PCA + learner + NN" in errs else "PCA + learner"
     per_pose = errs[best].mean(axis=1)
     picks = {"median": int(np.argsort(per_pose)[len(per_pose) // 2]), "worst": int(per_pose.argmax())}
     vmax = float(np.percentile(errs[best], 99.5))

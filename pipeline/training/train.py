@@ -14,9 +14,9 @@ from pipeline.caches.hdf5 import CacheError, CacheReader
 from pipeline.config import Config, recorded_config
 from pipeline.errors import UserError
 from pipeline.outputs import check_output_file
+from pipeline.training.labels import LEARNER_NAMES, method_label, repeat_scatter_line  # noqa: F401  (re-exported)
 from pipeline.training.model import GarmentModel, NearestNeighborDeformer, SkinningData
 
-METHODS = ("LBS only", "mean delta", "PCA reconstruction", "PCA + MLP", "PCA + MLP + NN", "PCA + MLP + RBF detail")
 
 
 @dataclass
@@ -44,10 +44,10 @@ def vertex_errors_mm(model: GarmentModel, ev: EvalSet) -> dict[str, np.ndarray]:
         "LBS only": np.zeros_like(ev.deltas),
         "mean delta": np.broadcast_to(e.mean_.reshape(1, v, 3), ev.deltas.shape),
         "PCA reconstruction": e.reconstruct_flat(flat).reshape(n, v, 3),
-        "PCA + MLP": e.predict(ev.rotations, use_nn=False),
+        "PCA + learner": e.predict(ev.rotations, use_nn=False),
     }
     if len(e.keys_):  # both ways of blending keyframe residuals, whichever train.detail the model uses
-        for label, detail in (("PCA + MLP + NN", "nearest"), ("PCA + MLP + RBF detail", "rbf")):
+        for label, detail in (("PCA + learner + NN", "nearest"), ("PCA + learner + RBF detail", "rbf")):
             cases[label] = _with_detail(e, detail).predict(ev.rotations, use_nn=True)
     for name, d in cases.items():
         out[name] = 10.0 * np.linalg.norm(model.pose(ev.rotations, d) - ev.vertices, axis=2)
@@ -315,17 +315,8 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
     return summary
 
 
-LEARNER_NAMES = {"mlp": "MLP", "kernel_ridge": "kernel ridge"}  # train.learner -> the name tables print
-
-
-def method_label(method: str, learner: str) -> str:
-    """A method's name as tables and plots print it: the result keys say "MLP" for whichever learner made them,
-    the printed name says which it was (`learner`: train.learner)."""
-    return method.replace("MLP", LEARNER_NAMES.get(learner, learner))
-
-
 def learner_summary(e) -> str:
-    """What maps the pose to the coefficients (the results keyed "PCA + MLP" are this learner's)."""
+    """What maps the pose to the coefficients (the results keyed "PCA + learner" are this learner's)."""
     weights = ("" if e.joint_relevance == "none" else "; joint weights " + ", ".join(
         f"{j} {w:.2f}" for j, w in zip(e.joints, e.joint_weights_)))
     if e.learner == "kernel_ridge":
@@ -334,16 +325,6 @@ def learner_summary(e) -> str:
     widths = "x".join(str(w.shape[1] // nets) for w in e.weights_[:-1])
     return (f"{f'{nets} MLPs (one per region), each' if nets > 1 else 'MLP'} {widths} {e.activation}, "
             f"{e.mlp_iterations_} epochs{weights}")
-
-
-def repeat_scatter_line(r: dict | None) -> str:
-    """One line on the data's path noise for the summary and the report."""
-    if r is None:
-        return "path noise: not measured (no repeat set; poses.repeat_count)"
-    if not r["pairs"]:
-        return "path noise: no repeated pose settled ok twice"
-    return (f"path noise: {r['pairs']} poses settled twice end {r['mean_mm']:.2f} mm apart (mean per vertex; p95 "
-            f"{r['p95_mm']:.2f}, max {r['max_mm']:.2f}): no model can be judged below about {r['floor_mm']:.2f} mm")
 
 
 def format_train_summary(s: dict) -> str:

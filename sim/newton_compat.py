@@ -1,0 +1,92 @@
+"""Every touch of Newton's and Warp's private code, in one place, for exactly the versions pyproject.toml pins.
+
+The settle needs four things the engines do not offer publicly (Newton 1.8.0, Warp 1.19.0):
+- VBD's per-vertex membrane + bending force (`accumulate_elasticity_force_and_hessian`) and its adjacency type,
+  for the equilibrium residual (sim.equilibrium);
+- a hook after SolverVBD's initial guess (its private `_initialize_particles`) and the private buffers that guess
+  lives in, for the unbiased guess (sim.quasistatic);
+- SolverVBD's private `_init_body_particle_contact_state`, to size its per-contact state to the contact capacity
+  (sim.settle);
+- whether Warp's runtime has started (`warp._src.context.runtime`), to start it quietly (sim.quiet_warp).
+
+Importing this module first compares the installed versions with the pins and stops with one line
+(`sim.errors.EngineVersionError`) on a mismatch, before any private import can fail somewhere less clear. To try other
+versions anyway (e.g. porting to Newton 1.9: shared/NEWTON-NOTES.md), set CLOTHGEN_UNPINNED_ENGINES=1; then
+tests/test_equilibrium.py and tests/test_newton_compat.py say whether each touch point still holds.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib import metadata
+
+from .errors import EngineVersionError
+
+# the versions every touch point below was written and tested against (the same pins as pyproject.toml)
+PINNED = {"newton": "1.8.0", "warp-lang": "1.19.0"}
+UNPINNED_ENV = "CLOTHGEN_UNPINNED_ENGINES"
+
+
+def version_problem(installed: dict[str, str | None] | None = None) -> str:
+    """'' when the installed engines are the pinned ones, else one line saying which differ and what to do."""
+    if installed is None:
+        installed = {}
+        for name in PINNED:
+            try:
+                installed[name] = metadata.version(name)
+            except metadata.PackageNotFoundError:
+                installed[name] = None
+    wrong = [f"{name} {installed.get(name) or 'not installed'} (pinned {pin})"
+             for name, pin in PINNED.items() if installed.get(name) != pin]
+    if not wrong:
+        return ""
+    return (f"the installed physics engines are not the pinned ones: {', '.join(wrong)}. clothgen uses private parts "
+            f"of exactly those versions (sim/newton_compat.py); reinstall with `make setup` (after `make clean`), or "
+            f"set {UNPINNED_ENV}=1 to try anyway")
+
+
+def check_versions() -> None:
+    problem = version_problem()
+    if problem and os.environ.get(UNPINNED_ENV, "") not in ("1", "true", "yes"):
+        raise EngineVersionError(problem)
+
+
+check_versions()
+
+import warp as wp  # noqa: E402  (after the version check: on other versions the imports below may fail unclearly)
+from newton.solvers import SolverVBD  # noqa: E402
+from newton._src.solvers.vbd.particle_vbd_kernels import accumulate_elasticity_force_and_hessian  # noqa: E402,F401
+from newton._src.utils.mesh import MeshAdjacencyData  # noqa: E402,F401
+
+
+def warp_runtime_started() -> bool:
+    """Whether wp.init() has already run in this process (Warp has no public query for it)."""
+    return getattr(wp._src.context, "runtime", None) is not None
+
+
+def size_body_contact_state(solver: SolverVBD, capacity: int) -> None:
+    """Newton 1.8 sizes SolverVBD's per-contact state for every particle-proxy pair; size it to `capacity` body
+    contacts instead (the solver's launches over that state follow its size)."""
+    solver._init_body_particle_contact_state(capacity)
+
+
+class VBDWithGuessHook(SolverVBD):
+    """SolverVBD that calls `after_initial_guess` once its own initial guess for a step is made (inside `step`, so
+    a captured CUDA graph includes it). A subclass changes the guess through `guess_buffers`."""
+
+    def _initialize_particles(self, state_in, state_out, contacts, dt):
+        super()._initialize_particles(state_in, state_out, contacts, dt)
+        self.after_initial_guess(state_in, contacts, dt)
+
+    def after_initial_guess(self, state_in, contacts, dt: float) -> None:
+        """Override: runs after the guess is in state_in.particle_q."""
+
+    def guess_buffers(self) -> tuple[wp.array, wp.array, wp.array]:
+        """(positions at the step's start, the collision detection's reference positions, the displacement since
+        that reference): what a new guess must write besides state_in.particle_q."""
+        return self.particle_q_prev, self.pos_prev_collision_detection, self.particle_displacements
+
+    def truncate_for_self_contact(self, state_in, contacts) -> None:
+        """With self-contact on, make a changed guess penetration-free as Newton does its own."""
+        if self.particle_enable_self_contact:
+            self._penetration_free_truncation(state_in, contacts)

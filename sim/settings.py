@@ -1,0 +1,240 @@
+"""Every setting the simulation reads, as plain frozen dataclasses: no Warp, no Newton, no trimesh.
+
+These are the config's simulation sections ([material], [contact], [settle], [drape], [quality], [stability]),
+field for field, so a config value and the parameter it sets are the same name. They live apart from the solver
+code so that `pipeline.config`, and the commands that only read a config (train, knn-poses, poses, export-anim),
+never start the physics engines (importing Newton costs seconds). The modules that use them re-export them
+(`sim.settle.SettleSettings` is this one).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+# the units a garment or character file may be given in, to the project's centimetres
+UNIT_TO_CM = {"m": 100.0, "cm": 1.0, "mm": 0.1, "in": 2.54}
+
+
+@dataclass(frozen=True)
+class ClothMaterial:
+    """Cloth constants in cm-g-s units: stiffness in dyn/cm (= g/s^2), bending in dyn*cm."""
+
+    density: float = 0.02  # g/cm^2 (200 g/m^2 jersey)
+    stretch_stiffness: float = 1.0e5  # tri_ke (100 N/m: cotton jersey)
+    area_stiffness: float = 1.0e5  # tri_ka
+    stretch_damping: float = 1.5e-2  # tri_kd
+    bending_stiffness: float = 5.0  # edge_ke
+    bending_damping: float = 1.0e-2  # edge_kd
+    particle_radius: float = 0.3  # cm: the cloth's contact thickness
+    # False: bending keeps the authored shape (collar, hems) as its rest state; True: pulls every fold flat
+    flat_rest_angle: bool = False
+
+
+@dataclass(frozen=True)
+class ContactSettings:
+    stiffness: float = 1.0e5  # dyn/cm
+    damping: float = 10.0
+    friction: float = 0.3
+    gap: float = 0.5  # cm of detection slack beyond the particle radius
+    friction_epsilon: float = 0.01  # cm/s: below this sliding speed friction acts as static (VBD's smoothing)
+    # body-contact slots per cloth particle (Newton's soft_contact_max = this x all particles); 0 = Newton's
+    # default, one slot per particle-proxy pair. Several of Newton's per-step launches span every slot, used or not.
+    # The settle tracks the peak count and stops with ContactCapacityError rather than drop contacts.
+    max_per_particle: float = 0.0
+
+
+# contact settings that size buffers, not results: left out of every content key (rest drape, cache fingerprint),
+# so raising the capacity after a ContactCapacityError resumes the run
+CONTACT_CAPACITY_KEYS = ("max_per_particle",)
+
+
+def contact_result_keys(contact: dict) -> dict:
+    """The contact settings (as a dict) that change results: what content keys hash."""
+    return {k: v for k, v in contact.items() if k not in CONTACT_CAPACITY_KEYS}
+
+
+# [settle], one concern a class; SettleSettings joins them (one flat section in the config, as before)
+
+
+@dataclass(frozen=True)
+class TimeStepping:
+    """How the solver steps: its cost per simulated second."""
+
+    fps: float = 60.0  # frames per simulated second; convergence is tested once per frame
+    substeps: int = 20  # solver steps per frame (small steps: VBD's few iterations leave less sag bias)
+    iterations: int = 3  # VBD iterations per step
+    # velocity decay rate (1/s): each step multiplies velocities by exp(-rate dt), the same damping per second at
+    # any substep count (a per-step factor damped 10 substeps half as much as 20). 12.06/s = 0.99 a step at 1/1200 s
+    damping_rate: float = 12.06
+    collide_every: int = 1  # body-contact detection every N substeps (the gap must cover the motion between)
+    use_cuda_graph: bool = True
+    tile_solve: bool = True  # Newton's tiled elasticity kernel (CUDA only); fixed when the solver is built
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / (self.fps * self.substeps)
+
+
+@dataclass(frozen=True)
+class PosePath:
+    """How the body gets from the rest drape to the pose."""
+
+    transition_s: float = 0.5  # rest pose -> target pose (all stages together)
+    stages: int = 1  # the pose is reached in this many steps, each brought to rest before the next
+    stage_max_frames: int = 90  # an intermediate stage moves on after this many frames even if not at rest
+    # "transition": start from the rest drape on the bind pose and move the body to the pose;
+    # "skinned": start from the rest drape skinned (LBS) into the pose, the body already there
+    start: str = "transition"
+    # when VBD's guess drops g dt² (sim.quasistatic): "start" = from a pose's first step, so the path to the pose
+    # has no dt-dependent sag either (friction kept part of it: H100, full shirt, the garment hung 1.2 cm lower with
+    # "still"; CPU full shirt, 5 vs 20 substeps: lowest points 0.1 cm apart, 2-12 cm with "still"; README);
+    # "still" = only once a world is still (the polish). The rest drape, which starts in the air, always uses "still"
+    unbiased_from: str = "start"
+
+
+@dataclass(frozen=True)
+class Stillness:
+    """When a world counts as still (the motion test), and the frame cap."""
+
+    max_frames: int = 240  # cap, transition included
+    tolerance_cm: float = 0.01  # per-frame vertex displacement counted as still moving
+    percentile: float = 99.0  # share of vertices that must be under the tolerance
+    consecutive_frames: int = 5
+
+
+@dataclass(frozen=True)
+class Balance:
+    """The equilibrium polish: when a still world counts as balanced (the force residual test)."""
+
+    polish: bool = True  # end each stage with the unbiased guess until the force residual is below equilibrium_tol
+    equilibrium_tol: float = 0.1  # net force / weight at the equilibrium_percentile vertex that counts as balanced
+    equilibrium_percentile: float = 90.0  # (contact pinches and jitter leave a floor near 1 at p99: docs/benchmarks)
+    # a still world that polishes this long without getting under equilibrium_tol is done anyway (its residual is
+    # recorded): on the full shirt the measure's own float32 floor is about 0.4 at p90 (docs/benchmarks)
+    polish_max_frames: int = 60
+    # ... or whose residual has stalled: its geometric mean over the vertices not 2 % lower for this many polish
+    # frames (0: off). On the full shirt the residual reaches its floor before the world is still, and the 60 capped
+    # frames moved the garment 0.1-0.25 mm (CPU trace, scripts/probes/polish_trace_probe.py) at a third of its frames
+    polish_stall_frames: int = 10
+
+
+@dataclass(frozen=True)
+class Verdicts:
+    """Explosion detection, per world and frame: any of these stops the pose as failed (the ladder may retry it)."""
+
+    explode_strain: float = 1.0  # an edge stretched to twice its length
+    explode_step_cm: float = 10.0  # a vertex moving 10 cm in one frame (6 m/s at 60 fps)
+    energy_growth_frames: int = 15  # kinetic energy rising this many frames in a row on the held pose
+
+
+@dataclass(frozen=True)
+class ClothContacts:
+    """Cloth-cloth contact, and the body contact's scale (the fallback ladder's knobs)."""
+
+    self_contact: bool = False
+    self_contact_radius: float = 0.2  # cm: distance at which cloth layers push apart
+    self_contact_margin: float = 0.3  # cm: detection reach (>= the radius)
+    # body contact stiffness = contact.stiffness x this (the fallback ladder's "contact" step for a pose that
+    # ends inside the body: at equilibrium the depth is the pressing force over the stiffness, whatever dt)
+    contact_scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class CoarseToFine:
+    """Coarse-to-fine (sim.pose_settler.CoarseStage), off by default."""
+
+    # > 0 settles each pose first on a remesh with edges this long (cm), then finishes the garment at full
+    # resolution from there; 0: full resolution all the way
+    coarse_edge_cm: float = 0.0
+    # the fine stage's substeps and iterations (0: substeps / iterations). It starts on the pose next to its
+    # equilibrium, where fewer, longer steps are stable (the full shirt's first frame explodes at 5 substeps from
+    # the rest drape, not from the embedded coarse result): docs/benchmarks/settle_cost_cpu.md
+    fine_substeps: int = 0
+    fine_iterations: int = 0
+
+
+@dataclass(frozen=True)
+class SettleSettings(CoarseToFine, ClothContacts, Verdicts, Balance, Stillness, PosePath, TimeStepping):
+    """The config's [settle] section: every group above, as one flat set of keys."""
+
+    def fine_stage(self) -> "SettleSettings":
+        """The settings coarse-to-fine's full-resolution stage runs with: from the embedded coarse result, the
+        body already on the pose, at the fine stage's own substeps and iterations."""
+        return dataclasses.replace(self, start="skinned", coarse_edge_cm=0.0,
+                                   substeps=self.fine_substeps or self.substeps,
+                                   iterations=self.fine_iterations or self.iterations,
+                                   fine_substeps=0, fine_iterations=0)
+
+
+
+@dataclass(frozen=True)
+class DrapeSettings:
+    """The config's [drape] section: the drape replaces the pose settle's transition, frame cap and tolerance."""
+
+    max_frames: int = 300
+    tolerance_cm: float = 0.005
+    consecutive_frames: int = 10
+
+
+@dataclass(frozen=True)
+class QualityThresholds:
+    """The config's [quality] section."""
+
+    max_penetration_cm: float = 0.5  # deeper than this inside a proxy: failed
+    max_strain: float = 0.5  # an edge stretched by more than 50 %: failed (explosion or snag)
+    # a pose whose garment ends this far (median over vertices, rest space) from the skinned rest drape has slid off
+    max_slide_cm: float = 30.0  # (at the joint limits a shirt that stays on ends up to ~16 cm from its LBS)
+    max_drape_shift_cm: float = 10.0  # the rest drape may move the authored garment this far (median) and no more
+    max_drape_moved_share: float = 0.25  # ... and move at most this share of its vertices more than 5 cm
+    # net force on the settle's equilibrium-percentile vertex over its weight (sim.equilibrium) above which a pose
+    # that came to rest is not in equilibrium; checked only for a polished settle (without the polish the residual
+    # is the known dt bias). Polished full shirt, 20 substeps: at most 0.55 over 32 poses (H100); CPU preview <= 0.1;
+    # a pose that stopped polishing on the frame cap at 10 substeps: 5.1 (docs/benchmarks/equilibrium.json). 0: off
+    max_force_residual: float = 2.0
+
+
+# what `judge` and the settle loop name a failure: the reason's text before the colon
+FAILURE_KINDS = ("non-finite", "explosion", "not converged", "unbalanced", "edge strain", "slid off", "penetration")
+
+
+def failure_kind(reason: str) -> str:
+    """The kind of a failure reason (`kind: detail`), '' for a pose that passed."""
+    return reason.split(":", 1)[0].strip()
+
+
+@dataclass(frozen=True)
+class RetryPolicy:
+    """The config's [stability] section: what happens to a pose that fails. Each retry adds the next step of the
+    ladder: substeps (half dt), transition (twice as slow), iterations (twice), self_contact (on), contact (body
+    contact 4x stiffer). `ladders` gives a failure kind a ladder of its own (chosen by the pose's first failure)."""
+
+    retries: int = 2  # extra attempts per failed pose; 0: none
+    ladder: list = field(default_factory=lambda: ["substeps", "transition", "iterations", "self_contact"])
+    retry_on: list = field(default_factory=lambda: ["non-finite", "explosion", "not converged", "unbalanced",
+                                                    "edge strain", "penetration"])
+    # a converged pose that ends inside the body is a force balance, not an instability: a smaller dt or a slower
+    # path only picks another fold (the CPU preview: 13 of 17 retries still ended inside); a stiffer contact holds
+    # the cloth out (11 of those 11 random poses, README)
+    ladders: dict = field(default_factory=lambda: {"penetration": ["contact", "substeps"]})
+
+
+LADDER_STEPS = {
+    "substeps": lambda s: dataclasses.replace(s, substeps=2 * s.substeps),
+    "transition": lambda s: dataclasses.replace(s, transition_s=max(2.0 * s.transition_s, 0.5),
+                                                max_frames=s.max_frames + int(s.transition_s * s.fps)),
+    "iterations": lambda s: dataclasses.replace(s, iterations=2 * s.iterations),
+    "self_contact": lambda s: dataclasses.replace(s, self_contact=True),
+    "contact": lambda s: dataclasses.replace(s, contact_scale=4.0 * s.contact_scale),
+}
+
+
+def ladder_settings(base: SettleSettings, ladder: list[str], attempt: int) -> tuple[SettleSettings, str]:
+    """Settings of retry `attempt` (1, 2, ...): the first `attempt` steps of the ladder applied together, and
+    half as many frames again for each attempt (a safer setting is also a slower one)."""
+    s = base
+    steps = ladder[:attempt]
+    for step in steps:
+        s = LADDER_STEPS[step](s)
+    s = dataclasses.replace(s, max_frames=int(s.max_frames * 1.5 ** attempt))
+    return s, "+".join(steps) or "base"
