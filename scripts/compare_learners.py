@@ -17,8 +17,8 @@ import time
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from pipeline.training.model import (FEATURE_WIDTH, KR_ALPHAS, KR_GAMMA_TIMES_FEATURES,  # noqa: E402
-                                     cv_kernel_ridge, pose_features, search_joint_weights)
+from pipeline.training.learners import (FEATURE_WIDTH, KR_ALPHAS, KR_GAMMA_TIMES_FEATURES,  # noqa: E402
+                                        cv_kernel_ridge, pose_features, search_joint_weights)
 
 
 def standardized_features(d, joints: list[str], kind: str, sets, n: int | None = None) -> tuple[np.ndarray, dict]:
@@ -70,7 +70,7 @@ def learners(n_features: int, seed: int = 0, width: int = 6) -> dict:
     mlp_ = partial(mlp, seed)
     return {
         "ridge (linear)": Ridge(alpha=1.0),
-        "MLP 256x256 tanh (default)": mlp_(),
+        "MLP 256x256 tanh (train.learner = mlp)": mlp_(),
         "MLP 256x256 tanh alpha 1e-2": mlp_(alpha=1e-2),
         "MLP 512x512 tanh alpha 1e-2": mlp_(hidden_layer_sizes=(512, 512), alpha=1e-2),
         "MLP 256x256x256 relu alpha 1e-2": mlp_(hidden_layer_sizes=(256, 256, 256), activation="relu", alpha=1e-2),

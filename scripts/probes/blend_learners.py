@@ -1,7 +1,7 @@
 """Averages of learners on a PCA export (scripts/export_pca.py), on a CPU box: does a blend of the default kernel
 ridge and MLPs beat each alone? (issue 15; docs/benchmarks/fidelity.md.)
 
-    python3 scripts/blend_learners.py EXPORT_DIR [K]
+    python3 scripts/probes/blend_learners.py EXPORT_DIR [K]
 
 Fits kernel ridge as `train` does (body_matrix features, joint relevance by CV), the old default MLP (local 6D),
 and two MLPs on the body_matrix features scaled by kernel ridge's joint weights; then prints every pair's average
@@ -15,10 +15,10 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # scripts/: its tools
 from compare_learners import JointRelevanceKernelRidge, mlp, rms_error_mm, standardized_features  # noqa: E402
-from pipeline.training.model import FEATURE_WIDTH  # noqa: E402
+from pipeline.training.learners import FEATURE_WIDTH  # noqa: E402
 
 SETS = ("test", "eval", "keyframes")
 

@@ -3,9 +3,9 @@ mesh in it (sim.embedding), and finish at full resolution with the body already 
 settle of the fine mesh: frames at full resolution, the cost in vertex-frames, and how far the two results are apart
 (mean mm per vertex; the direct settle's own path noise is the scale: docs/benchmarks/equilibria_cpu.md).
 
-    python scripts/coarse_to_fine_probe.py --edge-cm 0 --coarse-edge-cm 2.6 --poses 2,1,1     # the full shirt, CPU
-    python scripts/coarse_to_fine_probe.py --edge-cm 2.6 --coarse-edge-cm 5 --poses 2,1,1     # quick
-    python scripts/coarse_to_fine_probe.py --edge-cm 0 --poses 3,2,2 --fine 20x3,5x2,10x1 --no-direct
+    python scripts/probes/coarse_to_fine_probe.py --edge-cm 0 --coarse-edge-cm 2.6 --poses 2,1,1     # the full shirt, CPU
+    python scripts/probes/coarse_to_fine_probe.py --edge-cm 2.6 --coarse-edge-cm 5 --poses 2,1,1     # quick
+    python scripts/probes/coarse_to_fine_probe.py --edge-cm 0 --poses 3,2,2 --fine 20x3,5x2,10x1 --no-direct
 
 --fine: the fine stage's substeps x iterations (settle.fine_substeps / fine_iterations), each from the same coarse
 results; the first is the one compared with the direct settle and the others are compared with it.
@@ -18,7 +18,7 @@ import numpy as np
 
 from pipeline.bench.equilibrium import mean_mm, settle_variant
 from pipeline.bench.probe import load_probe, probe_parser
-from pipeline.dataset.run import load_authored_garment
+from pipeline.dataset.inputs import load_authored_garment
 from sim.embedding import SurfaceEmbedding
 
 

@@ -1,10 +1,10 @@
 """Which poses to simulate: one model per pose source (same config, same pose count, same K), each scored on the same
 held-out caches: frames of an animation no source saw, and uniform draws of other seeds (issue 15, item 5).
 
-    python3 scripts/compare_pose_sources.py --k 16 --test REF.h5 uniform=A.h5 most_different=B.h5 remix=C.h5
+    python3 scripts/probes/compare_pose_sources.py --k 16 --test REF.h5 uniform=A.h5 most_different=B.h5 remix=C.h5
 
 Each NAME=cache is a `clothgen dataset` output whose random set came from that source (poses.distribution /
-poses.selection); the model is `clothgen train` on it (PCA + MLP, no keyframe residuals: the sources differ only
+poses.selection); the model is `clothgen train` on it (PCA + learner, no keyframe residuals: the sources differ only
 in their random set). REF.h5 holds the held-out sets: its `eval` set and its `random` set, whose poses must not be
 in any source (checked). Vertex error in mm, in world space, over ok poses; the LBS-only row is the floor to beat.
 """
@@ -19,7 +19,7 @@ import sys
 import h5py
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository
 from pipeline.training.model import load_model  # noqa: E402
 from pipeline.training.train import EvalSet, summarize_errors, vertex_errors_mm  # noqa: E402
 
@@ -59,7 +59,7 @@ def main() -> None:
                        cwd=os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         model = load_model(out)
         scores = {t.name: summarize_errors(vertex_errors_mm(model, t)) for t in tests}
-        rows.append((name, len(rot), {t: s["PCA + MLP"] for t, s in scores.items()}))
+        rows.append((name, len(rot), {t: s["PCA + learner"] for t, s in scores.items()}))
         lbs = {t: s["LBS only"] for t, s in scores.items()}  # the same for every model: skinning alone
     rows.append(("LBS only (no model)", "", lbs))
     names = [t.name for t in tests]

@@ -1,7 +1,7 @@
 """One model for the whole garment against one per bone group (Unreal's Neural Morph Model "local mode"), on a PCA
 export (scripts/export_pca.py), on a CPU box.
 
-    python3 scripts/compare_regions.py EXPORT_DIR [K_GLOBAL] [K_REGION] [LEARNER]   # LEARNER: kr (default) or mlp
+    python3 scripts/probes/compare_regions.py EXPORT_DIR [K_GLOBAL] [K_REGION] [LEARNER]   # LEARNER: kr (default) or mlp
 
 The target is each pose's reconstruction in the exported basis (what any learner on that basis can reach); the
 RMS vertex error in mm adds the export's floor in quadrature. Regions and their joints as train.regions =
@@ -17,8 +17,8 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from pipeline.training.model import FEATURE_WIDTH, pose_features  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository
+from pipeline.training.learners import FEATURE_WIDTH, pose_features  # noqa: E402
 from pipeline.training.regions import region_joints, region_shares  # noqa: E402
 from scripts.compare_learners import JointRelevanceKernelRidge, mlp  # noqa: E402
 

@@ -4,7 +4,7 @@ growing training sets and several PCA sizes, on the export's held-out, eval and 
 issue 15's curve when the GPU machine that made the cache is gone; `clothgen train --learning-curve` on the cache
 itself is the full measure (mean per-vertex error, its own PCA per size).
 
-    python3 scripts/curve_from_export.py EXPORT_DIR [SIZES] [KS]      # e.g. 250,500,1000,2000,0 64,128,256
+    python3 scripts/probes/curve_from_export.py EXPORT_DIR [SIZES] [KS]      # e.g. 250,500,1000,2000,0 64,128,256
 
 Sizes are the first N training poses (0: all); K truncates the export's basis (the export's own K at most). The
 error is the RMS vertex error in mm, floor included (compare_learners.py says why it is exact)."""
@@ -17,10 +17,10 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))  # the repository
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))  # scripts/: its tools
 from compare_learners import JointRelevanceKernelRidge, mlp, rms_error_mm, standardized_features  # noqa: E402
-from pipeline.training.model import FEATURE_WIDTH  # noqa: E402
+from pipeline.training.learners import FEATURE_WIDTH  # noqa: E402
 
 LEARNERS = {"kernel ridge + relevance, body_matrix (default)": ("body_matrix", lambda w: JointRelevanceKernelRidge(w)),
             "MLP 256x256 tanh, local 6D (old default)": ("local_6d", lambda w: mlp())}

@@ -8,7 +8,7 @@ no learner can fit. The last row settles the same poses again in a smaller batch
 settings; only the batch differs (which can change the graph colouring, so the Gauss-Seidel order, and the order
 in which contact forces are summed). Printed beside it: how far LBS alone moves the garment for the same change.
 
-    python scripts/label_smoothness_probe.py --angles 0.5,2 --edge-cm 2.6 --poses 2,1,1   # CPU preview
+    python scripts/probes/label_smoothness_probe.py --angles 0.5,2 --edge-cm 2.6 --poses 2,1,1   # CPU preview
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ is (close to) balanced: a valley of equilibria along which the residual test can
 picks a point. If it falls to A or to B, they are separate basins. Run with friction 0.3 (the default) and 0, since
 static friction alone can hold a continuum of states.
 
-    python scripts/midpoint_probe.py --substeps 10,20 --frictions 0.3,0 --edge-cm 2.6 --poses 2,1,1   # CPU preview
+    python scripts/probes/midpoint_probe.py --substeps 10,20 --frictions 0.3,0 --edge-cm 2.6 --poses 2,1,1   # CPU preview
 """
 
 from __future__ import annotations

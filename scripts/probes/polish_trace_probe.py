@@ -3,7 +3,7 @@ equilibrium percentile (net force / weight) and the distance of the garment from
 full shirt the residual stalls above `equilibrium_tol` (the measure's float32 floor), so every pose polishes for
 `polish_max_frames`: this shows how much those frames still move the garment.
 
-    python scripts/polish_trace_probe.py --edge-cm 0 --poses 1,1,0       # the full shirt, CPU (minutes a pose)
+    python scripts/probes/polish_trace_probe.py --edge-cm 0 --poses 1,1,0       # the full shirt, CPU (minutes a pose)
 """
 
 from __future__ import annotations

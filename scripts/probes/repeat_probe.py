@@ -3,7 +3,7 @@ order (each pose in another world slot), and the mean per-vertex distance betwee
 The dataset's `repeat` set measures the same at production scale; this is the quick look (docs/benchmarks/
 equilibria_cpu.md).
 
-    python scripts/repeat_probe.py --edge-cm 0 --poses 1,1,0   # the full shirt, 2 poses, CPU
+    python scripts/probes/repeat_probe.py --edge-cm 0 --poses 1,1,0   # the full shirt, 2 poses, CPU
 """
 
 from __future__ import annotations

@@ -5,8 +5,8 @@ the polish) and `"start"` (from a pose's first step), and prints per mode: frame
 garment per substep count, and the mean per-vertex distance between every two substep counts. Numbers in
 docs/benchmarks/unbiased_path.md.
 
-    python scripts/unbiased_path_probe.py --substeps 5,10,20 --edge-cm 2.6 --poses 2,1,1   # CPU preview
-    python scripts/unbiased_path_probe.py --edge-cm 0 --poses 1,1,1                         # the full shirt
+    python scripts/probes/unbiased_path_probe.py --substeps 5,10,20 --edge-cm 2.6 --poses 2,1,1   # CPU preview
+    python scripts/probes/unbiased_path_probe.py --edge-cm 0 --poses 1,1,1                         # the full shirt
 """
 
 from __future__ import annotations
