@@ -3,6 +3,7 @@ problem, no traceback, and nothing left in the output folder. In-process (`pipel
 (A full disk mid-run is in test_dataset_e2e; a killed parent in test_crash_safety.)"""
 
 import os
+import re
 
 import h5py
 import numpy as np
@@ -22,8 +23,9 @@ def _obj(path, v, f):
             fh.write("f {} {} {}\n".format(*t))
 
 
-def _setup(case: str, tmp) -> tuple[list[str], str]:
-    """(command line, expected text of the error line) for one case; files it needs are made under tmp."""
+def _setup(case: str, tmp) -> tuple[list[str], str | tuple[str, ...]]:
+    """(command line, expected text of the error line: one string, or several that must all be there) for one case;
+    files it needs are made under tmp."""
     out = str(tmp / "out")
     ds = ["dataset", "--out", out, "--no-progress", "--device", "cpu"]
     s = lambda kv: ["--set", kv]
@@ -31,10 +33,10 @@ def _setup(case: str, tmp) -> tuple[list[str], str]:
         return ds + s(f"garment.path='{tmp}/nope.obj'"), "nope.obj: garment file not found"
     if case == "empty garment":
         (tmp / "empty.obj").write_text("")
-        return ds + s(f"garment.path='{tmp}/empty.obj'"), "empty.obj"
+        return ds + s(f"garment.path='{tmp}/empty.obj'"), "empty.obj: no triangle mesh found"
     if case == "binary garment":
         (tmp / "bin.obj").write_bytes(np.random.default_rng(0).bytes(4000))
-        return ds + s(f"garment.path='{tmp}/bin.obj'"), "bin.obj"
+        return ds + s(f"garment.path='{tmp}/bin.obj'"), "bin.obj: no triangle mesh found"
     if case == "coarse-to-fine mesh not coarser":  # the CPU preview's edges are 2.6 cm
         return ds + s("settle.coarse_edge_cm=3.0") + s("poses.preview_count=2"), "settle.coarse_edge_cm = 3 is not"
     if case == "unsupported garment format":
@@ -94,7 +96,7 @@ def _setup(case: str, tmp) -> tuple[list[str], str]:
         return ["knn-poses", str(tmp / "none.npz"), "--out", f"{out}/k.npz"], "none.npz: animation file not found"
     if case == "garbage animation":
         (tmp / "a.npz").write_bytes(b"not an npz")
-        return ["knn-poses", str(tmp / "a.npz"), "--out", f"{out}/k.npz"], "a.npz"
+        return ["knn-poses", str(tmp / "a.npz"), "--out", f"{out}/k.npz"], "a.npz: not a readable .npz file"
     if case == "broken BVH":
         (tmp / "b.bvh").write_text("HIERARCHY\nROOT Hips\n{\n")
         return ["knn-poses", str(tmp / "b.bvh"), "--out", f"{out}/k.npz"], "b.bvh: not a readable BVH"
@@ -114,23 +116,24 @@ def _setup(case: str, tmp) -> tuple[list[str], str]:
         make_cache(tmp / "c.h5", n_random=12, n_keys=2)
         data = (tmp / "c.h5").read_bytes()
         (tmp / "c.h5").write_bytes(data[: len(data) // 3])
-        return ["train", "--data", str(tmp / "c.h5"), "--out", f"{out}/m.npz"], "c.h5"
+        return ["train", "--data", str(tmp / "c.h5"), "--out", f"{out}/m.npz"], "c.h5: not a readable HDF5 file"
     if case in ("corrupted cache", "render a cache with damaged data"):
         make_cache(tmp / "c.h5", n_random=12, n_keys=2)
         data = bytearray((tmp / "c.h5").read_bytes())
         mid = len(data) // 2  # inside the pose data: the structure opens, a read fails
         data[mid: mid + 4096] = np.random.default_rng(1).bytes(min(4096, len(data) - mid))
         (tmp / "c.h5").write_bytes(bytes(data))
+        damaged = ("c.h5: cannot read the ", "the cache is damaged or incomplete")  # which array: where it hit
         if case == "corrupted cache":
-            return ["train", "--data", str(tmp / "c.h5"), "--out", f"{out}/m.npz"], "c.h5"
-        return ["render", "--cache", str(tmp / "c.h5"), "--out", f"{out}/s.png", "--poses", "0,5,11"], "c.h5"
+            return ["train", "--data", str(tmp / "c.h5"), "--out", f"{out}/m.npz"], damaged
+        return ["render", "--cache", str(tmp / "c.h5"), "--out", f"{out}/s.png", "--poses", "0,5,11"], damaged
     if case == "not a clothgen cache":
         with h5py.File(tmp / "other.h5", "w") as f:
             f["x"] = np.zeros(3)
         return ["train", "--data", str(tmp / "other.h5"), "--out", f"{out}/m.npz"], "other.h5: not a clothgen cache"
     if case == "render a corrupted cache":
         (tmp / "c.h5").write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 100)
-        return ["render", "--cache", str(tmp / "c.h5"), "--out", f"{out}/s.png"], "c.h5"
+        return ["render", "--cache", str(tmp / "c.h5"), "--out", f"{out}/s.png"], "c.h5: not a readable HDF5 file"
     if case == "render out is a directory":
         make_cache(tmp / "c.h5", n_random=6, n_keys=2)
         os.makedirs(tmp / "out" / "s.png")
@@ -158,7 +161,9 @@ def test_bad_input_gives_one_clear_line(case, tmp_path, capsys):
     err = capsys.readouterr().err
     lines = [ln for ln in err.splitlines() if ln.startswith("error:")]
     assert rc == 2, err
-    assert len(lines) == 1 and expect in lines[0], err
+    # the file or key and the problem, each named once (a "c.h5: c.h5: ..." prefix repeated it)
+    assert len(lines) == 1 and all(e in lines[0] for e in ((expect,) if isinstance(expect, str) else expect)), err
+    assert not re.search(r"(\S+): \1:", lines[0]), lines[0]
     assert "Traceback" not in err
     after = set(os.listdir(tmp_path / "out")) if (tmp_path / "out").is_dir() else set()
     assert after <= before, f"left behind: {after - before}"

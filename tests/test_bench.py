@@ -9,7 +9,7 @@ import pytest
 from pipeline.bench import report, sweep
 from pipeline.bench.common import benchmark_poses, make_setup, settle_all
 from pipeline.config import load_config
-from pipeline.dataset.run import load_authored_garment
+from pipeline.dataset.inputs import load_authored_garment
 from pipeline.errors import UserError
 from pipeline.presets import preset_edits
 from sim.character import Character
@@ -59,7 +59,10 @@ def test_report_writes_tables_plot_and_presets(tmp_path):
         {"worlds": 1, "ms_per_frame_nograph": 50.0, "vertex_substeps_per_s": 2e4, "build_s": 0.1}]}
     path = report.write_report(sweep, scaling, str(tmp_path), str(presets), cpu)
     text = open(path).read()
-    assert "4.0x fewer" in text or "4000" in text
+    # the Chaos comparison is computed from the rows (4000 vs 1000 steps, 0.7 vs 0.8 mm): fails if the ratio, either
+    # step count or either deviation is read from the wrong row
+    assert ("takes 4000 solver steps per pose; our settle takes 1000 (4.0x fewer) at 0.80 mm mean deviation "
+            "against its 0.70 mm") in text
     assert "failed to run: boom" in text and "Continuous batching" in text
     assert "| forward kernel solve_color | 2.40 | 300 | 80 % |" in text
     assert "| 1 | 50 | 1.00 | 50x |" in text and "(50x)" in text and "Note: row x fixed since" in text
@@ -89,7 +92,11 @@ def test_quick_sweep_on_cpu(tmp_path):
     full = [r for r in out["rows"] if r["name"].startswith("ablation: all")][0]
     planned = [r for r in out["rows"] if r["name"].startswith("default")][0]
     assert full["capsules"] > planned["capsules"]
-    assert out["reference"]["check"]["dev_mean_mm"] >= 0
+    # the reference is checked by a tighter settle: a real second settle (not a copy: > 0) that lands near it. The
+    # quick reference is 50 frames on an 8 cm mesh, so "near" is a few mm (2.7 mm mean measured); a check against
+    # itself is 0, against another pose's result centimetres
+    check = out["reference"]["check"]
+    assert 0.0 < check["dev_mean_mm"] < 10.0 and check["dev_mean_mm"] <= check["dev_p95_mm"], check
     json.dumps(out)  # the stage's result is plain JSON
     # a second run resumes: the reference is read back and no row is measured again, even with no budget left
     logs = []
@@ -123,9 +130,10 @@ def test_stability_report_keeps_one_map_per_mesh(tmp_path):
     assert (tmp_path / "stability_2.6cm.png").stat().st_size > 0 and (tmp_path / "stability_5cm.png").exists()
 
 
+@pytest.mark.integration
 def test_settle_all_coarse_to_fine_counts_both_stages():
     """The sweep's coarse-to-fine rows: the fine mesh settled from its coarse result, both stages' steps counted."""
-    cfg = load_config("configs/tshirt.toml")
+    cfg = load_config("configs/tshirt.toml", ["settle.substeps=10"])
     ch = Character()
     poses, _ = benchmark_poses(cfg, ch, 1, 0, 0)
     setup = make_setup(cfg, ch, "7 cm", load_authored_garment(cfg, 7.0), poses, "cpu")
@@ -134,7 +142,7 @@ def test_settle_all_coarse_to_fine_counts_both_stages():
     direct, _ = settle_all(cfg, ch, setup, dataclasses.replace(c2f, coarse_edge_cm=0.0), poses, "cpu")
     assert out["positions"].shape == direct["positions"].shape == (1, len(setup.vertices), 3)
     assert out["coarse_frames"][0] > 0 and "coarse_frames" not in direct
-    # the fine stage at 5 substeps, the coarse one at the settle's 20: each stage's steps at its own rate
+    # the fine stage at 5 substeps, the coarse one at the settle's 10: each stage's steps at its own rate
     assert out["steps"][0] == 5 * out["frames"][0] + cfg.settle.substeps * out["coarse_frames"][0]
     assert direct["steps"][0] == cfg.settle.substeps * direct["frames"][0]
     # on the body, not at its feet: the lowest point within 3 cm of the direct settle's

@@ -6,7 +6,6 @@ import sys
 
 import numpy as np
 import pytest
-import trimesh
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -27,37 +26,20 @@ def _nan_obj(path):
             fh.write("f {} {} {}\n".format(*t))
 
 
-@pytest.mark.parametrize("case", ["missing_garment", "nan_mesh", "unknown_key", "negative_count", "unknown_solver",
-                                  "bad_pose_file", "metres_as_cm"])
+@pytest.mark.parametrize("case", ["nan_mesh", "unknown_key"])
 def test_bad_input(tmp_path, case):
+    """The whole process, as a user runs it: exit status 2, one `error:` line, no traceback and no Warp start-up
+    noise on stderr. One case that fails after the engines start (a garment with NaN) and one that fails in the
+    config; the other bad inputs are checked in-process by tests/test_bad_inputs.py (the same `main`)."""
     out = tmp_path / "out"
     args = ["dataset", "--out", str(out), "--no-progress", "--device", "cpu"]
-    expect = ""
-    if case == "missing_garment":
-        args += ["--set", f"garment.path='{tmp_path}/nope.obj'"]
-        expect = "nope.obj: garment file not found"
-    elif case == "nan_mesh":
+    if case == "nan_mesh":
         _nan_obj(tmp_path / "nan.obj")
         args += ["--set", f"garment.path='{tmp_path}/nan.obj'"]
         expect = "nan.obj: 1 vertices have NaN"
-    elif case == "unknown_key":
+    else:
         args += ["--set", "settle.iteratons=3"]
         expect = "unknown key settle.iteratons"
-    elif case == "negative_count":
-        args += ["--poses", "-4"]
-        expect = "--poses must be positive"
-    elif case == "unknown_solver":
-        args += ["--set", "run.solver='magic'"]
-        expect = "unknown solver 'magic'"
-    elif case == "bad_pose_file":
-        (tmp_path / "p.npz").write_bytes(b"garbage")
-        args += ["--pose-file", str(tmp_path / "p.npz")]
-        expect = "p.npz: not a readable .npz"
-    elif case == "metres_as_cm":
-        m = trimesh.creation.box(extents=(0.5, 0.6, 0.3))
-        m.export(str(tmp_path / "small.obj"))
-        args += ["--set", f"garment.path='{tmp_path}/small.obj'", "--set", "garment.units='cm'"]
-        expect = "small.obj: the garment is"
     r = run_cli(*args)
     assert r.returncode == 2, r.stderr
     lines = [ln for ln in r.stderr.splitlines() if ln.startswith("error:")]

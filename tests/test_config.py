@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -45,12 +47,40 @@ def test_bad_file(tmp_path):
 
 
 def test_config_round_trips_to_json():
-    cfg = load_config(None)
-    assert isinstance(cfg, Config) and '"iterations"' in cfg.to_json()
+    """What a cache records (to_json) reads back (recorded_config) as the same typed config, every section and key
+    included: fails when a key is dropped or mistyped on the way out or back (a list read as a tuple, an int as a
+    float, a section left at its defaults)."""
+    from pipeline.config import recorded_config
+
+    edits = ["settle.substeps=7", "settle.coarse_edge_cm=6.5", "settle.fine_substeps=4", "poses.joints=['neck']",
+             "train.hidden_layers=[32, 16]", "stability.ladders={penetration = ['substeps']}",
+             "garment.offset=[1.0, 2.0, 3.0]", "material.stretch_stiffness=2e5", "drape.max_frames=99",
+             "quality.max_strain=0.4", "run.batch_size=3"]
+    cfg = load_config("configs/tshirt.toml", edits)
+    back = recorded_config(cfg.to_json(), "c.h5")
+    assert isinstance(back, Config)
+    assert dataclasses.replace(back, source=cfg.source) == cfg
+    assert back.settle.substeps == 7 and back.train.hidden_layers == [32, 16] and back.stability.ladders == {
+        "penetration": ["substeps"]}
+
+
+def test_the_train_section_is_the_estimators_parameter_list():
+    """[train]'s model keys (pipeline.config.ModelParams, kept apart so a config loads without scikit-learn) are
+    NearestNeighborDeformer's __init__ parameters with the same defaults: fails when a parameter is added to the
+    estimator but not to the config (unreachable from a config), or a default drifts between the two."""
+    import inspect
+
+    from pipeline.config import ModelParams
+    from pipeline.training.model import NearestNeighborDeformer
+
+    sig = {n: p.default for n, p in inspect.signature(NearestNeighborDeformer.__init__).parameters.items()
+           if n not in ("self", "incremental_pca_batch")}
+    ours = {f.name: getattr(ModelParams(), f.name) for f in dataclasses.fields(ModelParams)}
+    assert ours == {n: list(d) if isinstance(d, tuple) else d for n, d in sig.items()}
 
 
 def test_cloth_stiffer_than_contact_is_warned():
-    from pipeline.dataset.run import material_warnings
+    from pipeline.dataset.inputs import material_warnings
 
     assert material_warnings(load_config(None, [])) == []
     (w,) = material_warnings(load_config(None, ["material.stretch_stiffness=1e6"]))

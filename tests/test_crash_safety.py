@@ -9,6 +9,8 @@ import time
 
 import pytest
 
+from conftest import FAST_DATASET
+
 pytestmark = pytest.mark.integration
 
 
@@ -26,12 +28,15 @@ def _alive(pid: int) -> bool:
         return fh.read().split()[2] != "Z"
 
 
-def test_workers_die_with_a_killed_parent(tmp_path):
-    """kill -9 on `clothgen dataset` with CPU worker processes: the workers end too (parent-death signal)."""
+def test_workers_die_with_a_killed_parent(tmp_path, preview_run):
+    """kill -9 on `clothgen dataset` with CPU worker processes: the workers end too (parent-death signal). With the
+    shared preview run's settings, so its rest drape comes from the session's content cache and the pool starts
+    within seconds."""
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     env = dict(os.environ, PYTHONPATH=root)
-    args = [sys.executable, "-m", "pipeline", "dataset", "--device", "cpu", "--out", str(tmp_path), "--no-usd",
-            "--no-progress", "--workers", "2", "--poses", "4", "--batch", "1", "--set", "garment.preview_edge_cm=4.0"]
+    fast = [a for kv in FAST_DATASET for a in ("--set", kv)]  # the flags after them win
+    args = [sys.executable, "-m", "pipeline", "dataset", "--out", str(tmp_path), "--no-usd", "--no-progress",
+            *fast, "--workers", "2", "--poses", "4", "--batch", "1"]
     proc = subprocess.Popen(args, cwd=root, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         workers: list[int] = []

@@ -11,31 +11,40 @@ from pxr import Usd, UsdGeom
 import pipeline.dataset.run as dataset
 from pipeline.caches import hdf5
 from pipeline.caches.hdf5 import CacheReader
-from pipeline.config import load_config
 from pipeline.errors import UserError
 from sim.character import Character
 from sim.skinning import SkinWeights, lbs
 
-pytestmark = pytest.mark.integration
+from conftest import fast_dataset_config
 
-FAST = ["garment.preview_edge_cm=4.0", "poses.preview_count=4", "run.batch_size=2", "run.workers=1",
-        "settle.substeps=10", "settle.max_frames=150", "settle.transition_s=0.2", "drape.max_frames=250",
-        "run.device='cpu'", "run.mode='preview'", "stability.retries=0"]
+pytestmark = pytest.mark.integration
 
 
 def _cfg(tmp_path, name="dataset", extra=()):
-    return load_config("configs/tshirt.toml", FAST + [f"output.dir='{tmp_path}'", f"output.name='{name}'", *extra])
+    return fast_dataset_config(tmp_path, name, extra)
 
 
-@pytest.fixture(scope="module")
-def full_run(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("e2e")
-    summary = dataset.run_dataset(_cfg(tmp), show_progress=False)
-    return tmp, summary
+def _fake_settle(job, batches, workers, continuous, on_done, sink, calls=None):
+    """A stand-in for settle_poses (no physics): each pose's vertices are the rest drape moved by one number made
+    of its rotations, so a pose written to another pose's row shows; chunks of 3 poses, as a stream hands them on."""
+    from sim.pose_settler import SettledPoses
+
+    if calls is not None:
+        calls.append([len(b[1]) for b in batches])
+    idx = np.concatenate([b[1] for b in batches])
+    rots = np.concatenate([b[2] for b in batches])
+    mark = rots[:, 1].sum(axis=-1)
+    for i0 in range(0, len(idx), 3):
+        s = slice(i0, i0 + 3)
+        n = len(idx[s])
+        verts = job.drape[None] + mark[s, None, None]
+        status = {"ok": np.ones(n, dtype=bool), "converged": np.ones(n, dtype=bool)}
+        on_done(n)
+        sink(SettledPoses(0, idx[s], verts, verts - job.drape[None], status, [""] * n, ["base"] * n))
 
 
-def test_outputs_and_schema(full_run):
-    tmp, summary = full_run
+def test_outputs_and_schema(preview_run):
+    tmp, summary = preview_run
     h5, usd = tmp / "dataset.h5", tmp / "dataset.usdc"
     assert h5.exists() and usd.exists()
     assert not list(tmp.glob("*.partial*"))
@@ -48,7 +57,7 @@ def test_outputs_and_schema(full_run):
         st = c.static()
         status = c.status("random")
         assert status["done"].all() and status["converged"].all() and s["ok"] >= 1
-        # the cheap test settings (10 substeps, 4 cm edges, 0.2 s transition) may push a vertex past the 0.5 cm
+        # the cheap test settings (10 substeps, 5 cm edges, 0.2 s transition) may push a vertex past the 0.5 cm
         # penetration limit; nothing else may fail
         assert all(r.startswith("penetration") for r, ok in zip(status["reason"], status["ok"]) if not ok)
         assert c.attrs()["seed"] == 0 and "warp-lang" in c.attrs()["versions"]
@@ -68,8 +77,8 @@ def test_outputs_and_schema(full_run):
     assert len(stage.GetPrimAtPath("/Root/Body").GetChildren()) > 10
 
 
-def test_interrupted_run_resumes_to_the_same_cache(full_run, tmp_path, monkeypatch):
-    ref_dir, _ = full_run
+def test_interrupted_run_resumes_to_the_same_cache(preview_run, tmp_path, monkeypatch):
+    ref_dir, _ = preview_run
     real = dataset.settle_poses
     calls = []
 
@@ -126,15 +135,20 @@ def test_repeat_set_settles_the_same_poses_again_in_other_worlds(tmp_path):
             assert r["max_mm"] < 20.0 < other
 
 
-def test_keyframe_set_is_a_second_group_with_provenance(tmp_path):
+def test_keyframe_set_is_a_second_group_settled_in_one_stream_with_the_random_poses(tmp_path):
+    """A keyframe set (knn-poses) beside the random set: its own group with provenance and USD file, and the real
+    continuous stream (not a stub) through both sets: every pose of both settled on the body (the verdicts of these
+    fast test settings are not the point: a pose may fail the penetration check)."""
     from pipeline.keyframe_poses import run_keyframe_poses
     from poses.walk import write_walk
 
     write_walk(str(tmp_path / "walk.npz"), seconds=4.0)
-    cfg = _cfg(tmp_path, "kf", ["poses.preview_count=1", f"knn.out='{tmp_path}/knn.npz'", "knn.k=2"])
+    cfg = _cfg(tmp_path, "kf", ["poses.preview_count=1", f"knn.out='{tmp_path}/knn.npz'", "knn.k=2",
+                                "run.continuous='on'"])
     run_keyframe_poses(cfg, [str(tmp_path / "walk.npz")])
     summary = dataset.run_dataset(cfg, knn_file=str(tmp_path / "knn.npz"), show_progress=False)
     assert set(summary["sets"]) == {"random", "keyframes"}
+    assert summary["sets"]["keyframes"]["poses"] == 2 and summary["sets"]["random"]["poses"] == 1
     assert (tmp_path / "kf_keyframes.usdc").exists()
     with CacheReader(str(tmp_path / "kf.h5")) as c:
         assert c.num_poses("keyframes") == 2 and c.num_poses("random") == 1
@@ -142,7 +156,16 @@ def test_keyframe_set_is_a_second_group_with_provenance(tmp_path):
         assert g.attrs["source"] == "keyframes:kmeans"
         assert "walk.npz" in g.attrs["source_files"]
         assert g["frame_index"].shape == (2,) and (g["cluster_size"][...] > 0).all()
-        assert c.status("keyframes")["done"].all()
+        frames = []
+        for name in ("keyframes", "random"):
+            st = c.status(name)
+            assert st["done"].all() and st["converged"].all() and not st["non_finite"].any(), (name, st["reason"])
+            lowest = c.vertices(name, slice(None))[:, :, 1].min(axis=1)
+            assert (lowest > 80.0).all(), (name, lowest)  # on the body, not at its feet
+            frames += st["frames"].tolist()
+        # the 2 worlds took 3 poses: each pose keeps its own frame count (one refilled world's count would be the
+        # sum of two poses', a world's count for all its poses the same number)
+        assert len(set(frames)) > 1, frames
 
 
 def test_continuous_batching_streams_all_sets_at_once(tmp_path, monkeypatch):
@@ -150,28 +173,13 @@ def test_continuous_batching_streams_all_sets_at_once(tmp_path, monkeypatch):
     drain between sets; every settled pose lands in its own set's row, also when one chunk spans two sets."""
     from pipeline.keyframe_poses import run_keyframe_poses
     from poses.walk import write_walk
-    from sim.pose_settler import SettledPoses
 
     write_walk(str(tmp_path / "walk.npz"), seconds=4.0)
     cfg = _cfg(tmp_path, "mix", ["poses.preview_count=3", f"knn.out='{tmp_path}/knn.npz'", "knn.k=2",
                                  "run.continuous='on'"])
     run_keyframe_poses(cfg, [str(tmp_path / "walk.npz")])
     calls = []
-
-    def fake_stream(job, batches, workers, continuous, on_done, sink):
-        calls.append([len(b[1]) for b in batches])
-        idx = np.concatenate([b[1] for b in batches])
-        rots = np.concatenate([b[2] for b in batches])
-        mark = rots[:, 1].sum(axis=-1)  # one number per pose: its rotations, written as the vertex offset
-        for i0 in range(0, len(idx), 3):  # chunks of 3: the first spans the 2 keyframes and a random pose
-            s = slice(i0, i0 + 3)
-            n = len(idx[s])
-            verts = job.drape[None] + mark[s, None, None]
-            status = {"ok": np.ones(n, dtype=bool), "converged": np.ones(n, dtype=bool)}
-            on_done(n)
-            sink(SettledPoses(0, idx[s], verts, verts - job.drape[None], status, [""] * n, ["base"] * n))
-
-    monkeypatch.setattr(dataset, "settle_poses", fake_stream)
+    monkeypatch.setattr(dataset, "settle_poses", lambda *a: _fake_settle(*a, calls=calls))
     dataset.run_dataset(cfg, knn_file=str(tmp_path / "knn.npz"), show_progress=False)
     assert calls == [[5]]  # one stream of 2 keyframes + 3 random poses
     with CacheReader(str(tmp_path / "mix.h5")) as c:
@@ -182,38 +190,6 @@ def test_continuous_batching_streams_all_sets_at_once(tmp_path, monkeypatch):
             assert np.allclose(got, want[:, None, None], atol=1e-5), name
             assert c.status(name)["done"].all()
             assert c.set_attrs(name)["settle_wall_s"] > 0
-
-
-def test_continuous_stream_of_two_sets_settles_both(tmp_path):
-    """The real continuous stream (not a stub) through two sets: every pose of both settled on the body (the
-    verdicts of these fast test settings are not the point: a pose may fail the penetration check)."""
-    from pipeline.keyframe_poses import run_keyframe_poses
-    from poses.walk import write_walk
-
-    write_walk(str(tmp_path / "walk.npz"), seconds=4.0)
-    cfg = _cfg(tmp_path, "cs", ["poses.preview_count=1", f"knn.out='{tmp_path}/knn.npz'", "knn.k=2",
-                                "run.continuous='on'"])
-    run_keyframe_poses(cfg, [str(tmp_path / "walk.npz")])
-    summary = dataset.run_dataset(cfg, knn_file=str(tmp_path / "knn.npz"), show_progress=False)
-    assert summary["sets"]["keyframes"]["poses"] == 2 and summary["sets"]["random"]["poses"] == 1
-    with CacheReader(str(tmp_path / "cs.h5")) as c:
-        for name in ("keyframes", "random"):
-            st = c.status(name)
-            assert st["done"].all() and st["converged"].all() and not st["non_finite"].any(), (name, st["reason"])
-            lowest = c.vertices(name, slice(None))[:, :, 1].min(axis=1)
-            assert (lowest > 80.0).all(), (name, lowest)  # on the body, not at its feet
-
-
-def test_continuous_batching_run(tmp_path):
-    summary = dataset.run_dataset(_cfg(tmp_path, "cont", ["run.continuous='on'", "poses.preview_count=5"]),
-                                  show_progress=False)
-    s = summary["sets"]["random"]
-    assert s["poses"] == 5 and s["converged"] == 5  # every pose of the preview comes to equilibrium
-    with CacheReader(str(tmp_path / "cont.h5")) as c:
-        st = c.status("random")
-        assert st["done"].all() and st["converged"].all() and not st["non_finite"].any()
-        # continuous batching gives each pose its own world history: frames differ from pose to pose
-        assert len(set(st["frames"].tolist())) > 1
 
 
 def test_rest_drape_is_cached_by_content(tmp_path, monkeypatch, character):
@@ -243,8 +219,8 @@ def test_rest_drape_is_cached_by_content(tmp_path, monkeypatch, character):
     assert rest_drape(start, g, character, "cpu")[1]["cached"]
 
 
-def test_disk_full_stops_cleanly_and_resumes(tmp_path, monkeypatch, full_run):
-    ref_dir, _ = full_run
+def test_disk_full_stops_cleanly_and_resumes(tmp_path, monkeypatch, preview_run):
+    ref_dir, _ = preview_run
     real = hdf5.CacheWriter._write_poses
     calls = []
 
@@ -270,16 +246,17 @@ def test_disk_full_stops_cleanly_and_resumes(tmp_path, monkeypatch, full_run):
 
 
 def test_a_cache_that_does_not_read_back_is_not_finished(tmp_path, monkeypatch):
+    monkeypatch.setattr(dataset, "settle_poses", _fake_settle)  # what is settled does not matter here
     monkeypatch.setattr(hdf5, "verify_complete", lambda path: ["set 'random' pose 1: vertices all zero"])
     with pytest.raises(UserError, match="does not read back .set 'random' pose 1: vertices all zero"):
         dataset.run_dataset(_cfg(tmp_path, extra=["output.usd=false"]), show_progress=False)
     assert (tmp_path / "dataset.h5.partial").exists() and not (tmp_path / "dataset.h5").exists()
 
 
-def test_verify_complete_finds_a_lost_write(tmp_path, full_run):
+def test_verify_complete_finds_a_lost_write(tmp_path, preview_run):
     import shutil
 
-    ref_dir, _ = full_run
+    ref_dir, _ = preview_run
     path = tmp_path / "c.h5"
     shutil.copy(ref_dir / "dataset.h5", path)
     assert hdf5.verify_complete(str(path)) == []
@@ -290,12 +267,12 @@ def test_verify_complete_finds_a_lost_write(tmp_path, full_run):
     assert hdf5.verify_complete(str(path)) == [f"set 'random' pose {i}: vertices all zero"]
 
 
-def test_validate_names_what_is_wrong(full_run, tmp_path):
+def test_validate_names_what_is_wrong(preview_run, tmp_path):
     import shutil
 
     from pipeline.caches.validate import validate_cache
 
-    ref_dir, _ = full_run
+    ref_dir, _ = preview_run
     h5, usd = tmp_path / "dataset.h5", tmp_path / "dataset.usdc"
     shutil.copy(ref_dir / "dataset.h5", h5)
     shutil.copy(ref_dir / "dataset.usdc", usd)
@@ -313,12 +290,15 @@ def test_validate_names_what_is_wrong(full_run, tmp_path):
 
 
 
-def test_two_shards_merge_to_the_single_run(full_run, tmp_path, capsys):
+def test_two_shards_merge_to_the_single_run(preview_run, tmp_path, capsys):
     """--shard 0/2 and 1/2 settle alternate batches; `clothgen merge` gives the single run's cache, bit for bit
-    (CPU), and refuses a missing shard, a repeated one, or a shard of another run."""
+    (CPU), and refuses a missing shard, a repeated one, or a shard of another run (its merge key, which the writer
+    derives from the run's fingerprint, differs: tests/test_config.py checks that other settings change that)."""
+    import shutil
+
     from pipeline.cli import main
 
-    ref_dir, _ = full_run
+    ref_dir, _ = preview_run
     for i in (0, 1):
         dataset.run_dataset(_cfg(tmp_path, extra=[f"run.shard='{i}/2'"]), show_progress=False)
     shard = [str(tmp_path / f"dataset.shard-{i}-of-2.h5") for i in (0, 1)]
@@ -328,9 +308,11 @@ def test_two_shards_merge_to_the_single_run(full_run, tmp_path, capsys):
     assert "shard(s) 1/2 missing" in capsys.readouterr().err
     assert main(["merge", "--out", str(tmp_path / "m.h5"), shard[0], shard[0]]) == 2
     assert "given twice" in capsys.readouterr().err
-    other = tmp_path / "other"
-    dataset.run_dataset(_cfg(other, extra=["run.shard='1/2'", "poses.seed=5"]), show_progress=False)
-    assert main(["merge", "--out", str(tmp_path / "m.h5"), shard[0], str(other / "dataset.shard-1-of-2.h5")]) == 2
+    other = str(tmp_path / "other.shard-1-of-2.h5")  # shard 1 of a run with other settings: another merge key
+    shutil.copy(shard[1], other)
+    with h5py.File(other, "a") as f:
+        f.attrs["merge_key"] = "0" * 64
+    assert main(["merge", "--out", str(tmp_path / "m.h5"), shard[0], other]) == 2
     assert "not a shard of the same run" in capsys.readouterr().err
     assert main(["merge", "--out", str(tmp_path / "m.h5"), shard[1], shard[0]]) == 0
     from pipeline.caches.validate import validate_cache
@@ -345,19 +327,18 @@ def test_two_shards_merge_to_the_single_run(full_run, tmp_path, capsys):
                 assert np.array_equal(sa[k], sb[k]), k
 
 
-def test_ray_shards_with_one_killed_equal_one_process(tmp_path, monkeypatch):
-    """`--executor ray`, 2 shards on a local Ray (CPU), shard 1's worker killed after its first batch: Ray retries
+def test_ray_shards_with_one_killed_equal_one_process(tmp_path, monkeypatch, preview_run):
+    """`--executor ray`, 2 shards on a local Ray (CPU), shard 1's worker killed after its first pose: Ray retries
     it, the retry resumes from its .partial, and the merged cache equals one process's, bit for bit."""
     pytest.importorskip("ray")  # in the test extras: CI installs it
     from pipeline.dataset.ray_executor import KILL_ENV, run_on_ray
 
-    extra = ["poses.preview_count=8", "output.usd=false"]
-    dataset.run_dataset(_cfg(tmp_path / "one", extra=extra), show_progress=False)
-    monkeypatch.setenv(KILL_ENV, "1:2")
-    summary = run_on_ray(_cfg(tmp_path / "ray", extra=extra), shards=2, show_progress=False)
+    one, _ = preview_run
+    monkeypatch.setenv(KILL_ENV, "1:1")
+    summary = run_on_ray(_cfg(tmp_path / "ray", extra=["output.usd=false"]), shards=2, show_progress=False)
     assert (tmp_path / "ray" / ".killed-shard-1").exists()  # the fault really happened
-    assert summary["sets"]["random"]["poses"] == 8
-    with CacheReader(str(tmp_path / "ray" / "dataset.h5")) as a, CacheReader(str(tmp_path / "one" / "dataset.h5")) as b:
+    assert summary["sets"]["random"]["poses"] == 4
+    with CacheReader(str(tmp_path / "ray" / "dataset.h5")) as a, CacheReader(str(one / "dataset.h5")) as b:
         for key in ("vertices", "deltas"):
             assert np.array_equal(getattr(a, key)("random", slice(None)), getattr(b, key)("random", slice(None)))
         assert np.array_equal(a.status("random")["ok"], b.status("random")["ok"])

@@ -141,7 +141,7 @@ def test_placement_errors_name_the_body_parts_and_the_fix(character, shirt, tmp_
 
 def test_auto_offset_places_a_shifted_garment(character, shirt, tmp_path):
     from pipeline.config import load_config
-    from pipeline.dataset.run import load_authored_garment
+    from pipeline.dataset.inputs import load_authored_garment
     from sim.placement import garment_fit
 
     shifted = tmp_path / "shifted.obj"

@@ -3,7 +3,7 @@ import pytest
 
 from poses import rotations as rot
 from poses.limits import default_limits, limit_rotation, limit_violation
-from poses.poseset import PoseSet, PoseSetError, load_pose_set
+from poses.poseset import PoseSetError, load_pose_set
 from poses.sampler import sample_poses
 from poses.skeleton import JOINT_INDEX, JOINT_NAMES
 
@@ -167,7 +167,7 @@ def test_remix_takes_each_bone_group_from_a_frame(character):
 
 def test_pose_sources_from_the_config(character, tmp_path):
     from pipeline.config import load_config
-    from pipeline.dataset.run import describe_pose_set, sample_pose_set
+    from pipeline.dataset.inputs import describe_pose_set, sample_pose_set
     from poses.walk import write_walk
 
     write_walk(str(tmp_path / "w.npz"), seconds=4.0)

@@ -1,5 +1,7 @@
 """CPU integration: the batched Newton settle on a coarse shirt converges, stays finite and outside the body."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -10,6 +12,8 @@ from sim.scene import ClothMaterial, ContactSettings
 from sim.settle import BatchSettler, SettleSettings
 
 pytestmark = pytest.mark.integration
+
+SETTINGS = SettleSettings(substeps=10, max_frames=120, transition_s=0.3)  # half the default's steps: CPU-sized
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +28,7 @@ def poses(character):
 
 @pytest.fixture(scope="module")
 def settled(character, coarse_shirt, poses):
-    settings = SettleSettings(max_frames=120, transition_s=0.3)
+    settings = SETTINGS
     s = BatchSettler(coarse_shirt.vertices, coarse_shirt.faces, character, 3, ClothMaterial(), ContactSettings(),
                      settings, "cpu")
     return s.run(coarse_shirt.vertices, poses)
@@ -55,26 +59,18 @@ def test_garment_follows_the_pose(settled, coarse_shirt):
 def test_batch_worlds_are_independent(character, coarse_shirt, poses, settled):
     """Worlds do not touch each other: a world settled alone matches it inside the batch to well under a millimetre
     on average (not bitwise: the batch changes the order in which contacts are summed)."""
-    settings = SettleSettings(max_frames=120, transition_s=0.3)
+    settings = SETTINGS
     one = BatchSettler(coarse_shirt.vertices, coarse_shirt.faces, character, 1, ClothMaterial(), ContactSettings(),
                        settings, "cpu").run(coarse_shirt.vertices, poses[2:3])
     d = np.linalg.norm(one.positions[0] - settled.positions[2], axis=1)
     assert d.mean() < 0.05 and np.percentile(d, 95) < 0.1
 
 
-def test_cpu_settle_is_deterministic(character, coarse_shirt, poses, settled):
-    settings = SettleSettings(max_frames=120, transition_s=0.3)
-    again = BatchSettler(coarse_shirt.vertices, coarse_shirt.faces, character, 3, ClothMaterial(), ContactSettings(),
-                         settings, "cpu").run(coarse_shirt.vertices, poses)
-    assert np.array_equal(again.positions, settled.positions)
-    assert np.array_equal(again.frames, settled.frames)
-
-
 def test_continuous_batching_refills_worlds(character, coarse_shirt, poses, settled):
     """Five poses through two worlds: every world is refilled as soon as its pose settles, and each pose comes out
     as it does in a plain batch. Not bitwise: a different world index changes the order contact forces are summed
     in, and a few hem vertices near a fold can then settle up to ~1 cm apart; the mean stays below half a mm."""
-    settings = SettleSettings(max_frames=120, transition_s=0.3)
+    settings = SETTINGS
     s = BatchSettler(coarse_shirt.vertices, coarse_shirt.faces, character, 2, ClothMaterial(), ContactSettings(),
                      settings, "cpu")
     order = [0, 1, 2, 1, 0]
@@ -117,23 +113,24 @@ def test_self_contact_keeps_layers_apart(character, self_contact):
         assert np.median(gap) < 0.1, gap
 
 
-def test_sized_contact_capacity_settles_the_same(character, coarse_shirt, poses, settled):
-    """contact.max_per_particle shrinks Newton's contact buffers (and the launches over them) far below a slot per
-    particle-proxy pair; while the peak fits, the CPU settle is the same to the bit."""
-    settings = SettleSettings(max_frames=120, transition_s=0.3)
+def test_cpu_settle_is_deterministic_with_sized_contact_buffers(character, coarse_shirt, poses, settled):
+    """The same batch settled again is the first, bit for bit (CPU determinism), here with contact.max_per_particle
+    shrinking Newton's contact buffers (and the launches over them) far below a slot per particle-proxy pair: while
+    the peak fits, that changes no result either. Fails on any nondeterminism or a capacity that drops contacts."""
     s = BatchSettler(coarse_shirt.vertices, coarse_shirt.faces, character, 3, ClothMaterial(),
-                     ContactSettings(max_per_particle=2.0), settings, "cpu")
+                     ContactSettings(max_per_particle=2.0), SETTINGS, "cpu")
     assert s.pipeline.soft_contact_max < s.pipeline.soft_contact_pair_count / 4
     sized = s.run(coarse_shirt.vertices, poses)
     assert 0 < s.check_contact_capacity() <= s.pipeline.soft_contact_max
     np.testing.assert_array_equal(sized.positions, settled.positions)
+    np.testing.assert_array_equal(sized.frames, settled.frames)
 
 
 def test_contact_overflow_stops_the_settle(character, coarse_shirt, poses):
     """Too few contact slots: the settle stops with an error naming the setting instead of dropping contacts."""
     from sim.settle import ContactCapacityError
 
-    settings = SettleSettings(max_frames=5, transition_s=0.3)
+    settings = dataclasses.replace(SETTINGS, max_frames=5)
     s = BatchSettler(coarse_shirt.vertices, coarse_shirt.faces, character, 3, ClothMaterial(),
                      ContactSettings(max_per_particle=0.01), settings, "cpu")
     with pytest.raises(ContactCapacityError, match="contact.max_per_particle"):

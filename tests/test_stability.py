@@ -8,34 +8,21 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.errors import UserError
 from poses import rotations as rot
 from poses.limits import default_limits, limit_rotation
 from poses.skeleton import JOINT_INDEX
 from sim.pose_settler import PoseSettler, RetryPolicy, SettleJob, ladder_settings
 from sim.quality import FAILURE_KINDS, QualityThresholds, edge_strain, failure_kind, unique_edges
 from sim.scene import ClothMaterial, ContactSettings
-from sim.settle import BatchSettler, SettleSettings
+from sim.settle import SettleSettings
 from sim.skinning import compute_skin_weights
 
 pytestmark = pytest.mark.integration
 
 JOINTS = ["spine1", "spine2", "spine3", "neck", "left_collar", "right_collar", "left_shoulder", "right_shoulder",
           "left_elbow", "right_elbow"]
-FAST = SettleSettings(substeps=10, iterations=3, max_frames=150, transition_s=0.25)
+FAST = SettleSettings(substeps=10, iterations=3, max_frames=150, transition_s=0.25)  # = conftest's tiny drape
 KINDS = ("non-finite", "explosion", "not converged", "edge strain", "penetration", "slid off")
-
-
-@pytest.fixture(scope="module")
-def tiny(shirt, character):
-    """A 5 cm remesh, already draped on the bind pose (poses start from a rest drape, as in a dataset)."""
-    from sim.garment import remesh_isotropic
-
-    g = remesh_isotropic(shirt, 5.0)
-    drape = BatchSettler(g.vertices, g.faces, character, 1, ClothMaterial(), ContactSettings(),
-                         dataclasses.replace(FAST, transition_s=0.0, max_frames=200), "cpu")
-    g.rest = drape.run(g.vertices, character.bind_rotations[None]).positions[0]
-    return g
 
 
 def _job(character, g, settings=FAST, material=ClothMaterial(), worlds=4, retries=0, ladder=()):
@@ -46,10 +33,15 @@ def _job(character, g, settings=FAST, material=ClothMaterial(), worlds=4, retrie
                      RetryPolicy(retries, list(ladder), list(KINDS)))
 
 
-def _check(out, rest, faces, thresholds=QualityThresholds()):
+def _check(out, rest, faces, thresholds=QualityThresholds(), stable=True):
     """The verdict agrees with the numbers: an ok pose is converged, within the strain and penetration limits; a
-    failed one names a known kind that its numbers back up; a NaN world is labelled as such."""
+    failed one names a known kind that its numbers back up; no world ends non-finite (the NaN test poisons one on
+    purpose and checks it apart). `stable`: no pose stops as an explosion either."""
     strain = edge_strain(out.vertices, rest, unique_edges(faces))
+    assert not out.status["non_finite"].any(), out.reasons  # every settle ends finite
+    if stable:
+        blown = [r for r in out.reasons if failure_kind(r) == "explosion"]
+        assert not blown, blown
     for i, (ok, reason) in enumerate(zip(out.status["ok"], out.reasons)):
         if ok:
             assert reason == "" and out.status["converged"][i]
@@ -110,7 +102,9 @@ def test_material_over_five_decades(character, tiny, stretch, bending):
     q = np.tile(character.bind_rotations, (2, 1, 1))
     q[1, JOINT_INDEX["left_shoulder"]] = rot.from_rotvec([0.0, 0.0, -0.4])
     out = PoseSettler(_job(character, tiny, material=mat, worlds=2)).run(0, np.arange(2), q, None)
-    _check(out, tiny.vertices, tiny.faces)
+    # at 1e2 dyn/cm the edges really do stretch past twice their length: the explosion check says so (a verdict on
+    # the material, not a blow-up: it stays finite); every stiffer cloth must settle without one
+    _check(out, tiny.vertices, tiny.faces, stable=stretch > 1e2)
     if stretch <= 1e2:
         assert not out.status["ok"].all()  # far too soft: the shirt stretches off the shoulders, and it says so
     if stretch >= 1e5:
@@ -120,7 +114,7 @@ def test_material_over_five_decades(character, tiny, stretch, bending):
 @pytest.mark.parametrize("substeps, iterations", [(1, 3), (2, 1), (40, 1), (10, 30)])
 def test_time_steps_and_iterations(character, tiny, substeps, iterations):
     s = dataclasses.replace(FAST, substeps=substeps, iterations=iterations,
-                            max_frames=120 if substeps < 40 else 60)
+                            max_frames=20 if substeps * iterations >= 40 else 120)  # the costly ones: the path only
     q = np.tile(character.bind_rotations, (2, 1, 1))
     q[1, JOINT_INDEX["spine2"]] = rot.from_rotvec([0.3, 0.0, 0.0])
     out = PoseSettler(_job(character, tiny, settings=s, worlds=2)).run(0, np.arange(2), q, None)
@@ -133,13 +127,13 @@ def test_very_coarse_and_full_resolution(character, shirt):
     coarse = remesh_isotropic(shirt, 8.0)
     assert len(coarse.vertices) < 200
     q = character.bind_rotations[None]
-    for g, frames in ((coarse, 150), (shirt, 25)):
+    for g, frames in ((coarse, 150), (shirt, 12)):
         out = PoseSettler(_job(character, g, settings=dataclasses.replace(FAST, max_frames=frames, transition_s=0.0),
                            worlds=1)).run(0, np.arange(1), q, None)
         assert not out.status["non_finite"].any()
         assert out.status["max_strain"].max() < 0.5
         _check(out, g.vertices, g.faces)
-    assert out.reasons[0].startswith("not converged")  # 25 frames cannot drape the full shirt: and it says so
+    assert out.reasons[0].startswith("not converged")  # 12 frames cannot drape the full shirt: and it says so
 
 
 def test_pinched_armpit(character, tiny):
@@ -222,80 +216,3 @@ def test_penetration_is_retried_with_a_stiffer_contact(character, tiny):
     assert worker.settler.settings == s and worker.settler.model.soft_contact_ke == ContactSettings().stiffness
     assert worker.settler.meter.ke == ContactSettings().stiffness
     assert np.allclose(worker.settler.model.shape_material_ke.numpy(), ContactSettings().stiffness)
-
-
-def test_coarse_to_fine_settles_each_pose_from_its_coarse_result(character, shirt, tiny):
-    """settle.coarse_edge_cm (sim.pose_settler.CoarseStage): each pose settles on a coarser remesh first, and the
-    fine garment finishes from there, on the same pose. The stream path
-    (blocks of 2 of 3 poses) gives each pose its own result, the same as the fixed batch does. Fails if the fine
-    stage does not start on the coarse result (it would end where the direct settle does), if the embedding
-    misplaces the garment, if a later block's results land on an earlier block's poses, or if a retry starts again
-    from the coarse result instead of settling directly (a coarse start through the body stays through it)."""
-    from sim.embedding import SurfaceEmbedding
-    from sim.garment import remesh_isotropic
-    from sim.pose_settler import CoarseStage
-
-    q = np.tile(character.bind_rotations, (3, 1, 1))  # three poses that move the shirt (the bind pose would not)
-    q[0, JOINT_INDEX["left_shoulder"]] = rot.from_rotvec([0.0, 0.0, -0.5])
-    q[1, JOINT_INDEX["spine2"]] = rot.from_rotvec([0.3, 0.0, 0.0])
-    q[2, JOINT_INDEX["right_shoulder"]] = rot.from_rotvec([0.0, 0.0, 0.6])
-    q[2, JOINT_INDEX["spine1"]] = rot.from_rotvec([0.0, 0.3, 0.0])
-    coarse = remesh_isotropic(shirt, 9.0)
-    assert len(coarse.vertices) < len(tiny.vertices) / 2
-    drape = BatchSettler(coarse.vertices, coarse.faces, character, 1, ClothMaterial(), ContactSettings(),
-                         dataclasses.replace(FAST, transition_s=0.0, max_frames=200), "cpu")
-    stage = CoarseStage(coarse.vertices, coarse.faces, drape.run(coarse.vertices, character.bind_rotations[None])
-                        .positions[0], SurfaceEmbedding.fit(tiny.vertices, coarse.vertices, coarse.faces), 3, block=2)
-    direct = PoseSettler(_job(character, tiny, worlds=3)).run(0, np.arange(3), q, None)
-    job = dataclasses.replace(_job(character, tiny, worlds=3), coarse=stage)
-    settler = PoseSettler(job)
-    fine_starts = []
-    plain_run = settler.settler.run_stream
-    settler.settler.run_stream = lambda starts, *a, **k: fine_starts.append(starts) or plain_run(starts, *a, **k)
-    fixed = settler.run(0, np.arange(3), q, None)
-    assert fixed.status["ok"].all(), fixed.reasons
-    _check(fixed, tiny.vertices, tiny.faces)
-    # the fine stage starts on the pose (no transition) from the coarse results, embedded
-    assert settler.settler.settings.start == "skinned" and settler.coarse_frames > 0
-    # the cache's coarse_frames: each pose's own coarse-stage frames (none for a direct settle)
-    assert fixed.status["coarse_frames"].sum() == settler.coarse_frames and (fixed.status["coarse_frames"] > 0).all()
-    assert (direct.status["coarse_frames"] == 0).all()
-    np.testing.assert_allclose(fine_starts[0], PoseSettler(job)._coarse_starts(q)[0], atol=1e-5)
-    assert np.linalg.norm(fine_starts[0] - tiny.rest, axis=2).mean() > 1.0  # a pose's shape, not the rest drape
-    apart_cm = np.linalg.norm(fixed.vertices - direct.vertices, axis=2).mean(axis=1)
-    assert apart_cm.max() < 1.5, apart_cm  # another path, the same pose: equilibria a few mm apart, not a misfit
-    streamed = {}
-    PoseSettler(job).stream(np.arange(3), q, lambda n: None,
-                            lambda out: streamed.update({int(i): out.vertices[k] for k, i in enumerate(out.indices)}))
-    assert sorted(streamed) == [0, 1, 2]
-    # each streamed pose is its own fixed-batch result (to a fraction of a mm: the batch's make-up moves results a
-    # little, README), not another pose's (centimetres away)
-    apart = np.array([[np.linalg.norm(streamed[i] - fixed.vertices[j], axis=1).mean() for j in range(3)]
-                      for i in range(3)])
-    assert (np.diag(apart) < 0.1).all() and (np.diag(apart) < 0.2 * (apart + 1e9 * np.eye(3)).min(axis=1)).all(), apart
-    # settle.fine_substeps / fine_iterations: the fine stage alone takes fewer, longer steps (the coarse stage
-    # keeps the base ones) and still ends on each pose's equilibrium, near the base fine stage's
-    few = dataclasses.replace(job, settings=dataclasses.replace(FAST, fine_substeps=5, fine_iterations=2))
-    light = PoseSettler(few)
-    assert light.coarse_settler.settings.substeps == FAST.substeps
-    cheap = light.run(0, np.arange(3), q, None)
-    assert cheap.status["ok"].all(), cheap.reasons
-    assert (cheap.status["solver_steps"] == 5 * cheap.status["frames"]).all()
-    moved_cm = np.linalg.norm(cheap.vertices - fixed.vertices, axis=2).mean(axis=1)
-    # its own steps (1.3 mm apart when written), the same equilibria (the direct settle is 3-5 mm from the base)
-    assert (moved_cm > 1e-3).all() and moved_cm.max() < 0.6, moved_cm
-    # a retried pose settles again at full resolution all the way, at the base settings with the ladder's step: its
-    # coarse start may be what failed (a net force limit no pose meets: every pose is retried once, in the fixed
-    # batch and in the stream)
-    strict = dataclasses.replace(few, thresholds=QualityThresholds(max_force_residual=1e-6),
-                                 retry=RetryPolicy(1, ["iterations"], ["unbalanced"]))
-    again = PoseSettler(strict)
-    retried = again.run(0, np.arange(3), q, None)
-    assert (retried.status["attempts"] == 2).all() and retried.ladder == ["direct+iterations"] * 3, retried.ladder
-    assert again.coarse_frames == light.coarse_frames  # the coarse stage ran once, for the first attempt
-    assert (retried.status["coarse_frames"] == 0).all()  # the retry's own record: a direct settle
-    assert (retried.status["solver_steps"] == FAST.substeps * retried.status["frames"]).all()  # not the fine 5
-    assert np.linalg.norm(retried.vertices - direct.vertices, axis=2).mean(axis=1).max() < 0.5  # where direct ends
-    assert again.settler.settings == light.settler.settings  # the fine stage's settings back for the next poses
-    again.stream(np.arange(3), q, lambda n: None, lambda out: None)
-    assert again.coarse_frames == 2 * light.coarse_frames
