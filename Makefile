@@ -15,6 +15,8 @@ MODEL  ?=
 POSES  ?=
 PORT   ?= 8080
 PYTEST_ARGS ?=
+# the suite on every core (pytest-xdist); each test module stays on one worker, so its fixtures settle once
+XDIST  ?= -n auto --dist loadscope
 
 .PHONY: help setup dataset knn-poses train view render bench test test-fast test-clients sample-character clean
 
@@ -71,10 +73,10 @@ test: $(STAMP)
 		{ apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq chromium >/dev/null 2>&1; } || \
 		echo "note: could not install chromium; the browser test will be skipped"; \
 	fi
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest $(XDIST) $(PYTEST_ARGS)
 
 test-fast: $(STAMP)
-	$(PY) -m pytest -m "not integration" $(PYTEST_ARGS)
+	$(PY) -m pytest $(XDIST) -m "not integration" $(PYTEST_ARGS)
 
 # Blender (the bpy module: Python 3.11 only, numpy 1.x) reads the USD cache in its own environment
 CLIENTS_VENV := .venv-clients
@@ -85,8 +87,11 @@ $(CLIENTS_VENV)/.installed: tests/clients/requirements.txt
 	$(CLIENTS_VENV)/bin/python -m pip install --quiet -r tests/clients/requirements.txt
 	touch $@
 
+# the tests' fast CPU settings (tests/conftest.py FAST_DATASET): what Blender reads is the point, not the settle
+CLIENTS_FAST := --set garment.preview_edge_cm=5.0 --set settle.substeps=10 --set settle.max_frames=150 \
+	--set settle.transition_s=0.2 --set drape.max_frames=250 --set stability.retries=0
 $(CLIENTS_CACHE): | $(STAMP)
-	$(PY) -m pipeline dataset --device cpu --poses 3 --set run.workers=1 --out $(dir $(CLIENTS_CACHE))
+	$(PY) -m pipeline dataset --device cpu --poses 3 --set run.workers=1 $(CLIENTS_FAST) --out $(dir $(CLIENTS_CACHE))
 
 # Blender opens our USD cache; then Blender builds and exports a character that clothgen must read and settle
 test-clients: $(CLIENTS_VENV)/.installed $(CLIENTS_CACHE)
