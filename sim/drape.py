@@ -14,7 +14,8 @@ import numpy as np
 from .character import Character
 from .content_cache import cache_path, content_key, store
 from .garment import Garment
-from .settings import ClothMaterial, ContactSettings, DrapeSettings, QualityThresholds, SettleSettings, contact_result_keys
+from .settings import (ClothMaterial, ContactSettings, DrapeSettings, QualityThresholds, SettleSettings,
+                       contact_result_keys)
 from .settle import BatchSettler
 
 
