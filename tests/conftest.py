@@ -34,6 +34,7 @@ def pytest_unconfigure(config):
         os.environ.pop("CLOTHGEN_CACHE_DIR", None)
         config._clothgen_cache.cleanup()
 
+
 # The settings of every CPU dataset run in the tests: a 5 cm preview remesh of the shirt (~370 vertices), 10
 # substeps, short caps, batches of 2. One run with them (`preview_run`, 4 poses) is the reference the resume, the
 # shards, the disk-full retry, Ray and the imported character are compared with, bit for bit where the CPU allows.
@@ -66,7 +67,8 @@ def shared_result(tmp_path_factory, worker_id: str, name: str, make):
 
 @pytest.fixture(scope="session")
 def worker_id(request):
-    """pytest-xdist's worker name ("gw0", ...), "master" without xdist (xdist's own fixture when it is loaded)."""
+    """pytest-xdist's worker name ("gw0", ...), or "master" in a single process (as xdist's own fixture says it;
+    defined here too so that the suite runs without xdist)."""
     workerinput = getattr(request.config, "workerinput", None)
     return workerinput["workerid"] if workerinput else "master"
 
