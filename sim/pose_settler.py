@@ -188,13 +188,27 @@ class PoseSettler:
             starts[bad] = lbs(self.job.drape, self.skin, self.character.skinning_matrices(rotations[bad]))
         return starts, np.array([r.frames for r in res], dtype=np.int64)
 
-    def postprocess(self, batch_id: int, indices: np.ndarray, rotations: np.ndarray, results: list) -> SettledPoses:
-        """Quality checks and rest-space deltas of settled poses."""
+    def postprocess(self, batch_id: int, indices: np.ndarray, rotations: np.ndarray, results: list,
+                    iterations: int = 0) -> SettledPoses:
+        """Quality checks, rest-space deltas and the solver work of settled poses (`iterations`: the VBD iterations
+        they were settled with; 0: the main settler's)."""
         j = self.job
         pos, deltas, status, reasons = assess(results, rotations, self.character, j.authored, self.edges,
                                               self.skin, j.drape, j.proxy_indices, j.thresholds,
                                               j.settings.polish)
+        status.update(self._work(status, iterations or self.settler.settings.iterations))
         return SettledPoses(batch_id, indices, pos, deltas, status, reasons, ["base"] * len(results))
+
+    def _work(self, status: dict[str, np.ndarray], iterations: int) -> dict[str, np.ndarray]:
+        """Vertex-iterations (vertices x solver steps x VBD iterations) per pose: the settle's cost on any device,
+        so a CPU run tells what a setting costs on the GPU (whose time is mostly VBD's per-vertex sweeps)."""
+        full = status["solver_steps"] * float(iterations * len(self.job.authored))
+        coarse = np.zeros(len(full))
+        if self.coarse_settler is not None:
+            cs = self.coarse_settler.settings
+            coarse = status["coarse_frames"] * float(cs.substeps * cs.iterations * len(self.job.coarse.authored))
+        return {"vertex_iterations": full, "coarse_vertex_iterations": coarse,
+                "retry_vertex_iterations": np.zeros(len(full))}
 
     def _retryable(self, out: SettledPoses) -> np.ndarray:
         kinds = set(self.job.retry.retry_on)
@@ -229,6 +243,11 @@ class PoseSettler:
                     again = self._settle_again(out, rotations, group, settings)
                     step = "direct+" + step if direct else step
                     again.status["attempts"][:] = attempt + 1
+                    # the work columns count every attempt: the first one's stays, this one adds to the retries'
+                    st, first = again.status, out.status
+                    st["retry_vertex_iterations"] = first["retry_vertex_iterations"][group] + st["vertex_iterations"]
+                    for k in ("vertex_iterations", "coarse_vertex_iterations"):
+                        st[k] = first[k][group].copy()
                     out.take(group, again, np.arange(len(group)), step)
                     still += list(group[self._retryable(again)])
                 todo = np.array(sorted(still), dtype=np.int64)
@@ -251,7 +270,7 @@ class PoseSettler:
             part = settler.run_stream(starts[sl] if starts.ndim == 3 else starts, rotations[rows][sl],
                                       None if start_rot is None else start_rot[sl])
             res += [dataclasses.replace(r, index=r.index + i0) for r in part]
-        return self.postprocess(out.batch_id, out.indices[rows], rotations[rows], res)
+        return self.postprocess(out.batch_id, out.indices[rows], rotations[rows], res, settings.iterations)
 
     def _settler_for(self, settings: SettleSettings, count: int) -> BatchSettler:
         """A settler for `count` retried poses. On a GPU a frame costs about the same for 10 poses as for all the

@@ -110,9 +110,9 @@ def test_reader_rejects_other_files(tmp_path):
         CacheReader(str(tmp_path / "text.h5"))
 
 
-def test_a_version_3_cache_reads_with_its_newer_status_columns_zero(tmp_path):
-    """Schema 4 added `coarse_frames`: a cache written before reads (its column zero) and validates, while a
-    version 4 cache without the column is reported as damaged."""
+def test_older_caches_read_with_their_newer_status_columns_zero(tmp_path):
+    """Schema 4 added `coarse_frames`, 5 the solver-work columns: a cache written before reads (those columns
+    zero) and validates, while a cache of the version that has a column but lacks it is reported as damaged."""
     from pipeline.caches.validate import validate_cache
     from pipeline.dataset.summary import format_summary, summarize_status
 
@@ -137,6 +137,17 @@ def test_a_version_3_cache_reads_with_its_newer_status_columns_zero(tmp_path):
         assert list(status["frames"]) == [1, 1]
     assert not any("status lacks" in p for p in validate_cache(path, usd=False))
     assert "coarse mesh" not in format_summary(summarize_status(path))
+    # schema 5 added the solver-work columns: a version 4 cache without them reads them as zero
+    with h5py.File(path, "a") as f:
+        f.attrs["schema_version"] = 4
+        for k in ("vertex_iterations", "coarse_vertex_iterations", "retry_vertex_iterations"):
+            del f[f"sets/random/status/{k}"]
+    with h5py.File(path, "a") as f:  # (version 4 has coarse_frames: put it back)
+        f["sets/random/status/coarse_frames"] = np.array([7, 9], dtype=np.int32)
+    with CacheReader(path) as r:
+        status = r.status("random")
+        assert list(status["vertex_iterations"]) == [0.0, 0.0] and list(status["coarse_frames"]) == [7, 9]
+    assert not any("status lacks" in p for p in validate_cache(path, usd=False))
 
 
 def test_compare_caches_measures_two_runs_on_the_poses_ok_in_both(tmp_path):

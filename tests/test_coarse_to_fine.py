@@ -74,6 +74,12 @@ def test_coarse_to_fine_settles_each_pose_from_its_coarse_result(character, shir
     cheap = light.run(0, np.arange(2), q, None)
     assert cheap.status["ok"].all(), cheap.reasons
     assert (cheap.status["solver_steps"] == 5 * cheap.status["frames"]).all()
+    # its solver work: the fine stage at 5 x 2 on the fine mesh, the coarse stage at the base 10 x 3 on the coarse
+    st = cheap.status
+    np.testing.assert_array_equal(st["vertex_iterations"], st["solver_steps"] * 2 * len(tiny.vertices))
+    np.testing.assert_array_equal(st["coarse_vertex_iterations"],
+                                  st["coarse_frames"] * FAST.substeps * FAST.iterations * len(coarse.vertices))
+    assert (cheap.status["coarse_frames"] > 0).all() and not cheap.status["retry_vertex_iterations"].any()
     moved_cm = np.linalg.norm(cheap.vertices - fixed.vertices, axis=2).mean(axis=1)
     # its own steps (1.3 mm apart when written), the same equilibria (the direct settle is 3-5 mm from the base)
     assert (moved_cm > 1e-3).all() and moved_cm.max() < 0.6, moved_cm
@@ -87,6 +93,12 @@ def test_coarse_to_fine_settles_each_pose_from_its_coarse_result(character, shir
     assert (retried.status["attempts"] == 2).all() and retried.ladder == ["direct+iterations"] * 2, retried.ladder
     assert again.coarse_frames == light.coarse_frames  # the coarse stage ran once, for the first attempt
     assert (retried.status["coarse_frames"] == 0).all()  # the retry's own record: a direct settle
+    # ... while the work columns count both attempts: the first (as `cheap`, the same settle) and the retry, direct
+    # at twice the base iterations
+    for k in ("vertex_iterations", "coarse_vertex_iterations"):
+        np.testing.assert_array_equal(retried.status[k], cheap.status[k])
+    np.testing.assert_array_equal(retried.status["retry_vertex_iterations"],
+                                  retried.status["solver_steps"] * 2 * FAST.iterations * len(tiny.vertices))
     assert (retried.status["solver_steps"] == FAST.substeps * retried.status["frames"]).all()  # not the fine 5
     assert np.linalg.norm(retried.vertices - direct.vertices, axis=2).mean(axis=1).max() < 0.5  # where direct ends
     assert again.settler.settings == light.settler.settings  # the fine stage's settings back for the next poses

@@ -53,6 +53,11 @@ def test_outputs_and_schema(preview_run):
     assert validate_cache(str(h5)) == []  # schema, counts, status, failed poses without deltas, USD = HDF5
     s = summary["sets"]["random"]
     assert s["poses"] == 4 and s["converged"] == 4  # every pose of the preview comes to equilibrium
+    # the solver work: every vertex, every step, 3 VBD iterations; no coarse stage, no retries here
+    with CacheReader(str(h5)) as c:
+        steps, v = c.status("random")["solver_steps"], len(c.static().rest_vertices)
+    assert s["work_per_pose"] == {"full resolution": pytest.approx(steps.mean() * 3 * v), "coarse stage": 0.0,
+                                  "retries": 0.0}
     with CacheReader(str(h5)) as c:
         st = c.static()
         status = c.status("random")

@@ -19,8 +19,8 @@ import numpy as np
 from pipeline.errors import UserError
 
 SCHEMA = "clothgen.cache"
-SCHEMA_VERSION = 4
-READABLE_VERSIONS = (3, 4)  # a version 3 cache reads as one whose newer status columns are zero
+SCHEMA_VERSION = 5
+READABLE_VERSIONS = (3, 4, 5)  # an older readable cache reads as one whose newer status columns are zero
 REASON_LEN = 64
 LADDER_LEN = 48
 STATUS_FIELDS = {
@@ -31,8 +31,12 @@ STATUS_FIELDS = {
     "force_residual": np.float32, "force_residual_p99": np.float32, "force_residual_max": np.float32,
     "slide_cm": np.float32,
     "coarse_frames": np.int32,  # coarse-to-fine: the pose's coarse-stage frames (0: none); `frames`: the fine stage's
+    # solver work spent on the pose, in vertex-iterations (vertices x solver steps x VBD iterations), by stage: the
+    # first attempt at full resolution, its coarse-to-fine coarse stage, and every retry on the fallback ladder
+    "vertex_iterations": np.float64, "coarse_vertex_iterations": np.float64, "retry_vertex_iterations": np.float64,
 }
-STATUS_SINCE = {"coarse_frames": 4}  # status columns newer than version 3: the schema version that added them
+STATUS_SINCE = {"coarse_frames": 4, "vertex_iterations": 5, "coarse_vertex_iterations": 5,
+                "retry_vertex_iterations": 5}  # status columns newer than version 3: the version that added them
 
 
 def status_fields(version: int) -> list[str]:

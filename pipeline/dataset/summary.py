@@ -10,6 +10,10 @@ from sim.quality import failure_kind
 
 from pipeline.caches.hdf5 import CacheReader
 
+# the status columns of the solver work, by stage (vertex-iterations: vertices x solver steps x VBD iterations)
+WORK_STAGES = {"full resolution": "vertex_iterations", "coarse stage": "coarse_vertex_iterations",
+               "retries": "retry_vertex_iterations"}
+
 
 def summarize_status(h5_path: str) -> dict:
     out: dict = {"sets": {}}
@@ -32,6 +36,9 @@ def summarize_status(h5_path: str) -> dict:
                 "frames_mean": float(st["frames"].mean()) if n else 0.0,
                 "solver_steps_mean": float(st["solver_steps"].mean()) if n else 0.0,
                 "coarse_frames_mean": float(st["coarse_frames"].mean()) if n else 0.0,
+                # solver work per pose (vertex-iterations), by stage: what a setting costs on any device
+                "work_per_pose": {stage: float(st[key].mean()) if n else 0.0
+                                  for stage, key in WORK_STAGES.items()},
                 "penetration_cm": pct(pen), "max_strain": pct(strain),
                 "force_residual": pct(st["force_residual"][ok]), "force_residual_p99": pct(st["force_residual_p99"][ok]),
                 "mean_strain": float(st["mean_strain"][fin].mean()) if fin.any() else float("nan"),
@@ -64,6 +71,10 @@ def format_summary(s: dict) -> str:
         lines.append(f"  frames per pose {d['frames_mean']:.1f} ({d['solver_steps_mean']:.0f} solver steps{coarse}); "
                      f"settle {d['settle_wall_s']:.1f} s = {rate:.2f} poses/s, of which retries "
                      f"{d['retry_wall_s']:.1f} s")
+        work = d.get("work_per_pose", {})
+        if work:
+            lines.append(f"  solver work per pose: {sum(work.values()):.3g} vertex-iterations ("
+                         + ", ".join(f"{stage} {w:.3g}" for stage, w in work.items()) + ")")
     if "wall_s" in s:
         lines.append(f"total wall time {s['wall_s']:.1f} s (start-up: inputs, rest drape, scene "
                      f"{s.get('startup_s', float('nan')):.1f} s)")
