@@ -42,8 +42,9 @@ def _dataset_parser(sub) -> None:
     p.add_argument("--knn", help="keyframe pose set (.npz) for the nearest-neighbour part, simulated as set "
                                  "'keyframes'")
     p.add_argument("--no-usd", action="store_true", help="skip the USD cache")
-    p.add_argument("--restart", action="store_true", help="delete an unfinished cache (.partial) of another run "
-                                                          "instead of stopping with an error")
+    p.add_argument("--restart", action="store_true", help="start over: delete an unfinished cache (.partial) of "
+                                                          "another run, replace a finished cache (once the new one "
+                                                          "is complete), instead of stopping with an error")
     p.add_argument("--eval", dest="eval_file", help="an animation whose frames are simulated as set 'eval' (poses "
                                                     "the model never sees in training; overrides poses.eval_file)")
     p.add_argument("--executor", choices=["local", "ray"], default="local",

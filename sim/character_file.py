@@ -160,7 +160,12 @@ def _read_gltf(path: str) -> tuple[SkinnedAsset, float, str]:
     if len(skin_ids) > 1:
         raise CharacterFileError(f"{path}: meshes use {len(skin_ids)} different skins; export one skeleton")
     skin = gltf.skins[skin_ids.pop() if skin_ids else 0]
-    joint_nodes = list(skin.joints)
+    joint_nodes = list(skin.joints or [])
+    if not joint_nodes:  # glTF 1.0 named a skin's joints in `jointNames`; 2.0 lists their nodes in `joints`
+        version = getattr(getattr(gltf, "asset", None), "version", None) or "?"
+        raise CharacterFileError(f"{path}: its skin lists no joints (glTF 2.0's `skins[].joints`; the file says "
+                                 f"version {version}, and a pre-2.0 `jointNames` skin is not read): re-export it as "
+                                 f"glTF 2.0")
     if skin.inverseBindMatrices is None:  # the spec's default: identity, i.e. the joints' world matrices
         bind = np.stack([world[n] for n in joint_nodes])
     else:
@@ -195,7 +200,11 @@ def _read_gltf(path: str) -> tuple[SkinnedAsset, float, str]:
                 if j1 is not None and w1 is not None:  # pygltflib keeps extra attributes as plain ones
                     j.append(read(j1))
                     w.append(read(w1))
-                js.append(remap[np.concatenate(j, axis=1).astype(np.int64)])
+                joints = np.concatenate(j, axis=1).astype(np.int64)
+                if joints.size and (joints.min() < 0 or joints.max() >= len(remap)):
+                    raise CharacterFileError(f"{path}: mesh {name!r}: its skin weights name joint {int(joints.max())}"
+                                             f", but the skin has {len(remap)} joints")
+                js.append(remap[joints])
                 ws.append(np.concatenate(w, axis=1).astype(np.float64))
             else:  # an unskinned mesh sits where its node puts it
                 v = v @ world[n][:3, :3].T + world[n][:3, 3]

@@ -64,6 +64,8 @@ def _setup(case: str, tmp) -> tuple[list[str], str | tuple[str, ...]]:
         return ["dataset", "--config", str(tmp / "none.toml"), "--out", out], "none.toml: config file not found"
     if case == "wrong type":
         return ds + s("settle.substeps='ten'"), "settle.substeps: expected an integer"
+    if case == "negative seed":  # numpy's own "expected non-negative integer" named no key
+        return ds + ["--seed", "-1"], "poses.seed (--seed) must be >= 0, got -1"
     if case == "negative count":
         return ds + ["--poses", "-4"], "--poses must be positive"
     if case == "zero count":
@@ -145,12 +147,12 @@ def _setup(case: str, tmp) -> tuple[list[str], str | tuple[str, ...]]:
 
 CASES = ["missing garment", "empty garment", "binary garment", "unsupported garment format", "NaN mesh",
          "metres read as cm", "unknown units", "unknown key", "unknown section", "moved key", "bad TOML",
-         "missing config", "wrong type", "negative count", "zero count", "zero substeps", "unknown solver",
-         "unknown preset", "unknown device", "missing pose file", "garbage pose file", "out under a file",
-         "out is a file", "out not writable", "h5 path is a directory", "missing animation", "garbage animation",
-         "broken BVH", "K zero", "K above the frame count", "missing cache", "truncated cache", "corrupted cache",
-         "not a clothgen cache", "render a corrupted cache", "render a cache with damaged data", "render out is a directory", "view a missing cache",
-         "coarse-to-fine mesh not coarser"]
+         "missing config", "wrong type", "negative seed", "negative count", "zero count", "zero substeps",
+         "unknown solver", "unknown preset", "unknown device", "missing pose file", "garbage pose file",
+         "out under a file", "out is a file", "out not writable", "h5 path is a directory", "missing animation",
+         "garbage animation", "broken BVH", "K zero", "K above the frame count", "missing cache", "truncated cache",
+         "corrupted cache", "not a clothgen cache", "render a corrupted cache", "render a cache with damaged data",
+         "render out is a directory", "view a missing cache", "coarse-to-fine mesh not coarser"]
 
 
 @pytest.mark.parametrize("case", CASES)

@@ -187,6 +187,22 @@ def test_bad_character_files_get_one_clear_error_each(mannequin, tmp_path):
     stretched = SkinnedAsset("x", list(asset.joint_names), asset.parents, bw, {"body": body})
     with pytest.raises(CharacterFileError, match="non-uniform scale"):
         read_character(_write_bad(tmp_path, stretched, "stretched.usda"))
+    # a glTF 1.0-style skin (`jointNames`, no `joints`): one line, not an IndexError deep in the reader
+    import json
+
+    _write_bad(tmp_path, asset, "old.gltf")
+    doc = json.loads((tmp_path / "old.gltf").read_text())
+    doc["skins"][0]["jointNames"] = [doc["nodes"][n].get("name", "") for n in doc["skins"][0].pop("joints")]
+    (tmp_path / "old.gltf").write_text(json.dumps(doc))
+    with pytest.raises(CharacterFileError, match=r"old.gltf: its skin lists no joints .*re-export it as glTF 2.0"):
+        read_character(str(tmp_path / "old.gltf"))
+    # skin weights that name a joint the skin does not have
+    names = doc["skins"][0].pop("jointNames")
+    doc["skins"][0]["joints"] = [n for n, node in enumerate(doc["nodes"]) if node.get("name") in names][:3]
+    (tmp_path / "short.gltf").write_text(json.dumps(doc))
+    with pytest.raises(CharacterFileError, match=r"short.gltf: mesh '\w+': its skin weights name joint \d+, but the "
+                                                 r"skin has 3 joints"):
+        read_character(str(tmp_path / "short.gltf"))
 
 
 def test_config_errors_name_the_key_and_the_joint(mannequin, tmp_path):

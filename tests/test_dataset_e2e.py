@@ -197,6 +197,29 @@ def test_continuous_batching_streams_all_sets_at_once(tmp_path, monkeypatch):
             assert c.set_attrs(name)["settle_wall_s"] > 0
 
 
+def test_a_finished_cache_is_never_overwritten_unasked(tmp_path, monkeypatch, capsys):
+    """The same run again finds its cache finished and settles nothing; a run with other settings stops before
+    writing, naming the file and --restart, and leaves the cache as it was; --restart replaces it. (A run with
+    other settings used to replace a finished dataset.h5 without a word.)"""
+    calls = []
+    monkeypatch.setattr(dataset, "settle_poses", lambda *a: _fake_settle(*a, calls=calls))
+    cfg = _cfg(tmp_path, extra=["output.usd=false", "poses.preview_count=2"])
+    dataset.run_dataset(cfg, show_progress=False)
+    h5 = tmp_path / "dataset.h5"
+    first = h5.read_bytes()
+    summary = dataset.run_dataset(cfg, show_progress=False)
+    assert len(calls) == 1 and "is finished with these settings: nothing to settle" in capsys.readouterr().out
+    assert summary["sets"]["random"]["poses"] == 2 and h5.read_bytes() == first
+    other = _cfg(tmp_path, extra=["output.usd=false", "poses.preview_count=2", "poses.seed=5"])
+    with pytest.raises(UserError, match=r"dataset.h5: a finished cache of another run is there .* --restart"):
+        dataset.run_dataset(other, show_progress=False)
+    assert len(calls) == 1 and h5.read_bytes() == first and not (tmp_path / "dataset.h5.partial").exists()
+    dataset.run_dataset(other, show_progress=False, restart=True)
+    assert len(calls) == 2
+    with CacheReader(str(h5)) as c:
+        assert c.attrs()["seed"] == 5
+
+
 def test_rest_drape_is_cached_by_content(tmp_path, monkeypatch, character):
     """The second drape of the same garment and settings is read back bit for bit; a changed setting misses."""
     import dataclasses

@@ -155,12 +155,26 @@ def _str_array(values) -> np.ndarray:
     return np.asarray([str(v) for v in values], dtype=h5py.string_dtype())
 
 
+def finished_fingerprint(path: str) -> str | None:
+    """The fingerprint of the finished cache at `path`; None when there is none, or no readable cache there."""
+    if not os.path.isfile(path):
+        return None
+    try:
+        with h5py.File(path, "r") as f:
+            value = f.attrs.get("fingerprint")
+    except OSError:
+        return None
+    return None if value is None else str(value)
+
+
 class CacheWriter:
     """Create or resume `<path>.partial`; `finish()` renames it to `path`.
 
     A .partial of another run (other config, poses or clothgen version) holding settled poses is never thrown away
     unasked: it is an error naming it, unless `restart`; one a crash left unreadable is moved aside to
-    `<path>.partial.unreadable`."""
+    `<path>.partial.unreadable`. Nor is a finished cache at `path` that another run made (or that is no readable
+    cache): without `restart` that is an error before anything is written; with it, the file is replaced only when
+    the new cache is complete."""
 
     def __init__(self, path: str, fingerprint: str, attrs: dict, static: StaticData | None = None,
                  restart: bool = False):
@@ -170,6 +184,11 @@ class CacheWriter:
         self.set_aside = ""
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         self.resumed = False
+        if not restart and os.path.exists(path) and finished_fingerprint(path) != fingerprint:
+            raise CacheError(
+                f"{path}: a finished cache of another run is there (its config, poses or clothgen version differ "
+                f"from this run's, or it is no readable cache); it is kept. Write this run elsewhere (--out, --name), "
+                f"or replace it with --restart (once the new cache is complete)")
         if os.path.exists(self.partial):
             try:
                 with h5py.File(self.partial, "r") as f:

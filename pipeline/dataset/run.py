@@ -29,7 +29,7 @@ from sim.settle import ContactCapacityError
 from sim.skinning import SkinWeights, compute_skin_weights
 
 from pipeline.caches.hdf5 import (SCHEMA_VERSION, CacheError, CacheReader, CacheWriter, StaticData, character_of,
-                                   file_order, read_static, shard_mask)
+                                   file_order, finished_fingerprint, read_static, shard_mask)
 from pipeline.caches.usd import proxy_segment_reader, write_usd_cache
 from pipeline.config import Config, shard_of
 from pipeline.errors import UserError
@@ -222,10 +222,14 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
              "device": plan.device, "versions": package_versions(), "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
              "units": "cm", "up_axis": "Y", "merge_key": fp, "shard": list(plan.shard),
              "batch_size": plan.batch_size}
+    cache_fp = hashlib.sha256(f"{fp}{plan.shard}".encode()).hexdigest()
+    if not restart and finished_fingerprint(plan.h5_path) == cache_fp:  # this very run finished before
+        print(f"  {plan.h5_path} is finished with these settings: nothing to settle (--restart settles it again)",
+              file=out)
+        return _outputs_and_summary(cfg, plan, plan.h5_path, show_progress, t_start, out)
     # before the cache is opened: a bad coarse_edge_cm stops the run with nothing written
     coarse = coarse_stage(cfg, g, character, plan, out) if cfg.settle.coarse_edge_cm > 0 else None
-    writer = CacheWriter(plan.h5_path, hashlib.sha256(f"{fp}{plan.shard}".encode()).hexdigest(), attrs,
-                         restart=restart)
+    writer = CacheWriter(plan.h5_path, cache_fp, attrs, restart=restart)
     if writer.set_aside:
         print(f"  note: {writer.partial} was unreadable (a crash mid-write?): moved to {writer.set_aside}, "
               f"starting over", file=out)
@@ -266,6 +270,11 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
         h5 = writer.finish()
     finally:
         writer.close()
+    return _outputs_and_summary(cfg, plan, h5, show_progress, t_start, out)
+
+
+def _outputs_and_summary(cfg: Config, plan: Plan, h5: str, show_progress: bool, t_start: float, out) -> dict:
+    """The pose set and USD caches beside a finished cache, then the summary (printed and returned)."""
     paths = [h5]
     if not cfg.poses.file:
         pose_path = os.path.join(cfg.output.dir, cfg.output.name + "_poses.npz")
