@@ -2,6 +2,7 @@ import h5py
 import numpy as np
 import pytest
 
+from pipeline.caches import hdf5
 from pipeline.caches.hdf5 import STATUS_FIELDS, CacheError, CacheReader, CacheWriteError, CacheWriter, StaticData
 
 
@@ -53,6 +54,33 @@ def test_round_trip(tmp_path):
         assert r.attrs()["seed"] == 3
         assert "frame_index" in r.file["sets/random"]
         assert r.file["sets/random/vertices"].compression == "gzip"
+
+
+def test_a_zeroed_block_inside_a_dataset_fails_its_checksum(tmp_path):
+    """Every numeric dataset carries HDF5's Fletcher32 checksum: bytes zeroed on disk inside the rest drape (plausible
+    numbers: without the checksum `validate` found nothing) fail on read, and verify_complete / validate name the
+    dataset. Fails when a dataset is written without the checksum."""
+    from pipeline.caches.validate import validate_cache
+
+    path = str(tmp_path / "c.h5")
+    w = CacheWriter(path, "fp1", {}, _static())
+    w.create_set("random", np.tile([0, 0, 0, 1.0], (2, 24, 1)), {}, {"frame_index": np.arange(2)})
+    status = {**_status(2), "non_finite": np.zeros(2, dtype=bool)}
+    w.write_poses("random", np.arange(2), np.ones((2, 30, 3)), np.ones((2, 30, 3)), status, ["", ""])
+    w.finish()
+    with h5py.File(path, "r") as f:
+        unchecked = []
+        f.visititems(lambda n, o: unchecked.append(n) if isinstance(o, h5py.Dataset) and o.dtype.kind != "O"
+                     and o.size and not o.fletcher32 else None)
+        info = f["garment/rest_vertices"].id.get_chunk_info(0)
+    assert not unchecked, unchecked
+    assert validate_cache(path, usd=False) == []
+    with open(path, "r+b") as fh:  # half the chunk's bytes (not its stored checksum: all-zero data and sum agree)
+        fh.seek(info.byte_offset)
+        fh.write(bytes(info.size // 2))
+    problems = validate_cache(path, usd=False)
+    assert problems and all("/garment/rest_vertices" in p for p in problems), problems
+    assert hdf5.verify_complete(path)[0].startswith("unreadable: /garment/rest_vertices")
 
 
 def test_resume_keeps_finished_poses_and_never_drops_another_runs_partial_unasked(tmp_path):

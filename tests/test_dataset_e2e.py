@@ -315,6 +315,11 @@ def test_validate_names_what_is_wrong(preview_run, tmp_path):
     problems = validate_cache(str(h5))
     assert any(f"pose {i}: ok with a failure reason" in p for p in problems)
     assert any("dataset.usdc: pose 3 differs from the HDF5 by 1 cm" in p for p in problems)
+    # the USD beside it cut short, then gone: named, not a pxr traceback, and never "valid" (the run wrote one)
+    usd.write_bytes(usd.read_bytes()[:2000])
+    assert any("dataset.usdc: not a readable USD file" in p for p in validate_cache(str(h5)))
+    usd.unlink()
+    assert any("dataset.usdc: missing (the run that made dataset.h5 wrote it" in p for p in validate_cache(str(h5)))
 
 
 

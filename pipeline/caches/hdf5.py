@@ -155,6 +155,16 @@ def _str_array(values) -> np.ndarray:
     return np.asarray([str(v) for v in values], dtype=h5py.string_dtype())
 
 
+def _checked_dataset(group: h5py.Group, name: str, data=None, **kw) -> h5py.Dataset:
+    """create_dataset with HDF5's Fletcher32 checksum on every chunk, so a flipped or zeroed byte anywhere fails on
+    read instead of passing as plausible numbers (variable-length strings and empty arrays have no chunk to check)."""
+    shape = kw.get("shape", None if data is None else np.shape(data))
+    dtype = np.dtype(kw["dtype"]) if kw.get("dtype") is not None else np.asarray(data).dtype
+    if shape and int(np.prod(shape)) > 0 and dtype.kind != "O":
+        kw["fletcher32"] = True
+    return group.create_dataset(name, data=data, **kw)
+
+
 def finished_fingerprint(path: str) -> str | None:
     """The fingerprint of the finished cache at `path`; None when there is none, or no readable cache there."""
     if not os.path.isfile(path):
@@ -234,27 +244,27 @@ class CacheWriter:
         g.attrs["name"] = s.garment_name
         g.attrs["source"] = s.garment_source
         g.attrs["drape_status"] = json.dumps(s.drape_status)
-        g.create_dataset("rest_vertices", data=s.rest_vertices.astype(np.float32))
-        g.create_dataset("authored_vertices", data=s.authored_vertices.astype(np.float32))
-        g.create_dataset("faces", data=s.faces.astype(np.int32))
-        g.create_dataset("skin_indices", data=s.skin_indices.astype(np.int32))
-        g.create_dataset("skin_weights", data=s.skin_weights.astype(np.float32))
+        _checked_dataset(g, "rest_vertices", data=s.rest_vertices.astype(np.float32))
+        _checked_dataset(g, "authored_vertices", data=s.authored_vertices.astype(np.float32))
+        _checked_dataset(g, "faces", data=s.faces.astype(np.int32))
+        _checked_dataset(g, "skin_indices", data=s.skin_indices.astype(np.int32))
+        _checked_dataset(g, "skin_weights", data=s.skin_weights.astype(np.float32))
         if s.source_index is not None:
-            g.create_dataset("source_index", data=np.asarray(s.source_index, dtype=np.int32))
-            g.create_dataset("source_faces", data=np.asarray(s.source_faces, dtype=np.int32))
+            _checked_dataset(g, "source_index", data=np.asarray(s.source_index, dtype=np.int32))
+            _checked_dataset(g, "source_faces", data=np.asarray(s.source_faces, dtype=np.int32))
         k = f.create_group("skeleton")
-        k.create_dataset("joint_names", data=_str_array(s.joint_names))
-        k.create_dataset("parents", data=np.asarray(s.parents, dtype=np.int32))
-        k.create_dataset("tpose_joints", data=s.tpose_joints.astype(np.float64))
-        k.create_dataset("bind_rotations", data=s.bind_rotations.astype(np.float64))
-        k.create_dataset("bind_matrices", data=s.bind_matrices.astype(np.float64))
+        _checked_dataset(k, "joint_names", data=_str_array(s.joint_names))
+        _checked_dataset(k, "parents", data=np.asarray(s.parents, dtype=np.int32))
+        _checked_dataset(k, "tpose_joints", data=s.tpose_joints.astype(np.float64))
+        _checked_dataset(k, "bind_rotations", data=s.bind_rotations.astype(np.float64))
+        _checked_dataset(k, "bind_matrices", data=s.bind_matrices.astype(np.float64))
         p = f.create_group("proxies")
-        p.create_dataset("names", data=_str_array(s.proxy_names))
-        p.create_dataset("bone", data=np.asarray(s.proxy_bone, dtype=np.int32))
-        p.create_dataset("a", data=s.proxy_a.astype(np.float64))
-        p.create_dataset("b", data=s.proxy_b.astype(np.float64))
-        p.create_dataset("radius", data=s.proxy_radius.astype(np.float64))
-        p.create_dataset("used", data=np.asarray(s.proxy_used, dtype=bool))
+        _checked_dataset(p, "names", data=_str_array(s.proxy_names))
+        _checked_dataset(p, "bone", data=np.asarray(s.proxy_bone, dtype=np.int32))
+        _checked_dataset(p, "a", data=s.proxy_a.astype(np.float64))
+        _checked_dataset(p, "b", data=s.proxy_b.astype(np.float64))
+        _checked_dataset(p, "radius", data=s.proxy_radius.astype(np.float64))
+        _checked_dataset(p, "used", data=np.asarray(s.proxy_used, dtype=bool))
 
     def create_set(self, name: str, rotations: np.ndarray, attrs: dict, per_pose: dict | None = None) -> None:
         """Allocate a pose set's arrays (or check the resumed ones match)."""
@@ -273,18 +283,18 @@ class CacheWriter:
         g = f.require_group("sets").create_group(name)
         for k, val in attrs.items():
             g.attrs[k] = val if isinstance(val, (str, int, float, np.integer, np.floating)) else json.dumps(val)
-        g.create_dataset("rotations", data=rotations.astype(np.float64))
+        _checked_dataset(g, "rotations", data=rotations.astype(np.float64))
         chunk = (1, v, 3)
         for key in ("vertices", "deltas"):
-            g.create_dataset(key, shape=(n, v, 3), dtype=np.float32, chunks=chunk, compression="gzip",
+            _checked_dataset(g, key, shape=(n, v, 3), dtype=np.float32, chunks=chunk, compression="gzip",
                              compression_opts=4, shuffle=True, fillvalue=0.0)
         st = g.create_group("status")
         for key, dt in STATUS_FIELDS.items():
-            st.create_dataset(key, shape=(n,), dtype=dt, fillvalue=0)
-        st.create_dataset("reason", shape=(n,), dtype=f"S{REASON_LEN}", fillvalue=b"")
-        st.create_dataset("ladder", shape=(n,), dtype=f"S{LADDER_LEN}", fillvalue=b"")
+            _checked_dataset(st, key, shape=(n,), dtype=dt, fillvalue=0)
+        _checked_dataset(st, "reason", shape=(n,), dtype=f"S{REASON_LEN}", fillvalue=b"")
+        _checked_dataset(st, "ladder", shape=(n,), dtype=f"S{LADDER_LEN}", fillvalue=b"")
         for key, arr in (per_pose or {}).items():
-            g.create_dataset(key, data=np.asarray(arr))
+            _checked_dataset(g, key, data=np.asarray(arr))
         f.flush()
 
     def done_mask(self, name: str) -> np.ndarray:
@@ -361,12 +371,15 @@ def cache_shard(f: h5py.File) -> tuple[tuple[int, int], int]:
 
 
 def verify_complete(path: str, chunk: int = 64) -> list[str]:
-    """Problems that make `path` not a complete cache ([] when it is): unreadable structure or data, poses not
-    done (a shard: its own poses), ok poses whose vertices are zero (a write that never reached the disk) or not
-    finite."""
+    """Problems that make `path` not a complete cache ([] when it is): a dataset that does not read back (every
+    chunk is read; written with checksums, a damaged byte shows here, named by its dataset), poses not done (a
+    shard: its own poses), ok poses whose vertices are zero (a write that never reached the disk) or not finite."""
     problems: list[str] = []
     try:
         with h5py.File(path, "r") as f:
+            problems += _unreadable_datasets(f, skip=("vertices", "deltas"))  # those two: pose by pose below
+            if problems:
+                return problems
             read_static(f)
             shard, batch = cache_shard(f)
             for name in (f["sets"].keys() if "sets" in f else []):
@@ -380,8 +393,12 @@ def verify_complete(path: str, chunk: int = 64) -> list[str]:
                 n = g["vertices"].shape[0]
                 for i0 in range(0, n, chunk):
                     i1 = min(n, i0 + chunk)
-                    v = g["vertices"][i0:i1]
-                    g["deltas"][i0:i1]  # readable
+                    try:
+                        v = g["vertices"][i0:i1]
+                        g["deltas"][i0:i1]  # readable
+                    except OSError as exc:
+                        problems.append(f"unreadable: /sets/{name} poses {i0}-{i1 - 1} ({exc})")
+                        continue
                     flat = v.reshape(i1 - i0, -1)
                     empty = ok[i0:i1] & ~np.any(flat != 0, axis=1)
                     bad = ~np.isfinite(flat).all(axis=1)
@@ -391,6 +408,21 @@ def verify_complete(path: str, chunk: int = 64) -> list[str]:
     except (OSError, KeyError, ValueError) as exc:
         problems.append(f"unreadable: {exc}")
     return problems
+
+
+def _unreadable_datasets(f: h5py.File, skip: tuple[str, ...] = ()) -> list[str]:
+    """Every dataset read in full (but those named in `skip`); one problem per dataset that does not read back."""
+    bad: list[str] = []
+
+    def visit(name: str, obj) -> None:
+        if isinstance(obj, h5py.Dataset) and name.rsplit("/", 1)[-1] not in skip:
+            try:
+                obj[...]
+            except OSError as exc:
+                bad.append(f"unreadable: /{name} ({exc})")
+
+    f.visititems(visit)
+    return bad
 
 
 class CacheReader:

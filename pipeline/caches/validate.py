@@ -1,9 +1,11 @@
-"""`clothgen validate CACHE`: is a cache what training and the viewers expect? Schema, shapes, counts, finite data,
-status consistency (an ok pose converged, a failed one says why and holds no training deltas) and, when the USD
-caches are beside it, that they hold the same poses. A list of problems; empty means valid."""
+"""`clothgen validate CACHE`: is a cache what training and the viewers expect? Every chunk read back (checksummed
+since schema 5: a damaged byte is named by its dataset), schema, shapes, counts, finite data, status consistency (an
+ok pose converged, a failed one says why and holds no training deltas) and the USD caches beside it: there if the
+run wrote them, readable, holding the same poses. A list of problems; empty means valid."""
 
 from __future__ import annotations
 
+import json
 import os
 
 import h5py
@@ -90,21 +92,40 @@ def usd_paths(h5_path: str, set_names: list[str]) -> dict[str, str]:
     return {s: base + (".usdc" if s == "random" else f"_{s}.usdc") for s in set_names}
 
 
+def _usd_written(f: h5py.File) -> bool:
+    """Whether the run that made this cache wrote USD caches beside it: its recorded config says output.usd and it
+    was not a shard (shards write none; `merge` writes them for the joined cache, which records a shard's config)."""
+    try:
+        cfg = json.loads(f.attrs.get("config", "{}"))
+    except ValueError:
+        return False
+    return bool(cfg.get("output", {}).get("usd", False)) and not cfg.get("run", {}).get("shard", "")
+
+
 def _check_usd(path: str) -> list[str]:
     """Each USD cache beside the HDF5 has one time sample per pose, the same vertex count, and the same positions
-    at a few poses (first, middle, last)."""
+    at a few poses (first, middle, last); one the run wrote and that is gone, or that USD cannot open, is named."""
     with h5py.File(path, "r") as f:
         names = list(f["sets"].keys())
+        written = _usd_written(f)
     out: list[str] = []
-    present = {s: p for s, p in usd_paths(path, names).items() if os.path.isfile(p)}
+    paths = usd_paths(path, names)
+    present = {s: p for s, p in paths.items() if os.path.isfile(p)}
+    if written:
+        out += [f"{p}: missing (the run that made {os.path.basename(path)} wrote it: output.usd = true)"
+                for s, p in paths.items() if s not in present]
     if not present:
         return out
-    from pxr import Usd, UsdGeom
+    from pxr import Tf, Usd, UsdGeom
 
     with CacheReader(path) as c:
         order = file_order(c.static())  # the USD numbers the garment as its file does, where the cache knows it
         for name, usd in present.items():
-            stage = Usd.Stage.Open(usd)
+            try:
+                stage = Usd.Stage.Open(usd)
+            except Tf.ErrorException as exc:  # a truncated or damaged file
+                out.append(f"{usd}: not a readable USD file ({str(exc).strip().splitlines()[-1].strip()})")
+                continue
             prim = stage.GetPrimAtPath("/Root/Garment") if stage else None
             if not prim or not prim.IsValid():
                 out.append(f"{usd}: no /Root/Garment mesh")
