@@ -60,6 +60,11 @@ def run_keyframe_poses(cfg: Config, paths: list[str], out=None) -> PoseSet:
     print(f"clothgen knn-poses: K = {cfg.knn.k} keyframes from {len(paths)} animation(s)", file=out)
     frames = load_frames(paths, cfg, out)
     feats = frame_features(frames, cfg)
+    distinct = len(np.unique(np.round(feats, 6), axis=0))
+    if distinct < cfg.knn.k <= len(feats):  # KMeans would return copies of a frame, and the run would end "ok"
+        what = "every frame is the same pose" if distinct == 1 else f"only {distinct} distinct poses"
+        raise UserError(f"{', '.join(paths)}: {what} among the {len(feats)} frames, fewer than knn.k = {cfg.knn.k}: "
+                        f"check that the file moves (its joint angles and up axis, knn.up_axis), or lower --k")
     try:
         pick = pick_keyframes(feats, cfg.knn.k, cfg.knn.seed, cfg.knn.n_init, cfg.knn.must_include,
                               cfg.knn.min_spacing, frames.file_index, frames.frame_index)

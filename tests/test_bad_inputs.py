@@ -99,6 +99,11 @@ def _setup(case: str, tmp) -> tuple[list[str], str | tuple[str, ...]]:
     if case == "garbage animation":
         (tmp / "a.npz").write_bytes(b"not an npz")
         return ["knn-poses", str(tmp / "a.npz"), "--out", f"{out}/k.npz"], "a.npz: not a readable .npz file"
+    if case == "animation of one pose":  # KMeans returned copies of one frame and the command exited 0
+        q = np.full((40, 72), 1e6)
+        np.savez(tmp / "still.npz", poses=q, trans=np.zeros((40, 3)), mocap_framerate=30.0)
+        return (["knn-poses", str(tmp / "still.npz"), "--k", "4", "--out", f"{out}/k.npz"],
+                "still.npz: every frame is the same pose among the 40 frames, fewer than knn.k = 4")
     if case == "broken BVH":
         (tmp / "b.bvh").write_text("HIERARCHY\nROOT Hips\n{\n")
         return ["knn-poses", str(tmp / "b.bvh"), "--out", f"{out}/k.npz"], "b.bvh: not a readable BVH"
@@ -150,8 +155,8 @@ CASES = ["missing garment", "empty garment", "binary garment", "unsupported garm
          "missing config", "wrong type", "negative seed", "negative count", "zero count", "zero substeps",
          "unknown solver", "unknown preset", "unknown device", "missing pose file", "garbage pose file",
          "out under a file", "out is a file", "out not writable", "h5 path is a directory", "missing animation",
-         "garbage animation", "broken BVH", "K zero", "K above the frame count", "missing cache", "truncated cache",
-         "corrupted cache", "not a clothgen cache", "render a corrupted cache", "render a cache with damaged data",
+         "garbage animation", "animation of one pose", "broken BVH", "K zero", "K above the frame count",
+         "missing cache", "truncated cache", "corrupted cache", "not a clothgen cache", "render a corrupted cache", "render a cache with damaged data",
          "render out is a directory", "view a missing cache", "coarse-to-fine mesh not coarser"]
 
 
