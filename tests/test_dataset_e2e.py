@@ -203,14 +203,18 @@ def test_a_finished_cache_is_never_overwritten_unasked(tmp_path, monkeypatch, ca
     other settings used to replace a finished dataset.h5 without a word.)"""
     calls = []
     monkeypatch.setattr(dataset, "settle_poses", lambda *a: _fake_settle(*a, calls=calls))
-    cfg = _cfg(tmp_path, extra=["output.usd=false", "poses.preview_count=2"])
+    cfg = _cfg(tmp_path, extra=["poses.preview_count=2"])
     dataset.run_dataset(cfg, show_progress=False)
-    h5 = tmp_path / "dataset.h5"
-    first = h5.read_bytes()
+    h5, usd = tmp_path / "dataset.h5", tmp_path / "dataset.usdc"
+    first, usd_written = h5.read_bytes(), usd.stat().st_mtime_ns
     summary = dataset.run_dataset(cfg, show_progress=False)
     assert len(calls) == 1 and "is finished with these settings: nothing to settle" in capsys.readouterr().out
     assert summary["sets"]["random"]["poses"] == 2 and h5.read_bytes() == first
-    other = _cfg(tmp_path, extra=["output.usd=false", "poses.preview_count=2", "poses.seed=5"])
+    assert usd.stat().st_mtime_ns == usd_written and str(usd) in summary["outputs"]  # not written again
+    usd.unlink()
+    dataset.run_dataset(cfg, show_progress=False)
+    assert usd.is_file() and len(calls) == 1  # a missing USD is written again, from the cache: no settle
+    other = _cfg(tmp_path, extra=["poses.preview_count=2", "poses.seed=5"])
     with pytest.raises(UserError, match=r"dataset.h5: a finished cache of another run is there .* --restart"):
         dataset.run_dataset(other, show_progress=False)
     assert len(calls) == 1 and h5.read_bytes() == first and not (tmp_path / "dataset.h5.partial").exists()

@@ -31,6 +31,7 @@ from sim.skinning import SkinWeights, compute_skin_weights
 from pipeline.caches.hdf5 import (SCHEMA_VERSION, CacheError, CacheReader, CacheWriter, StaticData, character_of,
                                    file_order, finished_fingerprint, read_static, shard_mask)
 from pipeline.caches.usd import proxy_segment_reader, write_usd_cache
+from pipeline.caches.validate import usd_paths
 from pipeline.config import Config, shard_of
 from pipeline.errors import UserError
 from pipeline.outputs import check_output_dir, check_output_file
@@ -226,7 +227,7 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
     if not restart and finished_fingerprint(plan.h5_path) == cache_fp:  # this very run finished before
         print(f"  {plan.h5_path} is finished with these settings: nothing to settle (--restart settles it again)",
               file=out)
-        return _outputs_and_summary(cfg, plan, plan.h5_path, show_progress, t_start, out)
+        return _outputs_and_summary(cfg, plan, plan.h5_path, show_progress, t_start, out, finished_before=True)
     # before the cache is opened: a bad coarse_edge_cm stops the run with nothing written
     coarse = coarse_stage(cfg, g, character, plan, out) if cfg.settle.coarse_edge_cm > 0 else None
     writer = CacheWriter(plan.h5_path, cache_fp, attrs, restart=restart)
@@ -273,15 +274,21 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
     return _outputs_and_summary(cfg, plan, h5, show_progress, t_start, out)
 
 
-def _outputs_and_summary(cfg: Config, plan: Plan, h5: str, show_progress: bool, t_start: float, out) -> dict:
-    """The pose set and USD caches beside a finished cache, then the summary (printed and returned)."""
+def _outputs_and_summary(cfg: Config, plan: Plan, h5: str, show_progress: bool, t_start: float, out,
+                         finished_before: bool = False) -> dict:
+    """The pose set and USD caches beside a finished cache, then the summary (printed and returned).
+    `finished_before`: the cache was there already; its USD caches are written again only if one is missing."""
     paths = [h5]
     if not cfg.poses.file:
         pose_path = os.path.join(cfg.output.dir, cfg.output.name + "_poses.npz")
         plan.sets["random"].save(pose_path)
         paths.append(pose_path)
     if cfg.output.usd and plan.shard[1] == 1:
-        paths += write_usd_caches(h5, plan.usd_path, show_progress)
+        usd = list(usd_paths(h5, list(plan.sets)).values())
+        if finished_before and all(os.path.isfile(u) for u in usd):
+            paths += usd  # a 5000-pose USD cache takes a while to write: not again for nothing
+        else:
+            paths += write_usd_caches(h5, plan.usd_path, show_progress)
     summary = summarize_status(h5)
     summary["outputs"] = paths
     summary["wall_s"] = time.perf_counter() - t_start
