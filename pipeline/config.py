@@ -49,7 +49,11 @@ class GarmentConfig:
     up_axis: str = "auto"  # auto (USD: stage upAxis; others: Y), Y, Z
     offset: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # cm, after conversion; or "auto" (see README)
     scale: float = 1.0  # uniform, about the mesh's bounding-box centre, before the offset
-    preview_edge_cm: float = 2.6  # target edge length of the preview remesh
+    preview_edge_cm: float = 2.6  # the preview's simulation mesh: an isotropic remesh with edges this long (cm)
+    # production's simulation mesh (the particle distance, cm): the cloth is settled on an isotropic remesh of the
+    # garment with edges this long and every output is carried onto the authored mesh (its vertex count and order);
+    # 0: the authored mesh itself is simulated
+    sim_edge_cm: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -385,6 +389,7 @@ def validate(cfg: Config) -> None:
         (cfg.contact.gap >= 0, "contact.gap must be >= 0"),
         (cfg.contact.max_per_particle >= 0, "contact.max_per_particle must be >= 0 (0: Newton's default)"),
         (cfg.garment.preview_edge_cm > 0, "garment.preview_edge_cm must be positive"),
+        (cfg.garment.sim_edge_cm >= 0, "garment.sim_edge_cm must be 0 (simulate the authored mesh) or positive"),
         (cfg.scene.reach_cm > 0, "scene.reach_cm must be positive"),
         (cfg.garment.offset == "auto" or len(cfg.garment.offset) == 3,
          'garment.offset must be a list of 3 numbers or "auto"'),

@@ -8,7 +8,8 @@
 # then the sweep against the equilibrium reference (docs/benchmarks/README.md); fidelity (issue 15): the
 # production set with keyframes and the eval animation (settled in FID_CHUNKS, a PCA export after each:
 # scripts/export_pca.py), train with the defaults and the other learners and features, learning curves, regions;
-# unbiased: the default dataset for UB_S seconds with settle.unbiased_from = start and = still, side by side.
+# unbiased: the default dataset for UB_S seconds with settle.unbiased_from = start and = still, side by side;
+# resolution (issue 39): the sim-mesh resolution study, scripts/resolution_study.py (RES_* below).
 set -u
 # The device tool copies the work tree again on every call, so a job that imports from it meets a tree being
 # rewritten by the next poll (ModuleNotFoundError mid-run, 2026-12-17): the job runs from its own copy, JOB_DIR.
@@ -20,7 +21,7 @@ if [[ $PWD != "$JOB_DIR" ]]; then
 fi
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity,
-# contact, contact_bg, sweep_bg, c2f, unbiased
+# contact, contact_bg, sweep_bg, c2f, unbiased, resolution
 want() { [[ ",$STAGES," == *",$1,"* ]]; }
 mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -174,6 +175,18 @@ done
 wait
 echo "unbiased end $(date -u +%T)" >> "$RES/stages.txt"; bundle
 for mode in start still; do summarize_cache /tmp/ub_$mode >> "$RES/unbiased_$mode.log" 2>&1; done
+fi
+if want resolution; then  # issue 39: the resolution study (scripts/resolution_study.py): every sim edge's row
+# delivered on the authored shirt; caches in /tmp/resolution, the tables copied after each row
+echo "resolution start $(date -u +%T)" >> "$RES/stages.txt"
+mkdir -p "$RES/resolution"
+python3 scripts/resolution_study.py --out /tmp/resolution --device cuda --edges "${RES_EDGES:-0,1.2,1.6,2.0,1.0,0.8}" \
+  --poses "${RES_POSES:-256}" --eval "${RES_EVAL:-64}" --repeat "${RES_REPEAT:-16}" --set "run.batch_size=${RES_BATCH:-256}" \
+  > "$RES/resolution/resolution.log" 2>&1 &
+pid=$!
+while kill -0 $pid 2>/dev/null; do cp /tmp/resolution/resolution.* "$RES/resolution/" 2>/dev/null; bundle; sleep 20; done
+cp /tmp/resolution/resolution.* "$RES/resolution/" 2>/dev/null
+echo "resolution end $(date -u +%T)" >> "$RES/stages.txt"; bundle
 fi
 wait
 echo "all done $(date -u +%T)" >> "$RES/stages.txt"

@@ -17,6 +17,7 @@ from .quality import edge_strain, judge, penetration, unique_edges
 from .settings import (LADDER_STEPS, ClothMaterial, ContactSettings, QualityThresholds, RetryPolicy,  # noqa: F401
                        SettleSettings, failure_kind, ladder_settings)
 from .settle import BatchSettler, PoseResult
+from .sim_mesh import DeliveredMesh
 from .skinning import SkinWeights, inverse_lbs, lbs
 
 
@@ -54,6 +55,9 @@ class SettleJob:
     retry: RetryPolicy = field(default_factory=lambda: RetryPolicy(retries=0))
     character: Character = field(default_factory=Character)  # the built-in mannequin or an imported one
     coarse: CoarseStage | None = None  # coarse-to-fine settling; None: every pose settles at full resolution
+    # garment.sim_edge_cm: the garment above (`authored`, `faces`, `drape`, skin) is the simulation mesh and the
+    # outputs, verdicts and deltas are on this authored mesh it carries; None: the simulated mesh is the output
+    delivered: DeliveredMesh | None = None
 
 
 @dataclass
@@ -96,14 +100,16 @@ class SettledPoses:
 
 def assess(results: list[PoseResult], rotations: np.ndarray, character: Character, authored: np.ndarray,
            edges: np.ndarray, skin: SkinWeights, drape: np.ndarray, proxy_indices: np.ndarray,
-           thresholds: QualityThresholds, polished: bool = True
+           thresholds: QualityThresholds, polished: bool = True, sim_penetration: np.ndarray | None = None
            ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray], list[str]]:
     """The verdict on settled poses: (positions (n, V, 3) with non-finite ones zeroed, rest-space deltas from the
     rest drape `drape` (n, V, 3; zero for a failed pose), the status columns of the cache, and a reason per pose
     ('' when ok)).
     `rotations` are the poses of `results`, row for row; `authored` is the garment as loaded (its edge lengths are
     the unstretched ones). `polished`: the settle ended on the equilibrium polish, so its force residual is held to
-    the threshold."""
+    the threshold. `sim_penetration` (n,) cm: the simulation mesh's own, when `results` were carried onto a
+    delivered mesh and projected out of the body (a simulation that went through the body fails, projection or
+    not)."""
     positions = np.stack([r.positions for r in results])
     non_finite = np.array([r.non_finite for r in results])
     converged = np.array([r.converged for r in results])
@@ -112,6 +118,8 @@ def assess(results: list[PoseResult], rotations: np.ndarray, character: Characte
     strain = edge_strain(pos, authored, edges)
     strain = np.where(non_finite[:, None], np.inf, strain)
     pen = penetration(positions, rotations, character, proxy_indices)
+    if sim_penetration is not None:
+        pen = np.maximum(pen, sim_penetration)
     rest_pos, cond = inverse_lbs(pos, skin, character.skinning_matrices(rotations))
     deltas = rest_pos - drape[None]
     deltas[non_finite] = 0.0
@@ -157,6 +165,7 @@ class PoseSettler:
                                     job.contact, settings, job.device, job.proxy_indices)
         self.edges = unique_edges(job.faces)
         self.skin = SkinWeights(job.skin_indices, job.skin_weights)
+        self.delivered_edges = None if job.delivered is None else unique_edges(job.delivered.faces)
         self._retry_settlers: dict[tuple[bool, int], BatchSettler] = {}
 
     def _starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
@@ -191,12 +200,26 @@ class PoseSettler:
     def postprocess(self, batch_id: int, indices: np.ndarray, rotations: np.ndarray, results: list,
                     iterations: int = 0) -> SettledPoses:
         """Quality checks, rest-space deltas and the solver work of settled poses (`iterations`: the VBD iterations
-        they were settled with; 0: the main settler's)."""
+        they were settled with; 0: the main settler's). With a delivered mesh the simulation mesh's positions are
+        carried onto it (and out of the body) first: the verdicts, deltas and outputs are the delivered mesh's,
+        the balance and the solver work the simulation's."""
         j = self.job
-        pos, deltas, status, reasons = assess(results, rotations, self.character, j.authored, self.edges,
-                                              self.skin, j.drape, j.proxy_indices, j.thresholds,
-                                              j.settings.polish)
+        authored, edges, skin, drape = j.authored, self.edges, self.skin, j.drape
+        moved = np.zeros(len(results), dtype=np.int32)
+        depth = np.zeros(len(results))
+        sim_pen = None
+        if j.delivered is not None:
+            d = j.delivered
+            sim = np.stack([r.positions for r in results])
+            sim_pen = penetration(sim, rotations, self.character, j.proxy_indices)
+            carried, moved, depth = d.carry(sim, rotations, self.character, j.proxy_indices)
+            results = [dataclasses.replace(r, positions=x) for r, x in zip(results, carried)]
+            authored, edges, skin, drape = d.authored, self.delivered_edges, d.skin, d.drape
+        pos, deltas, status, reasons = assess(results, rotations, self.character, authored, edges, skin, drape,
+                                              j.proxy_indices, j.thresholds, j.settings.polish, sim_pen)
         status.update(self._work(status, iterations or self.settler.settings.iterations))
+        status["projected_vertices"] = np.asarray(moved, dtype=np.int32)
+        status["projected_depth_cm"] = np.asarray(depth, dtype=np.float64)
         return SettledPoses(batch_id, indices, pos, deltas, status, reasons, ["base"] * len(results))
 
     def _work(self, status: dict[str, np.ndarray], iterations: int) -> dict[str, np.ndarray]:

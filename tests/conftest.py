@@ -38,7 +38,11 @@ def pytest_unconfigure(config):
 # The settings of every CPU dataset run in the tests: a 5 cm preview remesh of the shirt (~370 vertices), 10
 # substeps, short caps, batches of 2. One run with them (`preview_run`, 4 poses) is the reference the resume, the
 # shards, the disk-full retry, Ray and the imported character are compared with, bit for bit where the CPU allows.
-FAST_DATASET = ["garment.preview_edge_cm=5.0", "poses.preview_count=4", "run.batch_size=2", "run.workers=1",
+# the tests' authored garment: the default shirt remeshed at 5 cm (366 vertices), previewed as it is (a preview
+# remeshes only a finer garment), so every CPU run simulates the mesh it delivers
+TEST_GARMENT = os.path.join(os.path.dirname(__file__), "data", "shirt_5cm.obj")
+FAST_DATASET = [f"garment.path='{TEST_GARMENT}'", "garment.preview_edge_cm=5.0", "poses.preview_count=4",
+                "run.batch_size=2", "run.workers=1",
                 "settle.substeps=10", "settle.max_frames=150", "settle.transition_s=0.2", "drape.max_frames=250",
                 "run.device='cpu'", "run.mode='preview'", "stability.retries=0"]
 

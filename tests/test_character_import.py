@@ -231,13 +231,13 @@ def test_dataset_on_the_exported_mannequin_matches_the_built_in_one(tmp_path, pr
     1 cm mean per pose. A wrong skeleton, bind pose or collider placement moves the shirt by centimetres to tens."""
     import h5py
 
-    from conftest import fast_dataset_config
+    from conftest import TEST_GARMENT, fast_dataset_config
     from pipeline.caches.hdf5 import CacheReader, character_of
-    from pipeline.dataset.inputs import load_authored_garment
     from pipeline.dataset.run import run_dataset
+    from sim.garment import load_garment
 
     ch = Character()
-    shirt = load_authored_garment(load_config(None))
+    shirt = load_garment(TEST_GARMENT)  # the built-in run's garment
     path = str(tmp_path / "mannequin.glb")
     # the shirt unskinned: both runs compute its weights on their rest drape (file weights: the tests above)
     write_character(mannequin_asset(ch, shirt.vertices, shirt.faces, None, names="unreal"), path)

@@ -102,3 +102,32 @@ def test_probe_imports(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     assert callable(getattr(module, "main", None)), f"scripts/probes/{name}.py has no main()"
+
+
+def test_resolution_study_tables_from_finished_rows(tmp_path):
+    """resolution_study.py (GPU job, issue 39) reads a row whose cache is finished instead of settling it, so three
+    synthetic caches stand in for the settles: the common eval set, the authored-direct row and a row "settled" 0.3
+    cm to the side with noisy deltas. Its table must put the direct row 0 mm from itself and the other 3 mm away
+    (a), and give the noisy row's model the larger error (b). Fails when a column reads the wrong cache, the
+    distance or the model fit is wrong, or the tables are not written."""
+    import json
+
+    out = tmp_path / "study"
+    for folder in ("eval", "edge_0", "edge_4"):
+        (out / folder).mkdir(parents=True)
+        make_cache(out / folder / "dataset.h5", n_random=60, n_keys=2, n_repeat=4)
+    with h5py.File(out / "edge_4" / "dataset.h5", "r+") as f:
+        v, d = f["sets/random/vertices"], f["sets/random/deltas"]
+        v[...] = v[...] + np.array([0.3, 0.0, 0.0], dtype=np.float32)
+        d[...] = d[...] + np.random.default_rng(0).normal(0, 0.5, d.shape).astype(np.float32)
+    r = _run("scripts/resolution_study.py", "--out", str(out), "--device", "cpu", "--edges", "0,4", "--poses", "60",
+             "--eval", "60", "--repeat", "4")
+    assert r.returncode == 0, r.stderr[-3000:]
+    rows = json.loads((out / "resolution.json").read_text())["rows"]
+    assert [row["edge_cm"] for row in rows] == [0.0, 4.0]
+    assert rows[0]["from_direct_mm"] == 0.0 and abs(rows[1]["from_direct_mm"] - 3.0) < 0.01
+    direct, noisy = rows[0]["model"], rows[1]["model"]
+    assert "error" not in direct and "error" not in noisy, (direct, noisy)
+    assert direct["mean_mm"] < noisy["mean_mm"], (direct, noisy)
+    table = (out / "resolution.md").read_text()
+    assert "| authored |" in table and "| 4 |" in table

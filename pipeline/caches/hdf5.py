@@ -19,8 +19,8 @@ import numpy as np
 from pipeline.errors import UserError
 
 SCHEMA = "clothgen.cache"
-SCHEMA_VERSION = 5
-READABLE_VERSIONS = (3, 4, 5)  # an older readable cache reads as one whose newer status columns are zero
+SCHEMA_VERSION = 6
+READABLE_VERSIONS = (3, 4, 5, 6)  # an older readable cache reads as one whose newer status columns are zero
 REASON_LEN = 64
 LADDER_LEN = 48
 STATUS_FIELDS = {
@@ -34,9 +34,13 @@ STATUS_FIELDS = {
     # solver work spent on the pose, in vertex-iterations (vertices x solver steps x VBD iterations), by stage: the
     # first attempt at full resolution, its coarse-to-fine coarse stage, and every retry on the fallback ladder
     "vertex_iterations": np.float64, "coarse_vertex_iterations": np.float64, "retry_vertex_iterations": np.float64,
+    # garment.sim_edge_cm: authored vertices the embedding put inside a capsule and the projection moved out, and
+    # how deep the deepest was before (cm); 0 when the authored mesh is the one simulated
+    "projected_vertices": np.int32, "projected_depth_cm": np.float32,
 }
+# status columns newer than version 3: the version that added them
 STATUS_SINCE = {"coarse_frames": 4, "vertex_iterations": 5, "coarse_vertex_iterations": 5,
-                "retry_vertex_iterations": 5}  # status columns newer than version 3: the version that added them
+                "retry_vertex_iterations": 5, "projected_vertices": 6, "projected_depth_cm": 6}
 
 
 def status_fields(version: int) -> list[str]:
@@ -71,6 +75,24 @@ def _reading(path: str, what: str) -> Iterator[None]:
 
 
 @dataclass
+class SimulationMesh:
+    """garment.sim_edge_cm: the mesh the cloth was simulated on (`/garment/simulation`), and how the authored
+    garment (the cache's `/garment`, every pose's vertices) hangs on it (sim.embedding)."""
+
+    edge_cm: float  # the remesh's target edge length (the particle distance)
+    authored_vertices: np.ndarray  # (Vs, 3) the remesh as made from the authored garment (its rest shape), cm
+    faces: np.ndarray  # (Fs, 3)
+    rest_vertices: np.ndarray  # (Vs, 3) its rest drape, cm: where every pose's settle starts
+    skin_indices: np.ndarray  # (Vs, 4)
+    skin_weights: np.ndarray  # (Vs, 4)
+    embedding_faces: np.ndarray  # (V,) the simulated triangle each authored vertex hangs on
+    embedding_weights: np.ndarray  # (V, 3) its barycentric weights
+    embedding_offsets: np.ndarray  # (V, 3) cm in that triangle's frame (sim.embedding.face_frames)
+    rest_projected: int = 0  # authored rest-drape vertices projected out of the body
+    rest_projected_depth_cm: float = 0.0  # ... the deepest of them before, cm
+
+
+@dataclass
 class StaticData:
     """Everything the poses share."""
 
@@ -95,6 +117,7 @@ class StaticData:
     drape_status: dict
     source_index: np.ndarray | None = None  # (V_file,) file vertex -> garment vertex (file order kept)
     source_faces: np.ndarray | None = None  # (F_file, 3) the file's triangles
+    simulation: SimulationMesh | None = None  # garment.sim_edge_cm > 0 or the preview: the mesh simulated
 
 
 def character_of(st: StaticData):
@@ -148,7 +171,20 @@ def read_static(f: h5py.File) -> StaticData:
         drape_status=json.loads(g.attrs["drape_status"]),
         source_index=g["source_index"][...].astype(np.int64) if "source_index" in g else None,
         source_faces=g["source_faces"][...].astype(np.int64) if "source_faces" in g else None,
+        simulation=_read_simulation(g["simulation"]) if "simulation" in g else None,
     )
+
+
+SIM_ARRAYS = {"authored_vertices": np.float32, "faces": np.int32, "rest_vertices": np.float32,
+              "skin_indices": np.int32, "skin_weights": np.float32, "embedding_faces": np.int32,
+              "embedding_weights": np.float32, "embedding_offsets": np.float32}
+
+
+def _read_simulation(g: h5py.Group) -> SimulationMesh:
+    arrays = {k: g[k][...].astype(np.int64 if np.dtype(dt).kind == "i" else np.float64)
+              for k, dt in SIM_ARRAYS.items()}
+    return SimulationMesh(edge_cm=float(g.attrs["edge_cm"]), rest_projected=int(g.attrs.get("rest_projected", 0)),
+                          rest_projected_depth_cm=float(g.attrs.get("rest_projected_depth_cm", 0.0)), **arrays)
 
 
 def _str_array(values) -> np.ndarray:
@@ -252,6 +288,13 @@ class CacheWriter:
         if s.source_index is not None:
             _checked_dataset(g, "source_index", data=np.asarray(s.source_index, dtype=np.int32))
             _checked_dataset(g, "source_faces", data=np.asarray(s.source_faces, dtype=np.int32))
+        if s.simulation is not None:
+            sim = g.create_group("simulation")
+            sim.attrs["edge_cm"] = float(s.simulation.edge_cm)
+            sim.attrs["rest_projected"] = int(s.simulation.rest_projected)
+            sim.attrs["rest_projected_depth_cm"] = float(s.simulation.rest_projected_depth_cm)
+            for key, dt in SIM_ARRAYS.items():
+                _checked_dataset(sim, key, data=np.asarray(getattr(s.simulation, key)).astype(dt))
         k = f.create_group("skeleton")
         _checked_dataset(k, "joint_names", data=_str_array(s.joint_names))
         _checked_dataset(k, "parents", data=np.asarray(s.parents, dtype=np.int32))

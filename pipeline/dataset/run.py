@@ -24,12 +24,14 @@ from sim.garment import Garment, GarmentError, mesh_quality, remesh_isotropic, r
 from sim.planner import plan_scene
 from sim.embedding import SurfaceEmbedding
 from sim.pose_settler import CoarseStage, SettleJob
+from sim.sim_mesh import DeliveredMesh, carried_rest_drape
 from sim.scene import contact_result_keys
 from sim.settle import ContactCapacityError
 from sim.skinning import SkinWeights, compute_skin_weights
 
-from pipeline.caches.hdf5 import (SCHEMA_VERSION, CacheError, CacheReader, CacheWriter, StaticData, character_of,
-                                   file_order, finished_fingerprint, read_static, shard_mask)
+from pipeline.caches.hdf5 import (SCHEMA_VERSION, CacheError, CacheReader, CacheWriter, SimulationMesh,
+                                   StaticData, character_of, file_order, finished_fingerprint, read_static,
+                                   shard_mask)
 from pipeline.caches.usd import proxy_segment_reader, write_usd_cache
 from pipeline.caches.validate import usd_paths
 from pipeline.config import Config, shard_of
@@ -45,6 +47,8 @@ from pipeline.versions import package_versions
 
 log = logging.getLogger(__name__)
 
+PREVIEW_COARSER = 1.25  # the preview remeshes a garment only when its edges would grow by this factor at least
+
 
 @dataclass
 class Plan:
@@ -52,8 +56,8 @@ class Plan:
 
     device: str
     mode: str  # preview or production
-    garment: Garment
-    authored: Garment  # full-resolution garment as loaded
+    garment: Garment  # the mesh simulated: the authored one, or its remesh (garment.sim_edge_cm, the preview)
+    authored: Garment  # the garment as loaded: every output is on it
     sets: dict[str, PoseSet]
     batch_size: int
     workers: int
@@ -62,7 +66,12 @@ class Plan:
     usd_path: str
     shard: tuple[int, int] = (0, 1)  # (i, N): this run settles the batches k with k % N == i
     character: RunCharacter = field(default_factory=lambda: RunCharacter(Character(), None))
-    garment_skin: SkinWeights | None = None  # the garment's own weights (character.garment), on `garment`
+    garment_skin: SkinWeights | None = None  # the garment's own weights (character.garment), on `authored`
+    sim_edge_cm: float = 0.0  # the remesh's edge length; 0: the authored mesh is simulated
+
+    @property
+    def remeshed(self) -> bool:
+        return self.garment is not self.authored
 
 
 def check_dataset_outputs(cfg: Config, set_names: tuple[str, ...] = ("random", "keyframes", "eval", "repeat")
@@ -89,15 +98,17 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
     run_character = load_character(cfg)
     character = run_character.character
     authored = load_authored_garment(cfg)
+    sim_edge = cfg.garment.preview_edge_cm if mode == "preview" else cfg.garment.sim_edge_cm
+    median_edge = mesh_quality(authored.vertices, authored.faces)["edge_median"]
+    if mode == "preview" and sim_edge < PREVIEW_COARSER * median_edge:
+        sim_edge = 0.0  # a garment as coarse as the preview's mesh is previewed as it is
     try:
-        garment = remesh_isotropic(authored, cfg.garment.preview_edge_cm) if mode == "preview" else authored
+        garment = remesh_isotropic(authored, sim_edge) if sim_edge > 0 else authored
     except GarmentError as exc:
         raise UserError(str(exc)) from exc
     garment_skin = None
     if cfg.character.garment:
         _, garment_skin = character_garment(cfg, run_character)
-        if garment_skin is not None and garment is not authored:
-            garment_skin = transfer_weights(garment_skin, authored.vertices, garment.vertices)
     check_fit(character, garment, cfg.garment.offset)
     for w in material_warnings(cfg):
         log.warning("%s: %s", cfg.source, w)
@@ -132,7 +143,7 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
     shard = shard_of(cfg)
     return Plan(device, mode, garment, authored, sets, batch, workers, continuous,
                 os.path.join(out.dir, out.name + shard_suffix(shard) + ".h5"),
-                os.path.join(out.dir, out.name + ".usdc"), shard, run_character, garment_skin)
+                os.path.join(out.dir, out.name + ".usdc"), shard, run_character, garment_skin, sim_edge)
 
 
 def shard_suffix(shard: tuple[int, int]) -> str:
@@ -200,10 +211,11 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
     plan = plan_run(cfg, knn_file)
     character = plan.character.character
     g = plan.garment
-    q = mesh_quality(g.vertices, g.faces)
-    print(f"clothgen dataset: {plan.mode} on {plan.device}; garment {g.name}: {int(q['vertices'])} vertices, "
-          f"{int(q['triangles'])} triangles (edges {q['edge_min']:.2f}-{q['edge_max']:.2f} cm, min angle "
-          f"{q['angle_min']:.1f} deg)", file=out)
+    print(f"clothgen dataset: {plan.mode} on {plan.device}; garment {plan.authored.name}: "
+          f"{_describe_mesh(plan.authored)}", file=out)
+    if plan.remeshed:
+        print(f"  simulated on its isotropic remesh at {plan.sim_edge_cm:g} cm: {_describe_mesh(g)}; every output "
+              f"is on the garment as authored", file=out)
     for note in plan.authored.notes:
         print(f"  garment: {note}", file=out)
     for line in plan.character.describe():
@@ -237,30 +249,46 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
     try:
         if writer.resumed:
             with_static = read_static(writer.file)
-            rest, drape_status = with_static.rest_vertices, with_static.drape_status
+            drape_status = with_static.drape_status
             scene = json.loads(writer.file["garment"].attrs["scene_plan"])
             print(f"  resuming {writer.partial}", file=out)
         else:
             rest, drape_status = rest_drape(cfg, g, character, plan.device)
             check_drape(cfg, g, drape_status)
-            skin = plan.garment_skin or compute_skin_weights(rest, g.faces, character)
+            skin = _simulation_skin(plan, rest, character)
             scene = _plan_scene(cfg, character, rest, g, skin, plan)
-            writer.write_static(_static_data(g, rest, drape_status, character, skin, scene["proxies"]))
+            writer.write_static(_static_data(plan, rest, drape_status, character, skin, scene["proxies"]))
             writer.file["garment"].attrs["scene_plan"] = json.dumps(scene)
             writer.file.flush()
             # settle from what the file holds (float32), exactly as a resumed run will: deltas bit-identical
             with_static = read_static(writer.file)
-            rest = with_static.rest_vertices
         for r in scene["reasons"]:
             print(f"  scene: {r}", file=out)
+        sim = with_static.simulation
+        rest = with_static.rest_vertices if sim is None else sim.rest_vertices
         gap = character.proxy_sdf(rest)
         print(f"  rest drape: {'converged' if drape_status['converged'] else 'NOT converged'} in "
               f"{drape_status['frames']} frames; body gap median {np.median(gap):.2f} cm, min {gap.min():.2f} cm",
               file=out)
+        if sim is not None:
+            off = np.linalg.norm(np.atleast_2d(sim.embedding_offsets.T).T, axis=1)
+            print(f"  delivered on the authored mesh: offsets from the simulated surface median {np.median(off):.2f} "
+                  f"cm, max {off.max():.2f} cm; {sim.rest_projected} rest-drape vertices projected out of the body "
+                  f"(deepest {sim.rest_projected_depth_cm:.2f} cm)", file=out)
         settle = dataclasses.replace(cfg.settle, self_contact=bool(scene["self_contact"]))
-        job = SettleJob(g.vertices, g.faces, rest, with_static.skin_indices, with_static.skin_weights,
-                        np.asarray(scene["proxies"], dtype=np.int64), cfg.material, cfg.contact, settle,
-                        cfg.quality, plan.device, plan.batch_size, cfg.stability, character, coarse)
+        proxies = np.asarray(scene["proxies"], dtype=np.int64)
+        if sim is None:
+            job = SettleJob(g.vertices, g.faces, rest, with_static.skin_indices, with_static.skin_weights, proxies,
+                            cfg.material, cfg.contact, settle, cfg.quality, plan.device, plan.batch_size,
+                            cfg.stability, character, coarse)
+        else:
+            delivered = DeliveredMesh(
+                SurfaceEmbedding(sim.embedding_faces, sim.embedding_weights, sim.embedding_offsets, sim.faces),
+                with_static.authored_vertices, with_static.faces, with_static.rest_vertices,
+                SkinWeights(with_static.skin_indices, with_static.skin_weights))
+            job = SettleJob(g.vertices, g.faces, rest, sim.skin_indices, sim.skin_weights, proxies, cfg.material,
+                            cfg.contact, settle, cfg.quality, plan.device, plan.batch_size, cfg.stability,
+                            character, coarse, delivered)
         writer.set_attrs({"startup_s": time.perf_counter() - t_start})
         for name, ps in plan.sets.items():
             writer.create_set(name, ps.rotations, {"source": ps.source, "seed": -1 if ps.seed is None else ps.seed,
@@ -330,11 +358,40 @@ def _plan_scene(cfg: Config, character: Character, rest: np.ndarray, g: Garment,
     return {"proxies": sp.proxy_indices.tolist(), "self_contact": sp.self_contact, "reasons": sp.reasons}
 
 
-def _static_data(g: Garment, rest: np.ndarray, drape_status: dict, character: Character, skin,
+def _describe_mesh(g: Garment) -> str:
+    q = mesh_quality(g.vertices, g.faces)
+    return (f"{int(q['vertices'])} vertices, {int(q['triangles'])} triangles (edges {q['edge_min']:.2f}-"
+            f"{q['edge_max']:.2f} cm, min angle {q['angle_min']:.1f} deg)")
+
+
+def _simulation_skin(plan: Plan, rest: np.ndarray, character: Character) -> SkinWeights:
+    """Skin weights of the simulated mesh (rest drape `rest`): the garment's own (character.garment; a remesh
+    takes its nearest authored vertex's), or computed from the body."""
+    g = plan.garment
+    if plan.garment_skin is None:
+        return compute_skin_weights(rest, g.faces, character)
+    if plan.remeshed:
+        return transfer_weights(plan.garment_skin, plan.authored.vertices, g.vertices)
+    return plan.garment_skin
+
+
+def _static_data(plan: Plan, rest: np.ndarray, drape_status: dict, character: Character, skin: SkinWeights,
                  proxies: list[int]) -> StaticData:
+    """What the cache holds of the garment and the character. A remeshed run's `/garment` is the authored mesh
+    (its rest drape carried from the simulated one's `rest`, its own skin weights) and `/garment/simulation` the
+    mesh simulated, with the embedding that carries every pose."""
     bone, a, b, r = character.proxy_arrays()
     used = np.zeros(len(bone), dtype=bool)
     used[np.asarray(proxies, dtype=np.int64)] = True
+    g, simulation = plan.garment, None
+    if plan.remeshed:
+        a_mesh = plan.authored
+        emb = SurfaceEmbedding.fit(a_mesh.vertices, g.vertices, g.faces)
+        drape, moved, depth = carried_rest_drape(emb, rest, character, np.asarray(proxies, dtype=np.int64))
+        simulation = SimulationMesh(plan.sim_edge_cm, g.vertices, g.faces, rest, skin.indices, skin.weights,
+                                    emb.faces, emb.weights, emb.offsets, moved, depth)
+        skin = plan.garment_skin or compute_skin_weights(drape, a_mesh.faces, character)
+        g, rest = a_mesh, drape
     return StaticData(
         garment_name=g.name, garment_source=g.source, rest_vertices=rest, authored_vertices=g.vertices,
         faces=g.faces, skin_indices=skin.indices, skin_weights=skin.weights, joint_names=character.joint_names,
@@ -342,7 +399,7 @@ def _static_data(g: Garment, rest: np.ndarray, drape_status: dict, character: Ch
         bind_matrices=character.fk(character.bind_rotations).matrix,
         proxy_names=tuple(c.name for c in character.proxies), proxy_bone=bone, proxy_a=a, proxy_b=b,
         proxy_radius=r, proxy_used=used, drape_status=drape_status, source_index=g.source_index,
-        source_faces=g.source_faces,
+        source_faces=g.source_faces, simulation=simulation,
     )
 
 

@@ -43,6 +43,9 @@ def summarize_status(h5_path: str) -> dict:
                 "force_residual": pct(st["force_residual"][ok]), "force_residual_p99": pct(st["force_residual_p99"][ok]),
                 "mean_strain": float(st["mean_strain"][fin].mean()) if fin.any() else float("nan"),
                 "seconds_per_pose": float(st["wall_s"].mean()) if n else 0.0,
+                # a simulation mesh: authored vertices the embedding put inside the body (projected out), per pose
+                "projected_vertices": pct(st["projected_vertices"][fin]),
+                "projected_depth_cm": pct(st["projected_depth_cm"][fin]),
                 "settle_wall_s": float(cache.set_attrs(name).get("settle_wall_s", 0.0)),
                 "retry_wall_s": float(cache.set_attrs(name).get("retry_wall_s", 0.0)),
             }
@@ -63,6 +66,10 @@ def format_summary(s: dict) -> str:
         lines.append(f"  penetration (cm, per-pose max): p50 {p[50]:.3f}  p95 {p[95]:.3f}  max {p[100]:.3f}")
         lines.append(f"  edge strain (per-pose max):     p50 {m[50]:.3f}  p95 {m[95]:.3f}  max {m[100]:.3f}; "
                      f"mean |strain| {d['mean_strain']:.4f}")
+        proj, depth = d.get("projected_vertices"), d.get("projected_depth_cm")
+        if proj and proj[100] > 0:
+            lines.append(f"  delivered mesh: vertices projected out of the body per pose p50 {proj[50]:.0f}  max "
+                         f"{proj[100]:.0f}; deepest before the projection p50 {depth[50]:.3f}  max {depth[100]:.3f} cm")
         r, r99 = d["force_residual"], d["force_residual_p99"]
         lines.append(f"  equilibrium residual (net force / weight, ok poses): p90 vertex: median {r[50]:.3f}  "
                      f"worst {r[100]:.3f}; p99 vertex: median {r99[50]:.3f}")
