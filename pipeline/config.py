@@ -380,6 +380,7 @@ def validate(cfg: Config) -> None:
         (cfg.settle.coarse_edge_cm > 0 or not (cfg.settle.fine_substeps or cfg.settle.fine_iterations),
          "settle.fine_substeps / fine_iterations set coarse-to-fine's fine stage: they need settle.coarse_edge_cm > 0"),
         (0.0 < cfg.settle.equilibrium_percentile <= 100.0, "settle.equilibrium_percentile must be in (0, 100]"),
+        (0.0 <= cfg.settle.chebyshev_rho < 1.0, "settle.chebyshev_rho must be in [0, 1) (0: off)"),
         (cfg.material.density > 0, "material.density must be positive"),
         (cfg.material.stretch_stiffness > 0, "material.stretch_stiffness must be positive"),
         (cfg.material.bending_stiffness >= 0, "material.bending_stiffness must be >= 0"),

@@ -9,7 +9,8 @@
 # production set with keyframes and the eval animation (settled in FID_CHUNKS, a PCA export after each:
 # scripts/export_pca.py), train with the defaults and the other learners and features, learning curves, regions;
 # unbiased: the default dataset for UB_S seconds with settle.unbiased_from = start and = still, side by side;
-# resolution (issue 39): the sim-mesh resolution study, scripts/resolution_study.py (RES_* below).
+# resolution (issue 39): the sim-mesh resolution study, scripts/resolution_study.py (RES_* below); levers: speed
+# levers on one sim mesh (LEVER_EDGE) judged the same way.
 set -u
 # The device tool copies the work tree again on every call, so a job that imports from it meets a tree being
 # rewritten by the next poll (ModuleNotFoundError mid-run, 2026-12-17): the job runs from its own copy, JOB_DIR.
@@ -21,7 +22,7 @@ if [[ $PWD != "$JOB_DIR" ]]; then
 fi
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity,
-# contact, contact_bg, sweep_bg, c2f, unbiased, resolution
+# contact, contact_bg, sweep_bg, c2f, unbiased, resolution, levers
 want() { [[ ",$STAGES," == *",$1,"* ]]; }
 mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -180,13 +181,26 @@ if want resolution; then  # issue 39: the resolution study (scripts/resolution_s
 # delivered on the authored shirt; caches in /tmp/resolution, the tables copied after each row
 echo "resolution start $(date -u +%T)" >> "$RES/stages.txt"
 mkdir -p "$RES/resolution"
-python3 scripts/resolution_study.py --out /tmp/resolution --device cuda --edges "${RES_EDGES:-0,1.2,1.6,2.0,1.0,0.8}" \
-  --poses "${RES_POSES:-256}" --eval "${RES_EVAL:-64}" --repeat "${RES_REPEAT:-16}" --set "run.batch_size=${RES_BATCH:-256}" \
-  > "$RES/resolution/resolution.log" 2>&1 &
-pid=$!
-while kill -0 $pid 2>/dev/null; do cp /tmp/resolution/resolution.* "$RES/resolution/" 2>/dev/null; bundle; sleep 20; done
-cp /tmp/resolution/resolution.* "$RES/resolution/" 2>/dev/null
+study() {  # $1: log name; the rest: resolution_study.py arguments (the eval set and the reference are shared)
+python3 scripts/resolution_study.py --out /tmp/resolution --device cuda --poses "${RES_POSES:-256}" \
+  --eval "${RES_EVAL:-64}" --repeat "${RES_REPEAT:-16}" --common "run.batch_size=${RES_BATCH:-256}" "${@:2}" \
+  > "$RES/resolution/$1.log" 2>&1 &
+local pid=$!
+while kill -0 $pid 2>/dev/null; do cp /tmp/resolution/resolution*.* "$RES/resolution/" 2>/dev/null; bundle; sleep 20; done
+cp /tmp/resolution/resolution*.* "$RES/resolution/" 2>/dev/null; bundle
+}
+study resolution --edges "${RES_EDGES:-0,1.2,1.6,2.0,1.0,0.8}"
 echo "resolution end $(date -u +%T)" >> "$RES/stages.txt"; bundle
+fi
+if want levers; then  # issue 39 item 4: speed levers on one simulation mesh, judged like the resolution rows
+mkdir -p "$RES/resolution"
+E=${LEVER_EDGE:-1.2}
+study lever_s10 --edges "$E" --tag s10 --set settle.substeps=10
+study lever_s5x6 --edges "$E" --tag s5x6 --set settle.substeps=5 --set settle.iterations=6
+study lever_cheb --edges "$E" --tag cheb5x6 --set settle.substeps=5 --set settle.iterations=6 --set settle.chebyshev_rho=0.9
+study lever_skinned --edges "$E" --tag skinned --set "settle.start='skinned'"
+study lever_c2f --edges "$E" --tag c2f --set settle.coarse_edge_cm=2.6
+echo "levers end $(date -u +%T)" >> "$RES/stages.txt"; bundle
 fi
 wait
 echo "all done $(date -u +%T)" >> "$RES/stages.txt"

@@ -3,7 +3,11 @@
 feels it.
 
     python3 scripts/resolution_study.py --out DIR [--device cuda] [--edges 0,0.8,1.0,1.2,1.6,2.0] [--poses 256]
-        [--eval 64] [--repeat 16] [--set KEY=VALUE ...]
+        [--eval 64] [--repeat 16] [--common KEY=VALUE ...] [--set KEY=VALUE ...] [--tag NAME]
+
+`--common` edits every run; `--set` only the rows (a speed lever, e.g. `--set settle.substeps=5`), never the common
+eval set nor the reference (authored direct, the defaults), which `--tag NAME` runs then share: the rows of a tag
+go to DIR/edge_E_NAME and its tables to DIR/resolution_NAME.{json,md}.
 
 Per row: settle rate (poses/s of the settle, the card's), solver work (vertex-iterations per pose), balance (the
 p90-vertex force residual; the share of poses under settle.equilibrium_tol), (a) mean per-vertex distance on the
@@ -136,15 +140,19 @@ def _settle(out_dir: str, edits: list[str]) -> tuple[str, dict]:
     return h5, summary
 
 
-def write_tables(out: str, rows: list[dict], meta: dict) -> None:
-    with open(os.path.join(out, "resolution.json.part"), "w") as fh:
+def write_tables(out: str, rows: list[dict], meta: dict) -> str:
+    """resolution[_TAG].json and .md in `out`; returns the .md's path."""
+    stem = os.path.join(out, "resolution" + (f"_{meta['tag']}" if meta.get("tag") else ""))
+    with open(stem + ".json.part", "w") as fh:
         json.dump({"meta": meta, "rows": rows}, fh, indent=1)
-    os.replace(os.path.join(out, "resolution.json.part"), os.path.join(out, "resolution.json"))
+    os.replace(stem + ".json.part", stem + ".json")
     head = ("| sim edge (cm) | sim vertices | poses/s | vertex-it./pose | ok | balanced | residual p90 | "
             "(a) from direct (mm) | repeat noise (mm) | (b) model error mean / p95 (mm) | lowest (cm) | "
             "penetration p95 / max (cm) | strain p95 | projected (median, deepest cm) |")
-    lines = [f"device: {meta['device']}; {meta['poses']} poses a row (+ {meta['repeat']} repeats), common eval set "
-             f"{meta['eval']} poses settled authored-direct; edits: {' '.join(meta['edits']) or 'none'}", "", head,
+    lines = [f"device: {meta['device']} ({meta.get('card', '')}); {meta['poses']} poses a row (+ {meta['repeat']} "
+             f"repeats), common eval set {meta['eval']} poses settled authored-direct; every run: "
+             f"{' '.join(meta['common']) or 'defaults'}; the rows: {' '.join(meta['edits']) or 'no other edit'}", "",
+             head,
              "|" + " --- |" * (head.count("|") - 1)]
     for r in rows:
         m = r.get("model", {})
@@ -155,9 +163,10 @@ def write_tables(out: str, rows: list[dict], meta: dict) -> None:
             f"{r['repeat_mm']:.2f} | {m.get('mean_mm', float('nan')):.2f} / {m.get('p95_mm', float('nan')):.2f} | "
             f"{r['lowest_cm']:.2f} | {r['penetration_p95_cm']:.3f} / {r['penetration_max_cm']:.3f} | "
             f"{r['strain_p95']:.3f} | {r['projected_median']:.0f}, {r['projected_depth_max_cm']:.2f} |")
-    with open(os.path.join(out, "resolution.md.part"), "w") as fh:
+    with open(stem + ".md.part", "w") as fh:
         fh.write("\n".join(lines) + "\n")
-    os.replace(os.path.join(out, "resolution.md.part"), os.path.join(out, "resolution.md"))
+    os.replace(stem + ".md.part", stem + ".md")
+    return stem + ".md"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -168,14 +177,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--poses", type=int, default=256)
     ap.add_argument("--eval", type=int, default=64)
     ap.add_argument("--repeat", type=int, default=16)
-    ap.add_argument("--set", action="append", default=[], help="a config edit KEY=VALUE for every run (TOML value)")
+    ap.add_argument("--common", action="append", default=[], help="a config edit KEY=VALUE for every run (TOML)")
+    ap.add_argument("--set", action="append", default=[], help="a config edit KEY=VALUE for the rows only (TOML)")
+    ap.add_argument("--tag", default="", help="name of this set of rows (their folders and tables)")
     a = ap.parse_args(argv)
     edges = [float(e) for e in a.edges.split(",")]
-    if edges[0] != 0.0:
-        edges = [0.0] + [e for e in edges if e != 0.0]  # the authored-direct row is the reference of (a)
+    if a.set and not a.tag:
+        ap.error("--set (edits of the rows only) needs --tag NAME: the rows' folders must not be the reference's")
     os.makedirs(a.out, exist_ok=True)
-    common = [f"run.device='{a.device}'", "run.mode='production'", *a.set]
-    meta = {"device": a.device, "poses": a.poses, "eval": a.eval, "repeat": a.repeat, "edits": a.set}
+    common = [f"run.device='{a.device}'", "run.mode='production'", *a.common]
+    meta = {"device": a.device, "poses": a.poses, "eval": a.eval, "repeat": a.repeat, "common": a.common,
+            "edits": a.set, "tag": a.tag}
     try:
         import subprocess
 
@@ -187,14 +199,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"resolution study: common eval set ({a.eval} poses, authored direct)", flush=True)
     eval_h5, _ = _settle(os.path.join(a.out, "eval"), common + ["garment.sim_edge_cm=0", f"poses.count={a.eval}",
                                                                  f"poses.seed={EVAL_SEED}", "poses.repeat_count=0"])
+    sizes = [f"poses.count={a.poses}", f"poses.repeat_count={a.repeat}"]
+    ref_h5, _ = _settle(os.path.join(a.out, "edge_0"), common + ["garment.sim_edge_cm=0", *sizes])
     rows: list[dict] = []
-    ref_h5 = ""
+    md = ""
     for edge in edges:
         t0 = time.perf_counter()
-        folder = os.path.join(a.out, f"edge_{edge:g}")
-        h5, summary = _settle(folder, common + [f"garment.sim_edge_cm={edge}", f"poses.count={a.poses}",
-                                                f"poses.repeat_count={a.repeat}"])
-        ref_h5 = ref_h5 or h5
+        folder = os.path.join(a.out, f"edge_{edge:g}" + (f"_{a.tag}" if a.tag else ""))  # edge_0: the reference
+        h5, summary = _settle(folder, common + [f"garment.sim_edge_cm={edge}", *sizes, *a.set])
         row = {"edge_cm": edge, **_row_stats(h5, summary, tol), "from_direct_mm": _distance_mm(h5, ref_h5),
                "repeat_mm": _repeat_mm(h5)}
         try:
@@ -203,9 +215,9 @@ def main(argv: list[str] | None = None) -> int:
             row["model"] = {"error": f"{type(exc).__name__}: {exc}"}
         row["row_wall_s"] = time.perf_counter() - t0
         rows.append(row)
-        write_tables(a.out, rows, meta)
+        md = write_tables(a.out, rows, meta)
         print(f"  edge {edge:g}: {json.dumps(row)}", flush=True)
-    print(open(os.path.join(a.out, "resolution.md")).read())
+    print(open(md).read())
     return 0
 
 

@@ -4,7 +4,8 @@ The settle needs four things the engines do not offer publicly (Newton 1.8.0, Wa
 - VBD's per-vertex membrane + bending force (`accumulate_elasticity_force_and_hessian`) and its adjacency type,
   for the equilibrium residual (sim.equilibrium);
 - a hook after SolverVBD's initial guess (its private `_initialize_particles`) and the private buffers that guess
-  lives in, for the unbiased guess (sim.quasistatic);
+  lives in, for the unbiased guess (sim.quasistatic); and one after each particle iteration (its private
+  `_solve_particle_iteration`), for the Chebyshev acceleration of the iterations (sim.quasistatic);
 - SolverVBD's private `_init_body_particle_contact_state`, to size its per-contact state to the contact capacity
   (sim.settle);
 - whether Warp's runtime has started (`warp._src.context.runtime`), to start it quietly (sim.quiet_warp).
@@ -80,6 +81,13 @@ class VBDWithGuessHook(SolverVBD):
 
     def after_initial_guess(self, state_in, contacts, dt: float) -> None:
         """Override: runs after the guess is in state_in.particle_q."""
+
+    def _solve_particle_iteration(self, state_in, state_out, contacts, dt):
+        super()._solve_particle_iteration(state_in, state_out, contacts, dt)
+        self.after_particle_iteration(state_in)
+
+    def after_particle_iteration(self, state_in) -> None:
+        """Override: runs after each VBD iteration has updated state_in.particle_q (the step's iterate)."""
 
     def guess_buffers(self) -> tuple[wp.array, wp.array, wp.array]:
         """(positions at the step's start, the collision detection's reference positions, the displacement since

@@ -17,7 +17,7 @@ from .quality import edge_strain, judge, penetration, unique_edges
 from .settings import (LADDER_STEPS, ClothMaterial, ContactSettings, QualityThresholds, RetryPolicy,  # noqa: F401
                        SettleSettings, failure_kind, ladder_settings)
 from .settle import BatchSettler, PoseResult
-from .sim_mesh import DeliveredMesh
+from .sim_mesh import DeliveredMesh, project_out_of_capsules
 from .skinning import SkinWeights, inverse_lbs, lbs
 
 
@@ -180,8 +180,15 @@ class PoseSettler:
         """Start shapes and start body poses of a settle at full resolution all the way (as without a coarse
         stage): what every retry starts from."""
         if self.job.settings.start == "skinned":
+            # the skinned drape cuts into the body wherever LBS folds it (armpits, elbows): pushed out of the
+            # simulated capsules to the cloth's contact thickness first, or the contact springs fire it out (H200
+            # bench, unprojected: 22 of 32 poses failed, penetration p95 5.3 cm; CPU, projected onto the surface
+            # only: 3 of 4 exploded)
             m = self.character.skinning_matrices(rotations)
-            return lbs(self.job.drape, self.skin, m).astype(np.float32), rotations
+            skinned = lbs(self.job.drape, self.skin, m)
+            skinned = project_out_of_capsules(skinned, rotations, self.character, self.job.proxy_indices,
+                                              self.job.material.particle_radius)[0]
+            return skinned.astype(np.float32), rotations
         return self.job.drape, None
 
     def _coarse_starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

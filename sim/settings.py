@@ -64,6 +64,9 @@ class TimeStepping:
     fps: float = 60.0  # frames per simulated second; convergence is tested once per frame
     substeps: int = 20  # solver steps per frame (small steps: VBD's few iterations leave less sag bias)
     iterations: int = 3  # VBD iterations per step
+    # Chebyshev acceleration of each step's iterations (sim.quasistatic; the VBD paper's section 3.8): the estimated
+    # contraction per sweep, 0 < rho < 1; 0: off
+    chebyshev_rho: float = 0.0
     # velocity decay rate (1/s): each step multiplies velocities by exp(-rate dt), the same damping per second at
     # any substep count (a per-step factor damped 10 substeps half as much as 20). 12.06/s = 0.99 a step at 1/1200 s
     damping_rate: float = 12.06
@@ -84,7 +87,8 @@ class PosePath:
     stages: int = 1  # the pose is reached in this many steps, each brought to rest before the next
     stage_max_frames: int = 90  # an intermediate stage moves on after this many frames even if not at rest
     # "transition": start from the rest drape on the bind pose and move the body to the pose;
-    # "skinned": start from the rest drape skinned (LBS) into the pose, the body already there
+    # "skinned": start from the rest drape skinned (LBS) into the pose and pushed out of the simulated capsules,
+    # the body already there (no transition)
     start: str = "transition"
     # when VBD's guess drops g dt² (sim.quasistatic): "start" = from a pose's first step, so the path to the pose
     # has no dt-dependent sag either (friction kept part of it: H100, full shirt, the garment hung 1.2 cm lower with

@@ -115,7 +115,8 @@ class BatchSettler:
         # every length-like parameter is given explicitly: Newton's defaults assume metres
         self.solver = QuasiStaticVBD(model, iterations=settings.iterations, friction_epsilon=contact.friction_epsilon,
                                      integrate_with_external_rigid_solver=True,
-                                     particle_enable_tile_solve=settings.tile_solve, **kw)
+                                     particle_enable_tile_solve=settings.tile_solve,
+                                     chebyshev_rho=settings.chebyshev_rho, **kw)
         if capacity is not None and self.solver.body_particle_contact_penalty_k.shape[0] > capacity:
             size_body_contact_state(self.solver, capacity)  # its launches follow the capacity
         self.meter = ResidualMeter(model, self.solver, self.contacts, contact.stiffness, contact.friction, device)
@@ -159,6 +160,7 @@ class BatchSettler:
             raise ValueError("self-contact and tile solve are fixed when the solver is built; make a new BatchSettler")
         self.settings = settings
         self.solver.iterations = settings.iterations
+        self.solver.chebyshev_rho = float(settings.chebyshev_rho)
         self._apply_contact_scale()
         self._graph = None  # the captured frame depends on substeps, dt and the contact stiffness
 

@@ -17,7 +17,7 @@ from .skinning import SkinWeights
 
 # a projected vertex lands this far outside the capsule it was in (cm): on the surface, not a round-off inside it
 PROJECTION_CLEARANCE_CM = 1.0e-3
-PROJECTION_PASSES = 4  # capsules overlap at the joints: a vertex pushed out of one may sit in the next
+PROJECTION_PASSES = 8  # capsules overlap at the joints: a vertex pushed out of one may sit in the next
 
 
 @dataclass(frozen=True)
@@ -41,10 +41,11 @@ class DeliveredMesh:
 
 
 def project_out_of_capsules(positions: np.ndarray, rotations: np.ndarray, character: Character,
-                            proxy_indices: np.ndarray | None = None
+                            proxy_indices: np.ndarray | None = None, clearance_cm: float = PROJECTION_CLEARANCE_CM
                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(positions with every vertex inside a capsule moved radially onto its surface, vertices moved per pose,
-    deepest depth per pose before the move, cm). Non-finite poses are left as they are (counted 0, depth 0: the
+    """(positions with every vertex closer to a capsule's surface than `clearance_cm` (inside it, with the default)
+    moved radially to that distance outside it, vertices moved per pose, deepest depth per pose before the move,
+    cm; a start for the solver wants the cloth's contact thickness as clearance). Non-finite poses are left as they are (counted 0, depth 0: the
     cache's non_finite column tells them).
     The body-mesh pieces of an imported character are not projected (penetration still measures them)."""
     pa, pb, r = character.posed_proxies(rotations)
@@ -61,19 +62,22 @@ def project_out_of_capsules(positions: np.ndarray, rotations: np.ndarray, charac
         touched = np.zeros(len(x), dtype=bool)
         for p in range(PROJECTION_PASSES):
             axis, dist = _closest_axis_points(x, pa[i], pb[i])  # (P, C, 3), (P, C)
-            sdf = dist - r[None]
-            inside = np.flatnonzero(sdf.min(axis=1) < 0.0)
-            if p == 0 and len(inside):
-                depth[i] = float(-sdf[inside].min())
-            if len(inside) == 0:
+            deficit = clearance_cm - (dist - r[None])  # how far inside the clearance band of each capsule
+            bad = np.flatnonzero(deficit.max(axis=1) > PROJECTION_CLEARANCE_CM)
+            if p == 0 and len(bad):
+                depth[i] = max(0.0, float((deficit[bad] - clearance_cm).max()))
+            if len(bad) == 0:
                 break
-            k = np.argmin(sdf[inside], axis=1)  # the capsule it is deepest in
-            centre = axis[inside, k]
-            away = x[inside] - centre
-            length = np.linalg.norm(away, axis=1, keepdims=True)
-            away = np.where(length > 1e-9, away / np.maximum(length, 1e-9), np.array([0.0, 1.0, 0.0]))
-            x[inside] = centre + away * (r[k] + PROJECTION_CLEARANCE_CM)[:, None]
-            touched[inside] = True
+            # out along the deficit-weighted sum of the outward normals of every capsule it is too close to: one
+            # capsule puts it radially at the clearance; in the crease between two it leaves along the bisector
+            away = x[bad, None] - axis[bad]  # (B, C, 3)
+            length = np.maximum(dist[bad], 1e-9)[..., None]
+            w = np.clip(deficit[bad], 0.0, None)[..., None]
+            direction = (w * away / length).sum(axis=1)
+            norm = np.linalg.norm(direction, axis=1, keepdims=True)
+            direction = np.where(norm > 1e-9, direction / np.maximum(norm, 1e-9), np.array([0.0, 1.0, 0.0]))
+            x[bad] = x[bad] + direction * deficit[bad].max(axis=1, keepdims=True)
+            touched[bad] = True
         moved[i] = int(touched.sum())
     return out, moved, depth
 

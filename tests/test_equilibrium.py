@@ -221,3 +221,29 @@ def test_a_real_settle_stops_polishing_once_its_residual_stalls():
     assert capped.frames[0] - stalled.frames[0] > 80, (stalled.frames, capped.frames)
     moved_mm = 10.0 * np.linalg.norm(capped.positions[0] - stalled.positions[0], axis=1).mean()
     assert moved_mm < 1.0, moved_mm
+
+
+def test_chebyshev_acceleration_keeps_the_equilibrium_and_extrapolates_only_from_the_second_iteration():
+    """settle.chebyshev_rho (sim.quasistatic): one iteration a step is never extrapolated (omega_1 = 1: bit-identical
+    to the plain settle); three are (the hook runs: the shape differs). The accelerated settle ends balanced, and
+    a balanced plain result settled on with the acceleration stays where it is (the same fixed points; from the air
+    the two paths drape the square differently, 4.6 cm apart, both balanced). Fails when the hook stops running
+    inside Newton's step, when the first iteration is extrapolated, or when the blend moves the fixed points."""
+    from sim.quasistatic import chebyshev_omegas
+
+    assert chebyshev_omegas(0.9, 3)[0] == 1.0 and chebyshev_omegas(0.9, 3)[1] > 1.0
+    ch, v, f = _square_over_head()
+    one = dict(iterations=1, max_frames=3)
+    plain1, _ = _settle(ch, v, f, **one)
+    cheb1, _ = _settle(ch, v, f, chebyshev_rho=0.9, **one)
+    assert np.array_equal(plain1.positions, cheb1.positions)
+    plain3, _ = _settle(ch, v, f, max_frames=3)
+    cheb3, _ = _settle(ch, v, f, max_frames=3, chebyshev_rho=0.9)
+    assert np.abs(plain3.positions - cheb3.positions).max() > 1e-4
+    plain, _ = _settle(ch, v, f)
+    cheb, _ = _settle(ch, v, f, chebyshev_rho=0.9)
+    assert plain.converged and cheb.converged, (plain.failure, cheb.failure)
+    assert cheb.force_residual[0] < 0.1, cheb.force_residual
+    again, _ = _settle(ch, v, f, start=plain.positions[0], chebyshev_rho=0.9, max_frames=60)
+    assert again.converged, again.failure
+    assert np.linalg.norm(again.positions[0] - plain.positions[0], axis=1).mean() < 0.05  # cm

@@ -1,6 +1,6 @@
 """sim.newton_compat: the pins it checks are pyproject's, a mismatch is one line naming both versions, and the CLI
 stops on it with exit 2 before anything else can fail. (That each touch point still works on the pinned versions
-is tested where it is used: tests/test_equilibrium.py for the force functions and the guess hook,
+is tested where it is used: tests/test_equilibrium.py for the force functions and the guess and iteration hooks,
 tests/test_settle_integration.py for the contact capacity.)"""
 
 from __future__ import annotations

@@ -117,3 +117,41 @@ def test_a_run_on_its_own_simulation_mesh_delivers_the_authored_mesh(tmp_path):
         # the rest drape every delta refers to is the authored mesh's, near where it was authored
         shift = np.linalg.norm(g["rest_vertices"][...] - authored.vertices, axis=1)
         assert np.median(shift) < 3.0
+    # clothgen validate checks the embedding too: one that points past the simulated triangles is named
+    from pipeline.caches.validate import validate_cache
+
+    path = str(tmp_path / "dataset.h5")
+    assert validate_cache(path, usd=False) == []
+    with h5py.File(path, "r+") as f:
+        faces = f["garment/simulation/embedding_faces"]
+        faces[0] = len(f["garment/simulation/faces"]) + 5
+    assert any("embedding_faces index out of range" in p for p in validate_cache(path, usd=False))
+
+
+def test_a_skinned_start_is_pushed_out_of_the_body(character):
+    """settle.start = "skinned" (the warm start without a transition): LBS folds the rest drape into the body at
+    the armpits and elbows; the start handed to the settle lies outside every simulated capsule. Without the
+    projection the skinned drape of these poses starts centimetres inside (what made 22 of 32 benchmark poses fail
+    on a GPU)."""
+    import dataclasses
+
+    from conftest import TEST_GARMENT
+    from poses.sampler import sample_poses
+    from sim.garment import load_garment
+    from sim.pose_settler import PoseSettler
+    from sim.skinning import SkinWeights, lbs
+    from test_stability import FAST, _job
+
+    g = load_garment(TEST_GARMENT)
+    job = _job(character, g, dataclasses.replace(FAST, start="skinned"), worlds=1)
+    ps, _ = sample_poses(6, 3, ["spine1", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow"],
+                         character.bind_rotations)
+    raw = lbs(job.drape, SkinWeights(job.skin_indices, job.skin_weights), character.skinning_matrices(ps.rotations))
+    depth_raw = [-character.proxy_sdf(x, q).min() for x, q in zip(raw, ps.rotations)]
+    assert max(depth_raw) > 0.5, depth_raw  # the poses do fold it into the body
+    starts, start_rot = PoseSettler(job)._direct_starts(ps.rotations)
+    assert start_rot is ps.rotations
+    for x, q in zip(starts, ps.rotations):  # outside by the cloth's contact thickness: no contact fires it out
+        sdf = character.proxy_sdf(x.astype(np.float64), q)
+        assert sdf.min() > 0.0  # inside none (a vertex pinched between arm and chest may find no room for more)
+        assert np.mean(sdf > job.material.particle_radius - 1e-3) > 0.99

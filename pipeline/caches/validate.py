@@ -36,6 +36,19 @@ def validate_cache(path: str, usd: bool = True, chunk: int = 64) -> list[str]:
         need(st.skin_indices.min() >= 0 and st.skin_indices.max() < j, "skin joint index out of range")
         need(np.isfinite(st.rest_vertices).all() and np.isfinite(st.authored_vertices).all(),
              "rest drape or authored vertices not finite")
+        sim = st.simulation
+        if sim is not None:  # the mesh simulated and the embedding that carried every pose onto the garment
+            vs, fs = len(sim.authored_vertices), len(sim.faces)
+            need(sim.faces.min() >= 0 and sim.faces.max() < vs, "/garment/simulation/faces index out of range")
+            need(sim.embedding_faces.shape == (v,) and sim.embedding_weights.shape == (v, 3)
+                 and sim.embedding_offsets.shape in ((v,), (v, 3)),
+                 f"/garment/simulation: the embedding does not cover the garment's {v} vertices")
+            need(sim.embedding_faces.min() >= 0 and sim.embedding_faces.max() < fs,
+                 "/garment/simulation/embedding_faces index out of range")
+            need(np.allclose(sim.embedding_weights.sum(axis=1), 1.0, atol=1e-3),
+                 "/garment/simulation/embedding_weights do not sum to 1")
+            need(sim.rest_vertices.shape == (vs, 3) and np.isfinite(sim.rest_vertices).all(),
+                 "/garment/simulation/rest_vertices not (Vs, 3) finite")
         need(len(c.set_names) > 0, "no pose sets")
         for name in c.set_names:
             problems += [f"{path}: set {name!r}: {p}" for p in _check_set(c, name, v, j, chunk)]

@@ -165,6 +165,9 @@ def _status_markdown(set_name: str, i: int, st: dict, values, metric: str) -> st
              f"residual {st.get('residual_cm', 0):.4f} cm/frame",
              f"penetration {st.get('max_penetration_cm', 0):.3f} cm",
              f"strain max {st.get('max_strain', 0):.3f}, mean {st.get('mean_strain', 0):.4f}"]
+    if st.get("projected_vertices", 0):  # a simulation mesh: what the delivery pushed out of the body
+        lines.append(f"projected out of the body: {int(st['projected_vertices'])} vertices, deepest "
+                     f"{st.get('projected_depth_cm', 0):.2f} cm before")
     if values is not None:
         label, unit, _ = METRICS[metric]
         lines.append(f"{label}: max {np.max(values):.3g} {unit}, mean {np.mean(values):.3g} {unit}")
