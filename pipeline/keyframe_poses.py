@@ -21,7 +21,7 @@ def load_frames(paths: list[str], cfg: Config, out=None) -> Frames:
     rots, fidx, frames = [], [], []
     for i, p in enumerate(paths):
         try:
-            anim = load_animation(p, cfg.knn.up_axis, cfg.knn.keep_heading, cfg.knn.bvh_joint_map)
+            anim = load_animation(p, cfg.knn.up_axis, cfg.knn.keep_heading, cfg.knn.bvh_joint_map, "knn.up_axis")
         except AnimationError as exc:
             raise UserError(str(exc)) from exc
         print(f"  {p}: {len(anim)} frames at {anim.fps:g} fps", file=out)

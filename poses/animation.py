@@ -70,23 +70,58 @@ def remove_heading(root: np.ndarray) -> np.ndarray:
     return rot.canonical(rot.multiply(undo, root))
 
 
-def _finish(q: np.ndarray, path: str, up_axis: str, keep_heading: bool) -> np.ndarray:
+UPRIGHT_DEG = 30.0  # a body whose pelvis-to-head axis is further off vertical in most frames is lying down
+
+
+def tilt_deg(root: np.ndarray) -> np.ndarray:
+    """(T,) degrees between each frame's pelvis-to-head axis (the root's +Y, as in the SMPL T-pose) and +Y."""
+    up = rot.rotate(root, np.array([0.0, 1.0, 0.0]))
+    return np.degrees(np.arccos(np.clip(up[..., 1] / np.maximum(np.linalg.norm(up, axis=-1), 1e-12), -1.0, 1.0)))
+
+
+def _to_y_up(q: np.ndarray, path: str, up_axis: str) -> np.ndarray:
+    q = np.array(q, copy=True)
     if up_axis == "Z":
         q[:, 0] = rot.multiply(_z_up_to_y_up(), q[:, 0])
     elif up_axis != "Y":
         raise AnimationError(f"{path}: unknown up axis {up_axis!r} (use auto, Y or Z)")
+    return q
+
+
+def _finish(q: np.ndarray, path: str, up_axis: str, keep_heading: bool, auto: str = "",
+            notes: list[str] | None = None, up_key: str = "") -> np.ndarray:
+    """Y-up, heading removed unless kept. The body must stand: with `auto` (the format's default up axis, the
+    request being "auto") the other axis is taken when only it stands the body upright in most frames (a note
+    says so); a body lying with the axis asked for, or with both, is an error naming `up_key` (the config key)."""
+    axes = [auto, "Y" if auto == "Z" else "Z"] if auto else [up_axis]
+    tried = {}
+    for axis in axes:
+        y_up = _to_y_up(q, path, axis)
+        tried[axis] = float(np.median(tilt_deg(y_up[:, 0])))
+        if tried[axis] <= UPRIGHT_DEG:
+            if axis != axes[0] and notes is not None:
+                notes.append(f"up axis {axis} detected from the data: with {axes[0]} up the body would lie "
+                             f"{tried[axes[0]]:.0f} deg off upright (median over frames)")
+            break
+    else:
+        key = f" ({up_key})" if up_key else ""
+        said = ", ".join(f"{tried[a]:.0f} deg with {a} up" for a in tried)
+        other = "Y" if axes[0] == "Z" else "Z"
+        fix = (f"set its up axis{key} to {other}" if len(axes) == 1 else f"check its root rotations and up axis{key}")
+        raise AnimationError(f"{path}: the body is not upright: its pelvis-to-head axis is off vertical by {said} "
+                             f"(median over frames; a standing body: at most {UPRIGHT_DEG:g} deg): {fix}")
     if not keep_heading:
-        q[:, 0] = remove_heading(q[:, 0])
-    return rot.canonical(q)
+        y_up[:, 0] = remove_heading(y_up[:, 0])
+    return rot.canonical(y_up)
 
 
-def load_amass(path: str, up_axis: str = "auto", keep_heading: bool = False) -> Animation:
+def load_amass(path: str, up_axis: str = "auto", keep_heading: bool = False, up_key: str = "") -> Animation:
     """AMASS / SMPL layout: `poses` (T, 72|156|165) axis-angle in SMPL joint order, `trans`, a frame rate."""
     with _open_npz(path) as data:
-        return _amass_from(data, path, up_axis, keep_heading)
+        return _amass_from(data, path, up_axis, keep_heading, up_key)
 
 
-def _amass_from(data, path: str, up_axis: str, keep_heading: bool) -> Animation:
+def _amass_from(data, path: str, up_axis: str, keep_heading: bool, up_key: str = "") -> Animation:
     keys = set(data.files)
     unknown = keys - AMASS_USED - AMASS_IGNORED
     if unknown:
@@ -121,11 +156,12 @@ def _amass_from(data, path: str, up_axis: str, keep_heading: bool) -> Animation:
     if used == 22:
         notes.append(f"{n_src}-joint file: body joints used, fingers ignored")
     up = "Z" if up_axis == "auto" else up_axis.upper()
-    return Animation(_finish(q, path, up, keep_heading), fps, path, notes)
+    q = _finish(q, path, up, keep_heading, "Z" if up_axis == "auto" else "", notes, up_key)
+    return Animation(q, fps, path, notes)
 
 
 def load_bvh(path: str, joint_map: dict[str, str] | None = None, up_axis: str = "auto",
-             keep_heading: bool = False) -> Animation:
+             keep_heading: bool = False, up_key: str = "") -> Animation:
     """BVH facing +Z: SMPL world rotations are the BVH joints' world rotations, corrected per bone where the file's
     rest pose (its offsets) is not a T-pose (arms down, an A-pose: `_rest_corrections`).
 
@@ -188,7 +224,8 @@ def load_bvh(path: str, joint_map: dict[str, str] | None = None, up_axis: str = 
     notes = [f"unmapped joints kept at the T-pose relative to their parent: {', '.join(unmapped)}"] if unmapped else []
     notes += rest_notes
     up = "Y" if up_axis == "auto" else up_axis.upper()
-    return Animation(_finish(q, path, up, keep_heading), fps, path, notes)
+    return Animation(_finish(q, path, up, keep_heading, "Y" if up_axis == "auto" else "", notes, up_key), fps, path,
+                     notes)
 
 
 def limb_corrections(rest: np.ndarray, present: np.ndarray) -> tuple[np.ndarray, list[str]]:
@@ -273,17 +310,19 @@ def _open_npz(path: str):
 
 
 def load_animation(path: str, up_axis: str = "auto", keep_heading: bool = False,
-                   bvh_joint_map: dict[str, str] | None = None) -> Animation:
-    """Dispatch on the file: .bvh, AMASS .npz (has 'poses'), or a pose-set .npz (has 'rotations')."""
+                   bvh_joint_map: dict[str, str] | None = None, up_key: str = "") -> Animation:
+    """Dispatch on the file: .bvh, AMASS .npz (has 'poses'), or a pose-set .npz (has 'rotations'). A body that does
+    not stand upright with the up axis asked for stops with an error naming `up_key` (the caller's config key);
+    asked for "auto", the other axis is taken when only it stands the body up."""
     ext = os.path.splitext(path)[1].lower()
     if ext == ".bvh":
-        return load_bvh(path, bvh_joint_map, up_axis, keep_heading)
+        return load_bvh(path, bvh_joint_map, up_axis, keep_heading, up_key)
     if ext != ".npz":
         raise AnimationError(f"{path}: unsupported animation format {ext!r} (use .npz or .bvh)")
     with _open_npz(path) as data:
         keys = set(data.files)
     if "poses" in keys:
-        return load_amass(path, up_axis, keep_heading)
+        return load_amass(path, up_axis, keep_heading, up_key)
     if "rotations" in keys:
         try:
             ps = load_pose_set(path)

@@ -13,7 +13,7 @@ import numpy as np
 
 from .character import Character
 from .embedding import SurfaceEmbedding
-from .quality import edge_strain, judge, penetration, unique_edges
+from .quality import body_tilt_deg, edge_strain, judge, penetration, unique_edges
 from .settings import (LADDER_STEPS, ClothMaterial, ContactSettings, QualityThresholds, RetryPolicy,  # noqa: F401
                        SettleSettings, failure_kind, ladder_settings)
 from .settle import BatchSettler, PoseResult
@@ -126,7 +126,7 @@ def assess(results: list[PoseResult], rotations: np.ndarray, character: Characte
     slide = np.median(np.linalg.norm(deltas, axis=2), axis=1)
     force = np.array([r.force_residual for r in results])
     ok, reasons = judge(converged, frames, non_finite, pen, strain.max(axis=1), thresholds,
-                        [r.failure for r in results], slide, force if polished else None)
+                        [r.failure for r in results], slide, force if polished else None, body_tilt_deg(rotations))
     deltas[~ok] = 0.0  # a failed pose keeps its settled vertices (to look at) but holds no training data
     status = {
         "ok": ok, "converged": converged, "non_finite": non_finite, "frames": frames,

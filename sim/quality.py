@@ -16,6 +16,13 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
     return trimesh.Trimesh(vertices=np.zeros((int(faces.max()) + 1, 3)), faces=faces, process=False).edges_unique
 
 
+def body_tilt_deg(rotations: np.ndarray) -> np.ndarray:
+    """(N,) degrees between each pose's pelvis-to-head axis (the root's +Y, as in the T-pose) and the vertical."""
+    from poses.animation import tilt_deg
+
+    return tilt_deg(np.asarray(rotations)[:, 0])
+
+
 def penetration(positions: np.ndarray, rotations: np.ndarray, character: Character,
                 proxy_indices: np.ndarray | None = None) -> np.ndarray:
     """Deepest vertex inside the (simulated) proxies or the body-mesh pieces per pose, cm, >= 0."""
@@ -111,12 +118,14 @@ def edge_strain(positions: np.ndarray, authored: np.ndarray, edges: np.ndarray) 
 def judge(converged: np.ndarray, frames: np.ndarray, non_finite: np.ndarray, max_penetration: np.ndarray,
           max_strain: np.ndarray, thresholds: QualityThresholds, failures: list[str] | None = None,
           slide_cm: np.ndarray | None = None,
-          force_residual: np.ndarray | None = None) -> tuple[np.ndarray, list[str]]:
+          force_residual: np.ndarray | None = None,
+          body_tilt: np.ndarray | None = None) -> tuple[np.ndarray, list[str]]:
     """ok flag and a reason per pose ('' when ok), `kind: detail`; the first failing check names the reason.
 
     `failures` are the settle loop's own verdicts (explosion, oscillation, ...), which take precedence.
     `slide_cm`: per pose, the median distance of the settled garment from the skinned rest drape (rest space).
     `force_residual`: per pose, the net force / weight at the equilibrium-percentile vertex (None: not checked).
+    `body_tilt`: per pose, degrees the body's pelvis-to-head axis is off vertical (None: not checked).
     """
     ok = np.zeros(len(converged), dtype=bool)
     reasons = []
@@ -124,6 +133,8 @@ def judge(converged: np.ndarray, frames: np.ndarray, non_finite: np.ndarray, max
         f = failures[i] if failures is not None else ""
         if non_finite[i]:
             r = "non-finite: NaN/inf positions"
+        elif body_tilt is not None and body_tilt[i] > thresholds.max_body_tilt_deg:
+            r = f"not upright: the body lies {body_tilt[i]:.0f} deg off vertical > {thresholds.max_body_tilt_deg:g}"
         elif f:
             r = f
         elif not np.isfinite(max_strain[i]) or max_strain[i] > thresholds.max_strain:

@@ -196,10 +196,14 @@ class QualityThresholds:
     # is the known dt bias). Polished full shirt, 20 substeps: at most 0.55 over 32 poses (H100); CPU preview <= 0.1;
     # a pose that stopped polishing on the frame cap at 10 substeps: 5.1 (docs/benchmarks/equilibrium.json). 0: off
     max_force_residual: float = 2.0
+    # a pose whose body's pelvis-to-head axis is further than this off vertical is lying down (an animation read
+    # with the wrong up axis): never ok, whatever the cloth did (loading an animation already stops at 30 deg median)
+    max_body_tilt_deg: float = 60.0
 
 
 # what `judge` and the settle loop name a failure: the reason's text before the colon
-FAILURE_KINDS = ("non-finite", "explosion", "not converged", "unbalanced", "edge strain", "slid off", "penetration")
+FAILURE_KINDS = ("non-finite", "explosion", "not converged", "unbalanced", "edge strain", "slid off", "penetration",
+                 "not upright")
 
 
 def failure_kind(reason: str) -> str:

@@ -44,10 +44,10 @@ def project_out_of_capsules(positions: np.ndarray, rotations: np.ndarray, charac
                             proxy_indices: np.ndarray | None = None, clearance_cm: float = PROJECTION_CLEARANCE_CM
                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(positions with every vertex closer to a capsule's surface than `clearance_cm` (inside it, with the default)
-    moved radially to that distance outside it, vertices moved per pose, deepest depth per pose before the move,
-    cm; a start for the solver wants the cloth's contact thickness as clearance). Non-finite poses are left as they are (counted 0, depth 0: the
-    cache's non_finite column tells them).
-    The body-mesh pieces of an imported character are not projected (penetration still measures them)."""
+    moved out along the outward normals to that distance outside it, vertices moved per pose, deepest depth per
+    pose before the move, cm; a start for the solver wants the cloth's contact thickness as clearance). Non-finite
+    poses are left as they are (counted 0, depth 0: the cache's non_finite column tells them). The body-mesh pieces
+    of an imported character are not projected (penetration still measures them)."""
     pa, pb, r = character.posed_proxies(rotations)
     if proxy_indices is not None:
         pa, pb, r = pa[:, proxy_indices], pb[:, proxy_indices], r[proxy_indices]

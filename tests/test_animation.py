@@ -12,7 +12,9 @@ JOINTS = ["spine1", "spine2", "spine3", "neck", "left_collar", "right_collar", "
 
 
 def _random_rotations(n, rng, scale=0.4):
-    q = rot.from_rotvec(rng.normal(0, scale, (n, 24, 3)))
+    aa = rng.normal(0, scale, (n, 24, 3))
+    aa[:, 0] *= 0.5  # the root tilts as a standing body's does (loading stops on a body lying down)
+    q = rot.from_rotvec(aa)
     q[:, 0] = remove_heading(q[:, 0])  # what loading gives back
     return rot.canonical(q)
 
@@ -312,3 +314,56 @@ def test_pose_set_as_usd_skel_animation(tmp_path):
                         for q in rot_attr.Get(float(i))])
         assert np.abs(np.abs(np.sum(got * ps.rotations[i], axis=1)) - 1).max() < 1e-6
 
+
+
+def _amass(path, root_rotvec, trans, n=20, seed=0):
+    aa = np.random.default_rng(seed).normal(0, 0.15, (n, 72))
+    aa[:, :3] = root_rotvec
+    np.savez(path, poses=aa, trans=np.tile(trans, (n, 1)), mocap_framerate=np.float64(30))
+    return str(path)
+
+
+def test_a_y_up_amass_file_is_read_upright_or_named(tmp_path):
+    """Issue 40, item 2: an AMASS-layout file made Y-up (zero root orientation, the pelvis 0.9 m up in Y) read as
+    AMASS's Z-up laid every body 90 degrees off. Asked for "auto", the data's own up axis stands it up, with a note;
+    asked for Z, it stops with one line naming the key to set; a real Z-up file still loads as Z-up, no note; a
+    body lying with either axis stops. Fails without the upright check (the lying bodies loaded silently)."""
+    from poses.animation import tilt_deg
+
+    y_up = _amass(tmp_path / "y.npz", [0.0, 0.0, 0.0], [0.0, 0.9, 0.0])
+    anim = load_animation(y_up)
+    assert np.median(tilt_deg(anim.rotations[:, 0])) < 15.0
+    assert any("up axis Y detected" in n for n in anim.notes), anim.notes
+    lying_z = r"not upright.*off vertical by 90 deg with Z up.*set its up axis \(knn.up_axis\) to Y"
+    with pytest.raises(AnimationError, match=lying_z):
+        load_animation(y_up, up_axis="Z", up_key="knn.up_axis")
+    z_up = _amass(tmp_path / "z.npz", [np.pi / 2, 0.0, 0.0], [0.0, 0.0, 0.9])  # AMASS's own convention
+    anim = load_animation(z_up)
+    assert np.median(tilt_deg(anim.rotations[:, 0])) < 15.0 and not any("detected" in n for n in anim.notes)
+    lying = _amass(tmp_path / "side.npz", [0.0, 0.0, np.pi / 2], [0.0, 0.2, 0.0])  # on its side either way
+    with pytest.raises(AnimationError, match="not upright.*check its root rotations and up axis"):
+        load_animation(lying)
+
+
+def test_a_settled_pose_of_a_lying_body_is_never_ok():
+    """The same check on every settled pose (sim.pose_settler.assess): a garment that settled perfectly on a body
+    lying 90 degrees off vertical fails as `not upright`; the upright pose beside it passes. Fails when the verdict
+    stops looking at the body (a lying eval animation came out "ok, converged, penetration 0.000")."""
+    from sim.character import Character
+    from sim.pose_settler import assess
+    from sim.quality import QualityThresholds, unique_edges
+    from sim.settle import PoseResult
+    from sim.skinning import SkinWeights, compute_skin_weights
+    from meshes import grid_mesh
+
+    ch = Character()
+    v, f = grid_mesh(5, (-8.0, 8.0), (105.0, 121.0), z=14.0)  # a patch in front of the chest, clear of the body
+    skin = compute_skin_weights(v, f, ch)
+    q = np.tile(ch.bind_rotations, (2, 1, 1))
+    q[1, 0] = rot.from_rotvec([np.pi / 2, 0.0, 0.0])  # the whole body tipped over
+    results = [PoseResult(i, v.copy(), True, 10, 0.0, 0.0, False, 100, 0.1, force_residual=0.01)
+               for i in range(2)]
+    _, _, status, reasons = assess(results, q, ch, v, unique_edges(f), SkinWeights(skin.indices, skin.weights), v,
+                                   np.arange(len(ch.proxies)), QualityThresholds(max_slide_cm=1e9))
+    assert status["ok"].tolist() == [True, False], reasons
+    assert reasons[1].startswith("not upright: the body lies 90 deg"), reasons

@@ -101,12 +101,19 @@ def _setup(case: str, tmp) -> tuple[list[str], str | tuple[str, ...]]:
         return ["knn-poses", str(tmp / "a.npz"), "--out", f"{out}/k.npz"], "a.npz: not a readable .npz file"
     if case == "animation of one pose":  # KMeans returned copies of one frame and the command exited 0
         q = np.full((40, 72), 1e6)
+        q[:, :3] = [np.pi / 2, 0.0, 0.0]  # the root upright (Z-up, as AMASS): else "not upright" comes first
         np.savez(tmp / "still.npz", poses=q, trans=np.zeros((40, 3)), mocap_framerate=30.0)
         return (["knn-poses", str(tmp / "still.npz"), "--k", "4", "--out", f"{out}/k.npz"],
                 "still.npz: every frame is the same pose among the 40 frames, fewer than knn.k = 4")
     if case == "broken BVH":
         (tmp / "b.bvh").write_text("HIERARCHY\nROOT Hips\n{\n")
         return ["knn-poses", str(tmp / "b.bvh"), "--out", f"{out}/k.npz"], "b.bvh: not a readable BVH"
+    if case == "Y-up AMASS read as Z-up":  # issue 40 item 2: lying bodies passed every check
+        q = np.random.default_rng(0).normal(0, 0.1, (40, 72))
+        q[:, :3] = 0.0  # a zero root: upright only with Y up
+        np.savez(tmp / "yup.npz", poses=q, trans=np.tile([0.0, 0.9, 0.0], (40, 1)), mocap_framerate=30.0)
+        return (["knn-poses", str(tmp / "yup.npz"), "--k", "4", "--set", "knn.up_axis='Z'", "--out", f"{out}/k.npz"],
+                "yup.npz: the body is not upright: its pelvis-to-head axis is off vertical by 90 deg with Z up")
     if case == "K zero":
         from poses.walk import write_walk
 
@@ -155,7 +162,7 @@ CASES = ["missing garment", "empty garment", "binary garment", "unsupported garm
          "missing config", "wrong type", "negative seed", "negative count", "zero count", "zero substeps",
          "unknown solver", "unknown preset", "unknown device", "missing pose file", "garbage pose file",
          "out under a file", "out is a file", "out not writable", "h5 path is a directory", "missing animation",
-         "garbage animation", "animation of one pose", "broken BVH", "K zero", "K above the frame count",
+         "garbage animation", "animation of one pose", "Y-up AMASS read as Z-up", "broken BVH", "K zero", "K above the frame count",
          "missing cache", "truncated cache", "corrupted cache", "not a clothgen cache", "render a corrupted cache", "render a cache with damaged data",
          "render out is a directory", "view a missing cache", "coarse-to-fine mesh not coarser"]
 

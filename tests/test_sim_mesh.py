@@ -83,8 +83,8 @@ def test_vertices_inside_a_capsule_are_projected_onto_its_surface_and_counted():
 
 @pytest.mark.integration
 def test_a_run_on_its_own_simulation_mesh_delivers_the_authored_mesh(tmp_path):
-    """garment.sim_edge_cm: the test shirt (366 vertices) simulated on its 4 cm remesh (finer: a coarser one of this coarse shirt goes through the
-    body between its particles); the cache's garment, every
+    """garment.sim_edge_cm: the test shirt (366 vertices) simulated on its 4 cm remesh (finer: a coarser one of this
+    coarse shirt goes through the body between its particles); the cache's garment, every
     pose's vertices and deltas are the authored mesh's (its vertex count, order and triangles), the simulated
     mesh and the embedding are recorded beside it, and the delivered shapes are not torn by the embedding (edge
     strain of the delivered mesh) nor left inside the body. A run that wrote the simulated mesh, or carried it

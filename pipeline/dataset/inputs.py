@@ -133,7 +133,8 @@ def eval_pose_set(cfg: Config, character: Character) -> PoseSet:
 
     path = cfg.poses.eval_file
     try:
-        anim = load_animation(path, cfg.knn.up_axis, cfg.knn.keep_heading, cfg.knn.bvh_joint_map)
+        anim = load_animation(path, cfg.knn.up_axis, cfg.knn.keep_heading, cfg.knn.bvh_joint_map,
+                              "knn.up_axis")
     except AnimationError as exc:
         raise UserError(str(exc)) from exc
     pen = character.self_penetration(anim.rotations, character.proxy_pairs_to_check())
@@ -182,7 +183,7 @@ def sample_pose_set(cfg: Config, count: int, character: Character) -> PoseSet:
             for path in p.remix_files:
                 try:
                     frames.append(load_animation(path, cfg.knn.up_axis, cfg.knn.keep_heading,
-                                                 cfg.knn.bvh_joint_map).rotations)
+                                                 cfg.knn.bvh_joint_map, "knn.up_axis").rotations)
                 except AnimationError as exc:
                     raise UserError(str(exc)) from exc
             q, rejected = remix(np.concatenate(frames), pool, p.seed, reject=reject)
