@@ -49,6 +49,10 @@ class GarmentConfig:
     up_axis: str = "auto"  # auto (USD: stage upAxis; others: Y), Y, Z
     offset: list = field(default_factory=lambda: [0.0, 0.0, 0.0])  # cm, after conversion; or "auto" (see README)
     scale: float = 1.0  # uniform, about the mesh's bounding-box centre, before the offset
+    # the placement check in the bind pose: at most this share of vertices inside the body, none deeper than this
+    # (cm); the rest drape pushes such a garment out. Past either, the run stops and says what would place it
+    max_inside_fraction: float = 0.10
+    max_inside_depth_cm: float = 3.0
     preview_edge_cm: float = 2.6  # the preview's simulation mesh: an isotropic remesh with edges this long (cm)
     # production's simulation mesh (the particle distance, cm): the cloth is settled on an isotropic remesh of the
     # garment with edges this long and every output is carried onto the authored mesh (its vertex count and order);
@@ -395,6 +399,8 @@ def validate(cfg: Config) -> None:
         (cfg.garment.offset == "auto" or len(cfg.garment.offset) == 3,
          'garment.offset must be a list of 3 numbers or "auto"'),
         (cfg.garment.scale > 0, "garment.scale must be positive"),
+        (0 <= cfg.garment.max_inside_fraction <= 1, "garment.max_inside_fraction must be between 0 and 1"),
+        (cfg.garment.max_inside_depth_cm >= 0, "garment.max_inside_depth_cm must be >= 0"),
         (bool(cfg.output.name) and "/" not in cfg.output.name, "output.name must be a plain file name"),
         (cfg.knn.k > 0, f"knn.k must be positive, got {cfg.knn.k}"),
         (cfg.knn.n_init > 0, "knn.n_init must be positive"),

@@ -43,6 +43,7 @@ class SkinnedAsset:
     file_frame: np.ndarray = field(default_factory=lambda: np.eye(4))  # file coordinates -> project (cm, Y-up)
     # colliders stored in the file (hand-made physics capsules): (joint name, a (3,), b (3,), radius), bind pose
     colliders: list = field(default_factory=list)
+    up_axis: str = "Y"  # the file's axis taken as up (read_character's up_axis, or the file's own)
 
     @property
     def joint_positions(self) -> np.ndarray:
@@ -83,6 +84,7 @@ def read_character(path: str, units: str = "auto", up_axis: str = "auto") -> Ski
     if up not in ("Y", "Z"):
         raise CharacterFileError(f"{path}: unknown up axis {up_axis!r} (use auto, Y or Z)")
     _to_project_frame(asset, file_cm if units == "auto" else UNIT_TO_CM[units], up)
+    asset.up_axis = up
     _check(asset)
     return asset
 
@@ -167,10 +169,15 @@ def _read_gltf(path: str) -> tuple[SkinnedAsset, float, str]:
                                  f"version {version}, and a pre-2.0 `jointNames` skin is not read): re-export it as "
                                  f"glTF 2.0")
     if skin.inverseBindMatrices is None:  # the spec's default: identity, i.e. the joints' world matrices
-        bind = np.stack([world[n] for n in joint_nodes])
+        ibm = np.tile(np.eye(4), (len(joint_nodes), 1, 1))
     else:
-        ibm = read(skin.inverseBindMatrices).reshape(-1, 4, 4).transpose(0, 2, 1)  # column-major storage
-        bind = np.linalg.inv(ibm.astype(np.float64))
+        ibm = read(skin.inverseBindMatrices).reshape(-1, 4, 4).transpose(0, 2, 1).astype(np.float64)  # column-major
+        if len(ibm) < len(joint_nodes):
+            raise CharacterFileError(f"{path}: its skin has {len(joint_nodes)} joints but {len(ibm)} inverse bind "
+                                     f"matrices")
+        ibm = ibm[:len(joint_nodes)]  # the spec allows more
+    above = _bind_space_to_scene(np.stack([world[n] for n in joint_nodes]), ibm, world, parent_node, joint_nodes)
+    bind = above @ np.linalg.inv(ibm)
     names = [gltf.nodes[n].name or f"joint_{i}" for i, n in enumerate(joint_nodes)]
     index = {n: i for i, n in enumerate(joint_nodes)}
     parents = np.array([index.get(parent_node.get(n, -1), -1) for n in joint_nodes])
@@ -179,7 +186,9 @@ def _read_gltf(path: str) -> tuple[SkinnedAsset, float, str]:
     remap[order] = np.arange(len(order))
     asset = SkinnedAsset(path, [names[i] for i in order],
                          np.array([remap[parents[i]] if parents[i] >= 0 else -1 for i in order]), bind[order])
-    asset.colliders = _colliders_from(getattr(skin, "extras", None) or {}, path)
+    scale = float(np.cbrt(abs(np.linalg.det(above[:3, :3]))))
+    asset.colliders = [(n, above[:3, :3] @ a + above[:3, 3], above[:3, :3] @ b + above[:3, 3], r * scale)
+                       for n, a, b, r in _colliders_from(getattr(skin, "extras", None) or {}, path)]
     for n, node in enumerate(gltf.nodes):
         if node.mesh is None:
             continue
@@ -206,6 +215,7 @@ def _read_gltf(path: str) -> tuple[SkinnedAsset, float, str]:
                                              f", but the skin has {len(remap)} joints")
                 js.append(remap[joints])
                 ws.append(np.concatenate(w, axis=1).astype(np.float64))
+                v = v @ above[:3, :3].T + above[:3, 3]  # bind space -> the scene, as a viewer shows it at rest
             else:  # an unskinned mesh sits where its node puts it
                 v = v @ world[n][:3, :3].T + world[n][:3, 3]
             verts.append(v)
@@ -274,6 +284,28 @@ def _accessor(gltf, buffers: list[bytes], i: int, path: str) -> np.ndarray:
     if acc.normalized and np.issubdtype(dtype, np.integer):
         return out.astype(np.float64) / np.iinfo(dtype).max
     return out.squeeze(1) if width == 1 else out
+
+
+BIND_TOLERANCE = 1e-4  # relative: joints whose node world x inverse bind matrix agree this well share one
+
+
+def _bind_space_to_scene(joint_world: np.ndarray, ibm: np.ndarray, world: list[np.ndarray],
+                         parent_node: dict[int, int], joint_nodes: list[int]) -> np.ndarray:
+    """(4, 4): where the skinned mesh's bind space sits in the scene. A viewer draws a vertex at joint world x
+    inverse bind matrix x position; with the nodes at the bind pose that product is one matrix for every joint:
+    identity for most exporters, the node transform above the skeleton for others (CesiumMan's Z_UP node turns a
+    Z-up skeleton and mesh upright). Taking the inverse bind matrices alone laid such a file down. When the nodes
+    hold another pose, the products differ: the transform above the skeleton's root is taken."""
+    skin = joint_world @ ibm
+    tol = BIND_TOLERANCE * max(1.0, float(np.abs(skin[0]).max()))
+    if np.abs(skin - skin[0]).max() <= tol:
+        # identity for most files: kept exact, so the bind pose is the inverse bind matrices' to the last bit
+        return np.eye(4) if np.abs(skin[0] - np.eye(4)).max() <= tol else skin[0]
+    roots = [n for n in joint_nodes if parent_node.get(n) not in set(joint_nodes)]
+    above = {parent_node.get(n) for n in roots}
+    if len(above) == 1 and None not in above:
+        return world[above.pop()]
+    return np.eye(4)
 
 
 def _node_local(node) -> np.ndarray:

@@ -21,7 +21,9 @@ from poses.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
 from .character import Character
 from .proxies import Capsule, MeshCollider, capsule_from_bind, capsule_sdf
 
-MIN_VERTICES = 12  # a bone driving fewer vertices gets no collider
+MIN_VERTICES = 12  # a bone driving fewer vertices most gets its capsule from the vertices it shares, or its length
+SHARED_WEIGHT = 0.25  # ... the vertices it moves by this weight or more (merged with its neighbours' share)
+MOVES_WEIGHT = 0.1  # a bone moves the skin (and a garment whose weights come from it) where it weighs this much
 FLAT_ASPECT = 1.3  # section width / depth above which two side-by-side capsules replace one
 TAPER = 1.35  # radius ratio along the bone above which it is split in two
 POOR_FIT_CM = 1.5
@@ -37,6 +39,7 @@ class ColliderFit:
     max_gap_cm: float  # largest distance of the bone's surface outside its capsules
     max_overshoot_cm: float  # deepest a bone's surface point lies inside its capsules
     p90_error_cm: float
+    source: str = "own"  # own: its own vertices; shared: those it shares with neighbours; bone: its length
 
     @property
     def poor(self) -> bool:
@@ -44,7 +47,8 @@ class ColliderFit:
 
     def describe(self) -> str:
         verdict = "poor fit: character.body_mesh = poor adds the body surface here" if self.poor else "ok"
-        return (f"{self.bone}: {len(self.capsules)} capsule(s) on {self.vertices} vertices, max gap "
+        how = {"own": "", "shared": " shared with its neighbours", "bone": " along the bone"}[self.source]
+        return (f"{self.bone}: {len(self.capsules)} capsule(s) on {self.vertices} vertices{how}, max gap "
                 f"{self.max_gap_cm:.2f} cm, max overshoot {self.max_overshoot_cm:.2f} cm ({verdict})")
 
 
@@ -212,13 +216,21 @@ def fit_colliders(vertices: np.ndarray, faces: np.ndarray, indices: np.ndarray, 
     dominant = indices[np.arange(len(indices)), np.argmax(weights, axis=1)]
     fits = []
     for j in range(NUM_JOINTS):
-        sel = dominant == j
-        if sel.sum() < MIN_VERTICES:
-            continue
-        pts = vertices[sel]
-        frame = _frame(pts, _axis_hint(j, bind_pos))
-        caps = _capsules_for(pts, frame, percentile, capsules_per_bone)
-        if refine:
+        sel, source = dominant == j, "own"
+        share = np.where(indices == j, weights, 0.0).sum(axis=1)
+        if sel.sum() < MIN_VERTICES:  # a small bone (a wrist, a collar on a coarse skin): what it shares
+            sel, source = share >= SHARED_WEIGHT, "shared"
+        if sel.sum() < MIN_VERTICES:  # still too few to fit a section: a capsule along the bone
+            caps = _along_bone(j, bind_pos, vertices[share >= MOVES_WEIGHT], percentile)
+            if caps is None:
+                continue
+            sel, source = share >= MOVES_WEIGHT, "bone"
+            pts = vertices[sel]
+        else:
+            pts = vertices[sel]
+            frame = _frame(pts, _axis_hint(j, bind_pos))
+            caps = _capsules_for(pts, frame, percentile, capsules_per_bone)
+        if refine and source != "bone":
             others = vertices[~sel]
             caps = _refine(caps, pts, others)
             if len(caps) == 1 and capsules_per_bone >= 2 and _p90(caps, pts) > POOR_FIT_CM:
@@ -233,8 +245,30 @@ def fit_colliders(vertices: np.ndarray, faces: np.ndarray, indices: np.ndarray, 
         capsules = tuple(capsule_from_bind(f"{JOINT_NAMES[j]}_{k}", j, a, b, rad, bind.matrix[j])
                          for k, (a, b, rad) in enumerate(caps))
         fits.append(ColliderFit(JOINT_NAMES[j], int(sel.sum()), capsules, float(max(sdf.max(), 0.0)),
-                                float(max(-sdf.min(), 0.0)), float(np.percentile(np.abs(sdf), 90.0))))
+                                float(max(-sdf.min(), 0.0)), float(np.percentile(np.abs(sdf), 90.0)), source))
     return fits
+
+
+def _along_bone(j: int, bind_pos: np.ndarray, moved: np.ndarray, percentile: float) -> list[tuple] | None:
+    """One capsule from the joint to its child, as thick as the skin the bone moves (a low percentile of those
+    vertices' distances from the bone); None for a bone without a child or with almost no skin."""
+    axis = _axis_hint(j, bind_pos)
+    if axis is None or len(moved) < 3:
+        return None
+    a, b = bind_pos[j], bind_pos[j] + axis
+    r = float(np.percentile(capsule_sdf(moved, a[None], b[None], np.zeros(1))[:, 0], percentile))
+    return [(a, b, r)] if r > 0.1 else None
+
+
+def uncovered_bones(indices: np.ndarray, weights: np.ndarray, capsule_bones: set[int]) -> list[tuple[str, int]]:
+    """[(bone, vertices it moves)] for every bone that moves the skin (MOVES_WEIGHT) but has no capsule: a
+    garment whose weights come from the skin moves with it, and the cloth can pass through it there."""
+    out = []
+    for j in range(NUM_JOINTS):
+        moved = int((np.where(indices == j, weights, 0.0).sum(axis=1) >= MOVES_WEIGHT).sum())
+        if moved and j not in capsule_bones:
+            out.append((JOINT_NAMES[j], moved))
+    return out
 
 
 def mesh_colliders(vertices: np.ndarray, faces: np.ndarray, indices: np.ndarray, weights: np.ndarray,

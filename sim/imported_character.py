@@ -19,7 +19,7 @@ from poses.skeleton import JOINT_INDEX, JOINT_NAMES, NUM_JOINTS, PARENTS
 
 from .character import Character
 from .character_file import SkinnedAsset, SkinnedMesh
-from .collider_fit import ColliderFit, fit_colliders, mesh_colliders
+from .collider_fit import ColliderFit, fit_colliders, mesh_colliders, uncovered_bones
 from .proxies import Capsule, capsule_from_bind
 from poses.joint_map import JointMapError
 
@@ -45,6 +45,7 @@ class ImportedCharacter:
     missing: tuple[str, ...]  # pose-space joints no user joint maps to (held at the bind pose)
     held: tuple[str, ...]  # user joints with no map (held, following their mapped ancestor)
     notes: list[str] = field(default_factory=list)
+    uncovered: tuple[tuple[str, int], ...] = ()  # (bone, skin vertices it moves): bones with no capsule
 
     def collapse_weights(self, mesh: SkinnedMesh) -> tuple[np.ndarray, np.ndarray]:
         """The mesh's weights on the user's joints as weights on pose-space joints: (indices (V, 4), weights)."""
@@ -160,8 +161,7 @@ def import_character(asset: SkinnedAsset, body: SkinnedMesh, joint_map: dict[str
     if colliders == "file" and not asset.colliders:
         raise JointMapError(f"{asset.path}: character.colliders = file, but the file stores no colliders")
     stored = colliders != "fit" and bool(asset.colliders)
-    if not stored or body_mesh != "none":
-        idx, w = collapse_weights(body.joints, body.weights, follows)
+    idx, w = collapse_weights(body.joints, body.weights, follows)
     if stored:
         fits = []
         proxies = _stored_capsules(asset, follows, base)
@@ -187,7 +187,8 @@ def import_character(asset: SkinnedAsset, body: SkinnedMesh, joint_map: dict[str
                         asset.file_frame.copy())
     missing = tuple(JOINT_NAMES[j] for j in range(NUM_JOINTS) if not present[j])
     held = tuple(n for n, s in zip(asset.joint_names, smpl_index) if s < 0)
-    return ImportedCharacter(character, retarget, body, tuple(fits), missing, held, notes)
+    uncovered = tuple(uncovered_bones(idx, w, {c.bone for c in proxies} | {p.bone for p in pieces}))
+    return ImportedCharacter(character, retarget, body, tuple(fits), missing, held, notes, uncovered)
 
 
 def _stored_capsules(asset: SkinnedAsset, follows: np.ndarray, base: Character) -> tuple[Capsule, ...]:
@@ -202,6 +203,18 @@ def _stored_capsules(asset: SkinnedAsset, follows: np.ndarray, base: Character) 
         j = int(follows[index[joint]])
         out.append(capsule_from_bind(f"{JOINT_NAMES[j]}_{k}", j, a, b, r, bind[j]))
     return tuple(out)
+
+
+def bind_tilt_deg(asset: SkinnedAsset, joint_map: dict[str, str]) -> float | None:
+    """Degrees between the bind pose's pelvis-to-head axis (neck or upper spine when the skeleton has no head)
+    and +Y; None when the map names no pelvis or nothing above it."""
+    where = {smpl: asset.joint_positions[asset.joint_names.index(user)] for user, smpl in joint_map.items()}
+    top = next((where[k] for k in ("head", "neck", "spine3", "spine2") if k in where), None)
+    if "pelvis" not in where or top is None:
+        return None
+    axis = top - where["pelvis"]
+    norm = float(np.linalg.norm(axis))
+    return None if norm < 1e-6 else float(np.degrees(np.arccos(np.clip(axis[1] / norm, -1.0, 1.0))))
 
 
 def _facing_turn_from(asset: SkinnedAsset, smpl_index: np.ndarray) -> np.ndarray:

@@ -154,6 +154,35 @@ def _setup(case: str, tmp) -> tuple[list[str], str | tuple[str, ...]]:
         return ["render", "--cache", str(tmp / "c.h5"), "--out", f"{out}/s.png"], "s.png: the contact sheet would"
     if case == "view a missing cache":
         return ["view", "--cache", str(tmp / "none.h5")], "none.h5: cache file not found"
+    if case in ("character lying down", "pre-2.0 glTF skin"):
+        import json
+
+        from pipeline.caches.character_export import mannequin_asset, write_character
+        from sim.character import Character
+
+        asset = mannequin_asset(Character(), sections=6, max_edge_cm=8.0)
+        if case == "character lying down":  # a Z-up body in a file read as Y-up (glTF's axis)
+            z_up = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+            asset.bind_world[:, :3, :3] = z_up @ asset.bind_world[:, :3, :3]
+            asset.bind_world[:, :3, 3] = asset.bind_world[:, :3, 3] @ z_up.T
+            asset.meshes["body"].vertices = asset.meshes["body"].vertices @ z_up.T
+            asset.colliders = [(n, a @ z_up.T, b @ z_up.T, r) for n, a, b, r in asset.colliders]
+            write_character(asset, str(tmp / "lying.glb"))
+            return (ds + s(f"character.path='{tmp}/lying.glb'") + s("character.up_axis='Y'"),
+                    ("lying.glb: the body is not upright in its bind pose", "set character.up_axis = Z"))
+        write_character(asset, str(tmp / "old.gltf"))
+        doc = json.loads((tmp / "old.gltf").read_text())
+        doc["skins"][0]["jointNames"] = [doc["nodes"][n].get("name", "") for n in doc["skins"][0].pop("joints")]
+        (tmp / "old.gltf").write_text(json.dumps(doc))
+        return ds + s(f"character.path='{tmp}/old.gltf'"), "old.gltf: its skin lists no joints"
+    if case == "tube top inside the body":  # tighter than the chest at chest height: the hint must place it
+        ang = np.linspace(0, 2 * np.pi, 32, endpoint=False)
+        ring = np.stack([13.6 * np.cos(ang), np.zeros_like(ang), -5 + 11.6 * np.sin(ang)], axis=1)
+        v = np.concatenate([ring + [0.0, y, 0.0] for y in np.linspace(122.0, 134.0, 4)])
+        f = [[r * 32 + a, r * 32 + (a + 1) % 32, (r + 1) * 32 + a] for r in range(3) for a in range(32)]
+        _obj(tmp / "tube.obj", v, f)
+        return (ds + s(f"garment.path='{tmp}/tube.obj'") + s("garment.units='cm'"),
+                ("tube.obj: the garment starts inside the body", "garment.max_inside_fraction", "garment.scale = "))
     raise AssertionError(case)
 
 
@@ -164,7 +193,8 @@ CASES = ["missing garment", "empty garment", "binary garment", "unsupported garm
          "out under a file", "out is a file", "out not writable", "h5 path is a directory", "missing animation",
          "garbage animation", "animation of one pose", "Y-up AMASS read as Z-up", "broken BVH", "K zero", "K above the frame count",
          "missing cache", "truncated cache", "corrupted cache", "not a clothgen cache", "render a corrupted cache", "render a cache with damaged data",
-         "render out is a directory", "view a missing cache", "coarse-to-fine mesh not coarser"]
+         "render out is a directory", "view a missing cache", "coarse-to-fine mesh not coarser",
+         "character lying down", "pre-2.0 glTF skin", "tube top inside the body"]
 
 
 @pytest.mark.parametrize("case", CASES)

@@ -108,6 +108,47 @@ def test_resume_keeps_finished_poses_and_never_drops_another_runs_partial_unaske
     CacheWriter(path, "fp3", {}, _static()).close()  # nothing settled in it: replaced without asking
 
 
+def test_a_done_pose_that_does_not_read_back_is_settled_again(tmp_path):
+    """A .partial an older clothgen wrote on a full disk: poses marked done whose vertices never reached the file
+    (all zero) or whose chunk fails its checksum. Resumed, they are no longer done, so the run settles them again
+    instead of failing at its end on every rerun. Fails when resume trusts the done flags."""
+    path = str(tmp_path / "c.h5")
+    w = CacheWriter(path, "fp1", {}, _static())
+    w.create_set("random", np.tile([0, 0, 0, 1.0], (4, 24, 1)), {})
+    w.write_poses("random", np.arange(3), np.ones((3, 30, 3)), np.ones((3, 30, 3)), _status(3), ["", "", ""])
+    w.close()
+    with h5py.File(path + ".partial", "a") as f:
+        f["sets/random/vertices"][1] = 0.0  # the lost write
+        info = f["sets/random/deltas"].id.get_chunk_info(2)
+    with open(path + ".partial", "r+b") as fh:  # a damaged chunk
+        fh.seek(info.byte_offset)
+        fh.write(bytes(info.size // 2))
+    w2 = CacheWriter(path, "fp1", {}, _static())
+    assert w2.resumed and w2.redone == 2
+    assert list(w2.done_mask("random")) == [True, False, False, False]
+    w2.close()
+
+
+def test_a_batch_that_may_not_fit_on_the_disk_is_not_written(tmp_path, monkeypatch):
+    """Before a batch is written, the free space is checked: a write cut short by a full disk can leave HDF5's own
+    bookkeeping half written. Fails when the check is dropped (the batch would be written here)."""
+    import os
+
+    path = str(tmp_path / "c.h5")
+    w = CacheWriter(path, "fp1", {}, _static())
+    w.create_set("random", np.tile([0, 0, 0, 1.0], (2, 24, 1)), {})
+    real = os.statvfs
+
+    class Full:
+        f_bavail, f_frsize = 10, 4096
+
+    monkeypatch.setattr(os, "statvfs", lambda p: Full() if os.path.samefile(p, tmp_path) else real(p))
+    with pytest.raises(CacheWriteError, match=r"c\.h5\.partial: the disk is full \(0\.04 MB free; the next 2 poses "):
+        w.write_poses("random", np.arange(2), np.ones((2, 30, 3)), np.ones((2, 30, 3)), _status(2), ["", ""])
+    assert not w.done_mask("random").any() and not np.any(w.file["sets/random/vertices"][...])
+    w.close()
+
+
 def test_an_unreadable_partial_is_moved_aside_not_deleted(tmp_path):
     path = str(tmp_path / "c.h5")
     with open(path + ".partial", "wb") as f:
@@ -212,3 +253,25 @@ def test_compare_caches_measures_two_runs_on_the_poses_ok_in_both(tmp_path):
     c = cache("c", 0.0, [True, True, True], other)
     with pytest.raises(UserError, match="other poses"):
         cc.compare(a, c)
+
+
+def test_the_summary_rate_counts_only_poses_whose_time_was_recorded(tmp_path):
+    """A run cut short writes its poses but not its time: after the resume the rate was all poses over the last
+    run's seconds (too fast), a cache without a time printed `nan poses/s`, and retries' seconds summed over
+    worker processes could exceed the settle time. Fails when the rate divides poses the time does not cover."""
+    from pipeline.dataset.summary import format_summary, summarize_status
+
+    path = str(tmp_path / "c.h5")
+    w = CacheWriter(path, "fp1", {}, _static())
+    w.create_set("random", np.tile([0, 0, 0, 1.0], (4, 24, 1)), {})
+    st = {**_status(4), "retry_vertex_iterations": np.full(4, 1.0), "vertex_iterations": np.full(4, 3.0),
+          "coarse_vertex_iterations": np.zeros(4), "non_finite": np.zeros(4, dtype=bool)}
+    w.write_poses("random", np.arange(4), np.ones((4, 30, 3)), np.ones((4, 30, 3)), st, [""] * 4)
+    w.finish()
+    text = format_summary(summarize_status(path))
+    assert "settle time not recorded" in text and "nan" not in text
+    assert "retries 25 % of it" in text  # of the solver work: a share that cannot pass the whole
+    with h5py.File(path, "a") as f:  # the resumed run settled 2 poses in 10 s; the first run was cut short
+        f["sets/random"].attrs.update({"settle_wall_s": 10.0, "settle_poses": 2, "retry_wall_s": 30.0})
+    text = format_summary(summarize_status(path))
+    assert "settle 10.0 s = 0.20 poses/s (2 of 4 poses: the runs that recorded their time)" in text, text

@@ -114,6 +114,36 @@ def test_fitted_tube_has_its_radius_and_a_poor_fit_is_reported():
     assert bad.poor and "poor fit" in bad.describe()
 
 
+def test_every_bone_that_moves_the_skin_gets_a_collider_or_is_listed():
+    """A coarse skin leaves small bones few vertices of their own (a glTF sample had 6 bones under MIN_VERTICES:
+    no collider, and the run said nothing). A collar whose vertices are mostly shared gets a capsule fitted on
+    the shared ones; a forearm down to 6 vertices gets one along the bone, as thick as its skin; a hand of 4
+    vertices (a leaf: no child joint to run a capsule to) is listed as uncovered. Fails when small bones are skipped
+    silently again."""
+    from sim.collider_fit import uncovered_bones
+
+    ch = Character()
+    asset = mannequin_asset(ch, np.zeros((3, 3)), np.array([[0, 1, 2]]), None)
+    body = asset.meshes["body"]
+    idx, w = body.joints.copy(), body.weights.copy()
+    own = lambda name: np.flatnonzero(idx[:, 0] == JOINT_INDEX[name])
+    collar, elbow, wrist = own("left_collar"), own("left_elbow"), own("left_wrist")
+    assert len(collar) > 20 and len(elbow) > 20 and len(wrist) > 20
+    idx[collar[5:], :2] = [JOINT_INDEX["spine3"], JOINT_INDEX["left_collar"]]
+    w[collar[5:], :2] = [0.7, 0.3]
+    idx[elbow[6:], 0] = JOINT_INDEX["left_shoulder"]
+    idx[wrist[:4], 0] = JOINT_INDEX["left_hand"]  # the mannequin's hand capsule hangs on the wrist
+    fits = {f.bone: f for f in fit_colliders(body.vertices, body.faces, idx, w, ch, refine=False)}
+    assert fits["left_collar"].source == "shared" and fits["left_collar"].vertices == len(collar)
+    assert fits["left_elbow"].source == "bone" and "along the bone" in fits["left_elbow"].describe()
+    (cap,) = fits["left_elbow"].capsules
+    true = next(c for c in ch.proxies if c.name == "forearm_l")
+    assert abs(cap.radius - true.radius) < 0.3 * true.radius, (cap.radius, true.radius)
+    assert "left_hand" not in fits
+    bones = {c.bone for f in fits.values() for c in f.capsules}
+    assert uncovered_bones(idx, w, bones) == [("left_hand", 4)]
+
+
 def test_weights_collapse_onto_the_followed_joint():
     follows = np.array([0, 3, 3, 9])  # user joints 1 and 2 both follow pose-space joint 3
     idx, w = collapse_weights(np.array([[1, 2, 3, 0]]), np.array([[0.4, 0.3, 0.2, 0.1]]), follows)
@@ -156,6 +186,61 @@ def test_a_character_facing_away_is_turned_round(mannequin):
     present = [j for j, n in enumerate(JOINT_NAMES) if n not in imp.missing]
     assert np.abs(imp.character.tpose_joints[present] - ch.tpose_joints[present]).max() < 1e-6
     assert any("turned" in n for n in imp.notes)
+
+
+def test_the_node_transform_above_the_skeleton_stands_the_character_up(mannequin, tmp_path):
+    """CesiumMan's layout (Khronos glTF samples): skeleton and mesh authored Z-up, inverse bind matrices relative
+    to a root node `Z_UP` whose matrix turns the scene Y-up, as a viewer shows it. The reader applies what the
+    nodes put above the bind space (it took the inverse bind matrices alone: the body lay on its back and the run
+    blamed the garment's units). Fails when the node transform is ignored."""
+    import json
+
+    _, asset = mannequin
+    z_up = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # Y-up -> Z-up: (x, y, z) -> (x, -z, y)
+    bw = asset.bind_world.copy()
+    bw[:, :3, :3] = z_up @ bw[:, :3, :3]
+    bw[:, :3, 3] = bw[:, :3, 3] @ z_up.T
+    meshes = {k: SkinnedMesh(k, m.vertices @ z_up.T, m.faces, m.joints, m.weights) for k, m in asset.meshes.items()}
+    lying = SkinnedAsset("z", list(asset.joint_names), asset.parents, bw, meshes)
+    lying.colliders = [(n, a @ z_up.T, b @ z_up.T, r) for n, a, b, r in asset.colliders]
+    path = tmp_path / "zup.gltf"
+    write_character(lying, str(path))
+    doc = json.loads(path.read_text())
+    root = doc["scenes"][0]["nodes"][0]
+    turn = np.eye(4)
+    turn[:3, :3] = z_up.T  # Z-up -> Y-up
+    doc["nodes"].append({"name": "Z_UP", "children": [root], "matrix": turn.T.ravel().tolist()})
+    doc["scenes"][0]["nodes"][0] = len(doc["nodes"]) - 1
+    path.write_text(json.dumps(doc))
+    back = read_character(str(path))
+    order = [asset.joint_names.index(n) for n in back.joint_names]
+    assert np.abs(back.joint_positions - asset.joint_positions[order]).max() < 1e-3
+    assert np.abs(back.meshes["body"].vertices - asset.meshes["body"].vertices).max() < 1e-3
+    assert np.abs(back.colliders[0][1] - asset.colliders[0][1]).max() < 1e-3
+
+
+def test_a_character_lying_down_stops_with_the_key_to_set(mannequin, tmp_path):
+    """A Z-up file read as Y-up (glTF's own axis): one line naming character.up_axis, not a garment error later."""
+    from pipeline.dataset.character import load_character
+
+    _, asset = mannequin
+    z_up = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+    bw = asset.bind_world.copy()
+    bw[:, :3, :3] = z_up @ bw[:, :3, :3]
+    bw[:, :3, 3] = bw[:, :3, 3] @ z_up.T
+    meshes = {k: SkinnedMesh(k, m.vertices @ z_up.T, m.faces, m.joints, m.weights) for k, m in asset.meshes.items()}
+    path = str(tmp_path / "lying.glb")
+    lying = SkinnedAsset("z", list(asset.joint_names), asset.parents, bw, meshes)
+    lying.colliders = [(n, a @ z_up.T, b @ z_up.T, r) for n, a, b, r in asset.colliders]  # stored: no fit to wait for
+    write_character(lying, path)
+    cfg = lambda up: load_config(None, [("character.path", path), ("character.body", "body"),
+                                        ("character.up_axis", up)])
+    with pytest.raises(UserError, match=r"lying.glb: the body is not upright in its bind pose: pelvis-to-head 9\d deg "
+                                        r"off \+Y with Y up .*; set character.up_axis = Z"):
+        load_character(cfg("Y"))
+    run = load_character(cfg("auto"))  # auto: the axis that stands it up, said in the header
+    assert any("up axis Z detected" in line for line in run.describe())
+    assert np.abs(run.character.tpose_joints - load_character(cfg("Z")).character.tpose_joints).max() < 1e-6
 
 
 def _write_bad(tmp_path, asset, name):

@@ -1,6 +1,5 @@
 """End to end on CPU: config -> poses -> rest drape -> settle -> HDF5 + USD, resumable and deterministic."""
 
-import errno
 import os
 
 import h5py
@@ -251,27 +250,36 @@ def test_rest_drape_is_cached_by_content(tmp_path, monkeypatch, character):
     assert rest_drape(start, g, character, "cpu")[1]["cached"]
 
 
-def test_disk_full_stops_cleanly_and_resumes(tmp_path, monkeypatch, preview_run):
+def test_a_write_the_file_system_refuses_stops_cleanly_and_resumes(tmp_path, preview_run):
+    """A real failed write, not a mocked one: the run is a child process whose files may not grow past a size
+    (RLIMIT_FSIZE: the kernel refuses the write with EFBIG, as a full disk refuses it with ENOSPC, at a byte the
+    free-space check cannot see). The run ends with one line and exit 2 (it once marked the refused poses done
+    with zero vertices, printed h5py tracebacks and crashed with a segfault), and the same command resumes to the
+    uninterrupted run's bytes. Fails when a refused write is marked done or the error escapes as a traceback."""
+    import resource
+    import signal
+    import subprocess
+    import sys
+
+    from conftest import FAST_DATASET
+
     ref_dir, _ = preview_run
-    real = hdf5.CacheWriter._write_poses
-    calls = []
+    limit = os.path.getsize(ref_dir / "dataset.h5") - 6000  # the last batch's poses do not fit
 
-    def full_disk(self, name, indices, *a, **k):
-        calls.append(list(indices))
-        if indices[0] >= 2:  # the second batch's first pose meets a full disk half way through its writes
-            self.file[f"sets/{name}/vertices"][indices[0]] = np.ones_like(self.file[f"sets/{name}/vertices"][0])
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        return real(self, name, indices, *a, **k)
+    def small_files():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
-    monkeypatch.setattr(hdf5.CacheWriter, "_write_poses", full_disk)
-    with pytest.raises(UserError, match=r"dataset.h5.partial: writing 1 pose of set 'random' failed \(No space"):
-        dataset.run_dataset(_cfg(tmp_path, extra=["output.usd=false"]), show_progress=False)
-    assert not (tmp_path / "dataset.h5").exists()
-    with h5py.File(tmp_path / "dataset.h5.partial", "r") as f:
-        done = f["sets/random/status/done"][...]
-    assert done.tolist() == [True, True, False, False]  # the failed batch is not marked done
-    monkeypatch.setattr(hdf5.CacheWriter, "_write_poses", real)
-    dataset.run_dataset(_cfg(tmp_path, extra=["output.usd=false"]), show_progress=False)
+    args = [a for kv in FAST_DATASET + [f"output.dir='{tmp_path}'", "output.usd=false"] for a in ("--set", kv)]
+    cmd = [sys.executable, "-m", "pipeline", "dataset", "--config", "configs/tshirt.toml", "--no-progress", *args]
+    run = subprocess.run(cmd, capture_output=True, text=True, preexec_fn=small_files, timeout=600, check=False)
+    assert run.returncode == 2, run.stderr[-2000:]
+    assert "Traceback" not in run.stderr and run.stderr.count("\n") == 1, run.stderr[-2000:]
+    assert "dataset.h5.partial: writing" in run.stderr and "(File too large)" in run.stderr, run.stderr
+    assert (tmp_path / "dataset.h5.partial").exists() and not (tmp_path / "dataset.h5").exists()
+    settled = []
+    dataset.run_dataset(_cfg(tmp_path, extra=["output.usd=false"]), show_progress=False, on_poses=settled.append)
+    assert 0 < sum(settled) < 4  # the poses written before the refusal are kept (not all settled again)
     with CacheReader(str(tmp_path / "dataset.h5")) as a, CacheReader(str(ref_dir / "dataset.h5")) as b:
         assert np.array_equal(a.vertices("random", slice(None)), b.vertices("random", slice(None)))
         assert np.array_equal(a.deltas("random", slice(None)), b.deltas("random", slice(None)))

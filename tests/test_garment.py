@@ -139,6 +139,40 @@ def test_placement_errors_name_the_body_parts_and_the_fix(character, shirt, tmp_
         plan_run(load_config(None, [f"garment.path='{small}'", "garment.units='cm'", *base]))
 
 
+def test_a_tube_top_too_tight_for_its_height_gets_a_placement_that_is_accepted(tmp_path):
+    """A tube top authored at chest height, tighter than the chest: no small move clears it, a larger one down to
+    the waist almost does (a local search stalled near no move, and the hint said nothing clears it while a move
+    and a scale that the check accepts existed). The hint's numbers, applied, must pass the placement check; the
+    check's limits are settings (garment.max_inside_fraction / _depth_cm). Fails when the hint proposes a
+    placement the check refuses, or when the limits are not read."""
+    import re
+
+    from pipeline.config import load_config
+    from pipeline.dataset.run import plan_run
+    from pipeline.errors import UserError
+
+    ang = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+    ring = np.stack([13.6 * np.cos(ang), np.zeros_like(ang), -5 + 11.6 * np.sin(ang)], axis=1)
+    v = np.concatenate([ring + [0.0, y, 0.0] for y in np.linspace(122.0, 134.0, 7)])
+    n = len(ang)
+    f = [[r * n + a, r * n + (a + 1) % n, (r + 1) * n + a] for r in range(6) for a in range(n)]
+    f += [[r * n + (a + 1) % n, (r + 1) * n + (a + 1) % n, (r + 1) * n + a] for r in range(6) for a in range(n)]
+    path = tmp_path / "tube_top.obj"
+    _write_obj(path, v, np.array(f))
+    base = [f"garment.path='{path}'", "garment.units='cm'", "run.device='cpu'", "run.mode='production'",
+            "poses.count=2"]
+    with pytest.raises(UserError, match=r"tube_top.obj: the garment starts inside the body \(\d+ % of its vertices, "
+                                        r"deepest [\d.]+ cm; garment.max_inside_fraction = 0.1") as err:
+        plan_run(load_config(None, base))
+    found = re.search(r"garment.scale = ([\d.]+) with garment.offset = \[([-\d.]+), ([-\d.]+), ([-\d.]+)\]",
+                      str(err.value))
+    assert found, str(err.value)
+    scale, *offset = map(float, found.groups())
+    assert 1.0 < scale <= 1.3 and offset[1] < -3.0  # bigger, and down towards the narrower waist
+    plan_run(load_config(None, base + [f"garment.scale={scale}", f"garment.offset={offset}"]))  # accepted
+    plan_run(load_config(None, base + ["garment.max_inside_fraction=0.8", "garment.max_inside_depth_cm=4.0"]))
+
+
 def test_auto_offset_places_a_shifted_garment(character, shirt, tmp_path):
     from pipeline.config import load_config
     from pipeline.dataset.inputs import load_authored_garment
@@ -150,7 +184,7 @@ def test_auto_offset_places_a_shifted_garment(character, shirt, tmp_path):
                                                  "garment.offset='auto'"]))
     fit = garment_fit(character, g.vertices)
     assert fit.max_depth_cm == 0.0 and fit.median_gap_cm < 3.0
-    assert any(n.startswith("garment.offset = auto: moved by") for n in g.notes)
+    assert any(n.startswith("garment.offset = auto: moved by") and "translations within" in n for n in g.notes)
     # the move is small: about the shift, not a jump to somewhere else that also clears
     assert np.linalg.norm(g.vertices.mean(axis=0) - shirt.vertices.mean(axis=0)) < 3.0
 

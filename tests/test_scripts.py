@@ -131,3 +131,25 @@ def test_resolution_study_tables_from_finished_rows(tmp_path):
     assert direct["mean_mm"] < noisy["mean_mm"], (direct, noisy)
     table = (out / "resolution.md").read_text()
     assert "| authored |" in table and "| 4 |" in table
+
+
+def test_third_party_characters_reports_each_file(tmp_path):
+    """third_party_characters.py (issue 40; the Khronos samples need the network, so here the exported mannequin
+    and a mesh without a skin stand in): one row per file, `ok (planned)` with the character's header lines for a
+    good one, the one line the run stops with for a bad one. Fails when a file is skipped or a stop escapes as a
+    traceback."""
+    import trimesh
+
+    chars = tmp_path / "chars"
+    chars.mkdir()
+    r = _run("-m", "pipeline", "export-character", "--out", str(chars / "mannequin.glb"), "--names", "mixamo",
+             "--no-garment")
+    assert r.returncode == 0, r.stderr
+    trimesh.creation.box().export(chars / "box.glb")
+    r = _run("scripts/third_party_characters.py", "--dir", str(chars), "--out", str(tmp_path / "out"))
+    assert r.returncode == 0, r.stderr[-2000:]
+    rows = {line.split("|")[1].strip(): line.split("|")[3].strip() for line in r.stdout.splitlines()
+            if line.startswith("| ") and line.split("|")[1].strip().endswith(".glb")}
+    assert rows["mannequin.glb"] == "ok (planned)", r.stdout
+    assert rows["box.glb"].startswith("stopped:") and "no skin" in rows["box.glb"], r.stdout
+    assert "names mapped by 'mixamo'" in r.stdout

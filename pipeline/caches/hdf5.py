@@ -7,8 +7,10 @@ renamed to its final name. Schema: docs/CACHE.md.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import re
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -21,6 +23,7 @@ from pipeline.errors import UserError
 SCHEMA = "clothgen.cache"
 SCHEMA_VERSION = 6
 READABLE_VERSIONS = (3, 4, 5, 6)  # an older readable cache reads as one whose newer status columns are zero
+SPACE_MARGIN = 1 << 20  # bytes a batch's write may need beyond its poses' data (HDF5 metadata, status columns)
 REASON_LEN = 64
 LADDER_LEN = 48
 STATUS_FIELDS = {
@@ -61,9 +64,14 @@ def _writing(path: str, what: str) -> Iterator[None]:
     try:
         yield
     except OSError as exc:
-        why = exc.strerror or str(exc)
-        raise CacheWriteError(f"{path}: writing {what} failed ({why}); the poses written before are kept: free "
+        raise CacheWriteError(f"{path}: writing {what} failed ({_os_reason(exc)}); the poses written before are kept: free "
                               f"space (or fix the disk) and run the same command again to resume") from exc
+
+
+def _os_reason(exc: OSError) -> str:
+    """One line for an OSError: HDF5's file-driver errors spread the system's message over several lines."""
+    found = re.search(r"error message = '([^']*)'", str(exc))
+    return found.group(1) if found else (exc.strerror or " ".join(str(exc).split()))
 
 
 @contextmanager
@@ -201,6 +209,21 @@ def _checked_dataset(group: h5py.Group, name: str, data=None, **kw) -> h5py.Data
     return group.create_dataset(name, data=data, **kw)
 
 
+def _extend_truncated(path: str) -> bool:
+    """A write refused by a full disk can leave the file shorter than the end HDF5 had allocated (it wrote its
+    bookkeeping, not the data): HDF5 then refuses to open it ("truncated file"). Zeros up to that end make it open
+    again; a chunk that lay there fails its checksum and its pose, never marked done, is settled again."""
+    try:
+        h5py.File(path, "r").close()
+        return False
+    except OSError as exc:
+        found = re.search(r"truncated file: eof = (\d+),.*stored_eof = (\d+)", str(exc))
+        if not found or int(found.group(2)) <= int(found.group(1)):
+            return False
+    os.truncate(path, int(found.group(2)))  # extends with zeros
+    return True
+
+
 def finished_fingerprint(path: str) -> str | None:
     """The fingerprint of the finished cache at `path`; None when there is none, or no readable cache there."""
     if not os.path.isfile(path):
@@ -228,6 +251,7 @@ class CacheWriter:
         self.partial = path + ".partial"
         self.fingerprint = fingerprint
         self.set_aside = ""
+        self.extended = False
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         self.resumed = False
         if not restart and os.path.exists(path) and finished_fingerprint(path) != fingerprint:
@@ -236,6 +260,8 @@ class CacheWriter:
                 f"from this run's, or it is no readable cache); it is kept. Write this run elsewhere (--out, --name), "
                 f"or replace it with --restart (once the new cache is complete)")
         if os.path.exists(self.partial):
+            with _writing(self.partial, "the end the file's allocation records"):
+                self.extended = _extend_truncated(self.partial)
             try:
                 with h5py.File(self.partial, "r") as f:
                     same = f.attrs.get("fingerprint") == fingerprint and "garment" in f
@@ -256,9 +282,12 @@ class CacheWriter:
                     f"clothgen version differ from this run's). Resume it with the settings that started it, or "
                     f"start over with --restart (it is deleted), or move it away")
         try:
-            self.file = h5py.File(self.partial, "a")
+            # no chunk cache: a pose's chunk goes to the file in the write itself, so a full disk fails that
+            # write (h5py reported a failed eviction only as an ignored exception, and the pose was marked done)
+            self.file = h5py.File(self.partial, "a", rdcc_nbytes=0)
         except OSError as exc:
             raise CacheWriteError(f"{self.partial}: cannot create the cache ({exc.strerror or exc})") from exc
+        self.redone = self._undo_lost_poses() if self.resumed else 0
         if not self.resumed:
             self.file.attrs["schema"] = SCHEMA
             self.file.attrs["schema_version"] = SCHEMA_VERSION
@@ -343,19 +372,56 @@ class CacheWriter:
     def done_mask(self, name: str) -> np.ndarray:
         return self.file[f"sets/{name}/status/done"][...].astype(bool)
 
+    def _undo_lost_poses(self) -> int:
+        """Resumed: clear `done` on every pose whose data does not read back (a checksum error, or vertices all
+        zero: a write an older clothgen lost to a full disk), so this run settles it again. Returns how many."""
+        lost = 0
+        for name in self.file.get("sets", {}):
+            g = self.file[f"sets/{name}"]
+            done = g["status/done"][...].astype(bool)
+            bad = np.zeros(len(done), dtype=bool)
+            for i in np.flatnonzero(done):
+                try:
+                    bad[i] = not np.any(g["vertices"][i] != 0)
+                    g["deltas"][i]
+                except OSError:
+                    bad[i] = True
+            if bad.any():
+                with _writing(self.partial, f"the done flags of set {name!r}"):
+                    g["status/done"][...] = done & ~bad
+                    self._sync()
+                lost += int(bad.sum())
+        return lost
+
+    def _check_space(self, poses: int) -> None:
+        """Stop before a batch whose data may not fit on the disk: a write cut short by a full disk can leave
+        HDF5's own bookkeeping half written."""
+        v = self.file["garment/rest_vertices"].shape[0]
+        need = 2 * poses * v * 3 * 4 + SPACE_MARGIN  # vertices + deltas uncompressed, and the file's metadata
+        st = os.statvfs(os.path.dirname(os.path.abspath(self.partial)))
+        free = st.f_bavail * st.f_frsize
+        if free < need:
+            raise CacheWriteError(
+                f"{self.partial}: the disk is full ({free / 1e6:.2f} MB free; the next {poses} pose"
+                f"{'s' if poses != 1 else ''} need up to {need / 1e6:.2f} MB); the poses written before are kept: "
+                f"free space and run the same command again to resume")
+
     def write_poses(self, name: str, indices: np.ndarray, vertices: np.ndarray, deltas: np.ndarray,
                     status: dict[str, np.ndarray], reasons: list[str], ladder: list[str] | None = None) -> None:
         """Write settled poses (sorted indices) and flush, so a crash keeps them. The `done` flags are written
         last: a pose whose data did not reach the disk is never marked done."""
+        self._check_space(len(indices))
         with _writing(self.partial, f"{len(indices)} pose{'s' if len(indices) != 1 else ''} of set {name!r}"):
             self._write_poses(name, indices, vertices, deltas, status, reasons, ladder)
 
     def _write_poses(self, name: str, indices: np.ndarray, vertices: np.ndarray, deltas: np.ndarray,
                      status: dict[str, np.ndarray], reasons: list[str], ladder: list[str] | None) -> None:
         g = self.file[f"sets/{name}"]
+        dv, dd = g["vertices"], g["deltas"]
+        v32, d32 = vertices.astype(np.float32), deltas.astype(np.float32)
         for row, i in enumerate(indices):
-            g["vertices"][i] = vertices[row].astype(np.float32)
-            g["deltas"][i] = deltas[row].astype(np.float32)
+            dv[i] = v32[row]
+            dd[i] = d32[row]
         st = g["status"]
         for key, values in status.items():
             col = st[key][...]
@@ -367,11 +433,19 @@ class CacheWriter:
         lad = st["ladder"][...]
         lad[indices] = [x.encode()[:LADDER_LEN] for x in (ladder or ["base"] * len(indices))]
         st["ladder"][...] = lad
-        self.file.flush()  # the data first ...
+        self._sync()  # the data first, on the disk and read back ...
+        for row, i in enumerate(indices):
+            if not (np.array_equal(dv[i], v32[row], equal_nan=True) and np.array_equal(dd[i], d32[row], equal_nan=True)):
+                raise OSError(errno.EIO, f"pose {i} does not read back as written")
         done = st["done"][...]
         done[indices] = True
         st["done"][...] = done
+        self._sync()
+
+    def _sync(self) -> None:
+        """HDF5's buffers to the file, and the file to the disk (a flush alone leaves it in the OS's cache)."""
         self.file.flush()
+        os.fsync(self.file.id.get_vfd_handle())
 
     def set_attrs(self, attrs: dict, group: str | None = None) -> None:
         with _writing(self.partial, "attributes"):
@@ -381,8 +455,13 @@ class CacheWriter:
             self.file.flush()
 
     def close(self) -> None:
+        """Close the file; after a failed write HDF5 may fail to close it (it extends the file to its allocated end
+        first): the error that stopped the run is the one to report, and a resume re-checks what reached the disk."""
         if self.file.id.valid:
-            self.file.close()
+            try:
+                self.file.close()
+            except (OSError, RuntimeError):
+                pass
 
     def finish(self) -> str:
         """Close, verify, and move the complete cache to its final name (replacing an older one atomically). A

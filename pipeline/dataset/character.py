@@ -14,7 +14,8 @@ from pipeline.errors import UserError
 from sim.character import Character
 from sim.character_file import CharacterFileError, read_character
 from sim.garment import Garment, GarmentError, validate_and_repair
-from sim.imported_character import ImportedCharacter, import_character
+from poses.animation import UPRIGHT_DEG
+from sim.imported_character import ImportedCharacter, bind_tilt_deg, import_character
 from poses.joint_map import JointMapError, resolve_joint_map
 from sim.skinning import SkinWeights
 
@@ -40,7 +41,10 @@ class RunCharacter:
         if imp.missing:
             lines.append(f"character: pose-space joints the skeleton lacks (held): {', '.join(imp.missing)}")
         lines += [f"character: {n}" for n in imp.notes]
-        lines += [f"character collider {f.describe()}" for f in imp.fits if f.poor]
+        lines += [f"character collider {f.describe()}" for f in imp.fits if f.poor or f.source != "own"]
+        if imp.uncovered:
+            lines.append(f"character: NO collider on bones that move the skin (the cloth can pass through them "
+                         f"there): {', '.join(f'{b} ({n} vertices)' for b, n in imp.uncovered)}")
         return lines
 
 
@@ -58,10 +62,13 @@ def _load(path: str, body: str, garment: str, units: str, up_axis: str, preset: 
     try:
         asset = read_character(path, units, up_axis)
         mapping, used = resolve_joint_map(asset.joint_names, preset, dict(joint_map), path)
+        asset, note = _upright(asset, mapping, path, units, up_axis)
         imported = import_character(asset, asset.mesh(body, "body", garment), mapping, capsules, percentile,
                                     colliders, body_mesh)
     except (CharacterFileError, JointMapError) as exc:
         raise UserError(str(exc)) from exc
+    if note:
+        imported.notes.append(note)
     needed = [j for j in pose_joints if j in imported.missing]
     if needed:
         raise UserError(f"{path}: poses.joints needs {', '.join(needed)}, which no joint of the skeleton maps to "
@@ -73,6 +80,25 @@ def _load(path: str, body: str, garment: str, units: str, up_axis: str, preset: 
     except CharacterFileError as exc:
         raise UserError(str(exc)) from exc
     return RunCharacter(imported.character, imported, used, *_welded_garment(path, mesh, imported))
+
+
+def _upright(asset, mapping: dict, path: str, units: str, up_axis: str) -> tuple:
+    """(asset, note): a body that does not stand upright in its bind pose is read again with the other up axis
+    when `character.up_axis` is auto and that stands it up (said in the note); otherwise one line naming the key
+    (a lying body once passed to the garment checks, which blamed garment.units)."""
+    tilt = bind_tilt_deg(asset, mapping)
+    if tilt is None or tilt <= UPRIGHT_DEG:
+        return asset, ""
+    other = "Z" if asset.up_axis == "Y" else "Y"
+    if up_axis == "auto":
+        alt = read_character(path, units, other)
+        alt_tilt = bind_tilt_deg(alt, mapping)
+        if alt_tilt is not None and alt_tilt <= UPRIGHT_DEG:
+            return alt, (f"up axis {other} detected from the bind pose: with {asset.up_axis} up the body would "
+                         f"lie {tilt:.0f} deg off upright")
+    raise UserError(f"{path}: the body is not upright in its bind pose: pelvis-to-head {tilt:.0f} deg off +Y with "
+                    f"{asset.up_axis} up (a standing body: at most {UPRIGHT_DEG:g} deg); set character.up_axis = "
+                    f"{other}")
 
 
 def _welded_garment(path: str, mesh, imported: ImportedCharacter) -> tuple[Garment, SkinWeights | None]:

@@ -14,7 +14,7 @@ from poses.poseset import PoseSet
 from poses.sampler import sample_poses
 from sim.character import Character
 from sim.garment import Garment, GarmentError, load_garment, remesh_isotropic
-from sim.placement import clearing_offset, clearing_scale, garment_fit
+from sim.placement import clearing_scale, garment_fit, search_offset
 
 from pipeline.config import Config
 from pipeline.dataset.character import character_garment, load_character
@@ -57,9 +57,11 @@ def load_authored_garment(cfg: Config, preview_edge_cm: float = 0.0) -> Garment:
         authored = load_garment(g.path, prim=g.prim or None, units=g.units, up_axis=g.up_axis,
                                 offset=(0.0, 0.0, 0.0) if auto else tuple(g.offset), scale=g.scale)
         if auto:
-            t, fit = clearing_offset(load_character(cfg).character, authored.vertices)
-            note = (f"garment.offset = auto: moved by [{t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}] cm (deepest vertex "
-                    f"inside the body now {fit.max_depth_cm:.2f} cm, median gap {fit.median_gap_cm:.1f} cm)")
+            found = search_offset(load_character(cfg).character, authored.vertices)
+            t, fit = found.offset, found.fit
+            note = (f"garment.offset = auto: moved by [{t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}] cm, the best of "
+                    f"{found.searched()} ({100 * fit.inside_fraction:.1f} % of vertices inside the body now, deepest "
+                    f"{fit.max_depth_cm:.2f} cm; median gap {fit.median_gap_cm:.1f} cm)")
             authored = dataclasses.replace(authored, vertices=authored.vertices + t, notes=authored.notes + [note])
         return remesh_isotropic(authored, preview_edge_cm) if preview_edge_cm > 0 else authored
     except GarmentError as exc:
@@ -76,12 +78,15 @@ def material_warnings(cfg: Config) -> list[str]:
     return out
 
 
-def check_fit(character: Character, garment: Garment, offset=(0.0, 0.0, 0.0)) -> None:
-    """The garment must sit on the character in the bind pose: not metres away, not deep inside. When it does not,
-    say which body parts it cuts and what offset (or scale) would place it (`offset`: the one it was loaded with)."""
+def check_fit(character: Character, garment: Garment, offset=(0.0, 0.0, 0.0), max_inside: float = 0.10,
+              max_depth_cm: float = 3.0) -> None:
+    """The garment must sit on the character in the bind pose: not metres away, not deep inside (at most
+    `max_inside` of its vertices, none deeper than `max_depth_cm`: garment.max_inside_fraction / _depth_cm). When
+    it does not, say which body parts it cuts and what offset (or scale) would place it (`offset`: the one it was
+    loaded with)."""
     fit = garment_fit(character, garment.vertices)
     far = fit.median_gap_cm > 15.0
-    if not far and fit.inside_fraction <= 0.10 and fit.max_depth_cm <= 3.0:
+    if not far and _accepted(fit, max_inside, max_depth_cm):
         if fit.inside_fraction > 0:
             log.warning("%s: %.1f %% of the garment starts inside the body (%s); the rest drape pushes it out",
                         garment.source, 100 * fit.inside_fraction, fit.describe())
@@ -90,24 +95,42 @@ def check_fit(character: Character, garment: Garment, offset=(0.0, 0.0, 0.0)) ->
         problem = (f"the garment does not sit on the character (median distance {fit.median_gap_cm:.1f} cm from "
                    f"the body in the bind pose)")
     else:
-        problem = (f"the garment starts inside the body ({100 * fit.inside_fraction:.0f} % of its vertices): it "
-                   f"cuts {fit.describe()}")
-    raise UserError(f"{garment.source}: {problem}; {_placement_hint(character, garment, offset)}")
+        problem = (f"the garment starts inside the body ({100 * fit.inside_fraction:.0f} % of its vertices, "
+                   f"deepest {fit.max_depth_cm:.1f} cm; garment.max_inside_fraction = {max_inside:g}, "
+                   f"garment.max_inside_depth_cm = {max_depth_cm:g}): it cuts {fit.describe()}")
+    hint = _placement_hint(character, garment, offset, max_inside, max_depth_cm)
+    raise UserError(f"{garment.source}: {problem}; {hint}")
 
 
-def _placement_hint(character: Character, garment: Garment, offset) -> str:
+def _accepted(fit, max_inside: float, max_depth_cm: float) -> bool:
+    return fit.inside_fraction <= max_inside and fit.max_depth_cm <= max_depth_cm
+
+
+def _offset_text(base: np.ndarray, t: np.ndarray) -> str:
+    return "[" + ", ".join(f"{c:.1f}".replace("-0.0", "0.0") for c in base + t) + "]"
+
+
+def _placement_hint(character: Character, garment: Garment, offset, max_inside: float, max_depth_cm: float) -> str:
+    """What would place the garment: a translation that clears the body; else a scale that does; else the best
+    translation found when the placement check accepts it; else what was searched."""
     base = np.zeros(3) if offset == "auto" else np.asarray(offset, dtype=np.float64)
-    t, after = clearing_offset(character, garment.vertices)
-    if after.max_depth_cm == 0.0 and after.median_gap_cm <= 15.0:
-        x, y, z = (f"{c:.1f}".replace("-0.0", "0.0") for c in base + t)
-        return (f"garment.offset = [{x}, {y}, {z}] would clear it (or garment.offset = \"auto\"); also "
-                f"check garment.units and garment.up_axis")
+    found = search_offset(character, garment.vertices)
+    if found.clear:
+        return (f"garment.offset = {_offset_text(base, found.offset)} would clear it (or garment.offset = \"auto\"); "
+                f"also check garment.units and garment.up_axis")
     scaled = clearing_scale(character, garment.vertices)
     if scaled is not None:
         return (f"no translation clears it, the garment is small for the character: garment.scale = {scaled[0]:g} "
-                f"with garment.offset = \"auto\" would (the built-in mannequin's measures: README, Conventions); "
-                f"also check garment.units")
-    return "no translation or scale up to 1.3 clears it: check garment.units, garment.up_axis and the mesh"
+                f"with garment.offset = {_offset_text(base, scaled[1].offset)} would (the built-in mannequin's "
+                f"measures: README, Conventions); also check garment.units")
+    fit = found.fit
+    if fit.median_gap_cm <= 15.0 and _accepted(fit, max_inside, max_depth_cm):
+        return (f"no translation or scale up to 1.3 clears it, but garment.offset = {_offset_text(base, found.offset)} "
+                f"leaves {100 * fit.inside_fraction:.1f} % of it inside, at most {fit.max_depth_cm:.1f} cm deep, "
+                f"which the check accepts (the rest drape pushes it out)")
+    return (f"nothing found places it: {found.searched()} and scales up to 1.3 (the best leaves "
+            f"{100 * fit.inside_fraction:.0f} % inside, {fit.max_depth_cm:.1f} cm deep): check garment.units, "
+            f"garment.up_axis and the mesh")
 
 
 def repeat_pose_set(random: PoseSet, count: int) -> PoseSet | None:

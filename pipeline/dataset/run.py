@@ -109,7 +109,8 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
     garment_skin = None
     if cfg.character.garment:
         _, garment_skin = character_garment(cfg, run_character)
-    check_fit(character, garment, cfg.garment.offset)
+    check_fit(character, garment, cfg.garment.offset, cfg.garment.max_inside_fraction,
+              cfg.garment.max_inside_depth_cm)
     for w in material_warnings(cfg):
         log.warning("%s: %s", cfg.source, w)
     sets: dict[str, PoseSet] = {}
@@ -243,6 +244,9 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
     # before the cache is opened: a bad coarse_edge_cm stops the run with nothing written
     coarse = coarse_stage(cfg, g, character, plan, out) if cfg.settle.coarse_edge_cm > 0 else None
     writer = CacheWriter(plan.h5_path, cache_fp, attrs, restart=restart)
+    if writer.extended:
+        print(f"  note: {writer.partial} was cut short by a refused write (a full disk?): extended to the end HDF5 "
+              f"had allocated", file=out)
     if writer.set_aside:
         print(f"  note: {writer.partial} was unreadable (a crash mid-write?): moved to {writer.set_aside}, "
               f"starting over", file=out)
@@ -252,6 +256,9 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
             drape_status = with_static.drape_status
             scene = json.loads(writer.file["garment"].attrs["scene_plan"])
             print(f"  resuming {writer.partial}", file=out)
+            if writer.redone:
+                print(f"  note: {writer.redone} pose{'s' if writer.redone != 1 else ''} marked done did not read "
+                      f"back (lost to a full disk?): settled again", file=out)
         else:
             rest, drape_status = rest_drape(cfg, g, character, plan.device)
             check_drape(cfg, g, drape_status)
@@ -462,7 +469,9 @@ def _settle_sets(writer: CacheWriter, sets: dict[str, PoseSet], job: SettleJob, 
     for name in names:
         attrs = writer.file[f"sets/{name}"].attrs
         share = todo[name] / sum(todo.values())
+        # a run cut short records no time: the poses it settled stay out of the rate (settle_poses) as well
         writer.set_attrs({"settle_wall_s": float(attrs.get("settle_wall_s", 0.0)) + wall * share,
+                          "settle_poses": int(attrs.get("settle_poses", 0)) + todo[name],
                           "retry_wall_s": float(attrs.get("retry_wall_s", 0.0)) + retry_s[name]},
                          group=f"sets/{name}")
 

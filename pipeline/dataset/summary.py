@@ -48,9 +48,23 @@ def summarize_status(h5_path: str) -> dict:
                 "projected_depth_cm": pct(st["projected_depth_cm"][fin]),
                 "settle_wall_s": float(cache.set_attrs(name).get("settle_wall_s", 0.0)),
                 "retry_wall_s": float(cache.set_attrs(name).get("retry_wall_s", 0.0)),
+                # poses settled by the runs whose time settle_wall_s holds (a run cut short records neither)
+                "settle_poses": int(cache.set_attrs(name).get("settle_poses", n)),
             }
         out["startup_s"] = float(cache.file.attrs.get("startup_s", float("nan")))
     return out
+
+
+def _rate(d: dict) -> str:
+    """The settle rate, from the runs that recorded their time (a resumed run's poses over its own time only:
+    the poses a run cut short settled are not divided by a time it never wrote). Retries' seconds are summed over
+    the worker processes, so with several they can exceed the wall time: the solver-work share is the one to read."""
+    poses, wall = d.get("settle_poses", d["poses"]), d["settle_wall_s"]
+    if wall <= 0 or poses <= 0:
+        return "settle time not recorded (the runs that settled these poses were cut short)"
+    extra = f" ({poses} of {d['poses']} poses: the runs that recorded their time)" if poses != d["poses"] else ""
+    return (f"settle {wall:.1f} s = {poses / wall:.2f} poses/s{extra}, retries {d['retry_wall_s']:.1f} s of worker "
+            f"time")
 
 
 def format_summary(s: dict) -> str:
@@ -63,9 +77,12 @@ def format_summary(s: dict) -> str:
         for reason, count in sorted(d["reasons"].items(), key=lambda kv: -kv[1]):
             lines.append(f"  failed: {count} x {reason}")
         p, m = d["penetration_cm"], d["max_strain"]
-        lines.append(f"  penetration (cm, per-pose max): p50 {p[50]:.3f}  p95 {p[95]:.3f}  max {p[100]:.3f}")
-        lines.append(f"  edge strain (per-pose max):     p50 {m[50]:.3f}  p95 {m[95]:.3f}  max {m[100]:.3f}; "
-                     f"mean |strain| {d['mean_strain']:.4f}")
+        if np.isfinite(p[50]):
+            lines.append(f"  penetration (cm, per-pose max): p50 {p[50]:.3f}  p95 {p[95]:.3f}  max {p[100]:.3f}")
+            lines.append(f"  edge strain (per-pose max):     p50 {m[50]:.3f}  p95 {m[95]:.3f}  max {m[100]:.3f}; "
+                         f"mean |strain| {d['mean_strain']:.4f}")
+        else:
+            lines.append("  penetration, edge strain: no pose ended with finite vertices")
         proj, depth = d.get("projected_vertices"), d.get("projected_depth_cm")
         if proj and proj[100] > 0:
             lines.append(f"  delivered mesh: vertices projected out of the body per pose p50 {proj[50]:.0f}  max "
@@ -73,18 +90,19 @@ def format_summary(s: dict) -> str:
         r, r99 = d["force_residual"], d["force_residual_p99"]
         lines.append(f"  equilibrium residual (net force / weight, ok poses): p90 vertex: median {r[50]:.3f}  "
                      f"worst {r[100]:.3f}; p99 vertex: median {r99[50]:.3f}")
-        rate = d["poses"] / d["settle_wall_s"] if d["settle_wall_s"] > 0 else float("nan")
         coarse = f", after {d['coarse_frames_mean']:.1f} on the coarse mesh" if d["coarse_frames_mean"] else ""
         lines.append(f"  frames per pose {d['frames_mean']:.1f} ({d['solver_steps_mean']:.0f} solver steps{coarse}); "
-                     f"settle {d['settle_wall_s']:.1f} s = {rate:.2f} poses/s, of which retries "
-                     f"{d['retry_wall_s']:.1f} s")
+                     + _rate(d))
         work = d.get("work_per_pose", {})
         if work:
-            lines.append(f"  solver work per pose: {sum(work.values()):.3g} vertex-iterations ("
-                         + ", ".join(f"{stage} {w:.3g}" for stage, w in work.items()) + ")")
+            total = sum(work.values())
+            lines.append(f"  solver work per pose: {total:.3g} vertex-iterations ("
+                         + ", ".join(f"{stage} {w:.3g}" for stage, w in work.items()) + ")"
+                         + (f"; retries {100 * work['retries'] / total:.0f} % of it" if work.get("retries") else ""))
     if "wall_s" in s:
-        lines.append(f"total wall time {s['wall_s']:.1f} s (start-up: inputs, rest drape, scene "
-                     f"{s.get('startup_s', float('nan')):.1f} s)")
+        startup = s.get("startup_s", float("nan"))
+        lines.append(f"total wall time {s['wall_s']:.1f} s" + (f" (start-up: inputs, rest drape, scene {startup:.1f} s)"
+                                                                if np.isfinite(startup) else ""))
     for p in s.get("outputs", []):
         lines.append(f"wrote {p}")
     return "\n".join(lines)
