@@ -60,24 +60,27 @@ def project_out_of_capsules(positions: np.ndarray, rotations: np.ndarray, charac
         if not np.all(np.isfinite(x)):
             continue
         touched = np.zeros(len(x), dtype=bool)
+        active = np.arange(len(x))  # only a vertex moved in the last pass can still be too close: the rest stay
         for p in range(PROJECTION_PASSES):
-            axis, dist = _closest_axis_points(x, pa[i], pb[i])  # (P, C, 3), (P, C)
+            axis, dist = _closest_axis_points(x[active], pa[i], pb[i])  # (P, C, 3), (P, C)
             deficit = clearance_cm - (dist - r[None])  # how far inside the clearance band of each capsule
-            bad = np.flatnonzero(deficit.max(axis=1) > PROJECTION_CLEARANCE_CM)
-            if p == 0 and len(bad):
-                depth[i] = max(0.0, float((deficit[bad] - clearance_cm).max()))
-            if len(bad) == 0:
+            rows = np.flatnonzero(deficit.max(axis=1) > PROJECTION_CLEARANCE_CM)
+            if p == 0 and len(rows):
+                depth[i] = max(0.0, float((deficit[rows] - clearance_cm).max()))
+            if len(rows) == 0:
                 break
+            bad, axis, dist, deficit = active[rows], axis[rows], dist[rows], deficit[rows]
             # out along the deficit-weighted sum of the outward normals of every capsule it is too close to: one
             # capsule puts it radially at the clearance; in the crease between two it leaves along the bisector
-            away = x[bad, None] - axis[bad]  # (B, C, 3)
-            length = np.maximum(dist[bad], 1e-9)[..., None]
-            w = np.clip(deficit[bad], 0.0, None)[..., None]
+            away = x[bad, None] - axis  # (B, C, 3)
+            length = np.maximum(dist, 1e-9)[..., None]
+            w = np.clip(deficit, 0.0, None)[..., None]
             direction = (w * away / length).sum(axis=1)
             norm = np.linalg.norm(direction, axis=1, keepdims=True)
             direction = np.where(norm > 1e-9, direction / np.maximum(norm, 1e-9), np.array([0.0, 1.0, 0.0]))
-            x[bad] = x[bad] + direction * deficit[bad].max(axis=1, keepdims=True)
+            x[bad] = x[bad] + direction * deficit.max(axis=1, keepdims=True)
             touched[bad] = True
+            active = bad
         moved[i] = int(touched.sum())
     return out, moved, depth
 
