@@ -18,7 +18,7 @@ PYTEST_ARGS ?=
 # the suite on every core (pytest-xdist); each test module stays on one worker, so its fixtures settle once
 XDIST  ?= -n auto --dist loadscope
 
-.PHONY: help setup dataset knn-poses train view render bench test test-fast test-clients sample-character clean
+.PHONY: help setup dataset knn-poses train view render bench test test-fast test-clients clients-env sample-character clean
 
 help:
 	@echo "make dataset [CONFIG=configs/tshirt.toml] [KNN=poses/knn.npz] [ARGS='--poses 64']"
@@ -93,9 +93,26 @@ CLIENTS_FAST := --set garment.preview_edge_cm=5.0 --set settle.substeps=10 --set
 $(CLIENTS_CACHE): | $(STAMP)
 	$(PY) -m pipeline dataset --device cpu --poses 3 --set run.workers=1 $(CLIENTS_FAST) --out $(dir $(CLIENTS_CACHE))
 
-# Blender opens our USD cache; then Blender builds and exports a character that clothgen must read and settle
+# `make clients-env`: the environment export-unreal writes FBX and Alembic with (Blender's own exporters)
+clients-env: $(CLIENTS_VENV)/.installed
+
+# Blender opens our USD cache and re-imports export-unreal's FBX and Alembic (assimp, Debian's assimp-utils, reads
+# the FBX too: installed where we can, as chromium is); then Blender builds and exports a character that clothgen
+# must read and settle
+CLIENTS_UNREAL := $(dir $(CLIENTS_CACHE))unreal
 test-clients: $(CLIENTS_VENV)/.installed $(CLIENTS_CACHE)
-	CLOTHGEN_CLIENT_CACHE=$(CLIENTS_CACHE) $(CLIENTS_VENV)/bin/python -m pytest -p no:cacheprovider tests/clients
+	@command -v assimp >/dev/null 2>&1 || assimp_missing=1; \
+	if [ -n "$$assimp_missing" ] && [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		echo "installing Debian's assimp-utils for the FBX read-back test"; \
+		apt-get install -y -qq assimp-utils >/dev/null 2>&1 || \
+		{ apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq assimp-utils >/dev/null 2>&1; } || \
+		echo "note: could not install assimp-utils; the assimp test will be skipped"; \
+	fi
+	rm -rf $(CLIENTS_UNREAL)
+	$(PY) -m pipeline export-unreal $(CLIENTS_CACHE) --out $(CLIENTS_UNREAL)
+	$(PY) -m pipeline.caches.unreal_export $(CLIENTS_CACHE) $(CLIENTS_UNREAL)
+	CLOTHGEN_CLIENT_CACHE=$(CLIENTS_CACHE) CLOTHGEN_UNREAL_DIR=$(CLIENTS_UNREAL) $(CLIENTS_VENV)/bin/python -m pytest \
+		-p no:cacheprovider tests/clients
 	$(PY) -c 'import json, sys; from sim.character import Character; from pipeline.caches.character_export import mannequin_spec; json.dump(mannequin_spec(Character()), open(sys.argv[1], "w"))' $(dir $(CLIENTS_CACHE))mannequin_spec.json
 	$(CLIENTS_VENV)/bin/python tests/clients/blender_character.py $(dir $(CLIENTS_CACHE))mannequin_spec.json $(dir $(CLIENTS_CACHE))blender_character.glb
 	CLOTHGEN_BLENDER_CHARACTER=$(dir $(CLIENTS_CACHE))blender_character.glb $(PY) -m pytest -p no:cacheprovider tests/test_character_import.py -k blender

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 
 import numpy as np
@@ -149,6 +150,18 @@ def _view_parsers(sub) -> None:
     b.add_argument("--fps", type=float, default=24.0, help="frames per second (default 24: the geometry cache's)")
     b.add_argument("--character", help="a skinned character file: write the animation on its skeleton (a cache "
                                        "made on one uses it unasked)")
+    u = sub.add_parser("export-unreal", help="write a cache's pose set as the two files Unreal's ML Deformer "
+                                             "imports: an FBX animation and an Alembic geometry cache",
+                       description="<name>_anim.fbx: the pose set on the cache's skeleton (the mannequin's, or an "
+                                   "imported character's own joint names and bind pose); <name>_garment_cache.abc: "
+                                   "the garment, vertex count and order of the cache's file order, mesh named as the "
+                                   "garment. Same frames in both: frame i = pose i from frame 0, centimetres. Written "
+                                   "by Blender's own exporters (needs .venv-clients: make clients-env).")
+    u.add_argument("cache", help="a finished cache (.h5)")
+    u.add_argument("--out", required=True, help="output folder")
+    u.add_argument("--set", dest="set_name", default="random", help="the cache's pose set (random, keyframes, eval)")
+    u.add_argument("--name", default="", help="file name stem (default: the cache's name and the set)")
+    u.add_argument("--fps", type=float, default=24.0, help="frames per second (default 24: the USD cache's)")
     e = sub.add_parser("export-character", help="write the built-in mannequin and its garment as a skinned "
                                                 "character file (.glb/.gltf/.usda/.usdc): a sample for [character]",
                        description="The mannequin in its bind pose, joints named by a default map, its capsule body "
@@ -296,6 +309,23 @@ def cmd_export_anim(args) -> int:
         write_skel_animation(args.out, rotations, ch.tpose_joints, ch.offsets, args.fps)
         where = "the mannequin's skeleton"
     print(f"wrote {args.out}: {len(rotations)} frames (frame i = pose i) at {args.fps:g} fps on {where}")
+    return 0
+
+
+def cmd_export_unreal(args) -> int:
+    from pipeline.caches.unreal_export import cache_frames, export_unreal
+
+    if args.fps <= 0:
+        raise UserError("--fps must be positive")
+    if os.path.isfile(args.out):
+        raise UserError(f"--out {args.out}: a file is there; export-unreal writes into a folder")
+    frames = cache_frames(args.cache, args.set_name, args.fps)
+    stem = args.name or f"{os.path.splitext(os.path.basename(args.cache))[0]}_{args.set_name}"
+    fbx, abc = export_unreal(frames, args.out, stem)
+    n, v = frames["vertices"].shape[:2]
+    print(f"wrote {fbx}: {len(frames['joint_names'])} joints, {n} frames (frame i = pose i, frames 0-{n - 1}) at "
+          f"{args.fps:g} fps, cm")
+    print(f"wrote {abc}: mesh {str(frames['garment_name'])!r}, {v} vertices, the same {n} frames, cm")
     return 0
 
 
@@ -509,6 +539,7 @@ def cmd_poses(args) -> int:
 COMMANDS = {"dataset": cmd_dataset, "poses": cmd_poses, "knn-poses": cmd_knn, "walk": cmd_walk,
             "train": cmd_train, "view": cmd_view, "render": cmd_render, "bench": cmd_bench,
             "validate": cmd_validate, "merge": cmd_merge, "export-anim": cmd_export_anim,
+            "export-unreal": cmd_export_unreal,
             "export-character": cmd_export_character}
 
 
