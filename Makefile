@@ -109,13 +109,21 @@ test-clients: $(CLIENTS_VENV)/.installed $(CLIENTS_CACHE)
 		echo "note: could not install assimp-utils; the assimp test will be skipped"; \
 	fi
 	rm -rf $(CLIENTS_UNREAL)
-	$(PY) -m pipeline export-unreal $(CLIENTS_CACHE) --out $(CLIENTS_UNREAL)
-	$(PY) -m pipeline.caches.unreal_export $(CLIENTS_CACHE) $(CLIENTS_UNREAL)
+	$(PY) -m pipeline export-unreal $(CLIENTS_CACHE) --out $(CLIENTS_UNREAL) --keep-frames
 	CLOTHGEN_CLIENT_CACHE=$(CLIENTS_CACHE) CLOTHGEN_UNREAL_DIR=$(CLIENTS_UNREAL) $(CLIENTS_VENV)/bin/python -m pytest \
 		-p no:cacheprovider tests/clients
 	$(PY) -c 'import json, sys; from sim.character import Character; from pipeline.caches.character_export import mannequin_spec; json.dump(mannequin_spec(Character()), open(sys.argv[1], "w"))' $(dir $(CLIENTS_CACHE))mannequin_spec.json
 	$(CLIENTS_VENV)/bin/python tests/clients/blender_character.py $(dir $(CLIENTS_CACHE))mannequin_spec.json $(dir $(CLIENTS_CACHE))blender_character.glb
 	CLOTHGEN_BLENDER_CHARACTER=$(dir $(CLIENTS_CACHE))blender_character.glb $(PY) -m pytest -p no:cacheprovider tests/test_character_import.py -k blender
+	# export-unreal on a cache made on that character: the FBX carries its own joint names and bind pose
+	rm -rf $(dir $(CLIENTS_CACHE))character $(CLIENTS_UNREAL)_character
+	$(PY) -m pipeline dataset --device cpu --poses 2 --set run.workers=1 $(CLIENTS_FAST) --no-usd \
+		--set "character.path='$(dir $(CLIENTS_CACHE))blender_character.glb'" --set "character.body='Body'" \
+		--out $(dir $(CLIENTS_CACHE))character --no-progress > /dev/null
+	$(PY) -m pipeline export-unreal $(dir $(CLIENTS_CACHE))character/dataset.h5 --out $(CLIENTS_UNREAL)_character \
+		--keep-frames
+	CLOTHGEN_CLIENT_CACHE=$(dir $(CLIENTS_CACHE))character/dataset.h5 CLOTHGEN_UNREAL_DIR=$(CLIENTS_UNREAL)_character \
+		$(CLIENTS_VENV)/bin/python -m pytest -p no:cacheprovider tests/clients/test_unreal_export.py
 
 clean:
 	rm -rf $(VENV) $(CLIENTS_VENV) build *.egg-info

@@ -162,6 +162,8 @@ def _view_parsers(sub) -> None:
     u.add_argument("--set", dest="set_name", default="random", help="the cache's pose set (random, keyframes, eval)")
     u.add_argument("--name", default="", help="file name stem (default: the cache's name and the set)")
     u.add_argument("--fps", type=float, default=24.0, help="frames per second (default 24: the USD cache's)")
+    u.add_argument("--keep-frames", action="store_true", help="also write frames.npz: the joint matrices and the "
+                                                              "garment the exporters were given (for tests)")
     e = sub.add_parser("export-character", help="write the built-in mannequin and its garment as a skinned "
                                                 "character file (.glb/.gltf/.usda/.usdc): a sample for [character]",
                        description="The mannequin in its bind pose, joints named by a default map, its capsule body "
@@ -319,9 +321,13 @@ def cmd_export_unreal(args) -> int:
         raise UserError("--fps must be positive")
     if os.path.isfile(args.out):
         raise UserError(f"--out {args.out}: a file is there; export-unreal writes into a folder")
-    frames = cache_frames(args.cache, args.set_name, args.fps)
+    from pipeline.dataset.character import load_character
+
+    frames = cache_frames(args.cache, args.set_name, args.fps, lambda cfg: load_character(cfg).imported)
     stem = args.name or f"{os.path.splitext(os.path.basename(args.cache))[0]}_{args.set_name}"
     fbx, abc = export_unreal(frames, args.out, stem)
+    if args.keep_frames:  # what the exporters were given, for the read-back tests (tests/clients)
+        np.savez(os.path.join(args.out, "frames.npz"), **frames)
     n, v = frames["vertices"].shape[:2]
     print(f"wrote {fbx}: {len(frames['joint_names'])} joints, {n} frames (frame i = pose i, frames 0-{n - 1}) at "
           f"{args.fps:g} fps, cm")

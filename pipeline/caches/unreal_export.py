@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import os
 import subprocess
-import sys
 import tempfile
 
 import numpy as np
@@ -83,11 +82,12 @@ def export_unreal(frames: dict, out_dir: str, name: str) -> tuple[str, str]:
     return fbx, abc
 
 
-def cache_frames(cache_path: str, set_name: str, fps: float) -> dict:
-    """What export_unreal needs from a cache's pose set: the skeleton's frames and the garment in file order."""
+def cache_frames(cache_path: str, set_name: str, fps: float, imported_of=None) -> dict:
+    """What export_unreal needs from a cache's pose set: the skeleton's frames and the garment in file order.
+    `imported_of(cfg)`: the imported character of the cache's recorded config (None: the mannequin), from the
+    caller (loading a character is the dataset stage's, above this one)."""
     from pipeline.caches.hdf5 import CacheError, CacheReader, character_of, file_order
     from pipeline.config import recorded_config
-    from pipeline.dataset.character import load_character
 
     try:
         with CacheReader(cache_path) as c:
@@ -101,14 +101,10 @@ def cache_frames(cache_path: str, set_name: str, fps: float) -> dict:
     except CacheError as exc:
         raise UserError(str(exc)) from exc
     character, retarget = character_of(st), None
-    if cfg.character.path:
-        imported = load_character(cfg).imported
+    imported = imported_of(cfg) if imported_of is not None and cfg.character.path else None
+    if imported is not None:
         character, retarget = imported.character, imported.retarget
     names, parents, bind, world = joint_frames(rotations, character, retarget)
     return {"joint_names": np.asarray(names), "parents": parents, "bind_world": bind, "world": world,
             "garment_name": np.asarray(st.garment_name), "faces": np.asarray(order.faces, dtype=np.int64),
             "vertices": np.asarray(vertices, dtype=np.float32), "fps": np.asarray(float(fps))}
-
-
-if __name__ == "__main__":  # python -m pipeline.caches.unreal_export CACHE OUT_DIR: the frames only, for a look
-    np.savez(os.path.join(sys.argv[2], "frames.npz"), **cache_frames(sys.argv[1], "random", 30.0))

@@ -1,8 +1,8 @@
 """The FBX animation and Alembic geometry cache of `clothgen export-unreal` (issue 42), read back by readers that
 did not write them: Blender's importers here, and the Alembic project's own `abcecho` and assimp when they are
 installed (the Makefile installs Debian's). Run by `make test-clients` on the cache it makes
-(CLOTHGEN_CLIENT_CACHE) with CLOTHGEN_UNREAL_DIR: the folder export-unreal wrote, and frames.npz beside the files
-(the joint matrices and garment the export was given: pipeline.caches.unreal_export)."""
+(CLOTHGEN_CLIENT_CACHE) with CLOTHGEN_UNREAL_DIR: the folder export-unreal wrote, with frames.npz beside the files
+(--keep-frames: the joint matrices and garment the exporters were given)."""
 
 import glob
 import os
