@@ -200,6 +200,10 @@ study lever_s5x6 --edges "$E" --tag s5x6 --set settle.substeps=5 --set settle.it
 study lever_cheb --edges "$E" --tag cheb5x6 --set settle.substeps=5 --set settle.iterations=6 --set settle.chebyshev_rho=0.9
 study lever_skinned --edges "$E" --tag skinned --set "settle.start='skinned'"
 study lever_c2f --edges "$E" --tag c2f --set settle.coarse_edge_cm=2.6
+# the H200 rows of 2026-12-21: at 1.2 cm and finer no pose balanced, and Chebyshev (5 x 6) was the only lever that
+# lowered the residual: Chebyshev at the default 20 x 3, on the sim mesh and on the authored shirt
+study lever_cheb20 --edges "$E" --tag cheb20x3 --set settle.chebyshev_rho=0.9
+study lever_cheb_authored --edges 0 --tag cheb20x3_authored --set settle.chebyshev_rho=0.9
 echo "levers end $(date -u +%T)" >> "$RES/stages.txt"; bundle
 fi
 wait
