@@ -380,10 +380,11 @@ class CacheWriter:
             g = self.file[f"sets/{name}"]
             done = g["status/done"][...].astype(bool)
             bad = np.zeros(len(done), dtype=bool)
+            dv, dd = g["vertices"], g["deltas"]
             for i in np.flatnonzero(done):
                 try:
-                    bad[i] = not np.any(g["vertices"][i] != 0)
-                    g["deltas"][i]
+                    bad[i] = not np.any(dv[i] != 0)
+                    dd[i]
                 except OSError:
                     bad[i] = True
             if bad.any():

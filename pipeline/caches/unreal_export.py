@@ -42,10 +42,9 @@ def joint_frames(rotations: np.ndarray, character, retarget=None) -> tuple[list[
         return m
 
     def imported(q: np.ndarray) -> np.ndarray:
-        s = character.skinning_matrices(q)  # (N, 24, 3, 4): bind pose -> posed
-        sk = np.tile(np.eye(4), (len(s), 24, 1, 1))
-        sk[:, :, :3, :] = s
-        return sk[:, retarget.follows] @ retarget.bind_world[None]
+        from pipeline.caches.usd_skel import project_joint_matrices
+
+        return project_joint_matrices(q, character, retarget)
 
     q = np.asarray(rotations, dtype=np.float64).reshape(-1, 24, 4)
     if retarget is None:

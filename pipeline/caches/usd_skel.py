@@ -69,15 +69,19 @@ def write_skel_animation(path: str, rotations: np.ndarray, tpose_joints: np.ndar
     return path
 
 
-def user_joint_matrices(rotations: np.ndarray, character, retarget) -> np.ndarray:
-    """Per pose, each of the user's joints' joint-to-world matrix in the character file's own coordinates
-    (N, U, 4, 4), column vectors: the pose-space skinning matrix of the joint it follows, applied to its bind
-    matrix. A held joint keeps its bind offset from that joint, as it does in the simulation."""
+def project_joint_matrices(rotations: np.ndarray, character, retarget) -> np.ndarray:
+    """Per pose, each of the user's joints' joint-to-world matrix in the project frame (cm, Y-up) (N, U, 4, 4),
+    column vectors: the pose-space skinning matrix of the joint it follows, applied to its bind matrix. A held
+    joint keeps its bind offset from that joint, as it does in the simulation."""
     s = character.skinning_matrices(np.asarray(rotations, dtype=np.float64).reshape(-1, 24, 4))  # (N, 24, 3, 4)
-    n = len(s)
-    sk = np.tile(np.eye(4), (n, 24, 1, 1))
+    sk = np.tile(np.eye(4), (len(s), 24, 1, 1))
     sk[:, :, :3, :] = s
-    g = sk[:, retarget.follows] @ retarget.bind_world[None]  # (N, U, 4, 4) project frame
+    return sk[:, retarget.follows] @ retarget.bind_world[None]
+
+
+def user_joint_matrices(rotations: np.ndarray, character, retarget) -> np.ndarray:
+    """project_joint_matrices in the character file's own coordinates and units (N, U, 4, 4)."""
+    g = project_joint_matrices(rotations, character, retarget)
     frame = retarget.file_frame
     to_cm = np.cbrt(abs(np.linalg.det(frame[:3, :3])))
     joint_units = np.diag([to_cm, to_cm, to_cm, 1.0])  # bind_world keeps joint axes unit length
