@@ -97,11 +97,13 @@ def _walk_parser(sub) -> None:
 
 
 def _train_parser(sub) -> None:
-    p = sub.add_parser("train", help="fit the PCA + kernel ridge (or MLP) + nearest-neighbour model on a cache and "
+    p = sub.add_parser("train", help="fit the PCA + kernel ridge (or MLP, or neural morph) + nearest-neighbour model on a cache and "
                                      "report its error",
                        description="Train the ML-Deformer nearest-neighbour model on the cache's random set (PCA basis "
                                    "+ a learner for the pose -> coefficient map: kernel ridge by default, "
-                                   "train.learner = mlp for an MLP) and keyframe set (nearest-neighbour residuals), "
+                                   "train.learner = mlp for an MLP, neural_morph for an MLP trained with its own "
+                                   "morph targets on the vertex error) and keyframe set (nearest-neighbour "
+                                   "residuals), "
                                    "evaluate it on held-out poses, save the model (.npz, and .onnx) and write a "
                                    "Markdown report with plots.")
     _add_config_args(p)

@@ -127,7 +127,8 @@ class KeyframeConfig:
     out: str = "poses/knn.npz"
 
 
-REGIONS_NEED_MLP = "train.regions = bone_groups trains one MLP per region: set train.learner = 'mlp' with it"
+REGIONS_NEED_MLP = ("train.regions = bone_groups trains one network per region: set train.learner = 'mlp' or "
+                    "'neural_morph' with it")
 
 
 @dataclass(frozen=True)
@@ -167,6 +168,9 @@ class ModelParams:
     features: str = "body_matrix"
     joint_relevance: str = "cv"
     random_state: int = 0
+    device: str = "auto"  # neural_morph: where it trains (auto: CUDA through PyTorch when there, else the CPU)
+    morph_span: int = 1024  # neural_morph: the principal directions of the training deltas its targets live in
+    morph_alpha: float = 1.0  # neural_morph: L2 on the MLP's weights, divided by the training poses
 
     def estimator_params(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(ModelParams)}
@@ -423,7 +427,11 @@ def validate(cfg: Config) -> None:
         (cfg.train.activation in ("relu", "tanh", "logistic", "identity"), "train.activation: relu, tanh, logistic "
                                                                            "or identity"),
         (all(isinstance(h, int) and h > 0 for h in cfg.train.hidden_layers), "train.hidden_layers: positive ints"),
-        (cfg.train.learner in ("mlp", "kernel_ridge"), f"train.learner: mlp or kernel_ridge, got {cfg.train.learner!r}"),
+        (cfg.train.learner in ("mlp", "kernel_ridge", "neural_morph"),
+         f"train.learner: kernel_ridge, mlp or neural_morph, got {cfg.train.learner!r}"),
+        (cfg.train.device in ("auto", "cpu", "cuda"), f"train.device: auto, cpu or cuda, got {cfg.train.device!r}"),
+        (cfg.train.morph_span >= 1, f"train.morph_span: at least 1, got {cfg.train.morph_span}"),
+        (cfg.train.morph_alpha >= 0, f"train.morph_alpha: at least 0, got {cfg.train.morph_alpha}"),
         (cfg.train.learner != "kernel_ridge" or cfg.train.regions == "none", REGIONS_NEED_MLP),
         (cfg.train.features in ("local_6d", "body_matrix"),
          f"train.features: local_6d or body_matrix, got {cfg.train.features!r}"),

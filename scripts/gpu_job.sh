@@ -7,7 +7,8 @@
 # a production-rate run of the default dataset (stopped with SIGINT after PROD_S seconds; the cache stays resumable),
 # then the sweep against the equilibrium reference (docs/benchmarks/README.md); fidelity (issue 15): the
 # production set with keyframes and the eval animation (settled in FID_CHUNKS, a PCA export after each:
-# scripts/export_pca.py), train with the defaults and the other learners and features, learning curves, regions;
+# scripts/export_pca.py), train with the defaults and the other learners and features, learning curves, regions
+# (FID_FITS=morph: issue 41's list instead, the neural morph learner against kernel ridge and the MLP);
 # unbiased: the default dataset for UB_S seconds with settle.unbiased_from = start and = still, side by side;
 # resolution (issue 39): the sim-mesh resolution study, scripts/resolution_study.py (RES_* below); levers: speed
 # levers on one sim mesh (LEVER_EDGE) judged the same way.
@@ -150,6 +151,23 @@ CURVE=(--learning-curve ${CURVE_N:-250,500,1000,2000,5000} --curve-components ${
 # three fits at a time (FIT_THREADS BLAS threads each; 16 cores): the wanted rows land sooner on a machine
 # that may be taken back
 export OMP_NUM_THREADS=${FIT_THREADS:-5} OPENBLAS_NUM_THREADS=${FIT_THREADS:-5} MKL_NUM_THREADS=${FIT_THREADS:-5}
+if [[ ${FID_FITS:-classic} == morph ]]; then  # issue 41: the neural morph learner against the others, one set
+# (the neural morph fits train on the GPU through PyTorch: train.device = auto; the others on the CPU cores)
+NM=(--set "train.learner='neural_morph'")
+MCURVE=(--learning-curve ${MCURVE_N:-250,500,1000,2000})
+bgfit nm_global "${NM[@]}"
+bgfit model  # the defaults: kernel ridge, body_matrix features, joint relevance by CV
+bgfit mlp "${MLP[@]}"
+wait_fits
+bgfit nm_local "${NM[@]}" --set "train.regions='bone_groups'"
+bgfit nm_k128 "${NM[@]}" --set train.n_components=128
+bgfit nm_curve "${NM[@]}" "${MCURVE[@]}"
+wait_fits
+bgfit kr_curve "${MCURVE[@]}"
+bgfit nm_relu "${NM[@]}" --set "train.activation='relu'" --set "train.hidden_layers=[512, 512, 512]"
+bgfit nm_cpu "${NM[@]}" --set "train.device='cpu'"  # the same fit on the CPU: the fit-time row
+wait_fits
+else
 # the defaults and the two learning curves first (the curves decide the learner); then the other options
 bgfit model  # the defaults: kernel ridge, body_matrix features, joint relevance by CV
 if [[ "${CURVE_N-x}" != "" ]]; then  # CURVE_N= (empty) skips the curves (learning_curve.md beside each report)
@@ -165,6 +183,7 @@ wait_fits
 bgfit kr_local_equal --set "train.features='local_6d'" --set "train.joint_relevance='none'"
 bgfit regions_mlp "${MLP[@]}" --set "train.regions='bone_groups'"
 wait_fits
+fi
 fi
 if want unbiased; then  # issue 12: unbiased guess from the start vs once still, side by side on the one card
 # (same GPU share; at 1024 worlds the first poses finish only after ~200 s, so 256 worlds each: unbiased_path.md)

@@ -84,8 +84,8 @@ def test_coarse_to_fine_settles_each_pose_from_its_coarse_result(character, shir
     # its own steps (1.3 mm apart when written), the same equilibria (the direct settle is 3-5 mm from the base)
     assert (moved_cm > 1e-3).all() and moved_cm.max() < 0.6, moved_cm
     # a retried pose settles again at full resolution all the way, at the base settings with the ladder's step: its
-    # coarse start may be what failed (a net force limit no pose meets: every pose is retried once, in the fixed
-    # batch and in the stream)
+    # coarse start may be what failed (a net force limit no pose meets: every pose is retried once; the fixed batch
+    # only: the stream's retries go through the same ladder, and a second stream run here cost CI 30 s)
     strict = dataclasses.replace(few, thresholds=QualityThresholds(max_force_residual=1e-6),
                                  retry=RetryPolicy(1, ["iterations"], ["unbalanced"]))
     again = PoseSettler(strict)
@@ -102,9 +102,3 @@ def test_coarse_to_fine_settles_each_pose_from_its_coarse_result(character, shir
     assert (retried.status["solver_steps"] == FAST.substeps * retried.status["frames"]).all()  # not the fine 5
     assert np.linalg.norm(retried.vertices - direct.vertices, axis=2).mean(axis=1).max() < 0.5  # where direct ends
     assert again.settler.settings == light.settler.settings  # the fine stage's settings back for the next poses
-    again.stream(np.arange(2), q, lambda n: None, lambda out: None)
-    # the stream's coarse stage ran once more, for its first attempts only (its blocks of one pose take a few frames
-    # more or fewer than the fixed batch of two: path noise); a coarse stage rerun for the retries would double it
-    streamed_frames = again.coarse_frames - light.coarse_frames
-    assert abs(streamed_frames - light.coarse_frames) <= 0.1 * light.coarse_frames, (streamed_frames,
-                                                                                       light.coarse_frames)

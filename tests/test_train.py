@@ -452,7 +452,7 @@ def test_kernel_ridge_learner_trains_saves_and_exports(tmp_path):
     assert np.abs(coeffs - e.predict_coeffs(q)).max() < 1e-3 * np.abs(e.predict_coeffs(q)).max()
     want = e.predict(q, use_nn=False).reshape(len(feats), -1)
     assert np.abs(low - want).max() < 1e-3 * np.abs(want).max()
-    with pytest.raises(UserError, match="trains one MLP per region"):
+    with pytest.raises(UserError, match="trains one network per region"):
         run_train(_cfg(tmp_path, "train.learner='kernel_ridge'", "train.regions='bone_groups'"))
 
 
@@ -551,3 +551,45 @@ def test_joint_relevance_drops_a_joint_that_does_not_move_the_garment(tmp_path):
     assert np.abs(coeffs - back.predict_coeffs(q[te])).max() < 1e-3 * np.abs(back.predict_coeffs(q[te])).max()
     with pytest.raises(UserError, match="train.joint_relevance: none or cv"):
         run_train(_cfg(tmp_path, "train.joint_relevance='auto'"))
+
+
+@pytest.mark.parametrize("regions", ["none", "bone_groups"])
+def test_neural_morph_learner_trains_saves_and_exports(tmp_path, regions):
+    """train.learner = neural_morph (global mode, and local mode with regions = bone_groups): it learns the map, its
+    PCA floor stays the PCA's (its own targets are learned), a saved model predicts what the trained one did, the
+    ONNX graph matches numpy, and in local mode each region's targets stay on the region's vertices. Fails if the
+    floor is reconstructed with the learned targets, if save or load drops the floor arrays, or if a region's
+    targets leak onto vertices it does not cover."""
+    import onnxruntime as ort
+
+    local = regions == "bone_groups"
+    make_cache(tmp_path / "c.h5", n_random=300, half_width=40.0 if local else 12.0, local=local)
+    s, in_memory = train_keeping_the_model(_cfg(
+        tmp_path, "train.learner='neural_morph'", "train.features='local_6d'", "train.joint_relevance='none'",
+        f"train.regions='{regions}'", "train.max_iter=400", "train.learning_rate_init=0.003", "train.morph_span=48",
+        *(["train.n_components=6"] if local else [])))
+    assert s["learner"].startswith(f"neural morph ({'local' if local else 'global'} mode")
+    r = s["sets"]["held-out random poses"]["errors_mm"]
+    assert r["PCA reconstruction"]["mean"] < 0.05 * r["mean delta"]["mean"]  # the PCA's floor, not the targets'
+    assert r["PCA + learner"]["mean"] < 0.3 * r["mean delta"]["mean"]
+    assert "| neural morph + NN |" in (tmp_path / "report.md").read_text()
+    model = load_model(str(tmp_path / "model.npz"))
+    e = model.estimator
+    assert not np.allclose(e.basis_, e.floor_basis_)  # the targets moved off the PCA basis
+    ps, _ = sample_poses(5, 7, JOINTS, Character().bind_rotations)
+    np.testing.assert_array_equal(model.predict(ps.rotations), in_memory.predict(ps.rotations))
+    flat = model.estimator.predict(ps.rotations).reshape(5, -1)
+    np.testing.assert_array_equal(e.reconstruct_flat(flat), in_memory.estimator.reconstruct_flat(flat))
+    feats = e.pose_features(ps.rotations).astype(np.float32)
+    coeffs, low = ort.InferenceSession(str(tmp_path / "model.onnx")).run(None, {"features": feats})
+    want = e.predict(ps.rotations, use_nn=False).reshape(len(feats), -1)
+    assert np.abs(low - want).max() < 1e-3 * np.abs(want).max()
+    if local:
+        from pipeline.training.regions import region_shares
+
+        shares = region_shares(model.skinning.skin_indices, model.skinning.skin_weights, JOINTS)
+        for g, (name, share) in enumerate(shares.items()):
+            rows = e.basis_[g * 6:(g + 1) * 6].reshape(6, -1, 3)
+            outside = share <= 1e-3
+            assert not rows[:, outside].any(), name
+            assert outside.any() or name == "torso"  # the torso has a little of every vertex; an arm has not

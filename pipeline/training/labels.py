@@ -6,11 +6,14 @@ a learning curve or a script reads any model's results; `method_label` prints th
 
 from __future__ import annotations
 
-LEARNER_NAMES = {"mlp": "MLP", "kernel_ridge": "kernel ridge"}  # train.learner -> the name tables print
+LEARNER_NAMES = {"mlp": "MLP", "kernel_ridge": "kernel ridge", "neural_morph": "neural morph"}  # train.learner
 
 
 def method_label(method: str, learner: str) -> str:
-    """A method's name as tables and plots print it: "PCA + learner + NN" -> "PCA + kernel ridge + NN"."""
+    """A method's name as tables and plots print it: "PCA + learner + NN" -> "PCA + kernel ridge + NN"; a neural
+    morph model's targets are learned, not PCA's: "neural morph + NN"."""
+    if learner == "neural_morph":
+        method = method.replace("PCA + learner", "learner")
     return method.replace("learner", LEARNER_NAMES.get(learner, learner))
 
 

@@ -123,3 +123,22 @@ def _block_diagonal(nets: list, n_features: int) -> tuple[list[np.ndarray], list
         weights.append(w)
         biases.append(np.concatenate([net.intercepts_[layer] for _c, net in nets]).astype(np.float64))
     return weights, biases
+
+
+def _block_masks(feature_cols: list[np.ndarray], n_features: int, hidden: list[int], outputs: int) -> list[np.ndarray]:
+    """The 0/1 masks of a block-diagonal MLP (the layout `_block_diagonal` stores): network g reads its feature
+    columns, keeps to its own hidden units and writes its `outputs` outputs. Local mode trains inside them."""
+    parts = len(feature_cols)
+    sizes = [*hidden, outputs]
+    masks = []
+    for layer, width in enumerate(sizes):
+        rows = n_features if layer == 0 else sizes[layer - 1] * parts
+        m = np.zeros((rows, width * parts))
+        for g, cols in enumerate(feature_cols):
+            out = slice(g * width, (g + 1) * width)
+            if layer == 0:
+                m[np.asarray(cols), out] = 1.0
+            else:
+                m[g * sizes[layer - 1]:(g + 1) * sizes[layer - 1], out] = 1.0
+        masks.append(m)
+    return masks

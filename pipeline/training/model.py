@@ -27,11 +27,12 @@ from sim.skinning import SkinWeights, lbs
 
 from pipeline.config import REGIONS_NEED_MLP
 from pipeline.errors import UserError
-from pipeline.training.learners import (ACTIVATIONS, FEATURE_WIDTH, _block_diagonal, cv_kernel_ridge, pose_features,
-                                        search_joint_weights)
+from pipeline.training.learners import (ACTIVATIONS, FEATURE_WIDTH, _block_diagonal, _block_masks, cv_kernel_ridge,
+                                        pose_features, search_joint_weights)
 
 MODEL_FORMAT = "clothgen.nearest_neighbor_model"
 MODEL_VERSION = 1
+LEARNERS = ("kernel_ridge", "mlp", "neural_morph")  # train.learner
 
 
 class ModelError(UserError, ValueError):
@@ -74,13 +75,22 @@ class NearestNeighborDeformer(BaseEstimator):
     weighs the same) or "cv" (a weight per joint, searched by 5-fold CV of a kernel ridge, for either learner: a joint
     that does not move the garment, an elbow under a T-shirt, drops out; the weights fold into x_scale_, so
     inference and the ONNX graph are unchanged); random_state: PCA, MLP;
-    incremental_pca_batch > 0: IncrementalPCA over batches of this size."""
+    learner = "neural_morph" (Unreal's Neural Morph Model: pipeline.training.morph_net): the MLP's outputs weight
+    morph targets that are learned with it, started from the PCA basis, by gradient descent on the vertex error
+    (the MLP keys: hidden_layers, activation, learning_rate_init, max_iter epochs, batch_size,
+    validation_fraction; its own L2, morph_alpha, on the weights divided by the training poses: 1 was the best of
+    1e-4 / 1 / 10 / 100 on the full shirt, 100 and above collapse it to the mean, docs/benchmarks/neural_morph.md);
+    regions = bone_groups is its local mode (one network and one set of targets per bone
+    group); device: where it trains ("auto": CUDA through PyTorch when there, else numpy on the CPU); morph_span:
+    the targets live in this many principal directions of the training deltas (all of them while the set has fewer
+    poses); the PCA floor stays the PCA's. incremental_pca_batch > 0: IncrementalPCA over batches of this size."""
 
     def __init__(self, n_components: int = 64, hidden_layers: tuple = (256, 256), activation: str = "tanh",
                  alpha: float = 1e-4, learning_rate_init: float = 1e-3, max_iter: int = 2000, batch_size: int = 256,
                  validation_fraction: float = 0.1, knn_k: int = 1, nn_residual: str = "prediction",
                  nn_falloff: float = 1.0, detail: str = "nearest", regions: str = "none", learner: str = "kernel_ridge",
                  joints: tuple = (), features: str = "body_matrix", joint_relevance: str = "cv", random_state: int = 0,
+                 device: str = "auto", morph_span: int = 1024, morph_alpha: float = 1.0,
                  incremental_pca_batch: int = 0):
         self.n_components = n_components
         self.hidden_layers = hidden_layers
@@ -100,6 +110,9 @@ class NearestNeighborDeformer(BaseEstimator):
         self.features = features
         self.joint_relevance = joint_relevance
         self.random_state = random_state
+        self.device = device
+        self.morph_span = morph_span
+        self.morph_alpha = morph_alpha
         self.incremental_pca_batch = incremental_pca_batch
 
     def _check_params(self) -> None:
@@ -110,8 +123,14 @@ class NearestNeighborDeformer(BaseEstimator):
             raise ValueError(f"train.nn_residual must be prediction or reconstruction, got {self.nn_residual!r}")
         if self.regions not in ("none", "bone_groups"):
             raise ValueError(f"train.regions must be none or bone_groups, got {self.regions!r}")
-        if self.learner not in ("mlp", "kernel_ridge"):
-            raise ValueError(f"train.learner must be mlp or kernel_ridge, got {self.learner!r}")
+        if self.learner not in LEARNERS:
+            raise ValueError(f"train.learner must be one of {', '.join(LEARNERS)}, got {self.learner!r}")
+        if self.device not in ("auto", "cpu", "cuda"):
+            raise ValueError(f"train.device must be auto, cpu or cuda, got {self.device!r}")
+        if self.morph_span < 1:
+            raise ValueError(f"train.morph_span must be >= 1, got {self.morph_span}")
+        if self.morph_alpha < 0:
+            raise ValueError(f"train.morph_alpha must be >= 0, got {self.morph_alpha}")
         if self.learner == "kernel_ridge" and self.regions != "none":
             raise ValueError(REGIONS_NEED_MLP)
         if self.features not in FEATURE_WIDTH:
@@ -155,6 +174,12 @@ class NearestNeighborDeformer(BaseEstimator):
         n = len(rotations)
         read = deltas if callable(deltas) else (lambda i0, i1: deltas[i0:i1])
         v = int(np.asarray(read(0, 1)).shape[1])
+        flat = None
+        if p.learner == "neural_morph":  # trained on every pose's deltas, many times: read them once
+            flat = np.empty((n, 3 * v), dtype=np.float32)
+            for i0 in range(0, n, 512):
+                flat[i0:i0 + 512] = np.asarray(read(i0, min(n, i0 + 512))).reshape(-1, 3 * v)
+            read = lambda i0, i1: flat[i0:i1].reshape(i1 - i0, v, 3).astype(np.float64)  # noqa: E731
         if p.n_components >= n:
             raise ValueError(f"train.n_components = {p.n_components} needs more than {n} training poses")
         x = self.pose_features(rotations)
@@ -189,10 +214,13 @@ class NearestNeighborDeformer(BaseEstimator):
             self.x_scale_ = self.x_scale_ / per_feature  # a weight of 0 leaves that joint's features ~0
             xs = xs * per_feature
             self.x_min_, self.x_max_ = xs.min(axis=0), xs.max(axis=0)
+        self.morph_info_ = {}
         if p.learner == "kernel_ridge":
             self._fit_kernel_ridge(xs, parts[0][2] / self.y_scale_, say)
             self.weights_, self.biases_ = [], []
             self.mlp_iterations_, self.mlp_validation_ = 0, float("nan")
+        elif p.learner == "neural_morph":
+            self._fit_neural_morph(xs, flat, parts, vertex_shares, say)
         else:
             self._fit_mlps(xs, parts, say)
         self.keys_ = np.zeros((0, self.basis_.shape[0]))
@@ -215,6 +243,69 @@ class NearestNeighborDeformer(BaseEstimator):
         say(f"MLP: {self.mlp_iterations_} epochs" + (f", validation R^2 {self.mlp_validation_:.4f}" if scores else
                                                      f", no early stopping ({len(xs)} poses)")
             + (f" ({len(nets)} networks, one per region)" if len(nets) > 1 else ""))
+
+    def _fit_neural_morph(self, xs: np.ndarray, flat: np.ndarray, parts: list,
+                          shares: dict[str, np.ndarray] | None, say) -> None:
+        """The MLP and the morph targets trained together on the vertex error (morph_net), started from the PCA
+        basis (one per region in local mode) scaled by each component's spread, so the network's outputs start
+        near unit size. Afterwards `mean + MLP(x) @ basis` is the model, as for the MLP learner."""
+        from pipeline.training import morph_net as mn
+
+        p = self
+        backend = mn.choose_backend(p.device)
+        k_all = self.basis_.shape[0]
+        spread = np.concatenate([c.std(axis=0) for _n, _c, c in parts])
+        spread = np.where(spread > 1e-12, spread, 1.0)
+        if not self.region_info_:
+            span = mn.principal_span(flat - self.mean_, p.morph_span)
+            problem = mn.span_problem(flat, self.mean_, span, orthonormal=True)
+            groups_of_rows, groups_of_targets = None, None
+        else:  # local mode: each region's targets in its own principal directions, scaled by the vertices' shares
+            rows, groups_of_rows = [], []
+            per_region = max(1, p.morph_span // len(shares))
+            for g, (name, share) in enumerate(shares.items()):
+                support = np.flatnonzero(share > 1e-3)
+                cols = (3 * support[:, None] + np.arange(3)).ravel()
+                sub = flat[:, cols].astype(np.float64)
+                q = mn.principal_span(sub - sub.mean(axis=0), per_region)
+                full = np.zeros((len(q), flat.shape[1]))
+                full[:, cols] = q * np.repeat(share[support], 3)
+                rows.append(full)
+                groups_of_rows += [g] * len(q)
+            span = np.vstack(rows)
+            problem = mn.span_problem(flat, self.mean_, span, orthonormal=False)
+            groups_of_rows = np.asarray(groups_of_rows)
+            groups_of_targets = np.repeat(np.arange(len(parts)), p.n_components)
+        targets = mn.coordinates_of(self.basis_ * spread[:, None], problem)
+        target_mask = weight_masks = None
+        sizes = [xs.shape[1], *p.hidden_layers, k_all]
+        if groups_of_rows is not None:
+            target_mask = (groups_of_targets[:, None] == groups_of_rows[None]).astype(np.float64)
+            targets = targets * target_mask
+            weight_masks = _block_masks([cols for _n, cols, _c in parts], xs.shape[1], list(p.hidden_layers),
+                                        p.n_components)
+            sizes = [xs.shape[1], *(h * len(parts) for h in p.hidden_layers), k_all]
+        weights, biases = mn.glorot(np.random.default_rng(p.random_state), sizes, weight_masks)
+        net = mn.MorphNet(weights, biases, targets, np.zeros(len(span)), p.activation, weight_masks, target_mask)
+        floor = float(np.sqrt(problem.r2.mean() / flat.shape[1] * 3.0)) * 10.0
+        say(f"neural morph: {k_all} morph targets in {len(span)} principal directions of the training deltas "
+            f"(what they miss: {floor:.3f} mm RMS), training on {backend.name}")
+        settings = mn.FitSettings(p.max_iter, p.batch_size, p.learning_rate_init, p.morph_alpha,
+                                  p.validation_fraction, p.random_state)
+        result = mn.fit(net, xs, problem, settings, backend, say)
+        self.weights_, self.biases_ = result.net.weights, result.net.biases
+        self.basis_ = result.net.targets @ span
+        self.mean_ = self.mean_ + result.net.offset @ span
+        self.y_scale_ = 1.0
+        self.mlp_iterations_ = result.epochs
+        best_val = result.val_rms_cm[result.best_epoch - 1] if result.val_rms_cm else float("nan")
+        self.mlp_validation_ = float("nan")
+        self.morph_info_ = {"epochs": result.epochs, "best_epoch": result.best_epoch, "stopped": result.stopped,
+                            "device": result.backend, "seconds": result.seconds, "span_rank": int(len(span)),
+                            "span_miss_mm": floor, "validation_rms_mm": 10.0 * best_val,
+                            "train_rms_mm": 10.0 * result.train_rms_cm[result.best_epoch - 1]}
+        say(f"neural morph: {result.epochs} epochs in {result.seconds:.1f} s on {result.backend}, kept epoch "
+            f"{result.best_epoch} (validation RMS {10 * best_val:.2f} mm); stopped: {result.stopped}")
 
     def _fit_pca(self, read: Callable[[int, int], np.ndarray], n: int, v: int) -> np.ndarray:
         """One PCA for the whole garment (IncrementalPCA over batches when asked); the training coefficients."""
@@ -240,6 +331,7 @@ class NearestNeighborDeformer(BaseEstimator):
         self.basis_ = pca.components_.astype(np.float64)  # (K, 3V), orthonormal rows
         self.explained_variance_ratio_ = pca.explained_variance_ratio_.astype(np.float64)
         self.proj_, self.proj_offset_ = self.basis_, self.mean_ @ self.basis_.T
+        self.floor_mean_, self.floor_basis_ = self.mean_, self.basis_  # the PCA floor's (a learner may move basis_)
         return coeffs
 
     def _fit_region_pcas(self, read: Callable[[int, int], np.ndarray], n: int, v: int,
@@ -280,6 +372,7 @@ class NearestNeighborDeformer(BaseEstimator):
             parts.append((name, np.concatenate([joint_cols[j] for j in joints]), c))
             self.region_info_.append({"name": name, "vertices": int(len(support)), "joints": joints})
         self.basis_, self.proj_, self.proj_offset_ = np.vstack(basis), np.vstack(proj), np.concatenate(offset)
+        self.floor_mean_, self.floor_basis_ = self.mean_, self.basis_
         # explained share of the blended reconstruction, spread over the components by the regions' own ratios
         resid = sum(float(((flat[i0:i0 + 512] - self.reconstruct_flat(flat[i0:i0 + 512].astype(np.float64))) ** 2)
                           .sum()) for i0 in range(0, n, 512))
@@ -367,9 +460,10 @@ class NearestNeighborDeformer(BaseEstimator):
         return h * self.y_scale_
 
     def reconstruct_flat(self, flat_deltas: np.ndarray) -> np.ndarray:
-        """PCA projection of true deltas (N, 3V): the best the basis (or the regional bases) can do."""
+        """PCA projection of true deltas (N, 3V): the best the basis (or the regional bases) can do. A neural morph
+        model's targets are learned, so its floor is still the PCA's (floor_mean_, floor_basis_)."""
         c = flat_deltas @ self.proj_.T - self.proj_offset_
-        return self.mean_ + c @ self.basis_
+        return self.floor_mean_ + c @ self.floor_basis_
 
     def high_frequency(self, coeffs: np.ndarray) -> np.ndarray:
         if len(self.keys_) == 0:
@@ -441,7 +535,7 @@ class GarmentModel:
                 "y_scale": e.y_scale_, "key_spacing": e.key_spacing_, "layers": len(e.weights_),
                 "mlp_iterations": e.mlp_iterations_, "mlp_validation_r2": e.mlp_validation_,
                 "regions": e.region_info_, "kr_gamma": e.kr_gamma_, "kr_alpha": e.kr_alpha_,
-                "joint_weights": [float(w) for w in e.joint_weights_]}
+                "joint_weights": [float(w) for w in e.joint_weights_], "morph": e.morph_info_}
         s = self.skinning
         arrays = {"meta_json": np.asarray(json.dumps(meta)), "mean": e.mean_, "basis": e.basis_,
                   "explained_variance_ratio": e.explained_variance_ratio_, "x_mean": e.x_mean_,
@@ -449,8 +543,10 @@ class GarmentModel:
                   "values": e.values_, "rest_vertices": s.rest_vertices, "skin_indices": s.skin_indices,
                   "skin_weights": s.skin_weights, "tpose_joints": s.tpose_joints,
                   "bind_rotations": s.bind_rotations, "faces": s.faces}
-        if e.region_info_:  # one global basis projects on itself (derived at load); regional bases are stored
+        if e.region_info_ or e.learner == "neural_morph":  # one PCA basis projects on itself (derived at load)
             arrays["proj"], arrays["proj_offset"] = e.proj_, e.proj_offset_
+        if e.learner == "neural_morph":  # learned targets: the PCA floor's own mean and basis
+            arrays["floor_mean"], arrays["floor_basis"] = e.floor_mean_, e.floor_basis_
         for i, (w, b) in enumerate(zip(e.weights_, e.biases_)):
             arrays[f"w{i}"], arrays[f"b{i}"] = w, b
         if e.learner == "kernel_ridge":
@@ -493,6 +589,9 @@ def load_model(path: str) -> GarmentModel:
             m.proj_, m.proj_offset_ = np.asarray(data["proj"]), np.asarray(data["proj_offset"])
         else:  # one orthonormal basis
             m.proj_, m.proj_offset_ = m.basis_, m.mean_ @ m.basis_.T
+        m.floor_mean_ = np.asarray(data["floor_mean"]) if "floor_mean" in data.files else m.mean_
+        m.floor_basis_ = np.asarray(data["floor_basis"]) if "floor_basis" in data.files else m.basis_
+        m.morph_info_ = dict(meta.get("morph", {}))
         skinning = SkinningData(*(np.asarray(data[k]) for k in ("rest_vertices", "skin_indices", "skin_weights",
                                                                  "tpose_joints", "bind_rotations", "faces")))
     return GarmentModel(m, skinning)

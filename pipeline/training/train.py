@@ -270,8 +270,9 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
     incremental = estimator.incremental_pca_batch > 0
     rot_train = cache.rotations("random")[train_idx]
     reader = lambda i0, i1: cache.deltas("random", train_idx[i0:i1]).astype(np.float64)
-    learner = ("kernel ridge (RBF)" if t.learner == "kernel_ridge"
-               else f"MLP {'x'.join(map(str, t.hidden_layers))} {t.activation}")
+    net = f"{'x'.join(map(str, t.hidden_layers))} {t.activation}"
+    learner = {"kernel_ridge": "kernel ridge (RBF)", "mlp": f"MLP {net}",
+               "neural_morph": f"neural morph: MLP {net} -> learned morph targets"}[t.learner]
     say(f"  training on {len(train_idx)} poses ({'IncrementalPCA' if incremental else 'PCA'}, K = {k}, {learner}); "
         f"evaluating on {len(test_idx)} held-out poses")
     t0 = time.perf_counter()
@@ -323,8 +324,14 @@ def learner_summary(e) -> str:
         return f"kernel ridge, RBF gamma {e.kr_gamma_:.4g}, alpha {e.kr_alpha_:g} (5-fold CV){weights}"
     nets = max(1, len(e.region_info_))  # regions: one MLP each, stored as one block-diagonal MLP
     widths = "x".join(str(w.shape[1] // nets) for w in e.weights_[:-1])
-    return (f"{f'{nets} MLPs (one per region), each' if nets > 1 else 'MLP'} {widths} {e.activation}, "
+    text = (f"{f'{nets} MLPs (one per region), each' if nets > 1 else 'MLP'} {widths} {e.activation}, "
             f"{e.mlp_iterations_} epochs{weights}")
+    if e.learner == "neural_morph":
+        m = e.morph_info_
+        text = (f"neural morph ({'local mode: ' if nets > 1 else 'global mode: '}{text}; morph targets learned "
+                f"with it in {m.get('span_rank', '?')} principal directions, epoch {m.get('best_epoch', '?')} kept "
+                f"by validation, trained on {m.get('device', '?')})")
+    return text
 
 
 def format_train_summary(s: dict) -> str:
