@@ -60,7 +60,37 @@ class JointRelevanceKernelRidge:
         return self.model.predict(x * self.per_feature)
 
 
-def learners(n_features: int, seed: int = 0, width: int = 6) -> dict:
+class NeuralMorph:
+    """train.learner = neural_morph in the export's span: morph targets in the K exported components, trained with
+    the network on the vertex error (the exported coefficients are coordinates in an orthonormal basis, so the
+    loss is exact up to the export's own floor). `scale`: the coefficients' scale the caller divides by; the loss is
+    in cm, so the L2 (morph_alpha) weighs as in `clothgen train`."""
+
+    def __init__(self, scale: float, n_coords: int, targets: int = 64, alpha: float = 1.0, seed: int = 0):
+        self.scale, self.n_coords, self.targets, self.alpha, self.seed = scale, n_coords, targets, alpha, seed
+
+    def fit(self, x: np.ndarray, y: np.ndarray) -> "NeuralMorph":
+        from pipeline.training import morph_net as mn
+
+        u = y * self.scale
+        k = min(self.targets, u.shape[1])
+        start = np.zeros((k, u.shape[1]))
+        start[np.arange(k), np.arange(k)] = u[:, :k].std(axis=0)
+        weights, biases = mn.glorot(np.random.default_rng(self.seed), [x.shape[1], 256, 256, k])
+        problem = mn.SpanProblem(u, np.zeros(len(u)), None, self.n_coords)
+        self.net = mn.fit(mn.MorphNet(weights, biases, start, np.zeros(u.shape[1])), x, problem,
+                          mn.FitSettings(l2=self.alpha, seed=self.seed)).net
+        return self
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        from pipeline.training import morph_net as mn
+
+        n = self.net
+        w, _ = mn.forward(mn.NumpyBackend(np.float64), [*n.weights, *n.biases], len(n.weights), n.activation, x)
+        return (n.offset + w @ n.targets) / self.scale
+
+
+def learners(n_features: int, seed: int = 0, width: int = 6, scale: float = 1.0, n_coords: int = 3) -> dict:
     from functools import partial
 
     from sklearn.kernel_ridge import KernelRidge
@@ -81,6 +111,7 @@ def learners(n_features: int, seed: int = 0, width: int = 6) -> dict:
             scoring="neg_mean_squared_error"),
         "ridge, CV-tuned": RidgeCV(alphas=np.logspace(-3, 3, 13)),
         "kernel ridge, CV + joint relevance": JointRelevanceKernelRidge(width, seed),
+        "neural morph (train.learner)": NeuralMorph(scale, n_coords, seed=seed),
     }
 
 
@@ -97,7 +128,7 @@ def main(folder: str, k: int | None = None, kind: str = "local_6d") -> None:
     rms = lambda s, pred: rms_error_mm(d, s, pred, k)  # noqa: E731
     print(f"{'PCA floor':36s} " + " ".join(f"{rms(s, d[f'{s}_coeffs'][:, :k]):10.2f}" for s in sets))
     print(f"{'mean delta':36s} " + " ".join(f"{rms(s, np.zeros((len(d[f'{s}_coeffs']), k))):10.2f}" for s in sets))
-    for name, model in learners(x_tr.shape[1], width=FEATURE_WIDTH[kind]).items():
+    for name, model in learners(x_tr.shape[1], width=FEATURE_WIDTH[kind], scale=scale, n_coords=3 * v).items():
         t0 = time.perf_counter()
         model.fit(x_tr, d["train_coeffs"][:, :k] / scale)
         fit_s = time.perf_counter() - t0

@@ -51,6 +51,7 @@ def test_export_pca_then_compare_learners(tmp_path):
     floor, mean = _row(r.stdout, "PCA floor"), _row(r.stdout, "mean delta")
     kr = _row(r.stdout, "kernel ridge, CV + joint relevance")
     assert floor[0] < 0.05 and kr[0] < 0.3 * mean[0], r.stdout  # [0]: the held-out random poses
+    assert _row(r.stdout, "neural morph")[0] < 0.3 * mean[0], r.stdout
 
 
 def test_compare_caches_measures_how_far_two_runs_settled(tmp_path):

@@ -30,18 +30,15 @@ LR_FLOOR = 1e-2  # ... down to this fraction of train.learning_rate_init
 # -- the problem, in the span of the training deltas -------------------------------------------------------------
 @dataclass
 class SpanProblem:
-    """The training deltas in the span of `span`: targets u (N, R), what the span misses r2 (N,) and the Gram
-    matrix (None when the rows are orthonormal). Loss of morph coordinates z on pose i: (z - u_i) G (z - u_i) + r2_i."""
+    """The training deltas in the span of `span` (less a fixed mean): targets u (N, R), what the span misses r2 (N,)
+    and the Gram matrix (None when the rows are orthonormal). Loss of morph coordinates z on pose i, per vertex
+    coordinate: ((z - u_i) G (z - u_i) + r2_i) / n_coords."""
 
-    span: np.ndarray  # (R, 3V)
-    mean: np.ndarray  # (3V,) the fixed part of the mean (the learned offset is a @ span)
     u: np.ndarray  # (N, R)
     r2: np.ndarray  # (N,) squared norm of each pose's deltas outside the span, cm^2
     gram: np.ndarray | None  # (R, R)
-
-    @property
-    def n_coords(self) -> int:
-        return self.span.shape[1]
+    n_coords: int  # 3V: the loss is per vertex coordinate
+    span: np.ndarray | None = None  # (R, 3V); None where only coordinates are known (a PCA export)
 
 
 def principal_span(centered: np.ndarray, rank: int) -> np.ndarray:
@@ -75,7 +72,7 @@ def span_problem(flat: np.ndarray, mean: np.ndarray, span: np.ndarray, orthonorm
         u = np.linalg.solve(gram + 1e-9 * np.trace(gram) / len(gram) * np.eye(len(gram)), proj.T).T
         inside = ((u @ gram) * u).sum(1)
     r2 = np.maximum((d * d).sum(1) - inside, 0.0)
-    return SpanProblem(span, np.asarray(mean, dtype=np.float64), u, r2, gram)
+    return SpanProblem(u, r2, gram, span.shape[1], span)
 
 
 def coordinates_of(rows: np.ndarray, problem: SpanProblem) -> np.ndarray:
