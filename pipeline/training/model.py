@@ -39,6 +39,14 @@ class ModelError(UserError, ValueError):
     """Missing, unreadable or incompatible model file (the CLI prints it as one line)."""
 
 
+def _read_flat(read: Callable[[int, int], np.ndarray], n: int, v: int) -> np.ndarray:
+    """Every pose's deltas as one float32 array (n, 3v), read in blocks."""
+    flat = np.empty((n, 3 * v), dtype=np.float32)
+    for i0 in range(0, n, 512):
+        flat[i0:i0 + 512] = np.asarray(read(i0, min(n, i0 + 512))).reshape(-1, 3 * v)
+    return flat
+
+
 @dataclass
 class SkinningData:
     """What `predict` needs to pose the garment: rest drape, skin weights, skeleton."""
@@ -174,11 +182,9 @@ class NearestNeighborDeformer(BaseEstimator):
         n = len(rotations)
         read = deltas if callable(deltas) else (lambda i0, i1: deltas[i0:i1])
         v = int(np.asarray(read(0, 1)).shape[1])
-        flat = None
-        if p.learner == "neural_morph":  # trained on every pose's deltas, many times: read them once
-            flat = np.empty((n, 3 * v), dtype=np.float32)
-            for i0 in range(0, n, 512):
-                flat[i0:i0 + 512] = np.asarray(read(i0, min(n, i0 + 512))).reshape(-1, 3 * v)
+        # regions and the neural morph need every pose's deltas in memory (float32: half the size): read once
+        flat = _read_flat(read, n, v) if p.learner == "neural_morph" or p.regions != "none" else None
+        if flat is not None:
             read = lambda i0, i1: flat[i0:i1].reshape(i1 - i0, v, 3).astype(np.float64)  # noqa: E731
         if p.n_components >= n:
             raise ValueError(f"train.n_components = {p.n_components} needs more than {n} training poses")
@@ -194,7 +200,7 @@ class NearestNeighborDeformer(BaseEstimator):
         else:
             if not vertex_shares:
                 raise ValueError("train.regions = bone_groups needs the garment's region shares (vertex_shares)")
-            parts = self._fit_region_pcas(read, n, v, vertex_shares)
+            parts = self._fit_region_pcas(flat, vertex_shares)
         say(f"PCA: {self.basis_.shape[0]} components explain {100 * self.explained_variance_ratio_.sum():.2f} % of "
             f"the delta variance" + (f" ({len(parts)} regions: " + ", ".join(
                 f"{r['name']} {r['vertices']} vertices, joints {'/'.join(r['joints'])}" for r in self.region_info_)
@@ -334,7 +340,7 @@ class NearestNeighborDeformer(BaseEstimator):
         self.floor_mean_, self.floor_basis_ = self.mean_, self.basis_  # the PCA floor's (a learner may move basis_)
         return coeffs
 
-    def _fit_region_pcas(self, read: Callable[[int, int], np.ndarray], n: int, v: int,
+    def _fit_region_pcas(self, flat: np.ndarray,
                          shares: dict[str, np.ndarray]) -> list[tuple[str, np.ndarray, np.ndarray]]:
         """A PCA per region on the vertices it covers; the blended low-frequency part is still `mean + c @ basis`
         (basis rows: each region's components scaled by its vertices' shares), so inference and the ONNX graph
@@ -344,9 +350,7 @@ class NearestNeighborDeformer(BaseEstimator):
         from pipeline.training.regions import region_joints
 
         p = self
-        flat = np.empty((n, 3 * v), dtype=np.float32)  # regions need the deltas in memory (float32: half the size)
-        for i0 in range(0, n, 512):
-            flat[i0:i0 + 512] = np.asarray(read(i0, min(n, i0 + 512))).reshape(-1, 3 * v)
+        n, v = len(flat), flat.shape[1] // 3
         width = FEATURE_WIDTH[self.features]
         joint_cols = {j: width * i + np.arange(width) for i, j in enumerate(self.joints)}
         self.mean_ = np.zeros(3 * v)
@@ -543,7 +547,7 @@ class GarmentModel:
                   "values": e.values_, "rest_vertices": s.rest_vertices, "skin_indices": s.skin_indices,
                   "skin_weights": s.skin_weights, "tpose_joints": s.tpose_joints,
                   "bind_rotations": s.bind_rotations, "faces": s.faces}
-        if e.region_info_ or e.learner == "neural_morph":  # one PCA basis projects on itself (derived at load)
+        if e.region_info_:  # one global PCA basis projects on itself (derived at load); regional bases are stored
             arrays["proj"], arrays["proj_offset"] = e.proj_, e.proj_offset_
         if e.learner == "neural_morph":  # learned targets: the PCA floor's own mean and basis
             arrays["floor_mean"], arrays["floor_basis"] = e.floor_mean_, e.floor_basis_
@@ -585,12 +589,12 @@ def load_model(path: str) -> GarmentModel:
         m.joint_weights_ = np.asarray(meta.get("joint_weights", [1.0] * len(m.joints)), dtype=np.float64)
         m.kr_support_ = np.asarray(data["kr_support"]) if "kr_support" in data.files else None
         m.kr_dual_ = np.asarray(data["kr_dual"]) if "kr_dual" in data.files else None
-        if "proj" in data.files:
-            m.proj_, m.proj_offset_ = np.asarray(data["proj"]), np.asarray(data["proj_offset"])
-        else:  # one orthonormal basis
-            m.proj_, m.proj_offset_ = m.basis_, m.mean_ @ m.basis_.T
         m.floor_mean_ = np.asarray(data["floor_mean"]) if "floor_mean" in data.files else m.mean_
         m.floor_basis_ = np.asarray(data["floor_basis"]) if "floor_basis" in data.files else m.basis_
+        if "proj" in data.files:
+            m.proj_, m.proj_offset_ = np.asarray(data["proj"]), np.asarray(data["proj_offset"])
+        else:  # one orthonormal PCA basis
+            m.proj_, m.proj_offset_ = m.floor_basis_, m.floor_mean_ @ m.floor_basis_.T
         m.morph_info_ = dict(meta.get("morph", {}))
         skinning = SkinningData(*(np.asarray(data[k]) for k in ("rest_vertices", "skin_indices", "skin_weights",
                                                                  "tpose_joints", "bind_rotations", "faces")))

@@ -63,25 +63,24 @@ def principal_span(centered: np.ndarray, rank: int) -> np.ndarray:
 def span_problem(flat: np.ndarray, mean: np.ndarray, span: np.ndarray, orthonormal: bool) -> SpanProblem:
     """Project the training deltas (N, 3V) on `span`: the targets and the constant the span misses."""
     d = np.asarray(flat, dtype=np.float64) - mean
-    proj = d @ span.T
-    if orthonormal:
-        gram, u = None, proj
-        inside = (u * u).sum(1)
-    else:
-        gram = span @ span.T
-        u = np.linalg.solve(gram + 1e-9 * np.trace(gram) / len(gram) * np.eye(len(gram)), proj.T).T
-        inside = ((u @ gram) * u).sum(1)
+    gram = None if orthonormal else span @ span.T
+    u = _least_squares(d @ span.T, gram)
+    inside = (u * u).sum(1) if gram is None else ((u @ gram) * u).sum(1)
     r2 = np.maximum((d * d).sum(1) - inside, 0.0)
     return SpanProblem(u, r2, gram, span.shape[1], span)
 
 
+def _least_squares(proj: np.ndarray, gram: np.ndarray | None) -> np.ndarray:
+    """Coordinates in the span from inner products with its rows (M, R); a 1e-9 ridge keeps nearly dependent
+    rows (overlapping regions) solvable."""
+    if gram is None:
+        return proj
+    return np.linalg.solve(gram + 1e-9 * np.trace(gram) / len(gram) * np.eye(len(gram)), proj.T).T
+
+
 def coordinates_of(rows: np.ndarray, problem: SpanProblem) -> np.ndarray:
     """Least-squares coordinates (M, R) of vectors (M, 3V) in the span: how PCA targets become a starting A."""
-    proj = rows @ problem.span.T
-    if problem.gram is None:
-        return proj
-    g = problem.gram
-    return np.linalg.solve(g + 1e-9 * np.trace(g) / len(g) * np.eye(len(g)), proj.T).T
+    return _least_squares(rows @ problem.span.T, problem.gram)
 
 
 # -- array backends ----------------------------------------------------------------------------------------------
@@ -326,9 +325,10 @@ def fit(net: MorphNet, x: np.ndarray, problem: SpanProblem, settings: FitSetting
     vi = be.index(val)
     for epoch in range(1, settings.epochs + 1):
         order = tr[rng.permutation(len(tr))]
+        order_on_device = be.index(order)  # one transfer an epoch, sliced per batch
         total = 0.0
         for i0 in range(0, len(order), batch):
-            idx = be.index(order[i0:i0 + batch])
+            idx = order_on_device[i0:i0 + batch]
             loss, grads = loss_and_grads(be, params, layers, net.activation, xs[idx], us[idx], r2[idx], gram,
                                          problem.n_coords, l2)
             step += 1
