@@ -23,7 +23,7 @@ if [[ $PWD != "$JOB_DIR" ]]; then
 fi
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity,
-# contact, contact_bg, sweep_bg, c2f, unbiased, resolution, levers
+# contact, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt
 want() { [[ ",$STAGES," == *",$1,"* ]]; }
 mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -214,16 +214,30 @@ fi
 if want levers; then  # issue 39 item 4: speed levers on one simulation mesh, judged like the resolution rows
 mkdir -p "$RES/resolution"
 E=${LEVER_EDGE:-1.2}
-study lever_s10 --edges "$E" --tag s10 --set settle.substeps=10
-study lever_s5x6 --edges "$E" --tag s5x6 --set settle.substeps=5 --set settle.iterations=6
-study lever_cheb --edges "$E" --tag cheb5x6 --set settle.substeps=5 --set settle.iterations=6 --set settle.chebyshev_rho=0.9
-study lever_skinned --edges "$E" --tag skinned --set "settle.start='skinned'"
-study lever_c2f --edges "$E" --tag c2f --set settle.coarse_edge_cm=2.6
+# LEVERS: a comma list of the rows' log names to run (empty: every row)
+lever() { [[ -z ${LEVERS:-} || ",$LEVERS," == *",$1,"* ]] && study "$@"; }
+lever lever_s10 --edges "$E" --tag s10 --set settle.substeps=10
+lever lever_s5x6 --edges "$E" --tag s5x6 --set settle.substeps=5 --set settle.iterations=6
+lever lever_cheb --edges "$E" --tag cheb5x6 --set settle.substeps=5 --set settle.iterations=6 --set settle.chebyshev_rho=0.9
+lever lever_skinned --edges "$E" --tag skinned --set "settle.start='skinned'"
+lever lever_c2f --edges "$E" --tag c2f --set settle.coarse_edge_cm=2.6
 # the H200 rows of 2026-12-21: at 1.2 cm and finer no pose balanced, and Chebyshev (5 x 6) was the only lever that
 # lowered the residual: Chebyshev at the default 20 x 3, on the sim mesh and on the authored shirt
-study lever_cheb20 --edges "$E" --tag cheb20x3 --set settle.chebyshev_rho=0.9
-study lever_cheb_authored --edges 0 --tag cheb20x3_authored --set settle.chebyshev_rho=0.9
+lever lever_cheb20 --edges "$E" --tag cheb20x3 --set settle.chebyshev_rho=0.9
+lever lever_cheb_authored --edges 0 --tag cheb20x3_authored --set settle.chebyshev_rho=0.9
 echo "levers end $(date -u +%T)" >> "$RES/stages.txt"; bundle
+fi
+if want dt; then  # issue 39 item 6 on the GPU: the authored shirt at DT_SUBSTEPS, with and without Chebyshev, against
+# the repeat noise (scripts/probes/dt_agreement_probe.py; its table per run in dt_*.log)
+echo "dt start $(date -u +%T)" >> "$RES/stages.txt"
+G=$(python3 -c "import newton.examples, os; print(os.path.join(os.path.dirname(newton.examples.__file__), 'assets', 'unisex_shirt.usd'))")
+for extra in "" "settle.chebyshev_rho=0.9"; do
+  tag=${extra:+_cheb}
+  python3 scripts/probes/dt_agreement_probe.py "/tmp/dt$tag" --garment "$G" --poses "${DT_POSES:-64}" \
+    --substeps "${DT_SUBSTEPS:-5,20}" --paths transition --set "run.device='cuda'" --set run.workers=1 \
+    ${extra:+--set $extra} > "$RES/dt$tag.log" 2>&1
+  echo "dt$tag rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
+done
 fi
 wait
 echo "all done $(date -u +%T)" >> "$RES/stages.txt"

@@ -20,23 +20,27 @@ import sys
 import urllib.request
 
 KHRONOS = "https://raw.githubusercontent.com/KhronosGroup/glTF-Sample-Assets/main/Models"
-# file name -> (url, licence, what to expect)
+# these 1.2 m figures' skeletons have no spine2 or collars: the sampled joints are the ones they have
+SMALL_FIGURE = [("poses.joints=['spine1', 'spine3', 'neck', 'left_shoulder', 'right_shoulder', 'left_elbow', "
+                 "'right_elbow']")]
+# file name -> (url, licence, what to expect, the config edits a user sets for it)
 SAMPLES = {
     "CesiumMan.glb": (f"{KHRONOS}/CesiumMan/glTF-Binary/CesiumMan.glb", "CC-BY 4.0 (Cesium)",
-                      "a Z_UP node above the skeleton; 19 joints, no head joint"),
+                      "a Z_UP node above the skeleton; joint_0..18 (mapped by shape); unnormalised weights",
+                      SMALL_FIGURE),
     "RiggedFigure.glb": (f"{KHRONOS}/RiggedFigure/glTF-Binary/RiggedFigure.glb", "CC-BY 4.0 (Cesium)",
-                         "a low-poly figure, COLLADA-converted"),
+                         "a low-poly figure, COLLADA-converted, joint_0..18; unnormalised weights", SMALL_FIGURE),
     "BrainStem.glb": (f"{KHRONOS}/BrainStem/glTF-Binary/BrainStem.glb", "CC-BY 4.0 (Keith Hunter)",
-                      "a robot of many rigid parts, several skinned meshes"),
+                      "a robot of many rigid parts, several skinned meshes", []),
     "Fox.glb": (f"{KHRONOS}/Fox/glTF-Binary/Fox.glb", "CC0 (model) / CC-BY 4.0 (rig)",
-                "a quadruped: must stop with one line, not settle"),
+                "a quadruped: must stop with one line, not settle", []),
 }
 SUFFIXES = (".glb", ".gltf", ".usd", ".usda", ".usdc", ".usdz")
 
 
 def download(folder: str) -> None:
     os.makedirs(folder, exist_ok=True)
-    for name, (url, licence, _) in SAMPLES.items():
+    for name, (url, licence, _, _) in SAMPLES.items():
         path = os.path.join(folder, name)
         if not os.path.isfile(path):
             print(f"fetching {name} ({licence})", file=sys.stderr)
@@ -44,14 +48,15 @@ def download(folder: str) -> None:
             os.replace(path + ".part", path)
 
 
-def try_character(path: str, out: str, poses: int) -> tuple[str, list[str]]:
+def try_character(path: str, out: str, poses: int, edits: list[str]) -> tuple[str, list[str]]:
     """(outcome, header lines): 'ok', 'ok: N of M poses ok' with --poses, or the one line the run stopped with."""
     from pipeline.config import load_config
     from pipeline.dataset.character import load_character
     from pipeline.errors import UserError
 
     over = [f"character.path='{path}'", "run.device='cpu'", "run.mode='preview'", f"poses.preview_count={max(poses, 1)}",
-            f"output.dir='{out}'", "output.usd=false"]
+            f"output.dir='{out}'", "output.usd=false", *edits]
+    header: list[str] = []
     try:
         cfg = load_config("configs/tshirt.toml" if os.path.isfile("configs/tshirt.toml") else None, over)
         header = load_character(cfg).describe()
@@ -68,7 +73,7 @@ def try_character(path: str, out: str, poses: int) -> tuple[str, list[str]]:
         clothgen(["render", "--cache", os.path.join(out, "dataset.h5"), "--out", os.path.join(out, "sheet.png")])
         return f"ok: {s['ok']} of {s['poses']} poses ok (look: {out}/sheet.png)", header
     except UserError as exc:
-        return f"stopped: {exc}", []
+        return f"stopped: {exc}", header
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -77,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--download", action="store_true", help="fetch SAMPLES into --dir first (needs the network)")
     ap.add_argument("--poses", type=int, default=0, help="settle this many preview poses each (0: plan only)")
     ap.add_argument("--out", default="out/third_party", help="one output folder per character under this")
+    ap.add_argument("--set", action="append", default=[], help="a config edit for every character (KEY=VALUE)")
     args = ap.parse_args(argv)
     if args.download:
         download(args.dir)
@@ -87,8 +93,9 @@ def main(argv: list[str] | None = None) -> int:
     print("| character | licence | outcome |\n| --- | --- | --- |")
     for path in files:
         name = os.path.basename(path)
-        outcome, header = try_character(path, os.path.join(args.out, os.path.splitext(name)[0]), args.poses)
-        licence = SAMPLES.get(name, ("", "?", ""))[1]
+        _, licence, _, edits = SAMPLES.get(name, ("", "?", "", []))
+        outcome, header = try_character(path, os.path.join(args.out, os.path.splitext(name)[0]), args.poses,
+                                        edits + args.set)
         print(f"| {name} | {licence} | {outcome} |")
         for line in header:
             print(f"|   | | {line} |")

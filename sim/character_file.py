@@ -16,7 +16,7 @@ import numpy as np
 from .garment import UNIT_TO_CM, USD_SUFFIXES
 
 GLTF_SUFFIXES = (".gltf", ".glb")
-WEIGHT_SUM_TOLERANCE = 0.01  # rows further from 1 than this are an error; closer ones are renormalised
+WEIGHT_SUM_TOLERANCE = 0.01  # rows further from 1 than this are renormalised and reported; closer ones silently
 SCALE_TOLERANCE = 1e-3  # relative spread of a bind matrix's axis scales that counts as non-uniform
 
 
@@ -44,6 +44,7 @@ class SkinnedAsset:
     # colliders stored in the file (hand-made physics capsules): (joint name, a (3,), b (3,), radius), bind pose
     colliders: list = field(default_factory=list)
     up_axis: str = "Y"  # the file's axis taken as up (read_character's up_axis, or the file's own)
+    notes: list = field(default_factory=list)  # what the reader repaired, for the run's header
 
     @property
     def joint_positions(self) -> np.ndarray:
@@ -83,10 +84,36 @@ def read_character(path: str, units: str = "auto", up_axis: str = "auto") -> Ski
     up = file_up if up_axis == "auto" else up_axis.upper()
     if up not in ("Y", "Z"):
         raise CharacterFileError(f"{path}: unknown up axis {up_axis!r} (use auto, Y or Z)")
-    _to_project_frame(asset, file_cm if units == "auto" else UNIT_TO_CM[units], up)
+    to_cm = file_cm if units == "auto" else UNIT_TO_CM[units]
+    _to_project_frame(asset, to_cm, up)
     asset.up_axis = up
     _check(asset)
+    _check_size(asset, to_cm, units)
     return asset
+
+
+BODY_SIZE_CM = (40.0, 400.0)  # the largest extent of a person's mesh (height or arm span), child to giant
+
+
+def _check_size(asset: SkinnedAsset, to_cm: float, units: str) -> None:
+    """A body far outside a person's size was read in the wrong units; without this the run went on to blame the
+    garment (the shirt '100 % inside the body', a 24 m tall CMU-scaled rig)."""
+    skinned = [m.vertices for m in asset.meshes.values() if m.weights is not None] or \
+        [m.vertices for m in asset.meshes.values()]
+    if not skinned:
+        return
+    v = np.vstack(skinned)
+    size = float((v.max(axis=0) - v.min(axis=0)).max())
+    if BODY_SIZE_CM[0] <= size <= BODY_SIZE_CM[1]:
+        return
+    fits = sorted((u for u, cm in UNIT_TO_CM.items() if BODY_SIZE_CM[0] <= size / to_cm * cm <= BODY_SIZE_CM[1]),
+                  key=lambda u: abs(np.log(size / to_cm * UNIT_TO_CM[u] / 170.0)))  # nearest an adult's first
+    read_as = f"character.units = {units}" if units != "auto" else "the file's own units"
+    raise CharacterFileError(
+        f"{asset.path}: the body is {size:.4g} cm across read with {read_as} (a person: "
+        f"{BODY_SIZE_CM[0]:g}-{BODY_SIZE_CM[1]:g} cm); " + (f"set character.units = {fits[0]}" if fits else
+                                                             "no unit makes it a person's size: rescale it in the "
+                                                             "exporter"))
 
 
 def _to_project_frame(asset: SkinnedAsset, to_cm: float, up: str) -> None:
@@ -127,12 +154,21 @@ def _check(asset: SkinnedAsset) -> None:
         if mesh.joints.min() < 0 or mesh.joints.max() >= len(asset.joint_names):
             raise CharacterFileError(f"{p}: mesh {mesh.name!r} names joint indices outside the skeleton's "
                                      f"{len(asset.joint_names)}")
+        if (mesh.weights < 0).any():
+            i = int(np.flatnonzero((mesh.weights < 0).any(axis=1))[0])
+            raise CharacterFileError(f"{p}: mesh {mesh.name!r}: negative skin weights (vertex {i}); fix the skin in "
+                                     f"the exporter")
         total = mesh.weights.sum(axis=1)
+        if (total <= 1e-6).any():
+            unbound = np.flatnonzero(total <= 1e-6)
+            raise CharacterFileError(f"{p}: mesh {mesh.name!r}: {len(unbound)} vertices have no skin weight (vertex "
+                                     f"{int(unbound[0])}); bind every vertex to a joint in the exporter")
+        # Files truncated to 4 influences without renormalising (several Khronos samples: CesiumMan, RiggedFigure)
+        # are common; glTF viewers (three.js) and Blender's armature renormalise, so the reader does too, and says so.
         bad = np.abs(total - 1.0) > WEIGHT_SUM_TOLERANCE
         if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise CharacterFileError(f"{p}: mesh {mesh.name!r}: skin weights of {int(bad.sum())} vertices do not sum "
-                                     f"to one (vertex {i}: {total[i]:.4f}); normalise them in the exporter")
+            asset.notes.append(f"mesh {mesh.name!r}: skin weights of {int(bad.sum())} of {len(total)} vertices did "
+                               f"not sum to one ({total[bad].min():.3f}-{total[bad].max():.3f}); renormalised")
         mesh.weights = mesh.weights / total[:, None]
 
 

@@ -22,6 +22,7 @@ class Fit:
     inside_fraction: float  # share of vertices inside a capsule
     max_depth_cm: float  # the deepest vertex inside (0 when none is)
     cuts: list[tuple[str, int, float]]  # (capsule, vertices inside it, deepest cm), worst first
+    centred: bool = True  # the garment's bounding-box centre lies inside the body's bounding box
 
     def describe(self, top: int = 3) -> str:
         parts = ", ".join(f"{name} ({n} vertices, up to {d:.1f} cm deep)" for name, n, d in self.cuts[:top])
@@ -39,7 +40,13 @@ def garment_fit(character: Character, vertices: np.ndarray) -> Fit:
         if inside.any():
             cuts.append((character.proxies[c].name, int(inside.sum()), float(-d[inside, c].min())))
     cuts.sort(key=lambda x: (-x[2], -x[1]))
-    return Fit(float(np.median(nearest)), float(np.mean(nearest < 0.0)), float(max(0.0, -nearest.min())), cuts)
+    v = np.asarray(vertices, dtype=np.float64)
+    centre = 0.5 * (v.min(axis=0) + v.max(axis=0))
+    ends = np.concatenate([pa[0], pb[0]])
+    rad = np.concatenate([r, r])[:, None]
+    centred = bool(np.all(centre >= (ends - rad).min(axis=0)) and np.all(centre <= (ends + rad).max(axis=0)))
+    return Fit(float(np.median(nearest)), float(np.mean(nearest < 0.0)), float(max(0.0, -nearest.min())), cuts,
+               centred)
 
 
 def _penetration_cost(character: Character, vertices: np.ndarray, margin: float) -> float:
@@ -47,8 +54,10 @@ def _penetration_cost(character: Character, vertices: np.ndarray, margin: float)
     return float(np.mean(short ** 2) + short.max() ** 2)  # the mean moves the bulk, the max the last vertex
 
 
-def _on_body(fit: Fit) -> bool:
-    return fit.median_gap_cm <= 15.0
+def on_body(fit: Fit) -> bool:
+    """Near the body and around it: a garment moved clear of the body by sitting beside it (26 cm in front of a
+    small figure, or above its head) once passed, and the rest drape then dropped it."""
+    return fit.median_gap_cm <= 15.0 and fit.centred
 
 
 SEARCH_HALF_CM = (8.0, 20.0, 8.0)  # how far the grid search reaches from where the garment was put (x, y, z)
@@ -64,7 +73,7 @@ class Placement:
 
     @property
     def clear(self) -> bool:
-        return self.fit.max_depth_cm == 0.0 and _on_body(self.fit)
+        return self.fit.max_depth_cm == 0.0 and on_body(self.fit)
 
     def searched(self) -> str:
         x, y, z = SEARCH_HALF_CM
@@ -93,11 +102,11 @@ def search_offset(character: Character, vertices: np.ndarray, margin: float = CL
 
     v = np.asarray(vertices, dtype=np.float64)
     fit0 = garment_fit(character, v)
-    if fit0.max_depth_cm == 0.0 and _on_body(fit0):
+    if fit0.max_depth_cm == 0.0 and on_body(fit0):
         return Placement(np.zeros(3), fit0, 1)
     vs = v[np.random.default_rng(0).permutation(len(v))[:sample]]
     centres = [np.zeros(3)]
-    if not _on_body(fit0):
+    if not on_body(fit0):
         spine = [JOINT_INDEX[j] for j in ("spine1", "spine2", "spine3")]
         joints = character.fk(character.bind_rotations).position.reshape(-1, len(character.joint_names), 3)[0]
         centres.append(joints[spine].mean(axis=0) - 0.5 * (v.min(axis=0) + v.max(axis=0)))
@@ -112,7 +121,7 @@ def search_offset(character: Character, vertices: np.ndarray, margin: float = CL
                        method="Powell", options={"xtol": 1e-2, "ftol": 1e-9, "maxfev": 200})
         tried += int(res.nfev)
         fit = garment_fit(character, v + res.x)
-        key = (not _on_body(fit), fit.max_depth_cm > 0.0, fit.inside_fraction, fit.max_depth_cm,
+        key = (not on_body(fit), fit.max_depth_cm > 0.0, fit.inside_fraction, fit.max_depth_cm,
                float(np.linalg.norm(res.x)))
         if best is None or key < best[0]:
             best = (key, np.asarray(res.x), fit)
@@ -131,3 +140,4 @@ def clearing_scale(character: Character, vertices: np.ndarray, max_scale: float 
         if found.clear:
             return round(float(s), 2), found
     return None
+

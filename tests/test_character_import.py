@@ -164,6 +164,41 @@ def test_mixamo_names_are_recognised_and_a_config_map_overrides():
         resolve_joint_map(["a", "b"])
 
 
+def test_a_skeleton_with_no_known_names_is_mapped_by_its_shape(mannequin):
+    """COLLADA-converted rigs (Khronos' CesiumMan, RiggedFigure) name their joints joint_0 ...: the map comes from
+    the skeleton's shape, in any frame and facing. The mannequin renamed must map back to SMPL joint for joint,
+    turned to face +X (as CesiumMan does) and laid Z-up too; a rig without toes cannot tell left from right and
+    stops naming character.joint_map. Fails when a limb's joints are miscounted (collar taken for shoulder), the
+    sides swap, or the spine is taken for a leg."""
+    from poses.joint_map import structural_joint_map
+
+    _, asset = mannequin
+    names = [f"joint_{j}" for j in range(len(asset.joint_names))]
+    expected = {f"joint_{j}": JOINT_NAMES[j] for j in range(len(names))}  # the mannequin is in SMPL's order
+    mapping, preset = resolve_joint_map(names, parents=asset.parents, positions=asset.joint_positions)
+    assert preset == "structure" and mapping == expected
+    yaw = np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]])  # +Z -> +X: the character faces +X
+    z_up = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
+    for turn in (yaw, z_up @ yaw):
+        assert structural_joint_map(names, asset.parents, asset.joint_positions @ turn.T) == expected
+    no_toes = [j for j, n in enumerate(asset.joint_names) if n.startswith("ball_")]
+    keep = [j for j in range(len(names)) if j not in no_toes]
+    remap = {old: new for new, old in enumerate(keep)}
+    parents = np.array([remap.get(int(asset.parents[j]), -1) for j in keep])
+    with pytest.raises(JointMapError, match="no toe joint.*character.joint_map"):
+        structural_joint_map([names[j] for j in keep], parents, asset.joint_positions[keep])
+
+
+def test_a_body_read_in_the_wrong_units_names_the_key(mannequin, tmp_path):
+    """A character far from a person's size (a rig in CMU's BVH units read as metres was 28 m across) stops in
+    the reader, naming character.units, instead of the run blaming the garment. Fails without the size check."""
+    _, asset = mannequin
+    path = _write_bad(tmp_path, asset, "mannequin.glb")
+    with pytest.raises(CharacterFileError, match=r"cm across read with character.units = mm.*character.units = m"):
+        read_character(path, units="mm")
+    read_character(path)  # the file's own metres: a person
+
+
 def test_a_map_against_the_hierarchy_is_refused(mannequin):
     _, asset = mannequin
     mapping, _ = resolve_joint_map(asset.joint_names)
@@ -263,10 +298,22 @@ def test_bad_character_files_get_one_clear_error_each(mannequin, tmp_path):
     with pytest.raises(CharacterFileError, match="junk.glb"):
         read_character(str(tmp_path / "junk.glb"))
     body = asset.meshes["body"]
+    # weights that do not sum to one (Khronos' CesiumMan and RiggedFigure) are renormalised and reported, as
+    # viewers do; a vertex bound to no joint, or a negative weight, is an error
+    light = body.weights.copy()
+    light[::3] *= 0.5
     heavy = SkinnedAsset("x", list(asset.joint_names), asset.parents, asset.bind_world,
-                         {"body": SkinnedMesh("body", body.vertices, body.faces, body.joints, body.weights * 1.2)})
-    with pytest.raises(CharacterFileError, match="do not sum to one"):
-        read_character(_write_bad(tmp_path, heavy, "heavy.glb"))
+                         {"body": SkinnedMesh("body", body.vertices, body.faces, body.joints, light)})
+    read = read_character(_write_bad(tmp_path, heavy, "heavy.glb"))
+    np.testing.assert_allclose(read.meshes["body"].weights.sum(axis=1), 1.0, atol=1e-5)
+    assert any(f"{len(light[::3])} of {len(light)} vertices did not sum to one" in n for n in read.notes), read.notes
+    unbound = light.copy()
+    unbound[7] = 0.0
+    with pytest.raises(CharacterFileError, match="1 vertices have no skin weight"):
+        read_character(_write_bad(tmp_path, SkinnedAsset("x", list(asset.joint_names), asset.parents,
+                                                         asset.bind_world, {"body": SkinnedMesh(
+                                                             "body", body.vertices, body.faces, body.joints,
+                                                             unbound)}), "unbound.glb"))
     bw = asset.bind_world.copy()
     bw[JOINT_INDEX["spine2"], :3, :3] = bw[JOINT_INDEX["spine2"], :3, :3] @ np.diag([1.0, 2.0, 1.0])
     stretched = SkinnedAsset("x", list(asset.joint_names), asset.parents, bw, {"body": body})

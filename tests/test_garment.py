@@ -189,6 +189,23 @@ def test_auto_offset_places_a_shifted_garment(character, shirt, tmp_path):
     assert np.linalg.norm(g.vertices.mean(axis=0) - shirt.vertices.mean(axis=0)) < 3.0
 
 
+def test_a_garment_beside_the_body_is_not_on_it(character):
+    """A patch a few cm in front of the chest is near the body (median gap under 15 cm) but not around it: placed
+    there, the rest drape dropped the shirt off a small figure (CesiumMan, 26 cm in front) after the check had
+    accepted it. Fails when being near is taken for being on the body."""
+    from sim.placement import garment_fit, on_body
+
+    pa, pb, r = character.posed_proxies(character.bind_rotations)
+    front = float(np.max(np.concatenate([pa[0][:, 2] + r, pb[0][:, 2] + r])))  # the body's frontmost cm
+    chest = character.fk(character.bind_rotations).position.reshape(-1, len(character.joint_names), 3)[0][9]
+    patch, _ = grid_mesh(8, (chest[0] - 5.0, chest[0] + 5.0), (chest[1] - 5.0, chest[1] + 5.0), front + 6.0)
+    fit = garment_fit(character, patch)
+    assert fit.median_gap_cm < 15.0 and not fit.centred and not on_body(fit)
+    shirt_like = patch.copy()
+    shirt_like[:, 2] = chest[2]  # the same patch through the chest: around the body
+    assert garment_fit(character, shirt_like).centred
+
+
 def test_scale_is_about_the_bounding_box_centre(tmp_path):
     v, f = grid_mesh(5)
     _write_obj(tmp_path / "g.obj", v, f)

@@ -61,12 +61,18 @@ def _load(path: str, body: str, garment: str, units: str, up_axis: str, preset: 
           percentile: float, colliders: str, body_mesh: str, pose_joints: tuple) -> RunCharacter:
     try:
         asset = read_character(path, units, up_axis)
-        mapping, used = resolve_joint_map(asset.joint_names, preset, dict(joint_map), path)
+        mapping, used = resolve_joint_map(asset.joint_names, preset, dict(joint_map), path, asset.parents,
+                                          asset.joint_positions)
         asset, note = _upright(asset, mapping, path, units, up_axis)
         imported = import_character(asset, asset.mesh(body, "body", garment), mapping, capsules, percentile,
                                     colliders, body_mesh)
     except (CharacterFileError, JointMapError) as exc:
         raise UserError(str(exc)) from exc
+    imported.notes.extend(asset.notes)
+    if used == "structure":
+        imported.notes.append("joints mapped by the skeleton's shape (no name matched a known map; check it, and "
+                              "override with character.joint_map): " + ", ".join(f"{u} = {s}" for u, s in
+                                                                                  mapping.items()))
     if note:
         imported.notes.append(note)
     needed = [j for j in pose_joints if j in imported.missing]

@@ -14,7 +14,7 @@ from poses.poseset import PoseSet
 from poses.sampler import sample_poses
 from sim.character import Character
 from sim.garment import Garment, GarmentError, load_garment, remesh_isotropic
-from sim.placement import clearing_scale, garment_fit, search_offset
+from sim.placement import clearing_scale, garment_fit, on_body, search_offset
 
 from pipeline.config import Config
 from pipeline.dataset.character import character_garment, load_character
@@ -40,6 +40,9 @@ def resolve_device(requested: str) -> str:
     raise UserError(f"run.device: unknown device {requested!r} (use auto, cpu, cuda or cuda:N)")
 
 
+AUTO_ROUNDS = 3  # garment.offset = auto: searches, each from the last one's best place
+
+
 def load_authored_garment(cfg: Config, preview_edge_cm: float = 0.0) -> Garment:
     """The config's garment as loaded (units, up axis, scale and offset applied; `garment.offset = "auto"`: the
     smallest translation that clears the body, noted in the garment's notes), or its isotropic remesh with edges
@@ -57,8 +60,16 @@ def load_authored_garment(cfg: Config, preview_edge_cm: float = 0.0) -> Garment:
         authored = load_garment(g.path, prim=g.prim or None, units=g.units, up_axis=g.up_axis,
                                 offset=(0.0, 0.0, 0.0) if auto else tuple(g.offset), scale=g.scale)
         if auto:
-            found = search_offset(load_character(cfg).character, authored.vertices)
-            t, fit = found.offset, found.fit
+            character = load_character(cfg).character
+            found = search_offset(character, authored.vertices)
+            t, tried = found.offset, found.tried
+            for _ in range(AUTO_ROUNDS - 1):  # a clear place past the grid's reach: search again from the best
+                if found.clear:
+                    break
+                found = search_offset(character, authored.vertices + t)
+                t, tried = t + found.offset, tried + found.tried
+            fit = found.fit
+            found = dataclasses.replace(found, offset=t, tried=tried)
             note = (f"garment.offset = auto: moved by [{t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}] cm, the best of "
                     f"{found.searched()} ({100 * fit.inside_fraction:.1f} % of vertices inside the body now, deepest "
                     f"{fit.max_depth_cm:.2f} cm; median gap {fit.median_gap_cm:.1f} cm)")
@@ -85,7 +96,7 @@ def check_fit(character: Character, garment: Garment, offset=(0.0, 0.0, 0.0), ma
     it does not, say which body parts it cuts and what offset (or scale) would place it (`offset`: the one it was
     loaded with)."""
     fit = garment_fit(character, garment.vertices)
-    far = fit.median_gap_cm > 15.0
+    far = not on_body(fit)
     if not far and _accepted(fit, max_inside, max_depth_cm):
         if fit.inside_fraction > 0:
             log.warning("%s: %.1f %% of the garment starts inside the body (%s); the rest drape pushes it out",
@@ -93,7 +104,8 @@ def check_fit(character: Character, garment: Garment, offset=(0.0, 0.0, 0.0), ma
         return
     if far:
         problem = (f"the garment does not sit on the character (median distance {fit.median_gap_cm:.1f} cm from "
-                   f"the body in the bind pose)")
+                   f"the body in the bind pose" + ("" if fit.centred else ", its centre outside the body's bounds")
+                   + ")")
     else:
         problem = (f"the garment starts inside the body ({100 * fit.inside_fraction:.0f} % of its vertices, "
                    f"deepest {fit.max_depth_cm:.1f} cm; garment.max_inside_fraction = {max_inside:g}, "
@@ -124,13 +136,13 @@ def _placement_hint(character: Character, garment: Garment, offset, max_inside: 
                 f"with garment.offset = {_offset_text(base, scaled[1].offset)} would (the built-in mannequin's "
                 f"measures: README, Conventions); also check garment.units")
     fit = found.fit
-    if fit.median_gap_cm <= 15.0 and _accepted(fit, max_inside, max_depth_cm):
+    if on_body(fit) and _accepted(fit, max_inside, max_depth_cm):
         return (f"no translation or scale up to 1.3 clears it, but garment.offset = {_offset_text(base, found.offset)} "
                 f"leaves {100 * fit.inside_fraction:.1f} % of it inside, at most {fit.max_depth_cm:.1f} cm deep, "
                 f"which the check accepts (the rest drape pushes it out)")
     return (f"nothing found places it: {found.searched()} and scales up to 1.3 (the best leaves "
             f"{100 * fit.inside_fraction:.0f} % inside, {fit.max_depth_cm:.1f} cm deep): check garment.units, "
-            f"garment.up_axis and the mesh")
+            f"garment.up_axis, garment.scale (a garment made for a body of another size) and the mesh")
 
 
 def repeat_pose_set(random: PoseSet, count: int) -> PoseSet | None:
