@@ -3,7 +3,8 @@
 Default maps for SMPL (as written by SMPL / SMPL-X exporters and by this project), Mixamo, CMU (BVH) and Unreal's
 mannequin, for characters (sim/imported_character.py) and BVH animations (poses/animation.py) alike; a skeleton
 whose names match none of them (`joint_0` ... in COLLADA-converted files such as Khronos' CesiumMan) is mapped by
-its shape (`structural_joint_map`); `character.joint_map` adds or overrides entries. Matching ignores case and a namespace prefix (`mixamorig:`).
+its shape (`structural_joint_map`); `character.joint_map` adds or overrides entries. Matching ignores case and a
+namespace prefix (`mixamorig:`).
 A user joint with no entry is held at its bind pose and moves with its nearest mapped ancestor; a pose-space joint
 no user joint maps to is held too (and may not be sampled).
 """
@@ -155,24 +156,24 @@ def structural_joint_map(names: list[str], parents: np.ndarray, positions: np.nd
     if np.linalg.norm(forward) < 1e-3 * np.linalg.norm(pos[chest] - pos[pelvis]):
         raise fail("the feet point nowhere")
     left = np.cross(up, forward / np.linalg.norm(forward))
-    side = lambda part: "left" if (pos[part[1]] - pos[pelvis]) @ left > 0 else "right"
-    if {side(p) for p in leg_parts} != {"left", "right"} or {side(p) for p in arm_parts} != {"left", "right"}:
+    side = lambda j: "left" if (pos[j] - pos[pelvis]) @ left > 0 else "right"  # j: a knee or an elbow
+    if {side(p[1]) for p in leg_parts} != {"left", "right"} or {side(p[1]) for p in arm_parts} != {"left", "right"}:
         raise fail("the limbs are not one on each side")
     out = {names[pelvis]: "pelvis", names[chest]: "spine3"}
     if len(spine) >= 2:
         out[names[spine[0]]] = "spine1"
     if len(spine) >= 3:
-        out[names[spine[(len(spine) - 1) // 2 if len(spine) > 3 else 1]]] = "spine2"
+        out[names[spine[(len(spine) - 1) // 2]]] = "spine2"
     neck = _chain(children, size, head_child)
     out[names[neck[0]]] = "neck"
     if len(neck) >= 2:
         out[names[neck[1]]] = "head"
     for hip, knee, ankle, _, foot in leg_parts:
-        s = side((hip, knee))
+        s = side(knee)
         out.update({names[hip]: f"{s}_hip", names[knee]: f"{s}_knee", names[ankle]: f"{s}_ankle",
                     names[foot]: f"{s}_foot"})
     for shoulder, elbow, wrist, collar, hand in arm_parts:
-        s = side((shoulder, elbow))
+        s = side(elbow)
         out.update({names[shoulder]: f"{s}_shoulder", names[elbow]: f"{s}_elbow", names[wrist]: f"{s}_wrist"})
         if collar is not None:
             out[names[collar]] = f"{s}_collar"

@@ -230,10 +230,9 @@ fi
 if want dt; then  # issue 39 item 6 on the GPU: the authored shirt at DT_SUBSTEPS, with and without Chebyshev, against
 # the repeat noise (scripts/probes/dt_agreement_probe.py; its table per run in dt_*.log)
 echo "dt start $(date -u +%T)" >> "$RES/stages.txt"
-G=$(python3 -c "import newton.examples, os; print(os.path.join(os.path.dirname(newton.examples.__file__), 'assets', 'unisex_shirt.usd'))")
 for extra in "" "settle.chebyshev_rho=0.9"; do
   tag=${extra:+_cheb}
-  python3 scripts/probes/dt_agreement_probe.py "/tmp/dt$tag" --garment "$G" --poses "${DT_POSES:-64}" \
+  python3 scripts/probes/dt_agreement_probe.py "/tmp/dt$tag" --garment newton:unisex_shirt.usd --poses "${DT_POSES:-64}" \
     --substeps "${DT_SUBSTEPS:-5,20}" --paths transition --set "run.device='cuda'" --set run.workers=1 \
     ${extra:+--set $extra} > "$RES/dt$tag.log" 2>&1
   echo "dt$tag rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle

@@ -140,4 +140,3 @@ def clearing_scale(character: Character, vertices: np.ndarray, max_scale: float 
         if found.clear:
             return round(float(s), 2), found
     return None
-
