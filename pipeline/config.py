@@ -389,6 +389,9 @@ def validate(cfg: Config) -> None:
          "settle.fine_substeps / fine_iterations set coarse-to-fine's fine stage: they need settle.coarse_edge_cm > 0"),
         (0.0 < cfg.settle.equilibrium_percentile <= 100.0, "settle.equilibrium_percentile must be in (0, 100]"),
         (0.0 <= cfg.settle.chebyshev_rho < 1.0, "settle.chebyshev_rho must be in [0, 1) (0: off)"),
+        (not (cfg.settle.skin_carry and cfg.settle.coarse_edge_cm > 0),
+         ("settle.skin_carry needs the garment's skin weights, which coarse-to-fine's coarse mesh does not have: "
+          "set settle.coarse_edge_cm = 0 or skin_carry = false")),
         (cfg.material.density > 0, "material.density must be positive"),
         (cfg.material.stretch_stiffness > 0, "material.stretch_stiffness must be positive"),
         (cfg.material.bending_stiffness >= 0, "material.bending_stiffness must be >= 0"),
@@ -479,6 +482,7 @@ def _other_checks(cfg: Config) -> list[tuple[bool, str]]:
         (d.max_frames >= 1, "drape.max_frames must be >= 1"),
         (d.tolerance_cm > 0, "drape.tolerance_cm must be positive"),
         (d.consecutive_frames >= 1, "drape.consecutive_frames must be >= 1"),
+        (d.substeps >= 0 and d.iterations >= 0, "drape.substeps and drape.iterations must be >= 0 (0: the settle's)"),
         (q.max_penetration_cm >= 0, "quality.max_penetration_cm must be >= 0"),
         (q.max_strain > 0, "quality.max_strain must be positive"),
         (q.max_slide_cm > 0, "quality.max_slide_cm must be positive"),

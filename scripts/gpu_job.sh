@@ -225,17 +225,27 @@ lever lever_c2f --edges "$E" --tag c2f --set settle.coarse_edge_cm=2.6
 # lowered the residual: Chebyshev at the default 20 x 3, on the sim mesh and on the authored shirt
 lever lever_cheb20 --edges "$E" --tag cheb20x3 --set settle.chebyshev_rho=0.9
 lever lever_cheb_authored --edges 0 --tag cheb20x3_authored --set settle.chebyshev_rho=0.9
+# the skin carries the cloth through the transition (2026-12-22, H100: 5 vs 20 substeps 8.6 mm apart against
+# 13.4 plain, docs/benchmarks/dt_agreement_cpu.md): judged on the model before it can be the default
+lever lever_carry_authored --edges 0 --tag carry_authored --set settle.skin_carry=true
+lever lever_carry_cheb_authored --edges 0 --tag carry_cheb_authored --set settle.skin_carry=true \
+  --set settle.chebyshev_rho=0.9
+lever lever_carry_s10_authored --edges 0 --tag carry_s10_authored --set settle.skin_carry=true --set settle.substeps=10
 echo "levers end $(date -u +%T)" >> "$RES/stages.txt"; bundle
 fi
-if want dt; then  # issue 39 item 6 on the GPU: the authored shirt at DT_SUBSTEPS, with and without Chebyshev, against
+if want dt; then  # issue 39 item 6 on the GPU: the authored shirt at DT_SUBSTEPS, per DT_ROWS settle, against
 # the repeat noise (scripts/probes/dt_agreement_probe.py; its table per run in dt_*.log)
 echo "dt start $(date -u +%T)" >> "$RES/stages.txt"
-for extra in "" "settle.chebyshev_rho=0.9"; do
-  tag=${extra:+_cheb}
+# DT_SUBSTEPS: space-separated pairs; a pair's larger count is settled once per folder and shared by the pairs
+# DT_ROWS: tag=edits (edits comma-separated; "plain" has none)
+for pair in ${DT_SUBSTEPS:-5,20 10,20}; do
+for row in ${DT_ROWS:-plain= carry=settle.skin_carry=true carry_cheb=settle.skin_carry=true,settle.chebyshev_rho=0.9}; do
+  tag=_${row%%=*}; edits=(); for kv in $(echo "${row#*=}" | tr , " "); do edits+=(--set "$kv"); done
   python3 scripts/probes/dt_agreement_probe.py "/tmp/dt$tag" --garment newton:unisex_shirt.usd --poses "${DT_POSES:-64}" \
-    --substeps "${DT_SUBSTEPS:-5,20}" --paths transition --set "run.device='cuda'" --set run.workers=1 \
-    ${extra:+--set $extra} > "$RES/dt$tag.log" 2>&1
-  echo "dt$tag rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
+    --substeps "$pair" --paths transition --set "run.device='cuda'" --set run.workers=1 \
+    "${edits[@]}" > "$RES/dt${tag}_${pair/,/v}.log" 2>&1
+  echo "dt$tag $pair rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
+done
 done
 fi
 wait

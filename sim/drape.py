@@ -30,10 +30,22 @@ DRAPE_IGNORES = ("transition_s", "stages", "stage_max_frames", "max_frames", "to
 FALLING_RESIDUAL = 0.9
 
 
+def drape_settle_settings(settle: SettleSettings, drape: DrapeSettings) -> SettleSettings:
+    """The settle settings the rest drape runs with: no transition, the drape's frame cap, stillness test and time
+    step (the body does not move: nothing to carry). The drape starts in the air, where the unbiased guess is slow to fall: its kinetic energy rises frame
+    after frame and trips the explosion verdict (H100, full shirt, 10 substeps: after 15 frames), so it switches to
+    that guess only once still."""
+    return dataclasses.replace(settle, transition_s=0.0, stages=1, max_frames=drape.max_frames,
+                               tolerance_cm=drape.tolerance_cm, consecutive_frames=drape.consecutive_frames,
+                               unbiased_from="still", skin_carry=False, substeps=drape.substeps or settle.substeps,
+                               iterations=drape.iterations or settle.iterations)
+
+
 def drape_cache_path(garment: Garment, character: Character, material: ClothMaterial, contact: ContactSettings,
                      settle: SettleSettings, drape: DrapeSettings, device_name: str, versions: dict) -> str:
     """Content key of a rest drape: the mesh, the body, every setting the drape reads, the device and the versions."""
-    settings = {k: v for k, v in dataclasses.asdict(settle).items() if k not in DRAPE_IGNORES}
+    effective = drape_settle_settings(settle, drape)
+    settings = {k: v for k, v in dataclasses.asdict(effective).items() if k not in DRAPE_IGNORES}
     contact_keys = contact_result_keys(dataclasses.asdict(contact))  # the capacity only sizes buffers
     meta = (json.dumps({"material": dataclasses.asdict(material), "contact": contact_keys,
                         "settle": settings, "drape": dataclasses.asdict(drape)}, sort_keys=True)
@@ -68,12 +80,7 @@ def settle_rest_drape(garment: Garment, character: Character, material: ClothMat
             rest = data["rest"].astype(np.float64)
             return rest, {**json.loads(str(data["status"])), **placement_shift(rest, garment.vertices),
                           "cached": True}
-    # the drape starts in the air, where the unbiased guess is slow to fall: its kinetic energy rises frame after
-    # frame and trips the explosion verdict (H100, full shirt, 10 substeps: after 15 frames), so it switches to that
-    # guess only once still
-    s = dataclasses.replace(settle, transition_s=0.0, stages=1, max_frames=drape.max_frames,
-                            tolerance_cm=drape.tolerance_cm, consecutive_frames=drape.consecutive_frames,
-                            unbiased_from="still")
+    s = drape_settle_settings(settle, drape)
     settler = BatchSettler(garment.vertices, garment.faces, character, 1, material, contact, s, device)
     r = settler.run(garment.vertices, character.bind_rotations[None])
     if r.non_finite[0]:

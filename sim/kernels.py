@@ -63,6 +63,45 @@ def drive_bodies(
 
 
 @wp.kernel
+def carry_with_skin(
+    particle_world: wp.array[wp.int32],
+    particles_per_world: int,
+    world_active: wp.array[wp.int32],
+    skin_joint: wp.array2d[wp.int32],  # (V, K) a vertex's joints
+    skin_weight: wp.array2d[float],  # (V, K)
+    prev_rot: wp.array2d[wp.quat],  # (W, J) world joint rotations before this step's drive
+    prev_pos: wp.array2d[wp.vec3],
+    rot: wp.array2d[wp.quat],  # (W, J) after it
+    pos: wp.array2d[wp.vec3],
+    q: wp.array[wp.vec3],
+):
+    """Move every cloth vertex with its bones' motion over one step (LBS of the increment), so the body carries
+    the cloth instead of dragging it by contact and friction. A vertex none of whose joints moved stays bit for bit
+    (a held pose gets no round-off drift)."""
+    i = wp.tid()
+    w = int(particle_world[i])
+    if world_active[w] == 0:
+        return
+    v = i - w * particles_per_world
+    x = q[i]
+    out = wp.vec3(0.0)
+    moved = bool(False)  # noqa: UP018 (Warp: a typed constructor makes the variable mutable in the loop)
+    for k in range(skin_joint.shape[1]):
+        a = skin_weight[v, k]
+        if a == 0.0:
+            continue
+        j = int(skin_joint[v, k])
+        dp = pos[w, j] - prev_pos[w, j]
+        dq = rot[w, j] - prev_rot[w, j]
+        if wp.dot(dp, dp) > 0.0 or wp.dot(dq, dq) > 0.0:  # exactly zero for a joint the drive did not move
+            moved = True
+        local = wp.quat_rotate_inv(prev_rot[w, j], x - prev_pos[w, j])
+        out += a * (wp.quat_rotate(rot[w, j], local) + pos[w, j])
+    if moved:
+        q[i] = out
+
+
+@wp.kernel
 def advance_time(world_time: wp.array[float], stage_end: wp.array[float], dt: float):
     """A world's clock stops at the end of its current stage until the host lets it go on."""
     w = wp.tid()

@@ -161,10 +161,10 @@ class PoseSettler:
             self.coarse_settler = BatchSettler(job.coarse.authored, job.coarse.faces, self.character,
                                                job.coarse.num_worlds, job.material, job.contact, job.settings,
                                                job.device, job.proxy_indices)
-        self.settler = BatchSettler(job.authored, job.faces, self.character, job.num_worlds, job.material,
-                                    job.contact, settings, job.device, job.proxy_indices)
-        self.edges = unique_edges(job.faces)
         self.skin = SkinWeights(job.skin_indices, job.skin_weights)
+        self.settler = BatchSettler(job.authored, job.faces, self.character, job.num_worlds, job.material,
+                                    job.contact, settings, job.device, job.proxy_indices, self.skin)
+        self.edges = unique_edges(job.faces)
         self.delivered_edges = None if job.delivered is None else unique_edges(job.delivered.faces)
         self._retry_settlers: dict[tuple[bool, int], BatchSettler] = {}
 
@@ -317,7 +317,7 @@ class PoseSettler:
         settler = self._retry_settlers.get(key)
         if settler is None:
             settler = BatchSettler(j.authored, j.faces, self.character, worlds, j.material, j.contact, settings,
-                                   j.device, j.proxy_indices)
+                                   j.device, j.proxy_indices, self.skin)
             self._retry_settlers[key] = settler
         else:
             settler.configure(settings)

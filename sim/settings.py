@@ -90,6 +90,11 @@ class PosePath:
     # "skinned": start from the rest drape skinned (LBS) into the pose and pushed out of the simulated capsules,
     # the body already there (no transition)
     start: str = "transition"
+    # True: every step first moves the cloth with its bones' motion (LBS of the step's increment) and the body's
+    # motion is hidden from the friction, so the solver resolves only the cloth's motion relative to the skin (Chaos
+    # Cloth's inertia scale 0, per vertex). False: the body drags the cloth by contact and friction, and the
+    # cloth's lag behind it depends on dt (issue 39, item 6: docs/benchmarks/dt_agreement_cpu.md)
+    skin_carry: bool = False
     # when VBD's guess drops g dt² (sim.quasistatic): "start" = from a pose's first step, so the path to the pose
     # has no dt-dependent sag either (friction kept part of it: H100, full shirt, the garment hung 1.2 cm lower with
     # "still"; CPU full shirt, 5 vs 20 substeps: lowest points 0.1 cm apart, 2-12 cm with "still"; README);
@@ -174,11 +179,17 @@ class SettleSettings(CoarseToFine, ClothContacts, Verdicts, Balance, Stillness, 
 
 @dataclass(frozen=True)
 class DrapeSettings:
-    """The config's [drape] section: the drape replaces the pose settle's transition, frame cap and tolerance."""
+    """The config's [drape] section: the drape replaces the pose settle's transition, frame cap and tolerance,
+    and has a time step of its own. Every delta refers to the rest drape, so a drape that moved with
+    settle.substeps moved every pose's data with it (CPU, 5 cm test shirt: the drapes at 5 and 20 substeps 2.8 mm
+    apart, 2.4 cm at the hem; docs/benchmarks/dt_agreement_cpu.md). One drape for every pose time step also keeps
+    the deltas of datasets made at other settle settings (the presets) on one reference."""
 
     max_frames: int = 300
     tolerance_cm: float = 0.005
     consecutive_frames: int = 10
+    substeps: int = 20  # the drape's solver steps per frame, whatever settle.substeps is; 0: settle.substeps
+    iterations: int = 3  # its VBD iterations per step; 0: settle.iterations
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,7 @@ from .newton_compat import size_body_contact_state
 from .quasistatic import QuasiStaticVBD
 from .scene import BatchedScene, build_batched_scene
 from .settings import ClothMaterial, ContactSettings, SettleSettings  # noqa: F401  (re-exported)
+from .skinning import SkinWeights
 
 
 @dataclass
@@ -79,6 +80,11 @@ def soft_contact_capacity(contact: ContactSettings, particle_count: int) -> int 
     return max(1, int(np.ceil(contact.max_per_particle * particle_count)))
 
 
+def _check_carry(settings: SettleSettings, skin) -> None:
+    if settings.skin_carry and skin is None:
+        raise ValueError("settle.skin_carry moves the cloth with its bones: this settler was given no skin weights")
+
+
 class BatchSettler:
     """Owns one batched model of `num_worlds` worlds and settles any number of poses through it.
 
@@ -88,7 +94,7 @@ class BatchSettler:
 
     def __init__(self, authored: np.ndarray, faces: np.ndarray, character: Character, num_worlds: int,
                  material: ClothMaterial, contact: ContactSettings, settings: SettleSettings, device: str,
-                 proxy_indices: np.ndarray | None = None):
+                 proxy_indices: np.ndarray | None = None, skin: SkinWeights | None = None):
         import newton
 
         self.character = character
@@ -151,6 +157,13 @@ class BatchSettler:
             self.gather_q = wp.zeros(model.particle_count, dtype=wp.vec3)
             self.gather_d = wp.zeros(model.particle_count, dtype=float)
             self.gather_r = wp.zeros(model.particle_count, dtype=float)
+            self.prev_rot = wp.zeros((w, j), dtype=wp.quat)
+            self.prev_pos = wp.zeros((w, j), dtype=wp.vec3)
+            self.skin_joint = self.skin_weight = None
+            if skin is not None:
+                self.skin_joint = wp.array(np.asarray(skin.indices, np.int32), dtype=wp.int32)
+                self.skin_weight = wp.array(np.asarray(skin.weights, np.float32), dtype=float)
+        _check_carry(settings, skin)
         self._graph = None
         self._active_flag = int(newton.ParticleFlags.ACTIVE)
 
@@ -158,6 +171,7 @@ class BatchSettler:
         """Change step, iteration and convergence settings without rebuilding the model (not self-contact)."""
         if (settings.self_contact, settings.tile_solve) != (self.settings.self_contact, self.settings.tile_solve):
             raise ValueError("self-contact and tile solve are fixed when the solver is built; make a new BatchSettler")
+        _check_carry(settings, self.skin_joint)
         self.settings = settings
         self.solver.iterations = settings.iterations
         self.solver.chebyshev_rho = float(settings.chebyshev_rho)
@@ -187,7 +201,12 @@ class BatchSettler:
         for step in range(s.substeps):
             wp.launch(kernels.advance_time, dim=self.num_worlds, inputs=[self.world_time, self.stage_end, dt],
                       device=self.device)
+            if s.skin_carry:
+                wp.copy(self.prev_rot, self.scratch_rot)
+                wp.copy(self.prev_pos, self.scratch_pos)
             self._drive(self.state_out)
+            if s.skin_carry:
+                self._carry()
             if step % s.collide_every == 0:
                 self._collide()
             self.solver.step(self.state_in, self.state_out, self.control, self.contacts, dt)
@@ -219,6 +238,18 @@ class BatchSettler:
         self._collide()
         self.meter.evaluate(self.state_in.particle_q, self.state_in.body_q, self.world_active,
                             float(s.equilibrium_tol))
+
+    def _carry(self) -> None:
+        """The skin carries the cloth over this step (settle.skin_carry): every vertex moves with its bones from
+        the last drive to this one, and the step's start pose of the body becomes its end pose, so the friction
+        sees the cloth's slip on the body and not the body's motion again (VBD takes the body's motion over a step
+        from the two states' body_q)."""
+        wp.launch(kernels.carry_with_skin, dim=self.model.particle_count, device=self.device,
+                  inputs=[self.model.particle_world, self.scene.particles_per_world, self.world_active,
+                          self.skin_joint, self.skin_weight, self.prev_rot, self.prev_pos, self.scratch_rot,
+                          self.scratch_pos, self.state_in.particle_q])
+        if self.model.body_count:
+            wp.copy(self.state_in.body_q, self.state_out.body_q)
 
     def _collide(self) -> None:
         self.pipeline.collide(self.state_in, self.contacts)

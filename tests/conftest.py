@@ -44,6 +44,7 @@ TEST_GARMENT = os.path.join(os.path.dirname(__file__), "data", "shirt_5cm.obj")
 FAST_DATASET = [f"garment.path='{TEST_GARMENT}'", "garment.preview_edge_cm=5.0", "poses.preview_count=4",
                 "run.batch_size=2", "run.workers=1",
                 "settle.substeps=10", "settle.max_frames=150", "settle.transition_s=0.2", "drape.max_frames=250",
+                "drape.substeps=10",
                 "run.device='cpu'", "run.mode='preview'", "stability.retries=0"]
 
 

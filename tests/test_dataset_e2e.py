@@ -236,8 +236,7 @@ def test_rest_drape_is_cached_by_content(tmp_path, monkeypatch, character):
     v, f = grid_mesh(5, x=(-20.0, 20.0), y=(120.0, 150.0), z=15.0)
     g = Garment("grid", v, f, "grid.obj")
     cfg = load_config(None)
-    cfg = dataclasses.replace(cfg, drape=dataclasses.replace(cfg.drape, max_frames=3),
-                              settle=dataclasses.replace(cfg.settle, substeps=2))
+    cfg = dataclasses.replace(cfg, drape=dataclasses.replace(cfg.drape, max_frames=3, substeps=2))
     first, status = rest_drape(cfg, g, character, "cpu")
     assert "cached" not in status and len(list((tmp_path / "rest_drape").glob("*.npz"))) == 1
     again, status2 = rest_drape(cfg, g, character, "cpu")
@@ -248,6 +247,11 @@ def test_rest_drape_is_cached_by_content(tmp_path, monkeypatch, character):
     # the drape always switches to the unbiased guess once still, so the poses' unbiased_from shares its drape
     start = dataclasses.replace(cfg, settle=dataclasses.replace(cfg.settle, unbiased_from="start"))
     assert rest_drape(start, g, character, "cpu")[1]["cached"]
+    # the drape has a time step of its own: the poses' settle.substeps share one drape, drape.substeps does not
+    assert rest_drape(dataclasses.replace(cfg, settle=dataclasses.replace(cfg.settle, substeps=5)), g, character,
+                      "cpu")[1]["cached"]
+    finer = dataclasses.replace(cfg, drape=dataclasses.replace(cfg.drape, substeps=3))
+    assert "cached" not in rest_drape(finer, g, character, "cpu")[1]
 
 
 def test_a_write_the_file_system_refuses_stops_cleanly_and_resumes(tmp_path, preview_run):

@@ -216,3 +216,17 @@ def test_penetration_is_retried_with_a_stiffer_contact(character, tiny):
     assert worker.settler.settings == s and worker.settler.model.soft_contact_ke == ContactSettings().stiffness
     assert worker.settler.meter.ke == ContactSettings().stiffness
     assert np.allclose(worker.settler.model.shape_material_ke.numpy(), ContactSettings().stiffness)
+
+
+def test_the_skin_carry_is_stable_at_the_shoulder_and_elbow_limits(character, tiny):
+    """settle.skin_carry moves the cloth with its bones before each step: at the limits LBS folds and stretches the
+    cloth at the armpit and elbow, and the solver must relax that without an explosion. The shoulders and elbows
+    at both ends, then every joint at each end together."""
+    poses = _limit_poses(character)[12:]
+    carry = dataclasses.replace(FAST, skin_carry=True)
+    out = PoseSettler(_job(character, tiny, settings=carry, worlds=len(poses))).run(0, np.arange(len(poses)),
+                                                                                   poses, None)
+    _check(out, tiny.vertices, tiny.faces)  # finite, no explosion, every verdict backed by its numbers
+    # the elbows at both ends settle, as without the carry; the shoulder extremes and all-joints poses end inside
+    # the body either way (penetration 1.4-3.4 cm here, 1.4-2.8 cm without the carry: the armpit pinch)
+    assert out.status["ok"][4:8].all(), out.reasons

@@ -66,7 +66,7 @@ def settle_all(cfg: Config, character: Character, setup: Setup, settings: Settle
         return _settle_coarse_to_fine(cfg, character, setup, settings, poses, device, settler, proxies, w)
     if settler is None:
         settler = BatchSettler(setup.vertices, setup.faces, character, w, cfg.material, cfg.contact, settings, device,
-                               setup.proxies if proxies is None else proxies)
+                               setup.proxies if proxies is None else proxies, setup.skin)
     else:
         settler.configure(settings)
     t0 = time.perf_counter()
@@ -107,7 +107,7 @@ def _settle_coarse_to_fine(cfg: Config, character: Character, setup: Setup, sett
     fine_settings = settings.fine_stage()
     if settler is None:
         settler = BatchSettler(setup.vertices, setup.faces, character, worlds, cfg.material, cfg.contact,
-                               fine_settings, device, setup.proxies if proxies is None else proxies)
+                               fine_settings, device, setup.proxies if proxies is None else proxies, setup.skin)
     else:
         settler.configure(fine_settings)
     res = settler.run_stream(starts, poses, poses)
