@@ -38,6 +38,9 @@ class Garment:
     # source_index[i] (duplicates at UV seams welded), and the file's own triangles
     source_index: np.ndarray | None = None
     source_faces: np.ndarray | None = None
+    # garment.offset = "auto": the translation (cm) the search applied, so that a placement hint names the offset
+    # from where the file put the garment, not from where the search left it
+    auto_offset_cm: np.ndarray | None = None
 
 
 def resolve_path(path: str | None) -> str:
@@ -247,7 +250,8 @@ def remesh_isotropic(g: Garment, target_edge_cm: float, iterations: int = 10) ->
     cached = _remesh_cache_path(g, target_edge_cm, iterations)
     if os.path.isfile(cached):
         with np.load(cached) as data:
-            return Garment(name, data["vertices"], data["faces"], g.source, g.notes + ["remesh read from cache"])
+            return Garment(name, data["vertices"], data["faces"], g.source, g.notes + ["remesh read from cache"],
+                           auto_offset_cm=g.auto_offset_cm)
     import pymeshlab
 
     ms = pymeshlab.MeshSet()
@@ -264,4 +268,4 @@ def remesh_isotropic(g: Garment, target_edge_cm: float, iterations: int = 10) ->
         raise GarmentError(f"{g.source}: remeshing at {target_edge_cm} cm left a {q['angle_min']:.1f} degree sliver; "
                            f"choose another garment.preview_edge_cm")
     store(cached, {"vertices": v, "faces": f})
-    return Garment(name, v, f, g.source, g.notes + notes)
+    return Garment(name, v, f, g.source, g.notes + notes, auto_offset_cm=g.auto_offset_cm)

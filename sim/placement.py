@@ -50,8 +50,7 @@ def garment_fit(character: Character, vertices: np.ndarray) -> Fit:
 
 
 def _penetration_cost(character: Character, vertices: np.ndarray, margin: float) -> float:
-    short = np.maximum(margin - character.proxy_sdf(vertices), 0.0)
-    return float(np.mean(short ** 2) + short.max() ** 2)  # the mean moves the bulk, the max the last vertex
+    return float(_costs(character, vertices, np.zeros((1, 3)), margin)[0])
 
 
 def on_body(fit: Fit) -> bool:
@@ -87,6 +86,7 @@ def _costs(character: Character, vs: np.ndarray, offsets: np.ndarray, margin: fl
         t = offsets[k0:k0 + chunk]
         d = character.proxy_sdf((vs[None] + t[:, None]).reshape(-1, 3)).reshape(len(t), len(vs))
         short = np.maximum(margin - d, 0.0)
+        # the mean moves the bulk, the max the last vertex
         out[k0:k0 + chunk] = np.mean(short ** 2, axis=1) + short.max(axis=1) ** 2
     return out
 

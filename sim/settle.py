@@ -218,7 +218,8 @@ class BatchSettler:
             # keep buffers where a replayed graph expects them
             wp.copy(self.state_out.particle_q, self.state_in.particle_q)
             wp.copy(self.state_out.particle_qd, self.state_in.particle_qd)
-            wp.copy(self.state_out.body_q, self.state_in.body_q)
+            if self.model.body_count:
+                wp.copy(self.state_out.body_q, self.state_in.body_q)
             self.state_in, self.state_out = self.state_out, self.state_in
         self.above_tol.zero_()
         self.max_disp.zero_()

@@ -173,6 +173,30 @@ def test_a_tube_top_too_tight_for_its_height_gets_a_placement_that_is_accepted(t
     plan_run(load_config(None, base + ["garment.max_inside_fraction=0.8", "garment.max_inside_depth_cm=4.0"]))
 
 
+def test_a_hint_under_auto_offset_names_the_offset_from_the_file(shirt, tmp_path):
+    """garment.offset = auto on a shirt too small for the body: the search moves it and cannot clear it, and the
+    hint proposes a scale and an offset. Applied as they are (offset no longer auto), they must place it: the
+    offset counts from where the file put the garment (it once counted from where the search had left it)."""
+    import re
+
+    from pipeline.config import load_config
+    from pipeline.dataset.run import plan_run
+    from pipeline.errors import UserError
+
+    c = shirt.vertices.mean(axis=0)
+    small = tmp_path / "small.obj"
+    _write_obj(small, (shirt.vertices - c) * 0.85 + c + np.array([0.0, -8.0, 0.0]), shirt.faces)  # sunk 8 cm
+    base = [f"garment.path='{small}'", "garment.units='cm'", "run.device='cpu'", "run.mode='production'",
+            "poses.count=2"]
+    with pytest.raises(UserError, match=r"garment.scale = ([\d.]+) with garment.offset = \[") as err:
+        plan_run(load_config(None, base + ["garment.offset='auto'"]))
+    found = re.search(r"garment.scale = ([\d.]+) with garment.offset = \[([-\d.]+), ([-\d.]+), ([-\d.]+)\]",
+                      str(err.value))
+    scale, *offset = map(float, found.groups())
+    assert offset[1] > 6.0, str(err.value)  # back up, about where it was authored (from the search's place: -2.6)
+    plan_run(load_config(None, base + [f"garment.scale={scale}", f"garment.offset={offset}"]))  # accepted
+
+
 def test_auto_offset_places_a_shifted_garment(character, shirt, tmp_path):
     from pipeline.config import load_config
     from pipeline.dataset.inputs import load_authored_garment

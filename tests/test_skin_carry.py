@@ -9,16 +9,17 @@ from tests.meshes import grid_mesh
 
 
 def _patch_settle(ch, skin_carry: bool, start_rot, target_rot, frames: int):
-    """A patch above the head and 12 cm in front of its axis (the turn moves it under the 10 cm-a-frame explosion
-    verdict), every vertex skinned to the root joint alone, settled for `frames`
-    frames of a 0.1 s transition from `start_rot` to `target_rot`; returns (start, end) vertices."""
+    """A patch above the head and 12 cm in front of the root's axis (the turn moves it under the 10 cm-a-frame
+    explosion verdict), every vertex skinned to the root joint alone, settled for `frames` frames of a 0.1 s
+    transition from `start_rot` to `target_rot` at 5 substeps (odd: with no bodies in the model, the odd-substep
+    buffer swap once crashed); returns (start, end) vertices."""
     from sim.scene import ClothMaterial, ContactSettings
     from sim.settle import BatchSettler, SettleSettings
     from sim.skinning import SkinWeights
 
     v, f = grid_mesh(4, (-3.0, 3.0), (215.0, 221.0), z=12.0)
     skin = SkinWeights(np.zeros((len(v), 4), np.int32), np.tile([1.0, 0.0, 0.0, 0.0], (len(v), 1)))
-    s = dataclasses.replace(SettleSettings(), substeps=10, transition_s=0.1, max_frames=frames,
+    s = dataclasses.replace(SettleSettings(), substeps=5, transition_s=0.1, max_frames=frames,
                             skin_carry=skin_carry)
     settler = BatchSettler(v, f, ch, 1, ClothMaterial(), ContactSettings(), s, "cpu", np.array([], np.int64),
                            skin=skin)

@@ -73,7 +73,8 @@ def load_authored_garment(cfg: Config, preview_edge_cm: float = 0.0) -> Garment:
             note = (f"garment.offset = auto: moved by [{t[0]:.2f}, {t[1]:.2f}, {t[2]:.2f}] cm, the best of "
                     f"{found.searched()} ({100 * fit.inside_fraction:.1f} % of vertices inside the body now, deepest "
                     f"{fit.max_depth_cm:.2f} cm; median gap {fit.median_gap_cm:.1f} cm)")
-            authored = dataclasses.replace(authored, vertices=authored.vertices + t, notes=authored.notes + [note])
+            authored = dataclasses.replace(authored, vertices=authored.vertices + t, notes=authored.notes + [note],
+                                           auto_offset_cm=np.asarray(t, dtype=np.float64))
         return remesh_isotropic(authored, preview_edge_cm) if preview_edge_cm > 0 else authored
     except GarmentError as exc:
         raise UserError(str(exc)) from exc
@@ -125,7 +126,10 @@ def _offset_text(base: np.ndarray, t: np.ndarray) -> str:
 def _placement_hint(character: Character, garment: Garment, offset, max_inside: float, max_depth_cm: float) -> str:
     """What would place the garment: a translation that clears the body; else a scale that does; else the best
     translation found when the placement check accepts it; else what was searched."""
-    base = np.zeros(3) if offset == "auto" else np.asarray(offset, dtype=np.float64)
+    if offset == "auto":  # the garment is where the search left it: name the offset from where the file put it
+        base = np.zeros(3) if garment.auto_offset_cm is None else garment.auto_offset_cm
+    else:
+        base = np.asarray(offset, dtype=np.float64)
     found = search_offset(character, garment.vertices)
     if found.clear:
         return (f"garment.offset = {_offset_text(base, found.offset)} would clear it (or garment.offset = \"auto\"); "
