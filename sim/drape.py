@@ -32,9 +32,9 @@ FALLING_RESIDUAL = 0.9
 
 def drape_settle_settings(settle: SettleSettings, drape: DrapeSettings) -> SettleSettings:
     """The settle settings the rest drape runs with: no transition, the drape's frame cap, stillness test and time
-    step (the body does not move: nothing to carry). The drape starts in the air, where the unbiased guess is slow to fall: its kinetic energy rises frame
-    after frame and trips the explosion verdict (H100, full shirt, 10 substeps: after 15 frames), so it switches to
-    that guess only once still."""
+    step (the body does not move: nothing to carry). The drape starts in the air, where the unbiased guess is slow
+    to fall: its kinetic energy rises frame after frame and trips the explosion verdict (H100, full shirt, 10
+    substeps: after 15 frames), so it switches to that guess only once still."""
     return dataclasses.replace(settle, transition_s=0.0, stages=1, max_frames=drape.max_frames,
                                tolerance_cm=drape.tolerance_cm, consecutive_frames=drape.consecutive_frames,
                                unbiased_from="still", skin_carry=False, substeps=drape.substeps or settle.substeps,
