@@ -83,22 +83,25 @@ def carry_with_skin(
     if world_active[w] == 0:
         return
     v = i - w * particles_per_world
+    moved = bool(False)  # noqa: UP018 (Warp: a typed constructor makes the variable mutable in the loop)
+    for k in range(skin_joint.shape[1]):
+        j = int(skin_joint[v, k])
+        dp = pos[w, j] - prev_pos[w, j]
+        dq = rot[w, j] - prev_rot[w, j]
+        if skin_weight[v, k] != 0.0 and (wp.dot(dp, dp) > 0.0 or wp.dot(dq, dq) > 0.0):  # exactly 0: not moved
+            moved = True
+    if not moved:  # the held pose: every step of the hold ends here, before any transform
+        return
     x = q[i]
     out = wp.vec3(0.0)
-    moved = bool(False)  # noqa: UP018 (Warp: a typed constructor makes the variable mutable in the loop)
     for k in range(skin_joint.shape[1]):
         a = skin_weight[v, k]
         if a == 0.0:
             continue
         j = int(skin_joint[v, k])
-        dp = pos[w, j] - prev_pos[w, j]
-        dq = rot[w, j] - prev_rot[w, j]
-        if wp.dot(dp, dp) > 0.0 or wp.dot(dq, dq) > 0.0:  # exactly zero for a joint the drive did not move
-            moved = True
         local = wp.quat_rotate_inv(prev_rot[w, j], x - prev_pos[w, j])
         out += a * (wp.quat_rotate(rot[w, j], local) + pos[w, j])
-    if moved:
-        q[i] = out
+    q[i] = out
 
 
 @wp.kernel

@@ -80,8 +80,8 @@ def soft_contact_capacity(contact: ContactSettings, particle_count: int) -> int 
     return max(1, int(np.ceil(contact.max_per_particle * particle_count)))
 
 
-def _check_carry(settings: SettleSettings, skin) -> None:
-    if settings.skin_carry and skin is None:
+def _check_carry(settings: SettleSettings, has_skin: bool) -> None:
+    if settings.skin_carry and not has_skin:
         raise ValueError("settle.skin_carry moves the cloth with its bones: this settler was given no skin weights")
 
 
@@ -163,7 +163,7 @@ class BatchSettler:
             if skin is not None:
                 self.skin_joint = wp.array(np.asarray(skin.indices, np.int32), dtype=wp.int32)
                 self.skin_weight = wp.array(np.asarray(skin.weights, np.float32), dtype=float)
-        _check_carry(settings, skin)
+        _check_carry(settings, skin is not None)
         self._graph = None
         self._active_flag = int(newton.ParticleFlags.ACTIVE)
 
@@ -171,7 +171,7 @@ class BatchSettler:
         """Change step, iteration and convergence settings without rebuilding the model (not self-contact)."""
         if (settings.self_contact, settings.tile_solve) != (self.settings.self_contact, self.settings.tile_solve):
             raise ValueError("self-contact and tile solve are fixed when the solver is built; make a new BatchSettler")
-        _check_carry(settings, self.skin_joint)
+        _check_carry(settings, self.skin_joint is not None)
         self.settings = settings
         self.solver.iterations = settings.iterations
         self.solver.chebyshev_rho = float(settings.chebyshev_rho)

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 
@@ -24,13 +23,13 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 sys.path.insert(0, ROOT)
 
 
-def _read(path: str) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
+def _read(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The random set's rotations, settled vertices and ok flags."""
     import h5py
 
     with h5py.File(path, "r") as f:
-        cfg = json.loads(f.attrs["config"])
         g = f["sets/random"]
-        return cfg, g["rotations"][...], g["vertices"][...], g["status/ok"][...].astype(bool)
+        return g["rotations"][...], g["vertices"][...], g["status/ok"][...].astype(bool)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,8 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--set", action="append", default=[], help="settings of the continued settle (both)")
     a = ap.parse_args(argv)
-    _, rot, va, ok_a = _read(a.a)
-    _, rot_b, vb, ok_b = _read(a.b)
+    rot, va, ok_a = _read(a.a)
+    rot_b, vb, ok_b = _read(a.b)
     if not np.allclose(rot, rot_b):
         raise SystemExit("the two caches hold different poses")
     both = np.flatnonzero(ok_a & ok_b)
