@@ -375,6 +375,7 @@ def validate(cfg: Config) -> None:
         (cfg.settle.collide_every >= 1, "settle.collide_every must be >= 1"),
         (cfg.settle.start in ("transition", "skinned"), "settle.start must be transition or skinned"),
         (cfg.settle.unbiased_from in ("still", "start"), "settle.unbiased_from must be still or start"),
+        (cfg.settle.origin in ("garment", "world"), "settle.origin must be garment or world"),
         (_shard_ok(cfg.run.shard), f"run.shard must be \"i/N\" with 0 <= i < N, got {cfg.run.shard!r}"),
         (cfg.run.continuous in ("auto", "on", "off"), "run.continuous must be auto, on or off"),
         (cfg.settle.stages >= 1, "settle.stages must be >= 1"),

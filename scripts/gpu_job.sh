@@ -216,6 +216,13 @@ mkdir -p "$RES/resolution"
 E=${LEVER_EDGE:-1.2}
 # LEVERS: a comma list of the rows' log names to run (empty: every row)
 lever() { [[ -z ${LEVERS:-} || ",$LEVERS," == *",$1,"* ]] && study "$@"; }
+# the simulation's origin (2026-12-23): float32 positions in the character's frame (the shirt at 88-153 cm height)
+# against the default, the garment's centre (the force residual's floor: docs/benchmarks/residual_floor.md);
+# with the full shirt balanced, a looser stillness test (the residual now judges the balance)
+lever lever_world_authored --edges 0 --tag world_authored --set "settle.origin='world'"
+lever lever_tol02_authored --edges 0 --tag tol02_authored --set settle.tolerance_cm=0.02
+lever lever_tol02_cheb_authored --edges 0 --tag tol02_cheb_authored --set settle.tolerance_cm=0.02 \
+  --set settle.chebyshev_rho=0.9
 lever lever_s10 --edges "$E" --tag s10 --set settle.substeps=10
 lever lever_s5x6 --edges "$E" --tag s5x6 --set settle.substeps=5 --set settle.iterations=6
 lever lever_cheb --edges "$E" --tag cheb5x6 --set settle.substeps=5 --set settle.iterations=6 --set settle.chebyshev_rho=0.9

@@ -11,6 +11,7 @@ too crude). Sizes were fitted so that the default shirt lies outside every proxy
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -132,6 +133,17 @@ class Character:
         par = self.parents
         off[1:] -= self.tpose_joints[par[1:]]
         return off
+
+    def translated(self, shift: np.ndarray) -> Character:
+        """The same character with every T-pose position moved by `shift` (cm): the simulation's own frame
+        (sim.settle.simulation_origin), where float32 positions near the garment are finer."""
+        d = np.asarray(shift, dtype=np.float64)
+        return dataclasses.replace(
+            self, tpose_joints=self.tpose_joints + d,
+            proxies=tuple(dataclasses.replace(c, a=tuple(float(x) for x in np.add(c.a, d)),
+                                              b=tuple(float(x) for x in np.add(c.b, d))) for c in self.proxies),
+            mesh_colliders=tuple(dataclasses.replace(m, vertices=(m.vertices.astype(np.float64) + d).astype(
+                m.vertices.dtype)) for m in self.mesh_colliders))
 
     def proxy_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(bone (C,), a (C,3), b (C,3), radius (C,)) in T-pose coordinates."""

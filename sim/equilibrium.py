@@ -9,6 +9,11 @@ The forces are Newton's own: the membrane and bending terms come from SolverVBD'
 the solver's contact list (`Contacts` from the last `collide`) and its penalty law (ke * depth inside particle radius
 + shape margin). Friction: Coulomb's cone, the tangential residual at a contact vertex is reduced by up to
 mu * (its normal contact force). Units: dyn; the result is |residual| / (m |g|), dimensionless.
+
+float32 positions cannot sit exactly at an equilibrium: each coordinate is off by up to half its ulp, and the
+vertex's stiffness turns that into a force. `ResidualMeter.floor` estimates it per vertex. It grows as 1 / edge^2
+and with the coordinates' size, so the settler works in the garment's own frame (settle.origin), where the full
+shirt's p90 floor is several times lower than at the shirt's 88-153 cm height (docs/benchmarks/residual_floor.md).
 """
 
 from __future__ import annotations
@@ -36,8 +41,10 @@ def contact_push(
     ke: float,
     push: wp.array[wp.vec3],
     push_norm: wp.array[float],
+    push_stiffness: wp.array[float],
 ):
-    """Per contact record: the penalty force ke * depth along the contact normal, summed per particle."""
+    """Per contact record: the penalty force ke * depth along the contact normal, summed per particle (and its
+    stiffness, for the round-off floor)."""
     c = wp.tid()
     if c >= contact_count[0]:
         return
@@ -60,6 +67,25 @@ def contact_push(
     if depth > 0.0:
         wp.atomic_add(push, p, n * (ke * depth))
         wp.atomic_add(push_norm, p, ke * depth)
+        wp.atomic_add(push_stiffness, p, ke)
+
+
+@wp.func
+def float32_ulp(x: float) -> float:
+    """The spacing of float32 numbers at x (its last bit's worth)."""
+    a = wp.abs(x)
+    if a < 1.0e-30:
+        return 1.4e-45
+    return wp.pow(2.0, wp.floor(wp.log2(a)) - 23.0)
+
+
+@wp.func
+def rounding_rms(q: wp.vec3) -> float:
+    """The rms length of the rounding error of a float32 position: each coordinate is uniform in +-ulp/2."""
+    ux = float32_ulp(q[0])
+    uy = float32_ulp(q[1])
+    uz = float32_ulp(q[2])
+    return wp.sqrt((ux * ux + uy * uy + uz * uz) / 12.0)
 
 
 @wp.kernel
@@ -83,6 +109,7 @@ def vertex_residual(
     adjacency: MeshAdjacencyData,
     push: wp.array[wp.vec3],
     push_norm: wp.array[float],
+    push_stiffness: wp.array[float],
     mu: float,
     tol: float,
     residual: wp.array[float],
@@ -90,6 +117,7 @@ def vertex_residual(
     max_residual: wp.array[float],
     log_sum: wp.array[float],
     internal: wp.array[wp.vec3],
+    floor: wp.array[float],
 ):
     """|elastic + bending + contact + gravity| per vertex (the tangential part inside mu * N forgiven), over m |g|."""
     i = wp.tid()
@@ -101,6 +129,7 @@ def vertex_residual(
     weight = m * wp.length(g)
     if m <= 0.0 or weight <= 0.0:
         residual[i] = 0.0
+        floor[i] = 0.0
         return
     fe = wp.vec3(0.0)
     h = wp.mat33(0.0)
@@ -110,6 +139,11 @@ def vertex_residual(
                                                     edge_bending_properties, tet_indices, tet_poses, tet_materials,
                                                     adjacency, fe, h)
     internal[i] = fe
+    # what float32 alone leaves: the vertex's stiffness (elastic Hessian block and contact springs) times the
+    # rounding of its position. Settled as far as float32 allows, the residual at p90 came to 0.8-1.0x this
+    # estimate's p90 (CPU: a square on the head, the 2.6 cm shirt, the full shirt; residual_floor.md)
+    stiffness = wp.sqrt(wp.ddot(h, h)) + push_stiffness[i]
+    floor[i] = stiffness * rounding_rms(q[i]) / weight
     f = m * g + push[i] + fe
     pn = push[i]
     pl = wp.length(pn)
@@ -156,6 +190,10 @@ class ResidualMeter:
             # over the tolerance saturates while far from balance; a mean is ruled by a few contact pinches)
             self.log_sum = wp.zeros(w, dtype=float)
             self.internal = wp.zeros(n, dtype=wp.vec3)  # membrane + bending force per vertex (dyn)
+            self.push_stiffness = wp.zeros(n, dtype=float)
+            # per vertex: the residual that float32 positions leave at an exact equilibrium (their rounding times
+            # the vertex's stiffness, over its weight): a residual near it is as balanced as the positions can be
+            self.floor = wp.zeros(n, dtype=float)
 
     def evaluate(self, q: wp.array, body_q: wp.array, world_active: wp.array, tol: float) -> None:
         """Fill `residual` (per vertex), `above_tol` (vertices over tol per world), `max_residual` and `log_sum`
@@ -165,6 +203,7 @@ class ResidualMeter:
         m, c = self.model, self.contacts
         self.push.zero_()
         self.push_norm.zero_()
+        self.push_stiffness.zero_()
         self.above_tol.zero_()
         self.max_residual.zero_()
         self.log_sum.zero_()
@@ -173,10 +212,11 @@ class ResidualMeter:
                       inputs=[q, m.particle_world, world_active, m.particle_radius, c.soft_contact_count,
                               c.soft_contact_particle, c.soft_contact_shape, c.soft_contact_body_pos,
                               c.soft_contact_normal, m.shape_body, m.shape_margin, body_q, self.ke,
-                              self.push, self.push_norm])
+                              self.push, self.push_norm, self.push_stiffness])
         wp.launch(vertex_residual, dim=m.particle_count, device=self.device,
                   inputs=[q, m.particle_world, world_active, m.particle_mass, m.gravity, m.tri_indices, m.tri_poses,
                           m.tri_materials, m.tri_areas, m.edge_indices, m.edge_rest_angle, m.edge_rest_length,
                           m.edge_bending_properties, m.tet_indices, m.tet_poses, m.tet_materials,
-                          self.solver.particle_adjacency, self.push, self.push_norm, self.mu, float(tol),
-                          self.residual, self.above_tol, self.max_residual, self.log_sum, self.internal])
+                          self.solver.particle_adjacency, self.push, self.push_norm, self.push_stiffness, self.mu,
+                          float(tol), self.residual, self.above_tol, self.max_residual, self.log_sum, self.internal,
+                          self.floor])

@@ -1,7 +1,8 @@
 """The batched Newton model: one world per pose, each with the garment and the kinematic body proxies (capsules,
 and pieces of the body mesh where a character has them: Character.mesh_colliders).
 
-All worlds sit at the origin (offsetting worlds costs float32 precision). Units: cm, g, s; gravity -981 cm/s^2 on Y.
+All worlds sit at the origin (offsetting worlds costs float32 precision), and the caller may move that origin to
+the garment (sim.settle.simulation_origin) for the same reason. Units: cm, g, s; gravity -981 cm/s^2 on Y.
 """
 
 from __future__ import annotations

@@ -71,6 +71,11 @@ class TimeStepping:
     # any substep count (a per-step factor damped 10 substeps half as much as 20). 12.06/s = 0.99 a step at 1/1200 s
     damping_rate: float = 12.06
     collide_every: int = 1  # body-contact detection every N substeps (the gap must cover the motion between)
+    # where the simulation's coordinates start: "garment" = the authored garment's bounding-box centre, "world" =
+    # the character's origin. float32 positions are finer near 0: the shirt's height (88-153 cm) has 8-16x the
+    # ulp of its width, and that round-off is the force residual's floor (docs/benchmarks/residual_floor.md).
+    # Fixed when the settler is built; outputs are always in the world frame
+    origin: str = "garment"
     use_cuda_graph: bool = True
     tile_solve: bool = True  # Newton's tiled elasticity kernel (CUDA only); fixed when the solver is built
 
@@ -120,7 +125,8 @@ class Balance:
     equilibrium_tol: float = 0.1  # net force / weight at the equilibrium_percentile vertex that counts as balanced
     equilibrium_percentile: float = 90.0  # (contact pinches and jitter leave a floor near 1 at p99: docs/benchmarks)
     # a still world that polishes this long without getting under equilibrium_tol is done anyway (its residual is
-    # recorded): on the full shirt the measure's own float32 floor is about 0.4 at p90 (docs/benchmarks)
+    # recorded). In the character's frame the full shirt's float32 floor was about 0.45 at p90; in the garment's
+    # (settle.origin) it balances (docs/benchmarks/residual_floor.md)
     polish_max_frames: int = 60
     # ... or whose residual has stalled: its geometric mean over the vertices not 2 % lower for this many polish
     # frames (0: off). On the full shirt the residual reaches its floor before the world is still, and the 60 capped

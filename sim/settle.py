@@ -85,6 +85,16 @@ def _check_carry(settings: SettleSettings, has_skin: bool) -> None:
         raise ValueError("settle.skin_carry moves the cloth with its bones: this settler was given no skin weights")
 
 
+def simulation_origin(authored: np.ndarray, settings: SettleSettings) -> np.ndarray:
+    """(3,) cm: where the simulation's coordinates start (settle.origin). "garment": the centre of the authored
+    garment's bounding box, to the whole cm, so every coordinate the solver holds is within half the garment's
+    size of 0 and float32 resolves it finer; "world": the character's origin."""
+    if settings.origin == "world":
+        return np.zeros(3)
+    v = np.asarray(authored, dtype=np.float64)
+    return np.round(0.5 * (v.min(axis=0) + v.max(axis=0)))
+
+
 class BatchSettler:
     """Owns one batched model of `num_worlds` worlds and settles any number of poses through it.
 
@@ -101,8 +111,12 @@ class BatchSettler:
         self.settings = settings
         self.device = device
         self.num_worlds = num_worlds
-        self.scene: BatchedScene = build_batched_scene(authored, faces, character, num_worlds, material, contact,
-                                                       device, proxy_indices)
+        # the solver works in its own frame; positions go in and come out in the character's (world) frame
+        self.origin = simulation_origin(authored, settings)
+        sim_character = character.translated(-self.origin)
+        self.scene: BatchedScene = build_batched_scene(np.asarray(authored, np.float64) - self.origin, faces,
+                                                       sim_character, num_worlds, material, contact, device,
+                                                       proxy_indices)
         model = self.scene.model
         self.model = model
         capacity = soft_contact_capacity(contact, model.particle_count)
@@ -139,7 +153,7 @@ class BatchSettler:
             self.stage_end = wp.zeros(w, dtype=float)
             self.start_rot = wp.zeros((w, j), dtype=wp.quat)
             self.target_rot = wp.zeros((w, j), dtype=wp.quat)
-            self.offsets = wp.array(character.offsets.astype(np.float32), dtype=wp.vec3)
+            self.offsets = wp.array(sim_character.offsets.astype(np.float32), dtype=wp.vec3)
             self.parents = wp.array(np.asarray(character.parents, dtype=np.int32), dtype=int)
             self.body_of_joint = wp.array(self.scene.body_of_joint.astype(np.int32), dtype=int)
             self.scratch_rot = wp.zeros((w, j), dtype=wp.quat)
@@ -169,8 +183,10 @@ class BatchSettler:
 
     def configure(self, settings: SettleSettings) -> None:
         """Change step, iteration and convergence settings without rebuilding the model (not self-contact)."""
-        if (settings.self_contact, settings.tile_solve) != (self.settings.self_contact, self.settings.tile_solve):
-            raise ValueError("self-contact and tile solve are fixed when the solver is built; make a new BatchSettler")
+        fixed = ("self_contact", "tile_solve", "origin")
+        if any(getattr(settings, k) != getattr(self.settings, k) for k in fixed):
+            raise ValueError("self-contact, tile solve and the origin are fixed when the solver is built; make a new "
+                             "BatchSettler")
         _check_carry(settings, self.skin_joint is not None)
         self.settings = settings
         self.solver.iterations = settings.iterations
@@ -296,7 +312,7 @@ class BatchSettler:
                   inputs=[self.disp, self.gather_ids, v, self.gather_d])
         wp.launch(kernels.gather_worlds_float, dim=n * v, device=self.device,
                   inputs=[self.meter.residual, self.gather_ids, v, self.gather_r])
-        q = self.gather_q[: n * v].numpy().reshape(n, v, 3).astype(np.float64)
+        q = self.gather_q[: n * v].numpy().reshape(n, v, 3).astype(np.float64) + self.origin
         d = self.gather_d[: n * v].numpy().reshape(n, v).astype(np.float64)
         r = self.gather_r[: n * v].numpy().reshape(n, v).astype(np.float64)
         return q, d, r
@@ -461,7 +477,7 @@ class _PoseFeed:
         j = len(settler.character.joint_names)
         self.settler = settler
         self.n = len(target_rotations)
-        self.starts = np.asarray(start_positions, dtype=np.float32)
+        self.starts = (np.asarray(start_positions, dtype=np.float64) - settler.origin).astype(np.float32)
         self.per_pose_start = self.starts.ndim == 3
         if self.per_pose_start and len(self.starts) != self.n:
             raise ValueError(f"{len(self.starts)} start shapes for {self.n} poses")
@@ -561,7 +577,10 @@ class _WorldSlots:
         if s.polish:
             start_polish = busy & still & (self.polish == 0)
             polishing = busy & (self.polish == 1)
-            balanced = polishing & quiet & (above_res <= self.allowed_res)
+            # with the unbiased guess from a pose's first step the polish changes nothing in the solver, so a held
+            # world counts its balanced frames at once: consecutive frames quiet and balanced are also frames still
+            counting = (busy & self.held) if s.unbiased_from == "start" else polishing
+            balanced = counting & quiet & (above_res <= self.allowed_res)
             self.eq_streak = np.where(balanced, self.eq_streak + 1, 0)
             self.polish_frames[polishing] += 1
             stalled = np.zeros(len(busy), dtype=bool)

@@ -275,3 +275,21 @@ def test_the_summary_rate_counts_only_poses_whose_time_was_recorded(tmp_path):
         f["sets/random"].attrs.update({"settle_wall_s": 10.0, "settle_poses": 2, "retry_wall_s": 30.0})
     text = format_summary(summarize_status(path))
     assert "settle 10.0 s = 0.20 poses/s (2 of 4 poses: the runs that recorded their time)" in text, text
+
+
+def test_the_summary_counts_the_poses_balanced_by_the_residual_test(tmp_path):
+    """Issue 39 asks for the share of ok poses that ended balanced (force residual under the run's
+    settle.equilibrium_tol, read from the cache's config) rather than on the polish's cap. Fails if failed poses
+    are counted, the tolerance is not the run's, or the line is missing."""
+    from pipeline.dataset.summary import format_summary, summarize_status
+
+    path = str(tmp_path / "c.h5")
+    w = CacheWriter(path, "fp1", {"config": {"settle": {"equilibrium_tol": 0.2}}}, _static())
+    w.create_set("random", np.tile([0, 0, 0, 1.0], (5, 24, 1)), {})
+    st = {**_status(5), "ok": np.array([1, 1, 1, 1, 0], bool),
+          "force_residual": np.array([0.05, 0.3, 0.15, 0.25, 0.01], np.float32)}
+    w.write_poses("random", np.arange(5), np.ones((5, 30, 3)), np.ones((5, 30, 3)), st, [""] * 4 + ["penetration: x"])
+    w.finish()
+    s = summarize_status(path)
+    assert s["sets"]["random"]["balanced"] == 2
+    assert "balanced by the residual test (under 0.2): 2 of 4 ok poses" in format_summary(s)

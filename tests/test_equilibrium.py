@@ -72,7 +72,7 @@ def test_residual_sees_stretch():
     v, f = grid_mesh(6, (-10.0, 10.0), (250.0, 270.0))
     settler = BatchSettler(v, f, ch, 1, ClothMaterial(), ContactSettings(), SettleSettings(), "cpu")
     centre = v.mean(0)
-    settler.state_in.particle_q.assign((centre + 1.1 * (v - centre)).astype(np.float32))
+    settler.state_in.particle_q.assign((centre + 1.1 * (v - centre) - settler.origin).astype(np.float32))  # sim frame
     settler.world_active.assign(np.ones(1, dtype=np.int32))
     settler.pipeline.collide(settler.state_in, settler.contacts)
     settler.meter.evaluate(settler.state_in.particle_q, settler.state_in.body_q, settler.world_active, 0.5)
@@ -247,3 +247,24 @@ def test_chebyshev_acceleration_keeps_the_equilibrium_and_extrapolates_only_from
     again, _ = _settle(ch, v, f, start=plain.positions[0], chebyshev_rho=0.9, max_frames=60)
     assert again.converged, again.failure
     assert np.linalg.norm(again.positions[0] - plain.positions[0], axis=1).mean() < 0.05  # cm
+
+
+def test_the_garment_origin_lowers_the_float32_floor_and_delivers_in_the_world_frame():
+    """The square on the head (1 cm above it, at 170 cm) settled as far as float32 lets it (an unreachable
+    tolerance): in the garment's own frame its coordinates are near 0, where float32 is 10x finer than at 170 cm, so
+    its residual ends several times lower, and the meter's floor estimate follows it. The shape comes back in the
+    character's frame either way. Fails if the origin is not applied to the body or the cloth (the square falls
+    through the head or lands elsewhere), is not taken back out of the results, or if the floor estimate is off."""
+    ch, v, f = _square_over_head()
+    out = {}
+    for origin in ("world", "garment"):
+        r, settler = _settle(ch, v, f, origin=origin, equilibrium_tol=1e-4, polish_max_frames=80)
+        assert not r.non_finite[0]
+        floor = np.percentile(settler.meter.floor.numpy(), 90)
+        out[origin] = (r.positions[0], r.force_residual[0], floor)
+    (world, r_world, floor_world), (garment, r_garment, floor_garment) = out["world"], out["garment"]
+    assert r_garment < 0.4 * r_world, (r_world, r_garment)
+    for r, floor in ((r_world, floor_world), (r_garment, floor_garment)):
+        assert 0.3 * r < floor < 3.0 * r, (r, floor)  # at the floor, the estimate is of the residual's size
+    assert 10.0 * np.linalg.norm(world - garment, axis=1).mean() < 5.0  # mm: the same drape, in the same frame
+    assert garment[:, 1].max() == pytest.approx(v[0, 1], abs=1.0)  # it rests on the head where it was put

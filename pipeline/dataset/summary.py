@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 
 import numpy as np
@@ -18,6 +19,7 @@ WORK_STAGES = {"full resolution": "vertex_iterations", "coarse stage": "coarse_v
 def summarize_status(h5_path: str) -> dict:
     out: dict = {"sets": {}}
     with CacheReader(h5_path) as cache:
+        tol = _equilibrium_tol(cache)
         for name in cache.set_names:
             st = cache.status(name)
             done = st["done"].astype(bool)  # a shard's cache holds its own poses only
@@ -41,6 +43,9 @@ def summarize_status(h5_path: str) -> dict:
                                   for stage, key in WORK_STAGES.items()},
                 "penetration_cm": pct(pen), "max_strain": pct(strain),
                 "force_residual": pct(st["force_residual"][ok]), "force_residual_p99": pct(st["force_residual_p99"][ok]),
+                # ok poses that ended balanced by the force residual test (under settle.equilibrium_tol), not on
+                # the polish's frame cap or stall test
+                "balanced": int((st["force_residual"][ok] <= tol).sum()), "equilibrium_tol": tol,
                 "mean_strain": float(st["mean_strain"][fin].mean()) if fin.any() else float("nan"),
                 "seconds_per_pose": float(st["wall_s"].mean()) if n else 0.0,
                 # a simulation mesh: authored vertices the embedding put inside the body (projected out), per pose
@@ -53,6 +58,14 @@ def summarize_status(h5_path: str) -> dict:
             }
         out["startup_s"] = float(cache.file.attrs.get("startup_s", float("nan")))
     return out
+
+
+def _equilibrium_tol(cache: CacheReader) -> float:
+    """The run's settle.equilibrium_tol (its config is in the cache); nan for a cache that does not say."""
+    try:
+        return float(json.loads(cache.file.attrs["config"])["settle"]["equilibrium_tol"])
+    except (KeyError, TypeError, ValueError):
+        return float("nan")
 
 
 def _rate(d: dict) -> str:
@@ -90,6 +103,9 @@ def format_summary(s: dict) -> str:
         r, r99 = d["force_residual"], d["force_residual_p99"]
         lines.append(f"  equilibrium residual (net force / weight, ok poses): p90 vertex: median {r[50]:.3f}  "
                      f"worst {r[100]:.3f}; p99 vertex: median {r99[50]:.3f}")
+        if "balanced" in d and np.isfinite(d["equilibrium_tol"]):
+            lines.append(f"  balanced by the residual test (under {d['equilibrium_tol']:g}): {d['balanced']} of "
+                         f"{d['ok']} ok poses; the rest ended on the polish's frame cap or stall test")
         coarse = f", after {d['coarse_frames_mean']:.1f} on the coarse mesh" if d["coarse_frames_mean"] else ""
         lines.append(f"  frames per pose {d['frames_mean']:.1f} ({d['solver_steps_mean']:.0f} solver steps{coarse}); "
                      + _rate(d))
