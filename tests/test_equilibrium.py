@@ -249,6 +249,30 @@ def test_chebyshev_acceleration_keeps_the_equilibrium_and_extrapolates_only_from
     assert np.linalg.norm(again.positions[0] - plain.positions[0], axis=1).mean() < 0.05  # cm
 
 
+def test_a_balanced_world_ends_as_soon_as_it_is_still_under_the_unbiased_guess_from_the_start():
+    """Balanced from frame 3, quiet from frame 6 (consecutive_frames 5): under the unbiased guess from the start the
+    polish changes nothing in the solver, so the world ends on frame 10, its fifth frame both quiet and balanced
+    (also its first frame still); with the guess only once still it first polishes, and ends 5 frames later.
+    Fails if the balanced frames are counted only after the still test again, or before the world is quiet."""
+    from sim.settle import SettleSettings, _WorldSlots
+
+    def frames(unbiased_from):
+        s = dataclasses.replace(SettleSettings(), start="skinned", unbiased_from=unbiased_from)
+        slots = _WorldSlots(1, 100, s)
+        slots.start_stage(np.arange(1), 1)
+        slots.pose[:] = 0
+        for frame in range(1, 60):
+            above = np.array([0 if frame >= 6 else 50], dtype=np.int32)  # vertices moving over the tolerance
+            above_res = np.array([0 if frame >= 3 else 50], dtype=np.int32)  # vertices over equilibrium_tol
+            _, _, converged = slots.step(np.ones(1, bool), above, above_res, np.zeros(1))
+            if converged[0]:
+                return frame
+        return None
+
+    assert frames("start") == 10
+    assert frames("still") == 15
+
+
 def test_the_garment_origin_lowers_the_float32_floor_and_delivers_in_the_world_frame():
     """The square on the head (1 cm above it, at 170 cm) settled as far as float32 lets it (an unreachable
     tolerance): in the garment's own frame its coordinates are near 0, where float32 is 10x finer than at 170 cm, so
