@@ -65,8 +65,9 @@ class TimeStepping:
     substeps: int = 20  # solver steps per frame (small steps: VBD's few iterations leave less sag bias)
     iterations: int = 3  # VBD iterations per step
     # Chebyshev acceleration of each step's iterations (sim.quasistatic; the VBD paper's section 3.8): the estimated
-    # contraction per sweep, 0 < rho < 1; 0: off
-    chebyshev_rho: float = 0.0
+    # contraction per sweep, 0 < rho < 1; 0: off. 0.9 with tolerance_cm 0.02: H100, full shirt, 128 poses, 1.31x
+    # the poses/s, every pose balanced, model error +1.0 % (docs/benchmarks/residual_floor.md)
+    chebyshev_rho: float = 0.9
     # velocity decay rate (1/s): each step multiplies velocities by exp(-rate dt), the same damping per second at
     # any substep count (a per-step factor damped 10 substeps half as much as 20). 12.06/s = 0.99 a step at 1/1200 s
     damping_rate: float = 12.06
@@ -112,7 +113,9 @@ class Stillness:
     """When a world counts as still (the motion test), and the frame cap."""
 
     max_frames: int = 240  # cap, transition included
-    tolerance_cm: float = 0.01  # per-frame vertex displacement counted as still moving
+    # per-frame vertex displacement counted as still moving. 0.02: the force residual test judges the balance
+    # (0.01 ended the same path 0.3 mm later at 1.2x the solver work: docs/benchmarks/residual_floor.md)
+    tolerance_cm: float = 0.02
     percentile: float = 99.0  # share of vertices that must be under the tolerance
     consecutive_frames: int = 5
 

@@ -234,13 +234,13 @@ def test_chebyshev_acceleration_keeps_the_equilibrium_and_extrapolates_only_from
     assert chebyshev_omegas(0.9, 3)[0] == 1.0 and chebyshev_omegas(0.9, 3)[1] > 1.0
     ch, v, f = _square_over_head()
     one = dict(iterations=1, max_frames=3)
-    plain1, _ = _settle(ch, v, f, **one)
+    plain1, _ = _settle(ch, v, f, chebyshev_rho=0.0, **one)
     cheb1, _ = _settle(ch, v, f, chebyshev_rho=0.9, **one)
     assert np.array_equal(plain1.positions, cheb1.positions)
-    plain3, _ = _settle(ch, v, f, max_frames=3)
+    plain3, _ = _settle(ch, v, f, max_frames=3, chebyshev_rho=0.0)
     cheb3, _ = _settle(ch, v, f, max_frames=3, chebyshev_rho=0.9)
     assert np.abs(plain3.positions - cheb3.positions).max() > 1e-4
-    plain, _ = _settle(ch, v, f)
+    plain, _ = _settle(ch, v, f, chebyshev_rho=0.0)
     cheb, _ = _settle(ch, v, f, chebyshev_rho=0.9)
     assert plain.converged and cheb.converged, (plain.failure, cheb.failure)
     assert cheb.force_residual[0] < 0.1, cheb.force_residual
@@ -282,7 +282,8 @@ def test_the_garment_origin_lowers_the_float32_floor_and_delivers_in_the_world_f
     ch, v, f = _square_over_head()
     out = {}
     for origin in ("world", "garment"):
-        r, settler = _settle(ch, v, f, origin=origin, equilibrium_tol=1e-4, polish_max_frames=80)
+        # plain iterations: with Chebyshev the two paths may fold the square differently (6 mm apart, measured)
+        r, settler = _settle(ch, v, f, origin=origin, equilibrium_tol=1e-4, polish_max_frames=80, chebyshev_rho=0.0)
         assert not r.non_finite[0]
         floor = np.percentile(settler.meter.floor.numpy(), 90)
         out[origin] = (r.positions[0], r.force_residual[0], floor)

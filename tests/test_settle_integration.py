@@ -80,9 +80,11 @@ def test_continuous_batching_refills_worlds(character, coarse_shirt, poses, sett
     for r, p in zip(res, order):
         assert r.converged and not r.non_finite
         d = np.linalg.norm(r.positions - settled.positions[p], axis=1)
-        # the polish stops within equilibrium_tol, and in that slack a reordered sum drifts ~1 mm at p95 (measured
-        # 0.35 mm mean, 1.6 mm p95); a world that kept state from its previous pose would be centimetres off
-        assert d.mean() < 0.05 and np.percentile(d, 95) < 0.3, (p, d.mean(), np.percentile(d, 95))
+        # the polish stops within equilibrium_tol, and in that slack a reordered sum drifts a few mm at p95
+        # (measured 0.35 mm mean, 1.6 mm p95 with stillness at 0.01 cm and plain iterations; 0.71 / 3.4 mm with
+        # the 0.02 cm and Chebyshev of 2026-12-23); a world that kept state from its previous pose would be
+        # centimetres off
+        assert d.mean() < 0.1 and np.percentile(d, 95) < 0.6, (p, d.mean(), np.percentile(d, 95))
 
 
 def _two_layer_patch(gap_cm: float) -> tuple[np.ndarray, np.ndarray]:
