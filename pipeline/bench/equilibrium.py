@@ -34,6 +34,7 @@ def settle_variant(cfg: Config, garment, poses: np.ndarray, device: str, settle_
     rest drape then: "rest" is None)."""
     from sim.character import Character
     from sim.settle import BatchSettler
+    from sim.skinning import compute_skin_weights
 
     from pipeline.dataset.run import rest_drape
 
@@ -42,7 +43,11 @@ def settle_variant(cfg: Config, garment, poses: np.ndarray, device: str, settle_
                             contact=dataclasses.replace(cfg.contact, **(contact_over or {})))
     rest, drape = rest_drape(c, garment, ch, device) if starts is None else (None, {})
     s = c.settle if starts is None else c.settle.fine_stage()
-    settler = BatchSettler(garment.vertices, garment.faces, ch, len(poses), c.material, c.contact, s, device)
+    # the skin carry needs the garment's skin weights (skinned from the drape, as the dataset does)
+    skin = (compute_skin_weights(garment.vertices if rest is None else rest, garment.faces, ch) if s.skin_carry
+            else None)
+    settler = BatchSettler(garment.vertices, garment.faces, ch, len(poses), c.material, c.contact, s, device,
+                           skin=skin)
     t0 = time.perf_counter()
     if starts is None:
         r = settler.run(rest, poses)

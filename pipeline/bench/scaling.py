@@ -46,7 +46,7 @@ def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float =
         tb = time.perf_counter()
         settler = BatchSettler(setup.vertices, setup.faces, ch, w, cfg.material, cfg.contact,
                                dataclasses.replace(cfg.settle, max_frames=10**6, tolerance_cm=1e-9), device,
-                               setup.proxies)
+                               setup.proxies, setup.skin)
         build_s = time.perf_counter() - tb
         mem = (wp.get_mempool_used_mem_current(device) - mem0) if cuda else 0
         q = poses[np.arange(w) % len(poses)]
@@ -79,7 +79,7 @@ def run_scaling(cfg: Config, device: str, quick: bool = False, budget_s: float =
     n = 3 * w
     if time.perf_counter() - t_start < budget_s:
         settler = BatchSettler(setup.vertices, setup.faces, ch, w, cfg.material, cfg.contact, cfg.settle, device,
-                               setup.proxies)
+                               setup.proxies, setup.skin)
         q = poses[np.arange(n) % len(poses)]
         settler.run_stream(setup.drape, q[:w])  # warm up (compile, capture)
         t0 = time.perf_counter()
