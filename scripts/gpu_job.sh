@@ -223,6 +223,8 @@ lever lever_world_authored --edges 0 --tag world_authored --set "settle.origin='
 lever lever_tol02_authored --edges 0 --tag tol02_authored --set settle.tolerance_cm=0.02
 lever lever_tol02_cheb_authored --edges 0 --tag tol02_cheb_authored --set settle.tolerance_cm=0.02 \
   --set settle.chebyshev_rho=0.9
+# (those two are the defaults since; the row of plain iterations at stillness 0.01 cm, in the garment's frame:)
+lever lever_plain_authored --edges 0 --tag plain_authored --set settle.tolerance_cm=0.01 --set settle.chebyshev_rho=0
 lever lever_s10 --edges "$E" --tag s10 --set settle.substeps=10
 lever lever_s5x6 --edges "$E" --tag s5x6 --set settle.substeps=5 --set settle.iterations=6
 lever lever_cheb --edges "$E" --tag cheb5x6 --set settle.substeps=5 --set settle.iterations=6 --set settle.chebyshev_rho=0.9
@@ -246,7 +248,8 @@ echo "dt start $(date -u +%T)" >> "$RES/stages.txt"
 # DT_SUBSTEPS: space-separated pairs; a pair's larger count is settled once per folder and shared by the pairs
 # DT_ROWS: tag=edits (edits comma-separated; "plain" has none)
 for pair in ${DT_SUBSTEPS:-5,20 10,20}; do
-for row in ${DT_ROWS:-plain= carry=settle.skin_carry=true carry_cheb=settle.skin_carry=true,settle.chebyshev_rho=0.9}; do
+# (since 2026-12-23 the defaults have Chebyshev on: "plain" is the defaults, plain_iter the iterations without it)
+for row in ${DT_ROWS:-plain= plain_iter=settle.chebyshev_rho=0,settle.tolerance_cm=0.01 carry=settle.skin_carry=true}; do
   tag=_${row%%=*}; edits=(); for kv in $(echo "${row#*=}" | tr , " "); do edits+=(--set "$kv"); done
   python3 scripts/probes/dt_agreement_probe.py "/tmp/dt$tag" --garment newton:unisex_shirt.usd --poses "${DT_POSES:-64}" \
     --substeps "$pair" --paths transition --set "run.device='cuda'" --set run.workers=1 \
