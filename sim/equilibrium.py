@@ -140,7 +140,7 @@ def vertex_residual(
                                                     adjacency, fe, h)
     internal[i] = fe
     # what float32 alone leaves: the vertex's stiffness (elastic Hessian block and contact springs) times the
-    # rounding of its position. Settled as far as float32 allows, the residual at p90 came to 0.8-1.0x this
+    # rounding of its position. Settled as far as float32 allows, the residual at p90 came to 0.75-1.0x this
     # estimate's p90 (CPU: a square on the head, the 2.6 cm shirt, the full shirt; residual_floor.md)
     stiffness = wp.sqrt(wp.ddot(h, h)) + push_stiffness[i]
     floor[i] = stiffness * rounding_rms(q[i]) / weight

@@ -103,7 +103,7 @@ def format_summary(s: dict) -> str:
         r, r99 = d["force_residual"], d["force_residual_p99"]
         lines.append(f"  equilibrium residual (net force / weight, ok poses): p90 vertex: median {r[50]:.3f}  "
                      f"worst {r[100]:.3f}; p99 vertex: median {r99[50]:.3f}")
-        if "balanced" in d and np.isfinite(d["equilibrium_tol"]):
+        if np.isfinite(d.get("equilibrium_tol", float("nan"))):  # a cache without its config cannot say
             lines.append(f"  balanced by the residual test (under {d['equilibrium_tol']:g}): {d['balanced']} of "
                          f"{d['ok']} ok poses; the rest ended on the polish's frame cap or stall test")
         coarse = f", after {d['coarse_frames_mean']:.1f} on the coarse mesh" if d["coarse_frames_mean"] else ""
