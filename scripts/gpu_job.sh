@@ -23,7 +23,7 @@ if [[ $PWD != "$JOB_DIR" ]]; then
 fi
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity,
-# contact, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt
+# contact, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, warm, production_last
 want() { [[ ",$STAGES," == *",$1,"* ]]; }
 mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -66,7 +66,7 @@ python3 -m pipeline bench --stage equilibrium --device cuda --substeps "${EQ_SUB
   > "$RES/equilibrium.log" 2>&1
 rc=$?; echo "equilibrium end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 fi
-if want production; then
+production_run() {  # the default dataset for PROD_S seconds (SIGINT: the cache stays resumable)
 python3 -m pipeline walk --out /tmp/walk.npz > /dev/null 2>&1
 python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/knn.log" 2>&1
 echo "production start $(date -u +%T)" >> "$RES/stages.txt"
@@ -74,7 +74,8 @@ timeout -s INT "${PROD_S:-300}" python3 -m pipeline dataset --device cuda --knn 
   --batch "${BATCH:-1024}" --out /tmp/prod > "$RES/production.log" 2>&1
 rc=$?; echo "production end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 summarize_cache /tmp/prod >> "$RES/production.log" 2>&1
-fi
+}
+want production && production_run
 if want c2f; then  # issue 12: coarse-to-fine (each pose first on the 2.6 cm preview mesh) against the defaults,
 # one after the other on the same card, C2F_S seconds each (SIGINT; the progress bar's last rate is the figure),
 # or C2F_POSES poses each to the end (the summary's settle rate; C2F_S then only caps a run);
@@ -240,8 +241,36 @@ lever lever_carry_authored --edges 0 --tag carry_authored --set settle.skin_carr
 lever lever_carry_cheb_authored --edges 0 --tag carry_cheb_authored --set settle.skin_carry=true \
   --set settle.chebyshev_rho=0.9
 lever lever_carry_s10_authored --edges 0 --tag carry_s10_authored --set settle.skin_carry=true --set settle.substeps=10
+# the defaults of 2026-12-23 (the garment's frame, Chebyshev 0.9, stillness 0.02 cm) balance every pose, so the
+# frames a pose takes and the cost of a frame are the levers left: one at a time on the authored shirt, then together
+lever lever_s10_d --edges 0 --tag s10_d --set settle.substeps=10
+lever lever_s5_d --edges 0 --tag s5_d --set settle.substeps=5
+lever lever_it2_d --edges 0 --tag it2_d --set settle.iterations=2
+lever lever_tol05_d --edges 0 --tag tol05_d --set settle.tolerance_cm=0.05
+lever lever_tr025_d --edges 0 --tag tr025_d --set settle.transition_s=0.25
+lever lever_fast_d --edges 0 --tag fast_d --set settle.substeps=10 --set settle.tolerance_cm=0.05 \
+  --set settle.transition_s=0.25
+lever lever_notile_d --edges 0 --tag notile_d --set settle.tile_solve=false
+# the predicted start (sim.warm_start): the first PRED_SEEDS poses by the transition, the rest from the regression
+lever lever_pred_d --edges 0 --tag pred_d --set "settle.start='predicted'" --set "settle.predict_from=${PRED_SEEDS:-64}"
+lever lever_s5x6_d --edges 0 --tag s5x6_d --set settle.substeps=5 --set settle.iterations=6
 echo "levers end $(date -u +%T)" >> "$RES/stages.txt"; bundle
 fi
+if want warm; then  # issue 39 item 4: the predicted start (settle.start = "predicted") against the transition, the
+# same WARM_POSES random poses, one run after the other on the card; per phase (seed / predicted) frames and verdicts
+echo "warm start $(date -u +%T)" >> "$RES/stages.txt"
+for m in transition predicted; do
+  timeout -s INT "${WARM_S:-400}" python3 -m pipeline dataset --device cuda --no-usd --poses "${WARM_POSES:-768}" \
+    --batch "${WARM_BATCH:-256}" --set "settle.start='$m'" --set "settle.predict_from=${WARM_SEEDS:-256}" \
+    --out /tmp/warm_$m > "$RES/warm_$m.log" 2>&1
+  echo "warm $m rc $? $(date -u +%T)" >> "$RES/stages.txt"
+  python3 scripts/probes/warm_start_phases.py /tmp/warm_$m "${WARM_SEEDS:-256}" >> "$RES/warm_$m.log" 2>&1; bundle
+done
+python3 scripts/compare_caches.py /tmp/warm_transition/dataset.h5 /tmp/warm_predicted/dataset.h5 > "$RES/warm_compare.log" 2>&1
+bundle
+fi
+# production_last: the production-rate run after the levers (the rows first, where a lease may end early)
+want production_last && production_run
 if want dt; then  # issue 39 item 6 on the GPU: the authored shirt at DT_SUBSTEPS, per DT_ROWS settle, against
 # the repeat noise (scripts/probes/dt_agreement_probe.py; its table per run in dt_*.log)
 echo "dt start $(date -u +%T)" >> "$RES/stages.txt"

@@ -19,6 +19,7 @@ from .settings import (LADDER_STEPS, ClothMaterial, ContactSettings, QualityThre
 from .settle import BatchSettler, PoseResult
 from .sim_mesh import DeliveredMesh, project_out_of_capsules
 from .skinning import SkinWeights, inverse_lbs, lbs
+from .warm_start import StartPredictor
 
 
 @dataclass
@@ -58,6 +59,9 @@ class SettleJob:
     # garment.sim_edge_cm: the garment above (`authored`, `faces`, `drape`, skin) is the simulation mesh and the
     # outputs, verdicts and deltas are on this authored mesh it carries; None: the simulated mesh is the output
     delivered: DeliveredMesh | None = None
+    # settle.start = "predicted": the pose-to-shape regression fitted on the run's seed poses (sim.warm_start);
+    # it predicts the delivered mesh's deltas when there is one
+    start_predictor: StartPredictor | None = None
 
 
 @dataclass
@@ -167,6 +171,7 @@ class PoseSettler:
         self.edges = unique_edges(job.faces)
         self.delivered_edges = None if job.delivered is None else unique_edges(job.delivered.faces)
         self._retry_settlers: dict[tuple[bool, int], BatchSettler] = {}
+        self._sim_from_delivered: SurfaceEmbedding | None = None  # the predicted start's way back to the sim mesh
 
     def _starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
         """Start shapes, start body poses and coarse-stage frames per pose (zero without one) for the configured
@@ -174,12 +179,14 @@ class PoseSettler:
         if self.coarse_settler is not None:
             starts, frames = self._coarse_starts(rotations)
             return starts, rotations, frames
-        return (*self._direct_starts(rotations), np.zeros(len(rotations), dtype=np.int64))
+        return (*self._direct_starts(rotations, self.job.settings.start), np.zeros(len(rotations), dtype=np.int64))
 
-    def _direct_starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    def _direct_starts(self, rotations: np.ndarray, start: str) -> tuple[np.ndarray, np.ndarray | None]:
         """Start shapes and start body poses of a settle at full resolution all the way (as without a coarse
-        stage): what every retry starts from."""
-        if self.job.settings.start == "skinned":
+        stage) for the start strategy `start`: what every retry starts from, with its own settings' start."""
+        if start == "predicted":
+            return self._predicted_starts(rotations), rotations
+        if start == "skinned":
             # the skinned drape cuts into the body wherever LBS folds it (armpits, elbows): pushed out of the
             # simulated capsules to the cloth's contact thickness first, or the contact springs fire it out (H200
             # bench, unprojected: 22 of 32 poses failed, penetration p95 5.3 cm; CPU, projected onto the surface
@@ -190,6 +197,25 @@ class PoseSettler:
                                               self.job.material.particle_radius)[0]
             return skinned.astype(np.float32), rotations
         return self.job.drape, None
+
+    def _predicted_starts(self, rotations: np.ndarray) -> np.ndarray:
+        """(n, V, 3) the rest drape plus the predicted rest-space deltas, skinned into each pose and pushed out of
+        the simulated capsules to the cloth's contact thickness (as the skinned start is); with a delivered mesh
+        the prediction is the delivered mesh's and the simulation mesh starts embedded in it."""
+        j = self.job
+        if j.start_predictor is None:
+            raise ValueError("settle.start = 'predicted' needs a start predictor fitted on the run's seed poses")
+        m = self.character.skinning_matrices(rotations)
+        d = j.delivered
+        skin, drape = (self.skin, j.drape) if d is None else (d.skin, d.drape)
+        posed = lbs(drape[None] + j.start_predictor.predict(rotations), skin, m)
+        if d is not None:
+            if self._sim_from_delivered is None:
+                self._sim_from_delivered = SurfaceEmbedding.fit(j.drape, d.drape, d.faces)
+            posed = self._sim_from_delivered.apply(posed)
+        posed = project_out_of_capsules(posed, rotations, self.character, j.proxy_indices,
+                                        j.material.particle_radius)[0]
+        return posed.astype(np.float32)
 
     def _coarse_starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(n, V, 3) fine start shapes and (n,) coarse frames: each pose settled on the coarse remesh, the fine
@@ -259,6 +285,11 @@ class PoseSettler:
         main = self.settler.settings
         direct = self.coarse_settler is not None
         base = self.job.settings if direct else main
+        # a predicted start that failed is retried from the rest drape, the body moving to the pose (the seed
+        # poses' path): a start the regression put through the body or into a fold stays there
+        predicted = base.start == "predicted"
+        if predicted:
+            base = dataclasses.replace(base, start="transition")
         todo = np.flatnonzero(self._retryable(out))
         if len(todo) == 0:
             return out
@@ -271,7 +302,7 @@ class PoseSettler:
                     group = np.array([r for r in todo if ladders[int(r)] == ladder], dtype=np.int64)
                     settings, step = ladder_settings(base, list(ladder), attempt)
                     again = self._settle_again(out, rotations, group, settings)
-                    step = "direct+" + step if direct else step
+                    step = "direct+" + step if direct else ("transition+" + step if predicted else step)
                     again.status["attempts"][:] = attempt + 1
                     # the work columns count every attempt: the first one's stays, this one adds to the retries'
                     st, first = again.status, out.status
@@ -293,7 +324,7 @@ class PoseSettler:
         """The poses at `rows` of `out` settled again with `settings` at full resolution all the way (no coarse
         stage: its results record no coarse frames), post-processed."""
         settler = self._settler_for(settings, len(rows))
-        starts, start_rot = self._direct_starts(rotations[rows])
+        starts, start_rot = self._direct_starts(rotations[rows], settings.start)
         res = []
         for i0 in range(0, len(rows), settler.num_worlds):
             sl = slice(i0, i0 + settler.num_worlds)

@@ -94,8 +94,11 @@ class PosePath:
     stage_max_frames: int = 90  # an intermediate stage moves on after this many frames even if not at rest
     # "transition": start from the rest drape on the bind pose and move the body to the pose;
     # "skinned": start from the rest drape skinned (LBS) into the pose and pushed out of the simulated capsules,
-    # the body already there (no transition)
+    # the body already there (no transition); "predicted": the first `predict_from` poses of the random set settle
+    # by the transition, and every later pose starts from a regression fitted on them (sim.warm_start), skinned
+    # into the pose and pushed out of the capsules, the body already there
     start: str = "transition"
+    predict_from: int = 256  # settle.start = "predicted": the seed poses the start regression is fitted on
     # True: every step first moves the cloth with its bones' motion (LBS of the step's increment) and the body's
     # motion is hidden from the friction, so the solver resolves only the cloth's motion relative to the skin (Chaos
     # Cloth's inertia scale 0, per vertex). False: the body drags the cloth by contact and friction, and the

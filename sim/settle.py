@@ -542,7 +542,7 @@ class _WorldSlots:
         self.stages = max(1, int(s.stages))
         self.stage_s = s.transition_s / self.stages
         # convergence is only tested once the body has reached the stage's pose
-        self.move_frames = 0 if s.start == "skinned" else int(np.ceil(self.stage_s * s.fps))
+        self.move_frames = 0 if s.start in ("skinned", "predicted") else int(np.ceil(self.stage_s * s.fps))
 
     def new_pose(self, slot: int) -> None:
         self.frames[slot] = 0

@@ -149,7 +149,7 @@ def test_a_skinned_start_is_pushed_out_of_the_body(character):
     raw = lbs(job.drape, SkinWeights(job.skin_indices, job.skin_weights), character.skinning_matrices(ps.rotations))
     depth_raw = [-character.proxy_sdf(x, q).min() for x, q in zip(raw, ps.rotations)]
     assert max(depth_raw) > 0.5, depth_raw  # the poses do fold it into the body
-    starts, start_rot = PoseSettler(job)._direct_starts(ps.rotations)
+    starts, start_rot = PoseSettler(job)._direct_starts(ps.rotations, "skinned")
     assert start_rot is ps.rotations
     for x, q in zip(starts, ps.rotations):  # outside by the cloth's contact thickness: no contact fires it out
         sdf = character.proxy_sdf(x.astype(np.float64), q)

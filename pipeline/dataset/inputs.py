@@ -149,18 +149,20 @@ def _placement_hint(character: Character, garment: Garment, offset, max_inside: 
             f"garment.up_axis, garment.scale (a garment made for a body of another size) and the mesh")
 
 
-def repeat_pose_set(random: PoseSet, count: int) -> PoseSet | None:
-    """The first `count` poses of the random set, in reverse order, settled again as the set `repeat` (None for 0).
+def repeat_pose_set(random: PoseSet, count: int, first: int = 0) -> PoseSet | None:
+    """The first `count` poses of the random set from row `first` on, in reverse order, settled again as the set
+    `repeat` (None for 0). `first` > 0 with a predicted start (settle.start): the first poses it can predict, so
+    the repeat measures the path the run's other poses take, not the seed poses' transition.
     Reversed, each lands in another world slot than the first time (on the CPU always, when the batch size and
     the count are even),
     so the two results differ by the path noise alone (docs/benchmarks/equilibria_cpu.md: on the CPU the slot is
     what changes the path). The first ones, not a spread: the random poses are independent draws, and a run cut
     short has settled the first ones (an H100 run stopped at 504 of 5000 paired 3 of 32 spread repeats).
     `random_index` pairs each with its original."""
-    count = min(count, len(random))
+    count = min(count, len(random) - first)
     if count <= 0:
         return None
-    idx = np.arange(count, dtype=np.int64)[::-1].copy()
+    idx = np.arange(first, first + count, dtype=np.int64)[::-1].copy()
     return PoseSet(rotations=random.rotations[idx], joint_names=random.joint_names, seed=random.seed,
                    source="repeat:random", meta={"of": "random"}, per_pose={"random_index": idx})
 

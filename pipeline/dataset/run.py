@@ -28,6 +28,7 @@ from sim.sim_mesh import DeliveredMesh, carried_rest_drape
 from sim.scene import contact_result_keys
 from sim.settle import ContactCapacityError
 from sim.skinning import SkinWeights, compute_skin_weights
+from sim.warm_start import StartPredictor
 
 from pipeline.caches.hdf5 import (SCHEMA_VERSION, CacheError, CacheReader, CacheWriter, SimulationMesh,
                                    StaticData, character_of, file_order, finished_fingerprint, read_static,
@@ -122,8 +123,9 @@ def plan_run(cfg: Config, knn_file: str | None = None) -> Plan:
     else:
         count = cfg.poses.preview_count if mode == "preview" else cfg.poses.count
         sets["random"] = sample_pose_set(cfg, count, character)
+    seeds = cfg.settle.predict_from if cfg.settle.start == "predicted" else 0
     repeat = repeat_pose_set(sets["random"], cfg.poses.preview_repeat_count if mode == "preview"
-                             else cfg.poses.repeat_count)
+                             else cfg.poses.repeat_count, seeds if len(sets["random"]) > seeds else 0)
     if repeat is not None:
         sets["repeat"] = repeat
     if knn_file:
@@ -242,6 +244,9 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
               file=out)
         return _outputs_and_summary(cfg, plan, plan.h5_path, show_progress, t_start, out, finished_before=True)
     # before the cache is opened: a bad coarse_edge_cm stops the run with nothing written
+    if cfg.settle.start == "predicted" and (cfg.settle.coarse_edge_cm > 0 or plan.shard[1] > 1):
+        raise UserError(f"{cfg.source}: settle.start = 'predicted' fits its start on the run's own seed poses: it "
+                        f"does not combine with settle.coarse_edge_cm or shards (one run settles every pose)")
     coarse = coarse_stage(cfg, g, character, plan, out) if cfg.settle.coarse_edge_cm > 0 else None
     writer = CacheWriter(plan.h5_path, cache_fp, attrs, restart=restart)
     if writer.extended:
@@ -301,7 +306,7 @@ def _run_dataset(cfg: Config, knn_file: str | None, show_progress: bool, out,
             writer.create_set(name, ps.rotations, {"source": ps.source, "seed": -1 if ps.seed is None else ps.seed,
                                                    "meta": ps.meta, "source_files": list(ps.source_files)},
                               ps.per_pose)
-        _settle_sets(writer, plan.sets, job, plan, show_progress, on_poses)
+        _settle_sets(writer, plan.sets, job, plan, show_progress, on_poses, out)
         writer.set_attrs({"wall_s": time.perf_counter() - t_start})
         h5 = writer.finish()
     finally:
@@ -410,8 +415,32 @@ def _static_data(plan: Plan, rest: np.ndarray, drape_status: dict, character: Ch
     )
 
 
+def _seed_split(batches: list, first: int, end: int) -> tuple[list, list]:
+    """(the seed poses' parts of `batches`, the rest): seeds are the global indices in [first, end)."""
+    seed, rest = [], []
+    for b, idx, rots in batches:
+        m = (idx >= first) & (idx < end)
+        if m.any():
+            seed.append((b, idx[m], rots[m]))
+        if (~m).any():
+            rest.append((b, idx[~m], rots[~m]))
+    return seed, rest
+
+
+def fit_start_predictor(writer: CacheWriter, random: PoseSet, seeds: int) -> StartPredictor:
+    """The predicted start's regression (sim.warm_start) on the random set's first `seeds` poses that passed, read
+    back from the cache (a resumed run fits the same one)."""
+    n = min(seeds, len(random))
+    g = writer.file["sets/random"]
+    ok = np.flatnonzero(writer.done_mask("random")[:n] & g["status/ok"][:n].astype(bool))
+    if len(ok) < 2:
+        raise UserError(f"{writer.partial}: settle.start = 'predicted' needs at least 2 of its {n} seed poses "
+                        f"(settle.predict_from) to pass, {len(ok)} did")
+    return StartPredictor.fit(random.rotations[ok], g["deltas"][ok].astype(np.float64))
+
+
 def _settle_sets(writer: CacheWriter, sets: dict[str, PoseSet], job: SettleJob, plan: Plan, show_progress: bool,
-                 on_poses: Callable[[int], None] | None) -> None:
+                 on_poses: Callable[[int], None] | None, out=sys.stdout) -> None:
     """Every set's undone batches (this shard's) in one `settle_poses` call, the smallest set first. Continuous
     batching then streams all sets through the same worlds: settled one set after another, the 64 keyframes and
     the 64 eval frames each cost a whole pose-time with most worlds idle (about 190 s each for the full shirt on an
@@ -464,7 +493,22 @@ def _settle_sets(writer: CacheWriter, sets: dict[str, PoseSet], job: SettleJob, 
             n_ok = sum(verdicts.values())
             bar.set_postfix(ok=n_ok, failed=len(verdicts) - n_ok)
 
-        settle_poses(job, batches, plan.workers, plan.continuous, bar.update, write)
+        if job.settings.start != "predicted":
+            settle_poses(job, batches, plan.workers, plan.continuous, bar.update, write)
+        else:
+            # the seed poses by the transition first; every other pose from the regression fitted on them
+            seeds = job.settings.predict_from
+            first = int(offsets[names.index("random")])
+            seed, rest = _seed_split(batches, first, first + seeds)
+            transition = dataclasses.replace(job.settings, start="transition")
+            if seed:
+                settle_poses(dataclasses.replace(job, settings=transition), seed, plan.workers, plan.continuous,
+                             bar.update, write)
+            if rest:
+                predictor = fit_start_predictor(writer, sets["random"], seeds)
+                bar.write(f"  predicted start: fitted on {predictor.poses} seed poses", file=out)
+                settle_poses(dataclasses.replace(job, start_predictor=predictor), rest, plan.workers,
+                             plan.continuous, bar.update, write)
     wall = time.perf_counter() - t0
     for name in names:
         attrs = writer.file[f"sets/{name}"].attrs
