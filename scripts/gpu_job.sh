@@ -23,7 +23,7 @@ if [[ $PWD != "$JOB_DIR" ]]; then
 fi
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity,
-# contact, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, warm, production_last
+# contact, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, tile, warm, production_last
 want() { [[ ",$STAGES," == *",$1,"* ]]; }
 mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -251,10 +251,24 @@ lever lever_tr025_d --edges 0 --tag tr025_d --set settle.transition_s=0.25
 lever lever_fast_d --edges 0 --tag fast_d --set settle.substeps=10 --set settle.tolerance_cm=0.05 \
   --set settle.transition_s=0.25
 lever lever_notile_d --edges 0 --tag notile_d --set settle.tile_solve=false
+# (2026-12-24, H100: stillness 0.05 cm did the same work 0.88x and kept the model, but 2 of 128 poses ended on
+# the polish's stall test unbalanced: the stall test off with it; body contact every 2nd substep, 16 % of a frame)
+lever lever_tol05_nostall_d --edges 0 --tag tol05_nostall_d --set settle.tolerance_cm=0.05 \
+  --set settle.polish_stall_frames=0
+lever lever_collide2_d --edges 0 --tag collide2_d --set settle.collide_every=2
 # the predicted start (sim.warm_start): the first PRED_SEEDS poses by the transition, the rest from the regression
 lever lever_pred_d --edges 0 --tag pred_d --set "settle.start='predicted'" --set "settle.predict_from=${PRED_SEEDS:-64}"
 lever lever_s5x6_d --edges 0 --tag s5x6_d --set settle.substeps=5 --set settle.iterations=6
 echo "levers end $(date -u +%T)" >> "$RES/stages.txt"; bundle
+fi
+if want tile; then  # Newton's tiled elasticity kernel against its untiled one by world count (2026-12-24: untiled
+# 1.10x faster at 256 worlds on an H100, tiled 1.3x faster at 32 on the H200 of 2026-12-13): ms per frame each
+echo "tile start $(date -u +%T)" >> "$RES/stages.txt"
+for t in true false; do
+  python3 -m pipeline bench --stage scaling --device cuda --worlds "${TILE_WORLDS:-32,256,1024}" --budget 240 \
+    --set "settle.tile_solve=$t" --results "$RES/tile_$t" > "$RES/tile_$t.log" 2>&1
+  echo "tile $t rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
+done
 fi
 if want warm; then  # issue 39 item 4: the predicted start (settle.start = "predicted") against the transition, the
 # same WARM_POSES random poses, one run after the other on the card; per phase (seed / predicted) frames and verdicts

@@ -164,6 +164,16 @@ def _decode(values) -> tuple[str, ...]:
     return tuple(v.decode() if isinstance(v, bytes) else str(v) for v in values)
 
 
+def recorded_config(f: h5py.File) -> dict:
+    """The config the run that made the cache recorded (its `config` attribute, JSON); {} when it records none or
+    one that does not parse (a cache of an old or foreign writer)."""
+    try:
+        cfg = json.loads(f.attrs.get("config", "{}"))
+    except (TypeError, ValueError):
+        return {}
+    return cfg if isinstance(cfg, dict) else {}
+
+
 def read_static(f: h5py.File) -> StaticData:
     """The shared (pose-independent) part of an open cache."""
     g, k, p = f["garment"], f["skeleton"], f["proxies"]

@@ -5,13 +5,13 @@ run wrote them, readable, holding the same poses. A list of problems; empty mean
 
 from __future__ import annotations
 
-import json
 import os
 
 import h5py
 import numpy as np
 
-from pipeline.caches.hdf5 import CacheError, CacheReader, file_order, status_fields, verify_complete
+from pipeline.caches.hdf5 import (CacheError, CacheReader, file_order, recorded_config, status_fields,
+                                  verify_complete)
 
 
 def validate_cache(path: str, usd: bool = True, chunk: int = 64) -> list[str]:
@@ -108,10 +108,7 @@ def usd_paths(h5_path: str, set_names: list[str]) -> dict[str, str]:
 def _usd_written(f: h5py.File) -> bool:
     """Whether the run that made this cache wrote USD caches beside it: its recorded config says output.usd and it
     was not a shard (shards write none; `merge` writes them for the joined cache, which records a shard's config)."""
-    try:
-        cfg = json.loads(f.attrs.get("config", "{}"))
-    except ValueError:
-        return False
+    cfg = recorded_config(f)
     return bool(cfg.get("output", {}).get("usd", False)) and not cfg.get("run", {}).get("shard", "")
 
 

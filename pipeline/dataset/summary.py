@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 
 import numpy as np
 
 from sim.quality import failure_kind
 
-from pipeline.caches.hdf5 import CacheReader
+from pipeline.caches.hdf5 import CacheReader, recorded_config
 
 # the status columns of the solver work, by stage (vertex-iterations: vertices x solver steps x VBD iterations)
 WORK_STAGES = {"full resolution": "vertex_iterations", "coarse stage": "coarse_vertex_iterations",
@@ -63,7 +62,7 @@ def summarize_status(h5_path: str) -> dict:
 def _equilibrium_tol(cache: CacheReader) -> float:
     """The run's settle.equilibrium_tol (its config is in the cache); nan for a cache that does not say."""
     try:
-        return float(json.loads(cache.file.attrs["config"])["settle"]["equilibrium_tol"])
+        return float(recorded_config(cache.file)["settle"]["equilibrium_tol"])
     except (KeyError, TypeError, ValueError):
         return float("nan")
 
