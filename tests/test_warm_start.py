@@ -76,3 +76,19 @@ def test_a_predicted_run_settles_its_seeds_by_the_transition_and_the_rest_from_t
         assert f["sets/random/status/done"][...].all() and f["sets/repeat/status/done"][...].all()
     starts = np.concatenate(predicted)
     assert len(starts) == 2 and np.allclose(starts, q[[3, 3]])  # row 3 and its repeat, nothing else
+
+
+def test_the_seed_split_keeps_each_batch_in_order_and_splits_only_at_the_seed_ranges():
+    """Fixed batches (CPU: results depend on a batch's make-up) split at the seed boundary and nowhere else: the
+    seed poses of the random set (global 10-12 here) and, for a run no larger than its seed, the repeat set
+    (global 0-1). Fails if a pose is lost, lands in both phases, or a batch is reordered."""
+    from pipeline.dataset.run import _seed_split
+
+    batches = [(0, np.array([0, 1]), np.zeros((2, 1))), (1, np.array([10, 11]), np.ones((2, 1))),
+               (2, np.array([12, 13]), 2 * np.ones((2, 1)))]
+    seed, rest = _seed_split(batches, [(10, 13), (0, 2)])
+    assert [(b, list(i)) for b, i, _ in seed] == [(0, [0, 1]), (1, [10, 11]), (2, [12])]
+    assert [(b, list(i)) for b, i, _ in rest] == [(2, [13])]
+    assert all(len(r) == len(i) for _, i, r in seed + rest)
+    seed, rest = _seed_split(batches, [(10, 12)])
+    assert [list(i) for _, i, _ in seed] == [[10, 11]] and [list(i) for _, i, _ in rest] == [[0, 1], [12, 13]]

@@ -415,11 +415,14 @@ def _static_data(plan: Plan, rest: np.ndarray, drape_status: dict, character: Ch
     )
 
 
-def _seed_split(batches: list, first: int, end: int) -> tuple[list, list]:
-    """(the seed poses' parts of `batches`, the rest): seeds are the global indices in [first, end)."""
+def _seed_split(batches: list, ranges: list[tuple[int, int]]) -> tuple[list, list]:
+    """(the seed poses' parts of `batches`, the rest): seeds are the global indices in any [first, end) of
+    `ranges`."""
     seed, rest = [], []
     for b, idx, rots in batches:
-        m = (idx >= first) & (idx < end)
+        m = np.zeros(len(idx), dtype=bool)
+        for first, end in ranges:
+            m |= (idx >= first) & (idx < end)
         if m.any():
             seed.append((b, idx[m], rots[m]))
         if (~m).any():
@@ -499,7 +502,12 @@ def _settle_sets(writer: CacheWriter, sets: dict[str, PoseSet], job: SettleJob, 
             # the seed poses by the transition first; every other pose from the regression fitted on them
             seeds = job.settings.predict_from
             first = int(offsets[names.index("random")])
-            seed, rest = _seed_split(batches, first, first + seeds)
+            ranges = [(first, first + seeds)]
+            if "repeat" in sets and sets["repeat"].per_pose["random_index"].max() < seeds:
+                # a random set no larger than the seed: the repeat is of seed poses, and takes their path
+                r0 = int(offsets[names.index("repeat")])
+                ranges.append((r0, r0 + len(sets["repeat"])))
+            seed, rest = _seed_split(batches, ranges)
             transition = dataclasses.replace(job.settings, start="transition")
             if seed:
                 settle_poses(dataclasses.replace(job, settings=transition), seed, plan.workers, plan.continuous,
