@@ -1,6 +1,7 @@
 """Which poses a resumed run settles again: on the GPU's continuous stream only the missing ones; in fixed CPU
 batches every unfinished batch whole (so its results stay those of an uninterrupted run)."""
 
+from dataclasses import dataclass
 from types import SimpleNamespace
 
 import numpy as np
@@ -39,8 +40,47 @@ def _plan_settled(monkeypatch, continuous: bool) -> tuple[list[np.ndarray], int]
 
     monkeypatch.setattr(dataset, "progress_bar", bar)
     plan = SimpleNamespace(batch_size=4, shard=(0, 1), continuous=continuous, workers=1)
-    dataset._settle_sets(_Writer(done), sets, None, plan, False, None)
+    job = SimpleNamespace(settings=SimpleNamespace(start="transition"))
+    dataset._settle_sets(_Writer(done), sets, job, plan, False, None)
     return handed, bars[0]
+
+
+@dataclass
+class _Job:
+    """The part of SettleJob that _settle_sets reads and replaces."""
+
+    settings: object
+    start_predictor: object = None
+
+
+def _phases(monkeypatch, random: int, seeds: int, repeat_index: list[int]) -> list[tuple[str, list[int]]]:
+    """settle.start = "predicted": (the start each settle_poses call ran with, the global indices it was handed),
+    for a random set of `random` poses, `seeds` seed poses and a repeat set of `repeat_index`'s poses; nothing done."""
+    from sim.settings import SettleSettings
+
+    sets = {"random": PoseSet(np.tile([1.0, 0, 0, 0], (random, 3, 1))),
+            "repeat": PoseSet(np.tile([1.0, 0, 0, 0], (len(repeat_index), 3, 1)),
+                              per_pose={"random_index": np.array(repeat_index)})}
+    calls = []
+    monkeypatch.setattr(dataset, "settle_poses", lambda job, batches, workers, cont, on_done, sink: calls.append(
+        (job.settings.start, [int(i) for b in batches for i in b[1]])))
+    monkeypatch.setattr(dataset, "fit_start_predictor", lambda writer, random, seeds: SimpleNamespace(poses=seeds))
+    job = _Job(SettleSettings(start="predicted", predict_from=seeds))
+    plan = SimpleNamespace(batch_size=4, shard=(0, 1), continuous=False, workers=1)
+    dataset._settle_sets(_Writer({n: np.zeros(len(p), bool) for n, p in sets.items()}), sets, job, plan, False,
+                         None)
+    return calls
+
+
+def test_a_predicted_run_settles_the_seed_first_and_the_repeat_with_the_poses_it_repeats(monkeypatch):
+    """The seed poses (the random set's first `predict_from`) go first, by the transition; everything else after,
+    from the prediction. The repeat set (global 0-1: the smaller set comes first) repeats predicted poses (random
+    rows 4-5) and goes with them; in a run no larger than its seed it repeats seed poses and goes with the seed.
+    Fails if a seed pose took the prediction, or a repeat took another path than the poses it repeats."""
+    calls = _phases(monkeypatch, random=6, seeds=4, repeat_index=[5, 4])
+    assert calls == [("transition", [2, 3, 4, 5]), ("predicted", [0, 1, 6, 7])]
+    calls = _phases(monkeypatch, random=4, seeds=4, repeat_index=[1, 0])
+    assert calls == [("transition", [0, 1, 2, 3, 4, 5])]
 
 
 def test_a_resumed_stream_settles_only_the_poses_not_yet_written(monkeypatch):

@@ -48,10 +48,10 @@ def phase_table(path: str, seeds: int, base: str | None = None) -> list[str]:
                         d = [np.linalg.norm(f["sets/random/vertices"][i] - g["sets/random/vertices"][i], axis=1).mean()
                              for i in both]
                         apart = f"{10 * np.mean(d):.2f} ({len(both)} poses)"
+                res = st["force_residual"][rows][ok[rows]]
                 lines.append(f"| {phase} | {len(rows)} | {ok[rows].sum()} | {first.sum()} | "
                              f"{st['frames'][rows].mean():.1f} | {work.mean():.3g} | "
-                             f"{np.median(st['force_residual'][rows][ok[rows]]) if ok[rows].any() else float('nan'):.3f}"
-                             f" | {apart} |")
+                             f"{np.median(res) if len(res) else float('nan'):.3f} | {apart} |")
         finally:
             if g is not None:
                 g.close()
