@@ -280,7 +280,8 @@ for m in transition predicted; do
   echo "warm $m rc $? $(date -u +%T)" >> "$RES/stages.txt"
   python3 scripts/probes/warm_start_phases.py /tmp/warm_$m "${WARM_SEEDS:-256}" >> "$RES/warm_$m.log" 2>&1; bundle
 done
-python3 scripts/compare_caches.py /tmp/warm_transition/dataset.h5 /tmp/warm_predicted/dataset.h5 > "$RES/warm_compare.log" 2>&1
+python3 scripts/probes/warm_start_phases.py /tmp/warm_predicted "${WARM_SEEDS:-256}" /tmp/warm_transition \
+  > "$RES/warm_apart.log" 2>&1  # (compare_caches.py refuses: the two repeat sets hold other poses)
 bundle
 fi
 # production_last: the production-rate run after the levers (the rows first, where a lease may end early)

@@ -191,12 +191,14 @@ class PoseSettler:
             # simulated capsules to the cloth's contact thickness first, or the contact springs fire it out (H200
             # bench, unprojected: 22 of 32 poses failed, penetration p95 5.3 cm; CPU, projected onto the surface
             # only: 3 of 4 exploded)
-            m = self.character.skinning_matrices(rotations)
-            skinned = lbs(self.job.drape, self.skin, m)
-            skinned = project_out_of_capsules(skinned, rotations, self.character, self.job.proxy_indices,
-                                              self.job.material.particle_radius)[0]
-            return skinned.astype(np.float32), rotations
+            skinned = lbs(self.job.drape, self.skin, self.character.skinning_matrices(rotations))
+            return self._out_of_body(skinned, rotations), rotations
         return self.job.drape, None
+
+    def _out_of_body(self, posed: np.ndarray, rotations: np.ndarray) -> np.ndarray:
+        """(n, V, 3) float32 start shapes pushed out of the simulated capsules to the cloth's contact thickness."""
+        return project_out_of_capsules(posed, rotations, self.character, self.job.proxy_indices,
+                                       self.job.material.particle_radius)[0].astype(np.float32)
 
     def _predicted_starts(self, rotations: np.ndarray) -> np.ndarray:
         """(n, V, 3) the rest drape plus the predicted rest-space deltas, skinned into each pose and pushed out of
@@ -213,9 +215,7 @@ class PoseSettler:
             if self._sim_from_delivered is None:
                 self._sim_from_delivered = SurfaceEmbedding.fit(j.drape, d.drape, d.faces)
             posed = self._sim_from_delivered.apply(posed)
-        posed = project_out_of_capsules(posed, rotations, self.character, j.proxy_indices,
-                                        j.material.particle_radius)[0]
-        return posed.astype(np.float32)
+        return self._out_of_body(posed, rotations)
 
     def _coarse_starts(self, rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(n, V, 3) fine start shapes and (n,) coarse frames: each pose settled on the coarse remesh, the fine

@@ -32,12 +32,9 @@ class StartPredictor:
 
     feature_mean: np.ndarray  # (6J,)
     feature_scale: np.ndarray  # (6J,)
-    support: np.ndarray  # (n, 6J) the seed poses' standardised features
-    dual: np.ndarray  # (n, K) kernel ridge's dual coefficients of the scaled PCA coefficients
-    gamma: float
+    pca: object  # sklearn PCA of the flattened deltas (V * 3)
+    kernel_ridge: object  # sklearn KernelRidge: standardised features -> unit-variance PCA coefficients
     coeff_scale: np.ndarray  # (K,)
-    mean_delta: np.ndarray  # (V, 3) cm
-    basis: np.ndarray  # (K, V * 3)
     poses: int  # how many seed poses it was fitted on
 
     @classmethod
@@ -58,14 +55,11 @@ class StartPredictor:
         pca = PCA(n_components=min(MAX_COMPONENTS, n - 1), svd_solver="full").fit(flat)
         coeffs = pca.transform(flat)
         cscale = np.where(coeffs.std(axis=0) > 1e-12, coeffs.std(axis=0), 1.0)
-        gamma = GAMMA_TIMES_FEATURES / xs.shape[1]
-        kr = KernelRidge(alpha=RIDGE_ALPHA, kernel="rbf", gamma=gamma).fit(xs, coeffs / cscale)
-        return cls(mean, scale, xs, np.asarray(kr.dual_coef_, dtype=np.float64).reshape(n, -1), gamma, cscale,
-                   pca.mean_.reshape(-1, 3), pca.components_, n)
+        kr = KernelRidge(alpha=RIDGE_ALPHA, kernel="rbf", gamma=GAMMA_TIMES_FEATURES / xs.shape[1])
+        return cls(mean, scale, pca, kr.fit(xs, coeffs / cscale), cscale, n)
 
     def predict(self, rotations: np.ndarray) -> np.ndarray:
         """(N, V, 3) cm rest-space deltas for local rotations (N, J, 4)."""
         xs = (start_features(rotations) - self.feature_mean) / self.feature_scale
-        d2 = ((xs[:, None, :] - self.support[None]) ** 2).sum(axis=2)
-        coeffs = (np.exp(-self.gamma * d2) @ self.dual) * self.coeff_scale
-        return self.mean_delta[None] + (coeffs @ self.basis).reshape(len(xs), -1, 3)
+        coeffs = np.asarray(self.kernel_ridge.predict(xs)).reshape(len(xs), -1) * self.coeff_scale
+        return self.pca.inverse_transform(coeffs).reshape(len(xs), -1, 3)

@@ -16,6 +16,8 @@ import h5py
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+from pipeline.caches.hdf5 import CacheReader  # noqa: E402
+from pipeline.training.train import repeat_scatter_mm  # noqa: E402
 from scripts.compare_caches import cache_file  # noqa: E402
 
 
@@ -23,6 +25,16 @@ def _phase_rows(f: h5py.File, seeds: int) -> dict[str, np.ndarray]:
     done = f["sets/random/status/done"][...].astype(bool)
     rows = np.arange(len(done))
     return {"seed": rows[(rows < seeds) & done], "predicted": rows[(rows >= seeds) & done]}
+
+
+def _apart_mm(f: h5py.File, g: h5py.File, rows: np.ndarray) -> str:
+    """Mean per-vertex distance (mm) between two caches' settles of `rows` (increasing), ok in both."""
+    ok = lambda h: h["sets/random/status/ok"][...].astype(bool) & h["sets/random/status/done"][...].astype(bool)  # noqa: E731
+    both = rows[ok(f)[rows] & ok(g)[rows]]
+    if len(both) == 0:
+        return "-"
+    d = np.linalg.norm(f["sets/random/vertices"][both] - g["sets/random/vertices"][both], axis=2)
+    return f"{10 * d.mean():.2f} ({len(both)} poses)"
 
 
 def phase_table(path: str, seeds: int, base: str | None = None) -> list[str]:
@@ -40,32 +52,20 @@ def phase_table(path: str, seeds: int, base: str | None = None) -> list[str]:
                     continue
                 first = ok[rows] & (st["attempts"][rows] == 1)
                 work = st["vertex_iterations"][rows] + st["retry_vertex_iterations"][rows]
-                apart = "-"
-                if g is not None:
-                    gok = g["sets/random/status/ok"][...].astype(bool) & g["sets/random/status/done"][...].astype(bool)
-                    both = rows[ok[rows] & gok[rows]]
-                    if len(both):
-                        d = [np.linalg.norm(f["sets/random/vertices"][i] - g["sets/random/vertices"][i], axis=1).mean()
-                             for i in both]
-                        apart = f"{10 * np.mean(d):.2f} ({len(both)} poses)"
                 res = st["force_residual"][rows][ok[rows]]
                 lines.append(f"| {phase} | {len(rows)} | {ok[rows].sum()} | {first.sum()} | "
                              f"{st['frames'][rows].mean():.1f} | {work.mean():.3g} | "
-                             f"{np.median(res) if len(res) else float('nan'):.3f} | {apart} |")
+                             f"{np.median(res) if len(res) else float('nan'):.3f} | "
+                             f"{'-' if g is None else _apart_mm(f, g, rows)} |")
         finally:
             if g is not None:
                 g.close()
-        if "sets/repeat" in f:
-            r = f["sets/repeat"]
-            idx = r["random_index"][...] if "random_index" in r else None
-            rok = r["status/ok"][...].astype(bool) & r["status/done"][...].astype(bool)
-            if idx is not None:
-                pairs = [k for k in np.flatnonzero(rok) if ok[idx[k]]]
-                if pairs:
-                    noise = np.mean([np.linalg.norm(r["vertices"][k] - f["sets/random/vertices"][idx[k]], axis=1).mean()
-                                     for k in pairs])
-                    lines.append(f"\nrepeat noise: {10 * noise:.2f} mm mean per vertex over {len(pairs)} pairs "
-                                 f"(random rows {idx.min()}-{idx.max()})")
+    with CacheReader(cache_file(path)) as cache:
+        scatter = repeat_scatter_mm(cache)
+        if scatter and scatter.get("pairs"):
+            idx = cache.per_pose("repeat", "random_index")
+            lines.append(f"\nrepeat noise: {scatter['mean_mm']:.2f} mm mean per vertex over {scatter['pairs']} "
+                         f"pairs (random rows {idx.min()}-{idx.max()})")
     return lines
 
 
