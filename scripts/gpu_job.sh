@@ -23,7 +23,7 @@ if [[ $PWD != "$JOB_DIR" ]]; then
 fi
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity,
-# contact, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, tile, warm, production_last
+# contact, kernel, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, tile, warm, production_last
 want() { [[ ",$STAGES," == *",$1,"* ]]; }
 mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -60,6 +60,24 @@ python3 scripts/contact_capacity_bench.py --device cuda --worlds "${CONTACT_WORL
 rc=$?; echo "contact end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 }
 want contact && contact_bench
+if want kernel; then  # issue 39: Newton's elasticity kernel against the same math on one shared copy of the
+# garment's topology (scripts/probes/shared_topology_kernel.py): ms per VBD iteration and how far apart, by worlds
+echo "kernel start $(date -u +%T)" >> "$RES/stages.txt"
+python3 scripts/probes/shared_topology_kernel.py --device cuda --worlds "${KERNEL_WORLDS:-64,256,1024}" \
+  > "$RES/kernel.log" 2>&1
+rc=$?; echo "kernel probe end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
+# end to end: the same KERNEL_POSES settled with Newton's kernel, the shared one, and Newton's again (the run-to-run
+# noise of the card, if any): rates from the summaries, distances by compare_caches.py
+for t in false true false2; do
+  timeout -s INT "${KERNEL_S:-240}" python3 -m pipeline dataset --device cuda --no-usd --poses "${KERNEL_POSES:-256}" \
+    --batch "${KERNEL_BATCH:-256}" --set "settle.shared_topology=${t%2}" --out "/tmp/kern_$t" > "$RES/kernel_$t.log" 2>&1
+  echo "kernel dataset $t rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
+done
+for t in true false2; do
+  python3 scripts/compare_caches.py /tmp/kern_false "/tmp/kern_$t" > "$RES/kernel_apart_$t.log" 2>&1
+done
+echo "kernel end $(date -u +%T)" >> "$RES/stages.txt"; bundle
+fi
 if want equilibrium; then
 echo "equilibrium start $(date -u +%T)" >> "$RES/stages.txt"
 python3 -m pipeline bench --stage equilibrium --device cuda --substeps "${EQ_SUBSTEPS:-10,20,40}" --results "$RES" \
@@ -152,7 +170,13 @@ CURVE=(--learning-curve ${CURVE_N:-250,500,1000,2000,5000} --curve-components ${
 # three fits at a time (FIT_THREADS BLAS threads each; 16 cores): the wanted rows land sooner on a machine
 # that may be taken back
 export OMP_NUM_THREADS=${FIT_THREADS:-5} OPENBLAS_NUM_THREADS=${FIT_THREADS:-5} MKL_NUM_THREADS=${FIT_THREADS:-5}
-if [[ ${FID_FITS:-classic} == morph ]]; then  # issue 41: the neural morph learner against the others, one set
+if [[ ${FID_FITS:-classic} == curve ]]; then  # issue 41 item 3: the two learners' curves only, to the set's size
+NM=(--set "train.learner='neural_morph'")
+MCURVE=(--learning-curve ${MCURVE_N:-500,1000,2000,4000})
+bgfit kr_curve "${MCURVE[@]}"
+bgfit nm_curve "${NM[@]}" "${MCURVE[@]}"
+wait_fits
+elif [[ ${FID_FITS:-classic} == morph ]]; then  # issue 41: the neural morph learner against the others, one set
 # (the neural morph fits train on the GPU through PyTorch: train.device = auto; the others on the CPU cores)
 NM=(--set "train.learner='neural_morph'")
 MCURVE=(--learning-curve ${MCURVE_N:-250,500,1000,2000})
@@ -265,7 +289,7 @@ if want tile; then  # Newton's tiled elasticity kernel against its untiled one b
 # 1.10x faster at 256 worlds on an H100, tiled 1.3x faster at 32 on the H200 of 2026-12-13): ms per frame each
 echo "tile start $(date -u +%T)" >> "$RES/stages.txt"
 for t in true false; do
-  python3 -m pipeline bench --stage scaling --device cuda --worlds "${TILE_WORLDS:-32,256,1024}" --budget 240 \
+  python3 -m pipeline bench --stage scaling --device cuda --worlds "${TILE_WORLDS:-32,256,1024}" --budget "${TILE_BUDGET:-240}" \
     --set "settle.tile_solve=$t" --results "$RES/tile_$t" > "$RES/tile_$t.log" 2>&1
   echo "tile $t rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
 done

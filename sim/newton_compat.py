@@ -1,6 +1,6 @@
 """Every touch of Newton's and Warp's private code, in one place, for exactly the versions pyproject.toml pins.
 
-The settle needs four things the engines do not offer publicly (Newton 1.8.0, Warp 1.19.0):
+The settle needs five things the engines do not offer publicly (Newton 1.8.0, Warp 1.19.0):
 - VBD's per-vertex membrane + bending force (`accumulate_elasticity_force_and_hessian`) and its adjacency type,
   for the equilibrium residual (sim.equilibrium);
 - a hook after SolverVBD's initial guess (its private `_initialize_particles`) and the private buffers that guess
@@ -8,6 +8,8 @@ The settle needs four things the engines do not offer publicly (Newton 1.8.0, Wa
   `_solve_particle_iteration`), for the Chebyshev acceleration of the iterations (sim.quasistatic);
 - SolverVBD's private `_init_body_particle_contact_state`, to size its per-contact state to the contact capacity
   (sim.settle);
+- VBD's kernel module and SolverVBD's private tiled elasticity kernel (`_tiled_elasticity_kernel`), to run that
+  sweep on one shared copy of the garment's topology (sim.shared_topology);
 - whether Warp's runtime has started (`warp._src.context.runtime`), to start it quietly (sim.quiet_warp).
 
 Importing this module first compares the installed versions with the pins and stops with one line
@@ -58,6 +60,10 @@ import warp as wp  # noqa: E402  (after the version check: on other versions the
 from newton.solvers import SolverVBD  # noqa: E402
 from newton._src.solvers.vbd.particle_vbd_kernels import accumulate_elasticity_force_and_hessian  # noqa: E402,F401
 from newton._src.utils.mesh import MeshAdjacencyData  # noqa: E402,F401
+# VBD's kernels module: its per-element membrane and bending terms, adjacency readers and tiled reduction, for the
+# elasticity sweep on shared topology (sim.shared_topology)
+from newton._src.solvers.vbd import particle_vbd_kernels as vbd_kernels  # noqa: E402,F401
+from newton import ParticleFlags  # noqa: E402,F401
 
 
 def warp_runtime_started() -> bool:

@@ -79,6 +79,9 @@ class TimeStepping:
     origin: str = "garment"
     use_cuda_graph: bool = True
     tile_solve: bool = True  # Newton's tiled elasticity kernel (CUDA only); fixed when the solver is built
+    # the tiled kernel reading one copy of the garment for every world (sim.shared_topology): the same results to
+    # the bit, less memory traffic. CUDA with tile_solve only (the CPU runs Newton's plain kernel either way)
+    shared_topology: bool = False
 
     @property
     def dt(self) -> float:

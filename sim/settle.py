@@ -137,6 +137,10 @@ class BatchSettler:
                                      integrate_with_external_rigid_solver=True,
                                      particle_enable_tile_solve=settings.tile_solve,
                                      chebyshev_rho=settings.chebyshev_rho, **kw)
+        if settings.shared_topology and self.solver.use_particle_tile_solve:
+            from .shared_topology import install
+
+            install(self.solver, self.scene.particles_per_world)
         if capacity is not None and self.solver.body_particle_contact_penalty_k.shape[0] > capacity:
             size_body_contact_state(self.solver, capacity)  # its launches follow the capacity
         self.meter = ResidualMeter(model, self.solver, self.contacts, contact.stiffness, contact.friction, device)
@@ -183,7 +187,7 @@ class BatchSettler:
 
     def configure(self, settings: SettleSettings) -> None:
         """Change step, iteration and convergence settings without rebuilding the model (not self-contact)."""
-        fixed = ("self_contact", "tile_solve", "origin")
+        fixed = ("self_contact", "tile_solve", "shared_topology", "origin")
         if any(getattr(settings, k) != getattr(self.settings, k) for k in fixed):
             raise ValueError("self-contact, tile solve and the origin are fixed when the solver is built; make a new "
                              "BatchSettler")

@@ -113,8 +113,9 @@ def test_material_over_five_decades(character, tiny, stretch, bending):
 
 @pytest.mark.parametrize("substeps, iterations", [(1, 3), (2, 1), (40, 1), (10, 30)])
 def test_time_steps_and_iterations(character, tiny, substeps, iterations):
-    s = dataclasses.replace(FAST, substeps=substeps, iterations=iterations,
-                            max_frames=20 if substeps * iterations >= 40 else 120)  # the costly ones: the path only
+    # the costly ones: the path only (12 frames of 300 iterations: most of the 0.25 s transition's 15)
+    frames = 120 if substeps * iterations < 40 else 20 if substeps * iterations < 100 else 12
+    s = dataclasses.replace(FAST, substeps=substeps, iterations=iterations, max_frames=frames)
     q = np.tile(character.bind_rotations, (2, 1, 1))
     q[1, JOINT_INDEX["spine2"]] = rot.from_rotvec([0.3, 0.0, 0.0])
     out = PoseSettler(_job(character, tiny, settings=s, worlds=2)).run(0, np.arange(2), q, None)

@@ -1,0 +1,135 @@
+"""Issue 39: is Newton's VBD elasticity kernel slow because every world reads its own copy of the garment?
+
+    python3 scripts/probes/shared_topology_kernel.py [--device cuda] [--worlds 64,256,1024] [--edge-cm 0] [--reps 20]
+
+68 % of a frame is Newton's elasticity kernel (docs/benchmarks/README.md), and the settle runs the same garment in
+every world: Newton replicates its triangles, edges, rest shapes and adjacency once per world, so at 256 worlds the
+kernel streams ~150 MB of topology that is 256 copies of ~0.6 MB. This probe runs the same per-vertex math, Newton's
+own functions (`accumulate_elasticity_force_and_hessian`, the membrane and bending terms of its tiled kernel, same
+reduction order), reading world 0's topology for every world and each world's positions through a view at its
+offset. It launches both over the same solver state (a settler a few frames into the benchmark poses) and prints:
+- how far apart their displacements are (they must agree to float round-off: the same path);
+- ms per VBD iteration (every colour once) for each, and the ratio.
+Plain = one thread per vertex (Newton's `solve_elasticity`, also on the CPU); tiled = 16 lanes per vertex, two
+vertices per warp (Newton's default on CUDA). A probe: the solver is not changed."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+
+import numpy as np
+import warp as wp
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+from pipeline.bench.common import benchmark_poses, make_setup  # noqa: E402
+from pipeline.bench.scaling import run_frames  # noqa: E402
+from pipeline.config import load_config  # noqa: E402
+from pipeline.dataset.inputs import load_authored_garment  # noqa: E402
+from sim.character import Character  # noqa: E402
+from sim.garment import remesh_isotropic  # noqa: E402
+from sim.newton_compat import vbd_kernels as vbd  # noqa: E402
+from sim.settle import BatchSettler  # noqa: E402
+from sim.shared_topology import (  # noqa: E402
+    LANES,
+    check_shared_layout,
+    make_plain_kernel,
+    make_tiled_kernel,
+)
+
+
+class Launches:
+    """One VBD iteration's elasticity launches (every colour once) for each kernel, over one settler's state."""
+
+    def __init__(self, settler: BatchSettler, dt: float):
+        self.settler, self.dt = settler, dt
+        m, s = self.settler.model, self.settler.solver
+        self.nv = self.settler.scene.particles_per_world
+        self.worlds = self.settler.num_worlds
+        self.out = wp.zeros(m.particle_count, dtype=wp.vec3, device=m.device)
+        self.groups = list(m.particle_color_groups)  # Newton's own colouring and order: the same iteration
+        check_shared_layout(m, s.particle_adjacency, self.nv)
+        self.kernels = {"newton plain": vbd.solve_elasticity, "shared plain": make_plain_kernel(self.nv),
+                        "newton tiled": getattr(s, "_tiled_elasticity_kernel", None)}
+        if self.kernels["newton tiled"] is not None:
+            self.kernels["shared tiled"] = make_tiled_kernel(self.nv)
+        for k in ("shared plain", "shared tiled"):
+            if k in self.kernels:
+                wp.set_module_options({"fast_math": True}, module=self.kernels[k].module)  # as SolverVBD's
+        self.state = (s.particle_q_prev, self.settler.state_in.particle_q, m.particle_mass, s.inertia,
+                      m.particle_flags)
+        self.tris = (m.tri_indices, m.tri_poses, m.tri_materials, m.tri_areas)
+        self.edges = (m.edge_indices, m.edge_rest_angle, m.edge_rest_length, m.edge_bending_properties)
+        self.tets = (m.tet_indices, m.tet_poses, m.tet_materials)
+        self.tail = (s.particle_adjacency, s.particle_forces, s.particle_hessians)
+
+    def run(self, kind: str) -> None:
+        self.out.zero_()
+        args = [*self.state, *self.tris, *self.edges, *self.tets, *self.tail]
+        for g in self.groups:
+            n = int(g.shape[0])
+            if kind.endswith("plain"):
+                wp.launch(self.kernels[kind], dim=n, inputs=[self.dt, g, *args], outputs=[self.out],
+                          device=self.settler.model.device)
+            else:  # as SolverVBD launches its tiled kernel: two particles a block of 2 x 16 lanes
+                wp.launch(self.kernels[kind], dim=(n + 1) // 2 * 2 * LANES, block_dim=2 * LANES,
+                          inputs=[self.dt, g, *args], outputs=[self.out], device=self.settler.model.device)
+
+    def result(self, kind: str) -> np.ndarray:
+        self.run(kind)
+        return self.out.numpy().copy()
+
+    def ms(self, kind: str, reps: int) -> float:
+        self.run(kind)  # compile, warm up
+        wp.synchronize_device(self.settler.model.device)
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            self.run(kind)
+        wp.synchronize_device(self.settler.model.device)
+        return 1000.0 * (time.perf_counter() - t0) / reps
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--worlds", default="64,256,1024")
+    ap.add_argument("--edge-cm", type=float, default=0.0, help="remesh the shirt (0: the authored mesh)")
+    ap.add_argument("--reps", type=int, default=20)
+    ap.add_argument("--frames", type=int, default=3, help="frames into the poses before the state is taken")
+    a = ap.parse_args()
+    cfg = load_config(None, [("run.device", a.device)])
+    ch = Character()
+    g = load_authored_garment(cfg)
+    if a.edge_cm > 0:
+        g = remesh_isotropic(g, a.edge_cm)
+    poses, _ = benchmark_poses(cfg, ch)
+    setup = make_setup(cfg, ch, "probe", g, poses, a.device)
+    cuda = a.device.startswith("cuda")
+    kinds = ["newton plain", "shared plain"] + (["newton tiled", "shared tiled"] if cuda else [])
+    print(f"{len(g.vertices)} vertices, {len(g.faces)} triangles, device {wp.get_device(a.device).name}")
+    print("| worlds | " + " | ".join(f"{k} ms/it" for k in kinds) + " | plain ratio | tiled ratio | "
+          "max diff plain | max diff tiled | displacement scale |")
+    print("| --- " * (len(kinds) + 6) + "|")
+    for w in [int(x) for x in a.worlds.split(",")]:
+        settings = dataclasses.replace(cfg.settle, max_frames=10**6, tolerance_cm=1e-9, use_cuda_graph=False)
+        settler = BatchSettler(setup.vertices, setup.faces, ch, w, cfg.material, cfg.contact, settings, a.device,
+                               setup.proxies, setup.skin)
+        run_frames(settler, setup.drape, poses[np.arange(w) % len(poses)], a.frames)
+        launches = Launches(settler, 1.0 / (settings.fps * settings.substeps))
+        res = {k: launches.result(k) for k in kinds}
+        ms = {k: launches.ms(k, a.reps) for k in kinds}
+        diff = lambda x, y, res=res: float(np.abs(res[x] - res[y]).max())  # noqa: E731
+        scale = float(np.abs(res["newton plain"]).max())
+        tiled = (f"{ms['newton tiled'] / ms['shared tiled']:.2f}x", f"{diff('newton tiled', 'shared tiled'):.3g}") \
+            if cuda else ("-", "-")
+        print(f"| {w} | " + " | ".join(f"{ms[k]:.3f}" for k in kinds)
+              + f" | {ms['newton plain'] / ms['shared plain']:.2f}x | {tiled[0]} | "
+              f"{diff('newton plain', 'shared plain'):.3g} | {tiled[1]} | {scale:.3g} |", flush=True)
+        del launches, settler
+
+
+if __name__ == "__main__":
+    main()

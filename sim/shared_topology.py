@@ -1,0 +1,161 @@
+"""VBD's elasticity sweep reading one copy of the garment for every world (`settle.shared_topology`).
+
+Every world of a batch holds the same garment, but Newton replicates its triangles, edges, rest shapes and adjacency
+once per world: at 256 worlds its tiled elasticity kernel (68 % of a frame, docs/benchmarks/README.md) streams 256
+copies of the same ~0.6 MB. These kernels do the same per-vertex math with Newton's own functions, in Newton's
+order (its colouring, its 16-lane reduction), but read world 0's topology for every world and each world's
+positions through a view at the world's offset. The results are the same to the bit (tests/test_shared_topology.py
+on the CPU for the plain kernel; scripts/probes/shared_topology_kernel.py on a GPU for the tiled one), so the path
+does not change; only the memory traffic does.
+
+`install(solver, particles_per_world)` swaps the tiled kernel inside a SolverVBD (CUDA only; sim.newton_compat
+holds the private names)."""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+from .newton_compat import ParticleFlags
+from .newton_compat import vbd_kernels as vbd
+
+LANES = vbd.TILE_SIZE_TRI_MESH_ELASTICITY_SOLVE
+VEC3_BYTES = 12
+
+
+def make_plain_kernel(nv: int):
+    """One thread per vertex: Newton's `solve_elasticity`, same arguments, on shared topology."""
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def shared_plain(dt: float, particle_ids_in_color: wp.array[wp.int32], pos_prev: wp.array[wp.vec3],
+                     pos: wp.array[wp.vec3], mass: wp.array[float], inertia: wp.array[wp.vec3],
+                     particle_flags: wp.array[wp.int32], tri_indices: wp.array2d[wp.int32],
+                     tri_poses: wp.array[wp.mat22], tri_materials: wp.array2d[float], tri_areas: wp.array[float],
+                     edge_indices: wp.array2d[wp.int32], edge_rest_angles: wp.array[float],
+                     edge_rest_length: wp.array[float], edge_bending_properties: wp.array2d[float],
+                     tet_indices: wp.array2d[wp.int32], tet_poses: wp.array[wp.mat33],
+                     tet_materials: wp.array2d[float], particle_adjacency: vbd.MeshAdjacencyData,
+                     particle_forces: wp.array[wp.vec3], particle_hessians: wp.array[wp.mat33],
+                     particle_displacements: wp.array[wp.vec3]):
+        i = particle_ids_in_color[wp.tid()]
+        w = i // nv
+        v = i - w * nv
+        if (particle_flags[i] & ParticleFlags.ACTIVE) == 0 or mass[i] == 0.0:
+            particle_displacements[i] = wp.vec3(0.0)
+            return
+        off = wp.uint64(w) * wp.uint64(nv * VEC3_BYTES)
+        pos_w = wp.array(ptr=pos.ptr + off, shape=(nv,), dtype=wp.vec3)
+        prev_w = wp.array(ptr=pos_prev.ptr + off, shape=(nv,), dtype=wp.vec3)
+        dt2 = 1.0 / (dt * dt)
+        f = mass[i] * (inertia[i] - pos[i]) * dt2
+        h = mass[i] * dt2 * wp.identity(n=3, dtype=float)
+        f, h = vbd.accumulate_elasticity_force_and_hessian(
+            v, dt, prev_w, pos_w, tri_indices, tri_poses, tri_materials, tri_areas, edge_indices, edge_rest_angles,
+            edge_rest_length, edge_bending_properties, tet_indices, tet_poses, tet_materials, particle_adjacency,
+            f, h)
+        h = h + particle_hessians[i]
+        f = f + particle_forces[i]
+        if wp.abs(wp.determinant(h)) > 1e-8:
+            particle_displacements[i] = particle_displacements[i] + wp.inverse(h) * f
+
+    return shared_plain
+
+
+def make_tiled_kernel(nv: int):
+    """Newton's tiled kernel (16 lanes a vertex, two vertices a warp; triangles and edges, no tets), same
+    arguments and launch, on shared topology. CUDA only: its reduction is warp shuffles."""
+    half_sum = vbd._warp_half_reduce_sum
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def shared_tiled(dt: float, particle_ids_in_color: wp.array[wp.int32], pos_prev: wp.array[wp.vec3],
+                     pos: wp.array[wp.vec3], mass: wp.array[float], inertia: wp.array[wp.vec3],
+                     particle_flags: wp.array[wp.int32], tri_indices: wp.array2d[wp.int32],
+                     tri_poses: wp.array[wp.mat22], tri_materials: wp.array2d[float], tri_areas: wp.array[float],
+                     edge_indices: wp.array2d[wp.int32], edge_rest_angles: wp.array[float],
+                     edge_rest_length: wp.array[float], edge_bending_properties: wp.array2d[float],
+                     tet_indices: wp.array2d[wp.int32], tet_poses: wp.array[wp.mat33],
+                     tet_materials: wp.array2d[float], particle_adjacency: vbd.MeshAdjacencyData,
+                     particle_forces: wp.array[wp.vec3], particle_hessians: wp.array[wp.mat33],
+                     particle_displacements: wp.array[wp.vec3]):
+        tid = wp.tid()
+        slot = tid // LANES
+        lane = tid % LANES
+        valid = slot < particle_ids_in_color.shape[0]
+        i = int(0)
+        dynamic = False
+        if valid:
+            i = particle_ids_in_color[slot]
+            dynamic = (particle_flags[i] & ParticleFlags.ACTIVE) != 0 and mass[i] != 0.0
+        w = i // nv
+        v = i - w * nv
+        off = wp.uint64(w) * wp.uint64(nv * VEC3_BYTES)
+        pos_w = wp.array(ptr=pos.ptr + off, shape=(nv,), dtype=wp.vec3)
+        prev_w = wp.array(ptr=pos_prev.ptr + off, shape=(nv,), dtype=wp.vec3)
+        f = wp.vec3(0.0)
+        h = wp.mat33(0.0)
+        if dynamic:
+            done = int(0)
+            n_faces = vbd.get_vertex_num_adjacent_faces(particle_adjacency, v)
+            while done + lane < n_faces:
+                tri, order = vbd.get_vertex_adjacent_face_id_order(particle_adjacency, v, done + lane)
+                done += LANES
+                if tri_materials[tri, 0] > 0.0 or tri_materials[tri, 1] > 0.0:
+                    ft, ht = vbd.evaluate_neo_hookean_membrane_force_hessian(
+                        tri, order, pos_w, prev_w, tri_indices, tri_poses[tri], tri_areas[tri],
+                        tri_materials[tri, 0], tri_materials[tri, 1], tri_materials[tri, 2], dt)
+                    f += ft
+                    h += ht
+            done = int(0)
+            n_edges = vbd.get_vertex_num_adjacent_edges(particle_adjacency, v)
+            while done + lane < n_edges:
+                e, order = vbd.get_vertex_adjacent_edge_id_order(particle_adjacency, v, done + lane)
+                done += LANES
+                if edge_bending_properties[e, 0] > 0.0:
+                    fe, he = vbd.evaluate_dihedral_angle_based_bending_force_hessian(
+                        e, order, pos_w, prev_w, edge_indices, edge_rest_angles, edge_rest_length,
+                        edge_bending_properties[e, 0], edge_bending_properties[e, 1], dt)
+                    f += fe
+                    h += he
+        f_total = wp.vec3(half_sum(f[0]), half_sum(f[1]), half_sum(f[2]))
+        h_total = wp.mat33(half_sum(h[0, 0]), half_sum(h[0, 1]), half_sum(h[0, 2]), half_sum(h[1, 0]),
+                           half_sum(h[1, 1]), half_sum(h[1, 2]), half_sum(h[2, 0]), half_sum(h[2, 1]),
+                           half_sum(h[2, 2]))
+        if lane == 0 and valid:
+            if not dynamic:
+                particle_displacements[i] = wp.vec3(0.0)
+                return
+            dt2 = 1.0 / (dt * dt)
+            h_total = h_total + mass[i] * dt2 * wp.identity(n=3, dtype=float) + particle_hessians[i]
+            if wp.abs(wp.determinant(h_total)) > 1e-8:
+                f_total = f_total + mass[i] * (inertia[i] - pos[i]) * dt2 + particle_forces[i]
+                particle_displacements[i] = particle_displacements[i] + wp.inverse(h_total) * f_total
+
+    return shared_tiled
+
+
+def check_shared_layout(model, adjacency, nv: int) -> None:
+    """The kernels' premise: world 0's vertices meet only world 0's triangles and edges, which hold world 0's vertex
+    indices (Newton's replicate lays worlds out one after another). Raises RuntimeError otherwise."""
+    if model.tet_count:
+        raise RuntimeError("shared topology: tetrahedra are not supported")
+    if model.particle_count % nv:
+        raise RuntimeError(f"shared topology: {model.particle_count} particles are not whole worlds of {nv}")
+    faces = adjacency.v_adj_tris.numpy()[:adjacency.v_adj_tris_offsets.numpy()[nv]:2]
+    edges = adjacency.v_adj_edges.numpy()[:adjacency.v_adj_edges_offsets.numpy()[nv]:2]
+    tri, edge = model.tri_indices.numpy(), model.edge_indices.numpy()
+    if (len(faces) and tri[faces].max() >= nv) or (len(edges) and edge[edges].max() >= nv):
+        raise RuntimeError("shared topology: world 0's triangles or edges reach other worlds' vertices")
+    per_world = model.particle_count // nv
+    if per_world > 1 and not np.array_equal(tri[: model.tri_count // per_world] + nv,
+                                            tri[model.tri_count // per_world: 2 * (model.tri_count // per_world)]):
+        raise RuntimeError("shared topology: world 1's triangles are not world 0's, shifted")
+
+
+def install(solver, nv: int) -> None:
+    """Swap SolverVBD's tiled elasticity kernel for the shared-topology one (same arguments, same launch)."""
+    if getattr(solver, "_tiled_elasticity_kernel", None) is None or solver._tiled_elasticity_particles_per_block != 2:
+        raise RuntimeError("shared topology needs Newton's tiled solve with two particles per warp (CUDA, no tets)")
+    check_shared_layout(solver.model, solver.particle_adjacency, nv)
+    kernel = make_tiled_kernel(nv)
+    wp.set_module_options({"fast_math": True}, module=kernel.module)  # as SolverVBD compiles its kernels
+    solver._tiled_elasticity_kernel = kernel
