@@ -170,12 +170,15 @@ CURVE=(--learning-curve ${CURVE_N:-250,500,1000,2000,5000} --curve-components ${
 # three fits at a time (FIT_THREADS BLAS threads each; 16 cores): the wanted rows land sooner on a machine
 # that may be taken back
 export OMP_NUM_THREADS=${FIT_THREADS:-5} OPENBLAS_NUM_THREADS=${FIT_THREADS:-5} MKL_NUM_THREADS=${FIT_THREADS:-5}
-if [[ ${FID_FITS:-classic} == curve ]]; then  # issue 41 item 3: the two learners' curves only, to the set's size
+if [[ ${FID_FITS:-classic} == curve ]]; then  # issue 41 items 3 and 4: the two learners' curves to the set's size,
+# and the capsule-distance features on the set's export (scripts/probes/capsule_features.py, on the CPU cores)
 NM=(--set "train.learner='neural_morph'")
 MCURVE=(--learning-curve ${MCURVE_N:-500,1000,2000,4000})
 bgfit kr_curve "${MCURVE[@]}"
 bgfit nm_curve "${NM[@]}" "${MCURVE[@]}"
-wait_fits
+wait  # the export beside the fits (started when the set finished) is read next
+python3 scripts/probes/capsule_features.py "$RES/pca" 64 > "$RES/fidelity/capsule_features.log" 2>&1
+echo "fidelity capsule features rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
 elif [[ ${FID_FITS:-classic} == morph ]]; then  # issue 41: the neural morph learner against the others, one set
 # (the neural morph fits train on the GPU through PyTorch: train.device = auto; the others on the CPU cores)
 NM=(--set "train.learner='neural_morph'")

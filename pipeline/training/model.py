@@ -47,6 +47,12 @@ def _read_flat(read: Callable[[int, int], np.ndarray], n: int, v: int) -> np.nda
     return flat
 
 
+def region_columns(share: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A region's vertices (those it has a share of above 1e-3) and their x, y, z columns in (N, 3V) deltas."""
+    support = np.flatnonzero(share > 1e-3)
+    return support, (3 * support[:, None] + np.arange(3)).ravel()
+
+
 @dataclass
 class SkinningData:
     """What `predict` needs to pose the garment: rest drape, skin weights, skeleton."""
@@ -270,8 +276,7 @@ class NearestNeighborDeformer(BaseEstimator):
             rows, groups_of_rows = [], []
             per_region = max(1, p.morph_span // len(shares))
             for g, (name, share) in enumerate(shares.items()):
-                support = np.flatnonzero(share > 1e-3)
-                cols = (3 * support[:, None] + np.arange(3)).ravel()
+                support, cols = region_columns(share)
                 sub = flat[:, cols].astype(np.float64)
                 q = mn.principal_span(sub - sub.mean(axis=0), per_region)
                 full = np.zeros((len(q), flat.shape[1]))
@@ -357,8 +362,7 @@ class NearestNeighborDeformer(BaseEstimator):
         basis, proj, offset, ratios, parts, self.region_info_ = [], [], [], [], [], []
         total_var = float(flat.astype(np.float64).var(axis=0).sum()) or 1.0
         for name, share in shares.items():
-            support = np.flatnonzero(share > 1e-3)
-            cols = (3 * support[:, None] + np.arange(3)).ravel()
+            support, cols = region_columns(share)
             sub = flat[:, cols].astype(np.float64)
             pca = PCA(n_components=p.n_components, svd_solver="randomized", random_state=p.random_state)
             c = pca.fit_transform(sub)
