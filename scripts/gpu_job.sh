@@ -68,12 +68,13 @@ python3 scripts/probes/shared_topology_kernel.py --device cuda --worlds "${KERNE
 rc=$?; echo "kernel probe end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 # end to end: the same KERNEL_POSES settled with Newton's kernel, the shared one, and Newton's again (the run-to-run
 # noise of the card, if any): rates from the summaries, distances by compare_caches.py
-for t in false true false2; do
+for t in ${KERNEL_RUNS-false true false2}; do
   timeout -s INT "${KERNEL_S:-240}" python3 -m pipeline dataset --device cuda --no-usd --poses "${KERNEL_POSES:-256}" \
     --batch "${KERNEL_BATCH:-256}" --set "settle.shared_topology=${t%2}" --out "/tmp/kern_$t" > "$RES/kernel_$t.log" 2>&1
   echo "kernel dataset $t rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
 done
-for t in true false2; do
+for t in ${KERNEL_RUNS-false true false2}; do
+  [[ $t == false ]] && continue
   python3 scripts/compare_caches.py /tmp/kern_false "/tmp/kern_$t" > "$RES/kernel_apart_$t.log" 2>&1
 done
 echo "kernel end $(date -u +%T)" >> "$RES/stages.txt"; bundle
