@@ -189,8 +189,8 @@ class BatchSettler:
         """Change step, iteration and convergence settings without rebuilding the model (not self-contact)."""
         fixed = ("self_contact", "tile_solve", "shared_topology", "origin")
         if any(getattr(settings, k) != getattr(self.settings, k) for k in fixed):
-            raise ValueError("self-contact, tile solve and the origin are fixed when the solver is built; make a new "
-                             "BatchSettler")
+            raise ValueError("self-contact, tile solve, shared topology and the origin are fixed when the solver is "
+                             "built; make a new BatchSettler")
         _check_carry(settings, self.skin_joint is not None)
         self.settings = settings
         self.solver.iterations = settings.iterations

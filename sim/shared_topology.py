@@ -133,6 +133,16 @@ def make_tiled_kernel(nv: int):
     return shared_tiled
 
 
+def sweep_inputs(solver, particle_q) -> list:
+    """The elasticity kernels' inputs after (dt, particle ids of a colour), in SolverVBD's order, from its state:
+    one sweep of every colour with these and the positions particle_q is what the solver launches."""
+    m = solver.model
+    return [solver.particle_q_prev, particle_q, m.particle_mass, solver.inertia, m.particle_flags,
+            m.tri_indices, m.tri_poses, m.tri_materials, m.tri_areas, m.edge_indices, m.edge_rest_angle,
+            m.edge_rest_length, m.edge_bending_properties, m.tet_indices, m.tet_poses, m.tet_materials,
+            solver.particle_adjacency, solver.particle_forces, solver.particle_hessians]
+
+
 def check_shared_layout(model, adjacency, nv: int) -> None:
     """The kernels' premise: world 0's vertices meet only world 0's triangles and edges, which hold world 0's vertex
     indices (Newton's replicate lays worlds out one after another). Raises RuntimeError otherwise."""

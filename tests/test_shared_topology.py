@@ -9,19 +9,16 @@ import warp as wp
 from sim.newton_compat import vbd_kernels as vbd
 from sim.scene import ClothMaterial, ContactSettings
 from sim.settle import BatchSettler, SettleSettings
-from sim.shared_topology import check_shared_layout, install, make_plain_kernel
+from sim.shared_topology import check_shared_layout, install, make_plain_kernel, sweep_inputs
 
 pytestmark = pytest.mark.integration
 
 
 def _displacements(settler, kernel) -> np.ndarray:
     """One elasticity sweep over every colour from the settler's current state (no update between colours)."""
-    m, s = settler.model, settler.solver
+    m = settler.model
     out = wp.zeros(m.particle_count, dtype=wp.vec3, device=m.device)
-    args = [s.particle_q_prev, settler.state_in.particle_q, m.particle_mass, s.inertia, m.particle_flags,
-            m.tri_indices, m.tri_poses, m.tri_materials, m.tri_areas, m.edge_indices, m.edge_rest_angle,
-            m.edge_rest_length, m.edge_bending_properties, m.tet_indices, m.tet_poses, m.tet_materials,
-            s.particle_adjacency, s.particle_forces, s.particle_hessians]
+    args = sweep_inputs(settler.solver, settler.state_in.particle_q)
     dt = 1.0 / (settler.settings.fps * settler.settings.substeps)
     for g in m.particle_color_groups:
         wp.launch(kernel, dim=int(g.shape[0]), inputs=[dt, g, *args], outputs=[out], device=m.device)

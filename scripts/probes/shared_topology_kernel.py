@@ -33,12 +33,8 @@ from sim.character import Character  # noqa: E402
 from sim.garment import remesh_isotropic  # noqa: E402
 from sim.newton_compat import vbd_kernels as vbd  # noqa: E402
 from sim.settle import BatchSettler  # noqa: E402
-from sim.shared_topology import (  # noqa: E402
-    LANES,
-    check_shared_layout,
-    make_plain_kernel,
-    make_tiled_kernel,
-)
+from sim.shared_topology import (LANES, check_shared_layout, make_plain_kernel, make_tiled_kernel,  # noqa: E402
+                                 sweep_inputs)
 
 
 class Launches:
@@ -59,24 +55,18 @@ class Launches:
         for k in ("shared plain", "shared tiled"):
             if k in self.kernels:
                 wp.set_module_options({"fast_math": True}, module=self.kernels[k].module)  # as SolverVBD's
-        self.state = (s.particle_q_prev, self.settler.state_in.particle_q, m.particle_mass, s.inertia,
-                      m.particle_flags)
-        self.tris = (m.tri_indices, m.tri_poses, m.tri_materials, m.tri_areas)
-        self.edges = (m.edge_indices, m.edge_rest_angle, m.edge_rest_length, m.edge_bending_properties)
-        self.tets = (m.tet_indices, m.tet_poses, m.tet_materials)
-        self.tail = (s.particle_adjacency, s.particle_forces, s.particle_hessians)
+        self.inputs = sweep_inputs(s, self.settler.state_in.particle_q)
 
     def run(self, kind: str) -> None:
         self.out.zero_()
-        args = [*self.state, *self.tris, *self.edges, *self.tets, *self.tail]
         for g in self.groups:
             n = int(g.shape[0])
             if kind.endswith("plain"):
-                wp.launch(self.kernels[kind], dim=n, inputs=[self.dt, g, *args], outputs=[self.out],
+                wp.launch(self.kernels[kind], dim=n, inputs=[self.dt, g, *self.inputs], outputs=[self.out],
                           device=self.settler.model.device)
             else:  # as SolverVBD launches its tiled kernel: two particles a block of 2 x 16 lanes
                 wp.launch(self.kernels[kind], dim=(n + 1) // 2 * 2 * LANES, block_dim=2 * LANES,
-                          inputs=[self.dt, g, *args], outputs=[self.out], device=self.settler.model.device)
+                          inputs=[self.dt, g, *self.inputs], outputs=[self.out], device=self.settler.model.device)
 
     def result(self, kind: str) -> np.ndarray:
         self.run(kind)
