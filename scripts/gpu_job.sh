@@ -60,22 +60,32 @@ python3 scripts/contact_capacity_bench.py --device cuda --worlds "${CONTACT_WORL
 rc=$?; echo "contact end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 }
 want contact && contact_bench
-if want kernel; then  # issue 39: Newton's elasticity kernel against the same math on one shared copy of the
+if want kernel; then  # issue 39: Newton's elasticity kernels against the same math on one shared copy of the
 # garment's topology (scripts/probes/shared_topology_kernel.py): ms per VBD iteration and how far apart, by worlds
 echo "kernel start $(date -u +%T)" >> "$RES/stages.txt"
+if [[ ${KERNEL_PROBE:-1} == 1 ]]; then
 python3 scripts/probes/shared_topology_kernel.py --device cuda --worlds "${KERNEL_WORLDS:-64,256,1024}" \
   > "$RES/kernel.log" 2>&1
 rc=$?; echo "kernel probe end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
-# end to end: the same KERNEL_POSES settled with Newton's kernel, the shared one, and Newton's again (the run-to-run
-# noise of the card, if any): rates from the summaries, distances by compare_caches.py
-for t in ${KERNEL_RUNS-false true false2}; do
+fi
+# end to end: the same KERNEL_POSES settled with each kernel: tiled / plain = Newton's (settle.tile_solve),
+# shared_ = on shared topology; rates from the summaries, distances by compare_caches.py (shared_X against X:
+# 0 expected; plain against tiled: another summation order)
+kernel_sets() { case $1 in tiled) echo "settle.tile_solve=true settle.shared_topology=false";;
+  shared_tiled) echo "settle.tile_solve=true settle.shared_topology=true";;
+  plain) echo "settle.tile_solve=false settle.shared_topology=false";;
+  shared_plain) echo "settle.tile_solve=false settle.shared_topology=true";; esac; }
+for t in ${KERNEL_RUNS-shared_plain tiled plain shared_tiled}; do
+  over=(); for kv in $(kernel_sets "$t"); do over+=(--set "$kv"); done
   timeout -s INT "${KERNEL_S:-240}" python3 -m pipeline dataset --device cuda --no-usd --poses "${KERNEL_POSES:-256}" \
-    --batch "${KERNEL_BATCH:-256}" --set "settle.shared_topology=${t%2}" --out "/tmp/kern_$t" > "$RES/kernel_$t.log" 2>&1
-  echo "kernel dataset $t rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
-done
-for t in ${KERNEL_RUNS-false true false2}; do
-  [[ $t == false ]] && continue
-  python3 scripts/compare_caches.py /tmp/kern_false "/tmp/kern_$t" > "$RES/kernel_apart_$t.log" 2>&1
+    --batch "${KERNEL_BATCH:-256}" "${over[@]}" --out "/tmp/kern_$t" > "$RES/kernel_$t.log" 2>&1
+  echo "kernel dataset $t rc $? $(date -u +%T)" >> "$RES/stages.txt"
+  for pair in "tiled shared_tiled" "plain shared_plain" "tiled shared_plain" "tiled plain"; do
+    read -r a b <<< "$pair"
+    [[ -d /tmp/kern_$a && -d /tmp/kern_$b && ! -f $RES/kernel_apart_${a}_$b.log ]] && \
+      python3 scripts/compare_caches.py "/tmp/kern_$a" "/tmp/kern_$b" > "$RES/kernel_apart_${a}_$b.log" 2>&1
+  done
+  bundle
 done
 echo "kernel end $(date -u +%T)" >> "$RES/stages.txt"; bundle
 fi

@@ -8,8 +8,9 @@ The settle needs five things the engines do not offer publicly (Newton 1.8.0, Wa
   `_solve_particle_iteration`), for the Chebyshev acceleration of the iterations (sim.quasistatic);
 - SolverVBD's private `_init_body_particle_contact_state`, to size its per-contact state to the contact capacity
   (sim.settle);
-- VBD's kernel module and SolverVBD's private tiled elasticity kernel (`_tiled_elasticity_kernel`), to run that
-  sweep on one shared copy of the garment's topology (sim.shared_topology);
+- VBD's kernel module, SolverVBD's private tiled elasticity kernel (`_tiled_elasticity_kernel`) and the module
+  global its untiled sweep launches (`solver_vbd.solve_elasticity`), to run that sweep on one shared copy of the
+  garment's topology (sim.shared_topology);
 - whether Warp's runtime has started (`warp._src.context.runtime`), to start it quietly (sim.quiet_warp).
 
 Importing this module first compares the installed versions with the pins and stops with one line
@@ -64,6 +65,8 @@ from newton._src.utils.mesh import MeshAdjacencyData  # noqa: E402,F401
 # elasticity sweep on shared topology (sim.shared_topology)
 from newton._src.solvers.vbd import particle_vbd_kernels as vbd_kernels  # noqa: E402,F401
 from newton import ParticleFlags  # noqa: E402,F401
+# SolverVBD's module: its untiled sweep launches the module global `solve_elasticity` (VBDWithGuessHook swaps it)
+from newton._src.solvers.vbd import solver_vbd as _solver_vbd_module  # noqa: E402
 
 
 def warp_runtime_started() -> bool:
@@ -88,8 +91,19 @@ class VBDWithGuessHook(SolverVBD):
     def after_initial_guess(self, state_in, contacts, dt: float) -> None:
         """Override: runs after the guess is in state_in.particle_q."""
 
+    # a kernel with `solve_elasticity`'s signature that the untiled sweep launches instead of Newton's (None: Newton's)
+    plain_elasticity_kernel = None
+
     def _solve_particle_iteration(self, state_in, state_out, contacts, dt):
-        super()._solve_particle_iteration(state_in, state_out, contacts, dt)
+        if self.plain_elasticity_kernel is None:
+            super()._solve_particle_iteration(state_in, state_out, contacts, dt)
+        else:  # the launch reads the module global when it runs (a captured graph keeps what it launched)
+            newton_kernel = _solver_vbd_module.solve_elasticity
+            _solver_vbd_module.solve_elasticity = self.plain_elasticity_kernel
+            try:
+                super()._solve_particle_iteration(state_in, state_out, contacts, dt)
+            finally:
+                _solver_vbd_module.solve_elasticity = newton_kernel
         self.after_particle_iteration(state_in)
 
     def after_particle_iteration(self, state_in) -> None:

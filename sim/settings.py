@@ -78,10 +78,14 @@ class TimeStepping:
     # Fixed when the settler is built; outputs are always in the world frame
     origin: str = "garment"
     use_cuda_graph: bool = True
-    tile_solve: bool = True  # Newton's tiled elasticity kernel (CUDA only); fixed when the solver is built
-    # the tiled kernel reading one copy of the garment for every world (sim.shared_topology): the same results to
-    # the bit, less memory traffic. CUDA with tile_solve only (the CPU runs Newton's plain kernel either way)
-    shared_topology: bool = False
+    # Newton's tiled elasticity kernel (16 threads a vertex, CUDA only) or its plain one (a thread a vertex). Fixed
+    # when the solver is built. Plain: at 256 and 1024 worlds one thread a vertex fills the card and the tiles'
+    # idle lanes and reductions only cost (H200: 2.05 against 3.88 ms a VBD iteration at 256 worlds, shared;
+    # docs/benchmarks/levers_2026-12-24.md); the tiles won at 32 worlds (README.md's ablation row)
+    tile_solve: bool = False
+    # that kernel reading one copy of the garment for every world (sim.shared_topology): the same results to the
+    # bit as Newton's kernel of the same kind, with less memory traffic (1.26x at 256 worlds on an H200)
+    shared_topology: bool = True
 
     @property
     def dt(self) -> float:

@@ -137,7 +137,7 @@ class BatchSettler:
                                      integrate_with_external_rigid_solver=True,
                                      particle_enable_tile_solve=settings.tile_solve,
                                      chebyshev_rho=settings.chebyshev_rho, **kw)
-        if settings.shared_topology and self.solver.use_particle_tile_solve:
+        if settings.shared_topology:
             from .shared_topology import install
 
             install(self.solver, self.scene.particles_per_world)

@@ -8,15 +8,15 @@ positions through a view at the world's offset. The results are the same to the 
 on the CPU for the plain kernel; scripts/probes/shared_topology_kernel.py on a GPU for the tiled one), so the path
 does not change; only the memory traffic does.
 
-`install(solver, particles_per_world)` swaps the tiled kernel inside a SolverVBD (CUDA only; sim.newton_compat
-holds the private names)."""
+`install(solver, particles_per_world)` swaps the sweep inside a SolverVBD: the tiled kernel where it tiles (CUDA), the
+plain one otherwise (sim.newton_compat holds the private names and the hook that launches it)."""
 
 from __future__ import annotations
 
 import numpy as np
 import warp as wp
 
-from .newton_compat import ParticleFlags
+from .newton_compat import ParticleFlags, VBDWithGuessHook
 from .newton_compat import vbd_kernels as vbd
 
 LANES = vbd.TILE_SIZE_TRI_MESH_ELASTICITY_SOLVE
@@ -161,11 +161,23 @@ def check_shared_layout(model, adjacency, nv: int) -> None:
         raise RuntimeError("shared topology: world 1's triangles are not world 0's, shifted")
 
 
-def install(solver, nv: int) -> None:
-    """Swap SolverVBD's tiled elasticity kernel for the shared-topology one (same arguments, same launch)."""
-    if getattr(solver, "_tiled_elasticity_kernel", None) is None or solver._tiled_elasticity_particles_per_block != 2:
-        raise RuntimeError("shared topology needs Newton's tiled solve with two particles per warp (CUDA, no tets)")
+def install(solver, nv: int) -> str:
+    """Swap SolverVBD's elasticity sweep for the shared-topology one of the same kind (same arguments, same launch):
+    the tiled kernel where the solver tiles (CUDA), else the plain one (a VBDWithGuessHook launches it). Returns
+    which ("tiled" or "plain")."""
     check_shared_layout(solver.model, solver.particle_adjacency, nv)
-    kernel = make_tiled_kernel(nv)
-    wp.set_module_options({"fast_math": True}, module=kernel.module)  # as SolverVBD compiles its kernels
-    solver._tiled_elasticity_kernel = kernel
+    # compiled as SolverVBD compiled Newton's kernels (it sets VBD's module options when it is built)
+    options = {"fast_math": wp.get_module_options(vbd)["fast_math"]}
+    if getattr(solver, "_tiled_elasticity_kernel", None) is not None:
+        if solver._tiled_elasticity_particles_per_block != 2:
+            raise RuntimeError("shared topology needs Newton's tiled solve with two particles per warp (no tets)")
+        kernel = make_tiled_kernel(nv)
+        wp.set_module_options(options, module=kernel.module)
+        solver._tiled_elasticity_kernel = kernel
+        return "tiled"
+    if not isinstance(solver, VBDWithGuessHook):
+        raise RuntimeError("shared topology's plain kernel needs a solver that can launch it (VBDWithGuessHook)")
+    kernel = make_plain_kernel(nv)
+    wp.set_module_options(options, module=kernel.module)
+    solver.plain_elasticity_kernel = kernel
+    return "plain"
