@@ -68,7 +68,17 @@ def _row_stats(h5: str, summary: dict, tol: float) -> dict:
             "penetration_max_cm": pct(st["max_penetration_cm"][ok], 100),
             "strain_p95": pct(st["max_strain"][ok], 95),
             "projected_median": pct(st["projected_vertices"][ok], 50),
-            "projected_depth_max_cm": pct(st["projected_depth_cm"][ok], 100)}
+            "projected_depth_max_cm": pct(st["projected_depth_cm"][ok], 100),
+            # the main settle's frames: ms a frame, the GPU's part, and how full the worlds were (the JSON only)
+            **_stream_stats(summary.get("stream"))}
+
+
+def _stream_stats(stream: dict | None) -> dict:
+    if not stream or not stream["frames"]:
+        return {}
+    f = stream["frames"]
+    return {"frame_ms": 1e3 * stream["wall_s"] / f, "gpu_frame_ms": 1e3 * stream["gpu_s"] / f,
+            "occupancy": stream["busy_world_frames"] / stream["world_frames"]}
 
 
 def _distance_mm(h5: str, ref_h5: str) -> float:

@@ -18,6 +18,7 @@ from .settings import (LADDER_STEPS, ClothMaterial, ContactSettings, QualityThre
                        SettleSettings, failure_kind, ladder_settings)
 from .settle import BatchSettler, PoseResult
 from .sim_mesh import DeliveredMesh, project_out_of_capsules
+from .stream_stats import StreamStats
 from .skinning import SkinWeights, inverse_lbs, lbs
 from .warm_start import StartPredictor
 
@@ -74,6 +75,7 @@ class SettledPoses:
     reasons: list[str]
     ladder: list[str] | None = None  # settings each pose finally settled with
     retry_s: float = 0.0  # wall time the fallback ladder took for these poses
+    stream: StreamStats | None = None  # the main settle's frames and occupancy (a fixed batch's final output)
 
     def take(self, rows: np.ndarray, other: "SettledPoses", other_rows: np.ndarray, step: str) -> None:
         """Replace `rows` with `other_rows` of another output (a retry)."""
@@ -379,6 +381,7 @@ class PoseSettler:
 
         res = self.settler.run_stream(starts, rotations, start_rot, on_frame=on_frame, on_done=on_done)
         out = SettledPoses.concat(batch_id, [done[i] for i in range(len(res))])
+        out.stream = self.settler.take_stats()  # before a retry on this settler adds its frames
         # the batch occupied the process for as long as its slowest pose: share that time out
         out.status["wall_s"] = np.full(len(indices), max(r.wall_s for r in res) / len(indices))
         if not self.job.retry.retries:
@@ -386,10 +389,11 @@ class PoseSettler:
         return self.retry(out, rotations)
 
     def stream(self, indices: np.ndarray, rotations: np.ndarray, report: Callable[[int], None],
-               sink: Callable[[SettledPoses], None], chunk: int = 64, max_wait_s: float = 2.0) -> None:
+               sink: Callable[[SettledPoses], None], chunk: int = 64, max_wait_s: float = 2.0) -> StreamStats:
         """Continuous batching over all of `indices`; finished poses are post-processed in chunks (of `chunk`
         poses, or whatever finished in `max_wait_s`: a crash loses little) on a helper thread (numpy releases the
-        GIL) while the GPU keeps settling, and handed to `sink` between frames."""
+        GIL) while the GPU keeps settling, and handed to `sink` between frames. Returns the main stream's
+        counters (the fallback ladder's settles are not in them)."""
         from concurrent.futures import ThreadPoolExecutor
 
         pending: list = []
@@ -443,8 +447,10 @@ class PoseSettler:
             if pending:
                 submit()
             hand_over(block=True)
+        stats = self.settler.take_stats()
         # the fallback ladder for what failed, once the stream is through; the cache rows are overwritten
         position = {int(i): k for k, i in enumerate(indices)}
         for out in failed:
             local = np.array([position[int(i)] for i in out.indices])
             sink(self.retry(out, rotations[local]))
+        return stats

@@ -30,6 +30,7 @@ from .quasistatic import QuasiStaticVBD
 from .scene import BatchedScene, build_batched_scene
 from .settings import ClothMaterial, ContactSettings, SettleSettings  # noqa: F401  (re-exported)
 from .skinning import SkinWeights
+from .stream_stats import FrameTimer, StreamStats
 
 
 @dataclass
@@ -184,6 +185,8 @@ class BatchSettler:
         _check_carry(settings, skin is not None)
         self._graph = None
         self._active_flag = int(newton.ParticleFlags.ACTIVE)
+        self._timer = FrameTimer(device)
+        self.stats = StreamStats()  # summed over this settler's streams; take_stats() hands it on
 
     def configure(self, settings: SettleSettings) -> None:
         """Change step, iteration and convergence settings without rebuilding the model (not self-contact)."""
@@ -300,6 +303,11 @@ class BatchSettler:
         else:
             self._simulate_frame()
 
+    def take_stats(self) -> StreamStats:
+        """The stream counters since the last call (frames, occupancy, GPU time), and start new ones."""
+        out, self.stats = self.stats, StreamStats()
+        return out
+
     def _set_flags(self, active: np.ndarray) -> None:
         self.world_active.assign(active.astype(np.int32))
         wp.launch(kernels.set_particle_flags, dim=self.model.particle_count, device=self.device,
@@ -339,13 +347,19 @@ class BatchSettler:
         slots = _WorldSlots(self.num_worlds, self.scene.particles_per_world, self.settings)
         results: list[PoseResult | None] = [None] * n
         done_count = 0
-        frame = 0
+        frame = busy_world_frames = 0
+        gpu_s = 0.0
+        t0 = time.perf_counter()
         self._load(feed, slots, np.arange(self.num_worlds))
         while done_count < n:
             frame += 1
+            self._timer.begin()
             self._frame()
-            self.check_contact_capacity()
+            self._timer.finish()
+            self.check_contact_capacity()  # the frame's first read-back: the host waits for the frame here
+            gpu_s += self._timer.seconds()
             busy = slots.pose >= 0
+            busy_world_frames += int(busy.sum())
             slots.last_max[busy] = self.max_disp.numpy()[busy]
             start_polish, advance, converged_now = slots.step(
                 busy, self.above_tol.numpy(), self.meter.above_tol.numpy(),
@@ -369,6 +383,7 @@ class BatchSettler:
             if on_frame is not None:
                 on_frame(frame, done_count)
         wp.synchronize_device(self.device)
+        self.stats += StreamStats(frame, frame * self.num_worlds, busy_world_frames, time.perf_counter() - t0, gpu_s)
         return results  # type: ignore[return-value]
 
     def _harvest(self, slots: "_WorldSlots", finished: np.ndarray, nonfin: np.ndarray,

@@ -277,6 +277,25 @@ def test_the_summary_rate_counts_only_poses_whose_time_was_recorded(tmp_path):
     assert "settle 10.0 s = 0.20 poses/s (2 of 4 poses: the runs that recorded their time)" in text, text
 
 
+def test_the_summary_says_where_the_frames_went(tmp_path):
+    """The stream line: frames, the share of world-frames that held a pose, ms a frame and the GPU's part, from
+    the counters the run recorded; a cache without them (written before) prints no line, rather than zeros."""
+    from pipeline.dataset.summary import format_summary, summarize_status
+    from sim.stream_stats import StreamStats
+
+    path = str(tmp_path / "c.h5")
+    w = CacheWriter(path, "fp1", {}, _static())
+    w.create_set("random", np.tile([0, 0, 0, 1.0], (2, 24, 1)), {})
+    w.write_poses("random", np.arange(2), np.ones((2, 30, 3)), np.ones((2, 30, 3)), _status(2), [""] * 2)
+    w.finish()
+    assert "main settle" not in format_summary(summarize_status(path))
+    with h5py.File(path, "a") as f:  # 200 frames of 256 worlds, 38400 of them busy, 70 s of which 60 s on the GPU
+        f.attrs.update(StreamStats(200, 51200, 38400, 70.0, 60.0).as_attrs())
+    text = format_summary(summarize_status(path))
+    assert ("main settle: 200 frames over 256 worlds, 75.0 % of world-frames held a pose; 350.0 ms a frame (GPU "
+            "300.0 ms, host and read-backs 50.0 ms)") in text, text
+
+
 def test_the_summary_counts_the_poses_balanced_by_the_residual_test(tmp_path):
     """Issue 39 asks for the share of ok poses that ended balanced (force residual under the run's
     settle.equilibrium_tol, read from the cache's config) rather than on the polish's cap. Fails if failed poses

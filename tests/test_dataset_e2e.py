@@ -57,6 +57,14 @@ def test_outputs_and_schema(preview_run):
         steps, v = c.status("random")["solver_steps"], len(c.static().rest_vertices)
     assert s["work_per_pose"] == {"full resolution": pytest.approx(steps.mean() * 3 * v), "coarse stage": 0.0,
                                   "retries": 0.0}
+    # the frame counters: two fixed batches of 2 worlds, each runs until its slower pose ends, and a world is busy
+    # for exactly its own pose's frames (a count of every world every frame would make the occupancy 1)
+    with CacheReader(str(h5)) as c:
+        frames = c.status("random")["frames"]
+    stream = summary["stream"]
+    assert stream["frames"] == frames[:2].max() + frames[2:].max()
+    assert stream["world_frames"] == 2 * stream["frames"] and stream["busy_world_frames"] == frames.sum()
+    assert stream["gpu_s"] == 0.0 and stream["wall_s"] > 0
     with CacheReader(str(h5)) as c:
         st = c.static()
         status = c.status("random")
@@ -374,6 +382,9 @@ def test_two_shards_merge_to_the_single_run(preview_run, tmp_path, capsys):
         for k in sa:
             if k != "wall_s":
                 assert np.array_equal(sa[k], sb[k]), k
+        # the shards' frame counters add up to the single run's (the same batches, settled the same way)
+        for k in ("stream_frames", "stream_world_frames", "stream_busy_world_frames"):
+            assert a.attrs()[k] == b.attrs()[k], k
 
 
 def test_ray_shards_with_one_killed_equal_one_process(tmp_path, monkeypatch, preview_run):

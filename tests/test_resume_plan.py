@@ -11,17 +11,21 @@ from poses.poseset import PoseSet
 
 
 class _Writer:
-    """The part of CacheWriter that _settle_sets reads: done flags per set, and set attributes."""
+    """The part of CacheWriter that _settle_sets reads: done flags per set, set and file attributes."""
 
     def __init__(self, done: dict[str, np.ndarray]):
         self.done = done
         self.file = {f"sets/{n}": SimpleNamespace(attrs={}) for n in done}
+        self.root: dict = {}
 
     def done_mask(self, name: str) -> np.ndarray:
         return self.done[name]
 
-    def set_attrs(self, attrs: dict, group: str) -> None:
-        self.file[group].attrs.update(attrs)
+    def attrs(self) -> dict:
+        return dict(self.root)
+
+    def set_attrs(self, attrs: dict, group: str | None = None) -> None:
+        (self.root if group is None else self.file[group].attrs).update(attrs)
 
 
 def _plan_settled(monkeypatch, continuous: bool) -> tuple[list[np.ndarray], int]:

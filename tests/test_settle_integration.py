@@ -77,6 +77,12 @@ def test_continuous_batching_refills_worlds(character, coarse_shirt, poses, sett
     seen = []
     res = s.run_stream(coarse_shirt.vertices, poses[order], on_done=lambda r: seen.append(r.index))
     assert sorted(seen) == list(range(5)) and [r.index for r in res] == list(range(5))
+    # the stream's counters: a world is busy for its poses' frames only, so with 5 poses in 2 worlds one world
+    # idles at the end; the stream ran as long as its busier world
+    stats = s.take_stats()
+    assert stats.busy_world_frames == sum(r.frames for r in res) and stats.world_frames == 2 * stats.frames
+    assert sum(r.frames for r in res) / 2 <= stats.frames < sum(r.frames for r in res) and stats.occupancy < 1
+    assert s.take_stats().frames == 0  # handed on once
     for r, p in zip(res, order):
         assert r.converged and not r.non_finite
         d = np.linalg.norm(r.positions - settled.positions[p], axis=1)

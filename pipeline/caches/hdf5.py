@@ -458,6 +458,10 @@ class CacheWriter:
         self.file.flush()
         os.fsync(self.file.id.get_vfd_handle())
 
+    def attrs(self) -> dict:
+        """The file's attributes as written so far (a resumed run adds its counters to its predecessors')."""
+        return dict(self.file.attrs)
+
     def set_attrs(self, attrs: dict, group: str | None = None) -> None:
         with _writing(self.partial, "attributes"):
             target = self.file if group is None else self.file[group]

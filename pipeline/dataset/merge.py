@@ -14,6 +14,7 @@ import numpy as np
 from pipeline.caches.hdf5 import (STATUS_FIELDS, CacheError, CacheWriter, cache_shard, read_static,
                                   shard_mask)
 from pipeline.errors import UserError
+from sim.stream_stats import StreamStats
 
 # attributes of a shard that differ from shard to shard (the rest must agree)
 PER_SHARD_ATTRS = ("fingerprint", "shard", "created", "startup_s", "wall_s", "device")
@@ -41,9 +42,12 @@ def merge_shards(paths: list[str], out_path: str) -> str:
         if missing:
             raise UserError(f"merge: shard(s) {', '.join(f'{i}/{n_shards}' for i in missing)} missing")
         attrs = {k: _attr(v) for k, v in first.attrs.items()
-                 if k not in PER_SHARD_ATTRS + ("schema", "schema_version")}
+                 if k not in PER_SHARD_ATTRS + ("schema", "schema_version") and not k.startswith("stream_")}
         attrs.update(shard=[0, 1], merged_from=[os.path.basename(p) for p in paths],
                      wall_s=float(sum(float(f.attrs.get("wall_s", 0.0)) for f in shards)))
+        stream = [StreamStats.from_attrs(dict(f.attrs)) for f in shards]
+        if all(s is not None for s in stream):  # the shards' frames add up, as their wall times do
+            attrs.update(sum(stream, StreamStats()).as_attrs())
         writer = CacheWriter(out_path, str(key), attrs, read_static(first), restart=True)  # cheap to redo
         try:
             writer.file["garment"].attrs["scene_plan"] = first["garment"].attrs["scene_plan"]

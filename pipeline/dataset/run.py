@@ -28,6 +28,7 @@ from sim.sim_mesh import DeliveredMesh, carried_rest_drape
 from sim.scene import contact_result_keys
 from sim.settle import ContactCapacityError
 from sim.skinning import SkinWeights, compute_skin_weights
+from sim.stream_stats import StreamStats
 from sim.warm_start import StartPredictor
 
 from pipeline.caches.hdf5 import (SCHEMA_VERSION, CacheError, CacheReader, CacheWriter, SimulationMesh,
@@ -496,8 +497,9 @@ def _settle_sets(writer: CacheWriter, sets: dict[str, PoseSet], job: SettleJob, 
             n_ok = sum(verdicts.values())
             bar.set_postfix(ok=n_ok, failed=len(verdicts) - n_ok)
 
+        stats = StreamStats()
         if job.settings.start != "predicted":
-            settle_poses(job, batches, plan.workers, plan.continuous, bar.update, write)
+            stats += settle_poses(job, batches, plan.workers, plan.continuous, bar.update, write)
         else:
             # the seed poses by the transition first; every other pose from the regression fitted on them
             seeds = job.settings.predict_from
@@ -510,14 +512,16 @@ def _settle_sets(writer: CacheWriter, sets: dict[str, PoseSet], job: SettleJob, 
             seed, rest = _seed_split(batches, ranges)
             transition = dataclasses.replace(job.settings, start="transition")
             if seed:
-                settle_poses(dataclasses.replace(job, settings=transition), seed, plan.workers, plan.continuous,
-                             bar.update, write)
+                stats += settle_poses(dataclasses.replace(job, settings=transition), seed, plan.workers,
+                                      plan.continuous, bar.update, write)
             if rest:
                 predictor = fit_start_predictor(writer, sets["random"], seeds)
                 bar.write(f"  predicted start: fitted on {predictor.poses} seed poses", file=out)
-                settle_poses(dataclasses.replace(job, start_predictor=predictor), rest, plan.workers,
-                             plan.continuous, bar.update, write)
+                stats += settle_poses(dataclasses.replace(job, start_predictor=predictor), rest, plan.workers,
+                                      plan.continuous, bar.update, write)
     wall = time.perf_counter() - t0
+    # the frames' counters of every run that finished (a resume adds its own): the summary's stream line
+    writer.set_attrs((stats + StreamStats.from_attrs(writer.attrs())).as_attrs())
     for name in names:
         attrs = writer.file[f"sets/{name}"].attrs
         share = todo[name] / sum(todo.values())

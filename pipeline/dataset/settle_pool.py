@@ -15,6 +15,7 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 import numpy as np
 
 from sim.pose_settler import PoseSettler, SettledPoses, SettleJob
+from sim.stream_stats import StreamStats
 
 
 _worker: PoseSettler | None = None
@@ -65,8 +66,10 @@ def _run_remote(batch_id: int, indices: np.ndarray, rotations: np.ndarray) -> Se
 
 
 def settle_poses(job: SettleJob, batches: list[tuple[int, np.ndarray, np.ndarray]], workers: int,
-                 continuous: bool, on_poses_done: Callable[[int], None], sink: Callable[[SettledPoses], None]) -> None:
-    """Settle the poses of `batches` and hand each finished group to `sink` (in the calling thread).
+                 continuous: bool, on_poses_done: Callable[[int], None],
+                 sink: Callable[[SettledPoses], None]) -> StreamStats:
+    """Settle the poses of `batches` and hand each finished group to `sink` (in the calling thread). Returns the
+    main settle's frame counters, summed over its streams (the batches; several processes' frames add up).
 
     continuous: one stream through `job.num_worlds` worlds, refilled as poses finish (GPU); otherwise fixed batches,
     in this process or in `workers` processes (CPU).
@@ -74,13 +77,15 @@ def settle_poses(job: SettleJob, batches: list[tuple[int, np.ndarray, np.ndarray
     if continuous:
         idx = np.concatenate([b[1] for b in batches])
         rots = np.concatenate([b[2] for b in batches])
-        PoseSettler(job).stream(idx, rots, on_poses_done, sink)
-        return
+        return PoseSettler(job).stream(idx, rots, on_poses_done, sink)
+    stats = StreamStats()
     if workers <= 1 or len(batches) <= 1:
         worker = PoseSettler(job)
         for b, idx, rots in batches:
-            sink(worker.run(b, idx, rots, lambda _b, n: on_poses_done(n), early=sink))
-        return
+            out = worker.run(b, idx, rots, lambda _b, n: on_poses_done(n), early=sink)
+            stats += out.stream
+            sink(out)
+        return stats
     from multiprocessing.managers import SyncManager
 
     ctx = mp.get_context("spawn")
@@ -95,9 +100,12 @@ def settle_poses(job: SettleJob, batches: list[tuple[int, np.ndarray, np.ndarray
             done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
             _drain(queue, on_poses_done, sink)  # a batch's early poses are queued before its result returns
             for fut in done:
-                sink(fut.result())
+                out = fut.result()
+                stats += out.stream
+                sink(out)
         _drain(queue, on_poses_done, sink)
         pool.shutdown(wait=True)
+        return stats
     except BaseException:
         # Ctrl-C or a failed write: stop now, not after the batches in flight (what was written is kept)
         for proc in list(getattr(pool, "_processes", {}).values()):

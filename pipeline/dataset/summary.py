@@ -7,6 +7,7 @@ from collections import Counter
 import numpy as np
 
 from sim.quality import failure_kind
+from sim.stream_stats import StreamStats
 
 from pipeline.caches.hdf5 import CacheReader, recorded_config
 
@@ -56,6 +57,8 @@ def summarize_status(h5_path: str) -> dict:
                 "settle_poses": int(cache.set_attrs(name).get("settle_poses", n)),
             }
         out["startup_s"] = float(cache.file.attrs.get("startup_s", float("nan")))
+        stream = StreamStats.from_attrs(cache.attrs())
+        out["stream"] = None if stream is None else vars(stream)  # plain numbers: the summary stays JSON-able
     return out
 
 
@@ -114,6 +117,9 @@ def format_summary(s: dict) -> str:
             lines.append(f"  solver work per pose: {total:.3g} vertex-iterations ("
                          + ", ".join(f"{stage} {w:.3g}" for stage, w in work.items()) + ")"
                          + (f"; retries {100 * work['retries'] / total:.0f} % of it" if work.get("retries") else ""))
+    if s.get("stream") is not None:
+        # a short run's rate is lowered by its first wave and tail (idle worlds), not by the frame: this says which
+        lines.append("main settle: " + StreamStats(**s["stream"]).describe())
     if "wall_s" in s:
         startup = s.get("startup_s", float("nan"))
         lines.append(f"total wall time {s['wall_s']:.1f} s" + (f" (start-up: inputs, rest drape, scene {startup:.1f} s)"

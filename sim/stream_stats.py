@@ -1,0 +1,79 @@
+"""Where a settle stream's time goes: frames run, how full the worlds were, and the GPU's share of the wall time.
+
+A pose's cost is frames x the cost of a frame, but a run's rate also depends on how many of its worlds held a pose
+in each frame (the first wave's ramp and the tail leave most of them idle in a short run) and on the host's work
+between frames. `wall / frames` alone mixes the three: these counters keep them apart, so a run's summary says
+which to work on."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import warp as wp
+
+
+@dataclass
+class StreamStats:
+    frames: int = 0  # frames the stream ran (every world steps in each)
+    world_frames: int = 0  # frames x worlds: what the stream could have settled
+    busy_world_frames: int = 0  # the world-frames that held a pose
+    wall_s: float = 0.0  # the stream's wall time, loading and harvesting included
+    gpu_s: float = 0.0  # the frames' GPU time, from CUDA events around each frame (0 on the CPU)
+
+    def __add__(self, other: StreamStats | None) -> StreamStats:
+        if other is None:
+            return self
+        return StreamStats(self.frames + other.frames, self.world_frames + other.world_frames,
+                           self.busy_world_frames + other.busy_world_frames, self.wall_s + other.wall_s,
+                           self.gpu_s + other.gpu_s)
+
+    @property
+    def occupancy(self) -> float:
+        """The share of world-frames that held a pose (1: no world ever idle)."""
+        return self.busy_world_frames / self.world_frames if self.world_frames else float("nan")
+
+    def as_attrs(self) -> dict[str, float]:
+        return {f"stream_{k}": v for k, v in vars(self).items()}
+
+    @staticmethod
+    def from_attrs(attrs: dict) -> StreamStats | None:
+        """The stats a cache recorded (`as_attrs`), None where it recorded none."""
+        if "stream_frames" not in attrs:
+            return None
+        return StreamStats(int(attrs["stream_frames"]), int(attrs["stream_world_frames"]),
+                           int(attrs["stream_busy_world_frames"]), float(attrs["stream_wall_s"]),
+                           float(attrs["stream_gpu_s"]))
+
+    def describe(self) -> str:
+        """One line: frames, occupancy, ms a frame and the GPU's part of it."""
+        if not self.frames:
+            return "no frames ran"
+        worlds = self.world_frames / self.frames
+        ms = 1e3 * self.wall_s / self.frames
+        gpu = (f" (GPU {1e3 * self.gpu_s / self.frames:.1f} ms, host and read-backs "
+               f"{ms - 1e3 * self.gpu_s / self.frames:.1f} ms)" if self.gpu_s > 0 else "")
+        return (f"{self.frames} frames over {worlds:.0f} worlds, {100 * self.occupancy:.1f} % of world-frames held "
+                f"a pose; {ms:.1f} ms a frame{gpu}")
+
+
+class FrameTimer:
+    """GPU time of each frame, from a pair of CUDA events around it; does nothing on the CPU. Read after the
+    host has synchronised with the frame (the settle reads its verdicts back every frame), so it adds no wait."""
+
+    def __init__(self, device):
+        self.on = wp.get_device(device).is_cuda
+        if self.on:
+            self.stream = wp.get_stream(device)
+            self.start = wp.Event(device, enable_timing=True)
+            self.end = wp.Event(device, enable_timing=True)
+
+    def begin(self) -> None:
+        if self.on:
+            self.stream.record_event(self.start)
+
+    def finish(self) -> None:
+        if self.on:
+            self.stream.record_event(self.end)
+
+    def seconds(self) -> float:
+        return 1e-3 * wp.get_event_elapsed_time(self.start, self.end) if self.on else 0.0
