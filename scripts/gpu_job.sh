@@ -23,7 +23,7 @@ if [[ $PWD != "$JOB_DIR" ]]; then
 fi
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity,
-# contact, kernel, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, tile, warm, production_last
+# contact, frame, kernel, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, tile, warm, production_last
 want() { [[ ",$STAGES," == *",$1,"* ]]; }
 mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -60,6 +60,13 @@ python3 scripts/contact_capacity_bench.py --device cuda --worlds "${CONTACT_WORL
 rc=$?; echo "contact end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 }
 want contact && contact_bench
+if want frame; then  # issue 39: what fills today's frame (2026-12-24: about 490 ms a frame of a 544-pose run at 256
+# worlds on an H200, of which the elasticity kernel is about 123 ms): GPU time by kernel at FRAME_WORLDS, defaults
+echo "frame start $(date -u +%T)" >> "$RES/stages.txt"
+python3 -m pipeline bench --stage scaling --device cuda --worlds "${FRAME_WORLDS:-256}" --budget 120 \
+  --results "$RES/frame" > "$RES/frame.log" 2>&1
+echo "frame rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
+fi
 if want kernel; then  # issue 39: Newton's elasticity kernels against the same math on one shared copy of the
 # garment's topology (scripts/probes/shared_topology_kernel.py): ms per VBD iteration and how far apart, by worlds
 echo "kernel start $(date -u +%T)" >> "$RES/stages.txt"

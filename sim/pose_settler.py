@@ -145,7 +145,7 @@ def assess(results: list[PoseResult], rotations: np.ndarray, character: Characte
         "max_penetration_cm": pen, "max_strain": strain.max(axis=1),
         "mean_strain": np.abs(np.where(np.isfinite(strain), strain, 0.0)).mean(axis=1),
         "max_compression": -strain.min(axis=1), "wall_s": np.array([r.wall_s for r in results]),
-        "inverse_lbs_cond": cond.max(axis=1), "attempts": np.ones(len(results), dtype=np.int32),
+        "inverse_lbs_cond": cond, "attempts": np.ones(len(results), dtype=np.int32),
         "slide_cm": slide, "coarse_frames": np.array([r.coarse_frames for r in results], dtype=np.int32),
     }
     return pos, deltas, status, reasons

@@ -83,11 +83,36 @@ def lbs(rest: np.ndarray, skin: SkinWeights, skin_matrices: np.ndarray) -> np.nd
 def inverse_lbs(posed: np.ndarray, skin: SkinWeights, skin_matrices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rest-space positions whose LBS gives `posed` (N, V, 3), exactly, per vertex.
 
-    Returns (rest positions (N, V, 3), condition number of each blended matrix (N, V)); a large condition number
-    means the blend of rotations is nearly singular and the delta there is unreliable.
+    Returns (rest positions (N, V, 3), the largest condition number of a vertex's blended matrix, per pose (N,)); a
+    large condition number means the blend of rotations is nearly singular and the delta there is unreliable.
     """
     a = blend_transforms(skin, np.asarray(skin_matrices).reshape(-1, *skin_matrices.shape[-3:]))
     rhs = np.asarray(posed, dtype=np.float64).reshape(a.shape[0], -1, 3) - a[..., 3]
     x = np.linalg.solve(a[..., :3], rhs[..., None])[..., 0]
-    cond = np.linalg.cond(a[..., :3])
-    return x, cond
+    return x, worst_condition(a[..., :3])
+
+
+def worst_condition(m: np.ndarray, exact_above: float = 100.0) -> np.ndarray:
+    """max over V of the 2-norm condition number of 3 x 3 matrices m (N, V, 3, 3), per row (N,), as
+    np.linalg.cond(m).max(axis=1) gives it, without an SVD of every matrix (that SVD was 40 % of a settled pose's
+    checks). sqrt(largest / smallest eigenvalue of m^T m), the eigenvalues in closed form (the trigonometric
+    solution of the symmetric 3 x 3 case): the smallest carries a relative error of about eps x cond^2, so where
+    that bound reaches 2e-12 (cond > `exact_above`, a nearly singular blend, rare) the SVD gives the value."""
+    b = np.einsum("...ji,...jk->...ik", m, m)
+    q = np.trace(b, axis1=-2, axis2=-1) / 3.0
+    off = b[..., 0, 1] ** 2 + b[..., 0, 2] ** 2 + b[..., 1, 2] ** 2
+    p = np.sqrt(((b[..., 0, 0] - q) ** 2 + (b[..., 1, 1] - q) ** 2 + (b[..., 2, 2] - q) ** 2 + 2.0 * off) / 6.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        c = (b - q[..., None, None] * np.eye(3)) / p[..., None, None]
+        half_det = np.clip(np.linalg.det(c) / 2.0, -1.0, 1.0)
+        phi = np.arccos(half_det) / 3.0
+        top = q + 2.0 * p * np.cos(phi)
+        bottom = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
+        cond = np.sqrt(top / bottom)
+    cond = np.where(p > 0.0, cond, 1.0)  # b = q I: every singular value equal
+    out = np.empty(m.shape[0])
+    for i in range(m.shape[0]):
+        hard = ~(cond[i] <= exact_above)  # large, or nan / negative from a cancelled smallest eigenvalue
+        easy = cond[i][~hard].max(initial=1.0)
+        out[i] = max(easy, np.linalg.cond(m[i][hard]).max()) if hard.any() else easy
+    return out

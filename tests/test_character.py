@@ -73,7 +73,34 @@ def test_lbs_inverse_round_trip(character, shirt, rng):
     posed = lbs(rest, sw, m)
     back, cond = inverse_lbs(posed, sw, m)
     assert np.abs(back - rest).max() < 1e-5
-    assert np.all(cond < 1e3)
+    assert cond.shape == (4,) and np.all(cond < 1e3)
+
+
+def test_the_worst_condition_number_is_the_one_of_every_matrix():
+    """inverse_lbs keeps only the worst vertex's condition number per pose, in closed form (an SVD only where it
+    is large): it must equal the largest of all of them, where one matrix is nearly singular, one exactly
+    singular, many close to the worst, the worst not the one of the largest Frobenius norm, and all orthogonal."""
+    from sim.skinning import worst_condition
+
+    rng = np.random.default_rng(5)
+    m = np.eye(3) + 0.4 * rng.normal(size=(6, 500, 3, 3))
+    m[1, 7] = [[1, 0, 0], [0, 1, 0], [0, 0, 1e-6]]  # nearly singular
+    m[2, 3] = [[1, 2, 3], [2, 4, 6], [0, 0, 1]]  # singular: cond inf (or ~1e16)
+    u, _, vt = np.linalg.svd(rng.normal(size=(500, 3, 3)))
+    sv = np.stack([np.full(500, 4.0), np.full(500, 2.0), 1.0 + rng.uniform(0, 0.2, 500)], -1)
+    m[3] = np.einsum("nij,nj,njk->nik", u, sv, vt)  # 500 matrices of similar condition (3.3-4)
+    # singular values (4, 4, 1): k_2 = 4, k_F = 6.09; one of (4.8, 2.19, 1): k_2 = 4.8 but k_F = 6.01, so the
+    # worst matrix is not the one of the largest k_F
+    m[4] = np.einsum("nij,nj,njk->nik", u, np.tile([4.0, 4.0, 1.0], (500, 1)), vt)
+    m[4, 250] = u[250] @ np.diag([4.8, np.sqrt(4.8), 1.0]) @ vt[250]
+    m[5] = np.einsum("nij,nj,njk->nik", u, np.tile([2.0, 2.0, 2.0], (500, 1)), vt)  # 2 x a rotation: cond 1
+    want = np.linalg.cond(m).max(axis=1)
+    got = worst_condition(m)
+    fin = np.isfinite(want)
+    assert np.allclose(got[fin], want[fin], rtol=1e-9, atol=0) and got[2] >= 1e15 and want[5] < 1 + 1e-9
+    # and without the SVD fallback, the closed form alone on the moderate rows (cond < 100)
+    moderate = np.flatnonzero(want < 100)
+    assert np.allclose(worst_condition(m[moderate], exact_above=np.inf), want[moderate], rtol=1e-9, atol=0)
 
 
 def test_capsule_frame_puts_the_axis_ends_on_the_segment():
@@ -135,3 +162,21 @@ def test_closest_point_on_triangles_matches_a_dense_sample():
     want = np.linalg.norm(pts[:, None, None] - samples[None], axis=3).min(axis=2)
     assert (got <= want + 1e-9).all()  # never farther than a sampled point
     assert np.abs(got - want).max() < 0.02  # and as close as the sample resolves
+
+
+def test_capsule_sdf_is_the_distance_to_the_segment_less_the_radius():
+    """capsule_sdf works in dot products (fast) and must agree with the plain closest-point distance
+    (point_segment_distance) everywhere: on the axis, past either end, far out, and for a capsule of zero length.
+    A sign slip in the expanded square or a clip on the wrong side fails it by centimetres."""
+    from sim.proxies import capsule_sdf, point_segment_distance
+
+    rng = np.random.default_rng(2)
+    a = rng.normal(size=(7, 3)) * 30 + [0, 120, 0]
+    b = a + rng.normal(size=(7, 3)) * 15
+    b[3] = a[3]  # a sphere
+    r = rng.uniform(2, 12, 7)
+    pts = np.concatenate([rng.normal(size=(400, 3)) * 40 + [0, 120, 0],
+                          a + 0.3 * (b - a), a - 2.0 * (b - a), b + 0.5 * (b - a)])  # on the axes, past the ends
+    want = point_segment_distance(pts[:, None], a[None], b[None]) - r
+    got = capsule_sdf(pts, a, b, r)
+    assert got.shape == (len(pts), 7) and np.abs(got - want).max() < 1e-5  # 1e-6 cm on an axis: the square root
