@@ -62,10 +62,17 @@ rc=$?; echo "contact end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 want contact && contact_bench
 if want frame; then  # issue 39: what fills today's frame (2026-12-24: about 490 ms a frame of a 544-pose run at 256
 # worlds on an H200, of which the elasticity kernel is about 123 ms): GPU time by kernel at FRAME_WORLDS, defaults
+# and with the capsule contact kernel (contact.capsule_kernel; scripts/probes/capsule_contacts_kernel.py first: ms
+# per collide each way and whether they find the same contacts)
 echo "frame start $(date -u +%T)" >> "$RES/stages.txt"
-python3 -m pipeline bench --stage scaling --device cuda --worlds "${FRAME_WORLDS:-256}" --budget 120 \
-  --results "$RES/frame" > "$RES/frame.log" 2>&1
-echo "frame rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
+python3 scripts/probes/capsule_contacts_kernel.py --device cuda --worlds "${FRAME_PROBE_WORLDS:-64,256,1024}" \
+  > "$RES/capsule_contacts.log" 2>&1
+echo "frame contacts probe rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
+for c in false true; do
+  python3 -m pipeline bench --stage scaling --device cuda --worlds "${FRAME_WORLDS:-256}" --budget 120 \
+    --set "contact.capsule_kernel=$c" --results "$RES/frame_capsule_$c" > "$RES/frame_capsule_$c.log" 2>&1
+  echo "frame capsule_kernel=$c rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
+done
 fi
 if want kernel; then  # issue 39: Newton's elasticity kernels against the same math on one shared copy of the
 # garment's topology (scripts/probes/shared_topology_kernel.py): ms per VBD iteration and how far apart, by worlds
@@ -76,18 +83,22 @@ python3 scripts/probes/shared_topology_kernel.py --device cuda --worlds "${KERNE
 rc=$?; echo "kernel probe end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 fi
 # end to end: the same KERNEL_POSES settled with each kernel: tiled / plain = Newton's (settle.tile_solve),
-# shared_ = on shared topology; rates from the summaries, distances by compare_caches.py (shared_X against X:
-# 0 expected; plain against tiled: another summation order)
+# shared_ = on shared topology, capsule = the default + contact.capsule_kernel, shared_plain2 = the default again
+# (the GPU's run-to-run noise); rates from the summaries, distances by compare_caches.py (shared_X against X:
+# 0 expected; plain against tiled: another summation order). KERNEL_RUNS="shared_plain capsule shared_plain2"
+# for the contact kernel's rows
 kernel_sets() { case $1 in tiled) echo "settle.tile_solve=true settle.shared_topology=false";;
   shared_tiled) echo "settle.tile_solve=true settle.shared_topology=true";;
   plain) echo "settle.tile_solve=false settle.shared_topology=false";;
-  shared_plain) echo "settle.tile_solve=false settle.shared_topology=true";; esac; }
+  shared_plain|shared_plain2) echo "settle.tile_solve=false settle.shared_topology=true";;
+  capsule) echo "settle.tile_solve=false settle.shared_topology=true contact.capsule_kernel=true";; esac; }
 for t in ${KERNEL_RUNS-shared_plain tiled plain shared_tiled}; do
   over=(); for kv in $(kernel_sets "$t"); do over+=(--set "$kv"); done
   timeout -s INT "${KERNEL_S:-240}" python3 -m pipeline dataset --device cuda --no-usd --poses "${KERNEL_POSES:-256}" \
     --batch "${KERNEL_BATCH:-256}" "${over[@]}" --out "/tmp/kern_$t" > "$RES/kernel_$t.log" 2>&1
   echo "kernel dataset $t rc $? $(date -u +%T)" >> "$RES/stages.txt"
-  for pair in "tiled shared_tiled" "plain shared_plain" "tiled shared_plain" "tiled plain"; do
+  for pair in "tiled shared_tiled" "plain shared_plain" "tiled shared_plain" "tiled plain" \
+              "shared_plain shared_plain2" "shared_plain capsule"; do
     read -r a b <<< "$pair"
     [[ -d /tmp/kern_$a && -d /tmp/kern_$b && ! -f $RES/kernel_apart_${a}_$b.log ]] && \
       python3 scripts/compare_caches.py "/tmp/kern_$a" "/tmp/kern_$b" > "$RES/kernel_apart_${a}_$b.log" 2>&1

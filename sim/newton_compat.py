@@ -1,6 +1,6 @@
 """Every touch of Newton's and Warp's private code, in one place, for exactly the versions pyproject.toml pins.
 
-The settle needs five things the engines do not offer publicly (Newton 1.8.0, Warp 1.19.0):
+The settle needs six things the engines do not offer publicly (Newton 1.8.0, Warp 1.19.0):
 - VBD's per-vertex membrane + bending force (`accumulate_elasticity_force_and_hessian`) and its adjacency type,
   for the equilibrium residual (sim.equilibrium);
 - a hook after SolverVBD's initial guess (its private `_initialize_particles`) and the private buffers that guess
@@ -11,6 +11,8 @@ The settle needs five things the engines do not offer publicly (Newton 1.8.0, Wa
 - VBD's kernel module, SolverVBD's private tiled elasticity kernel (`_tiled_elasticity_kernel`) and the module
   global its untiled sweep launches (`solver_vbd.solve_elasticity`), to run that sweep on one shared copy of the
   garment's topology (sim.shared_topology);
+- the capsule SDF functions and the shape flag of Newton's body-contact kernel (`create_soft_contacts`), to
+  generate the same contacts one thread a particle (sim.capsule_contacts);
 - whether Warp's runtime has started (`warp._src.context.runtime`), to start it quietly (sim.quiet_warp).
 
 Importing this module first compares the installed versions with the pins and stops with one line
@@ -67,6 +69,9 @@ from newton._src.solvers.vbd import particle_vbd_kernels as vbd_kernels  # noqa:
 from newton import ParticleFlags  # noqa: E402,F401
 # SolverVBD's module: its untiled sweep launches the module global `solve_elasticity` (VBDWithGuessHook swaps it)
 from newton._src.solvers.vbd import solver_vbd as _solver_vbd_module  # noqa: E402
+# the capsule SDF and its gradient of Newton's soft-contact kernel, and the flag it tests (sim.capsule_contacts)
+from newton._src.geometry.kernels import sdf_capsule, sdf_capsule_grad  # noqa: E402,F401
+from newton._src.geometry.flags import ShapeFlags  # noqa: E402,F401
 
 
 def warp_runtime_started() -> bool:

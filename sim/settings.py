@@ -42,11 +42,15 @@ class ContactSettings:
     # default, one slot per particle-proxy pair. Several of Newton's per-step launches span every slot, used or not.
     # The settle tracks the peak count and stops with ContactCapacityError rather than drop contacts.
     max_per_particle: float = 0.0
+    # body contacts one thread a particle over its world's capsules (sim.capsule_contacts) instead of Newton's
+    # thread a particle-shape pair and unused rigid phases: the same contacts (CPU: the settle to the bit); off
+    # until a GPU measures it. A body with a mesh collider keeps Newton's
+    capsule_kernel: bool = False
 
 
-# contact settings that size buffers, not results: left out of every content key (rest drape, cache fingerprint),
-# so raising the capacity after a ContactCapacityError resumes the run
-CONTACT_CAPACITY_KEYS = ("max_per_particle",)
+# contact settings that size buffers or choose a kernel, not results: left out of every content key (rest drape,
+# cache fingerprint), so raising the capacity after a ContactCapacityError resumes the run
+CONTACT_CAPACITY_KEYS = ("max_per_particle", "capsule_kernel")
 
 
 def contact_result_keys(contact: dict) -> dict:

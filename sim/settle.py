@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from . import kernels
+from . import capsule_contacts, kernels
 from .character import Character
 from .equilibrium import ResidualMeter
 from .newton_compat import size_body_contact_state
@@ -124,6 +124,9 @@ class BatchSettler:
         self.pipeline = newton.CollisionPipeline(model, soft_contact_gap=contact.gap, soft_contact_max=capacity,
                                                  include_static_kinematic_pairs=False, verify_buffers=False)
         self.contacts = self.pipeline.contacts()
+        self.collider = self.pipeline  # what generates the body contacts (Newton's pipeline, or capsules only)
+        if contact.capsule_kernel and not capsule_contacts.unsupported(model):
+            self.collider = capsule_contacts.CapsuleContacts(model, self.pipeline)
         self.contact_peak = wp.zeros(1, dtype=wp.int32, device=device)
         kw = {}
         if settings.self_contact:
@@ -276,7 +279,7 @@ class BatchSettler:
             wp.copy(self.state_in.body_q, self.state_out.body_q)
 
     def _collide(self) -> None:
-        self.pipeline.collide(self.state_in, self.contacts)
+        self.collider.collide(self.state_in, self.contacts)
         wp.launch(kernels.track_peak_count, dim=1, device=self.device,
                   inputs=[self.contacts.soft_contact_count, self.contact_peak])
 

@@ -82,6 +82,25 @@ class Launches:
         return 1000.0 * (time.perf_counter() - t0) / reps
 
 
+def busy_settlers(device: str, edge_cm: float, worlds: list[int], frames: int):
+    """(setup, settler) for each world count: the default settle of the benchmark poses (the shirt, or its remesh
+    at `edge_cm`), `frames` frames in and never finishing, graph off: the state the kernel probes time."""
+    cfg = load_config(None, [("run.device", device)])
+    ch = Character()
+    g = load_authored_garment(cfg)
+    if edge_cm > 0:
+        g = remesh_isotropic(g, edge_cm)
+    poses, _ = benchmark_poses(cfg, ch)
+    setup = make_setup(cfg, ch, "probe", g, poses, device)
+    for w in worlds:
+        settings = dataclasses.replace(cfg.settle, max_frames=10**6, tolerance_cm=1e-9, use_cuda_graph=False)
+        settler = BatchSettler(setup.vertices, setup.faces, ch, w, cfg.material, cfg.contact, settings, device,
+                               setup.proxies, setup.skin)
+        run_frames(settler, setup.drape, poses[np.arange(w) % len(poses)], frames)
+        yield setup, settler
+        del settler
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--device", default="cpu")
@@ -90,24 +109,16 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=20)
     ap.add_argument("--frames", type=int, default=3, help="frames into the poses before the state is taken")
     a = ap.parse_args()
-    cfg = load_config(None, [("run.device", a.device)])
-    ch = Character()
-    g = load_authored_garment(cfg)
-    if a.edge_cm > 0:
-        g = remesh_isotropic(g, a.edge_cm)
-    poses, _ = benchmark_poses(cfg, ch)
-    setup = make_setup(cfg, ch, "probe", g, poses, a.device)
     cuda = a.device.startswith("cuda")
     kinds = ["newton plain", "shared plain"] + (["newton tiled", "shared tiled"] if cuda else [])
-    print(f"{len(g.vertices)} vertices, {len(g.faces)} triangles, device {wp.get_device(a.device).name}")
-    print("| worlds | " + " | ".join(f"{k} ms/it" for k in kinds) + " | plain ratio | tiled ratio | "
-          "max diff plain | max diff tiled | displacement scale |")
-    print("| --- " * (len(kinds) + 6) + "|")
-    for w in [int(x) for x in a.worlds.split(",")]:
-        settings = dataclasses.replace(cfg.settle, max_frames=10**6, tolerance_cm=1e-9, use_cuda_graph=False)
-        settler = BatchSettler(setup.vertices, setup.faces, ch, w, cfg.material, cfg.contact, settings, a.device,
-                               setup.proxies, setup.skin)
-        run_frames(settler, setup.drape, poses[np.arange(w) % len(poses)], a.frames)
+    for setup, settler in busy_settlers(a.device, a.edge_cm, [int(x) for x in a.worlds.split(",")], a.frames):
+        w, settings = settler.num_worlds, settler.settings
+        if w == int(a.worlds.split(",")[0]):
+            print(f"{len(setup.vertices)} vertices, {len(setup.faces)} triangles, device "
+                  f"{wp.get_device(a.device).name}")
+            print("| worlds | " + " | ".join(f"{k} ms/it" for k in kinds) + " | plain ratio | tiled ratio | "
+                  "max diff plain | max diff tiled | displacement scale |")
+            print("| --- " * (len(kinds) + 6) + "|")
         launches = Launches(settler, 1.0 / (settings.fps * settings.substeps))
         res = {k: launches.result(k) for k in kinds}
         ms = {k: launches.ms(k, a.reps) for k in kinds}
@@ -118,7 +129,7 @@ def main() -> None:
         print(f"| {w} | " + " | ".join(f"{ms[k]:.3f}" for k in kinds)
               + f" | {ms['newton plain'] / ms['shared plain']:.2f}x | {tiled[0]} | "
               f"{diff('newton plain', 'shared plain'):.3g} | {tiled[1]} | {scale:.3g} |", flush=True)
-        del launches, settler
+        del launches
 
 
 if __name__ == "__main__":
