@@ -10,7 +10,6 @@ particle and capsule: on a GPU the atomics order them differently from run to ru
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 import time
@@ -19,7 +18,7 @@ import numpy as np
 import warp as wp
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
-from scripts.probes.shared_topology_kernel import busy_settlers  # noqa: E402
+from scripts.probes.shared_topology_kernel import busy_settlers, probe_arguments  # noqa: E402
 from sim.capsule_contacts import CapsuleContacts  # noqa: E402
 
 FIELDS = ("soft_contact_particle", "soft_contact_shape", "soft_contact_body_pos", "soft_contact_normal")
@@ -43,13 +42,7 @@ def ms_per_collide(collider, state, contacts, reps: int, device) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument("--worlds", default="64,256,1024")
-    ap.add_argument("--edge-cm", type=float, default=0.0, help="remesh the shirt (0: the authored mesh)")
-    ap.add_argument("--reps", type=int, default=20)
-    ap.add_argument("--frames", type=int, default=3, help="frames into the poses before the state is taken")
-    a = ap.parse_args()
+    a = probe_arguments(__doc__)
     print(f"device {wp.get_device(a.device).name}, the benchmark poses, the default settle a few frames in")
     print("| worlds | contacts | Newton collide (ms) | capsule kernel (ms) | ratio | same contacts | max diff (cm) |")
     print("| --- | --- | --- | --- | --- | --- | --- |")

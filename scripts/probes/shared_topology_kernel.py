@@ -101,14 +101,19 @@ def busy_settlers(device: str, edge_cm: float, worlds: list[int], frames: int):
         del settler
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def probe_arguments(doc: str) -> argparse.Namespace:
+    """The kernel probes' command line: device, world counts, remesh, repetitions, frames in."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--worlds", default="64,256,1024")
     ap.add_argument("--edge-cm", type=float, default=0.0, help="remesh the shirt (0: the authored mesh)")
     ap.add_argument("--reps", type=int, default=20)
     ap.add_argument("--frames", type=int, default=3, help="frames into the poses before the state is taken")
-    a = ap.parse_args()
+    return ap.parse_args()
+
+
+def main() -> None:
+    a = probe_arguments(__doc__)
     cuda = a.device.startswith("cuda")
     kinds = ["newton plain", "shared plain"] + (["newton tiled", "shared tiled"] if cuda else [])
     for setup, settler in busy_settlers(a.device, a.edge_cm, [int(x) for x in a.worlds.split(",")], a.frames):
