@@ -386,7 +386,9 @@ class PoseSettler:
         out.status["wall_s"] = np.full(len(indices), max(r.wall_s for r in res) / len(indices))
         if not self.job.retry.retries:
             return out
-        return self.retry(out, rotations)
+        out = self.retry(out, rotations)
+        self.settler.take_stats()  # a retry on this settler counted its frames: not the next batch's
+        return out
 
     def stream(self, indices: np.ndarray, rotations: np.ndarray, report: Callable[[int], None],
                sink: Callable[[SettledPoses], None], chunk: int = 64, max_wait_s: float = 2.0) -> StreamStats:
@@ -453,4 +455,5 @@ class PoseSettler:
         for out in failed:
             local = np.array([position[int(i)] for i in out.indices])
             sink(self.retry(out, rotations[local]))
+        self.settler.take_stats()  # nor the retries' frames, where they ran on this settler
         return stats

@@ -160,6 +160,8 @@ def test_fallback_ladder_recovers_a_failed_pose(character, tiny):
     assert out.status["ok"][0], out.reasons
     _check(out, tiny.vertices, tiny.faces)
     assert worker.settler.settings == s  # the base settings are back for the next batch
+    # the retry ran on the main settler (CPU): its frames are not the first try's, nor left for the next batch's
+    assert out.stream.frames == s.max_frames and worker.settler.stats.frames == 0
     settings, step = ladder_settings(s, ["substeps", "transition", "iterations", "self_contact"], 4)
     assert settings.substeps == 2 * s.substeps and settings.self_contact and step.count("+") == 3
 
