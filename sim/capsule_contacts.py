@@ -51,6 +51,8 @@ def capsule_soft_contacts(particle_q: wp.array[wp.vec3], particle_radius: wp.arr
     if (particle_flags[p] & ParticleFlags.ACTIVE) == 0:
         return
     w = particle_world[p]
+    if w < 0:  # a particle of every world: unsupported() refuses such a model
+        return
     px = particle_q[p]
     radius = particle_radius[p]
     for s in range(shape_world_start[w], shape_world_start[w + 1]):
@@ -88,8 +90,8 @@ def capsule_soft_contacts(particle_q: wp.array[wp.vec3], particle_radius: wp.arr
 
 
 def unsupported(model) -> str:
-    """'' where the kernel gives Newton's contacts for `model`, else why not (a mesh collider, a shape shared
-    by every world, full-surface contact)."""
+    """'' where the kernel gives Newton's contacts for `model`, else why not (a mesh collider, a shape or a
+    particle shared by every world)."""
     flags = model.shape_flags.numpy()
     collides = (flags & int(ShapeFlags.COLLIDE_PARTICLES)) != 0
     types = model.shape_type.numpy()[collides]
@@ -98,6 +100,8 @@ def unsupported(model) -> str:
     world = model.shape_world.numpy()
     if (world[collides] < 0).any():
         return "a shape shared by every world"
+    if model.particle_count and (model.particle_world.numpy() < 0).any():
+        return "a particle shared by every world"
     return ""
 
 
