@@ -333,6 +333,7 @@ class PoseSettler:
             part = settler.run_stream(starts[sl] if starts.ndim == 3 else starts, rotations[rows][sl],
                                       None if start_rot is None else start_rot[sl])
             res += [dataclasses.replace(r, index=r.index + i0) for r in part]
+        settler.take_stats()  # the ladder's frames are not the main settle's (the main settler may run them)
         return self.postprocess(out.batch_id, out.indices[rows], rotations[rows], res, settings.iterations)
 
     def _settler_for(self, settings: SettleSettings, count: int) -> BatchSettler:
@@ -386,9 +387,7 @@ class PoseSettler:
         out.status["wall_s"] = np.full(len(indices), max(r.wall_s for r in res) / len(indices))
         if not self.job.retry.retries:
             return out
-        out = self.retry(out, rotations)
-        self.settler.take_stats()  # a retry on this settler counted its frames: not the next batch's
-        return out
+        return self.retry(out, rotations)
 
     def stream(self, indices: np.ndarray, rotations: np.ndarray, report: Callable[[int], None],
                sink: Callable[[SettledPoses], None], chunk: int = 64, max_wait_s: float = 2.0) -> StreamStats:
@@ -455,5 +454,4 @@ class PoseSettler:
         for out in failed:
             local = np.array([position[int(i)] for i in out.indices])
             sink(self.retry(out, rotations[local]))
-        self.settler.take_stats()  # nor the retries' frames, where they ran on this settler
         return stats
