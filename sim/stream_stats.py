@@ -7,7 +7,7 @@ which to work on."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import warp as wp
 
@@ -23,9 +23,7 @@ class StreamStats:
     def __add__(self, other: StreamStats | None) -> StreamStats:
         if other is None:
             return self
-        return StreamStats(self.frames + other.frames, self.world_frames + other.world_frames,
-                           self.busy_world_frames + other.busy_world_frames, self.wall_s + other.wall_s,
-                           self.gpu_s + other.gpu_s)
+        return StreamStats(*(getattr(self, f.name) + getattr(other, f.name) for f in fields(self)))
 
     @property
     def occupancy(self) -> float:
@@ -37,12 +35,11 @@ class StreamStats:
 
     @staticmethod
     def from_attrs(attrs: dict) -> StreamStats | None:
-        """The stats a cache recorded (`as_attrs`), None where it recorded none."""
+        """The stats a cache recorded (`as_attrs`), None where it recorded none; each as its field's type."""
         if "stream_frames" not in attrs:
             return None
-        return StreamStats(int(attrs["stream_frames"]), int(attrs["stream_world_frames"]),
-                           int(attrs["stream_busy_world_frames"]), float(attrs["stream_wall_s"]),
-                           float(attrs["stream_gpu_s"]))
+        zero = StreamStats()
+        return StreamStats(*(type(getattr(zero, f.name))(attrs[f"stream_{f.name}"]) for f in fields(zero)))
 
     def describe(self) -> str:
         """One line: frames, occupancy, ms a frame and the GPU's part of it."""
