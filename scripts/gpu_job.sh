@@ -69,7 +69,7 @@ python3 scripts/probes/capsule_contacts_kernel.py --device cuda --worlds "${FRAM
   > "$RES/capsule_contacts.log" 2>&1
 echo "frame contacts probe rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
 for c in false true; do
-  python3 -m pipeline bench --stage scaling --device cuda --worlds "${FRAME_WORLDS:-256}" --budget 120 \
+  python3 -m pipeline bench --stage scaling --device cuda --worlds "${FRAME_WORLDS:-256}" --budget "${FRAME_BUDGET:-120}" \
     --set "contact.capsule_kernel=$c" --results "$RES/frame_capsule_$c" > "$RES/frame_capsule_$c.log" 2>&1
   echo "frame capsule_kernel=$c rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
 done

@@ -15,6 +15,7 @@ Converged or broken worlds are frozen (their particles made inactive) so they st
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,6 +32,8 @@ from .scene import BatchedScene, build_batched_scene
 from .settings import ClothMaterial, ContactSettings, SettleSettings  # noqa: F401  (re-exported)
 from .skinning import SkinWeights
 from .stream_stats import FrameTimer, StreamStats
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -125,8 +128,12 @@ class BatchSettler:
                                                  include_static_kinematic_pairs=False, verify_buffers=False)
         self.contacts = self.pipeline.contacts()
         self.collider = self.pipeline  # what generates the body contacts (Newton's pipeline, or capsules only)
-        if contact.capsule_kernel and not capsule_contacts.unsupported(model):
-            self.collider = capsule_contacts.CapsuleContacts(model, self.pipeline)
+        if contact.capsule_kernel:
+            why = capsule_contacts.unsupported(model)
+            if why:
+                log.warning("contact.capsule_kernel is on but %s: Newton's contact generation runs instead", why)
+            else:
+                self.collider = capsule_contacts.CapsuleContacts(model, self.pipeline)
         self.contact_peak = wp.zeros(1, dtype=wp.int32, device=device)
         kw = {}
         if settings.self_contact:

@@ -202,7 +202,9 @@ def _scaling_section(scaling: dict, scaling_cpu: dict | None) -> list[str]:
                       f"({best['vertex_substeps_per_s'] / best_cpu['vertex_substeps_per_s']:.0f}x)."]
     prof = scaling.get("profile")
     if prof:
-        lines += ["", f"Where a frame goes at {prof['worlds']} worlds (graph off, CUDA events per launch): "
+        when = (f", {prof['after_frames']} frames into the poses with {prof['body_contacts_per_particle']:.2f} body "
+                f"contacts a particle" if "after_frames" in prof else "")
+        lines += ["", f"Where a frame goes at {prof['worlds']} worlds{when} (graph off, CUDA events per launch): "
                       f"{prof['launches_per_frame']:.0f} launches, {prof['gpu_ms_per_frame']:.1f} ms of GPU time "
                       f"in a {prof['wall_ms_per_frame']:.1f} ms frame.", "",
                   "| kernel | ms / frame | launches / frame | share of GPU time |", "| --- | --- | --- | --- |"]

@@ -135,16 +135,42 @@ def time_frames(settler: BatchSettler, rest: np.ndarray, poses: np.ndarray, fram
     return 1000.0 * run_frames(settler, rest, poses, frames) / frames
 
 
-def kernel_profile(settler: BatchSettler, rest: np.ndarray, poses: np.ndarray, frames: int = 2) -> dict:
+def kernel_profile(settler: BatchSettler, rest: np.ndarray, poses: np.ndarray, frames: int = 2,
+                   after: int | None = None) -> dict:
     """Where a frame's GPU time goes: kernel times summed by name (CUDA events per launch, graph off), against the
-    frame's wall time, so launch gaps and host work show as the difference."""
+    frame's wall time, so launch gaps and host work show as the difference.
+
+    The frames are taken `after` frames into the poses (default: 15 past the transition), with the cloth on the
+    posed body: the contact kernels' cost grows with the contacts, and the first frames from the rest drape hold
+    few (the 2026-12-13 profile was of those)."""
     settings = settler.settings
     settler.configure(dataclasses.replace(settings, use_cuda_graph=False))
-    run_frames(settler, rest, poses, 1)  # warm up
-    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_KERNEL_BUILTIN | wp.TIMING_MEMCPY | wp.TIMING_MEMSET)
-    wall_ms = 1000.0 * run_frames(settler, rest, poses, frames) / frames
-    results = wp.timing_end()
-    settler.configure(settings)
+    if after is None:
+        after = int(np.ceil(settings.transition_s * settings.fps)) + 15
+    marks: dict = {}
+
+    def window(frame: int, _done: int) -> None:
+        if frame == after:
+            wp.synchronize_device(settler.device)
+            wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_KERNEL_BUILTIN | wp.TIMING_MEMCPY
+                            | wp.TIMING_MEMSET)
+            marks["t0"] = time.perf_counter()
+        elif frame == after + frames:
+            wp.synchronize_device(settler.device)
+            marks["wall"] = time.perf_counter() - marks.pop("t0")
+            marks["results"] = wp.timing_end()
+            marks["contacts"] = int(settler.contacts.soft_contact_count.numpy()[0])
+            raise _Stop
+
+    try:
+        settler.run_stream(rest, poses, on_frame=window)
+    except _Stop:
+        pass
+    finally:
+        if "t0" in marks:  # stopped inside the window: close the timing session
+            wp.timing_end()
+        settler.configure(settings)
+    results = marks["results"]
     by_name: dict[str, list[float]] = {}
     for r in results:
         by_name.setdefault(r.name, []).append(r.elapsed)
@@ -153,8 +179,10 @@ def kernel_profile(settler: BatchSettler, rest: np.ndarray, poses: np.ndarray, f
                       for k, v in by_name.items()), key=lambda d: -d["ms_per_frame"])
     for k in kernels:
         k["share"] = k["ms_per_frame"] / max(gpu_ms, 1e-9)
-    return {"worlds": settler.num_worlds, "frames": frames, "wall_ms_per_frame": wall_ms,
-            "gpu_ms_per_frame": gpu_ms, "launches_per_frame": len(results) / frames, "kernels": kernels[:20]}
+    return {"worlds": settler.num_worlds, "frames": frames, "after_frames": after,
+            "wall_ms_per_frame": 1000.0 * marks["wall"] / frames, "gpu_ms_per_frame": gpu_ms,
+            "launches_per_frame": len(results) / frames,
+            "body_contacts_per_particle": marks["contacts"] / settler.model.particle_count, "kernels": kernels[:20]}
 
 
 class _Stop(Exception):
