@@ -12,7 +12,8 @@ The settle needs six things the engines do not offer publicly (Newton 1.8.0, War
   global its untiled sweep launches (`solver_vbd.solve_elasticity`), to run that sweep on one shared copy of the
   garment's topology (sim.shared_topology);
 - the capsule SDF functions and the shape flag of Newton's body-contact kernel (`create_soft_contacts`), to
-  generate the same contacts one thread a particle (sim.capsule_contacts);
+  generate the same contacts one thread a particle (sim.capsule_contacts), and that kernel's module, compiled in
+  Warp's deterministic mode with `settle.deterministic` (sim.determinism);
 - whether Warp's runtime has started (`warp._src.context.runtime`), to start it quietly (sim.quiet_warp).
 
 Importing this module first compares the installed versions with the pins and stops with one line
@@ -71,6 +72,7 @@ from newton import ParticleFlags  # noqa: E402,F401
 from newton._src.solvers.vbd import solver_vbd as _solver_vbd_module  # noqa: E402
 # the capsule SDF and its gradient of Newton's soft-contact kernel, and the flag it tests (sim.capsule_contacts)
 from newton._src.geometry.kernels import sdf_capsule, sdf_capsule_grad  # noqa: E402,F401
+from newton._src.geometry import kernels as soft_contact_module  # noqa: E402,F401  (create_soft_contacts)
 from newton._src.geometry.flags import ShapeFlags  # noqa: E402,F401
 
 

@@ -90,6 +90,11 @@ class TimeStepping:
     # that kernel reading one copy of the garment for every world (sim.shared_topology): the same results to the
     # bit as Newton's kernel of the same kind, with less memory traffic (1.26x at 256 worlds on an H200)
     shared_topology: bool = True
+    # Newton's deterministic mode (warp.DeterministicMode.RUN_TO_RUN): body-contact forces gathered per particle
+    # instead of added by atomics per contact record, so the per-colour launch visits its own particles' contacts
+    # rather than every record. Fixed when the solver is built. The CPU is deterministic either way; on a GPU its
+    # run-to-run effect and its speed are measured by scripts/gpu_job.sh (kernel stage, run `det`)
+    deterministic: bool = False
 
     @property
     def dt(self) -> float:

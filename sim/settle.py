@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from . import capsule_contacts, kernels
+from . import capsule_contacts, determinism, kernels
 from .character import Character
 from .equilibrium import ResidualMeter
 from .newton_compat import size_body_contact_state
@@ -147,7 +147,9 @@ class BatchSettler:
         self.solver = QuasiStaticVBD(model, iterations=settings.iterations, friction_epsilon=contact.friction_epsilon,
                                      integrate_with_external_rigid_solver=True,
                                      particle_enable_tile_solve=settings.tile_solve,
-                                     chebyshev_rho=settings.chebyshev_rho, **kw)
+                                     chebyshev_rho=settings.chebyshev_rho,
+                                     deterministic=(wp.DeterministicMode.RUN_TO_RUN if settings.deterministic
+                                                    else wp.DeterministicMode.NOT_GUARANTEED), **kw)
         if settings.shared_topology:
             from .shared_topology import install
 
@@ -194,15 +196,18 @@ class BatchSettler:
                 self.skin_weight = wp.array(np.asarray(skin.weights, np.float32), dtype=float)
         _check_carry(settings, skin is not None)
         self._graph = None
+        self._shapes_per_world = int(np.max(np.diff(model.shape_world_start.numpy()[:model.world_count + 1]),
+                                            initial=0))
+        determinism.apply(settings.deterministic, self._shapes_per_world)
         self._active_flag = int(newton.ParticleFlags.ACTIVE)
         self._timer = FrameTimer(device)
         self.stats = StreamStats()  # summed over this settler's streams; take_stats() hands it on
 
     def configure(self, settings: SettleSettings) -> None:
         """Change step, iteration and convergence settings without rebuilding the model (not self-contact)."""
-        fixed = ("self_contact", "tile_solve", "shared_topology", "origin")
+        fixed = ("self_contact", "tile_solve", "shared_topology", "deterministic", "origin")
         if any(getattr(settings, k) != getattr(self.settings, k) for k in fixed):
-            raise ValueError("self-contact, tile solve, shared topology and the origin are fixed when the solver is "
+            raise ValueError("self-contact, tile solve, shared topology, deterministic mode and the origin are fixed when the solver is "
                              "built; make a new BatchSettler")
         _check_carry(settings, self.skin_joint is not None)
         self.settings = settings
@@ -303,6 +308,8 @@ class BatchSettler:
         return peak
 
     def _frame(self) -> None:
+        if determinism.apply(self.settings.deterministic, self._shapes_per_world):
+            self._graph = None  # another settler of this process changed the modules' mode: they recompile
         cuda = wp.get_device(self.device).is_cuda
         if cuda and self.settings.use_cuda_graph and not self.settings.self_contact:
             if self._graph is None:
