@@ -449,9 +449,13 @@ class PoseSettler:
                 submit()
             hand_over(block=True)
         stats = self.settler.take_stats()
-        # the fallback ladder for what failed, once the stream is through; the cache rows are overwritten
-        position = {int(i): k for k, i in enumerate(indices)}
-        for out in failed:
-            local = np.array([position[int(i)] for i in out.indices])
-            sink(self.retry(out, rotations[local]))
+        # the fallback ladder for what failed, once the stream is through, all of it in one settle per ladder
+        # step: the failures come one or two a chunk, and a world's frame costs several times more in a model of
+        # one or two worlds than in one sized to all of them
+        if failed:
+            again = SettledPoses.concat(failed[0].batch_id,
+                                        [out.select(np.flatnonzero(self._retryable(out))) for out in failed])
+            position = {int(i): k for k, i in enumerate(indices)}
+            local = np.array([position[int(i)] for i in again.indices])
+            sink(self.retry(again, rotations[local]))
         return stats

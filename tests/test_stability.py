@@ -233,3 +233,29 @@ def test_the_skin_carry_is_stable_at_the_shoulder_and_elbow_limits(character, ti
     # the elbows at both ends settle, as without the carry; the shoulder extremes and all-joints poses end inside
     # the body either way (penetration 1.4-3.4 cm here, 1.4-2.8 cm without the carry: the armpit pinch)
     assert out.status["ok"][4:8].all(), out.reasons
+
+
+def test_a_stream_retries_all_its_failed_poses_in_one_settle(character, tiny, monkeypatch):
+    """Continuous batching hands finished poses on in chunks; the poses that failed in different chunks go down the
+    fallback ladder together once the stream is through (one settle a ladder step, not one a chunk), and every
+    pose reaches the sink exactly once, with its final verdict. Fails if each chunk is retried on its own, or if
+    a pose that passed is written again, or a failed one twice."""
+    s = dataclasses.replace(FAST, max_frames=24, transition_s=0.2)  # too few frames: every first try fails
+    q = np.repeat(np.array(character.bind_rotations, copy=True)[None], 3, axis=0)
+    for k, angle in enumerate((-0.2, -0.3, -0.4)):
+        q[k, JOINT_INDEX["left_shoulder"]] = rot.from_rotvec([0.0, 0.0, angle])
+    worker = PoseSettler(_job(character, tiny, settings=s, worlds=2, retries=1, ladder=["substeps"]))
+    retried, real_retry = [], PoseSettler.retry
+
+    def spy(self, out, rotations):
+        retried.append(list(out.indices))
+        return real_retry(self, out, rotations)
+
+    monkeypatch.setattr(PoseSettler, "retry", spy)
+    sunk = []
+    worker.stream(np.arange(3), q, lambda n: None, sunk.append, chunk=1)
+    assert retried == [[0, 1, 2]]  # three chunks of one failed pose each, one retry
+    written = [int(i) for out in sunk for i in out.indices]
+    assert sorted(written) == [0, 1, 2]
+    # each was written after its retry, with the retry's record
+    assert [(out.ladder, list(out.status["attempts"])) for out in sunk] == [(["substeps"] * 3, [2, 2, 2])]
