@@ -385,6 +385,8 @@ def validate(cfg: Config) -> None:
         (cfg.settle.equilibrium_tol > 0, "settle.equilibrium_tol must be positive"),
         (cfg.settle.polish_max_frames >= 1, "settle.polish_max_frames must be >= 1"),
         (cfg.settle.polish_stall_frames >= 0, "settle.polish_stall_frames must be >= 0 (0: off)"),
+        (0 <= cfg.settle.stall_tolerance_cm <= cfg.settle.tolerance_cm,
+         "settle.stall_tolerance_cm must be between 0 (= tolerance_cm) and settle.tolerance_cm"),
         (cfg.settle.coarse_edge_cm >= 0, "settle.coarse_edge_cm must be >= 0 (0: off)"),
         (cfg.settle.fine_substeps >= 0, "settle.fine_substeps must be >= 0 (0: settle.substeps)"),
         (cfg.settle.fine_iterations >= 0, "settle.fine_iterations must be >= 0 (0: settle.iterations)"),

@@ -124,12 +124,15 @@ def frame_residual(
     particle_world: wp.array[wp.int32],
     world_active: wp.array[wp.int32],
     tol: float,
+    strict_tol: float,
     disp: wp.array[float],
     above_tol: wp.array[int],
+    above_strict: wp.array[int],
     max_disp: wp.array[float],
     non_finite: wp.array[int],
 ):
-    """Per active world: how many particles moved more than tol since the last frame, the largest move, NaN/inf.
+    """Per active world: how many particles moved more than tol since the last frame (and more than strict_tol,
+    counted only where it is the smaller), the largest move, NaN/inf.
 
     Frozen worlds are skipped, so `disp` keeps each world's last active frame.
     """
@@ -146,6 +149,8 @@ def frame_residual(
     disp[i] = d
     if d > tol:
         wp.atomic_add(above_tol, w, 1)
+    if strict_tol < tol and d > strict_tol:
+        wp.atomic_add(above_strict, w, 1)
     wp.atomic_max(max_disp, w, d)
     q_ref[i] = x
 

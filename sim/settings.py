@@ -154,6 +154,10 @@ class Balance:
     # frames (0: off). On the full shirt the residual reaches its floor before the world is still, and the 60 capped
     # frames moved the garment 0.1-0.25 mm (CPU trace, scripts/probes/polish_trace_probe.py) at a third of its frames
     polish_stall_frames: int = 10
+    # the stillness those two exits wait for (cm a frame; 0: tolerance_cm): a world that is not balanced ends on
+    # the stall test or the polish cap only once it is this still, so a looser tolerance_cm ends the balanced
+    # worlds sooner without stopping an unbalanced one that is still creeping toward its balance
+    stall_tolerance_cm: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -194,6 +198,12 @@ class CoarseToFine:
 @dataclass(frozen=True)
 class SettleSettings(CoarseToFine, ClothContacts, Verdicts, Balance, Stillness, PosePath, TimeStepping):
     """The config's [settle] section: every group above, as one flat set of keys."""
+
+    @property
+    def strict_tolerance_cm(self) -> float:
+        """The stillness (cm a frame) that the polish's stall and cap exits wait for."""
+        t = self.stall_tolerance_cm
+        return t if 0.0 < t < self.tolerance_cm else self.tolerance_cm
 
     def fine_stage(self) -> "SettleSettings":
         """The settings coarse-to-fine's full-resolution stage runs with: from the embedded coarse result, the

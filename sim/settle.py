@@ -178,6 +178,7 @@ class BatchSettler:
             self.q_ref = wp.zeros(model.particle_count, dtype=wp.vec3)
             self.disp = wp.zeros(model.particle_count, dtype=float)
             self.above_tol = wp.zeros(w, dtype=int)
+            self.above_strict = wp.zeros(w, dtype=int)
             self.max_disp = wp.zeros(w, dtype=float)
             self.non_finite = wp.zeros(w, dtype=int)
             self.world_active = wp.zeros(w, dtype=wp.int32)
@@ -260,10 +261,12 @@ class BatchSettler:
                 wp.copy(self.state_out.body_q, self.state_in.body_q)
             self.state_in, self.state_out = self.state_out, self.state_in
         self.above_tol.zero_()
+        self.above_strict.zero_()
         self.max_disp.zero_()
         wp.launch(kernels.frame_residual, dim=self.model.particle_count, device=self.device,
                   inputs=[self.state_in.particle_q, self.q_ref, self.model.particle_world, self.world_active,
-                          float(s.tolerance_cm), self.disp, self.above_tol, self.max_disp, self.non_finite])
+                          float(s.tolerance_cm), float(s.strict_tolerance_cm), self.disp, self.above_tol,
+                          self.above_strict, self.max_disp, self.non_finite])
         self.kinetic.zero_()
         self.max_strain.zero_()
         wp.launch(kernels.world_kinetic_energy, dim=self.model.particle_count, device=self.device,
@@ -378,9 +381,12 @@ class BatchSettler:
             busy = slots.pose >= 0
             busy_world_frames += int(busy.sum())
             slots.last_max[busy] = self.max_disp.numpy()[busy]
+            above = self.above_tol.numpy()
+            strict = self.above_strict.numpy() if self.settings.strict_tolerance_cm < self.settings.tolerance_cm \
+                else above
             start_polish, advance, converged_now = slots.step(
-                busy, self.above_tol.numpy(), self.meter.above_tol.numpy(),
-                self.meter.log_sum.numpy() / self.scene.particles_per_world)
+                busy, above, self.meter.above_tol.numpy(), self.meter.log_sum.numpy() / self.scene.particles_per_world,
+                strict)
             if start_polish.any() or advance.any():
                 if advance.any():
                     self.stage_end.assign(slots.stage_end)
@@ -558,6 +564,7 @@ class _WorldSlots:
         self.pose = -np.ones(w, dtype=np.int64)  # which pose each world holds (-1: idle)
         self.frames = np.zeros(w, dtype=np.int64)
         self.streak = np.zeros(w, dtype=np.int64)  # frames in a row at rest (displacement)
+        self.strict_streak = np.zeros(w, dtype=np.int64)  # ... at the stall exits' stillness (stall_tolerance_cm)
         self.eq_streak = np.zeros(w, dtype=np.int64)  # frames in a row in equilibrium (force residual), polishing
         self.stage = np.zeros(w, dtype=np.int64)  # 1..stages
         self.stage_frames = np.zeros(w, dtype=np.int64)
@@ -591,6 +598,7 @@ class _WorldSlots:
         self.stage[slots] = stage
         self.stage_frames[slots] = 0
         self.streak[slots] = 0
+        self.strict_streak[slots] = 0
         self.eq_streak[slots] = 0
         self.polish[slots] = 0
         self.polish_frames[slots] = 0
@@ -599,10 +607,11 @@ class _WorldSlots:
         self.stage_end[slots] = np.float32(self.stage_s) * stage
 
     def step(self, busy: np.ndarray, above: np.ndarray, above_res: np.ndarray,
-             log_res: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+             log_res: np.ndarray | None = None, above_strict: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
         """One frame of the state machine from the counts of vertices over the displacement and residual
-        tolerances and each world's mean log residual (None: no stall test): (worlds that start polishing, worlds
-        that go on to their next stage, worlds converged)."""
+        tolerances, each world's mean log residual (None: no stall test) and the count over the stall exits'
+        stricter stillness (None: `above`): (worlds that start polishing, worlds that go on to their next stage,
+        worlds converged)."""
         s = self.s
         self.frames[busy] += 1
         self.stage_frames[busy] += 1
@@ -610,6 +619,11 @@ class _WorldSlots:
         quiet = (above <= self.allowed) & self.held
         self.streak = np.where(quiet, self.streak + 1, 0)
         still = self.streak >= s.consecutive_frames
+        if above_strict is None:
+            still_strict = still
+        else:
+            self.strict_streak = np.where((above_strict <= self.allowed) & self.held, self.strict_streak + 1, 0)
+            still_strict = self.strict_streak >= s.consecutive_frames
         if s.polish:
             start_polish = busy & still & (self.polish == 0)
             polishing = busy & (self.polish == 1)
@@ -626,7 +640,7 @@ class _WorldSlots:
                 self.since_best = np.where(improved, 0, self.since_best + polishing)
                 stalled = self.since_best >= s.polish_stall_frames
             stage_done = (self.eq_streak >= s.consecutive_frames) | (
-                polishing & still & ((self.polish_frames >= s.polish_max_frames) | stalled))
+                polishing & still_strict & ((self.polish_frames >= s.polish_max_frames) | stalled))
         else:
             start_polish = np.zeros(len(busy), dtype=bool)
             stage_done = still.copy()

@@ -273,6 +273,54 @@ def test_a_balanced_world_ends_as_soon_as_it_is_still_under_the_unbiased_guess_f
     assert frames("still") == 15
 
 
+def test_a_looser_stillness_ends_balanced_worlds_sooner_and_stalled_ones_only_once_strictly_still():
+    """settle.stall_tolerance_cm: two worlds quiet at tolerance_cm from frame 6 and at the stricter stillness only
+    from frame 20; world 0 balanced from frame 3, world 1 never, its residual flat (stalled). World 0 ends on frame
+    10 either way (its fifth frame quiet and balanced); world 1's stall exit waits for the strict stillness: it
+    ends 5 frames after frame 20 instead of as soon as its stall test fires. Fails if the stall exit reads the
+    loose count, or if the balanced exit waits for the strict one."""
+    from sim.settle import SettleSettings, _WorldSlots
+
+    def frames(strict_counts: bool):
+        s = dataclasses.replace(SettleSettings(), start="skinned", polish_stall_frames=4)
+        slots = _WorldSlots(2, 100, s)
+        slots.start_stage(np.arange(2), 1)
+        slots.pose[:] = [0, 1]
+        done = [None, None]
+        for frame in range(1, 60):
+            busy = slots.pose >= 0
+            above = np.full(2, 0 if frame >= 6 else 50, dtype=np.int32)
+            strict = np.full(2, 0 if frame >= 20 else 50, dtype=np.int32) if strict_counts else None
+            above_res = np.array([0 if frame >= 3 else 50, 50], dtype=np.int32)
+            _, _, converged = slots.step(busy, above, above_res, np.zeros(2), strict)
+            for w in np.flatnonzero(converged):
+                done[w] = frame
+                slots.pose[w] = -1
+        return done
+
+    balanced, stalled = frames(strict_counts=True)
+    assert balanced == 10 and stalled == 24  # strictly quiet from 20: its fifth such frame
+    loose_balanced, loose_stalled = frames(strict_counts=False)
+    assert loose_balanced == 10 and loose_stalled < 20, loose_stalled
+
+
+def test_the_frame_counts_the_vertices_over_both_stillness_tolerances():
+    """The device's per-frame counts that the state machine reads: over tolerance_cm and over the stall exits'
+    stricter stall_tolerance_cm, each the number of vertices whose last-frame move exceeds it (the square falling
+    onto the head, every frame). Fails if the strict count is not made, or made against the loose tolerance."""
+    ch, v, f = _square_over_head()
+    seen = []
+
+    def watch(settler, frame):
+        d = settler.disp.numpy()
+        seen.append((int(settler.above_tol.numpy()[0]), int(settler.above_strict.numpy()[0]),
+                     int((d > 0.05).sum()), int((d > 0.002).sum())))
+
+    _settle(ch, v, f, watch=watch, max_frames=12, tolerance_cm=0.05, stall_tolerance_cm=0.002)
+    assert all(a == loose and b == strict for a, b, loose, strict in seen), seen
+    assert any(strict > loose for _a, _b, loose, strict in seen)  # the two tolerances count differently
+
+
 def test_the_garment_origin_lowers_the_float32_floor_and_delivers_in_the_world_frame():
     """The square on the head (1 cm above it, at 170 cm) settled as far as float32 lets it (an unreachable
     tolerance): in the garment's own frame its coordinates are near 0, where float32 is 10x finer than at 170 cm, so
