@@ -316,10 +316,10 @@ lever lever_notile_d --edges 0 --tag notile_d --set settle.tile_solve=false
 lever lever_tol05_nostall_d --edges 0 --tag tol05_nostall_d --set settle.tolerance_cm=0.05 \
   --set settle.polish_stall_frames=0
 lever lever_collide2_d --edges 0 --tag collide2_d --set settle.collide_every=2
-# (session 53) stillness 0.05 cm for the balanced exit, the stall and cap exits waiting for 0.02 cm: the 0.88x work
-# of tol05_d for the poses that balance, the default's wait for the two that did not
-lever lever_tol05_strict_d --edges 0 --tag tol05_strict_d --set settle.tolerance_cm=0.05 \
-  --set settle.stall_tolerance_cm=0.02
+# (session 53) the defaults since: stillness 0.05 cm for the balanced exit, the stall and cap exits waiting for 0.02
+# cm (the 0.88x work of tol05_d for the poses that balance, 0.02's wait for the two that did not); the row of the
+# defaults before, stillness 0.02 cm for every exit:
+lever lever_tol02_d --edges 0 --tag tol02_d --set settle.tolerance_cm=0.02
 # the predicted start (sim.warm_start): the first PRED_SEEDS poses by the transition, the rest from the regression
 lever lever_pred_d --edges 0 --tag pred_d --set "settle.start='predicted'" --set "settle.predict_from=${PRED_SEEDS:-64}"
 lever lever_s5x6_d --edges 0 --tag s5x6_d --set settle.substeps=5 --set settle.iterations=6

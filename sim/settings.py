@@ -132,9 +132,11 @@ class Stillness:
     """When a world counts as still (the motion test), and the frame cap."""
 
     max_frames: int = 240  # cap, transition included
-    # per-frame vertex displacement counted as still moving. 0.02: the force residual test judges the balance
-    # (0.01 ended the same path 0.3 mm later at 1.2x the solver work: docs/benchmarks/residual_floor.md)
-    tolerance_cm: float = 0.02
+    # per-frame vertex displacement counted as still moving: the force residual test judges the balance. 0.05
+    # (session 53): 0.02 took 1.14x the solver work on an H100 for the same model error, and 1.26x the frames on the
+    # CPU preview, 0.09 mm apart; the polish's stall and cap exits still wait for stall_tolerance_cm
+    # (docs/benchmarks/levers_2026-12-24.md). 0.01 ended the same path 0.3 mm later at 1.2x the work of 0.02
+    tolerance_cm: float = 0.05
     percentile: float = 99.0  # share of vertices that must be under the tolerance
     consecutive_frames: int = 5
 
@@ -154,10 +156,12 @@ class Balance:
     # frames (0: off). On the full shirt the residual reaches its floor before the world is still, and the 60 capped
     # frames moved the garment 0.1-0.25 mm (CPU trace, scripts/probes/polish_trace_probe.py) at a third of its frames
     polish_stall_frames: int = 10
-    # the stillness those two exits wait for (cm a frame; 0: tolerance_cm): a world that is not balanced ends on
+    # the stillness those two exits wait for (cm a frame; 0, or tolerance_cm or more: tolerance_cm, the same test as
+    # the balanced exit's): a world that is not balanced ends on
     # the stall test or the polish cap only once it is this still, so a looser tolerance_cm ends the balanced
     # worlds sooner without stopping an unbalanced one that is still creeping toward its balance
-    stall_tolerance_cm: float = 0.0
+    # 0.02: at 0.05 for both exits 2 of 128 H100 poses ended unbalanced on the stall test while still creeping
+    stall_tolerance_cm: float = 0.02
 
 
 @dataclass(frozen=True)
