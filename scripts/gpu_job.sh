@@ -85,7 +85,8 @@ fi
 # end to end: the same KERNEL_POSES settled with each kernel: tiled / plain = Newton's (settle.tile_solve),
 # shared_ = on shared topology, capsule = the default + contact.capsule_kernel, shared_plain2 = the default again
 # (the GPU's run-to-run noise), det / det2 = settle.deterministic twice (0 apart if it is run-to-run repeatable),
-# det_capsule = with the capsule kernel too; rates from the summaries, distances by compare_caches.py (shared_X against X:
+# det_newton = with Newton's collide, newton_collide = the defaults but Newton's collide (the capsule kernel is the
+# default since session 53); rates from the summaries, distances by compare_caches.py (shared_X against X:
 # 0 expected; plain against tiled: another summation order). KERNEL_RUNS="shared_plain capsule shared_plain2"
 # for the contact kernel's rows
 kernel_sets() { case $1 in tiled) echo "settle.tile_solve=true settle.shared_topology=false";;
@@ -93,8 +94,9 @@ kernel_sets() { case $1 in tiled) echo "settle.tile_solve=true settle.shared_top
   plain) echo "settle.tile_solve=false settle.shared_topology=false";;
   shared_plain|shared_plain2) echo "settle.tile_solve=false settle.shared_topology=true";;
   capsule) echo "settle.tile_solve=false settle.shared_topology=true contact.capsule_kernel=true";;
+  newton_collide) echo "contact.capsule_kernel=false";;
   det|det2) echo "settle.deterministic=true";;
-  det_capsule) echo "settle.deterministic=true contact.capsule_kernel=true";; esac; }
+  det_newton) echo "settle.deterministic=true contact.capsule_kernel=false";; esac; }
 for t in ${KERNEL_RUNS-shared_plain tiled plain shared_tiled}; do
   over=(); for kv in $(kernel_sets "$t"); do over+=(--set "$kv"); done
   timeout -s INT "${KERNEL_S:-240}" python3 -m pipeline dataset --device cuda --no-usd --poses "${KERNEL_POSES:-256}" \
@@ -102,7 +104,7 @@ for t in ${KERNEL_RUNS-shared_plain tiled plain shared_tiled}; do
   echo "kernel dataset $t rc $? $(date -u +%T)" >> "$RES/stages.txt"
   for pair in "tiled shared_tiled" "plain shared_plain" "tiled shared_plain" "tiled plain" \
               "shared_plain shared_plain2" "shared_plain capsule" "det det2" "shared_plain det" \
-              "det det_capsule"; do
+              "det det_newton" "shared_plain newton_collide"; do
     read -r a b <<< "$pair"
     [[ -d /tmp/kern_$a && -d /tmp/kern_$b && ! -f $RES/kernel_apart_${a}_$b.log ]] && \
       python3 scripts/compare_caches.py "/tmp/kern_$a" "/tmp/kern_$b" > "$RES/kernel_apart_${a}_$b.log" 2>&1

@@ -18,7 +18,7 @@ from .settings import (LADDER_STEPS, ClothMaterial, ContactSettings, QualityThre
                        SettleSettings, failure_kind, ladder_settings)
 from .settle import BatchSettler, PoseResult
 from .sim_mesh import DeliveredMesh, project_out_of_capsules
-from .stream_stats import StreamStats
+from .stream_stats import InterruptedStream, StreamStats
 from .skinning import SkinWeights, inverse_lbs, lbs
 from .warm_start import StartPredictor
 
@@ -438,16 +438,19 @@ class PoseSettler:
         # and a stop loses at most a block's coarse work; a fine stream drains at each block's end
         c = self.job.coarse
         block = len(indices) if c is None else (c.block or 8 * self.settler.num_worlds)
-        with ThreadPoolExecutor(max_workers=1) as pool:
-            for b0 in range(0, len(indices), block):
-                starts, start_rot, coarse = self._starts(rotations[b0:b0 + block])
-                shift = (lambda r, b0=b0, coarse=coarse: on_done(dataclasses.replace(
-                    r, index=r.index + b0, coarse_frames=int(coarse[r.index]))))
-                self.settler.run_stream(starts, rotations[b0:b0 + block], start_rot, on_frame=on_frame,
-                                        on_done=shift)
-            if pending:
-                submit()
-            hand_over(block=True)
+        try:
+            with ThreadPoolExecutor(max_workers=1) as pool:
+                for b0 in range(0, len(indices), block):
+                    starts, start_rot, coarse = self._starts(rotations[b0:b0 + block])
+                    shift = (lambda r, b0=b0, coarse=coarse: on_done(dataclasses.replace(
+                        r, index=r.index + b0, coarse_frames=int(coarse[r.index]))))
+                    self.settler.run_stream(starts, rotations[b0:b0 + block], start_rot, on_frame=on_frame,
+                                            on_done=shift)
+                if pending:
+                    submit()
+                hand_over(block=True)
+        except KeyboardInterrupt as exc:
+            raise InterruptedStream(self.settler.take_stats()) from exc
         stats = self.settler.take_stats()
         # the fallback ladder for what failed, once the stream is through, all of it in one settle per ladder
         # step: the failures come one or two a chunk, and a world's frame costs several times more in a model of

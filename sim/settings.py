@@ -43,9 +43,10 @@ class ContactSettings:
     # The settle tracks the peak count and stops with ContactCapacityError rather than drop contacts.
     max_per_particle: float = 0.0
     # body contacts one thread a particle over its world's capsules (sim.capsule_contacts) instead of Newton's
-    # thread a particle-shape pair and unused rigid phases: the same contacts (CPU: the settle to the bit); off
-    # until a GPU measures it. A body with a mesh collider keeps Newton's
-    capsule_kernel: bool = False
+    # thread a particle-shape pair and unused rigid phases: the same contacts (CPU: the settle to the bit; H200:
+    # the same 969677 contacts at 256 worlds, 5.4x faster a collide, 1.25x a frame: docs/benchmarks/
+    # levers_2026-12-24.md). A body with a mesh collider keeps Newton's (with a warning)
+    capsule_kernel: bool = True
 
 
 # contact settings that size buffers or choose a kernel, not results: left out of every content key (rest drape,

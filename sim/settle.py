@@ -208,8 +208,8 @@ class BatchSettler:
         """Change step, iteration and convergence settings without rebuilding the model (not self-contact)."""
         fixed = ("self_contact", "tile_solve", "shared_topology", "deterministic", "origin")
         if any(getattr(settings, k) != getattr(self.settings, k) for k in fixed):
-            raise ValueError("self-contact, tile solve, shared topology, deterministic mode and the origin are fixed when the solver is "
-                             "built; make a new BatchSettler")
+            raise ValueError("self-contact, tile solve, shared topology, deterministic mode and the origin are fixed "
+                             "when the solver is built; make a new BatchSettler")
         _check_carry(settings, self.skin_joint is not None)
         self.settings = settings
         self.solver.iterations = settings.iterations
@@ -371,42 +371,45 @@ class BatchSettler:
         gpu_s = 0.0
         t0 = time.perf_counter()
         self._load(feed, slots, np.arange(self.num_worlds))
-        while done_count < n:
-            frame += 1
-            self._timer.begin()
-            self._frame()
-            self._timer.finish()
-            self.check_contact_capacity()  # the frame's first read-back: the host waits for the frame here
-            gpu_s += self._timer.seconds()
-            busy = slots.pose >= 0
-            busy_world_frames += int(busy.sum())
-            slots.last_max[busy] = self.max_disp.numpy()[busy]
-            above = self.above_tol.numpy()
-            strict = self.above_strict.numpy() if self.settings.strict_tolerance_cm < self.settings.tolerance_cm \
-                else above
-            start_polish, advance, converged_now = slots.step(
-                busy, above, self.meter.above_tol.numpy(), self.meter.log_sum.numpy() / self.scene.particles_per_world,
-                strict)
-            if start_polish.any() or advance.any():
-                if advance.any():
-                    self.stage_end.assign(slots.stage_end)
-                self.solver.polish.assign(slots.unbiased())
-            nonfin = self.non_finite.numpy() > 0
-            slots.watch_energy(busy, self.kinetic.numpy())
-            failure = self._failure_verdicts(busy, nonfin, self.max_strain.numpy(), slots.last_max, slots.rise,
-                                             converged_now, slots.frames, slots.history)
-            finished = np.flatnonzero(busy & (converged_now | (failure != "")))
-            if len(finished):
-                for r in self._harvest(slots, finished, nonfin, failure):
-                    results[r.index] = r
-                    done_count += 1
-                    if on_done is not None:
-                        on_done(r)
-                self._load(feed, slots, finished)
-            if on_frame is not None:
-                on_frame(frame, done_count)
-        wp.synchronize_device(self.device)
-        self.stats += StreamStats(frame, frame * self.num_worlds, busy_world_frames, time.perf_counter() - t0, gpu_s)
+        try:
+            while done_count < n:
+                frame += 1
+                self._timer.begin()
+                self._frame()
+                self._timer.finish()
+                self.check_contact_capacity()  # the frame's first read-back: the host waits for the frame here
+                gpu_s += self._timer.seconds()
+                busy = slots.pose >= 0
+                busy_world_frames += int(busy.sum())
+                slots.last_max[busy] = self.max_disp.numpy()[busy]
+                above = self.above_tol.numpy()
+                s = self.settings
+                strict = self.above_strict.numpy() if s.strict_tolerance_cm < s.tolerance_cm else above
+                log_res = self.meter.log_sum.numpy() / self.scene.particles_per_world
+                start_polish, advance, converged_now = slots.step(busy, above, self.meter.above_tol.numpy(), log_res,
+                                                                  strict)
+                if start_polish.any() or advance.any():
+                    if advance.any():
+                        self.stage_end.assign(slots.stage_end)
+                    self.solver.polish.assign(slots.unbiased())
+                nonfin = self.non_finite.numpy() > 0
+                slots.watch_energy(busy, self.kinetic.numpy())
+                failure = self._failure_verdicts(busy, nonfin, self.max_strain.numpy(), slots.last_max, slots.rise,
+                                                 converged_now, slots.frames, slots.history)
+                finished = np.flatnonzero(busy & (converged_now | (failure != "")))
+                if len(finished):
+                    for r in self._harvest(slots, finished, nonfin, failure):
+                        results[r.index] = r
+                        done_count += 1
+                        if on_done is not None:
+                            on_done(r)
+                    self._load(feed, slots, finished)
+                if on_frame is not None:
+                    on_frame(frame, done_count)
+            wp.synchronize_device(self.device)
+        finally:  # a stream stopped early (Ctrl-C, a capacity error) still counts the frames it ran
+            self.stats += StreamStats(frame, frame * self.num_worlds, busy_world_frames, time.perf_counter() - t0,
+                                      gpu_s)
         return results  # type: ignore[return-value]
 
     def _harvest(self, slots: "_WorldSlots", finished: np.ndarray, nonfin: np.ndarray,

@@ -53,6 +53,15 @@ class StreamStats:
                 f"a pose; {ms:.1f} ms a frame{gpu}")
 
 
+class InterruptedStream(KeyboardInterrupt):
+    """A settle stream stopped by Ctrl-C or SIGINT, with the counters of the frames it ran: a run cut short
+    records no rate in its cache, but its stream line still says where its frames went."""
+
+    def __init__(self, stats: StreamStats):
+        super().__init__()
+        self.stats = stats
+
+
 class FrameTimer:
     """GPU time of each frame, from a pair of CUDA events around it; does nothing on the CPU. Read after the
     host has synchronised with the frame (the settle reads its verdicts back every frame), so it adds no wait."""

@@ -39,9 +39,11 @@ def test_the_capsule_kernel_finds_newtons_contacts(character, tiny):
     given contacts, a wrong margin, or a record field left unwritten."""
     from pipeline.bench.scaling import run_frames
 
-    settler = BatchSettler(tiny.vertices, tiny.faces, character, 3, ClothMaterial(), ContactSettings(),
-                           SettleSettings(**BUSY), "cpu")
-    assert unsupported(settler.model) == "" and settler.collider is settler.pipeline  # off by default
+    settler = BatchSettler(tiny.vertices, tiny.faces, character, 3, ClothMaterial(),
+                           ContactSettings(capsule_kernel=False), SettleSettings(**BUSY), "cpu")
+    assert unsupported(settler.model) == "" and settler.collider is settler.pipeline  # Newton's, as asked
+    assert isinstance(BatchSettler(tiny.vertices, tiny.faces, character, 1, ClothMaterial(), ContactSettings(),
+                                   SettleSettings(**BUSY), "cpu").collider, CapsuleContacts)  # the default
     run_frames(settler, tiny.rest, _three_poses(character), 4)
     nv = settler.scene.particles_per_world
     settler._set_flags(np.array([True, False, True]))  # world 1 frozen

@@ -259,3 +259,23 @@ def test_a_stream_retries_all_its_failed_poses_in_one_settle(character, tiny, mo
     assert sorted(written) == [0, 1, 2]
     # each was written after its retry, with the retry's record
     assert [(out.ladder, list(out.status["attempts"])) for out in sunk] == [(["substeps"] * 3, [2, 2, 2])]
+
+
+def test_an_interrupted_stream_still_says_where_its_frames_went(character, tiny):
+    """Ctrl-C in a stream (here at the first finished pose) ends as an InterruptedStream, still a KeyboardInterrupt
+    for the CLI, holding the frames it ran: the summary's stream line of a run cut short. Fails if the counters of
+    the frames before the stop are lost, or left in the settler for the next stream."""
+    from sim.stream_stats import InterruptedStream
+
+    worker = PoseSettler(_job(character, tiny, worlds=2))
+    q = np.repeat(np.array(character.bind_rotations, copy=True)[None], 3, axis=0)
+
+    def stop(_n):
+        raise KeyboardInterrupt
+
+    with pytest.raises(InterruptedStream) as caught:
+        worker.stream(np.arange(3), q, stop, lambda out: None)
+    assert isinstance(caught.value, KeyboardInterrupt)
+    stats = caught.value.stats
+    assert stats.frames > 10 and stats.world_frames == 2 * stats.frames and stats.busy_world_frames == 2 * stats.frames
+    assert worker.settler.stats.frames == 0

@@ -28,7 +28,7 @@ from sim.sim_mesh import DeliveredMesh, carried_rest_drape
 from sim.scene import contact_result_keys
 from sim.settle import ContactCapacityError
 from sim.skinning import SkinWeights, compute_skin_weights
-from sim.stream_stats import StreamStats
+from sim.stream_stats import InterruptedStream, StreamStats
 from sim.warm_start import StartPredictor
 
 from pipeline.caches.hdf5 import (SCHEMA_VERSION, CacheError, CacheReader, CacheWriter, SimulationMesh,
@@ -499,7 +499,11 @@ def _settle_sets(writer: CacheWriter, sets: dict[str, PoseSet], job: SettleJob, 
 
         stats = StreamStats()
         if job.settings.start != "predicted":
-            stats += settle_poses(job, batches, plan.workers, plan.continuous, bar.update, write)
+            try:
+                stats += settle_poses(job, batches, plan.workers, plan.continuous, bar.update, write)
+            except InterruptedStream as stop:  # the cache records no rate for a run cut short; the line says
+                bar.write(f"main settle until interrupted: {stop.stats.describe()}", file=out)
+                raise
         else:
             # the seed poses by the transition first; every other pose from the regression fitted on them
             seeds = job.settings.predict_from
