@@ -444,8 +444,9 @@ class PoseSettler:
                     starts, start_rot, coarse = self._starts(rotations[b0:b0 + block])
                     shift = (lambda r, b0=b0, coarse=coarse: on_done(dataclasses.replace(
                         r, index=r.index + b0, coarse_frames=int(coarse[r.index]))))
+                    # the finished poses are written (sink) while the GPU runs the next frame
                     self.settler.run_stream(starts, rotations[b0:b0 + block], start_rot, on_frame=on_frame,
-                                            on_done=shift)
+                                            on_done=shift, overlap_on_frame=True)
                 if pending:
                     submit()
                 hand_over(block=True)

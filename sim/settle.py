@@ -353,11 +353,14 @@ class BatchSettler:
     def run_stream(self, start_positions: np.ndarray, target_rotations: np.ndarray,
                    start_rotations: np.ndarray | None = None,
                    on_done: Callable[[PoseResult], None] | None = None,
-                   on_frame: Callable[[int, int], None] | None = None) -> list[PoseResult]:
+                   on_frame: Callable[[int, int], None] | None = None,
+                   overlap_on_frame: bool = False) -> list[PoseResult]:
         """Settle every pose of `target_rotations` (N, J, 4), refilling worlds as they finish.
 
         start_positions: (V, 3) shared, or (N, V, 3) per pose; start_rotations: None (the bind pose), (J, 4) or
         (N, J, 4). `on_done` gets each result as it finishes, `on_frame(frame, poses_done)` after every frame.
+        `overlap_on_frame`: call it once the next frame is launched, so that host work which does not touch the
+        settler (writing finished poses) runs while the GPU computes, not between frames.
         Returns the results in input order.
         """
         n = len(target_rotations)
@@ -371,12 +374,16 @@ class BatchSettler:
         gpu_s = 0.0
         t0 = time.perf_counter()
         self._load(feed, slots, np.arange(self.num_worlds))
+        late = None  # overlap_on_frame: the last frame's (frame, poses done), for on_frame once the next is launched
         try:
             while done_count < n:
                 frame += 1
                 self._timer.begin()
                 self._frame()
                 self._timer.finish()
+                if late is not None:
+                    on_frame(*late)
+                    late = None
                 self.check_contact_capacity()  # the frame's first read-back: the host waits for the frame here
                 gpu_s += self._timer.seconds()
                 busy = slots.pose >= 0
@@ -405,7 +412,12 @@ class BatchSettler:
                             on_done(r)
                     self._load(feed, slots, finished)
                 if on_frame is not None:
-                    on_frame(frame, done_count)
+                    if overlap_on_frame:
+                        late = (frame, done_count)
+                    else:
+                        on_frame(frame, done_count)
+            if late is not None:
+                on_frame(*late)
             wp.synchronize_device(self.device)
         finally:  # a stream stopped early (Ctrl-C, a capacity error) still counts the frames it ran
             self.stats += StreamStats(frame, frame * self.num_worlds, busy_world_frames, time.perf_counter() - t0,

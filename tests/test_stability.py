@@ -279,3 +279,33 @@ def test_an_interrupted_stream_still_says_where_its_frames_went(character, tiny)
     stats = caught.value.stats
     assert stats.frames > 10 and stats.world_frames == 2 * stats.frames and stats.busy_world_frames == 2 * stats.frames
     assert worker.settler.stats.frames == 0
+
+
+def test_on_frame_can_run_while_the_next_frame_computes(character, tiny):
+    """`overlap_on_frame` (the stream's writes of finished poses): on_frame(k) comes once frame k + 1 is launched
+    (the last one after the loop), with the same arguments in the same order, and the settle ends on the same
+    positions. Fails if a call is dropped, doubled or made before the next launch."""
+    from sim.settle import BatchSettler
+
+    s = dataclasses.replace(FAST, max_frames=60)
+    q = np.repeat(np.array(character.bind_rotations, copy=True)[None], 3, axis=0)
+    q[1, JOINT_INDEX["left_shoulder"]] = rot.from_rotvec([0.0, 0.0, -0.3])
+    runs = {}
+    for overlap in (False, True):
+        settler = BatchSettler(tiny.vertices, tiny.faces, character, 2, ClothMaterial(), ContactSettings(), s, "cpu")
+        launched, calls, real_frame = [0], [], settler._frame
+
+        def counting_frame(real_frame=real_frame, launched=launched):
+            launched[0] += 1
+            real_frame()
+
+        settler._frame = counting_frame
+        res = settler.run_stream(tiny.rest, q, on_frame=lambda f, d, calls=calls, launched=launched:
+                                 calls.append((f, d, launched[0])), overlap_on_frame=overlap)
+        runs[overlap] = (np.stack([r.positions for r in res]), calls)
+    (plain_pos, plain_calls), (late_pos, late_calls) = runs[False], runs[True]
+    assert np.array_equal(plain_pos, late_pos)
+    assert [c[:2] for c in plain_calls] == [c[:2] for c in late_calls]
+    assert all(launched == f for f, _d, launched in plain_calls)
+    last = late_calls[-1][0]
+    assert all(launched == min(f + 1, last) for f, _d, launched in late_calls)
