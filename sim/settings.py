@@ -157,11 +157,10 @@ class Balance:
     # frames (0: off). On the full shirt the residual reaches its floor before the world is still, and the 60 capped
     # frames moved the garment 0.1-0.25 mm (CPU trace, scripts/probes/polish_trace_probe.py) at a third of its frames
     polish_stall_frames: int = 10
-    # the stillness those two exits wait for (cm a frame; 0, or tolerance_cm or more: tolerance_cm, the same test as
-    # the balanced exit's): a world that is not balanced ends on
-    # the stall test or the polish cap only once it is this still, so a looser tolerance_cm ends the balanced
-    # worlds sooner without stopping an unbalanced one that is still creeping toward its balance
-    # 0.02: at 0.05 for both exits 2 of 128 H100 poses ended unbalanced on the stall test while still creeping
+    # the stillness those two exits wait for (cm a frame; 0, or tolerance_cm or more: tolerance_cm, the balanced
+    # exit's test): a world that is not balanced ends on the stall test or the polish cap only once it is this
+    # still, so a looser tolerance_cm ends the balanced worlds sooner without stopping an unbalanced one that still
+    # creeps toward its balance. 0.02: at 0.05 for both exits 2 of 128 H100 poses ended unbalanced that way
     stall_tolerance_cm: float = 0.02
 
 

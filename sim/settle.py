@@ -148,8 +148,7 @@ class BatchSettler:
                                      integrate_with_external_rigid_solver=True,
                                      particle_enable_tile_solve=settings.tile_solve,
                                      chebyshev_rho=settings.chebyshev_rho,
-                                     deterministic=(wp.DeterministicMode.RUN_TO_RUN if settings.deterministic
-                                                    else wp.DeterministicMode.NOT_GUARANTEED), **kw)
+                                     deterministic=determinism.mode(settings.deterministic), **kw)
         if settings.shared_topology:
             from .shared_topology import install
 
@@ -391,7 +390,7 @@ class BatchSettler:
                 slots.last_max[busy] = self.max_disp.numpy()[busy]
                 above = self.above_tol.numpy()
                 s = self.settings
-                strict = self.above_strict.numpy() if s.strict_tolerance_cm < s.tolerance_cm else above
+                strict = self.above_strict.numpy() if s.strict_tolerance_cm < s.tolerance_cm else None
                 log_res = self.meter.log_sum.numpy() / self.scene.particles_per_world
                 start_polish, advance, converged_now = slots.step(busy, above, self.meter.above_tol.numpy(), log_res,
                                                                   strict)

@@ -25,6 +25,24 @@ def _three_poses(character) -> np.ndarray:
     return q
 
 
+def launched_kernels(monkeypatch, run) -> list[str]:
+    """The keys of the kernels `run()` launches, in order (wp.launch spied on for the call)."""
+    import warp as wp
+
+    real_launch, keys = wp.launch, []
+
+    def spy(*args, **kwargs):
+        keys.append((kwargs.get("kernel") or args[0]).key)
+        return real_launch(*args, **kwargs)
+
+    monkeypatch.setattr(wp, "launch", spy)
+    try:
+        run()
+    finally:
+        monkeypatch.setattr(wp, "launch", real_launch)
+    return keys
+
+
 def _records(contacts) -> dict[str, np.ndarray]:
     n = int(contacts.soft_contact_count.numpy()[0])
     out = {k: getattr(contacts, k).numpy()[:n] for k in FIELDS}
@@ -69,24 +87,13 @@ def test_a_settle_on_the_capsule_kernel_ends_where_newtons_does(character, tiny,
     """`contact.capsule_kernel` through the settle (every substep's contacts and the residual's): three worlds
     six frames in end on Newton's positions to the bit, with the same peak contact count; the kernel ran every
     collide and Newton's contact kernel none (the launch record)."""
-    import warp as wp
-
     from pipeline.bench.scaling import run_frames
 
-    real_launch = wp.launch
     ends, peaks, launched = {}, {}, {}
     for on in (False, True):
         settler = BatchSettler(tiny.vertices, tiny.faces, character, 3, ClothMaterial(),
                                ContactSettings(capsule_kernel=on), SettleSettings(**BUSY), "cpu")
-        keys = []
-
-        def spy(*args, **kwargs):
-            keys.append((kwargs.get("kernel") or args[0]).key)
-            return real_launch(*args, **kwargs)
-
-        monkeypatch.setattr(wp, "launch", spy)
-        run_frames(settler, tiny.rest, _three_poses(character), 6)
-        monkeypatch.setattr(wp, "launch", real_launch)
+        keys = launched_kernels(monkeypatch, lambda s=settler: run_frames(s, tiny.rest, _three_poses(character), 6))
         ends[on], peaks[on], launched[on] = (settler.state_in.particle_q.numpy(), settler.check_contact_capacity(),
                                              keys)
     ours = capsule_soft_contacts.key

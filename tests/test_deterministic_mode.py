@@ -26,23 +26,14 @@ def test_the_deterministic_mode_gathers_the_contact_forces_and_ends_where_the_de
     import sim.kernels
     from pipeline.bench.scaling import run_frames
     from sim.newton_compat import soft_contact_module
-    from tests.test_capsule_contacts import _three_poses
+    from tests.test_capsule_contacts import _three_poses, launched_kernels
 
-    real_launch = wp.launch
     ends, launched, modes = {}, {}, {}
     for det, capsule in ((False, False), (True, False), (True, True)):
         settler = BatchSettler(tiny.vertices, tiny.faces, character, 3, ClothMaterial(),
                                ContactSettings(capsule_kernel=capsule), SettleSettings(deterministic=det, **BUSY),
                                "cpu")
-        keys = []
-
-        def spy(*args, **kwargs):
-            keys.append((kwargs.get("kernel") or args[0]).key)
-            return real_launch(*args, **kwargs)
-
-        monkeypatch.setattr(wp, "launch", spy)
-        run_frames(settler, tiny.rest, _three_poses(character), 6)
-        monkeypatch.setattr(wp, "launch", real_launch)
+        keys = launched_kernels(monkeypatch, lambda s=settler: run_frames(s, tiny.rest, _three_poses(character), 6))
         assert settler.check_contact_capacity() > 50  # the cloth is on the body: the contacts matter
         ends[det, capsule], launched[det, capsule] = settler.state_in.particle_q.numpy(), keys
         modes[det, capsule] = [wp.get_module_options(m)["deterministic"] for m in (sim.kernels, soft_contact_module)]
