@@ -100,3 +100,28 @@ def build_batched_scene(vertices: np.ndarray, faces: np.ndarray, character: Char
             and np.array_equal(bstart[:num_worlds], np.arange(num_worlds) * nb)):
         raise RuntimeError("newton laid out replicated worlds in an unexpected order")
     return BatchedScene(model, num_worlds, nv, nb, body_of_joint, proxy_indices, device)
+
+
+def interleave_color_groups(model, particles_per_world: int) -> None:
+    """Order each colour's particles vertex by vertex, the worlds of one vertex side by side (`settle.interleave_worlds`).
+
+    Newton's replicate lists a colour world after world, so a warp of the elasticity sweep holds 32 different
+    vertices of one world: different loop counts (4-8 triangles, 6-12 bending edges) and 32 topology reads. Every
+    world has the template's colour classes, but replicate hands them to the launches in a load-balancing order that
+    varies by world, so a vertex sits in a given launch in about 1 world of 5 (51 of 256). Ordered by (vertex,
+    world), a warp then holds 1.6 vertices on average instead of 32: nearly the same loops, and with
+    `settle.shared_topology` one or two topology reads for the warp. A colour is the same set either way and its
+    particles are independent within the launch (each writes only its own displacement), so the results are the
+    same to the bit; only the launch order changes (tests/test_interleave.py)."""
+    model.particle_color_groups = interleaved_groups(model.particle_color_groups, particles_per_world)
+
+
+def interleaved_groups(groups: list, particles_per_world: int) -> list:
+    """Each colour's particle ids (wp.array, int32) sorted by vertex, then world: interleave_color_groups' order."""
+    nv = int(particles_per_world)
+    out = []
+    for g in groups:
+        ids = g.numpy().astype(np.int64)
+        order = np.lexsort((ids // nv, ids % nv))  # by vertex, then world
+        out.append(wp.array(ids[order].astype(np.int32), dtype=wp.int32, device=g.device))
+    return out

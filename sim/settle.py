@@ -28,7 +28,7 @@ from .character import Character
 from .equilibrium import ResidualMeter
 from .newton_compat import size_body_contact_state
 from .quasistatic import QuasiStaticVBD
-from .scene import BatchedScene, build_batched_scene
+from .scene import BatchedScene, build_batched_scene, interleave_color_groups
 from .settings import ClothMaterial, ContactSettings, SettleSettings  # noqa: F401  (re-exported)
 from .skinning import SkinWeights
 from .stream_stats import FrameTimer, StreamStats
@@ -123,6 +123,8 @@ class BatchSettler:
                                                        proxy_indices)
         model = self.scene.model
         self.model = model
+        if settings.interleave_worlds:
+            interleave_color_groups(model, self.scene.particles_per_world)
         capacity = soft_contact_capacity(contact, model.particle_count)
         self.pipeline = newton.CollisionPipeline(model, soft_contact_gap=contact.gap, soft_contact_max=capacity,
                                                  include_static_kinematic_pairs=False, verify_buffers=False)
@@ -205,10 +207,10 @@ class BatchSettler:
 
     def configure(self, settings: SettleSettings) -> None:
         """Change step, iteration and convergence settings without rebuilding the model (not self-contact)."""
-        fixed = ("self_contact", "tile_solve", "shared_topology", "deterministic", "origin")
+        fixed = ("self_contact", "tile_solve", "shared_topology", "deterministic", "origin", "interleave_worlds")
         if any(getattr(settings, k) != getattr(self.settings, k) for k in fixed):
-            raise ValueError("self-contact, tile solve, shared topology, deterministic mode and the origin are fixed "
-                             "when the solver is built; make a new BatchSettler")
+            raise ValueError("self-contact, tile solve, shared topology, deterministic mode, the colour order and the "
+                             "origin are fixed when the solver is built; make a new BatchSettler")
         _check_carry(settings, self.skin_joint is not None)
         self.settings = settings
         self.solver.iterations = settings.iterations

@@ -11,7 +11,8 @@ offset. It launches both over the same solver state (a settler a few frames into
 - how far apart their displacements are (they must agree to float round-off: the same path);
 - ms per VBD iteration (every colour once) for each, and the ratio.
 Plain = one thread per vertex (Newton's `solve_elasticity`, also on the CPU); tiled = 16 lanes per vertex, two
-vertices per warp (Newton's default on CUDA). A probe: the solver is not changed."""
+vertices per warp (Newton's default on CUDA); ", interleaved" = the plain kernels over each colour ordered by vertex,
+then world (`settle.interleave_worlds`: a warp runs ~1.6 vertices instead of 32). A probe: the solver is not changed."""
 
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ from pipeline.dataset.inputs import load_authored_garment  # noqa: E402
 from sim.character import Character  # noqa: E402
 from sim.garment import remesh_isotropic  # noqa: E402
 from sim.newton_compat import vbd_kernels as vbd  # noqa: E402
+from sim.scene import interleaved_groups  # noqa: E402
 from sim.settle import BatchSettler  # noqa: E402
 from sim.shared_topology import (LANES, check_shared_layout, make_plain_kernel, make_tiled_kernel,  # noqa: E402
                                  sweep_inputs)
@@ -47,6 +49,8 @@ class Launches:
         self.worlds = self.settler.num_worlds
         self.out = wp.zeros(m.particle_count, dtype=wp.vec3, device=m.device)
         self.groups = list(m.particle_color_groups)  # Newton's own colouring and order: the same iteration
+        # settle.interleave_worlds: the same particles a colour, by vertex then world (a warp: ~1.6 vertices)
+        self.mixed = interleaved_groups(self.groups, self.nv)
         check_shared_layout(m, s.particle_adjacency, self.nv)
         self.kernels = {"newton plain": vbd.solve_elasticity, "shared plain": make_plain_kernel(self.nv),
                         "newton tiled": getattr(s, "_tiled_elasticity_kernel", None)}
@@ -59,7 +63,9 @@ class Launches:
 
     def run(self, kind: str) -> None:
         self.out.zero_()
-        for g in self.groups:
+        mixed = kind.endswith(", interleaved")
+        kind = kind.removesuffix(", interleaved")
+        for g in self.mixed if mixed else self.groups:
             n = int(g.shape[0])
             if kind.endswith("plain"):
                 wp.launch(self.kernels[kind], dim=n, inputs=[self.dt, g, *self.inputs], outputs=[self.out],
@@ -116,14 +122,16 @@ def main() -> None:
     a = probe_arguments(__doc__)
     cuda = a.device.startswith("cuda")
     kinds = ["newton plain", "shared plain"] + (["newton tiled", "shared tiled"] if cuda else [])
+    kinds += ["newton plain, interleaved", "shared plain, interleaved"]
     for setup, settler in busy_settlers(a.device, a.edge_cm, [int(x) for x in a.worlds.split(",")], a.frames):
         w, settings = settler.num_worlds, settler.settings
         if w == int(a.worlds.split(",")[0]):
             print(f"{len(setup.vertices)} vertices, {len(setup.faces)} triangles, device "
                   f"{wp.get_device(a.device).name}")
             print("| worlds | " + " | ".join(f"{k} ms/it" for k in kinds) + " | plain ratio | tiled ratio | "
-                  "max diff plain | max diff tiled | displacement scale |")
-            print("| --- " * (len(kinds) + 6) + "|")
+                  "max diff plain | max diff tiled | displacement scale | interleaved ratio (shared plain) | "
+                  "max diff interleaved |")
+            print("| --- " * (len(kinds) + 8) + "|")
         launches = Launches(settler, 1.0 / (settings.fps * settings.substeps))
         res = {k: launches.result(k) for k in kinds}
         ms = {k: launches.ms(k, a.reps) for k in kinds}
@@ -133,7 +141,9 @@ def main() -> None:
             if cuda else ("-", "-")
         print(f"| {w} | " + " | ".join(f"{ms[k]:.3f}" for k in kinds)
               + f" | {ms['newton plain'] / ms['shared plain']:.2f}x | {tiled[0]} | "
-              f"{diff('newton plain', 'shared plain'):.3g} | {tiled[1]} | {scale:.3g} |", flush=True)
+              f"{diff('newton plain', 'shared plain'):.3g} | {tiled[1]} | {scale:.3g} | "
+              f"{ms['shared plain'] / ms['shared plain, interleaved']:.2f}x | "
+              f"{diff('shared plain', 'shared plain, interleaved'):.3g} |", flush=True)
         del launches
 
 
