@@ -126,8 +126,9 @@ production_run() {  # the default dataset for PROD_S seconds (SIGINT: the cache 
 python3 -m pipeline walk --out /tmp/walk.npz > /dev/null 2>&1
 python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/knn.log" 2>&1
 echo "production start $(date -u +%T)" >> "$RES/stages.txt"
+prod_over=(); for kv in ${PROD_SET:-}; do prod_over+=(--set "$kv"); done  # PROD_SET: "key=value ..." edits
 timeout -s INT "${PROD_S:-300}" python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --no-usd \
-  --batch "${BATCH:-1024}" --out /tmp/prod > "$RES/production.log" 2>&1
+  --batch "${BATCH:-1024}" "${prod_over[@]}" --out /tmp/prod > "$RES/production.log" 2>&1
 rc=$?; echo "production end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 summarize_cache /tmp/prod >> "$RES/production.log" 2>&1
 }
