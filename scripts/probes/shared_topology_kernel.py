@@ -92,7 +92,7 @@ def world_minor_view(a: wp.array, worlds: int, nv: int) -> wp.array:
 class Launches:
     """One VBD iteration's elasticity launches (every colour once) for each kernel, over one settler's state."""
 
-    def __init__(self, settler: BatchSettler, dt: float):
+    def __init__(self, settler: BatchSettler, dt: float, tiled: bool):
         self.settler, self.dt = settler, dt
         m, s = self.settler.model, self.settler.solver
         self.nv = self.settler.scene.particles_per_world
@@ -102,9 +102,9 @@ class Launches:
         # settle.interleave_worlds: the same particles a colour, by vertex then world (a warp: ~1.6 vertices)
         self.mixed = interleaved_groups(self.groups, self.nv)
         check_shared_layout(m, s.particle_adjacency, self.nv)
-        self.kernels = {"newton plain": vbd.solve_elasticity, "shared plain": make_plain_kernel(self.nv),
-                        "newton tiled": getattr(s, "_tiled_elasticity_kernel", None)}
-        if self.kernels["newton tiled"] is not None:
+        self.kernels = {"newton plain": vbd.solve_elasticity, "shared plain": make_plain_kernel(self.nv)}
+        if tiled:  # the solver was built with settle.tile_solve: Newton's tiled kernel is its own
+            self.kernels["newton tiled"] = s._tiled_elasticity_kernel
             self.kernels["shared tiled"] = make_tiled_kernel(self.nv)
         self.kernels["world-minor plain"] = make_world_minor_kernel(self.nv)
         for k in ("shared plain", "shared tiled", "world-minor plain"):
@@ -141,7 +141,7 @@ class Launches:
         return 1000.0 * (time.perf_counter() - t0) / reps
 
 
-def busy_settlers(device: str, edge_cm: float, worlds: list[int], frames: int):
+def busy_settlers(device: str, edge_cm: float, worlds: list[int], frames: int, tiled: bool = False):
     """(setup, settler) for each world count: the default settle of the benchmark poses (the shirt, or its remesh
     at `edge_cm`), `frames` frames in and never finishing, graph off: the state the kernel probes time."""
     cfg = load_config(None, [("run.device", device)])
@@ -152,7 +152,8 @@ def busy_settlers(device: str, edge_cm: float, worlds: list[int], frames: int):
     poses, _ = benchmark_poses(cfg, ch)
     setup = make_setup(cfg, ch, "probe", g, poses, device)
     for w in worlds:
-        settings = dataclasses.replace(cfg.settle, max_frames=10**6, tolerance_cm=1e-9, use_cuda_graph=False)
+        settings = dataclasses.replace(cfg.settle, max_frames=10**6, tolerance_cm=1e-9, use_cuda_graph=False,
+                                       tile_solve=tiled, shared_topology=False)  # Newton's own tiled kernel
         settler = BatchSettler(setup.vertices, setup.faces, ch, w, cfg.material, cfg.contact, settings, device,
                                setup.proxies, setup.skin)
         run_frames(settler, setup.drape, poses[np.arange(w) % len(poses)], frames)
@@ -176,7 +177,8 @@ def main() -> None:
     cuda = a.device.startswith("cuda")
     kinds = ["newton plain", "shared plain"] + (["newton tiled", "shared tiled"] if cuda else [])
     kinds += ["newton plain, interleaved", "shared plain, interleaved", "world-minor plain, interleaved"]
-    for setup, settler in busy_settlers(a.device, a.edge_cm, [int(x) for x in a.worlds.split(",")], a.frames):
+    for setup, settler in busy_settlers(a.device, a.edge_cm, [int(x) for x in a.worlds.split(",")], a.frames,
+                                        tiled=cuda):
         w, settings = settler.num_worlds, settler.settings
         if w == int(a.worlds.split(",")[0]):
             print(f"{len(setup.vertices)} vertices, {len(setup.faces)} triangles, device "
@@ -185,7 +187,7 @@ def main() -> None:
                   "max diff plain | max diff tiled | displacement scale | interleaved ratio (shared plain) | "
                   "max diff interleaved | world-minor ratio (vs shared plain) | max diff world-minor |")
             print("| --- " * (len(kinds) + 10) + "|")
-        launches = Launches(settler, 1.0 / (settings.fps * settings.substeps))
+        launches = Launches(settler, 1.0 / (settings.fps * settings.substeps), cuda)
         res = {k: launches.result(k) for k in kinds}
         ms = {k: launches.ms(k, a.reps) for k in kinds}
         diff = lambda x, y, res=res: float(np.abs(res[x] - res[y]).max())  # noqa: E731
