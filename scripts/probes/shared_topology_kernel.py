@@ -114,17 +114,19 @@ class Launches:
         self.minor_inputs = [world_minor_view(a, self.worlds, self.nv) for a in self.inputs[:2]] + self.inputs[2:]
 
     def run(self, kind: str) -> None:
+        """kind: a kernel name, then options: ", interleaved" (settle.interleave_worlds' order), ", block N"."""
         self.out.zero_()
-        mixed = kind.endswith(", interleaved")
-        kind = kind.removesuffix(", interleaved")
+        name, *options = kind.split(", ")
+        mixed = "interleaved" in options
+        block = next((int(o.split()[1]) for o in options if o.startswith("block ")), 256)
         for g in self.mixed if mixed else self.groups:
             n = int(g.shape[0])
-            if kind.endswith("plain"):
-                inputs = self.minor_inputs if kind.startswith("world-minor") else self.inputs
-                wp.launch(self.kernels[kind], dim=n, inputs=[self.dt, g, *inputs], outputs=[self.out],
-                          device=self.settler.model.device)
+            if name.endswith("plain"):
+                inputs = self.minor_inputs if name.startswith("world-minor") else self.inputs
+                wp.launch(self.kernels[name], dim=n, inputs=[self.dt, g, *inputs], outputs=[self.out],
+                          block_dim=block, device=self.settler.model.device)
             else:  # as SolverVBD launches its tiled kernel: two particles a block of 2 x 16 lanes
-                wp.launch(self.kernels[kind], dim=(n + 1) // 2 * 2 * LANES, block_dim=2 * LANES,
+                wp.launch(self.kernels[name], dim=(n + 1) // 2 * 2 * LANES, block_dim=2 * LANES,
                           inputs=[self.dt, g, *self.inputs], outputs=[self.out], device=self.settler.model.device)
 
     def result(self, kind: str) -> np.ndarray:
@@ -177,30 +179,27 @@ def main() -> None:
     cuda = a.device.startswith("cuda")
     kinds = ["newton plain", "shared plain"] + (["newton tiled", "shared tiled"] if cuda else [])
     kinds += ["newton plain, interleaved", "shared plain, interleaved", "world-minor plain, interleaved"]
+    kinds += [f"shared plain, interleaved, block {b}" for b in (64, 128)] + ["shared plain, block 128"]
+    # each kernel's results against the one whose math it repeats (0: the same displacements to the bit)
+    reference = {"shared plain": "newton plain", "shared tiled": "newton tiled", "newton tiled": "newton plain"}
     for setup, settler in busy_settlers(a.device, a.edge_cm, [int(x) for x in a.worlds.split(",")], a.frames,
                                         tiled=cuda):
         w, settings = settler.num_worlds, settler.settings
         if w == int(a.worlds.split(",")[0]):
             print(f"{len(setup.vertices)} vertices, {len(setup.faces)} triangles, device "
                   f"{wp.get_device(a.device).name}")
-            print("| worlds | " + " | ".join(f"{k} ms/it" for k in kinds) + " | plain ratio | tiled ratio | "
-                  "max diff plain | max diff tiled | displacement scale | interleaved ratio (shared plain) | "
-                  "max diff interleaved | world-minor ratio (vs shared plain) | max diff world-minor |")
-            print("| --- " * (len(kinds) + 10) + "|")
+            print("| worlds | kernel | ms / VBD iteration | speed vs shared plain | max diff | from |")
+            print("| --- | --- | --- | --- | --- | --- |")
         launches = Launches(settler, 1.0 / (settings.fps * settings.substeps), cuda)
         res = {k: launches.result(k) for k in kinds}
         ms = {k: launches.ms(k, a.reps) for k in kinds}
-        diff = lambda x, y, res=res: float(np.abs(res[x] - res[y]).max())  # noqa: E731
         scale = float(np.abs(res["newton plain"]).max())
-        tiled = (f"{ms['newton tiled'] / ms['shared tiled']:.2f}x", f"{diff('newton tiled', 'shared tiled'):.3g}") \
-            if cuda else ("-", "-")
-        print(f"| {w} | " + " | ".join(f"{ms[k]:.3f}" for k in kinds)
-              + f" | {ms['newton plain'] / ms['shared plain']:.2f}x | {tiled[0]} | "
-              f"{diff('newton plain', 'shared plain'):.3g} | {tiled[1]} | {scale:.3g} | "
-              f"{ms['shared plain'] / ms['shared plain, interleaved']:.2f}x | "
-              f"{diff('shared plain', 'shared plain, interleaved'):.3g} | "
-              f"{ms['shared plain'] / ms['world-minor plain, interleaved']:.2f}x | "
-              f"{diff('shared plain', 'world-minor plain, interleaved'):.3g} |", flush=True)
+        for k in kinds:
+            ref = reference.get(k, "shared plain")
+            apart = "-" if k == "newton plain" else f"{float(np.abs(res[k] - res[ref]).max()):.3g}"
+            print(f"| {w} | {k} | {ms[k]:.3f} | {ms['shared plain'] / ms[k]:.2f}x | {apart} | "
+                  f"{'-' if k == 'newton plain' else ref} |", flush=True)
+        print(f"(worlds {w}: displacement scale {scale:.3g} cm)", flush=True)
         del launches
 
 
