@@ -376,16 +376,28 @@ class BatchSettler:
         t0 = time.perf_counter()
         self._load(feed, slots, np.arange(self.num_worlds))
         late = None  # overlap_on_frame: the last frame's (frame, poses done), for on_frame once the next is launched
+        spent = dict.fromkeys(StreamStats.PHASES, 0.0)  # the loop's wall time by phase (StreamStats)
+        clock = time.perf_counter
+
+        def lap(phase: str, since: float) -> float:
+            now = clock()
+            spent[phase] += now - since
+            return now
+
         try:
             while done_count < n:
                 frame += 1
+                t = clock()
                 self._timer.begin()
                 self._frame()
                 self._timer.finish()
+                t = lap("launch", t)
                 if late is not None:
                     on_frame(*late)
                     late = None
+                    t = lap("handover", t)
                 self.check_contact_capacity()  # the frame's first read-back: the host waits for the frame here
+                t = lap("wait", t)
                 gpu_s += self._timer.seconds()
                 busy = slots.pose >= 0
                 busy_world_frames += int(busy.sum())
@@ -405,24 +417,28 @@ class BatchSettler:
                 failure = self._failure_verdicts(busy, nonfin, self.max_strain.numpy(), slots.last_max, slots.rise,
                                                  converged_now, slots.frames, slots.history)
                 finished = np.flatnonzero(busy & (converged_now | (failure != "")))
+                t = lap("verdicts", t)
                 if len(finished):
                     for r in self._harvest(slots, finished, nonfin, failure):
                         results[r.index] = r
                         done_count += 1
                         if on_done is not None:
                             on_done(r)
+                    t = lap("harvest", t)
                     self._load(feed, slots, finished)
+                    t = lap("refill", t)
                 if on_frame is not None:
                     if overlap_on_frame:
                         late = (frame, done_count)
                     else:
                         on_frame(frame, done_count)
+                        t = lap("handover", t)
             if late is not None:
                 on_frame(*late)
             wp.synchronize_device(self.device)
         finally:  # a stream stopped early (Ctrl-C, a capacity error) still counts the frames it ran
             self.stats += StreamStats(frame, frame * self.num_worlds, busy_world_frames, time.perf_counter() - t0,
-                                      gpu_s)
+                                      gpu_s, **{f"{k}_s": v for k, v in spent.items()})
         return results  # type: ignore[return-value]
 
     def _harvest(self, slots: "_WorldSlots", finished: np.ndarray, nonfin: np.ndarray,

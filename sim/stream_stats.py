@@ -19,6 +19,16 @@ class StreamStats:
     busy_world_frames: int = 0  # the world-frames that held a pose
     wall_s: float = 0.0  # the stream's wall time, loading and harvesting included
     gpu_s: float = 0.0  # the frames' GPU time, from CUDA events around each frame (0 on the CPU)
+    # the host's part of the wall time, by phase of the frame loop (on the CPU `launch` runs the frame itself;
+    # on a GPU every phase but `wait` and the overlapped hand-over leaves the GPU idle)
+    launch_s: float = 0.0  # the frame's launch (a CUDA graph, or every kernel of the frame)
+    wait_s: float = 0.0  # waiting for the frame to finish (the first read-back)
+    verdicts_s: float = 0.0  # the per-world read-backs and the state machine's verdicts
+    harvest_s: float = 0.0  # finished worlds read back and handed to post-processing
+    refill_s: float = 0.0  # the next poses loaded into the finished worlds
+    handover_s: float = 0.0  # on_frame: the cache writes (during the next frame when overlapped)
+
+    PHASES = ("launch", "wait", "verdicts", "harvest", "refill", "handover")
 
     def __add__(self, other: StreamStats | None) -> StreamStats:
         if other is None:
@@ -38,8 +48,9 @@ class StreamStats:
         """The stats a cache recorded (`as_attrs`), None where it recorded none; each as its field's type."""
         if "stream_frames" not in attrs:
             return None
-        zero = StreamStats()
-        return StreamStats(*(type(getattr(zero, f.name))(attrs[f"stream_{f.name}"]) for f in fields(zero)))
+        zero = StreamStats()  # a cache written before a counter existed records none of it: 0
+        return StreamStats(*(type(getattr(zero, f.name))(attrs.get(f"stream_{f.name}", getattr(zero, f.name)))
+                             for f in fields(zero)))
 
     def describe(self) -> str:
         """One line: frames, occupancy, ms a frame and the GPU's part of it."""
@@ -49,8 +60,11 @@ class StreamStats:
         ms = 1e3 * self.wall_s / self.frames
         gpu = (f" (GPU {1e3 * self.gpu_s / self.frames:.1f} ms, host and read-backs "
                f"{ms - 1e3 * self.gpu_s / self.frames:.1f} ms)" if self.gpu_s > 0 else "")
+        phases = {k: 1e3 * getattr(self, f"{k}_s") / self.frames for k in self.PHASES}
+        host = (f"; by phase (ms a frame): " + ", ".join(f"{k} {v:.1f}" for k, v in phases.items())
+                if any(phases.values()) else "")
         return (f"{self.frames} frames over {worlds:.0f} worlds, {100 * self.occupancy:.1f} % of world-frames held "
-                f"a pose; {ms:.1f} ms a frame{gpu}")
+                f"a pose; {ms:.1f} ms a frame{gpu}{host}")
 
 
 class InterruptedStream(KeyboardInterrupt):

@@ -65,6 +65,7 @@ def test_outputs_and_schema(preview_run):
     assert stream["frames"] == frames[:2].max() + frames[2:].max()
     assert stream["world_frames"] == 2 * stream["frames"] and stream["busy_world_frames"] == frames.sum()
     assert stream["gpu_s"] == 0.0 and stream["wall_s"] > 0
+    assert stream["launch_s"] > 0 and stream["refill_s"] > 0  # the phases reach the cache and the summary
     with CacheReader(str(h5)) as c:
         st = c.static()
         status = c.status("random")

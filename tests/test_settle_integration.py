@@ -82,6 +82,12 @@ def test_continuous_batching_refills_worlds(character, coarse_shirt, poses, sett
     stats = s.take_stats()
     assert stats.busy_world_frames == sum(r.frames for r in res) and stats.world_frames == 2 * stats.frames
     assert sum(r.frames for r in res) / 2 <= stats.frames < sum(r.frames for r in res) and stats.occupancy < 1
+    # the wall time by phase of the loop: on the CPU the frame runs inside its launch; every pose was harvested and
+    # its world refilled; the phases cover the loop (not the first load and the final sync) and never overlap
+    phases = {k: getattr(stats, f"{k}_s") for k in stats.PHASES}
+    assert phases["launch"] > 0.5 * stats.wall_s and phases["harvest"] > 0 and phases["refill"] > 0, phases
+    assert 0.9 * stats.wall_s < sum(phases.values()) <= stats.wall_s, (phases, stats.wall_s)
+    assert "by phase (ms a frame): launch" in stats.describe()
     assert s.take_stats().frames == 0  # handed on once
     for r, p in zip(res, order):
         assert r.converged and not r.non_finite
