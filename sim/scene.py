@@ -102,26 +102,45 @@ def build_batched_scene(vertices: np.ndarray, faces: np.ndarray, character: Char
     return BatchedScene(model, num_worlds, nv, nb, body_of_joint, proxy_indices, device)
 
 
-def interleave_color_groups(model, particles_per_world: int) -> None:
-    """Order each colour's particles vertex by vertex, the worlds of one vertex side by side (`settle.interleave_worlds`).
+class ColourOrder:
+    """The order each colour's particles are launched in (`settle.interleave_worlds`), switched in place.
 
     Newton's replicate lists a colour world after world, so a warp of the elasticity sweep holds 32 different
     vertices of one world: different loop counts (4-8 triangles, 6-12 bending edges) and 32 topology reads. Every
     world has the template's colour classes, but replicate hands them to the launches in a load-balancing order that
     varies by world, so a vertex sits in a given launch in about 1 world of 5 (51 of 256). Ordered by (vertex,
     world), a warp then holds 1.6 vertices on average instead of 32: nearly the same loops, and with
-    `settle.shared_topology` one or two topology reads for the warp. A colour is the same set either way and its
-    particles are independent within the launch (each writes only its own displacement), so the results are the
-    same to the bit; only the launch order changes (tests/test_interleave.py)."""
-    model.particle_color_groups = interleaved_groups(model.particle_color_groups, particles_per_world)
+    `settle.shared_topology` one or two topology reads for the warp (H200: 1.10x the elasticity sweep at 256
+    worlds). But a frozen world's threads then idle inside warps of busy worlds, where in Newton's order its warps
+    exit at once: at 45 % occupancy the interleaved order made a frame 1.14x slower. So the settle interleaves only
+    while every world holds a pose, and goes back to Newton's order once worlds idle (the stream's tail).
+
+    A colour is the same set in either order and its particles are independent within the launch (each writes only
+    its own displacement), so the results are the same to the bit (tests/test_interleave.py). The switch rewrites
+    the colour arrays in place: a captured CUDA graph keeps reading them."""
+
+    def __init__(self, model, particles_per_world: int):
+        self.groups = list(model.particle_color_groups)  # the arrays the solver launches over (and a graph holds)
+        nv = int(particles_per_world)
+        self.newton = [g.numpy().copy() for g in self.groups]
+        self.interleaved = [interleaved_ids(ids, nv) for ids in self.newton]
+        self.current = "newton"
+
+    def use(self, interleaved: bool) -> None:
+        want = "interleaved" if interleaved else "newton"
+        if want != self.current:
+            for g, ids in zip(self.groups, self.interleaved if interleaved else self.newton, strict=True):
+                g.assign(ids)
+            self.current = want
+
+
+def interleaved_ids(ids: np.ndarray, particles_per_world: int) -> np.ndarray:
+    """Particle ids sorted by vertex, then world: ColourOrder's interleaved order of one colour."""
+    nv = int(particles_per_world)
+    return ids[np.lexsort((ids // nv, ids % nv))]
 
 
 def interleaved_groups(groups: list, particles_per_world: int) -> list:
-    """Each colour's particle ids (wp.array, int32) sorted by vertex, then world: interleave_color_groups' order."""
-    nv = int(particles_per_world)
-    out = []
-    for g in groups:
-        ids = g.numpy().astype(np.int64)
-        order = np.lexsort((ids // nv, ids % nv))  # by vertex, then world
-        out.append(wp.array(ids[order].astype(np.int32), dtype=wp.int32, device=g.device))
-    return out
+    """Each colour's particle ids (wp.array, int32) in the interleaved order, as new arrays (the kernel probe)."""
+    return [wp.array(interleaved_ids(g.numpy(), particles_per_world), dtype=wp.int32, device=g.device)
+            for g in groups]

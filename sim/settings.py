@@ -96,9 +96,9 @@ class TimeStepping:
     # rather than every record. Fixed when the solver is built. The CPU is deterministic either way; on a GPU its
     # run-to-run effect and its speed are measured by scripts/gpu_job.sh (kernel stage, run `det`)
     deterministic: bool = False
-    # each colour's elasticity threads ordered by vertex, then world (sim.scene.interleave_color_groups): a warp runs
-    # one vertex in 32 worlds (the same loop counts; one topology read with shared_topology). The same results to the
-    # bit; its GPU speed is measured by scripts/probes/shared_topology_kernel.py and the gpu_job kernel stage
+    # each colour's elasticity threads ordered by vertex, then world, while every world holds a pose
+    # (sim.scene.ColourOrder): a warp runs ~1.6 vertices of 32 worlds instead of 32 vertices of one world, the same
+    # results to the bit. H200: 1.10x the elasticity sweep at 256 worlds; off until a production run measures it
     interleave_worlds: bool = False
 
     @property

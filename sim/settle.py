@@ -28,7 +28,7 @@ from .character import Character
 from .equilibrium import ResidualMeter
 from .newton_compat import size_body_contact_state
 from .quasistatic import QuasiStaticVBD
-from .scene import BatchedScene, build_batched_scene, interleave_color_groups
+from .scene import BatchedScene, ColourOrder, build_batched_scene
 from .settings import ClothMaterial, ContactSettings, SettleSettings  # noqa: F401  (re-exported)
 from .skinning import SkinWeights
 from .stream_stats import FrameTimer, StreamStats
@@ -123,8 +123,8 @@ class BatchSettler:
                                                        proxy_indices)
         model = self.scene.model
         self.model = model
-        if settings.interleave_worlds:
-            interleave_color_groups(model, self.scene.particles_per_world)
+        # settle.interleave_worlds: each colour by vertex, then world, while every world holds a pose (_set_flags)
+        self.colour_order = ColourOrder(model, self.scene.particles_per_world) if settings.interleave_worlds else None
         capacity = soft_contact_capacity(contact, model.particle_count)
         self.pipeline = newton.CollisionPipeline(model, soft_contact_gap=contact.gap, soft_contact_max=capacity,
                                                  include_static_kinematic_pairs=False, verify_buffers=False)
@@ -330,6 +330,8 @@ class BatchSettler:
         return out
 
     def _set_flags(self, active: np.ndarray) -> None:
+        if self.colour_order is not None:
+            self.colour_order.use(bool(active.all()))
         self.world_active.assign(active.astype(np.int32))
         wp.launch(kernels.set_particle_flags, dim=self.model.particle_count, device=self.device,
                   inputs=[self.model.particle_world, self.world_active, self._active_flag, self.model.particle_flags])

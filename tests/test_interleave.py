@@ -1,36 +1,39 @@
-"""settle.interleave_worlds: each colour's particles ordered by vertex, then world, so that a GPU warp runs one vertex
-in many worlds. Only the launch order may change: the same particles in each colour, and a settle ending on the
-same positions to the bit, with Newton's scattered contacts and with the deterministic mode's per-colour gather."""
+"""settle.interleave_worlds: each colour's particles ordered by vertex, then world, while every world holds a pose,
+so that a GPU warp runs one vertex in many worlds; Newton's order again once worlds idle. Only the launch order may
+change: the same particles in each colour, and the same positions to the bit, with Newton's scattered contacts and
+with the deterministic mode's per-colour gather."""
 
 import numpy as np
 import pytest
 
 from sim.scene import ClothMaterial, ContactSettings
 from sim.settle import BatchSettler, SettleSettings
-
 from test_shared_topology import BUSY, _three_poses
+from test_stability import FAST
 
 pytestmark = pytest.mark.integration
 
 
-def _settle(character, tiny, **edits):
-    from pipeline.bench.scaling import run_frames
-
-    s = SettleSettings(**BUSY, **edits)
+def _settler(character, tiny, settings):
     # six worlds: replicate hands each world's five colour classes to the launches in its own order, so only past
     # five worlds must some launch hold one class in two worlds
-    settler = BatchSettler(tiny.vertices, tiny.faces, character, 6, ClothMaterial(), ContactSettings(), s, "cpu")
-    run_frames(settler, tiny.rest, np.tile(_three_poses(character), (2, 1, 1)), 6)
-    return settler
+    return BatchSettler(tiny.vertices, tiny.faces, character, 6, ClothMaterial(), ContactSettings(), settings, "cpu")
 
 
 @pytest.mark.parametrize("deterministic", [False, True])
 def test_interleaved_colours_hold_the_same_particles_and_settle_to_the_same_bits(character, tiny, deterministic):
-    """Six worlds six frames into three poses. Fails when the reorder drops, repeats or moves a particle to
-    another colour (that particle's update goes missing or runs twice), when it leaves Newton's world-by-world
-    order in place, or when a colour's launch depends on its order."""
-    plain = _settle(character, tiny, deterministic=deterministic)
-    mixed = _settle(character, tiny, deterministic=deterministic, interleave_worlds=True)
+    """Six worlds six frames into three poses, every world busy. Fails when the reorder drops, repeats or moves a
+    particle to another colour (that particle's update goes missing or runs twice), when it leaves Newton's
+    world-by-world order in place, or when a colour's launch depends on its order."""
+    from pipeline.bench.scaling import run_frames
+
+    runs = []
+    for mixed in (False, True):
+        s = _settler(character, tiny, SettleSettings(**BUSY, deterministic=deterministic, interleave_worlds=mixed))
+        run_frames(s, tiny.rest, np.tile(_three_poses(character), (2, 1, 1)), 6)
+        runs.append(s)
+    plain, mixed = runs
+    assert plain.colour_order is None and mixed.colour_order.current == "interleaved"
     nv = plain.scene.particles_per_world
     shared_class = False
     for a, b in zip(plain.model.particle_color_groups, mixed.model.particle_color_groups, strict=True):
@@ -47,3 +50,24 @@ def test_interleaved_colours_hold_the_same_particles_and_settle_to_the_same_bits
     assert np.array_equal(q0, q1)
     with pytest.raises(ValueError, match="colour order"):
         mixed.configure(SettleSettings(**BUSY, deterministic=deterministic))
+
+
+def test_a_stream_interleaves_while_every_world_is_busy_and_ends_in_newtons_order(character, tiny):
+    """Eight poses through six worlds: interleaved until the third pose finishes (the first two finished worlds get
+    the last two poses; the third has none left and idles), Newton's order from then on, in place (the arrays the
+    solver launches over stay the same objects), and every pose ends where a stream in Newton's order puts it, to
+    the bit. Fails when the switch never happens (frozen worlds' threads idling in busy warps), happens while all
+    worlds are busy, or swaps in new arrays a captured graph would not see."""
+    poses = np.tile(_three_poses(character), (3, 1, 1))[:8]
+    ends = {}
+    for mixed in (False, True):
+        s = _settler(character, tiny, SettleSettings(**{**vars(FAST), "interleave_worlds": mixed}))
+        arrays = list(s.model.particle_color_groups)
+        seen = []
+        res = s.run_stream(tiny.rest, poses, on_frame=lambda f, done, s=s: seen.append(
+            (done, s.colour_order.current if s.colour_order else None)))
+        assert all(a is b for a, b in zip(arrays, s.model.particle_color_groups, strict=True))
+        ends[mixed] = np.stack([r.positions for r in res])
+    orders = {o for done, o in seen if done < 3}, {o for done, o in seen if done >= 3}
+    assert orders == ({"interleaved"}, {"newton"}), seen
+    assert np.array_equal(ends[False], ends[True])
