@@ -61,7 +61,7 @@ class StreamStats:
         gpu = (f" (GPU {1e3 * self.gpu_s / self.frames:.1f} ms, host and read-backs "
                f"{ms - 1e3 * self.gpu_s / self.frames:.1f} ms)" if self.gpu_s > 0 else "")
         phases = {k: 1e3 * getattr(self, f"{k}_s") / self.frames for k in self.PHASES}
-        host = (f"; by phase (ms a frame): " + ", ".join(f"{k} {v:.1f}" for k, v in phases.items())
+        host = ("; by phase (ms a frame): " + ", ".join(f"{k} {v:.1f}" for k, v in phases.items())
                 if any(phases.values()) else "")
         return (f"{self.frames} frames over {worlds:.0f} worlds, {100 * self.occupancy:.1f} % of world-frames held "
                 f"a pose; {ms:.1f} ms a frame{gpu}{host}")

@@ -64,10 +64,10 @@ def test_a_stream_interleaves_while_every_world_is_busy_and_ends_in_newtons_orde
         s = _settler(character, tiny, SettleSettings(**{**vars(FAST), "interleave_worlds": mixed}))
         arrays = list(s.model.particle_color_groups)
         seen = []
-        res = s.run_stream(tiny.rest, poses, on_frame=lambda f, done, s=s: seen.append(
+        res = s.run_stream(tiny.rest, poses, on_frame=lambda f, done, s=s, seen=seen: seen.append(
             (done, s.colour_order.current if s.colour_order else None)))
         assert all(a is b for a, b in zip(arrays, s.model.particle_color_groups, strict=True))
         ends[mixed] = np.stack([r.positions for r in res])
-    orders = {o for done, o in seen if done < 3}, {o for done, o in seen if done >= 3}
+    orders = {o for done, o in seen if done < 3}, {o for done, o in seen if done >= 3}  # the interleaved run's
     assert orders == ({"interleaved"}, {"newton"}), seen
     assert np.array_equal(ends[False], ends[True])
