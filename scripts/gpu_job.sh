@@ -89,7 +89,8 @@ fi
 # default since session 53); rates from the summaries, distances by compare_caches.py (shared_X against X:
 # 0 expected; plain against tiled: another summation order). KERNEL_RUNS="shared_plain capsule shared_plain2"
 # for the contact kernel's rows; interleave = settle.interleave_worlds (the same bits as shared_plain up to the
-# GPU's own run-to-run distance), interleave_det = with the deterministic mode (0 from det if it repeats)
+# GPU's own run-to-run distance), interleave_det = with the deterministic mode (0 from det if it repeats),
+# world_minor = interleaved with settle.world_minor_sweep (the sweep on a vertex-major mirror of the positions)
 kernel_sets() { case $1 in tiled) echo "settle.tile_solve=true settle.shared_topology=false";;
   shared_tiled) echo "settle.tile_solve=true settle.shared_topology=true";;
   plain) echo "settle.tile_solve=false settle.shared_topology=false";;
@@ -99,7 +100,8 @@ kernel_sets() { case $1 in tiled) echo "settle.tile_solve=true settle.shared_top
   det|det2) echo "settle.deterministic=true";;
   det_newton) echo "settle.deterministic=true contact.capsule_kernel=false";;
   interleave) echo "settle.interleave_worlds=true";;
-  interleave_det) echo "settle.interleave_worlds=true settle.deterministic=true";; esac; }
+  interleave_det) echo "settle.interleave_worlds=true settle.deterministic=true";;
+  world_minor) echo "settle.interleave_worlds=true settle.world_minor_sweep=true";; esac; }
 for t in ${KERNEL_RUNS-shared_plain tiled plain shared_tiled}; do
   over=(); for kv in $(kernel_sets "$t"); do over+=(--set "$kv"); done
   timeout -s INT "${KERNEL_S:-240}" python3 -m pipeline dataset --device cuda --no-usd --poses "${KERNEL_POSES:-256}" \
@@ -107,7 +109,8 @@ for t in ${KERNEL_RUNS-shared_plain tiled plain shared_tiled}; do
   echo "kernel dataset $t rc $? $(date -u +%T)" >> "$RES/stages.txt"
   for pair in "tiled shared_tiled" "plain shared_plain" "tiled shared_plain" "tiled plain" \
               "shared_plain shared_plain2" "shared_plain capsule" "det det2" "shared_plain det" \
-              "det det_newton" "shared_plain newton_collide" "shared_plain interleave" "det interleave_det"; do
+              "det det_newton" "shared_plain newton_collide" "shared_plain interleave" "det interleave_det" \
+              "shared_plain world_minor"; do
     read -r a b <<< "$pair"
     [[ -d /tmp/kern_$a && -d /tmp/kern_$b && ! -f $RES/kernel_apart_${a}_$b.log ]] && \
       python3 scripts/compare_caches.py "/tmp/kern_$a" "/tmp/kern_$b" > "$RES/kernel_apart_${a}_$b.log" 2>&1

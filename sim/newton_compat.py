@@ -10,7 +10,8 @@ The settle needs six things the engines do not offer publicly (Newton 1.8.0, War
   (sim.settle);
 - VBD's kernel module, SolverVBD's private tiled elasticity kernel (`_tiled_elasticity_kernel`) and the module
   global its untiled sweep launches (`solver_vbd.solve_elasticity`), to run that sweep on one shared copy of the
-  garment's topology (sim.shared_topology);
+  garment's topology (sim.shared_topology); with `settle.world_minor_sweep` also the module's `wp`, so that the
+  sweep's launch goes through a mirror of the positions (`_SweepLaunch`);
 - the capsule SDF functions and the shape flag of Newton's body-contact kernel (`create_soft_contacts`), to
   generate the same contacts one thread a particle (sim.capsule_contacts), and that kernel's module, compiled in
   Warp's deterministic mode with `settle.deterministic` (sim.determinism);
@@ -61,19 +62,22 @@ def check_versions() -> None:
 check_versions()
 
 import warp as wp  # noqa: E402  (after the version check: on other versions the imports below may fail unclearly)
-from newton.solvers import SolverVBD  # noqa: E402
-from newton._src.solvers.vbd.particle_vbd_kernels import accumulate_elasticity_force_and_hessian  # noqa: E402,F401
-from newton._src.utils.mesh import MeshAdjacencyData  # noqa: E402,F401
+from newton import ParticleFlags  # noqa: E402,F401
+from newton._src.geometry import kernels as soft_contact_module  # noqa: E402,F401  (create_soft_contacts)
+from newton._src.geometry.flags import ShapeFlags  # noqa: E402,F401
+
+# the capsule SDF and its gradient of Newton's soft-contact kernel, and the flag it tests (sim.capsule_contacts)
+from newton._src.geometry.kernels import sdf_capsule, sdf_capsule_grad  # noqa: E402,F401
+
 # VBD's kernels module: its per-element membrane and bending terms, adjacency readers and tiled reduction, for the
 # elasticity sweep on shared topology (sim.shared_topology)
 from newton._src.solvers.vbd import particle_vbd_kernels as vbd_kernels  # noqa: E402,F401
-from newton import ParticleFlags  # noqa: E402,F401
+
 # SolverVBD's module: its untiled sweep launches the module global `solve_elasticity` (VBDWithGuessHook swaps it)
 from newton._src.solvers.vbd import solver_vbd as _solver_vbd_module  # noqa: E402
-# the capsule SDF and its gradient of Newton's soft-contact kernel, and the flag it tests (sim.capsule_contacts)
-from newton._src.geometry.kernels import sdf_capsule, sdf_capsule_grad  # noqa: E402,F401
-from newton._src.geometry import kernels as soft_contact_module  # noqa: E402,F401  (create_soft_contacts)
-from newton._src.geometry.flags import ShapeFlags  # noqa: E402,F401
+from newton._src.solvers.vbd.particle_vbd_kernels import accumulate_elasticity_force_and_hessian  # noqa: E402,F401
+from newton._src.utils.mesh import MeshAdjacencyData  # noqa: E402,F401
+from newton.solvers import SolverVBD  # noqa: E402
 
 
 def warp_runtime_started() -> bool:
@@ -85,6 +89,23 @@ def size_body_contact_state(solver: SolverVBD, capacity: int) -> None:
     """Newton 1.8 sizes SolverVBD's per-contact state for every particle-proxy pair; size it to `capacity` body
     contacts instead (the solver's launches over that state follow its size)."""
     solver._init_body_particle_contact_state(capacity)
+
+
+class _SweepLaunch:
+    """Warp, as solver_vbd sees it while a sweep with an elasticity mirror runs: the same module, except that the
+    launch of the installed elasticity kernel goes through the mirror (everything else is Warp's own)."""
+
+    def __init__(self, warp_module, kernel, mirror):
+        self._wp, self._kernel, self._mirror = warp_module, kernel, mirror
+
+    def __getattr__(self, name):
+        return getattr(self._wp, name)
+
+    def launch(self, kernel, *args, **kw):
+        if kernel is not self._kernel:
+            return self._wp.launch(kernel, *args, **kw)
+        inputs = kw.pop("inputs")
+        return self._mirror.launch(self._wp.launch, kernel, inputs, **kw)
 
 
 class VBDWithGuessHook(SolverVBD):
@@ -100,17 +121,22 @@ class VBDWithGuessHook(SolverVBD):
 
     # a kernel with `solve_elasticity`'s signature that the untiled sweep launches instead of Newton's (None: Newton's)
     plain_elasticity_kernel = None
+    # an object whose launch(launch, kernel, inputs, **kw) runs that kernel in place of the sweep's launch (the
+    # world-minor mirror of sim.shared_topology: it swaps the position arrays); None: launched as Newton calls it
+    elasticity_mirror = None
 
     def _solve_particle_iteration(self, state_in, state_out, contacts, dt):
         if self.plain_elasticity_kernel is None:
             super()._solve_particle_iteration(state_in, state_out, contacts, dt)
-        else:  # the launch reads the module global when it runs (a captured graph keeps what it launched)
-            newton_kernel = _solver_vbd_module.solve_elasticity
+        else:  # the launch reads the module globals when it runs (a captured graph keeps what it launched)
+            newton_kernel, newton_wp = _solver_vbd_module.solve_elasticity, _solver_vbd_module.wp
             _solver_vbd_module.solve_elasticity = self.plain_elasticity_kernel
+            if self.elasticity_mirror is not None:
+                _solver_vbd_module.wp = _SweepLaunch(newton_wp, self.plain_elasticity_kernel, self.elasticity_mirror)
             try:
                 super()._solve_particle_iteration(state_in, state_out, contacts, dt)
             finally:
-                _solver_vbd_module.solve_elasticity = newton_kernel
+                _solver_vbd_module.solve_elasticity, _solver_vbd_module.wp = newton_kernel, newton_wp
         self.after_particle_iteration(state_in)
 
     def after_particle_iteration(self, state_in) -> None:

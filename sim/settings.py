@@ -100,6 +100,11 @@ class TimeStepping:
     # (sim.scene.ColourOrder): a warp runs ~1.6 vertices of 32 worlds instead of 32 vertices of one world, the same
     # results to the bit. H200: 1.10x the elasticity sweep at 256 worlds; off until a production run measures it
     interleave_worlds: bool = False
+    # the elasticity sweep reads a vertex-major mirror of the positions (sim.shared_topology.WorldMinorMirror,
+    # refreshed before each colour): with interleave_worlds a warp's lanes read one neighbour's worlds side by side.
+    # The same results to the bit; needs shared_topology and the plain kernel. H200 probe: 1.32x the sweep at 256
+    # worlds, before the mirror's copies; off until a GPU run measures it end to end
+    world_minor_sweep: bool = False
 
     @property
     def dt(self) -> float:

@@ -151,10 +151,12 @@ class BatchSettler:
                                      particle_enable_tile_solve=settings.tile_solve,
                                      chebyshev_rho=settings.chebyshev_rho,
                                      deterministic=determinism.mode(settings.deterministic), **kw)
+        if settings.world_minor_sweep and not settings.shared_topology:
+            raise ValueError("settle.world_minor_sweep needs settle.shared_topology = true")
         if settings.shared_topology:
             from .shared_topology import install
 
-            install(self.solver, self.scene.particles_per_world)
+            install(self.solver, self.scene.particles_per_world, world_minor=settings.world_minor_sweep)
         if capacity is not None and self.solver.body_particle_contact_penalty_k.shape[0] > capacity:
             size_body_contact_state(self.solver, capacity)  # its launches follow the capacity
         self.meter = ResidualMeter(model, self.solver, self.contacts, contact.stiffness, contact.friction, device)
@@ -207,10 +209,11 @@ class BatchSettler:
 
     def configure(self, settings: SettleSettings) -> None:
         """Change step, iteration and convergence settings without rebuilding the model (not self-contact)."""
-        fixed = ("self_contact", "tile_solve", "shared_topology", "deterministic", "origin", "interleave_worlds")
+        fixed = ("self_contact", "tile_solve", "shared_topology", "deterministic", "origin", "interleave_worlds",
+                 "world_minor_sweep")
         if any(getattr(settings, k) != getattr(self.settings, k) for k in fixed):
-            raise ValueError("self-contact, tile solve, shared topology, deterministic mode, the colour order and the "
-                             "origin are fixed when the solver is built; make a new BatchSettler")
+            raise ValueError("self-contact, tile solve, shared topology, deterministic mode, the colour order, the "
+                             "sweep's mirror and the origin are fixed when the solver is built; make a new BatchSettler")
         _check_carry(settings, self.skin_joint is not None)
         self.settings = settings
         self.solver.iterations = settings.iterations

@@ -133,6 +133,82 @@ def make_tiled_kernel(nv: int):
     return shared_tiled
 
 
+def make_world_minor_kernel(nv: int):
+    """The shared plain kernel reading positions stored vertex by vertex, the worlds of a vertex side by side
+    (vertex v of world w at v * worlds + w: a WorldMinorMirror), through (worlds, nv) strided views. With the
+    interleaved colours a warp's 32 lanes then read one neighbour's 32 worlds from 384 contiguous bytes instead of 32
+    cache lines (H200: 1.32x the shared plain sweep at 256 worlds, 1.39x at 1024). The same math on the same
+    values: the same displacements to the bit. Launched with `solve_elasticity`'s arguments but the two position
+    arrays (WorldMinorMirror.launch swaps them)."""
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def world_minor_plain(dt: float, particle_ids_in_color: wp.array[wp.int32], pos_prev: wp.array2d[wp.vec3],
+                          pos: wp.array2d[wp.vec3], mass: wp.array[float], inertia: wp.array[wp.vec3],
+                          particle_flags: wp.array[wp.int32], tri_indices: wp.array2d[wp.int32],
+                          tri_poses: wp.array[wp.mat22], tri_materials: wp.array2d[float], tri_areas: wp.array[float],
+                          edge_indices: wp.array2d[wp.int32], edge_rest_angles: wp.array[float],
+                          edge_rest_length: wp.array[float], edge_bending_properties: wp.array2d[float],
+                          tet_indices: wp.array2d[wp.int32], tet_poses: wp.array[wp.mat33],
+                          tet_materials: wp.array2d[float], particle_adjacency: vbd.MeshAdjacencyData,
+                          particle_forces: wp.array[wp.vec3], particle_hessians: wp.array[wp.mat33],
+                          particle_displacements: wp.array[wp.vec3]):
+        i = particle_ids_in_color[wp.tid()]
+        w = i // nv
+        v = i - w * nv
+        if (particle_flags[i] & ParticleFlags.ACTIVE) == 0 or mass[i] == 0.0:
+            particle_displacements[i] = wp.vec3(0.0)
+            return
+        pos_w = pos[w]
+        prev_w = pos_prev[w]
+        dt2 = 1.0 / (dt * dt)
+        f = mass[i] * (inertia[i] - pos_w[v]) * dt2
+        h = mass[i] * dt2 * wp.identity(n=3, dtype=float)
+        f, h = vbd.accumulate_elasticity_force_and_hessian(
+            v, dt, prev_w, pos_w, tri_indices, tri_poses, tri_materials, tri_areas, edge_indices, edge_rest_angles,
+            edge_rest_length, edge_bending_properties, tet_indices, tet_poses, tet_materials, particle_adjacency,
+            f, h)
+        h = h + particle_hessians[i]
+        f = f + particle_forces[i]
+        if wp.abs(wp.determinant(h)) > 1e-8:
+            particle_displacements[i] = particle_displacements[i] + wp.inverse(h) * f
+
+    return world_minor_plain
+
+
+@wp.kernel(enable_backward=False)
+def _to_world_minor(src: wp.array[wp.vec3], nv: int, worlds: int, dst: wp.array[wp.vec3]):
+    i = wp.tid()  # the mirror's index, v * worlds + w: consecutive threads write consecutive addresses
+    v = i // worlds
+    w = i - v * worlds
+    dst[i] = src[w * nv + v]
+
+
+class WorldMinorMirror:
+    """A vertex-major copy of the positions the elasticity sweep reads (`settle.world_minor_sweep`).
+
+    Newton keeps each world's particles together (world-major), so the lanes of an interleaved warp (one vertex, many
+    worlds) read one line each. The mirror stores the worlds of a vertex side by side and is refreshed from
+    Newton's arrays right before every colour's launch (two copies of the positions: about 5 ms a frame at 256
+    worlds, against the 30 ms the layout saved the sweep in the probe). The solver's own arrays stay as they are."""
+
+    def __init__(self, particle_count: int, nv: int, device):
+        self.nv, self.worlds = int(nv), int(particle_count) // int(nv)
+        self.prev = wp.zeros(particle_count, dtype=wp.vec3, device=device)
+        self.pos = wp.zeros(particle_count, dtype=wp.vec3, device=device)
+        self.prev_view, self.pos_view = (wp.array(ptr=a.ptr, dtype=wp.vec3, shape=(self.worlds, self.nv),
+                                                  strides=(VEC3_BYTES, self.worlds * VEC3_BYTES), device=device)
+                                         for a in (self.prev, self.pos))
+
+    def refresh(self, prev: wp.array, pos: wp.array) -> None:
+        for src, dst in ((prev, self.prev), (pos, self.pos)):
+            wp.launch(_to_world_minor, dim=dst.shape[0], inputs=[src, self.nv, self.worlds, dst], device=dst.device)
+
+    def launch(self, launch, kernel, inputs: list, **kw) -> None:
+        """Launch `kernel` (make_world_minor_kernel's) with SolverVBD's elasticity inputs, the positions mirrored."""
+        self.refresh(inputs[2], inputs[3])
+        launch(kernel=kernel, inputs=[*inputs[:2], self.prev_view, self.pos_view, *inputs[4:]], **kw)
+
+
 def sweep_inputs(solver, particle_q) -> list:
     """The elasticity kernels' inputs after (dt, particle ids of a colour), in SolverVBD's order, from its state:
     one sweep of every colour with these and the positions particle_q is what the solver launches."""
@@ -161,14 +237,16 @@ def check_shared_layout(model, adjacency, nv: int) -> None:
         raise RuntimeError("shared topology: world 1's triangles are not world 0's, shifted")
 
 
-def install(solver, nv: int) -> str:
+def install(solver, nv: int, world_minor: bool = False) -> str:
     """Swap SolverVBD's elasticity sweep for the shared-topology one of the same kind (same arguments, same launch):
-    the tiled kernel where the solver tiles (CUDA), else the plain one (a VBDWithGuessHook launches it). Returns
-    which ("tiled" or "plain")."""
+    the tiled kernel where the solver tiles (CUDA), else the plain one (a VBDWithGuessHook launches it); or, with
+    `world_minor`, the plain one reading a WorldMinorMirror. Returns which ("tiled", "plain" or "world-minor")."""
     check_shared_layout(solver.model, solver.particle_adjacency, nv)
     # compiled as SolverVBD compiled Newton's kernels (it sets VBD's module options when it is built)
     options = {"fast_math": wp.get_module_options(vbd)["fast_math"]}
     if getattr(solver, "_tiled_elasticity_kernel", None) is not None:
+        if world_minor:
+            raise RuntimeError("settle.world_minor_sweep needs the plain elasticity kernel (settle.tile_solve = false)")
         if solver._tiled_elasticity_particles_per_block != 2:
             raise RuntimeError("shared topology needs Newton's tiled solve with two particles per warp (no tets)")
         kernel = make_tiled_kernel(nv)
@@ -177,7 +255,10 @@ def install(solver, nv: int) -> str:
         return "tiled"
     if not isinstance(solver, VBDWithGuessHook):
         raise RuntimeError("shared topology's plain kernel needs a solver that can launch it (VBDWithGuessHook)")
-    kernel = make_plain_kernel(nv)
+    kernel = make_world_minor_kernel(nv) if world_minor else make_plain_kernel(nv)
     wp.set_module_options(options, module=kernel.module)
     solver.plain_elasticity_kernel = kernel
+    if world_minor:
+        solver.elasticity_mirror = WorldMinorMirror(solver.model.particle_count, nv, solver.model.device)
+        return "world-minor"
     return "plain"

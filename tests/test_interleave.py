@@ -5,11 +5,11 @@ with the deterministic mode's per-colour gather."""
 
 import numpy as np
 import pytest
+from test_shared_topology import BUSY, _three_poses
+from test_stability import FAST
 
 from sim.scene import ClothMaterial, ContactSettings
 from sim.settle import BatchSettler, SettleSettings
-from test_shared_topology import BUSY, _three_poses
-from test_stability import FAST
 
 pytestmark = pytest.mark.integration
 
@@ -71,3 +71,42 @@ def test_a_stream_interleaves_while_every_world_is_busy_and_ends_in_newtons_orde
     orders = {o for done, o in seen if done < 3}, {o for done, o in seen if done >= 3}  # the interleaved run's
     assert orders == ({"interleaved"}, {"newton"}), seen
     assert np.array_equal(ends[False], ends[True])
+
+
+def test_the_world_minor_sweep_reads_its_mirror_and_settles_to_the_same_bits(character, tiny, monkeypatch):
+    """`settle.world_minor_sweep`: the elasticity sweep launches the world-minor kernel on the mirror, refreshed
+    before every colour, and the settle ends on the default's positions to the bit (interleaved as on a GPU). Fails
+    when the mirror is refreshed less often than every colour (the sweep reads positions a colour old), when its
+    layout or strides are wrong (another vertex's or world's position), or when the launch is not intercepted
+    (Newton's kernel, or solver_vbd's `wp` left swapped)."""
+    import warp as wp
+
+    from pipeline.bench.scaling import run_frames
+    from sim.newton_compat import _solver_vbd_module
+    from sim.shared_topology import make_world_minor_kernel
+
+    poses = np.tile(_three_poses(character), (2, 1, 1))
+    real_launch = wp.launch
+    ends, keys = {}, {}
+    for minor in (False, True):
+        s = _settler(character, tiny, SettleSettings(**BUSY, interleave_worlds=True, world_minor_sweep=minor))
+        seen = []
+
+        def spy(*args, seen=seen, **kwargs):
+            seen.append((kwargs.get("kernel") or args[0]).key)
+            return real_launch(*args, **kwargs)
+
+        monkeypatch.setattr(wp, "launch", spy)
+        run_frames(s, tiny.rest, poses, 6)
+        monkeypatch.setattr(wp, "launch", real_launch)
+        ends[minor], keys[minor] = s.state_in.particle_q.numpy(), seen
+    minor_key = make_world_minor_kernel(1).key
+    colours = len(s.model.particle_color_groups)
+    sweeps = keys[True].count(minor_key)
+    assert minor_key not in keys[False] and sweeps > 0
+    assert keys[True].count("_to_world_minor") == 2 * sweeps  # both position arrays, before every colour's launch
+    assert sweeps % colours == 0
+    assert _solver_vbd_module.wp is wp  # Newton's module sees Warp itself again
+    assert np.array_equal(ends[False], ends[True])
+    with pytest.raises(ValueError, match="needs settle.shared_topology"):
+        _settler(character, tiny, SettleSettings(**BUSY, shared_topology=False, world_minor_sweep=True))

@@ -32,60 +32,19 @@ from pipeline.config import load_config  # noqa: E402
 from pipeline.dataset.inputs import load_authored_garment  # noqa: E402
 from sim.character import Character  # noqa: E402
 from sim.garment import remesh_isotropic  # noqa: E402
-from sim.newton_compat import ParticleFlags  # noqa: E402
 from sim.newton_compat import vbd_kernels as vbd  # noqa: E402
 from sim.scene import interleaved_groups  # noqa: E402
 from sim.settle import BatchSettler  # noqa: E402
-from sim.shared_topology import (LANES, check_shared_layout, make_plain_kernel, make_tiled_kernel,  # noqa: E402
-                                 sweep_inputs)
-
-
-def make_world_minor_kernel(nv: int):
-    """The shared plain kernel with positions stored vertex by vertex, the worlds of a vertex side by side
-    (position of vertex v in world w at v * worlds + w), read through a (worlds, nv) strided view: with the
-    interleaved colours a warp's 32 lanes then read one neighbour's 32 worlds from 384 contiguous bytes instead of
-    32 cache lines. The same math, so the same displacements; a probe of what that layout would buy (the solver
-    keeps Newton's world-major positions)."""
-
-    @wp.kernel(module="unique", enable_backward=False)
-    def world_minor_plain(dt: float, particle_ids_in_color: wp.array[wp.int32], pos_prev: wp.array2d[wp.vec3],
-                          pos: wp.array2d[wp.vec3], mass: wp.array[float], inertia: wp.array[wp.vec3],
-                          particle_flags: wp.array[wp.int32], tri_indices: wp.array2d[wp.int32],
-                          tri_poses: wp.array[wp.mat22], tri_materials: wp.array2d[float], tri_areas: wp.array[float],
-                          edge_indices: wp.array2d[wp.int32], edge_rest_angles: wp.array[float],
-                          edge_rest_length: wp.array[float], edge_bending_properties: wp.array2d[float],
-                          tet_indices: wp.array2d[wp.int32], tet_poses: wp.array[wp.mat33],
-                          tet_materials: wp.array2d[float], particle_adjacency: vbd.MeshAdjacencyData,
-                          particle_forces: wp.array[wp.vec3], particle_hessians: wp.array[wp.mat33],
-                          particle_displacements: wp.array[wp.vec3]):
-        i = particle_ids_in_color[wp.tid()]
-        w = i // nv
-        v = i - w * nv
-        if (particle_flags[i] & ParticleFlags.ACTIVE) == 0 or mass[i] == 0.0:
-            particle_displacements[i] = wp.vec3(0.0)
-            return
-        pos_w = pos[w]
-        prev_w = pos_prev[w]
-        dt2 = 1.0 / (dt * dt)
-        f = mass[i] * (inertia[i] - pos_w[v]) * dt2
-        h = mass[i] * dt2 * wp.identity(n=3, dtype=float)
-        f, h = vbd.accumulate_elasticity_force_and_hessian(
-            v, dt, prev_w, pos_w, tri_indices, tri_poses, tri_materials, tri_areas, edge_indices, edge_rest_angles,
-            edge_rest_length, edge_bending_properties, tet_indices, tet_poses, tet_materials, particle_adjacency,
-            f, h)
-        h = h + particle_hessians[i]
-        f = f + particle_forces[i]
-        if wp.abs(wp.determinant(h)) > 1e-8:
-            particle_displacements[i] = particle_displacements[i] + wp.inverse(h) * f
-
-    return world_minor_plain
+from sim.shared_topology import (LANES, WorldMinorMirror, check_shared_layout, make_plain_kernel,  # noqa: E402
+                                 make_tiled_kernel, make_world_minor_kernel, sweep_inputs)
 
 
 def world_minor_view(a: wp.array, worlds: int, nv: int) -> wp.array:
     """A copy of a world-major (worlds x nv) vec3 array stored vertex by vertex, seen as (worlds, nv) with strides."""
-    t = wp.array(a.numpy().reshape(worlds, nv, 3).transpose(1, 0, 2).copy(), dtype=wp.vec3, device=a.device)
-    view = wp.array(ptr=t.ptr, dtype=wp.vec3, shape=(worlds, nv), strides=(12, worlds * 12), device=a.device)
-    view._keep = t  # the view does not own its memory
+    mirror = WorldMinorMirror(worlds * nv, nv, a.device)
+    mirror.refresh(a, a)
+    view = mirror.pos_view
+    view._keep = mirror  # the view does not own its memory
     return view
 
 
