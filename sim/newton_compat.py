@@ -115,6 +115,8 @@ class VBDWithGuessHook(SolverVBD):
     def _initialize_particles(self, state_in, state_out, contacts, dt):
         super()._initialize_particles(state_in, state_out, contacts, dt)
         self.after_initial_guess(state_in, contacts, dt)
+        if self.elasticity_mirror is not None:
+            self.elasticity_mirror.prev_stale = True  # a new step: new start positions
 
     def after_initial_guess(self, state_in, contacts, dt: float) -> None:
         """Override: runs after the guess is in state_in.particle_q."""

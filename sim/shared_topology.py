@@ -188,8 +188,9 @@ class WorldMinorMirror:
 
     Newton keeps each world's particles together (world-major), so the lanes of an interleaved warp (one vertex, many
     worlds) read one line each. The mirror stores the worlds of a vertex side by side and is refreshed from
-    Newton's arrays right before every colour's launch (two copies of the positions: about 5 ms a frame at 256
-    worlds, against the 30 ms the layout saved the sweep in the probe). The solver's own arrays stay as they are."""
+    Newton's arrays right before every colour's launch (the iterate; the step's start positions once a step: about
+    3 ms a frame of copies at 256 worlds by their size, against the 30 ms the layout saved the sweep in the probe).
+    The solver's own arrays stay as they are."""
 
     def __init__(self, particle_count: int, nv: int, device):
         self.nv, self.worlds = int(nv), int(particle_count) // int(nv)
@@ -199,13 +200,19 @@ class WorldMinorMirror:
                                                   strides=(VEC3_BYTES, self.worlds * VEC3_BYTES), device=device)
                                          for a in (self.prev, self.pos))
 
-    def refresh(self, prev: wp.array, pos: wp.array) -> None:
+    prev_stale = True  # the step's start positions changed (a new step): the next launch copies them too
+
+    def refresh(self, prev: wp.array | None, pos: wp.array) -> None:
         for src, dst in ((prev, self.prev), (pos, self.pos)):
-            wp.launch(_to_world_minor, dim=dst.shape[0], inputs=[src, self.nv, self.worlds, dst], device=dst.device)
+            if src is not None:
+                wp.launch(_to_world_minor, dim=dst.shape[0], inputs=[src, self.nv, self.worlds, dst],
+                          device=dst.device)
 
     def launch(self, launch, kernel, inputs: list, **kw) -> None:
-        """Launch `kernel` (make_world_minor_kernel's) with SolverVBD's elasticity inputs, the positions mirrored."""
-        self.refresh(inputs[2], inputs[3])
+        """Launch `kernel` (make_world_minor_kernel's) with SolverVBD's elasticity inputs, the positions mirrored:
+        the iterate before every colour, the step's start positions once a step (the solver marks a new step)."""
+        self.refresh(inputs[2] if self.prev_stale else None, inputs[3])
+        self.prev_stale = False
         launch(kernel=kernel, inputs=[*inputs[:2], self.prev_view, self.pos_view, *inputs[4:]], **kw)
 
 

@@ -74,9 +74,10 @@ def test_a_stream_interleaves_while_every_world_is_busy_and_ends_in_newtons_orde
 
 
 def test_the_world_minor_sweep_reads_its_mirror_and_settles_to_the_same_bits(character, tiny, monkeypatch):
-    """`settle.world_minor_sweep`: the elasticity sweep launches the world-minor kernel on the mirror, refreshed
-    before every colour, and the settle ends on the default's positions to the bit (interleaved as on a GPU). Fails
-    when the mirror is refreshed less often than every colour (the sweep reads positions a colour old), when its
+    """`settle.world_minor_sweep`: the elasticity sweep launches the world-minor kernel on the mirror (the iterate
+    refreshed before every colour, the step's start once a step), and the settle ends on the default's positions to
+    the bit (interleaved as on a GPU). Fails when the mirror is refreshed less often (the sweep reads positions a
+    colour or a step old), when its
     layout or strides are wrong (another vertex's or world's position), or when the launch is not intercepted
     (Newton's kernel, or solver_vbd's `wp` left swapped)."""
     import warp as wp
@@ -104,7 +105,8 @@ def test_the_world_minor_sweep_reads_its_mirror_and_settles_to_the_same_bits(cha
     colours = len(s.model.particle_color_groups)
     sweeps = keys[True].count(minor_key)
     assert minor_key not in keys[False] and sweeps > 0
-    assert keys[True].count("_to_world_minor") == 2 * sweeps  # both position arrays, before every colour's launch
+    # the iterate before every colour's launch, the step's start positions once a step
+    assert keys[True].count("_to_world_minor") == sweeps + keys[True].count("advance_time")
     assert sweeps % colours == 0
     assert _solver_vbd_module.wp is wp  # Newton's module sees Warp itself again
     assert np.array_equal(ends[False], ends[True])
