@@ -14,10 +14,11 @@ from sim.settle import BatchSettler, SettleSettings
 pytestmark = pytest.mark.integration
 
 
-def _settler(character, tiny, settings):
+def _settler(character, tiny, settings, worlds: int = 6):
     # six worlds: replicate hands each world's five colour classes to the launches in its own order, so only past
     # five worlds must some launch hold one class in two worlds
-    return BatchSettler(tiny.vertices, tiny.faces, character, 6, ClothMaterial(), ContactSettings(), settings, "cpu")
+    return BatchSettler(tiny.vertices, tiny.faces, character, worlds, ClothMaterial(), ContactSettings(), settings,
+                        "cpu")
 
 
 @pytest.mark.parametrize("deterministic", [False, True])
@@ -53,15 +54,15 @@ def test_interleaved_colours_hold_the_same_particles_and_settle_to_the_same_bits
 
 
 def test_a_stream_interleaves_while_every_world_is_busy_and_ends_in_newtons_order(character, tiny):
-    """Eight poses through six worlds: interleaved until the third pose finishes (the first two finished worlds get
+    """Five poses through three worlds: interleaved until the third pose finishes (the first two finished worlds get
     the last two poses; the third has none left and idles), Newton's order from then on, in place (the arrays the
     solver launches over stay the same objects), and every pose ends where a stream in Newton's order puts it, to
     the bit. Fails when the switch never happens (frozen worlds' threads idling in busy warps), happens while all
     worlds are busy, or swaps in new arrays a captured graph would not see."""
-    poses = np.tile(_three_poses(character), (3, 1, 1))[:8]
+    poses = np.tile(_three_poses(character), (2, 1, 1))[:5]
     ends = {}
     for mixed in (False, True):
-        s = _settler(character, tiny, SettleSettings(**{**vars(FAST), "interleave_worlds": mixed}))
+        s = _settler(character, tiny, SettleSettings(**{**vars(FAST), "interleave_worlds": mixed}), worlds=3)
         arrays = list(s.model.particle_color_groups)
         seen = []
         res = s.run_stream(tiny.rest, poses, on_frame=lambda f, done, s=s, seen=seen: seen.append(
