@@ -64,14 +64,22 @@ if want frame; then  # issue 39: what fills today's frame (2026-12-24: about 490
 # worlds on an H200, of which the elasticity kernel is about 123 ms): GPU time by kernel at FRAME_WORLDS, defaults
 # and with the capsule contact kernel (contact.capsule_kernel; scripts/probes/capsule_contacts_kernel.py first: ms
 # per collide each way and whether they find the same contacts)
+# FRAME_RUNS: the profiles to take (capsule_false, capsule_true = Newton's collide and the capsule kernel;
+# world_minor = the default + the interleaved order and the world-minor sweep); FRAME_PROBE=0 skips the contacts probe
 echo "frame start $(date -u +%T)" >> "$RES/stages.txt"
+if [[ ${FRAME_PROBE:-1} == 1 ]]; then
 python3 scripts/probes/capsule_contacts_kernel.py --device cuda --worlds "${FRAME_PROBE_WORLDS:-64,256,1024}" \
   > "$RES/capsule_contacts.log" 2>&1
 echo "frame contacts probe rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
-for c in false true; do
+fi
+frame_sets() { case $1 in capsule_false) echo "contact.capsule_kernel=false";;
+  capsule_true) echo "contact.capsule_kernel=true";;
+  world_minor) echo "settle.interleave_worlds=true settle.world_minor_sweep=true";; esac; }
+for t in ${FRAME_RUNS:-capsule_false capsule_true}; do
+  over=(); for kv in $(frame_sets "$t"); do over+=(--set "$kv"); done
   python3 -m pipeline bench --stage scaling --device cuda --worlds "${FRAME_WORLDS:-256}" --budget "${FRAME_BUDGET:-120}" \
-    --set "contact.capsule_kernel=$c" --results "$RES/frame_capsule_$c" > "$RES/frame_capsule_$c.log" 2>&1
-  echo "frame capsule_kernel=$c rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
+    "${over[@]}" --results "$RES/frame_$t" > "$RES/frame_$t.log" 2>&1
+  echo "frame $t rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
 done
 fi
 if want kernel; then  # issue 39: Newton's elasticity kernels against the same math on one shared copy of the
