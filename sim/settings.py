@@ -38,10 +38,12 @@ class ContactSettings:
     friction: float = 0.3
     gap: float = 0.5  # cm of detection slack beyond the particle radius
     friction_epsilon: float = 0.01  # cm/s: below this sliding speed friction acts as static (VBD's smoothing)
-    # body-contact slots per cloth particle (Newton's soft_contact_max = this x all particles); 0 = Newton's
-    # default, one slot per particle-proxy pair. Several of Newton's per-step launches span every slot, used or not.
-    # The settle tracks the peak count and stops with ContactCapacityError rather than drop contacts.
-    max_per_particle: float = 0.0
+    # body-contact slots per cloth particle (Newton's soft_contact_max = this x all particles, shared by every world
+    # of a model); 0 = Newton's default, one slot per particle-proxy pair (about 40 M at 256 worlds of the shirt).
+    # Newton's contact-dual update (60 launches a frame) and contact init (20) span every slot, used or not: 11.8
+    # ms of a 192 ms frame at Newton's sizing (H200 profile, 2026-12-24). Peak use measured: 0.59 a particle.
+    # The settle tracks the peak count and stops with ContactCapacityError (resumable) rather than drop contacts
+    max_per_particle: float = 3.0
     # body contacts one thread a particle over its world's capsules (sim.capsule_contacts) instead of Newton's
     # thread a particle-shape pair and unused rigid phases: the same contacts (CPU: the settle to the bit; H200:
     # the same 969677 contacts at 256 worlds, 5.4x faster a collide, 1.25x a frame: docs/benchmarks/

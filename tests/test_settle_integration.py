@@ -128,16 +128,20 @@ def test_self_contact_keeps_layers_apart(character, self_contact):
 
 
 def test_cpu_settle_is_deterministic_with_sized_contact_buffers(character, coarse_shirt, poses, settled):
-    """The same batch settled again is the first, bit for bit (CPU determinism), here with contact.max_per_particle
-    shrinking Newton's contact buffers (and the launches over them) far below a slot per particle-proxy pair: while
-    the peak fits, that changes no result either. Fails on any nondeterminism or a capacity that drops contacts."""
+    """The same batch settled with Newton's own contact sizing (a slot per particle-proxy pair,
+    contact.max_per_particle = 0) is the default's, bit for bit: the default's 3 slots a particle shrink Newton's
+    contact buffers (and the launches over them) far below that, and while the peak fits that changes no result.
+    Fails on any nondeterminism or a capacity that drops contacts."""
+    assert ContactSettings().max_per_particle > 0  # the default sizes the buffers
     s = BatchSettler(coarse_shirt.vertices, coarse_shirt.faces, character, 3, ClothMaterial(),
-                     ContactSettings(max_per_particle=2.0), SETTINGS, "cpu")
-    assert s.pipeline.soft_contact_max < s.pipeline.soft_contact_pair_count / 4
-    sized = s.run(coarse_shirt.vertices, poses)
-    assert 0 < s.check_contact_capacity() <= s.pipeline.soft_contact_max
-    np.testing.assert_array_equal(sized.positions, settled.positions)
-    np.testing.assert_array_equal(sized.frames, settled.frames)
+                     ContactSettings(max_per_particle=0.0), SETTINGS, "cpu")
+    sized = BatchSettler(coarse_shirt.vertices, coarse_shirt.faces, character, 3, ClothMaterial(),
+                         ContactSettings(), SETTINGS, "cpu")  # built only to read its sizes
+    assert sized.pipeline.soft_contact_max < s.pipeline.soft_contact_max / 4
+    full = s.run(coarse_shirt.vertices, poses)
+    assert 0 < s.check_contact_capacity() <= sized.pipeline.soft_contact_max  # the default's slots would hold them
+    np.testing.assert_array_equal(full.positions, settled.positions)
+    np.testing.assert_array_equal(full.frames, settled.frames)
 
 
 def test_contact_overflow_stops_the_settle(character, coarse_shirt, poses):
