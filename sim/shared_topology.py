@@ -23,6 +23,32 @@ LANES = vbd.TILE_SIZE_TRI_MESH_ELASTICITY_SOLVE
 VEC3_BYTES = 12
 
 
+@wp.func
+def _vertex_update(i: int, v: int, dt: float, prev_w: wp.array[wp.vec3], pos_w: wp.array[wp.vec3],
+                   mass: wp.array[float], inertia: wp.array[wp.vec3], particle_flags: wp.array[wp.int32],
+                   tri_indices: wp.array2d[wp.int32], tri_poses: wp.array[wp.mat22], tri_materials: wp.array2d[float],
+                   tri_areas: wp.array[float], edge_indices: wp.array2d[wp.int32], edge_rest_angles: wp.array[float],
+                   edge_rest_length: wp.array[float], edge_bending_properties: wp.array2d[float],
+                   tet_indices: wp.array2d[wp.int32], tet_poses: wp.array[wp.mat33], tet_materials: wp.array2d[float],
+                   particle_adjacency: vbd.MeshAdjacencyData, particle_forces: wp.array[wp.vec3],
+                   particle_hessians: wp.array[wp.mat33], particle_displacements: wp.array[wp.vec3]):
+    """Newton's `solve_elasticity` for particle i, vertex v of its world, whose positions are prev_w / pos_w (views
+    of that world, indexed by vertex): the plain kernels' one body, whatever the positions' layout."""
+    if (particle_flags[i] & ParticleFlags.ACTIVE) == 0 or mass[i] == 0.0:
+        particle_displacements[i] = wp.vec3(0.0)
+        return
+    dt2 = 1.0 / (dt * dt)
+    f = mass[i] * (inertia[i] - pos_w[v]) * dt2
+    h = mass[i] * dt2 * wp.identity(n=3, dtype=float)
+    f, h = vbd.accumulate_elasticity_force_and_hessian(
+        v, dt, prev_w, pos_w, tri_indices, tri_poses, tri_materials, tri_areas, edge_indices, edge_rest_angles,
+        edge_rest_length, edge_bending_properties, tet_indices, tet_poses, tet_materials, particle_adjacency, f, h)
+    h = h + particle_hessians[i]
+    f = f + particle_forces[i]
+    if wp.abs(wp.determinant(h)) > 1e-8:
+        particle_displacements[i] = particle_displacements[i] + wp.inverse(h) * f
+
+
 def make_plain_kernel(nv: int):
     """One thread per vertex: Newton's `solve_elasticity`, same arguments, on shared topology."""
 
@@ -39,24 +65,12 @@ def make_plain_kernel(nv: int):
                      particle_displacements: wp.array[wp.vec3]):
         i = particle_ids_in_color[wp.tid()]
         w = i // nv
-        v = i - w * nv
-        if (particle_flags[i] & ParticleFlags.ACTIVE) == 0 or mass[i] == 0.0:
-            particle_displacements[i] = wp.vec3(0.0)
-            return
         off = wp.uint64(w) * wp.uint64(nv * VEC3_BYTES)
-        pos_w = wp.array(ptr=pos.ptr + off, shape=(nv,), dtype=wp.vec3)
-        prev_w = wp.array(ptr=pos_prev.ptr + off, shape=(nv,), dtype=wp.vec3)
-        dt2 = 1.0 / (dt * dt)
-        f = mass[i] * (inertia[i] - pos[i]) * dt2
-        h = mass[i] * dt2 * wp.identity(n=3, dtype=float)
-        f, h = vbd.accumulate_elasticity_force_and_hessian(
-            v, dt, prev_w, pos_w, tri_indices, tri_poses, tri_materials, tri_areas, edge_indices, edge_rest_angles,
-            edge_rest_length, edge_bending_properties, tet_indices, tet_poses, tet_materials, particle_adjacency,
-            f, h)
-        h = h + particle_hessians[i]
-        f = f + particle_forces[i]
-        if wp.abs(wp.determinant(h)) > 1e-8:
-            particle_displacements[i] = particle_displacements[i] + wp.inverse(h) * f
+        _vertex_update(i, i - w * nv, dt, wp.array(ptr=pos_prev.ptr + off, shape=(nv,), dtype=wp.vec3),
+                       wp.array(ptr=pos.ptr + off, shape=(nv,), dtype=wp.vec3), mass, inertia, particle_flags,
+                       tri_indices, tri_poses, tri_materials, tri_areas, edge_indices, edge_rest_angles,
+                       edge_rest_length, edge_bending_properties, tet_indices, tet_poses, tet_materials,
+                       particle_adjacency, particle_forces, particle_hessians, particle_displacements)
 
     return shared_plain
 
@@ -154,23 +168,10 @@ def make_world_minor_kernel(nv: int):
                           particle_displacements: wp.array[wp.vec3]):
         i = particle_ids_in_color[wp.tid()]
         w = i // nv
-        v = i - w * nv
-        if (particle_flags[i] & ParticleFlags.ACTIVE) == 0 or mass[i] == 0.0:
-            particle_displacements[i] = wp.vec3(0.0)
-            return
-        pos_w = pos[w]
-        prev_w = pos_prev[w]
-        dt2 = 1.0 / (dt * dt)
-        f = mass[i] * (inertia[i] - pos_w[v]) * dt2
-        h = mass[i] * dt2 * wp.identity(n=3, dtype=float)
-        f, h = vbd.accumulate_elasticity_force_and_hessian(
-            v, dt, prev_w, pos_w, tri_indices, tri_poses, tri_materials, tri_areas, edge_indices, edge_rest_angles,
-            edge_rest_length, edge_bending_properties, tet_indices, tet_poses, tet_materials, particle_adjacency,
-            f, h)
-        h = h + particle_hessians[i]
-        f = f + particle_forces[i]
-        if wp.abs(wp.determinant(h)) > 1e-8:
-            particle_displacements[i] = particle_displacements[i] + wp.inverse(h) * f
+        _vertex_update(i, i - w * nv, dt, pos_prev[w], pos[w], mass, inertia, particle_flags, tri_indices, tri_poses,
+                       tri_materials, tri_areas, edge_indices, edge_rest_angles, edge_rest_length,
+                       edge_bending_properties, tet_indices, tet_poses, tet_materials, particle_adjacency,
+                       particle_forces, particle_hessians, particle_displacements)
 
     return world_minor_plain
 
