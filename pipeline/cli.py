@@ -12,6 +12,7 @@ import numpy as np
 from pipeline.errors import UserError
 from pipeline.outputs import check_output_file
 from sim.errors import EngineVersionError
+from sim.interrupts import stop_on_sigint
 
 DEFAULT_CONFIG = "configs/tshirt.toml"
 
@@ -556,7 +557,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s: %(message)s")
     try:
-        return COMMANDS[args.command](args)
+        with stop_on_sigint():  # a Ctrl-C lost in a finalizer still stops the settle (sim.interrupts)
+            return COMMANDS[args.command](args)
     except (UserError, EngineVersionError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
