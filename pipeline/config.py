@@ -406,8 +406,6 @@ def validate(cfg: Config) -> None:
         (cfg.contact.max_per_particle >= 0, "contact.max_per_particle must be >= 0 (0: Newton's default)"),
         (cfg.garment.preview_edge_cm > 0, "garment.preview_edge_cm must be positive"),
         (cfg.garment.sim_edge_cm >= 0, "garment.sim_edge_cm must be 0 (simulate the authored mesh) or positive"),
-        (not cfg.settle.world_minor_sweep or (cfg.settle.shared_topology and not cfg.settle.tile_solve),
-         "settle.world_minor_sweep needs settle.shared_topology = true and settle.tile_solve = false"),
         (cfg.scene.reach_cm > 0, "scene.reach_cm must be positive"),
         (cfg.garment.offset == "auto" or len(cfg.garment.offset) == 3,
          'garment.offset must be a list of 3 numbers or "auto"'),

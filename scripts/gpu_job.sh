@@ -23,7 +23,7 @@ if [[ $PWD != "$JOB_DIR" ]]; then
 fi
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity,
-# contact, frame, kernel, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, tile, warm, production_last
+# contact, frame, kernel, gap, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, tile, warm, production_last
 want() { [[ ",$STAGES," == *",$1,"* ]]; }
 mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -65,7 +65,8 @@ if want frame; then  # issue 39: what fills today's frame (2026-12-24: about 490
 # and with the capsule contact kernel (contact.capsule_kernel; scripts/probes/capsule_contacts_kernel.py first: ms
 # per collide each way and whether they find the same contacts)
 # FRAME_RUNS: the profiles to take (capsule_false, capsule_true = Newton's collide and the capsule kernel;
-# world_minor = the default + the interleaved order and the world-minor sweep); FRAME_PROBE=0 skips the contacts probe
+# world_minor = the interleaved order and the world-minor sweep, the defaults since session 55; old_order = without
+# them); FRAME_PROBE=0 skips the contacts probe
 echo "frame start $(date -u +%T)" >> "$RES/stages.txt"
 if [[ ${FRAME_PROBE:-1} == 1 ]]; then
 python3 scripts/probes/capsule_contacts_kernel.py --device cuda --worlds "${FRAME_PROBE_WORLDS:-64,256,1024}" \
@@ -74,7 +75,8 @@ echo "frame contacts probe rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
 fi
 frame_sets() { case $1 in capsule_false) echo "contact.capsule_kernel=false";;
   capsule_true) echo "contact.capsule_kernel=true";;
-  world_minor) echo "settle.interleave_worlds=true settle.world_minor_sweep=true";; esac; }
+  world_minor) echo "settle.interleave_worlds=true settle.world_minor_sweep=true";;
+  old_order) echo "settle.interleave_worlds=false settle.world_minor_sweep=false";; esac; }
 for t in ${FRAME_RUNS:-capsule_false capsule_true}; do
   over=(); for kv in $(frame_sets "$t"); do over+=(--set "$kv"); done
   python3 -m pipeline bench --stage scaling --device cuda --worlds "${FRAME_WORLDS:-256}" --budget "${FRAME_BUDGET:-120}" \
@@ -99,16 +101,19 @@ fi
 # for the contact kernel's rows; interleave = settle.interleave_worlds (the same bits as shared_plain up to the
 # GPU's own run-to-run distance), interleave_det = with the deterministic mode (0 from det if it repeats),
 # world_minor = interleaved with settle.world_minor_sweep (the sweep on a vertex-major mirror of the positions)
-kernel_sets() { case $1 in tiled) echo "settle.tile_solve=true settle.shared_topology=false";;
-  shared_tiled) echo "settle.tile_solve=true settle.shared_topology=true";;
-  plain) echo "settle.tile_solve=false settle.shared_topology=false";;
-  shared_plain|shared_plain2) echo "settle.tile_solve=false settle.shared_topology=true";;
-  capsule) echo "settle.tile_solve=false settle.shared_topology=true contact.capsule_kernel=true";;
+# (since session 55 the defaults interleave the worlds and sweep on the world-minor mirror: the rows that time
+# another kernel or order turn them off; world_minor = the defaults)
+old_order="settle.interleave_worlds=false settle.world_minor_sweep=false"
+kernel_sets() { case $1 in tiled) echo "settle.tile_solve=true settle.shared_topology=false $old_order";;
+  shared_tiled) echo "settle.tile_solve=true settle.shared_topology=true $old_order";;
+  plain) echo "settle.tile_solve=false settle.shared_topology=false $old_order";;
+  shared_plain|shared_plain2) echo "settle.tile_solve=false settle.shared_topology=true $old_order";;
+  capsule) echo "settle.tile_solve=false settle.shared_topology=true contact.capsule_kernel=true $old_order";;
   newton_collide) echo "contact.capsule_kernel=false";;
   det|det2) echo "settle.deterministic=true";;
   det_newton) echo "settle.deterministic=true contact.capsule_kernel=false";;
-  interleave) echo "settle.interleave_worlds=true";;
-  interleave_det) echo "settle.interleave_worlds=true settle.deterministic=true";;
+  interleave) echo "settle.interleave_worlds=true settle.world_minor_sweep=false";;
+  interleave_det) echo "settle.interleave_worlds=true settle.world_minor_sweep=false settle.deterministic=true";;
   world_minor) echo "settle.interleave_worlds=true settle.world_minor_sweep=true";; esac; }
 for t in ${KERNEL_RUNS-shared_plain tiled plain shared_tiled}; do
   over=(); for kv in $(kernel_sets "$t"); do over+=(--set "$kv"); done
@@ -144,6 +149,28 @@ rc=$?; echo "production end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 summarize_cache /tmp/prod >> "$RES/production.log" 2>&1
 }
 want production && production_run
+if want gap; then  # issue 39: the host's share of a frame (session 55, H200: 32 ms of a 185 ms frame, all of it GPU
+# idle between frames, where the host phases between frames took 8 ms: the host woke about 24 ms after the frame
+# ended). Suspects: the post-processing thread (the GIL) or numpy's BLAS threads spinning on the 16 cores. First the
+# CPU-only wake-up probe (scripts/probes/postprocess_gil.py: late wake-ups with the post-processing on a thread or
+# in a process), then the production set for GAP_S seconds per row (the stream line's "on the GPU's clock between
+# frames", and of it the part before the host returned from the frame's read-back): GAP_RUNS = default (as is),
+# blas1 (OPENBLAS/OMP/MKL threads = 1)
+echo "gap start $(date -u +%T)" >> "$RES/stages.txt"
+python3 -c "import numpy; numpy.show_config()" > "$RES/gap_numpy.txt" 2>&1
+python3 -c "import threadpoolctl, pprint; pprint.pprint(threadpoolctl.threadpool_info())" >> "$RES/gap_numpy.txt" 2>&1
+python3 scripts/probes/postprocess_gil.py --frames 30 > "$RES/gap_probe.log" 2>&1
+echo "gap probe rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
+python3 -m pipeline walk --out /tmp/walk.npz > /dev/null 2>&1
+python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/knn.log" 2>&1
+for t in ${GAP_RUNS:-default blas1}; do
+  envs=(); [[ $t == blas1 ]] && envs=(OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1)
+  rm -rf "/tmp/gap_$t"
+  env "${envs[@]}" timeout -s INT "${GAP_S:-150}" python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --no-usd \
+    --batch "${BATCH:-256}" --out "/tmp/gap_$t" > "$RES/gap_$t.log" 2>&1
+  echo "gap $t rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
+done
+fi
 if want c2f; then  # issue 12: coarse-to-fine (each pose first on the 2.6 cm preview mesh) against the defaults,
 # one after the other on the same card, C2F_S seconds each (SIGINT; the progress bar's last rate is the figure),
 # or C2F_POSES poses each to the end (the summary's settle rate; C2F_S then only caps a run);

@@ -100,13 +100,20 @@ class TimeStepping:
     deterministic: bool = False
     # each colour's elasticity threads ordered by vertex, then world, while every world holds a pose
     # (sim.scene.ColourOrder): a warp runs ~1.6 vertices of 32 worlds instead of 32 vertices of one world, the same
-    # results to the bit. H200: 1.10x the elasticity sweep at 256 worlds; off until a production run measures it
-    interleave_worlds: bool = False
+    # results to the bit. H200 probe: 1.10x the elasticity sweep at 256 worlds; with world_minor_sweep see below
+    interleave_worlds: bool = True
     # the elasticity sweep reads a vertex-major mirror of the positions (sim.shared_topology.WorldMinorMirror,
     # refreshed before each colour): with interleave_worlds a warp's lanes read one neighbour's worlds side by side.
-    # The same results to the bit; needs shared_topology and the plain kernel. H200 probe: 1.32x the sweep at 256
-    # worlds, before the mirror's copies; off until a GPU run measures it end to end
-    world_minor_sweep: bool = False
+    # The same results to the bit on the CPU. Takes effect with shared_topology and the plain kernel only (any
+    # other kernel keeps its own layout: `world_minor_active`). H200, the 5000 + 64 production set at 256 worlds,
+    # the two together against neither (session 55): 152.8 against 172.6 ms of GPU time a frame, 294.9 against
+    # 309.0 s of wall time, 4990 against 4989 poses ok, 2.1 mm apart (under the repeat noise)
+    world_minor_sweep: bool = True
+
+    @property
+    def world_minor_active(self) -> bool:
+        """Whether the settle sweeps on the world-minor mirror (world_minor_sweep where its kernel applies)."""
+        return self.world_minor_sweep and self.shared_topology and not self.tile_solve
 
     @property
     def dt(self) -> float:

@@ -26,6 +26,7 @@ import warp as wp
 from . import capsule_contacts, determinism, kernels
 from .character import Character
 from .equilibrium import ResidualMeter
+from .interrupts import raise_if_requested
 from .newton_compat import size_body_contact_state
 from .quasistatic import QuasiStaticVBD
 from .scene import BatchedScene, ColourOrder, build_batched_scene
@@ -151,12 +152,10 @@ class BatchSettler:
                                      particle_enable_tile_solve=settings.tile_solve,
                                      chebyshev_rho=settings.chebyshev_rho,
                                      deterministic=determinism.mode(settings.deterministic), **kw)
-        if settings.world_minor_sweep and not settings.shared_topology:
-            raise ValueError("settle.world_minor_sweep needs settle.shared_topology = true")
         if settings.shared_topology:
             from .shared_topology import install
 
-            install(self.solver, self.scene.particles_per_world, world_minor=settings.world_minor_sweep)
+            install(self.solver, self.scene.particles_per_world, world_minor=settings.world_minor_active)
         if capacity is not None and self.solver.body_particle_contact_penalty_k.shape[0] > capacity:
             size_body_contact_state(self.solver, capacity)  # its launches follow the capacity
         self.meter = ResidualMeter(model, self.solver, self.contacts, contact.stiffness, contact.friction, device)
@@ -377,7 +376,7 @@ class BatchSettler:
         results: list[PoseResult | None] = [None] * n
         done_count = 0
         frame = busy_world_frames = 0
-        gpu_s = 0.0
+        gpu_s = between_s = wake_s = 0.0
         t0 = time.perf_counter()
         self._load(feed, slots, np.arange(self.num_worlds))
         late = None  # overlap_on_frame: the last frame's (frame, poses done), for on_frame once the next is launched
@@ -391,6 +390,7 @@ class BatchSettler:
 
         try:
             while done_count < n:
+                raise_if_requested()  # a Ctrl-C whose KeyboardInterrupt a finalizer swallowed stops here
                 frame += 1
                 t = clock()
                 self._timer.begin()
@@ -402,8 +402,11 @@ class BatchSettler:
                     late = None
                     t = lap("handover", t)
                 self.check_contact_capacity()  # the frame's first read-back: the host waits for the frame here
+                self._timer.woke()
                 t = lap("wait", t)
                 gpu_s += self._timer.seconds()
+                gap, wake = self._timer.between()
+                between_s, wake_s = between_s + gap, wake_s + wake
                 busy = slots.pose >= 0
                 busy_world_frames += int(busy.sum())
                 slots.last_max[busy] = self.max_disp.numpy()[busy]
@@ -443,7 +446,8 @@ class BatchSettler:
             wp.synchronize_device(self.device)
         finally:  # a stream stopped early (Ctrl-C, a capacity error) still counts the frames it ran
             self.stats += StreamStats(frame, frame * self.num_worlds, busy_world_frames, time.perf_counter() - t0,
-                                      gpu_s, **{f"{k}_s": v for k, v in spent.items()})
+                                      gpu_s, between_s=between_s, wake_s=wake_s,
+                                      **{f"{k}_s": v for k, v in spent.items()})
         return results  # type: ignore[return-value]
 
     def _harvest(self, slots: "_WorldSlots", finished: np.ndarray, nonfin: np.ndarray,

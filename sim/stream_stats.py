@@ -19,6 +19,10 @@ class StreamStats:
     busy_world_frames: int = 0  # the world-frames that held a pose
     wall_s: float = 0.0  # the stream's wall time, loading and harvesting included
     gpu_s: float = 0.0  # the frames' GPU time, from CUDA events around each frame (0 on the CPU)
+    # the GPU clock from one frame's end to the next one's start: the work queued between frames (the refill's
+    # resets, the harvest's gathers) and the GPU's idle time while the host decides (0 on the CPU)
+    between_s: float = 0.0
+    wake_s: float = 0.0  # of between_s: from a frame's end until the host returned from its read-back
     # the host's part of the wall time, by phase of the frame loop (on the CPU `launch` runs the frame itself;
     # on a GPU every phase but `wait` and the overlapped hand-over leaves the GPU idle)
     launch_s: float = 0.0  # the frame's launch (a CUDA graph, or every kernel of the frame)
@@ -58,8 +62,11 @@ class StreamStats:
             return "no frames ran"
         worlds = self.world_frames / self.frames
         ms = 1e3 * self.wall_s / self.frames
+        idle = (f", of which {1e3 * self.between_s / self.frames:.1f} ms on the GPU's clock between frames, "
+                f"{1e3 * self.wake_s / self.frames:.1f} ms of them before the host had the frame's read-back"
+                if self.between_s > 0 else "")  # a cache written before session 55 has no such counters
         gpu = (f" (GPU {1e3 * self.gpu_s / self.frames:.1f} ms, host and read-backs "
-               f"{ms - 1e3 * self.gpu_s / self.frames:.1f} ms)" if self.gpu_s > 0 else "")
+               f"{ms - 1e3 * self.gpu_s / self.frames:.1f} ms{idle})" if self.gpu_s > 0 else "")
         phases = {k: 1e3 * getattr(self, f"{k}_s") / self.frames for k in self.PHASES}
         host = ("; by phase (ms a frame): " + ", ".join(f"{k} {v:.1f}" for k, v in phases.items())
                 if any(phases.values()) else "")
@@ -86,6 +93,10 @@ class FrameTimer:
             self.stream = wp.get_stream(device)
             self.start = wp.Event(device, enable_timing=True)
             self.end = wp.Event(device, enable_timing=True)
+            self.last_end = wp.Event(device, enable_timing=True)  # the previous frame's end
+            self.wake = wp.Event(device, enable_timing=True)  # recorded once the host has the frame's read-back
+            self.last_wake = wp.Event(device, enable_timing=True)
+            self.ran = False
 
     def begin(self) -> None:
         if self.on:
@@ -94,6 +105,26 @@ class FrameTimer:
     def finish(self) -> None:
         if self.on:
             self.stream.record_event(self.end)
+
+    def woke(self) -> None:
+        """Call when the host returns from the frame's first read-back: an idle GPU records it at once, so its
+        distance from the frame's end is how late the host learnt that the frame was done."""
+        if self.on:
+            self.stream.record_event(self.wake)
+
+    def between(self) -> tuple[float, float]:
+        """GPU seconds from the previous frame's end to this frame's start, and to the host's return from that
+        frame's read-back (0, 0 for the first); call after seconds() each frame. Reading only finished events,
+        it adds no wait."""
+        if not self.on:
+            return 0.0, 0.0
+        gap = wake = 0.0
+        if self.ran:
+            gap = 1e-3 * wp.get_event_elapsed_time(self.last_end, self.start)
+            wake = 1e-3 * wp.get_event_elapsed_time(self.last_end, self.last_wake)
+        self.end, self.last_end, self.ran = self.last_end, self.end, True
+        self.wake, self.last_wake = self.last_wake, self.wake
+        return gap, wake
 
     def seconds(self) -> float:
         return 1e-3 * wp.get_event_elapsed_time(self.start, self.end) if self.on else 0.0

@@ -294,6 +294,12 @@ def test_the_summary_says_where_the_frames_went(tmp_path):
     text = format_summary(summarize_status(path))
     assert ("main settle: 200 frames over 256 worlds, 75.0 % of world-frames held a pose; 350.0 ms a frame (GPU "
             "300.0 ms, host and read-backs 50.0 ms)") in text, text
+    # since session 55: the GPU's idle time between frames, and the part of it before the host woke
+    with h5py.File(path, "a") as f:
+        f.attrs.update(StreamStats(200, 51200, 38400, 70.0, 60.0, between_s=8.0, wake_s=5.0).as_attrs())
+    text = format_summary(summarize_status(path))
+    assert ("350.0 ms a frame (GPU 300.0 ms, host and read-backs 50.0 ms, of which 40.0 ms on the GPU's clock "
+            "between frames, 25.0 ms of them before the host had the frame's read-back)") in text, text
 
 
 def test_the_summary_counts_the_poses_balanced_by_the_residual_test(tmp_path):

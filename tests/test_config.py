@@ -28,7 +28,6 @@ def test_overrides_apply_and_are_typed():
     (["settle.iterations=1.5"], "expected an integer"),
     (["settle.fps"], "expected section.key=value"),
     (["settle.fine_substeps=5"], "they need settle.coarse_edge_cm > 0"),  # it would be ignored
-    (["settle.world_minor_sweep=true", "settle.tile_solve=true"], "world_minor_sweep needs settle.shared_topology"),
 ])
 def test_bad_values_name_the_key(override, message):
     with pytest.raises(UserError, match=message):

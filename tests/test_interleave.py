@@ -50,7 +50,7 @@ def test_interleaved_colours_hold_the_same_particles_and_settle_to_the_same_bits
     assert moved > 1e-3  # the worlds are in different places: the equality below is not of three copies
     assert np.array_equal(q0, q1)
     with pytest.raises(ValueError, match="colour order"):
-        mixed.configure(SettleSettings(**BUSY, deterministic=deterministic))
+        mixed.configure(SettleSettings(**BUSY, deterministic=deterministic, interleave_worlds=False))
 
 
 def test_a_stream_interleaves_while_every_world_is_busy_and_ends_in_newtons_order(character, tiny):
@@ -111,5 +111,6 @@ def test_the_world_minor_sweep_reads_its_mirror_and_settles_to_the_same_bits(cha
     assert sweeps % colours == 0
     assert _solver_vbd_module.wp is wp  # Newton's module sees Warp itself again
     assert np.array_equal(ends[False], ends[True])
-    with pytest.raises(ValueError, match="needs settle.shared_topology"):
-        _settler(character, tiny, SettleSettings(**BUSY, shared_topology=False, world_minor_sweep=True))
+    # on Newton's own kernel (a topology copy per world) the mirror does not apply: the settle keeps Newton's sweep
+    newton = _settler(character, tiny, SettleSettings(**BUSY, shared_topology=False, world_minor_sweep=True))
+    assert newton.solver.elasticity_mirror is None and newton.solver.plain_elasticity_kernel is None

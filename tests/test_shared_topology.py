@@ -86,7 +86,7 @@ def test_a_settle_on_shared_topology_launches_it_and_ends_where_newtons_does(cha
     real_launch = wp.launch
     ends, launched = {}, {}
     for shared in (False, True):
-        s = SettleSettings(**BUSY, shared_topology=shared)
+        s = SettleSettings(**BUSY, shared_topology=shared, world_minor_sweep=False)  # the plain shared kernel
         settler = BatchSettler(tiny.vertices, tiny.faces, character, 3, ClothMaterial(), ContactSettings(), s, "cpu")
         keys = []
 
