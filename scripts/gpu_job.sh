@@ -66,7 +66,8 @@ if want frame; then  # issue 39: what fills today's frame (2026-12-24: about 490
 # per collide each way and whether they find the same contacts)
 # FRAME_RUNS: the profiles to take (capsule_false, capsule_true = Newton's collide and the capsule kernel;
 # world_minor = the interleaved order and the world-minor sweep, the defaults since session 55; old_order = without
-# them); FRAME_PROBE=0 skips the contacts probe
+# them and without settle.colour_truncation; no_colour_trunc = the defaults but Newton's truncation over every
+# particle after every colour); FRAME_PROBE=0 skips the contacts probe
 echo "frame start $(date -u +%T)" >> "$RES/stages.txt"
 if [[ ${FRAME_PROBE:-1} == 1 ]]; then
 python3 scripts/probes/capsule_contacts_kernel.py --device cuda --worlds "${FRAME_PROBE_WORLDS:-64,256,1024}" \
@@ -76,7 +77,8 @@ fi
 frame_sets() { case $1 in capsule_false) echo "contact.capsule_kernel=false";;
   capsule_true) echo "contact.capsule_kernel=true";;
   world_minor) echo "settle.interleave_worlds=true settle.world_minor_sweep=true";;
-  old_order) echo "settle.interleave_worlds=false settle.world_minor_sweep=false";; esac; }
+  old_order) echo "settle.interleave_worlds=false settle.world_minor_sweep=false settle.colour_truncation=false";;
+  no_colour_trunc) echo "settle.colour_truncation=false";; esac; }
 for t in ${FRAME_RUNS:-capsule_false capsule_true}; do
   over=(); for kv in $(frame_sets "$t"); do over+=(--set "$kv"); done
   python3 -m pipeline bench --stage scaling --device cuda --worlds "${FRAME_WORLDS:-256}" --budget "${FRAME_BUDGET:-120}" \
@@ -103,7 +105,7 @@ fi
 # world_minor = interleaved with settle.world_minor_sweep (the sweep on a vertex-major mirror of the positions)
 # (since session 55 the defaults interleave the worlds and sweep on the world-minor mirror: the rows that time
 # another kernel or order turn them off; world_minor = the defaults)
-old_order="settle.interleave_worlds=false settle.world_minor_sweep=false"
+old_order="settle.interleave_worlds=false settle.world_minor_sweep=false settle.colour_truncation=false"
 kernel_sets() { case $1 in tiled) echo "settle.tile_solve=true settle.shared_topology=false $old_order";;
   shared_tiled) echo "settle.tile_solve=true settle.shared_topology=true $old_order";;
   plain) echo "settle.tile_solve=false settle.shared_topology=false $old_order";;

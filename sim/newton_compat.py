@@ -10,8 +10,9 @@ The settle needs six things the engines do not offer publicly (Newton 1.8.0, War
   (sim.settle);
 - VBD's kernel module, SolverVBD's private tiled elasticity kernel (`_tiled_elasticity_kernel`) and the module
   global its untiled sweep launches (`solver_vbd.solve_elasticity`), to run that sweep on one shared copy of the
-  garment's topology (sim.shared_topology); with `settle.world_minor_sweep` also the module's `wp`, so that the
-  sweep's launch goes through a mirror of the positions (`_SweepLaunch`);
+  garment's topology (sim.shared_topology); with `settle.world_minor_sweep` or `settle.colour_truncation` also
+  the module's `wp`, so that the sweep's launch goes through a mirror of the positions and the truncation after
+  an iteration's first colour runs over that colour's particles (`_SweepLaunch`, VBD's `apply_truncation_ts`);
 - the capsule SDF functions and the shape flag of Newton's body-contact kernel (`create_soft_contacts`), to
   generate the same contacts one thread a particle (sim.capsule_contacts), and that kernel's module, compiled in
   Warp's deterministic mode with `settle.deterministic` (sim.determinism);
@@ -92,20 +93,30 @@ def size_body_contact_state(solver: SolverVBD, capacity: int) -> None:
 
 
 class _SweepLaunch:
-    """Warp, as solver_vbd sees it while a sweep with an elasticity mirror runs: the same module, except that the
-    launch of the installed elasticity kernel goes through the mirror (everything else is Warp's own)."""
+    """Warp, as solver_vbd sees it during one particle iteration with the shared plain kernel: the same module,
+    except that the launch of the installed elasticity kernel goes through the mirror (if any), and Newton's
+    `apply_truncation_ts` after the iteration's first colour goes to `truncation` (if any) with that colour's
+    particle ids. Everything else is Warp's own."""
 
-    def __init__(self, warp_module, kernel, mirror):
-        self._wp, self._kernel, self._mirror = warp_module, kernel, mirror
+    def __init__(self, warp_module, kernel, mirror, truncation):
+        self._wp, self._kernel, self._mirror, self._truncation = warp_module, kernel, mirror, truncation
+        self.colours = 0  # the colours of this iteration launched so far
+        self._ids = None  # the particle ids of the colour launched last
 
     def __getattr__(self, name):
         return getattr(self._wp, name)
 
     def launch(self, kernel, *args, **kw):
-        if kernel is not self._kernel:
-            return self._wp.launch(kernel, *args, **kw)
-        inputs = kw.pop("inputs")
-        return self._mirror.launch(self._wp.launch, kernel, inputs, **kw)
+        if kernel is self._kernel:
+            self.colours += 1
+            inputs = kw.pop("inputs")
+            self._ids = inputs[1]
+            if self._mirror is None:
+                return self._wp.launch(kernel, *args, inputs=inputs, **kw)
+            return self._mirror.launch(self._wp.launch, kernel, inputs, colour=self.colours, **kw)
+        if kernel is vbd_kernels.apply_truncation_ts and self._truncation is not None and self.colours > 1:
+            return self._truncation(self._wp.launch, self._ids, kw["inputs"], kw["outputs"], kw["device"])
+        return self._wp.launch(kernel, *args, **kw)
 
 
 class VBDWithGuessHook(SolverVBD):
@@ -123,9 +134,13 @@ class VBDWithGuessHook(SolverVBD):
 
     # a kernel with `solve_elasticity`'s signature that the untiled sweep launches instead of Newton's (None: Newton's)
     plain_elasticity_kernel = None
-    # an object whose launch(launch, kernel, inputs, **kw) runs that kernel in place of the sweep's launch (the
-    # world-minor mirror of sim.shared_topology: it swaps the position arrays); None: launched as Newton calls it
+    # an object whose launch(launch, kernel, inputs, colour=, **kw) runs that kernel in place of the sweep's launch
+    # (the world-minor mirror of sim.shared_topology: it swaps the position arrays); None: launched as Newton calls it
     elasticity_mirror = None
+    # truncation(launch, ids, inputs, outputs, device): Newton's apply_truncation_ts over the particles `ids` only,
+    # run in its place after an iteration's first colour (sim.shared_topology.truncate_colour); None: Newton's, over
+    # every particle after every colour
+    colour_truncation = None
 
     def _solve_particle_iteration(self, state_in, state_out, contacts, dt):
         if self.plain_elasticity_kernel is None:
@@ -133,8 +148,9 @@ class VBDWithGuessHook(SolverVBD):
         else:  # the launch reads the module globals when it runs (a captured graph keeps what it launched)
             newton_kernel, newton_wp = _solver_vbd_module.solve_elasticity, _solver_vbd_module.wp
             _solver_vbd_module.solve_elasticity = self.plain_elasticity_kernel
-            if self.elasticity_mirror is not None:
-                _solver_vbd_module.wp = _SweepLaunch(newton_wp, self.plain_elasticity_kernel, self.elasticity_mirror)
+            if self.elasticity_mirror is not None or self.colour_truncation is not None:
+                _solver_vbd_module.wp = _SweepLaunch(newton_wp, self.plain_elasticity_kernel, self.elasticity_mirror,
+                                                     self.colour_truncation)
             try:
                 super()._solve_particle_iteration(state_in, state_out, contacts, dt)
             finally:

@@ -110,6 +110,12 @@ class TimeStepping:
     # 309.0 s of wall time, 4990 against 4989 poses ok, 2.1 mm apart (under the repeat noise)
     world_minor_sweep: bool = True
 
+    # Newton's truncation (pos = start + displacement, after every colour, over every particle) over the colour's
+    # particles only after an iteration's first colour (sim.shared_topology.truncate_colour), and the world-minor
+    # mirror refreshed for only those: the same results to the bit, where it applies (the shared plain kernel, no
+    # self-contact). By the H200 profile's shares (session 55) about 5 % of a frame at 256 worlds; unmeasured
+    colour_truncation: bool = True
+
     @property
     def world_minor_active(self) -> bool:
         """Whether the settle sweeps on the world-minor mirror (world_minor_sweep where its kernel applies)."""

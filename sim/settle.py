@@ -155,7 +155,8 @@ class BatchSettler:
         if settings.shared_topology:
             from .shared_topology import install
 
-            install(self.solver, self.scene.particles_per_world, world_minor=settings.world_minor_active)
+            install(self.solver, self.scene.particles_per_world, world_minor=settings.world_minor_active,
+                    colour_truncation=settings.colour_truncation)
         if capacity is not None and self.solver.body_particle_contact_penalty_k.shape[0] > capacity:
             size_body_contact_state(self.solver, capacity)  # its launches follow the capacity
         self.meter = ResidualMeter(model, self.solver, self.contacts, contact.stiffness, contact.friction, device)
@@ -209,7 +210,7 @@ class BatchSettler:
     def configure(self, settings: SettleSettings) -> None:
         """Change step, iteration and convergence settings without rebuilding the model (not self-contact)."""
         fixed = ("self_contact", "tile_solve", "shared_topology", "deterministic", "origin", "interleave_worlds",
-                 "world_minor_sweep")
+                 "world_minor_sweep", "colour_truncation")
         if any(getattr(settings, k) != getattr(self.settings, k) for k in fixed):
             raise ValueError("self-contact, tile solve, shared topology, deterministic mode, the colour order, the "
                              "sweep's mirror and the origin are fixed when the solver is built; make a new BatchSettler")

@@ -5,7 +5,7 @@ with the deterministic mode's per-colour gather."""
 
 import numpy as np
 import pytest
-from test_shared_topology import BUSY, _three_poses
+from test_shared_topology import BUSY, _run_spied, _three_poses
 from test_stability import FAST
 
 from sim.scene import ClothMaterial, ContactSettings
@@ -83,25 +83,15 @@ def test_the_world_minor_sweep_reads_its_mirror_and_settles_to_the_same_bits(cha
     (Newton's kernel, or solver_vbd's `wp` left swapped)."""
     import warp as wp
 
-    from pipeline.bench.scaling import run_frames
     from sim.newton_compat import _solver_vbd_module
     from sim.shared_topology import make_world_minor_kernel
 
     poses = np.tile(_three_poses(character), (2, 1, 1))
-    real_launch = wp.launch
     ends, keys = {}, {}
     for minor in (False, True):
-        s = _settler(character, tiny, SettleSettings(**BUSY, interleave_worlds=True, world_minor_sweep=minor))
-        seen = []
-
-        def spy(*args, seen=seen, **kwargs):
-            seen.append((kwargs.get("kernel") or args[0]).key)
-            return real_launch(*args, **kwargs)
-
-        monkeypatch.setattr(wp, "launch", spy)
-        run_frames(s, tiny.rest, poses, 6)
-        monkeypatch.setattr(wp, "launch", real_launch)
-        ends[minor], keys[minor] = s.state_in.particle_q.numpy(), seen
+        s = _settler(character, tiny, SettleSettings(**BUSY, interleave_worlds=True, world_minor_sweep=minor,
+                                                         colour_truncation=False))  # every refresh a full copy
+        ends[minor], keys[minor] = _run_spied(s, tiny.rest, poses, 6, monkeypatch)
     minor_key = make_world_minor_kernel(1).key
     colours = len(s.model.particle_color_groups)
     sweeps = keys[True].count(minor_key)

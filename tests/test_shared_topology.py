@@ -5,6 +5,7 @@ scripts/probes/shared_topology_kernel.py checks it on a GPU)."""
 import numpy as np
 import pytest
 import warp as wp
+from test_capsule_contacts import launched_kernels
 
 from sim.newton_compat import _solver_vbd_module
 from sim.newton_compat import vbd_kernels as vbd
@@ -37,6 +38,14 @@ def _three_poses(character) -> np.ndarray:
 
 
 BUSY = dict(substeps=10, iterations=3, max_frames=100, transition_s=0.25, tolerance_cm=1e-9)  # no world finishes
+
+
+def _run_spied(settler, rest, poses, frames: int, monkeypatch) -> tuple[np.ndarray, list[str]]:
+    """Run `frames` frames of `poses` and return the end positions and the key of every kernel launched, in order."""
+    from pipeline.bench.scaling import run_frames
+
+    keys = launched_kernels(monkeypatch, lambda: run_frames(settler, rest, poses, frames))
+    return settler.state_in.particle_q.numpy(), keys
 
 
 def test_the_plain_kernel_on_shared_topology_is_newtons_to_the_bit(character, tiny):
@@ -80,24 +89,13 @@ def test_a_settle_on_shared_topology_launches_it_and_ends_where_newtons_does(cha
     kernel): three worlds six frames in end on the same positions to the bit as with Newton's kernel. Fails when
     the hook launches nothing or Newton's kernel (the launch record), when it leaves Newton's module global
     swapped, or when the installed kernel drifts from Newton's in any world."""
-    from pipeline.bench.scaling import run_frames
-
     q = _three_poses(character)
-    real_launch = wp.launch
     ends, launched = {}, {}
     for shared in (False, True):
         s = SettleSettings(**BUSY, shared_topology=shared, world_minor_sweep=False)  # the plain shared kernel
         settler = BatchSettler(tiny.vertices, tiny.faces, character, 3, ClothMaterial(), ContactSettings(), s, "cpu")
-        keys = []
-
-        def spy(*args, **kwargs):
-            keys.append((kwargs.get("kernel") or args[0]).key)
-            return real_launch(*args, **kwargs)
-
-        monkeypatch.setattr(wp, "launch", spy)
-        run_frames(settler, tiny.rest, q, 6)
-        monkeypatch.setattr(wp, "launch", real_launch)
-        ends[shared], launched[shared] = settler.state_in.particle_q.numpy(), set(keys)
+        ends[shared], keys = _run_spied(settler, tiny.rest, q, 6, monkeypatch)
+        launched[shared] = set(keys)
     shared_key = make_plain_kernel(1).key
     assert vbd.solve_elasticity.key in launched[False] and shared_key not in launched[False]
     assert shared_key in launched[True] and vbd.solve_elasticity.key not in launched[True]
