@@ -157,7 +157,8 @@ if want gap; then  # issue 39: the host's share of a frame (session 55, H200: 32
 # CPU-only wake-up probe (scripts/probes/postprocess_gil.py: late wake-ups with the post-processing on a thread or
 # in a process), then the production set for GAP_S seconds per row (the stream line's "on the GPU's clock between
 # frames", and of it the part before the host returned from the frame's read-back): GAP_RUNS = default (as is),
-# blas1 (OPENBLAS/OMP/MKL threads = 1)
+# blas1 (OPENBLAS/OMP/MKL threads = 1), switch (Python's GIL switch interval 0.1 ms instead of 5: a thread that
+# holds the GIL gives it up sooner)
 echo "gap start $(date -u +%T)" >> "$RES/stages.txt"
 python3 -c "import numpy; numpy.show_config()" > "$RES/gap_numpy.txt" 2>&1
 python3 -c "import threadpoolctl, pprint; pprint.pprint(threadpoolctl.threadpool_info())" >> "$RES/gap_numpy.txt" 2>&1
@@ -165,10 +166,17 @@ python3 scripts/probes/postprocess_gil.py --frames 30 > "$RES/gap_probe.log" 2>&
 echo "gap probe rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
 python3 -m pipeline walk --out /tmp/walk.npz > /dev/null 2>&1
 python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/knn.log" 2>&1
-for t in ${GAP_RUNS:-default blas1}; do
+# the kernels compiled first (a cold start takes about 2 minutes), so that every row settles for GAP_S - start-up
+rm -rf /tmp/gap_warm; python3 -m pipeline dataset --device cuda --no-usd --poses 4 --batch "${BATCH:-256}" \
+  --out /tmp/gap_warm > "$RES/gap_warm.log" 2>&1
+echo "gap warm-up rc $? $(date -u +%T)" >> "$RES/stages.txt"
+for t in ${GAP_RUNS:-default blas1 switch}; do
   envs=(); [[ $t == blas1 ]] && envs=(OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1)
+  run=(-m pipeline)
+  [[ $t == switch ]] && run=(-c "import runpy, sys; sys.setswitchinterval(1e-4); sys.argv[0] = 'pipeline'; \
+runpy.run_module('pipeline', run_name='__main__')")
   rm -rf "/tmp/gap_$t"
-  env "${envs[@]}" timeout -s INT "${GAP_S:-150}" python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --no-usd \
+  env "${envs[@]}" timeout -s INT "${GAP_S:-150}" python3 "${run[@]}" dataset --device cuda --knn /tmp/knn.npz --no-usd \
     --batch "${BATCH:-256}" --out "/tmp/gap_$t" > "$RES/gap_$t.log" 2>&1
   echo "gap $t rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
 done
