@@ -60,6 +60,10 @@ python3 scripts/contact_capacity_bench.py --device cuda --worlds "${CONTACT_WORL
 rc=$?; echo "contact end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 }
 want contact && contact_bench
+make_keyframes() {  # the production set's 64 keyframes, KMeans over the built-in walk: /tmp/knn.npz
+python3 -m pipeline walk --out /tmp/walk.npz > /dev/null 2>&1
+python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/knn.log" 2>&1
+}
 if want frame; then  # issue 39: what fills today's frame (2026-12-24: about 490 ms a frame of a 544-pose run at 256
 # worlds on an H200, of which the elasticity kernel is about 123 ms): GPU time by kernel at FRAME_WORLDS, defaults
 # and with the capsule contact kernel (contact.capsule_kernel; scripts/probes/capsule_contacts_kernel.py first: ms
@@ -141,8 +145,7 @@ python3 -m pipeline bench --stage equilibrium --device cuda --substeps "${EQ_SUB
 rc=$?; echo "equilibrium end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 fi
 production_run() {  # the default dataset for PROD_S seconds (SIGINT: the cache stays resumable)
-python3 -m pipeline walk --out /tmp/walk.npz > /dev/null 2>&1
-python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/knn.log" 2>&1
+make_keyframes
 echo "production start $(date -u +%T)" >> "$RES/stages.txt"
 prod_over=(); for kv in ${PROD_SET:-}; do prod_over+=(--set "$kv"); done  # PROD_SET: "key=value ..." edits
 timeout -s INT "${PROD_S:-300}" python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --no-usd \
@@ -164,8 +167,7 @@ python3 -c "import numpy; numpy.show_config()" > "$RES/gap_numpy.txt" 2>&1
 python3 -c "import threadpoolctl, pprint; pprint.pprint(threadpoolctl.threadpool_info())" >> "$RES/gap_numpy.txt" 2>&1
 python3 scripts/probes/postprocess_gil.py --frames 30 > "$RES/gap_probe.log" 2>&1
 echo "gap probe rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
-python3 -m pipeline walk --out /tmp/walk.npz > /dev/null 2>&1
-python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/knn.log" 2>&1
+make_keyframes
 # the kernels compiled first (a cold start takes about 2 minutes), so that every row settles for GAP_S - start-up
 rm -rf /tmp/gap_warm; python3 -m pipeline dataset --device cuda --no-usd --poses 4 --batch "${BATCH:-256}" \
   --out /tmp/gap_warm > "$RES/gap_warm.log" 2>&1

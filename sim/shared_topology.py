@@ -231,7 +231,7 @@ class WorldMinorMirror:
         """Launch `kernel` (make_world_minor_kernel's) with SolverVBD's elasticity inputs, the positions mirrored:
         the iterate before every colour (`colour`: its place in the iteration, from 1), the step's start positions
         once a step (the solver marks a new step)."""
-        moved = self._last_ids if self.partial and colour > 2 and not self.prev_stale else None
+        moved = self._last_ids if self.partial and colour > 2 else None  # a step's first launch is colour 1
         self.refresh(inputs[2] if self.prev_stale else None, inputs[3], moved)
         self.prev_stale = False
         self._last_ids = inputs[1]
