@@ -138,7 +138,7 @@ class VBDWithGuessHook(SolverVBD):
     # (the world-minor mirror of sim.shared_topology: it swaps the position arrays); None: launched as Newton calls it
     elasticity_mirror = None
     # truncation(launch, ids, inputs, outputs, device): Newton's apply_truncation_ts over the particles `ids` only,
-    # run in its place after an iteration's first colour (sim.shared_topology.truncate_colour); None: Newton's, over
+    # run in its place after an iteration's first colour (sim.shared_topology.ColourTruncation); None: Newton's, over
     # every particle after every colour
     colour_truncation = None
 

@@ -111,10 +111,12 @@ class TimeStepping:
     world_minor_sweep: bool = True
 
     # Newton's truncation (pos = start + displacement, after every colour, over every particle) over the colour's
-    # particles only after an iteration's first colour (sim.shared_topology.truncate_colour), and the world-minor
+    # particles only after an iteration's first colour (sim.shared_topology.ColourTruncation), and the world-minor
     # mirror refreshed for only those: the same results to the bit, where it applies (the shared plain kernel, no
-    # self-contact). By the H200 profile's shares (session 55) about 5 % of a frame at 256 worlds; unmeasured
-    colour_truncation: bool = True
+    # self-contact). Off: on an H200 at 256 worlds (session 56) its first form, over the colour in the sweep's
+    # interleaved order, made a frame 1.05x slower (163.7 against 155.9 ms); the form over ids sorted by particle
+    # is still to be timed (scripts/gpu_job.sh, frame row colour_trunc)
+    colour_truncation: bool = False
 
     @property
     def world_minor_active(self) -> bool:

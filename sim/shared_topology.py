@@ -198,7 +198,7 @@ class WorldMinorMirror:
     Newton keeps each world's particles together (world-major), so the lanes of an interleaved warp (one vertex, many
     worlds) read one line each. The mirror stores the worlds of a vertex side by side and is refreshed from
     Newton's arrays right before every colour's launch (the iterate; the step's start positions once a step).
-    With `partial` (the truncation runs over each colour's particles: truncate_colour) a colour after an
+    With `partial` (the truncation runs over each colour's particles: ColourTruncation) a colour after an
     iteration's second copies only the previous colour's particles, the only ones that moved since the last
     refresh; the first two copy everything (the iteration's Chebyshev blend, then the first colour's truncation
     over every particle, move them all). The solver's own arrays stay as they are."""
@@ -253,16 +253,28 @@ def _truncate_colour(ids: wp.array[wp.int32], pos: wp.array[wp.vec3], displaceme
     pos_out[i] = pos[i] + particle_displacement
 
 
-def truncate_colour(launch, ids: wp.array, inputs: list, outputs: list, device) -> None:
+class ColourTruncation:
     """VBD's truncation over one colour's particles (SolverVBD.colour_truncation).
 
     Newton applies `pos = start + displacement x t` to every particle after every colour. Without self-contact
     and rigid DAT, t is 1 and nothing bounds the step, and a particle outside the colour has the displacement it had
     at the last truncation, so recomputing it gives the same bits: only the colour's particles can move. The
     iteration's first colour keeps Newton's launch over all of them, which carries the Chebyshev blend's positions
-    into the same form. After it this launch takes 1 / colours of the particles (H200 profile, session 55:
-    Newton's truncation was 5 % of a frame at 256 worlds)."""
-    launch(_truncate_colour, dim=ids.shape[0], inputs=[ids, *inputs, *outputs], device=device)
+    into the same form. After it this launch takes 1 / colours of the particles.
+
+    It runs over the colour's ids sorted by particle (world-major), not in the launch order of the sweep: in the
+    interleaved order (settle.interleave_worlds) consecutive threads are a world apart, one vertex array's row
+    (77 kB) from each other, and the truncation over the colours in that order cost 8 % of a frame on an H200 at
+    256 worlds against 5 % for Newton's over every particle after every colour (session 56). Each thread writes
+    only its own particle, so the order does not change the bits."""
+
+    def __init__(self, groups: list):
+        # keyed by the colour array's address: ColourOrder rewrites the arrays in place, the set stays the same
+        self.sorted = {g.ptr: wp.array(np.sort(g.numpy()), dtype=wp.int32, device=g.device) for g in groups}
+
+    def __call__(self, launch, ids: wp.array, inputs: list, outputs: list, device) -> None:
+        ids = self.sorted.get(ids.ptr, ids)
+        launch(_truncate_colour, dim=ids.shape[0], inputs=[ids, *inputs, *outputs], device=device)
 
 
 def sweep_inputs(solver, particle_q) -> list:
@@ -297,7 +309,7 @@ def install(solver, nv: int, world_minor: bool = False, colour_truncation: bool 
     """Swap SolverVBD's elasticity sweep for the shared-topology one of the same kind (same arguments, same launch):
     the tiled kernel where the solver tiles (CUDA), else the plain one (a VBDWithGuessHook launches it); or, with
     `world_minor`, the plain one reading a WorldMinorMirror. With the plain one, `colour_truncation` runs the
-    truncation after an iteration's first colour over that colour's particles (truncate_colour) where it gives
+    truncation after an iteration's first colour over that colour's particles (ColourTruncation) where it gives
     Newton's bits. Returns which ("tiled", "plain" or "world-minor")."""
     check_shared_layout(solver.model, solver.particle_adjacency, nv)
     # compiled as SolverVBD compiled Newton's kernels (it sets VBD's module options when it is built)
@@ -318,7 +330,7 @@ def install(solver, nv: int, world_minor: bool = False, colour_truncation: bool 
     solver.plain_elasticity_kernel = kernel
     # the truncation over each colour's particles holds only where Newton's truncation factor is 1 everywhere
     restrict = colour_truncation and not solver.particle_enable_self_contact and not solver.rigid_soft_enable_dat
-    solver.colour_truncation = truncate_colour if restrict else None
+    solver.colour_truncation = ColourTruncation(solver.model.particle_color_groups) if restrict else None
     if world_minor:
         solver.elasticity_mirror = WorldMinorMirror(solver.model.particle_count, nv, solver.model.device,
                                                     partial=restrict)

@@ -45,3 +45,25 @@ def test_the_colour_truncation_settles_to_newtons_bits(character, tiny, world_mi
     moved = np.abs(ends[False].reshape(6, nv, 3) - ends[False].reshape(6, nv, 3)[:1]).max()
     assert moved > 1e-3  # the worlds are in different places: the equality below is not of copies
     assert np.array_equal(ends[False], ends[True])
+
+
+def test_the_truncation_runs_over_the_colour_sorted_by_particle():
+    """The launch gets the colour's own particles in ascending order (interleaved, consecutive threads were a world
+    apart: 1.05x slower a frame on an H200), and ids it was not built for as they come. Fails when the sort or the
+    lookup by the colour array's address is dropped, or when the sorted copy holds another set."""
+    import warp as wp
+
+    from sim.scene import interleaved_ids
+    from sim.shared_topology import ColourTruncation
+
+    nv = 7  # three worlds of seven vertices
+    colour = np.array([2, 5, 0 + nv, 3 + nv, 6 + nv, 1 + 2 * nv, 4 + 2 * nv], dtype=np.int32)
+    group = wp.array(interleaved_ids(colour, nv), dtype=wp.int32, device="cpu")
+    assert not np.all(np.diff(group.numpy()) > 0)  # the launch order is not already sorted
+    truncation = ColourTruncation([group])
+    seen = []
+    truncation(lambda kernel, dim, inputs, device: seen.append((dim, inputs[0].numpy())), group, [], [], "cpu")
+    other = wp.array([9, 1], dtype=wp.int32, device="cpu")
+    truncation(lambda kernel, dim, inputs, device: seen.append((dim, inputs[0].numpy())), other, [], [], "cpu")
+    assert seen[0][0] == len(colour) and np.array_equal(seen[0][1], np.sort(colour))
+    assert np.array_equal(seen[1][1], [9, 1])
