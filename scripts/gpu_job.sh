@@ -168,6 +168,10 @@ if want gap; then  # issue 39: the host's share of a frame (session 55, H200: 32
 echo "gap start $(date -u +%T)" >> "$RES/stages.txt"
 python3 -c "import numpy; numpy.show_config()" > "$RES/gap_numpy.txt" 2>&1
 python3 -c "import threadpoolctl, pprint; pprint.pprint(threadpoolctl.threadpool_info())" >> "$RES/gap_numpy.txt" 2>&1
+# the container's CPU quota and how often it throttled (CFS: a process over its quota waits out the period, up
+# to 100 ms): before and after each row
+cgroup() { echo "== $1 $(date -u +%T)"; cat /sys/fs/cgroup/cpu.max /sys/fs/cgroup/cpu.stat 2>&1; nproc; } >> "$RES/gap_cgroup.txt"
+cgroup start
 python3 scripts/probes/postprocess_gil.py --frames 30 > "$RES/gap_probe.log" 2>&1
 echo "gap probe rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
 make_keyframes
@@ -183,7 +187,7 @@ runpy.run_module('pipeline', run_name='__main__')")
   rm -rf "/tmp/gap_$t"
   env "${envs[@]}" timeout -s INT "${GAP_S:-150}" python3 "${run[@]}" dataset --device cuda --knn /tmp/knn.npz --no-usd \
     --batch "${BATCH:-256}" --out "/tmp/gap_$t" > "$RES/gap_$t.log" 2>&1
-  echo "gap $t rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
+  echo "gap $t rc $? $(date -u +%T)" >> "$RES/stages.txt"; cgroup "after $t"; bundle
 done
 fi
 if want c2f; then  # issue 12: coarse-to-fine (each pose first on the 2.6 cm preview mesh) against the defaults,
