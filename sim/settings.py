@@ -117,6 +117,11 @@ class TimeStepping:
     # interleaved order, made a frame 1.05x slower (163.7 against 155.9 ms); the form over ids sorted by particle
     # is still to be timed (scripts/gpu_job.sh, frame row colour_trunc)
     colour_truncation: bool = False
+    # launch each frame before the last one's verdicts are read (run_stream's `_run_ahead`): the GPU goes on with
+    # the next frame while the host judges, harvests and refills (H200, session 55: 32 ms of a 185 ms frame were GPU
+    # idle between frames). Decisions then act one frame later: a finished world runs one more frame (its result is
+    # the state after it), a refilled one starts a frame later. Other paths than the default: not the same bits
+    frames_ahead: bool = False
 
     @property
     def world_minor_active(self) -> bool:

@@ -302,9 +302,10 @@ class BatchSettler:
         wp.launch(kernels.track_peak_count, dim=1, device=self.device,
                   inputs=[self.contacts.soft_contact_count, self.contact_peak])
 
-    def check_contact_capacity(self) -> int:
-        """The peak body-contact count so far; raises ContactCapacityError if contacts were dropped."""
-        peak = int(self.contact_peak.numpy()[0])
+    def check_contact_capacity(self, peak: int | None = None) -> int:
+        """The peak body-contact count so far (read now, or `peak` as a snapshot read it); raises
+        ContactCapacityError if contacts were dropped."""
+        peak = int(self.contact_peak.numpy()[0]) if peak is None else int(peak)
         capacity = int(self.pipeline.soft_contact_max)
         if peak > capacity:
             raise ContactCapacityError(
@@ -341,6 +342,12 @@ class BatchSettler:
 
     def _gather(self, worlds: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Positions (n, V, 3), last-frame displacements (n, V) and force residuals (n, V) of the given worlds."""
+        count = self._gather_launch(worlds)
+        return self._gathered(len(worlds), *(a[:count].numpy() for a in (self.gather_q, self.gather_d,
+                                                                          self.gather_r)))
+
+    def _gather_launch(self, worlds: np.ndarray) -> int:
+        """Queue the gather of the given worlds into gather_q / _d / _r; returns the entries it fills."""
         v = self.scene.particles_per_world
         n = len(worlds)
         self.gather_ids.assign(np.pad(worlds.astype(np.int32), (0, self.num_worlds - n)))
@@ -350,10 +357,15 @@ class BatchSettler:
                   inputs=[self.disp, self.gather_ids, v, self.gather_d])
         wp.launch(kernels.gather_worlds_float, dim=n * v, device=self.device,
                   inputs=[self.meter.residual, self.gather_ids, v, self.gather_r])
-        q = self.gather_q[: n * v].numpy().reshape(n, v, 3).astype(np.float64) + self.origin
-        d = self.gather_d[: n * v].numpy().reshape(n, v).astype(np.float64)
-        r = self.gather_r[: n * v].numpy().reshape(n, v).astype(np.float64)
-        return q, d, r
+        return n * v
+
+    def _gathered(self, n: int, q: np.ndarray, d: np.ndarray, r: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The gather's host copies as (n, V, 3) positions in the character's frame, (n, V) displacements and
+        residuals, in float64."""
+        v = self.scene.particles_per_world
+        return (q[: n * v].reshape(n, v, 3).astype(np.float64) + self.origin,
+                d[: n * v].reshape(n, v).astype(np.float64), r[: n * v].reshape(n, v).astype(np.float64))
 
     # -- many poses ------------------------------------------------------------------------------------------
     def run_stream(self, start_positions: np.ndarray, target_rotations: np.ndarray,
@@ -389,6 +401,8 @@ class BatchSettler:
             spent[phase] += now - since
             return now
 
+        if self.settings.frames_ahead:
+            return self._run_ahead(feed, slots, results, on_done, on_frame, t0)
         try:
             while done_count < n:
                 raise_if_requested()  # a Ctrl-C whose KeyboardInterrupt a finalizer swallowed stops here
@@ -410,22 +424,7 @@ class BatchSettler:
                 between_s, wake_s = between_s + gap, wake_s + wake
                 busy = slots.pose >= 0
                 busy_world_frames += int(busy.sum())
-                slots.last_max[busy] = self.max_disp.numpy()[busy]
-                above = self.above_tol.numpy()
-                s = self.settings
-                strict = self.above_strict.numpy() if s.strict_tolerance_cm < s.tolerance_cm else None
-                log_res = self.meter.log_sum.numpy() / self.scene.particles_per_world
-                start_polish, advance, converged_now = slots.step(busy, above, self.meter.above_tol.numpy(), log_res,
-                                                                  strict)
-                if start_polish.any() or advance.any():
-                    if advance.any():
-                        self.stage_end.assign(slots.stage_end)
-                    self.solver.polish.assign(slots.unbiased())
-                nonfin = self.non_finite.numpy() > 0
-                slots.watch_energy(busy, self.kinetic.numpy())
-                failure = self._failure_verdicts(busy, nonfin, self.max_strain.numpy(), slots.last_max, slots.rise,
-                                                 converged_now, slots.frames, slots.history)
-                finished = np.flatnonzero(busy & (converged_now | (failure != "")))
+                finished, failure, nonfin = self._judge(slots, busy, [a.numpy() for a in self._readbacks()[1:]])
                 t = lap("verdicts", t)
                 if len(finished):
                     for r in self._harvest(slots, finished, nonfin, failure):
@@ -454,19 +453,138 @@ class BatchSettler:
     def _harvest(self, slots: "_WorldSlots", finished: np.ndarray, nonfin: np.ndarray,
                  failure: np.ndarray) -> list[PoseResult]:
         """The results of the worlds in `finished` (positions, residuals, verdicts), read back from the device."""
+        return self._results(_Finished.of(slots, finished, nonfin, failure), *self._gather(finished))
+
+    def _results(self, done: "_Finished", pos: np.ndarray, disp: np.ndarray, res: np.ndarray) -> list[PoseResult]:
         s = self.settings
-        pos, disp, res = self._gather(finished)
         now = time.perf_counter()
         out = []
-        for row, slot in enumerate(finished):
-            bad = bool(nonfin[slot]) or not np.isfinite(pos[row]).all()
-            why = failure[slot] or ("non-finite: NaN/inf positions" if bad else "")
-            out.append(PoseResult(int(slots.pose[slot]), pos[row], why == "", int(slots.frames[slot]),
-                                  float(np.percentile(disp[row], s.percentile)), float(slots.last_max[slot]), bad,
-                                  int(slots.frames[slot] * s.substeps), now - slots.t0[slot], why,
+        for row in range(len(done.pose)):
+            bad = bool(done.nonfin[row]) or not np.isfinite(pos[row]).all()
+            why = done.failure[row] or ("non-finite: NaN/inf positions" if bad else "")
+            out.append(PoseResult(int(done.pose[row]), pos[row], why == "", int(done.frames[row]),
+                                  float(np.percentile(disp[row], s.percentile)), float(done.last_max[row]), bad,
+                                  int(done.frames[row] * s.substeps), now - done.t0[row], why,
                                   float(np.percentile(res[row], s.equilibrium_percentile)),
                                   float(np.percentile(res[row], 99.0)), float(res[row].max())))
         return out
+
+    def _readbacks(self) -> list[wp.array]:
+        """What the host reads of every frame, in _judge's order after the contact peak: the contact peak, each
+        world's largest displacement, vertices over the tolerance, over the stricter one, summed log residual,
+        vertices over the residual tolerance, non-finite count, kinetic energy, largest edge strain."""
+        return [self.contact_peak, self.max_disp, self.above_tol, self.above_strict, self.meter.log_sum,
+                self.meter.above_tol, self.non_finite, self.kinetic, self.max_strain]
+
+    def _judge(self, slots: "_WorldSlots", busy: np.ndarray, reads: list[np.ndarray]
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One frame of the state machine from its read-backs (`_readbacks` but the contact peak), the solver's
+        per-world modes updated: (worlds finished, each world's failure reason, each world's non-finite flag)."""
+        max_disp, above, above_strict, log_sum, above_res, non_finite, kinetic, max_strain = reads
+        s = self.settings
+        slots.last_max[busy] = max_disp[busy]
+        strict = above_strict if s.strict_tolerance_cm < s.tolerance_cm else None
+        start_polish, advance, converged_now = slots.step(busy, above, above_res,
+                                                          log_sum / self.scene.particles_per_world, strict)
+        if start_polish.any() or advance.any():
+            if advance.any():
+                self.stage_end.assign(slots.stage_end)
+            self.solver.polish.assign(slots.unbiased())
+        nonfin = non_finite > 0
+        slots.watch_energy(busy, kinetic)
+        failure = self._failure_verdicts(busy, nonfin, max_strain, slots.last_max, slots.rise, converged_now,
+                                         slots.frames, slots.history)
+        return np.flatnonzero(busy & (converged_now | (failure != ""))), failure, nonfin
+
+    def _run_ahead(self, feed: "_PoseFeed", slots: "_WorldSlots", results: list, on_done, on_frame,
+                   t0: float) -> list[PoseResult]:
+        """run_stream with each frame launched before the last one's verdicts are read (`settle.frames_ahead`).
+
+        The host waits for frame k while frame k + 1 is queued behind it, so the GPU runs on while the host judges
+        frame k, hands out its results and refills its worlds. Every read-back of frame k comes from pinned copies
+        taken in stream order right after it (_FrameSnapshot); what the host changes (a refill, a polish, a next
+        stage) is queued behind frame k + 1 and acts from frame k + 2. A world that finished on frame k runs
+        frame k + 1 as well, and its result is gathered after that frame (the frames it records count it); the
+        reads of frame k + 1 for a world refilled in between are the old pose's and are skipped."""
+        if getattr(self, "_ahead", None) is None:
+            self._ahead = _AheadBuffers(self)
+        snaps, timers, gathered = self._ahead.snaps, self._ahead.timers, self._ahead.gathered
+        n, w = len(results), self.num_worlds
+        spent = dict.fromkeys(StreamStats.PHASES, 0.0)
+        clock = time.perf_counter
+        frame = done_count = busy_world_frames = 0
+        gpu_s = between_s = 0.0
+        stale = np.zeros(w, dtype=bool)  # refilled behind the frame in flight: its reads are the old pose's
+        pending: _Finished | None = None  # finished on the last frame judged, gathered after the frame that followed
+        late = None
+
+        def lap(phase: str, since: float) -> float:
+            now = clock()
+            spent[phase] += now - since
+            return now
+
+        def launch(k: int) -> None:
+            timers[k % 3].begin()
+            self._frame()
+            timers[k % 3].finish()
+            snaps[k % 2].take()
+
+        try:
+            t = clock()
+            launch(1)
+            frame = 1
+            t = lap("launch", t)
+            while done_count < n:
+                raise_if_requested()  # a Ctrl-C whose KeyboardInterrupt a finalizer swallowed stops here
+                k = frame
+                ahead = bool((slots.pose >= 0).any())  # some world holds a pose on frame k + 1
+                if ahead:
+                    launch(k + 1)
+                    frame = k + 1
+                t = lap("launch", t)
+                if late is not None:
+                    on_frame(*late)
+                    late = None
+                    t = lap("handover", t)
+                reads = snaps[k % 2].read()  # waits for frame k
+                self.check_contact_capacity(reads[0][0])
+                t = lap("wait", t)
+                gpu_s += timers[k % 3].seconds()
+                if k > 1:  # (the third timer holds frame k + 1, in flight)
+                    between_s += timers[k % 3].gap_after(timers[(k - 1) % 3])
+                if pending is not None:  # gathered right after frame k, before frame k + 1
+                    for r in self._results(pending, *gathered.read(len(pending.pose))):
+                        results[r.index] = r
+                        done_count += 1
+                        if on_done is not None:
+                            on_done(r)
+                    pending = None
+                    t = lap("harvest", t)
+                busy = (slots.pose >= 0) & ~stale
+                busy_world_frames += int(busy.sum())
+                finished, failure, nonfin = self._judge(slots, busy, reads[1:])
+                slots.ke[stale] = 0.0  # a refilled world's energy watch starts from its own first frame
+                slots.rise[stale] = 0
+                stale[:] = False
+                t = lap("verdicts", t)
+                if len(finished):
+                    pending = _Finished.of(slots, finished, nonfin, failure, extra_frames=1)
+                    gathered.take(finished)  # behind frame k + 1: the state after it
+                    t = lap("harvest", t)
+                    self._load(feed, slots, finished)
+                    stale[finished[slots.pose[finished] >= 0]] = True
+                    t = lap("refill", t)
+                if on_frame is not None:
+                    late = (k, done_count)
+                if not ahead and pending is None and done_count < n:
+                    raise RuntimeError(f"the stream stalled: {n - done_count} poses neither loaded nor finished")
+            if late is not None:
+                on_frame(*late)
+            wp.synchronize_device(self.device)
+        finally:  # a stream stopped early (Ctrl-C, a capacity error) still counts the frames it ran
+            self.stats += StreamStats(frame, frame * w, busy_world_frames, time.perf_counter() - t0, gpu_s,
+                                      between_s=between_s, **{f"{k}_s": v for k, v in spent.items()})
+        return results
 
     def _load(self, feed: "_PoseFeed", slots: "_WorldSlots", which: np.ndarray) -> None:
         """Load the next poses of `feed` into the worlds `which` (some may get none and go idle), reset them on
@@ -550,6 +668,86 @@ class BatchSettler:
             force_residual_max=np.array([r.force_residual_max for r in res]),
             failure=[r.failure for r in res],
         )
+
+
+@dataclass
+class _Finished:
+    """What the host knew of finished worlds when it judged them (their slots may be refilled before their
+    positions are read back)."""
+
+    worlds: np.ndarray
+    pose: np.ndarray
+    frames: np.ndarray
+    last_max: np.ndarray
+    t0: np.ndarray
+    nonfin: np.ndarray
+    failure: np.ndarray
+
+    @staticmethod
+    def of(slots: "_WorldSlots", worlds: np.ndarray, nonfin: np.ndarray, failure: np.ndarray,
+           extra_frames: int = 0) -> "_Finished":
+        return _Finished(worlds.copy(), slots.pose[worlds].copy(), slots.frames[worlds] + extra_frames,
+                         slots.last_max[worlds].copy(), slots.t0[worlds].copy(), nonfin[worlds].copy(),
+                         failure[worlds].copy())
+
+
+class _FrameSnapshot:
+    """Host copies of one frame's read-backs (BatchSettler._readbacks), taken in stream order right after the
+    frame and waited for by an event: the host reads frame k while frame k + 1 runs. Pinned on a GPU, so that
+    the copies are asynchronous."""
+
+    def __init__(self, settler: "BatchSettler"):
+        cuda = wp.get_device(settler.device).is_cuda
+        self.src = settler._readbacks()
+        self.dst = [wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=cuda) for a in self.src]
+        self.event = wp.Event(settler.device) if cuda else None
+        self.stream = wp.get_stream(settler.device) if cuda else None
+
+    def take(self) -> None:
+        for dst, src in zip(self.dst, self.src, strict=True):
+            wp.copy(dst, src)
+        if self.event is not None:
+            self.stream.record_event(self.event)
+
+    def read(self) -> list[np.ndarray]:
+        if self.event is not None:
+            wp.synchronize_event(self.event)
+        return [d.numpy().copy() for d in self.dst]
+
+
+class _GatheredWorlds:
+    """The finished worlds' positions, displacements and residuals gathered on the device and copied to pinned
+    host memory behind the frame in flight (_run_ahead reads them once the next frame's reads are in)."""
+
+    def __init__(self, settler: "BatchSettler"):
+        cuda = wp.get_device(settler.device).is_cuda
+        self.settler = settler
+        self.src = (settler.gather_q, settler.gather_d, settler.gather_r)
+        self.dst = [wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=cuda) for a in self.src]
+        self.event = wp.Event(settler.device) if cuda else None
+        self.stream = wp.get_stream(settler.device) if cuda else None
+
+    def take(self, worlds: np.ndarray) -> None:
+        count = self.settler._gather_launch(worlds)
+        for dst, src in zip(self.dst, self.src, strict=True):
+            wp.copy(dst, src, count=count)
+        if self.event is not None:
+            self.stream.record_event(self.event)
+
+    def read(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if self.event is not None:
+            wp.synchronize_event(self.event)
+        return self.settler._gathered(n, *(d.numpy() for d in self.dst))
+
+
+class _AheadBuffers:
+    """A settler's buffers for frames ahead: two snapshots (frames k and k + 1 in flight), three frame timers
+    (the gap from frame k - 1 to k is read while k + 1 runs) and the gathered worlds' host copies."""
+
+    def __init__(self, settler: "BatchSettler"):
+        self.snaps = (_FrameSnapshot(settler), _FrameSnapshot(settler))
+        self.timers = tuple(FrameTimer(settler.device) for _ in range(3))
+        self.gathered = _GatheredWorlds(settler)
 
 
 class _PoseFeed:

@@ -62,9 +62,12 @@ class StreamStats:
             return "no frames ran"
         worlds = self.world_frames / self.frames
         ms = 1e3 * self.wall_s / self.frames
-        idle = (f", of which {1e3 * self.between_s / self.frames:.1f} ms on the GPU's clock between frames, "
-                f"{1e3 * self.wake_s / self.frames:.1f} ms of them before the host had the frame's read-back"
-                if self.between_s > 0 else "")  # a cache written before session 55 has no such counters
+        # a cache written before session 55 has no such counters; with frames ahead the host is a frame ahead of
+        # the GPU and does not time its wake-up
+        wake = (f", {1e3 * self.wake_s / self.frames:.1f} ms of them before the host had the frame's read-back"
+                if self.wake_s > 0 else "")
+        idle = (f", of which {1e3 * self.between_s / self.frames:.1f} ms on the GPU's clock between frames{wake}"
+                if self.between_s > 0 else "")
         gpu = (f" (GPU {1e3 * self.gpu_s / self.frames:.1f} ms, host and read-backs "
                f"{ms - 1e3 * self.gpu_s / self.frames:.1f} ms{idle})" if self.gpu_s > 0 else "")
         phases = {k: 1e3 * getattr(self, f"{k}_s") / self.frames for k in self.PHASES}
@@ -125,6 +128,11 @@ class FrameTimer:
         self.end, self.last_end, self.ran = self.last_end, self.end, True
         self.wake, self.last_wake = self.last_wake, self.wake
         return gap, wake
+
+    def gap_after(self, before: "FrameTimer") -> float:
+        """GPU seconds from the end of the frame `before` timed to the start of this one's (frames timed by two
+        timers in turn, as the settle does with frames ahead); read once both have run."""
+        return 1e-3 * wp.get_event_elapsed_time(before.end, self.start) if self.on else 0.0
 
     def seconds(self) -> float:
         return 1e-3 * wp.get_event_elapsed_time(self.start, self.end) if self.on else 0.0
