@@ -23,7 +23,7 @@ if [[ $PWD != "$JOB_DIR" ]]; then
 fi
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity,
-# contact, frame, kernel, gap, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, tile, warm, production_last
+# contact, frame, kernel, gap, ahead, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, tile, warm, production_last
 want() { [[ ",$STAGES," == *",$1,"* ]]; }
 mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -196,6 +196,14 @@ runpy.run_module('pipeline', run_name='__main__')")
     > "$RES/gap_apart_$t.log" 2>&1
   bundle
 done
+fi
+if want ahead; then  # issue 39: settle.frames_ahead against the plain loop, in one process on one settler, the
+# loops in turn (scripts/probes/frames_ahead_probe.py): ms a frame, GPU idle between frames, frames a pose, ok,
+# and how far apart (two rounds: the plain loop's own run-to-run distance beside it)
+echo "ahead start $(date -u +%T)" >> "$RES/stages.txt"
+python3 scripts/probes/frames_ahead_probe.py --device cuda --worlds "${AHEAD_WORLDS:-256}" \
+  --poses "${AHEAD_POSES:-640}" --rounds "${AHEAD_ROUNDS:-2}" > "$RES/ahead_probe.log" 2>&1
+echo "ahead rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
 fi
 if want c2f; then  # issue 12: coarse-to-fine (each pose first on the 2.6 cm preview mesh) against the defaults,
 # one after the other on the same card, C2F_S seconds each (SIGINT; the progress bar's last rate is the figure),
