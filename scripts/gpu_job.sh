@@ -165,7 +165,9 @@ if want gap; then  # issue 39: the host's share of a frame (session 55, H200: 32
 # frames", and of it the part before the host returned from the frame's read-back): GAP_RUNS = default (as is),
 # blas1 (OPENBLAS/OMP/MKL threads = 1), switch (Python's GIL switch interval 0.1 ms instead of 5: a thread that
 # holds the GIL gives it up sooner), ahead (settle.frames_ahead: the next frame queued before the host reads this
-# one, session 56; gap_apart_ahead.log: how far its poses are from the default row's)
+# one, session 56; gap_apart_ahead.log: how far its poses are from the default row's), ahead512 (the same through
+# 512 worlds: with the host's work hidden, a larger frame may pay: H200 probe, 1024 worlds cost 3.5x 256 a VBD
+# iteration)
 echo "gap start $(date -u +%T)" >> "$RES/stages.txt"
 python3 -c "import numpy; numpy.show_config()" > "$RES/gap_numpy.txt" 2>&1
 python3 -c "import threadpoolctl, pprint; pprint.pprint(threadpoolctl.threadpool_info())" >> "$RES/gap_numpy.txt" 2>&1
@@ -182,13 +184,14 @@ rm -rf /tmp/gap_warm; python3 -m pipeline dataset --device cuda --no-usd --poses
 echo "gap warm-up rc $? $(date -u +%T)" >> "$RES/stages.txt"
 for t in ${GAP_RUNS:-default blas1 switch}; do
   envs=(); [[ $t == blas1 ]] && envs=(OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1)
-  sets=(); [[ $t == ahead ]] && sets=(--set settle.frames_ahead=true)
+  sets=(); [[ $t == ahead* ]] && sets=(--set settle.frames_ahead=true)
+  batch=${BATCH:-256}; [[ $t == ahead512 ]] && batch=512
   run=(-m pipeline)
   [[ $t == switch ]] && run=(-c "import runpy, sys; sys.setswitchinterval(1e-4); sys.argv[0] = 'pipeline'; \
 runpy.run_module('pipeline', run_name='__main__')")
   rm -rf "/tmp/gap_$t"
   env "${envs[@]}" timeout -s INT "${GAP_S:-150}" python3 "${run[@]}" dataset --device cuda --knn /tmp/knn.npz --no-usd \
-    --batch "${BATCH:-256}" "${sets[@]}" --out "/tmp/gap_$t" > "$RES/gap_$t.log" 2>&1
+    --batch "$batch" "${sets[@]}" --out "/tmp/gap_$t" > "$RES/gap_$t.log" 2>&1
   echo "gap $t rc $? $(date -u +%T)" >> "$RES/stages.txt"; cgroup "after $t"
   sleep 5  # SIGINT: the writer closes the .partial before h5py can open it
   summarize_cache "/tmp/gap_$t" > "$RES/gap_${t}_summary.txt" 2>&1
