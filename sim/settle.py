@@ -450,12 +450,12 @@ class BatchSettler:
                                       **{f"{k}_s": v for k, v in spent.items()})
         return results  # type: ignore[return-value]
 
-    def _harvest(self, slots: "_WorldSlots", finished: np.ndarray, nonfin: np.ndarray,
+    def _harvest(self, slots: _WorldSlots, finished: np.ndarray, nonfin: np.ndarray,
                  failure: np.ndarray) -> list[PoseResult]:
         """The results of the worlds in `finished` (positions, residuals, verdicts), read back from the device."""
         return self._results(_Finished.of(slots, finished, nonfin, failure), *self._gather(finished))
 
-    def _results(self, done: "_Finished", pos: np.ndarray, disp: np.ndarray, res: np.ndarray) -> list[PoseResult]:
+    def _results(self, done: _Finished, pos: np.ndarray, disp: np.ndarray, res: np.ndarray) -> list[PoseResult]:
         s = self.settings
         now = time.perf_counter()
         out = []
@@ -476,7 +476,7 @@ class BatchSettler:
         return [self.contact_peak, self.max_disp, self.above_tol, self.above_strict, self.meter.log_sum,
                 self.meter.above_tol, self.non_finite, self.kinetic, self.max_strain]
 
-    def _judge(self, slots: "_WorldSlots", busy: np.ndarray, reads: list[np.ndarray]
+    def _judge(self, slots: _WorldSlots, busy: np.ndarray, reads: list[np.ndarray]
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """One frame of the state machine from its read-backs (`_readbacks` but the contact peak), the solver's
         per-world modes updated: (worlds finished, each world's failure reason, each world's non-finite flag)."""
@@ -496,7 +496,7 @@ class BatchSettler:
                                          slots.frames, slots.history)
         return np.flatnonzero(busy & (converged_now | (failure != ""))), failure, nonfin
 
-    def _run_ahead(self, feed: "_PoseFeed", slots: "_WorldSlots", results: list, on_done, on_frame,
+    def _run_ahead(self, feed: _PoseFeed, slots: _WorldSlots, results: list, on_done, on_frame,
                    t0: float) -> list[PoseResult]:
         """run_stream with each frame launched before the last one's verdicts are read (`settle.frames_ahead`).
 
@@ -586,7 +586,7 @@ class BatchSettler:
                                       between_s=between_s, **{f"{k}_s": v for k, v in spent.items()})
         return results
 
-    def _load(self, feed: "_PoseFeed", slots: "_WorldSlots", which: np.ndarray) -> None:
+    def _load(self, feed: _PoseFeed, slots: _WorldSlots, which: np.ndarray) -> None:
         """Load the next poses of `feed` into the worlds `which` (some may get none and go idle), reset them on
         the device, and freeze the idle ones."""
         v = self.scene.particles_per_world
@@ -684,8 +684,8 @@ class _Finished:
     failure: np.ndarray
 
     @staticmethod
-    def of(slots: "_WorldSlots", worlds: np.ndarray, nonfin: np.ndarray, failure: np.ndarray,
-           extra_frames: int = 0) -> "_Finished":
+    def of(slots: _WorldSlots, worlds: np.ndarray, nonfin: np.ndarray, failure: np.ndarray,
+           extra_frames: int = 0) -> _Finished:
         return _Finished(worlds.copy(), slots.pose[worlds].copy(), slots.frames[worlds] + extra_frames,
                          slots.last_max[worlds].copy(), slots.t0[worlds].copy(), nonfin[worlds].copy(),
                          failure[worlds].copy())
@@ -696,7 +696,7 @@ class _FrameSnapshot:
     frame and waited for by an event: the host reads frame k while frame k + 1 runs. Pinned on a GPU, so that
     the copies are asynchronous."""
 
-    def __init__(self, settler: "BatchSettler"):
+    def __init__(self, settler: BatchSettler):
         cuda = wp.get_device(settler.device).is_cuda
         self.src = settler._readbacks()
         self.dst = [wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=cuda) for a in self.src]
@@ -719,7 +719,7 @@ class _GatheredWorlds:
     """The finished worlds' positions, displacements and residuals gathered on the device and copied to pinned
     host memory behind the frame in flight (_run_ahead reads them once the next frame's reads are in)."""
 
-    def __init__(self, settler: "BatchSettler"):
+    def __init__(self, settler: BatchSettler):
         cuda = wp.get_device(settler.device).is_cuda
         self.settler = settler
         self.src = (settler.gather_q, settler.gather_d, settler.gather_r)
@@ -744,7 +744,7 @@ class _AheadBuffers:
     """A settler's buffers for frames ahead: two snapshots (frames k and k + 1 in flight), three frame timers
     (the gap from frame k - 1 to k is read while k + 1 runs) and the gathered worlds' host copies."""
 
-    def __init__(self, settler: "BatchSettler"):
+    def __init__(self, settler: BatchSettler):
         self.snaps = (_FrameSnapshot(settler), _FrameSnapshot(settler))
         self.timers = tuple(FrameTimer(settler.device) for _ in range(3))
         self.gathered = _GatheredWorlds(settler)

@@ -129,7 +129,7 @@ class FrameTimer:
         self.wake, self.last_wake = self.last_wake, self.wake
         return gap, wake
 
-    def gap_after(self, before: "FrameTimer") -> float:
+    def gap_after(self, before: FrameTimer) -> float:
         """GPU seconds from the end of the frame `before` timed to the start of this one's (frames timed by two
         timers in turn, as the settle does with frames ahead); read once both have run."""
         return 1e-3 * wp.get_event_elapsed_time(before.end, self.start) if self.on else 0.0
