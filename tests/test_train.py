@@ -322,6 +322,31 @@ def test_learning_curve_falls_with_more_poses(tmp_path):
     assert "eval animation (never seen)" in res["rows"][0]["sets"]
     text = (tmp_path / "learning_curve.md").read_text()
     assert "## held-out random poses" in text and (tmp_path / "learning_curve.png").stat().st_size > 5000
+    # the pose counts for 5 and 3 mm, per held-out set and K, in the report
+    sets = {name for r in res["rows"] for name in r["sets"]}
+    assert {(t["set"], t["n_components"], t["target_mm"]) for t in res["targets"]} == {
+        (name, k, mm) for name in sets for k in (3, 6) for mm in (5.0, 3.0)}
+    assert "## Poses for a target" in text and "held-out random poses, K = 3, 5 mm: " in text
+
+
+def test_poses_for_a_target_splits_off_the_pca_floor_and_fits_the_rest_as_a_power_law():
+    """A curve made of a 4 mm floor and a learned part of 20 n^-0.25 mm, in quadrature: 5 mm needs the learned part
+    at 3 mm, so (20 / 3)^4 = 1975.3 poses; 3 mm is under the floor. Fails when the floor is subtracted linearly
+    (2155 poses), when the fit's sign or log base is off, when a measured crossing is extrapolated
+    instead, or when a flat curve or two sizes get a count."""
+    from pipeline.training.learning_curve import poses_for_target
+
+    curve = lambda n: float(np.sqrt(4.0 ** 2 + (20.0 * n ** -0.25) ** 2))  # noqa: E731
+    pts = [(n, curve(n), 4.0) for n in (100, 200, 400, 800)]
+    five = poses_for_target(pts, 5.0)
+    assert five["how"] == "extrapolated" and five["poses"] == 1976 and abs(five["exponent"] - 0.25) < 1e-9
+    assert abs(five["extrapolated"] - 1975.3 / 800) < 0.01
+    three = poses_for_target(pts, 3.0)
+    assert three["poses"] is None and "PCA floor" in three["how"]
+    measured = poses_for_target(pts + [(3200, curve(3200), 4.0)], 5.0)
+    assert measured["how"] == "measured" and measured["poses"] == 3200
+    assert poses_for_target([(n, 9.0, 4.0) for n in (100, 200, 400)], 5.0)["poses"] is None
+    assert poses_for_target(pts[:2], 5.0)["how"].startswith("too few")
 
 
 

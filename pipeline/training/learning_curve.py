@@ -22,6 +22,61 @@ from pipeline.training.train import (make_estimator, prepare, repeat_scatter_mm,
                                      vertex_errors_mm, vertex_shares)
 
 SHOWN = ("PCA reconstruction", "PCA + learner", "PCA + learner + NN", "PCA + learner + RBF detail")
+TARGETS_MM = (5.0, 3.0)  # the pose counts the report estimates: issue 41's 5 mm milestone and its 3 mm goal
+
+
+def poses_for_target(points: list[tuple[int, float, float]], target_mm: float) -> dict:
+    """How many poses a learner needs for a mean error of `target_mm`, from (poses, mean error, PCA floor) points.
+
+    The error is split in quadrature into the PCA floor (what K components can hold) and the learner's part,
+    error^2 = floor^2 + learned^2, and the learned part is fitted as a power law of the pose count in log-log
+    space (the issue 41 curves fall as n^-0.16 to n^-0.30). A target under the floor is out of reach at that K
+    whatever the pose count. A measured point at or under the target is reported as measured; otherwise the
+    count is the power law's, extrapolated past the largest set (`extrapolated`: how many times)."""
+    pts = sorted(points)
+    n = np.array([p[0] for p in pts], dtype=float)
+    err = np.array([p[1] for p in pts], dtype=float)
+    floor = float(pts[-1][2])  # the floor at the largest set (it still falls a little: the estimate leans long)
+    out = {"target_mm": float(target_mm), "floor_mm": floor, "sizes": [int(x) for x in n], "poses": None}
+    reached = [int(x) for x, e in zip(n, err, strict=True) if e <= target_mm]
+    if reached:
+        return {**out, "poses": reached[0], "how": "measured"}
+    if len(pts) < 3:
+        return {**out, "how": "too few sizes to fit (3 or more)"}
+    learned = np.sqrt(np.maximum(err ** 2 - np.array([p[2] for p in pts]) ** 2, 1e-4))
+    slope, intercept = np.polyfit(np.log(n), np.log(learned), 1)
+    out["exponent"] = float(-slope)
+    if slope >= 0:
+        return {**out, "how": "the learned error does not fall with more poses"}
+    if target_mm <= floor:
+        return {**out, "how": f"under the PCA floor ({floor:.2f} mm): more components first"}
+    need = float(np.exp((np.log(np.sqrt(target_mm ** 2 - floor ** 2)) - intercept) / slope))
+    return {**out, "poses": int(np.ceil(need)), "how": "extrapolated", "extrapolated": need / n.max()}
+
+
+def _targets(rows: list[dict]) -> list[dict]:
+    """poses_for_target for each held-out set, K and target, on the learner's rows."""
+    out = []
+    for name in dict.fromkeys(s for r in rows for s in r["sets"]):
+        for k in sorted({r["n_components"] for r in rows}):
+            pts = [(r["poses"], r["sets"][name]["PCA + learner"]["mean"], r["sets"][name]["PCA reconstruction"]["mean"])
+                   for r in rows if r["n_components"] == k and name in r["sets"]
+                   and "PCA + learner" in r["sets"][name]]
+            if pts:
+                out += [{"set": name, "n_components": k, **poses_for_target(pts, t)} for t in TARGETS_MM]
+    return out
+
+
+def _target_line(t: dict) -> str:
+    head = f"- {t['set']}, K = {t['n_components']}, {t['target_mm']:g} mm: "
+    if t["how"] == "measured":
+        return head + f"reached at {t['poses']} poses (measured)"
+    fit = (f" (the learned part falls as n^-{t['exponent']:.2f} over {t['sizes'][0]}-{t['sizes'][-1]} poses)"
+           if "exponent" in t else "")
+    if t["how"] == "extrapolated":
+        return head + (f"about {t['poses']:,} poses{fit}, extrapolated {t['extrapolated']:.1f}x past the largest "
+                       f"set: a power law's guess, not a promise")
+    return head + t["how"] + fit
 
 
 def run_learning_curve(cfg: Config, sizes: tuple[int, ...], components: tuple[int, ...] | None = None,
@@ -40,7 +95,7 @@ def run_learning_curve(cfg: Config, sizes: tuple[int, ...], components: tuple[in
         except CacheError as exc:  # damaged data found while reading it
             raise UserError(str(exc)) from exc
     result = {"data": cfg.train.data, "learner": cfg.train.learner, "train_poses": n_train, "rows": rows,
-              "skipped_sizes": skipped, "repeat_scatter": scatter}
+              "skipped_sizes": skipped, "repeat_scatter": scatter, "targets": _targets(rows)}
     paths = _write(result, folder)
     for p in paths:
         say(f"wrote {p}")
@@ -111,6 +166,11 @@ def _write(result: dict, folder: str) -> list[str]:
             cells = [f"{e[m]['mean']:.2f} ({100 * e[m]['over_5mm']:.0f} %)" if m in e else "-" for m in SHOWN]
             lines.append(f"| {r['n_components']} | {r['poses']} | " + " | ".join(cells) + f" | {r['fit_s']:.1f} |")
         lines.append("")
+    if result.get("targets"):
+        intro = (f"The mean error of {label('PCA + learner')} split into the PCA floor and the learner's part (in "
+                 "quadrature), the learner's part fitted as a power law of the poses:")
+        lines += ["## Poses for a target", "", intro, "",
+                  *(_target_line(t) for t in result["targets"]), ""]
     fig, axes = plt.subplots(1, max(1, len(sets)), figsize=(5 * max(1, len(sets)), 4), squeeze=False)
     for ax, name in zip(axes[0], sets):
         for k in sorted({r["n_components"] for r in rows}):
