@@ -25,7 +25,7 @@ class DrapeError(ValueError):
 
 # settle settings a drape does not read (it has no transition, stages or start of its own): left out of its key
 DRAPE_IGNORES = ("transition_s", "stages", "stage_max_frames", "max_frames", "tolerance_cm", "consecutive_frames",
-                 "start", "unbiased_from")
+                 "start", "unbiased_from", "frames_ahead")
 # a garment in free fall feels only gravity: its net force is its weight at every vertex
 FALLING_RESIDUAL = 0.9
 
@@ -34,11 +34,12 @@ def drape_settle_settings(settle: SettleSettings, drape: DrapeSettings) -> Settl
     """The settle settings the rest drape runs with: no transition, the drape's frame cap, stillness test and time
     step (the body does not move: nothing to carry). The drape starts in the air, where the unbiased guess is slow
     to fall: its kinetic energy rises frame after frame and trips the explosion verdict (H100, full shirt, 10
-    substeps: after 15 frames), so it switches to that guess only once still."""
+    substeps: after 15 frames), so it switches to that guess only once still. One world has no host work worth
+    hiding, and the plain frame loop keeps one drape for either loop (settle.frames_ahead ends a frame later)."""
     return dataclasses.replace(settle, transition_s=0.0, stages=1, max_frames=drape.max_frames,
                                tolerance_cm=drape.tolerance_cm, consecutive_frames=drape.consecutive_frames,
                                unbiased_from="still", skin_carry=False, substeps=drape.substeps or settle.substeps,
-                               iterations=drape.iterations or settle.iterations)
+                               iterations=drape.iterations or settle.iterations, frames_ahead=False)
 
 
 def drape_cache_path(garment: Garment, character: Character, material: ClothMaterial, contact: ContactSettings,
