@@ -72,8 +72,9 @@ if want frame; then  # issue 39: what fills today's frame (2026-12-24: about 490
 # world_minor = the interleaved order and the world-minor sweep, the defaults since session 55; old_order = without
 # them and without settle.colour_truncation; no_colour_trunc = Newton's truncation over every particle after every
 # colour, the default since session 56; colour_trunc = the truncation over each colour's particles, sorted by
-# particle (session 56: in the sweep's interleaved order it made the frame 1.05x slower)); FRAME_PROBE=0 skips the
-# contacts probe
+# particle (session 56: in the sweep's interleaved order it made the frame 1.05x slower); contact_gather = the
+# body-contact forces gathered per particle of the colour, not scattered from every record once per colour);
+# FRAME_PROBE=0 skips the contacts probe
 echo "frame start $(date -u +%T)" >> "$RES/stages.txt"
 if [[ ${FRAME_PROBE:-1} == 1 ]]; then
 python3 scripts/probes/capsule_contacts_kernel.py --device cuda --worlds "${FRAME_PROBE_WORLDS:-64,256,1024}" \
@@ -85,7 +86,8 @@ frame_sets() { case $1 in capsule_false) echo "contact.capsule_kernel=false";;
   world_minor) echo "settle.interleave_worlds=true settle.world_minor_sweep=true";;
   old_order) echo "settle.interleave_worlds=false settle.world_minor_sweep=false settle.colour_truncation=false";;
   no_colour_trunc) echo "settle.colour_truncation=false";;
-  colour_trunc) echo "settle.colour_truncation=true";; esac; }
+  colour_trunc) echo "settle.colour_truncation=true";;
+  contact_gather) echo "contact.gather_forces=true";; esac; }
 for t in ${FRAME_RUNS:-capsule_false capsule_true}; do
   over=(); for kv in $(frame_sets "$t"); do over+=(--set "$kv"); done
   python3 -m pipeline bench --stage scaling --device cuda --worlds "${FRAME_WORLDS:-256}" --budget "${FRAME_BUDGET:-120}" \
