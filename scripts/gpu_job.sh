@@ -169,7 +169,8 @@ if want gap; then  # issue 39: the host's share of a frame (session 55, H200: 32
 # holds the GIL gives it up sooner), ahead (settle.frames_ahead: the next frame queued before the host reads this
 # one, session 56; gap_apart_ahead.log: how far its poses are from the default row's), ahead512 (the same through
 # 512 worlds: with the host's work hidden, a larger frame may pay: H200 probe, 1024 worlds cost 3.5x 256 a VBD
-# iteration)
+# iteration), all_new (session 56's three untimed levers together: frames ahead, the contact gather, the colour
+# truncation over sorted ids)
 echo "gap start $(date -u +%T)" >> "$RES/stages.txt"
 python3 -c "import numpy; numpy.show_config()" > "$RES/gap_numpy.txt" 2>&1
 python3 -c "import threadpoolctl, pprint; pprint.pprint(threadpoolctl.threadpool_info())" >> "$RES/gap_numpy.txt" 2>&1
@@ -187,6 +188,8 @@ echo "gap warm-up rc $? $(date -u +%T)" >> "$RES/stages.txt"
 for t in ${GAP_RUNS:-default blas1 switch}; do
   envs=(); [[ $t == blas1 ]] && envs=(OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1)
   sets=(); [[ $t == ahead* ]] && sets=(--set settle.frames_ahead=true)
+  [[ $t == all_new ]] && sets=(--set settle.frames_ahead=true --set contact.gather_forces=true \
+    --set settle.colour_truncation=true)
   batch=${BATCH:-256}; [[ $t == ahead512 ]] && batch=512
   run=(-m pipeline)
   [[ $t == switch ]] && run=(-c "import runpy, sys; sys.setswitchinterval(1e-4); sys.argv[0] = 'pipeline'; \
