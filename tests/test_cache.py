@@ -300,6 +300,11 @@ def test_the_summary_says_where_the_frames_went(tmp_path):
     text = format_summary(summarize_status(path))
     assert ("350.0 ms a frame (GPU 300.0 ms, host and read-backs 50.0 ms, of which 40.0 ms on the GPU's clock "
             "between frames, 25.0 ms of them before the host had the frame's read-back)") in text, text
+    # frames ahead (settle.frames_ahead) time no wake-up: the gap alone, no "0.0 ms before the read-back"
+    with h5py.File(path, "a") as f:
+        f.attrs.update(StreamStats(200, 51200, 38400, 70.0, 60.0, between_s=8.0).as_attrs())
+    text = format_summary(summarize_status(path))
+    assert "of which 40.0 ms on the GPU's clock between frames)" in text, text
 
 
 def test_the_summary_counts_the_poses_balanced_by_the_residual_test(tmp_path):
