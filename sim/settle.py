@@ -207,6 +207,7 @@ class BatchSettler:
         determinism.apply(settings.deterministic, self._shapes_per_world)
         self._active_flag = int(newton.ParticleFlags.ACTIVE)
         self._timer = FrameTimer(device)
+        self._ahead: _AheadBuffers | None = None  # settle.frames_ahead's buffers, made on its first stream
         self.stats = StreamStats()  # summed over this settler's streams; take_stats() hands it on
 
     def configure(self, settings: SettleSettings) -> None:
@@ -504,11 +505,11 @@ class BatchSettler:
 
         The host waits for frame k while frame k + 1 is queued behind it, so the GPU runs on while the host judges
         frame k, hands out its results and refills its worlds. Every read-back of frame k comes from pinned copies
-        taken in stream order right after it (_FrameSnapshot); what the host changes (a refill, a polish, a next
+        taken in stream order right after it (_PinnedCopy); what the host changes (a refill, a polish, a next
         stage) is queued behind frame k + 1 and acts from frame k + 2. A world that finished on frame k runs
         frame k + 1 as well, and its result is gathered after that frame (the frames it records count it); the
         reads of frame k + 1 for a world refilled in between are the old pose's and are skipped."""
-        if getattr(self, "_ahead", None) is None:
+        if self._ahead is None:
             self._ahead = _AheadBuffers(self)
         snaps, timers, gathered = self._ahead.snaps, self._ahead.timers, self._ahead.gathered
         n, w = len(results), self.num_worlds
@@ -555,7 +556,7 @@ class BatchSettler:
                 if k > 1:  # (the third timer holds frame k + 1, in flight)
                     between_s += timers[k % 3].gap_after(timers[(k - 1) % 3])
                 if pending is not None:  # gathered right after frame k, before frame k + 1
-                    for r in self._results(pending, *gathered.read(len(pending.pose))):
+                    for r in self._results(pending, *self._gathered(len(pending.pose), *gathered.views())):
                         results[r.index] = r
                         done_count += 1
                         if on_done is not None:
@@ -571,7 +572,7 @@ class BatchSettler:
                 t = lap("verdicts", t)
                 if len(finished):
                     pending = _Finished.of(slots, finished, nonfin, failure, extra_frames=1)
-                    gathered.take(finished)  # behind frame k + 1: the state after it
+                    gathered.take(self._gather_launch(finished))  # behind frame k + 1: the state after it
                     t = lap("harvest", t)
                     self._load(feed, slots, finished)
                     stale[finished[slots.pose[finished] >= 0]] = True
@@ -677,7 +678,6 @@ class _Finished:
     """What the host knew of finished worlds when it judged them (their slots may be refilled before their
     positions are read back)."""
 
-    worlds: np.ndarray
     pose: np.ndarray
     frames: np.ndarray
     last_max: np.ndarray
@@ -688,68 +688,51 @@ class _Finished:
     @staticmethod
     def of(slots: _WorldSlots, worlds: np.ndarray, nonfin: np.ndarray, failure: np.ndarray,
            extra_frames: int = 0) -> _Finished:
-        return _Finished(worlds.copy(), slots.pose[worlds].copy(), slots.frames[worlds] + extra_frames,
+        return _Finished(slots.pose[worlds].copy(), slots.frames[worlds] + extra_frames,
                          slots.last_max[worlds].copy(), slots.t0[worlds].copy(), nonfin[worlds].copy(),
                          failure[worlds].copy())
 
 
-class _FrameSnapshot:
-    """Host copies of one frame's read-backs (BatchSettler._readbacks), taken in stream order right after the
-    frame and waited for by an event: the host reads frame k while frame k + 1 runs. Pinned on a GPU, so that
-    the copies are asynchronous."""
+class _PinnedCopy:
+    """Host copies of device arrays, taken in stream order behind whatever is queued and waited for by an event:
+    the host reads frame k's copies while frame k + 1 runs. Pinned on a GPU, so that the copies are
+    asynchronous; plain copies on the CPU."""
 
-    def __init__(self, settler: BatchSettler):
-        cuda = wp.get_device(settler.device).is_cuda
-        self.src = settler._readbacks()
-        self.dst = [wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=cuda) for a in self.src]
-        self.event = wp.Event(settler.device) if cuda else None
-        self.stream = wp.get_stream(settler.device) if cuda else None
+    def __init__(self, device, sources: list[wp.array]):
+        cuda = wp.get_device(device).is_cuda
+        self.src = sources
+        self.dst = [wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=cuda) for a in sources]
+        self.event = wp.Event(device) if cuda else None
+        self.stream = wp.get_stream(device) if cuda else None
 
-    def take(self) -> None:
-        for dst, src in zip(self.dst, self.src, strict=True):
-            wp.copy(dst, src)
-        if self.event is not None:
-            self.stream.record_event(self.event)
-
-    def read(self) -> list[np.ndarray]:
-        if self.event is not None:
-            wp.synchronize_event(self.event)
-        return [d.numpy().copy() for d in self.dst]
-
-
-class _GatheredWorlds:
-    """The finished worlds' positions, displacements and residuals gathered on the device and copied to pinned
-    host memory behind the frame in flight (_run_ahead reads them once the next frame's reads are in)."""
-
-    def __init__(self, settler: BatchSettler):
-        cuda = wp.get_device(settler.device).is_cuda
-        self.settler = settler
-        self.src = (settler.gather_q, settler.gather_d, settler.gather_r)
-        self.dst = [wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=cuda) for a in self.src]
-        self.event = wp.Event(settler.device) if cuda else None
-        self.stream = wp.get_stream(settler.device) if cuda else None
-
-    def take(self, worlds: np.ndarray) -> None:
-        count = self.settler._gather_launch(worlds)
+    def take(self, count: int = 0) -> None:
+        """Queue the copies (the first `count` entries of each; 0: all)."""
         for dst, src in zip(self.dst, self.src, strict=True):
             wp.copy(dst, src, count=count)
         if self.event is not None:
             self.stream.record_event(self.event)
 
-    def read(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def read(self) -> list[np.ndarray]:
+        """The copies once they have landed, copied out (the state machine keeps some, e.g. the kinetic energy,
+        and the next take() writes the same host memory)."""
+        return [v.copy() for v in self.views()]
+
+    def views(self) -> list[np.ndarray]:
+        """The copies once they have landed, as views valid until the next take()."""
         if self.event is not None:
             wp.synchronize_event(self.event)
-        return self.settler._gathered(n, *(d.numpy() for d in self.dst))
+        return [d.numpy() for d in self.dst]
 
 
 class _AheadBuffers:
-    """A settler's buffers for frames ahead: two snapshots (frames k and k + 1 in flight), three frame timers
-    (the gap from frame k - 1 to k is read while k + 1 runs) and the gathered worlds' host copies."""
+    """A settler's buffers for frames ahead: two copies of the frame's read-backs (BatchSettler._readbacks; frames k
+    and k + 1 in flight), three frame timers (the gap from frame k - 1 to k is read while k + 1 runs) and the
+    host copies of the finished worlds' gather (gather_q / _d / _r)."""
 
     def __init__(self, settler: BatchSettler):
-        self.snaps = (_FrameSnapshot(settler), _FrameSnapshot(settler))
+        self.snaps = tuple(_PinnedCopy(settler.device, settler._readbacks()) for _ in range(2))
         self.timers = tuple(FrameTimer(settler.device) for _ in range(3))
-        self.gathered = _GatheredWorlds(settler)
+        self.gathered = _PinnedCopy(settler.device, [settler.gather_q, settler.gather_d, settler.gather_r])
 
 
 class _PoseFeed:

@@ -71,3 +71,20 @@ def test_a_refilled_world_skips_the_reads_of_the_frame_that_ran_its_old_pose(cha
         which = events[i][1]
         first, second = events[i + 1][1], events[i + 2][1]
         assert not first[which].any() and second[which].all()
+
+
+def test_a_frames_read_backs_outlive_the_next_copy_into_their_buffer():
+    """The state machine keeps some read-backs (the kinetic energy it compares the next frame's with), so read()
+    hands out copies; views() are for data used at once. Fails when read() returns the pinned buffer itself:
+    the next frame's copy would rewrite what the state machine kept (seen: 1 of 3 poses ok on the CPU probe)."""
+    import warp as wp
+
+    from sim.settle import _PinnedCopy
+
+    src = wp.array(np.arange(4, dtype=np.float32), device="cpu")
+    copy = _PinnedCopy("cpu", [src])
+    copy.take()
+    kept, view = copy.read()[0], copy.views()[0]
+    src.assign(np.full(4, 7.0, dtype=np.float32))
+    copy.take()
+    assert np.array_equal(kept, [0, 1, 2, 3]) and np.array_equal(view, [7, 7, 7, 7])
