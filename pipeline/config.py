@@ -29,7 +29,7 @@ class RunConfig:
     device: str = "auto"  # auto, cpu, cuda, cuda:N
     workers: int = 0  # CPU worker processes; 0: one per core
     solver: str = "vbd"  # the settle solver (sim.settle): Newton's VBD
-    batch_size: int = 0  # worlds per model; 0: automatic (CPU 4, CUDA 256)
+    batch_size: int = 0  # worlds per model; 0: automatic (CPU 4, CUDA 512)
     continuous: str = "auto"  # refill worlds as poses finish: auto (on for CUDA), on, off (fixed batches)
     shard: str = ""  # "i/N": settle only batches k with k % N == i (0 <= i < N); `clothgen merge` joins the shards
 
@@ -380,6 +380,7 @@ def validate(cfg: Config) -> None:
         (cfg.settle.origin in ("garment", "world"), "settle.origin must be garment or world"),
         (_shard_ok(cfg.run.shard), f"run.shard must be \"i/N\" with 0 <= i < N, got {cfg.run.shard!r}"),
         (cfg.run.continuous in ("auto", "on", "off"), "run.continuous must be auto, on or off"),
+        (cfg.settle.frames_ahead in ("auto", "on", "off"), "settle.frames_ahead must be auto, on or off"),
         (cfg.settle.stages >= 1, "settle.stages must be >= 1"),
         (cfg.settle.stage_max_frames >= 1, "settle.stage_max_frames must be >= 1"),
         (cfg.settle.equilibrium_tol > 0, "settle.equilibrium_tol must be positive"),

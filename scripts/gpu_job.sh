@@ -164,13 +164,12 @@ if want gap; then  # issue 39: the host's share of a frame (session 55, H200: 32
 # ended). Suspects: the post-processing thread (the GIL) or numpy's BLAS threads spinning on the 16 cores. First the
 # CPU-only wake-up probe (scripts/probes/postprocess_gil.py: late wake-ups with the post-processing on a thread or
 # in a process), then the production set for GAP_S seconds per row (the stream line's "on the GPU's clock between
-# frames", and of it the part before the host returned from the frame's read-back): GAP_RUNS = default (as is),
-# blas1 (OPENBLAS/OMP/MKL threads = 1), switch (Python's GIL switch interval 0.1 ms instead of 5: a thread that
-# holds the GIL gives it up sooner), ahead (settle.frames_ahead: the next frame queued before the host reads this
-# one, session 56; gap_apart_ahead.log: how far its poses are from the default row's), ahead512 (the same through
-# 512 worlds: with the host's work hidden, a larger frame may pay: H200 probe, 1024 worlds cost 3.5x 256 a VBD
-# iteration), all_new (session 56's three untimed levers together: frames ahead, the contact gather, the colour
-# truncation over sorted ids)
+# frames", and of it the part before the host returned from the frame's read-back): GAP_RUNS = default (as is:
+# since session 57, 512 worlds and settle.frames_ahead on), blas1 (OPENBLAS/OMP/MKL threads = 1), switch (Python's
+# GIL switch interval 0.1 ms instead of 5: a thread that holds the GIL gives it up sooner), plain (the plain frame
+# loop, settle.frames_ahead = off), old256 (session 56's defaults: 256 worlds, the plain loop), ahead256 (frames
+# ahead through 256 worlds), all_new (with session 56's two other levers: the contact gather and the colour
+# truncation over sorted ids); gap_apart_<row>.log: how far its poses are from the default row's
 echo "gap start $(date -u +%T)" >> "$RES/stages.txt"
 python3 -c "import numpy; numpy.show_config()" > "$RES/gap_numpy.txt" 2>&1
 python3 -c "import threadpoolctl, pprint; pprint.pprint(threadpoolctl.threadpool_info())" >> "$RES/gap_numpy.txt" 2>&1
@@ -182,15 +181,14 @@ python3 scripts/probes/postprocess_gil.py --frames 30 > "$RES/gap_probe.log" 2>&
 echo "gap probe rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
 make_keyframes
 # the kernels compiled first (a cold start takes about 2 minutes), so that every row settles for GAP_S - start-up
-rm -rf /tmp/gap_warm; python3 -m pipeline dataset --device cuda --no-usd --poses 4 --batch "${BATCH:-256}" \
+rm -rf /tmp/gap_warm; python3 -m pipeline dataset --device cuda --no-usd --poses 4 --batch "${BATCH:-512}" \
   --out /tmp/gap_warm > "$RES/gap_warm.log" 2>&1
 echo "gap warm-up rc $? $(date -u +%T)" >> "$RES/stages.txt"
 for t in ${GAP_RUNS:-default blas1 switch}; do
   envs=(); [[ $t == blas1 ]] && envs=(OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1)
-  sets=(); [[ $t == ahead* ]] && sets=(--set settle.frames_ahead=true)
-  [[ $t == all_new ]] && sets=(--set settle.frames_ahead=true --set contact.gather_forces=true \
-    --set settle.colour_truncation=true)
-  batch=${BATCH:-256}; [[ $t == ahead512 ]] && batch=512
+  sets=(); [[ $t == plain || $t == old256 ]] && sets=(--set settle.frames_ahead=off)
+  [[ $t == all_new ]] && sets=(--set contact.gather_forces=true --set settle.colour_truncation=true)
+  batch=${BATCH:-512}; [[ $t == old256 || $t == ahead256 ]] && batch=256
   run=(-m pipeline)
   [[ $t == switch ]] && run=(-c "import runpy, sys; sys.setswitchinterval(1e-4); sys.argv[0] = 'pipeline'; \
 runpy.run_module('pipeline', run_name='__main__')")

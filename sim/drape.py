@@ -39,7 +39,7 @@ def drape_settle_settings(settle: SettleSettings, drape: DrapeSettings) -> Settl
     return dataclasses.replace(settle, transition_s=0.0, stages=1, max_frames=drape.max_frames,
                                tolerance_cm=drape.tolerance_cm, consecutive_frames=drape.consecutive_frames,
                                unbiased_from="still", skin_carry=False, substeps=drape.substeps or settle.substeps,
-                               iterations=drape.iterations or settle.iterations, frames_ahead=False)
+                               iterations=drape.iterations or settle.iterations, frames_ahead="off")
 
 
 def drape_cache_path(garment: Garment, character: Character, material: ClothMaterial, contact: ContactSettings,

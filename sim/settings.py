@@ -125,10 +125,16 @@ class TimeStepping:
     # is still to be timed (scripts/gpu_job.sh, frame row colour_trunc)
     colour_truncation: bool = False
     # launch each frame before the last one's verdicts are read (run_stream's `_run_ahead`): the GPU goes on with
-    # the next frame while the host judges, harvests and refills (H200, session 55: 32 ms of a 185 ms frame were GPU
-    # idle between frames). Decisions then act one frame later: a finished world runs one more frame (its result is
-    # the state after it), a refilled one starts a frame later. Other paths than the default: not the same bits
-    frames_ahead: bool = False
+    # the next frame while the host judges, harvests and refills. Decisions then act one frame later: a finished
+    # world runs one more frame (its result is the state after it), a refilled one starts a frame later. auto: on
+    # for CUDA (H200, session 57, the production set: 11.5 ms of a 165.7 ms frame were GPU idle between frames,
+    # 0.2-0.9 ms with it; poses 0.2 mm from the plain loop's, against 0.3 mm between two plain runs), off on the
+    # CPU, whose launches are synchronous (nothing to overlap, one frame more a pose); on; off
+    frames_ahead: str = "auto"
+
+    def frames_ahead_on(self, cuda: bool) -> bool:
+        """Whether run_stream queues each frame before it reads the last (`frames_ahead`; auto: on a CUDA device)."""
+        return cuda if self.frames_ahead == "auto" else self.frames_ahead == "on"
 
     @property
     def world_minor_active(self) -> bool:

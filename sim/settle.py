@@ -404,7 +404,7 @@ class BatchSettler:
             spent[phase] += now - since
             return now
 
-        if self.settings.frames_ahead:
+        if self.settings.frames_ahead_on(wp.get_device(self.device).is_cuda):
             return self._run_ahead(feed, slots, results, on_done, on_frame, t0)
         try:
             while done_count < n:

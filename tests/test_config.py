@@ -28,6 +28,8 @@ def test_overrides_apply_and_are_typed():
     (["settle.iterations=1.5"], "expected an integer"),
     (["settle.fps"], "expected section.key=value"),
     (["settle.fine_substeps=5"], "they need settle.coarse_edge_cm > 0"),  # it would be ignored
+    (["settle.frames_ahead=true"], "expected a string"),  # session 56's bool: now auto, on or off
+    (["settle.frames_ahead=yes"], "settle.frames_ahead must be auto, on or off"),
 ])
 def test_bad_values_name_the_key(override, message):
     with pytest.raises(UserError, match=message):

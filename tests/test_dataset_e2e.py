@@ -260,7 +260,7 @@ def test_rest_drape_is_cached_by_content(tmp_path, monkeypatch, character):
     assert rest_drape(dataclasses.replace(cfg, settle=dataclasses.replace(cfg.settle, substeps=5)), g, character,
                       "cpu")[1]["cached"]
     # the frames-ahead loop is the poses' own: the drape runs the plain loop either way
-    assert rest_drape(dataclasses.replace(cfg, settle=dataclasses.replace(cfg.settle, frames_ahead=True)), g,
+    assert rest_drape(dataclasses.replace(cfg, settle=dataclasses.replace(cfg.settle, frames_ahead="on")), g,
                       character, "cpu")[1]["cached"]
     finer = dataclasses.replace(cfg, drape=dataclasses.replace(cfg.drape, substeps=3))
     assert "cached" not in rest_drape(finer, g, character, "cpu")[1]

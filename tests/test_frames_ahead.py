@@ -18,7 +18,7 @@ pytestmark = pytest.mark.integration
 
 def _stream(character, tiny, poses, ahead: bool):
     s = BatchSettler(tiny.vertices, tiny.faces, character, 3, ClothMaterial(), ContactSettings(),
-                     dataclasses.replace(FAST, frames_ahead=ahead), "cpu")
+                     dataclasses.replace(FAST, frames_ahead="on" if ahead else "off"), "cpu")
     seen = []
     res = s.run_stream(tiny.rest, poses, on_frame=lambda frame, done: seen.append((frame, done)))
     return res, s.take_stats(), seen
@@ -88,3 +88,16 @@ def test_a_frames_read_backs_outlive_the_next_copy_into_their_buffer():
     src.assign(np.full(4, 7.0, dtype=np.float32))
     copy.take()
     assert np.array_equal(kept, [0, 1, 2, 3]) and np.array_equal(view, [7, 7, 7, 7])
+
+
+def test_the_default_runs_frames_ahead_on_cuda_only():
+    """auto: a CUDA device overlaps the host's work with the next frame; the CPU's launches are synchronous, so
+    it keeps the plain loop (one frame fewer a pose, and the CPU caches of the plain loop). Fails when auto turns
+    it on for the CPU (every CPU cache would move a frame) or off for CUDA (the measured 1.08x lost), or when on /
+    off do not force it."""
+    from sim.settings import SettleSettings
+
+    auto = SettleSettings()
+    assert auto.frames_ahead == "auto" and auto.frames_ahead_on(cuda=True) and not auto.frames_ahead_on(cuda=False)
+    on, off = SettleSettings(frames_ahead="on"), SettleSettings(frames_ahead="off")
+    assert on.frames_ahead_on(cuda=False) and not off.frames_ahead_on(cuda=True)

@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     ends = {}
     for r in range(a.rounds):
         for ahead in (False, True):
-            settler.configure(dataclasses.replace(cfg.settle, frames_ahead=ahead))
+            settler.configure(dataclasses.replace(cfg.settle, frames_ahead="on" if ahead else "off"))
             t0 = time.perf_counter()
             res = settler.run_stream(setup.drape, q)
             wall = time.perf_counter() - t0
