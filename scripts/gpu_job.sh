@@ -8,7 +8,8 @@
 # then the sweep against the equilibrium reference (docs/benchmarks/README.md); fidelity (issue 15): the
 # production set with keyframes and the eval animation (settled in FID_CHUNKS, a PCA export after each:
 # scripts/export_pca.py), train with the defaults and the other learners and features, learning curves, regions
-# (FID_FITS=morph: issue 41's list instead, the neural morph learner against kernel ridge and the MLP);
+# (FID_FITS=morph: issue 41's list instead, the neural morph learner against kernel ridge and the MLP; none: the
+# settle and its PCA export only);
 # unbiased: the default dataset for UB_S seconds with settle.unbiased_from = start and = still, side by side;
 # resolution (issue 39): the sim-mesh resolution study, scripts/resolution_study.py (RES_* below); levers: speed
 # levers on one sim mesh (LEVER_EDGE) judged the same way.
@@ -287,7 +288,10 @@ CURVE=(--learning-curve ${CURVE_N:-250,500,1000,2000,5000} --curve-components ${
 # three fits at a time (FIT_THREADS BLAS threads each; 16 cores): the wanted rows land sooner on a machine
 # that may be taken back
 export OMP_NUM_THREADS=${FIT_THREADS:-5} OPENBLAS_NUM_THREADS=${FIT_THREADS:-5} MKL_NUM_THREADS=${FIT_THREADS:-5}
-if [[ ${FID_FITS:-classic} == curve ]]; then  # issue 41 items 3 and 4: the two learners' curves to the set's size,
+if [[ ${FID_FITS:-classic} == none ]]; then  # the settle and its PCA export only (the fits on a CPU box from the
+# export: scripts/compare_learners.py; a lease is often taken back within minutes)
+wait; echo "fidelity export only $(date -u +%T)" >> "$RES/stages.txt"; bundle
+elif [[ ${FID_FITS:-classic} == curve ]]; then  # issue 41 items 3 and 4: the two learners' curves to the set's size,
 # and the capsule-distance features on the set's export (scripts/probes/capsule_features.py, on the CPU cores)
 NM=(--set "train.learner='neural_morph'")
 MCURVE=(--learning-curve ${MCURVE_N:-500,1000,2000,4000})
