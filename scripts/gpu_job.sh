@@ -414,6 +414,9 @@ lever lever_c3_d --edges 0 --tag c3_d --set settle.consecutive_frames=3
 # the predicted start (sim.warm_start): the first PRED_SEEDS poses by the transition, the rest from the regression
 lever lever_pred_d --edges 0 --tag pred_d --set "settle.start='predicted'" --set "settle.predict_from=${PRED_SEEDS:-64}"
 lever lever_s5x6_d --edges 0 --tag s5x6_d --set settle.substeps=5 --set settle.iterations=6
+# (session 57, CPU miniature: at the same iterations a frame, 5 x 12 against 20 x 3, the time step's gap halves)
+lever lever_s10x6_d --edges 0 --tag s10x6_d --set settle.substeps=10 --set settle.iterations=6
+lever lever_s5x12_d --edges 0 --tag s5x12_d --set settle.substeps=5 --set settle.iterations=12
 echo "levers end $(date -u +%T)" >> "$RES/stages.txt"; bundle
 fi
 if want tile; then  # Newton's tiled elasticity kernel against its untiled one by world count (2026-12-24: untiled
