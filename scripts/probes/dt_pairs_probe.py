@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"| {noise:.2f} |", flush=True)
     print("\n| pair | mean apart (mm) | poses ok in both |\n| --- | --- | --- |")
     for x, y in itertools.combinations(runs, 2):
-        r = [r for r in compare(caches[x], caches[y]) if r["set"] == "random"][0]
+        r = next(r for r in compare(caches[x], caches[y]) if r["set"] == "random")
         print(f"| {x} vs {y} | {r['mean_mm']:.2f} | {r['poses']} |", flush=True)
     return 0
 
