@@ -555,7 +555,9 @@ class BatchSettler:
                 gpu_s += timers[k % 3].seconds()
                 if k > 1:  # (the third timer holds frame k + 1, in flight)
                     between_s += timers[k % 3].gap_after(timers[(k - 1) % 3])
+                extra = 0  # worlds that ran frame k as their finished pose's extra frame
                 if pending is not None:  # gathered right after frame k, before frame k + 1
+                    extra = len(pending.pose)
                     for r in self._results(pending, *self._gathered(len(pending.pose), *gathered.views())):
                         results[r.index] = r
                         done_count += 1
@@ -564,7 +566,7 @@ class BatchSettler:
                     pending = None
                     t = lap("harvest", t)
                 busy = (slots.pose >= 0) & ~stale
-                busy_world_frames += int(busy.sum())
+                busy_world_frames += int(busy.sum()) + extra  # as the poses' own frames count them
                 finished, failure, nonfin = self._judge(slots, busy, reads[1:])
                 slots.ke[stale] = 0.0  # a refilled world's energy watch starts from its own first frame
                 slots.rise[stale] = 0

@@ -44,6 +44,9 @@ def test_frames_ahead_settles_each_pose_as_the_plain_loop_does_one_frame_later(c
     assert all(np.array_equal(a.positions, b.positions) for a, b in zip(ahead, again, strict=True))
     # the stream ran each frame once: the longest world's frames plus the refilled poses' first-wave wait
     assert plain_stats.frames < ahead_stats.frames <= plain_stats.frames + 3
+    # a world-frame that held a pose is one of that pose's frames, its extra frame included (the stream line's
+    # "world-frames held a pose" and the poses' own frame counts agree)
+    assert ahead_stats.busy_world_frames == sum(r.frames for r in ahead)
     assert [f for f, _ in seen] == list(range(1, len(seen) + 1)) and seen[-1][1] == 5
 
 
