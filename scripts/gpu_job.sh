@@ -417,6 +417,10 @@ lever lever_s5x6_d --edges 0 --tag s5x6_d --set settle.substeps=5 --set settle.i
 # (session 57, CPU miniature: at the same iterations a frame, 5 x 12 against 20 x 3, the time step's gap halves)
 lever lever_s10x6_d --edges 0 --tag s10x6_d --set settle.substeps=10 --set settle.iterations=6
 lever lever_s5x12_d --edges 0 --tag s5x12_d --set settle.substeps=5 --set settle.iterations=12
+# (session 57, CPU miniature: the repeat noise falls with the solver's convergence, 0.31 mm at 20 x 3, 0.09 at
+# 20 x 12: less noisy targets for the learner, issue 41's floor; these rows give the GPU's repeat noise and model)
+lever lever_it6_d --edges 0 --tag it6_d --set settle.iterations=6
+lever lever_it12_d --edges 0 --tag it12_d --set settle.iterations=12
 echo "levers end $(date -u +%T)" >> "$RES/stages.txt"; bundle
 fi
 if want tile; then  # Newton's tiled elasticity kernel against its untiled one by world count (2026-12-24: untiled
