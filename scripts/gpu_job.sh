@@ -155,7 +155,7 @@ make_keyframes
 echo "production start $(date -u +%T)" >> "$RES/stages.txt"
 prod_over=(); for kv in ${PROD_SET:-}; do prod_over+=(--set "$kv"); done  # PROD_SET: "key=value ..." edits
 timeout -s INT "${PROD_S:-300}" python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --no-usd \
-  --batch "${BATCH:-1024}" "${prod_over[@]}" --out /tmp/prod > "$RES/production.log" 2>&1
+  ${BATCH:+--batch $BATCH} "${prod_over[@]}" --out /tmp/prod > "$RES/production.log" 2>&1
 rc=$?; echo "production end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 summarize_cache /tmp/prod >> "$RES/production.log" 2>&1
 }
@@ -258,7 +258,7 @@ rc=$?; echo "fidelity export end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bu
 }
 for chunk in $(echo "${FID_CHUNKS:-100000}" | tr , " "); do
 timeout -s INT "$chunk" python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --eval /tmp/reach.npz \
-  --no-usd --poses "${FID_POSES:-5000}" --batch "${BATCH:-1024}" "${fid_over[@]}" --out /tmp/fid \
+  --no-usd --poses "${FID_POSES:-5000}" ${BATCH:+--batch $BATCH} "${fid_over[@]}" --out /tmp/fid \
   >> "$RES/fidelity/dataset.log" 2>&1
 rc=$?; echo "fidelity dataset chunk $chunk end $(date -u +%T) rc $rc" >> "$RES/stages.txt"
 sleep 20  # SIGINT: the writer closes the .partial before h5py can open it
