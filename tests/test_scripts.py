@@ -52,6 +52,17 @@ def test_export_pca_then_compare_learners(tmp_path):
     kr = _row(r.stdout, "kernel ridge, CV + joint relevance")
     assert floor[0] < 0.05 and kr[0] < 0.3 * mean[0], r.stdout  # [0]: the held-out random poses
     assert _row(r.stdout, "neural morph")[0] < 0.3 * mean[0], r.stdout
+    # export_curve.py: the learning curve on the same export (the first n training poses), and the pose count
+    # for a target. Fails when every size fits on all the poses (a flat curve), when the sizes mix up the rows,
+    # or when the targets table no longer follows
+    r = _run("scripts/export_curve.py", str(tmp_path / "pca"), "--sizes", "20,60,150", "--k", "3",
+             "--learners", "kr,nm", "--features", "local_6d")
+    assert r.returncode == 0, r.stderr
+    kr = {int(c[3]): float(c[4]) for c in (ln.split("|") for ln in r.stdout.splitlines())
+          if len(c) > 5 and c[1].strip().startswith("kernel ridge") and c[3].strip().isdigit()}
+    n_train = len(d["train_idx"])
+    assert sorted(kr) == [20, 60, n_train] and kr[n_train] < kr[20], r.stdout  # 150 asks for more than there are
+    assert "| 5 mm |" in r.stdout and "| 3 mm |" in r.stdout, r.stdout
 
 
 def test_compare_caches_measures_how_far_two_runs_settled(tmp_path):

@@ -1,0 +1,103 @@
+"""Learning curves on a PCA export (scripts/export_pca.py), on a CPU box: issue 41's "how many poses for a target"
+when the cache itself stayed on the GPU machine (a lease is often taken back before its fits end).
+
+    python3 scripts/export_curve.py EXPORT_DIR [--sizes 500,1000,2000,4000] [--k 64,128] [--learners kr,nm]
+        [--features body_matrix]
+
+Per learner, K and training-set size (the first n training poses), the RMS vertex error in mm on each held-out
+set, exact from the coefficient error and the floor (compare_learners.py), then pipeline.training.learning_curve's
+poses_for_target on those points: the floor and the learner's part in quadrature, which for the RMS is exact.
+Learners: kr, kernel ridge with CV width and ridge and the joint-relevance weights (`clothgen train`'s default);
+nm, the neural morph learner in the export's span. The basis was fitted on the whole training split, so the
+smaller sizes see a floor a little lower than a basis of their own would give (the curve leans optimistic there).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from compare_learners import JointRelevanceKernelRidge, NeuralMorph, rms_error_mm, standardized_features  # noqa: E402
+
+from pipeline.training.learners import FEATURE_WIDTH  # noqa: E402
+from pipeline.training.learning_curve import TARGETS_MM, poses_for_target  # noqa: E402
+
+LEARNERS = {"kr": "kernel ridge, CV + joint relevance", "nm": "neural morph"}
+
+
+def _model(name: str, width: int, scale: float, n_coords: int):
+    return JointRelevanceKernelRidge(width) if name == "kr" else NeuralMorph(scale, n_coords)
+
+
+def curve(folder: str, sizes: list[int], ks: list[int], names: list[str], kind: str, out=print) -> list[dict]:
+    """The rows (learner, K, poses, set, rms_mm, floor_mm, fit_s), printed as a table as they come."""
+    d = np.load(os.path.join(folder, "pca_data.npz"))
+    joints = [str(j) for j in d["joints"]]
+    v = len(d["mean"]) // 3
+    n_train = len(d["train_coeffs"])
+    sets = [s for s in ("test", "eval") if f"{s}_coeffs" in d]
+    sizes = sorted({min(n, n_train) for n in sizes})
+    ks = [k for k in ks if k <= d["train_coeffs"].shape[1]]
+    if not ks:
+        raise SystemExit(f"{folder}: the export has {d['train_coeffs'].shape[1]} components, fewer than --k asks")
+    out(f"{n_train} training poses, {v} vertices, features {kind}; RMS vertex error mm")
+    out("| learner | K | poses | " + " | ".join(sets) + " | fit s |\n| --- | --- | --- | "
+        + " | ".join("---" for _ in sets) + " | --- |")
+    rows = []
+    for name in names:
+        for k in ks:
+            scale = float(np.sqrt(np.mean(d["train_coeffs"][:, 0] ** 2))) or 1.0
+            for n in sizes:
+                x_tr, x_sets = standardized_features(d, joints, kind, sets, n)
+                model = _model(name, FEATURE_WIDTH[kind], scale, 3 * v)
+                t0 = time.perf_counter()
+                model.fit(x_tr, d["train_coeffs"][:n, :k] / scale)
+                fit_s = time.perf_counter() - t0
+                errs = {s: rms_error_mm(d, s, model.predict(x_sets[s]) * scale, k) for s in sets}
+                floors = {s: rms_error_mm(d, s, d[f"{s}_coeffs"][:, :k], k) for s in sets}
+                rows += [{"learner": name, "k": k, "poses": n, "set": s, "rms_mm": errs[s], "floor_mm": floors[s],
+                          "fit_s": fit_s} for s in sets]
+                out(f"| {LEARNERS[name]} | {k} | {n} | " + " | ".join(f"{errs[s]:.2f}" for s in sets)
+                    + f" | {fit_s:.1f} |")
+    out("\n| learner | K | set | floor mm | target | poses | how |\n| --- | --- | --- | --- | --- | --- | --- |")
+    for name in names:
+        for k in ks:
+            for s in sets:
+                pts = [(r["poses"], r["rms_mm"], r["floor_mm"]) for r in rows
+                       if r["learner"] == name and r["k"] == k and r["set"] == s]
+                for t in TARGETS_MM:
+                    p = poses_for_target(pts, t)
+                    how = p["how"] + (f" (n^-{p['exponent']:.2f})" if "exponent" in p else "")
+                    out(f"| {LEARNERS[name]} | {k} | {s} | {p['floor_mm']:.2f} | {t:g} mm | "
+                        f"{p['poses'] if p['poses'] is not None else '-'} | {how} |")
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("folder")
+    ap.add_argument("--sizes", default="500,1000,2000,4000")
+    ap.add_argument("--k", default="64,128")
+    ap.add_argument("--learners", default="kr,nm")
+    ap.add_argument("--features", default="body_matrix", choices=sorted(FEATURE_WIDTH))
+    a = ap.parse_args(argv)
+    if not os.path.isfile(os.path.join(a.folder, "pca_data.npz")):
+        print(f"{a.folder}: no pca_data.npz (scripts/export_pca.py writes it)", file=sys.stderr)
+        return 2
+    names = a.learners.split(",")
+    unknown = [x for x in names if x not in LEARNERS]
+    if unknown:
+        print(f"--learners: unknown {', '.join(unknown)} (available: {', '.join(LEARNERS)})", file=sys.stderr)
+        return 2
+    curve(a.folder, [int(x) for x in a.sizes.split(",")], [int(x) for x in a.k.split(",")], names, a.features)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
