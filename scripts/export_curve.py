@@ -49,20 +49,21 @@ def curve(folder: str, sizes: list[int], ks: list[int], names: list[str], kind: 
     out(f"{n_train} training poses, {v} vertices, features {kind}; RMS vertex error mm")
     out("| learner | K | poses | " + " | ".join(sets) + " | fit s |\n| --- | --- | --- | "
         + " | ".join("---" for _ in sets) + " | --- |")
+    scale = float(np.sqrt(np.mean(d["train_coeffs"][:, 0] ** 2))) or 1.0
+    features = {n: standardized_features(d, joints, kind, sets, n) for n in sizes}  # each size's own scaling
+    floors = {k: {s: rms_error_mm(d, s, d[f"{s}_coeffs"][:, :k], k) for s in sets} for k in ks}
     rows = []
     for name in names:
         for k in ks:
-            scale = float(np.sqrt(np.mean(d["train_coeffs"][:, 0] ** 2))) or 1.0
             for n in sizes:
-                x_tr, x_sets = standardized_features(d, joints, kind, sets, n)
+                x_tr, x_sets = features[n]
                 model = _model(name, FEATURE_WIDTH[kind], scale, 3 * v)
                 t0 = time.perf_counter()
                 model.fit(x_tr, d["train_coeffs"][:n, :k] / scale)
                 fit_s = time.perf_counter() - t0
                 errs = {s: rms_error_mm(d, s, model.predict(x_sets[s]) * scale, k) for s in sets}
-                floors = {s: rms_error_mm(d, s, d[f"{s}_coeffs"][:, :k], k) for s in sets}
-                rows += [{"learner": name, "k": k, "poses": n, "set": s, "rms_mm": errs[s], "floor_mm": floors[s],
-                          "fit_s": fit_s} for s in sets]
+                rows += [{"learner": name, "k": k, "poses": n, "set": s, "rms_mm": errs[s],
+                          "floor_mm": floors[k][s], "fit_s": fit_s} for s in sets]
                 out(f"| {LEARNERS[name]} | {k} | {n} | " + " | ".join(f"{errs[s]:.2f}" for s in sets)
                     + f" | {fit_s:.1f} |")
     out("\n| learner | K | set | floor mm | target | poses | how |\n| --- | --- | --- | --- | --- | --- | --- |")
