@@ -32,7 +32,7 @@ from .quasistatic import QuasiStaticVBD
 from .scene import BatchedScene, ColourOrder, build_batched_scene
 from .settings import ClothMaterial, ContactSettings, SettleSettings  # noqa: F401  (re-exported)
 from .skinning import SkinWeights
-from .stream_stats import FrameTimer, StreamStats
+from .stream_stats import FrameTimer, PhaseClock, StreamStats
 
 log = logging.getLogger(__name__)
 
@@ -396,16 +396,10 @@ class BatchSettler:
         t0 = time.perf_counter()
         self._load(feed, slots, np.arange(self.num_worlds))
         late = None  # overlap_on_frame: the last frame's (frame, poses done), for on_frame once the next is launched
-        spent = dict.fromkeys(StreamStats.PHASES, 0.0)  # the loop's wall time by phase (StreamStats)
-        clock = time.perf_counter
-
-        def lap(phase: str, since: float) -> float:
-            now = clock()
-            spent[phase] += now - since
-            return now
-
         if self.settings.frames_ahead_on(wp.get_device(self.device).is_cuda):
             return self._run_ahead(feed, slots, results, on_done, on_frame, t0)
+        phases = PhaseClock()  # the loop's wall time by phase (StreamStats)
+        lap, clock = phases.lap, time.perf_counter
         try:
             while done_count < n:
                 raise_if_requested()  # a Ctrl-C whose KeyboardInterrupt a finalizer swallowed stops here
@@ -450,7 +444,7 @@ class BatchSettler:
         finally:  # a stream stopped early (Ctrl-C, a capacity error) still counts the frames it ran
             self.stats += StreamStats(frame, frame * self.num_worlds, busy_world_frames, time.perf_counter() - t0,
                                       gpu_s, between_s=between_s, wake_s=wake_s,
-                                      **{f"{k}_s": v for k, v in spent.items()})
+                                      **phases.fields())
         return results  # type: ignore[return-value]
 
     def _harvest(self, slots: _WorldSlots, finished: np.ndarray, nonfin: np.ndarray,
@@ -513,18 +507,13 @@ class BatchSettler:
             self._ahead = _AheadBuffers(self)
         snaps, timers, gathered = self._ahead.snaps, self._ahead.timers, self._ahead.gathered
         n, w = len(results), self.num_worlds
-        spent = dict.fromkeys(StreamStats.PHASES, 0.0)
-        clock = time.perf_counter
+        phases = PhaseClock()
+        lap, clock = phases.lap, time.perf_counter
         frame = done_count = busy_world_frames = 0
         gpu_s = between_s = 0.0
         stale = np.zeros(w, dtype=bool)  # refilled behind the frame in flight: its reads are the old pose's
         pending: _Finished | None = None  # finished on the last frame judged, gathered after the frame that followed
         late = None
-
-        def lap(phase: str, since: float) -> float:
-            now = clock()
-            spent[phase] += now - since
-            return now
 
         def launch(k: int) -> None:
             timers[k % 3].begin()
@@ -588,7 +577,7 @@ class BatchSettler:
             wp.synchronize_device(self.device)
         finally:  # a stream stopped early (Ctrl-C, a capacity error) still counts the frames it ran
             self.stats += StreamStats(frame, frame * w, busy_world_frames, time.perf_counter() - t0, gpu_s,
-                                      between_s=between_s, **{f"{k}_s": v for k, v in spent.items()})
+                                      between_s=between_s, **phases.fields())
         return results
 
     def _load(self, feed: _PoseFeed, slots: _WorldSlots, which: np.ndarray) -> None:

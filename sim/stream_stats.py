@@ -7,6 +7,7 @@ which to work on."""
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, fields
 
 import warp as wp
@@ -75,6 +76,23 @@ class StreamStats:
                 if any(phases.values()) else "")
         return (f"{self.frames} frames over {worlds:.0f} worlds, {100 * self.occupancy:.1f} % of world-frames held "
                 f"a pose; {ms:.1f} ms a frame{gpu}{host}")
+
+
+class PhaseClock:
+    """A frame loop's host wall time by StreamStats phase: `t = lap(phase, t)` adds the time since t to the phase
+    and returns now, so consecutive laps tile the loop."""
+
+    def __init__(self) -> None:
+        self.spent = dict.fromkeys(StreamStats.PHASES, 0.0)
+
+    def lap(self, phase: str, since: float) -> float:
+        now = time.perf_counter()
+        self.spent[phase] += now - since
+        return now
+
+    def fields(self) -> dict[str, float]:
+        """StreamStats' phase fields (launch_s, wait_s, ...)."""
+        return {f"{k}_s": v for k, v in self.spent.items()}
 
 
 class InterruptedStream(KeyboardInterrupt):
