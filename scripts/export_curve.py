@@ -10,6 +10,10 @@ poses_for_target on those points: the floor and the learner's part in quadrature
 Learners: kr, kernel ridge with CV width and ridge and the joint-relevance weights (`clothgen train`'s default);
 nm, the neural morph learner in the export's span. The basis was fitted on the whole training split, so the
 smaller sizes see a floor a little lower than a basis of their own would give (the curve leans optimistic there).
+
+It ends with the floor by K (exact up to the export's K, then a power law in K for the components each target
+needs: a guess past the export) and the path noise when the export has it (a model judged against one settle of a
+pose cannot beat about noise / sqrt(2), whatever K and pose count).
 """
 
 from __future__ import annotations
@@ -80,6 +84,33 @@ def curve(folder: str, sizes: list[int], ks: list[int], names: list[str], kind: 
     return rows
 
 
+def floor_by_k(d, sets: list[str], out=print) -> list[dict]:
+    """Each held-out set's PCA floor (RMS mm) at K = 8, 16, ... up to the export's K (exact: the coefficients past
+    K and the export's residual), then the components a power law through the last three points puts at each
+    target. The floor, not the pose count, bounds every learner of K morph targets."""
+    k_max = d["train_coeffs"].shape[1]
+    ks = sorted({*(2 ** i for i in range(3, 12) if 2 ** i < k_max), k_max // 4 * 3, k_max} - {0})
+    rows = [{"k": k, **{s: rms_error_mm(d, s, d[f"{s}_coeffs"][:, :k], k) for s in sets}} for k in ks]
+    out("\nPCA floor by K, RMS mm (the issue's targets are means: at K = "
+        + f"{k_max} the mean per vertex is " + ", ".join(
+            f"{s} {d[f'{s}_floor_mm'].mean():.2f}" for s in sets) + ")")
+    out("| K | " + " | ".join(sets) + " |\n| --- | " + " | ".join("---" for _ in sets) + " |")
+    for r in rows:
+        out(f"| {r['k']} | " + " | ".join(f"{r[s]:.2f}" for s in sets) + " |")
+    for s in sets if len(rows) > 1 else []:
+        last = rows[-3:]
+        slope, icpt = np.polyfit(np.log([r["k"] for r in last]), np.log([r[s] for r in last]), 1)
+        need = {t: (int(np.ceil(np.exp((np.log(t) - icpt) / slope))) if slope < 0 else None) for t in TARGETS_MM}
+        out(f"- {s}: the floor falls as K^{slope:.2f} over K = {last[0]['k']}-{k_max}; by that law "
+            + ", ".join(f"{t:g} mm at K = {'never' if n is None else n}" for t, n in need.items()))
+    if "repeat_scatter_mean_mm" in d:
+        noise = float(d["repeat_scatter_mean_mm"])
+        out(f"- path noise: the same pose settled twice lands {noise:.2f} mm apart (mean per vertex, "
+            f"{int(d['repeat_scatter_pairs'])} pairs): no learner can beat about {noise / np.sqrt(2):.2f} mm "
+            "against one settle")
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("folder")
@@ -97,6 +128,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"--learners: unknown {', '.join(unknown)} (available: {', '.join(LEARNERS)})", file=sys.stderr)
         return 2
     curve(a.folder, [int(x) for x in a.sizes.split(",")], [int(x) for x in a.k.split(",")], names, a.features)
+    d = np.load(os.path.join(a.folder, "pca_data.npz"))
+    floor_by_k(d, [s for s in ("test", "eval") if f"{s}_coeffs" in d])
     return 0
 
 

@@ -5,7 +5,8 @@ the pose -> coefficient map can be compared on a CPU box without the 400 MB of d
     python3 scripts/export_pca.py CACHE.h5 OUT_DIR [K]
 
 Writes OUT_DIR/pca_basis.npy (K, 3V float32; float16 above 15 MiB), OUT_DIR/pca_data.npz (mean, coefficients
-per set, rotations, split, floor_mse and floor_mm per pose, the garment's rest shape, faces and skin weights).
+per set, rotations, split, floor_mse and floor_mm per pose, the garment's rest shape, faces and skin weights, and
+the repeat set's path noise when the cache has one).
 Errors of a learner then follow without the basis in mean squares:
 |delta error|^2 = |coefficient error|^2 + floor_mse (the basis is orthonormal)."""
 
@@ -20,7 +21,7 @@ from sklearn.decomposition import PCA
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from pipeline.caches.hdf5 import CacheReader  # noqa: E402
 from pipeline.config import load_config  # noqa: E402
-from pipeline.training.train import prepare  # noqa: E402
+from pipeline.training.train import prepare, repeat_scatter_mm  # noqa: E402
 
 
 def main(path: str, out: str, k: int = 128) -> None:
@@ -57,6 +58,10 @@ def main(path: str, out: str, k: int = 128) -> None:
             arrays[f"{name}_floor_mm"] = np.concatenate(mm)
             arrays[f"{name}_rot"] = (rot if group == "random" else cache.rotations(group))[idx]
             arrays[f"{name}_index"] = idx
+        # the path noise (the repeat set against the poses it repeats, mean mm per vertex): the learner's own floor
+        scatter = repeat_scatter_mm(cache)
+        if scatter and scatter.get("pairs"):
+            arrays["repeat_scatter_mean_mm"], arrays["repeat_scatter_pairs"] = scatter["mean_mm"], scatter["pairs"]
     # a poll brings back files of at most 16 MiB: a larger basis travels in float16 (1e-3 relative, far below the
     # floor; the coefficients and floors above are computed in float64 before this)
     basis = pca.components_.astype(np.float32)

@@ -253,7 +253,7 @@ python3 -m pipeline knn-poses /tmp/walk.npz --k 64 --out /tmp/knn.npz > "$RES/fi
 # "settle.coarse_edge_cm=2.6 settle.fine_substeps=5 settle.fine_iterations=2"); recorded in the cache's config
 fid_over=(); for kv in ${FID_SET:-}; do fid_over+=(--set "$kv"); done
 export_stage() {  # a PCA export of $cache (what is settled so far), for scripts/compare_learners.py on a CPU box
-python3 scripts/export_pca.py "$cache" "$RES/pca" "${EXPORT_K:-128}" > "$RES/fidelity/export.log" 2>&1
+python3 scripts/export_pca.py "$cache" "$RES/pca" "${EXPORT_K:-256}" > "$RES/fidelity/export.log" 2>&1
 rc=$?; echo "fidelity export end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 }
 for chunk in $(echo "${FID_CHUNKS:-100000}" | tr , " "); do

@@ -37,7 +37,7 @@ def test_export_pca_then_compare_learners(tmp_path):
     on it. The synthetic cache's deltas are exactly rank 3 plus a constant: a K = 3 export reconstructs its random
     poses (floor ~0), and a fitted learner beats predicting the mean delta. Fails when the export's split, basis or
     coefficients are wrong, or when the learners no longer run on an export."""
-    make_cache(tmp_path / "c.h5", n_random=150, n_keys=6, n_eval=10)
+    make_cache(tmp_path / "c.h5", n_random=150, n_keys=6, n_eval=10, n_repeat=4)
     r = _run("scripts/export_pca.py", str(tmp_path / "c.h5"), str(tmp_path / "pca"), "3")
     assert r.returncode == 0, r.stderr
     d = np.load(tmp_path / "pca" / "pca_data.npz")
@@ -63,6 +63,11 @@ def test_export_pca_then_compare_learners(tmp_path):
     n_train = len(d["train_idx"])
     assert sorted(kr) == [20, 60, n_train] and kr[n_train] < kr[20], r.stdout  # 150 asks for more than there are
     assert "| 5 mm |" in r.stdout and "| 3 mm |" in r.stdout, r.stdout
+    # then the floor by K (rank-3 deltas: nothing left at K = 3) and the repeat set's path noise, which the export
+    # carries (3 of the 4 repeats settled, each 3 mm off its pose)
+    floor_row = next(ln for ln in r.stdout.splitlines() if ln.startswith("| 3 | "))
+    assert float(floor_row.split("|")[2]) < 0.05, r.stdout
+    assert "lands 3.00 mm apart (mean per vertex, 3 pairs)" in r.stdout, r.stdout
 
 
 def test_compare_caches_measures_how_far_two_runs_settled(tmp_path):
