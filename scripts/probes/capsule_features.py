@@ -1,6 +1,6 @@
 """Issue 41 item 4: do distances from the garment to the body capsules, under LBS, help the learner?
 
-    python3 scripts/probes/capsule_features.py EXPORT_DIR [K] [ANCHORS] [CLAMP_CM]
+    python3 scripts/probes/capsule_features.py EXPORT_DIR [K] [ANCHORS] [CLAMP_CM] [POSES]
 
 On a PCA export (scripts/export_pca.py). The cloth answers to contact: where a capsule comes near, a garment region
 is pushed and folds. The rotations carry that only through a long chain of products. Here, per pose:
@@ -8,7 +8,8 @@ is pushed and folds. The rotations carry that only through a long chain of produ
 - each anchor's signed distance to the union of the posed capsules, and to its own three nearest capsules (at
   rest), clamped at CLAMP_CM (a far capsule does not push);
 - kernel ridge (CV width and ridge) on the joint-relevance-weighted body matrices, as `clothgen train` fits it,
-  with these distances appended at a few scales.
+  with these distances appended at a few scales; on the first POSES training poses (all by default: kernel
+  ridge's n x n solve makes 9000 poses a half-hour a row on a 2-core box).
 Prints the RMS vertex error (mm) per set, as scripts/compare_learners.py does. The default character's capsules
 (the export does not carry an imported character's)."""
 
@@ -54,14 +55,15 @@ def capsule_distances(ch: Character, rot: np.ndarray, rest_anchors: np.ndarray, 
     return np.minimum(np.asarray(out), clamp_cm)
 
 
-def main(folder: str, k: int | None = None, anchors: int = 128, clamp_cm: float = 5.0) -> None:
+def main(folder: str, k: int | None = None, anchors: int = 128, clamp_cm: float = 5.0,
+         poses: int | None = None) -> None:
     d = np.load(os.path.join(folder, "pca_data.npz"))
     joints = [str(j) for j in d["joints"]]
     k = k or d["train_coeffs"].shape[1]
     sets = [s for s in ("test", "eval", "keyframes") if f"{s}_coeffs" in d]
     scale = float(np.sqrt(np.mean(d["train_coeffs"][:, 0] ** 2))) or 1.0
-    y = d["train_coeffs"][:, :k] / scale
-    x_tr, x_sets = standardized_features(d, joints, "body_matrix", sets)
+    y = d["train_coeffs"][:poses, :k] / scale
+    x_tr, x_sets = standardized_features(d, joints, "body_matrix", sets, poses)
     t0 = time.perf_counter()
     weights = np.repeat(search_joint_weights(x_tr, y, 9)[0], 9)
     print(f"{len(x_tr)} training poses, K = {k}, {anchors} anchors, clamp {clamp_cm} cm; joint weights in "
@@ -73,8 +75,8 @@ def main(folder: str, k: int | None = None, anchors: int = 128, clamp_cm: float 
     skin = SkinWeights(d["skin_indices"][idx], d["skin_weights"][idx].astype(np.float64))
     rest_sdf = capsule_sdf(rest[idx], *[p[0] if p.ndim == 3 else p for p in ch.posed_proxies(ch.bind_rotations)])
     nearest = np.argsort(rest_sdf, axis=1)[:, :NEAREST]
-    feats = {s: capsule_distances(ch, d[f"{s}_rot"], rest[idx], skin, nearest, clamp_cm)
-             for s in ["train"] + sets}
+    feats = {s: capsule_distances(ch, d[f"{s}_rot"][:poses] if s == "train" else d[f"{s}_rot"], rest[idx], skin,
+                                  nearest, clamp_cm) for s in ["train"] + sets}
     mu, sd = feats["train"].mean(0), np.where(feats["train"].std(0) > 1e-6, feats["train"].std(0), 1.0)
     feats = {s: (f - mu) / sd for s, f in feats.items()}
     width = feats["train"].shape[1]
@@ -100,4 +102,4 @@ def main(folder: str, k: int | None = None, anchors: int = 128, clamp_cm: float 
 if __name__ == "__main__":
     a = sys.argv[1:]
     main(a[0], int(a[1]) if len(a) > 1 and a[1] != "0" else None, int(a[2]) if len(a) > 2 else 128,
-         float(a[3]) if len(a) > 3 else 5.0)
+         float(a[3]) if len(a) > 3 else 5.0, int(a[4]) if len(a) > 4 else None)
