@@ -2,14 +2,15 @@
 when the cache itself stayed on the GPU machine (a lease is often taken back before its fits end).
 
     python3 scripts/export_curve.py EXPORT_DIR [--sizes 500,1000,2000,4000] [--k 64,128] [--learners kr,nm]
-        [--features body_matrix]
+        [--features body_matrix] [--nm-targets 0]
 
 Per learner, K and training-set size (the first n training poses), the RMS vertex error in mm on each held-out
 set, exact from the coefficient error and the floor (compare_learners.py), then pipeline.training.learning_curve's
 poses_for_target on those points: the floor and the learner's part in quadrature, which for the RMS is exact.
 Learners: kr, kernel ridge with CV width and ridge and the joint-relevance weights (`clothgen train`'s default);
-nm, the neural morph learner in the export's span. The basis was fitted on the whole training split, so the
-smaller sizes see a floor a little lower than a basis of their own would give (the curve leans optimistic there).
+nm, the neural morph learner in the export's span, with K morph targets (--nm-targets sets another count). The
+basis was fitted on the whole training split, so the smaller sizes see a floor a little lower than a basis of their
+own would give (the curve leans optimistic there).
 
 It ends with the floor by K (exact up to the export's K, then a power law in K for the components each target
 needs: a guess past the export) and the path noise when the export has it (a model judged against one settle of a
@@ -35,12 +36,14 @@ from pipeline.training.learning_curve import TARGETS_MM, poses_for_target  # noq
 LEARNERS = {"kr": "kernel ridge, CV + joint relevance", "nm": "neural morph"}
 
 
-def _model(name: str, width: int, scale: float, n_coords: int):
-    return JointRelevanceKernelRidge(width) if name == "kr" else NeuralMorph(scale, n_coords)
+def _model(name: str, width: int, scale: float, n_coords: int, targets: int):
+    return JointRelevanceKernelRidge(width) if name == "kr" else NeuralMorph(scale, n_coords, targets=targets)
 
 
-def curve(folder: str, sizes: list[int], ks: list[int], names: list[str], kind: str, out=print) -> list[dict]:
-    """The rows (learner, K, poses, set, rms_mm, floor_mm, fit_s), printed as a table as they come."""
+def curve(folder: str, sizes: list[int], ks: list[int], names: list[str], kind: str, nm_targets: int = 0,
+          out=print) -> list[dict]:
+    """The rows (learner, K, poses, set, rms_mm, floor_mm, fit_s), printed as a table as they come. `nm_targets`:
+    the neural morph's morph targets (0: K, as `clothgen train` with train.n_components = K)."""
     d = np.load(os.path.join(folder, "pca_data.npz"))
     joints = [str(j) for j in d["joints"]]
     v = len(d["mean"]) // 3
@@ -61,7 +64,7 @@ def curve(folder: str, sizes: list[int], ks: list[int], names: list[str], kind: 
         for k in ks:
             for n in sizes:
                 x_tr, x_sets = features[n]
-                model = _model(name, FEATURE_WIDTH[kind], scale, 3 * v)
+                model = _model(name, FEATURE_WIDTH[kind], scale, 3 * v, nm_targets or k)
                 t0 = time.perf_counter()
                 model.fit(x_tr, d["train_coeffs"][:n, :k] / scale)
                 fit_s = time.perf_counter() - t0
@@ -118,6 +121,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--k", default="64,128")
     ap.add_argument("--learners", default="kr,nm")
     ap.add_argument("--features", default="body_matrix", choices=sorted(FEATURE_WIDTH))
+    ap.add_argument("--nm-targets", type=int, default=0,
+                    help="the neural morph's morph targets (0: K; session 58's first curve used 64 at K = 128)")
     a = ap.parse_args(argv)
     if not os.path.isfile(os.path.join(a.folder, "pca_data.npz")):
         print(f"{a.folder}: no pca_data.npz (scripts/export_pca.py writes it)", file=sys.stderr)
@@ -127,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         print(f"--learners: unknown {', '.join(unknown)} (available: {', '.join(LEARNERS)})", file=sys.stderr)
         return 2
-    curve(a.folder, [int(x) for x in a.sizes.split(",")], [int(x) for x in a.k.split(",")], names, a.features)
+    curve(a.folder, [int(x) for x in a.sizes.split(",")], [int(x) for x in a.k.split(",")], names, a.features,
+          a.nm_targets)
     d = np.load(os.path.join(a.folder, "pca_data.npz"))
     floor_by_k(d, [s for s in ("test", "eval") if f"{s}_coeffs" in d])
     return 0
