@@ -66,8 +66,10 @@ class NeuralMorph:
     loss is exact up to the export's own floor). `scale`: the coefficients' scale the caller divides by; the loss is
     in cm, so the L2 (morph_alpha) weighs as in `clothgen train`."""
 
-    def __init__(self, scale: float, n_coords: int, targets: int = 64, alpha: float = 1.0, seed: int = 0):
+    def __init__(self, scale: float, n_coords: int, targets: int = 64, alpha: float = 1.0, seed: int = 0,
+                 hidden: tuple[int, ...] = (256, 256)):
         self.scale, self.n_coords, self.targets, self.alpha, self.seed = scale, n_coords, targets, alpha, seed
+        self.hidden = tuple(hidden)
 
     def fit(self, x: np.ndarray, y: np.ndarray) -> "NeuralMorph":
         from pipeline.training import morph_net as mn
@@ -76,7 +78,7 @@ class NeuralMorph:
         k = min(self.targets, u.shape[1])
         start = np.zeros((k, u.shape[1]))
         start[np.arange(k), np.arange(k)] = u[:, :k].std(axis=0)
-        weights, biases = mn.glorot(np.random.default_rng(self.seed), [x.shape[1], 256, 256, k])
+        weights, biases = mn.glorot(np.random.default_rng(self.seed), [x.shape[1], *self.hidden, k])
         problem = mn.SpanProblem(u, np.zeros(len(u)), None, self.n_coords)
         self.net = mn.fit(mn.MorphNet(weights, biases, start, np.zeros(u.shape[1])), x, problem,
                           mn.FitSettings(l2=self.alpha, seed=self.seed)).net

@@ -40,15 +40,20 @@ def _model(name: str, width: int, scale: float, n_coords: int, targets: int):
     return JointRelevanceKernelRidge(width) if name == "kr" else NeuralMorph(scale, n_coords, targets=targets)
 
 
-def curve(folder: str, sizes: list[int], ks: list[int], names: list[str], kind: str, nm_targets: int = 0,
+def held_out_sets(d) -> list[str]:
+    """The export's held-out sets that the tables score: the random test split and the eval animation."""
+    return [s for s in ("test", "eval") if f"{s}_coeffs" in d]
+
+
+def curve(d, folder: str, sizes: list[int], ks: list[int], names: list[str], kind: str, nm_targets: int = 0,
           out=print) -> list[dict]:
-    """The rows (learner, K, poses, set, rms_mm, floor_mm, fit_s), printed as a table as they come. `nm_targets`:
-    the neural morph's morph targets (0: K, as `clothgen train` with train.n_components = K)."""
-    d = np.load(os.path.join(folder, "pca_data.npz"))
+    """The rows (learner, K, poses, set, rms_mm, floor_mm, fit_s) on the loaded export `d` (from `folder`),
+    printed as a table as they come. `nm_targets`: the neural morph's morph targets (0: K, as `clothgen train`
+    with train.n_components = K)."""
     joints = [str(j) for j in d["joints"]]
     v = len(d["mean"]) // 3
     n_train = len(d["train_coeffs"])
-    sets = [s for s in ("test", "eval") if f"{s}_coeffs" in d]
+    sets = held_out_sets(d)
     sizes = sorted({min(n, n_train) for n in sizes})
     ks = [k for k in ks if k <= d["train_coeffs"].shape[1]]
     if not ks:
@@ -132,10 +137,10 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         print(f"--learners: unknown {', '.join(unknown)} (available: {', '.join(LEARNERS)})", file=sys.stderr)
         return 2
-    curve(a.folder, [int(x) for x in a.sizes.split(",")], [int(x) for x in a.k.split(",")], names, a.features,
-          a.nm_targets)
     d = np.load(os.path.join(a.folder, "pca_data.npz"))
-    floor_by_k(d, [s for s in ("test", "eval") if f"{s}_coeffs" in d])
+    curve(d, a.folder, [int(x) for x in a.sizes.split(",")], [int(x) for x in a.k.split(",")], names, a.features,
+          a.nm_targets)
+    floor_by_k(d, held_out_sets(d))
     return 0
 
 

@@ -23,38 +23,22 @@ VARIANTS = {  # name: (hidden layers, morph_alpha); "256x256 alpha 1" is `clothg
 }
 
 
-def fit_net(x: np.ndarray, u: np.ndarray, hidden: tuple[int, ...], alpha: float, n_coords: int, seed: int = 0):
-    """NeuralMorph.fit with other hidden layers: one target a component, started from the components' scale."""
-    from pipeline.training import morph_net as mn
-
-    k = u.shape[1]
-    start = np.diag(u.std(axis=0))
-    weights, biases = mn.glorot(np.random.default_rng(seed), [x.shape[1], *hidden, k])
-    problem = mn.SpanProblem(u, np.zeros(len(u)), None, n_coords)
-    return mn.fit(mn.MorphNet(weights, biases, start, np.zeros(k)), x, problem, mn.FitSettings(l2=alpha, seed=seed)).net
-
-
 def main(folder: str, poses: int | None = None, names: list[str] | None = None) -> None:
     sys.path[:0] = [ROOT, os.path.join(ROOT, "scripts")]
-    from compare_learners import rms_error_mm, standardized_features
-
-    from pipeline.training import morph_net as mn
+    from compare_learners import NeuralMorph, rms_error_mm, standardized_features
 
     d = np.load(os.path.join(folder, "pca_data.npz"))
     joints, v, k = [str(j) for j in d["joints"]], len(d["mean"]) // 3, d["train_coeffs"].shape[1]
     sets = [s for s in ("test", "eval") if f"{s}_coeffs" in d]
+    scale = float(np.sqrt(np.mean(d["train_coeffs"][:, 0] ** 2)))
     x, xs = standardized_features(d, joints, "body_matrix", sets, poses)
-    u = d["train_coeffs"][:poses].astype(np.float64)
     print(f"{len(x)} training poses, K = {k} targets; RMS vertex error mm")
     for name in names or list(VARIANTS):
         hidden, alpha = VARIANTS[name]
         t0 = time.perf_counter()
-        net = fit_net(x, u, hidden, alpha, 3 * v)
-        errs = {}
-        for s in sets:
-            w, _ = mn.forward(mn.NumpyBackend(np.float64), [*net.weights, *net.biases], len(net.weights),
-                              net.activation, xs[s])
-            errs[s] = rms_error_mm(d, s, net.offset + w @ net.targets, k)
+        model = NeuralMorph(scale, 3 * v, targets=k, alpha=alpha, hidden=hidden)
+        model.fit(x, d["train_coeffs"][:poses] / scale)
+        errs = {s: rms_error_mm(d, s, model.predict(xs[s]) * scale, k) for s in sets}
         print(f"{name:20s} " + " ".join(f"{s} {e:.2f}" for s, e in errs.items()) + f"  {time.perf_counter() - t0:.0f} s",
               flush=True)
 
