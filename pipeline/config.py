@@ -128,7 +128,7 @@ class KeyframeConfig:
 
 
 REGIONS_NEED_MLP = ("train.regions = bone_groups trains one network per region: set train.learner = 'mlp' or "
-                    "'neural_morph' with it")
+                    "'neural_morph' with it (kernel ridge, which 'auto' picks on small sets, has no local mode)")
 
 
 @dataclass(frozen=True)
@@ -147,11 +147,13 @@ class TrainRun:
 @dataclass(frozen=True)
 class ModelParams:
     """The [train] keys that configure the model: NearestNeighborDeformer's __init__ parameters, same names and
-    defaults (tuples are lists in TOML; incremental_pca_batch is chosen by memory_mb). Kept here, not read off the
-    estimator, so that a config loads without scikit-learn; tests/test_config.py checks that the two agree."""
+    defaults (tuples are lists in TOML; incremental_pca_batch is chosen by memory_mb), except two that the training
+    stage resolves by the set's size: learner = auto and hidden_layers = [] (the learner's own widths). Kept here,
+    not read off the estimator, so that a config loads without scikit-learn; tests/test_config.py checks that the
+    two agree."""
 
-    n_components: int = 64
-    hidden_layers: list = field(default_factory=lambda: [256, 256])
+    n_components: int = 128
+    hidden_layers: list = field(default_factory=list)  # empty: the learner's own (pipeline.training.train)
     activation: str = "tanh"
     alpha: float = 1e-4
     learning_rate_init: float = 1e-3
@@ -163,14 +165,14 @@ class ModelParams:
     nn_falloff: float = 1.0
     detail: str = "nearest"
     regions: str = "none"
-    learner: str = "kernel_ridge"
+    learner: str = "auto"  # kernel ridge on small sets, the neural morph on large ones (pipeline.training.train)
     joints: list = field(default_factory=list)
     features: str = "body_matrix"
     joint_relevance: str = "cv"
     random_state: int = 0
     device: str = "auto"  # neural_morph: where it trains (auto: CUDA through PyTorch when there, else the CPU)
     morph_span: int = 1024  # neural_morph: the principal directions of the training deltas its targets live in
-    morph_alpha: float = 1.0  # neural_morph: L2 on the MLP's weights, divided by the training poses
+    morph_alpha: float = 3.0  # neural_morph: L2 on the MLP's weights, divided by the training poses
 
     def estimator_params(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(ModelParams)}
@@ -435,12 +437,12 @@ def validate(cfg: Config) -> None:
         (cfg.train.activation in ("relu", "tanh", "logistic", "identity"), "train.activation: relu, tanh, logistic "
                                                                            "or identity"),
         (all(isinstance(h, int) and h > 0 for h in cfg.train.hidden_layers), "train.hidden_layers: positive ints"),
-        (cfg.train.learner in ("mlp", "kernel_ridge", "neural_morph"),
-         f"train.learner: kernel_ridge, mlp or neural_morph, got {cfg.train.learner!r}"),
+        (cfg.train.learner in ("auto", "mlp", "kernel_ridge", "neural_morph"),
+         f"train.learner: auto, kernel_ridge, mlp or neural_morph, got {cfg.train.learner!r}"),
         (cfg.train.device in ("auto", "cpu", "cuda"), f"train.device: auto, cpu or cuda, got {cfg.train.device!r}"),
         (cfg.train.morph_span >= 1, f"train.morph_span: at least 1, got {cfg.train.morph_span}"),
         (cfg.train.morph_alpha >= 0, f"train.morph_alpha: at least 0, got {cfg.train.morph_alpha}"),
-        (cfg.train.learner != "kernel_ridge" or cfg.train.regions == "none", REGIONS_NEED_MLP),
+        (cfg.train.learner not in ("kernel_ridge", "auto") or cfg.train.regions == "none", REGIONS_NEED_MLP),
         (cfg.train.features in ("local_6d", "body_matrix"),
          f"train.features: local_6d or body_matrix, got {cfg.train.features!r}"),
         (cfg.train.joint_relevance in ("none", "cv"),

@@ -64,12 +64,17 @@ class NeuralMorph:
     """train.learner = neural_morph in the export's span: morph targets in the K exported components, trained with
     the network on the vertex error (the exported coefficients are coordinates in an orthonormal basis, so the
     loss is exact up to the export's own floor). `scale`: the coefficients' scale the caller divides by; the loss is
-    in cm, so the L2 (morph_alpha) weighs as in `clothgen train`."""
+    in cm, so the L2 (morph_alpha) weighs as in `clothgen train`. `alpha` and `hidden` default to `clothgen
+    train`'s (None); until 2026-12-24 they were 1 and 256 x 256 (the session 56-58 tables)."""
 
-    def __init__(self, scale: float, n_coords: int, targets: int = 64, alpha: float = 1.0, seed: int = 0,
-                 hidden: tuple[int, ...] = (256, 256)):
+    def __init__(self, scale: float, n_coords: int, targets: int = 64, alpha: float | None = None, seed: int = 0,
+                 hidden: tuple[int, ...] | None = None):
+        from pipeline.config import ModelParams
+        from pipeline.training.train import LEARNER_HIDDEN_LAYERS
+
+        alpha = ModelParams().morph_alpha if alpha is None else alpha
         self.scale, self.n_coords, self.targets, self.alpha, self.seed = scale, n_coords, targets, alpha, seed
-        self.hidden = tuple(hidden)
+        self.hidden = tuple(LEARNER_HIDDEN_LAYERS["neural_morph"] if hidden is None else hidden)
 
     def fit(self, x: np.ndarray, y: np.ndarray) -> "NeuralMorph":
         from pipeline.training import morph_net as mn

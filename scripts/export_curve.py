@@ -7,8 +7,9 @@ when the cache itself stayed on the GPU machine (a lease is often taken back bef
 Per learner, K and training-set size (the first n training poses), the RMS vertex error in mm on each held-out
 set, exact from the coefficient error and the floor (compare_learners.py), then pipeline.training.learning_curve's
 poses_for_target on those points: the floor and the learner's part in quadrature, which for the RMS is exact.
-Learners: kr, kernel ridge with CV width and ridge and the joint-relevance weights (`clothgen train`'s default);
-nm, the neural morph learner in the export's span, with K morph targets (--nm-targets sets another count). The
+Learners: kr, kernel ridge with CV width and ridge and the joint-relevance weights (`clothgen train`'s below 2500
+poses); nm, the neural morph learner in the export's span with `clothgen train`'s network and L2 (its default from
+2500 poses), with K morph targets (--nm-targets sets another count). The
 basis was fitted on the whole training split, so the smaller sizes see a floor a little lower than a basis of their
 own would give (the curve leans optimistic there).
 

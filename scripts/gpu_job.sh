@@ -8,8 +8,8 @@
 # then the sweep against the equilibrium reference (docs/benchmarks/README.md); fidelity (issue 15): the
 # production set with keyframes and the eval animation (settled in FID_CHUNKS, a PCA export after each:
 # scripts/export_pca.py), train with the defaults and the other learners and features, learning curves, regions
-# (FID_FITS=morph: issue 41's list instead, the neural morph learner against kernel ridge and the MLP; none: the
-# settle and its PCA export only);
+# (FID_FITS=morph: issue 41's list instead, the neural morph learner against kernel ridge and the MLP; default: the
+# fits that would move the default learner; none: the settle and its PCA export only);
 # unbiased: the default dataset for UB_S seconds with settle.unbiased_from = start and = still, side by side;
 # resolution (issue 39): the sim-mesh resolution study, scripts/resolution_study.py (RES_* below); levers: speed
 # levers on one sim mesh (LEVER_EDGE) judged the same way.
@@ -284,6 +284,7 @@ FITS=()
 bgfit() { fit "$@" & FITS+=($!); }  # a fit in the background; wait_fits waits for those (not the contact bench)
 wait_fits() { [[ ${#FITS[@]} -gt 0 ]] && wait "${FITS[@]}"; FITS=(); }
 MLP=(--set "train.learner='mlp'" --set "train.features='local_6d'" --set "train.joint_relevance='none'")
+KR=(--set "train.learner='kernel_ridge'")  # (the default learner is auto: the neural morph from 2500 training poses)
 CURVE=(--learning-curve ${CURVE_N:-250,500,1000,2000,5000} --curve-components ${CURVE_K:-64,128})
 # three fits at a time (FIT_THREADS BLAS threads each; 16 cores): the wanted rows land sooner on a machine
 # that may be taken back
@@ -295,30 +296,38 @@ elif [[ ${FID_FITS:-classic} == curve ]]; then  # issue 41 items 3 and 4: the tw
 # and the capsule-distance features on the set's export (scripts/probes/capsule_features.py, on the CPU cores)
 NM=(--set "train.learner='neural_morph'")
 MCURVE=(--learning-curve ${MCURVE_N:-500,1000,2000,4000})
-bgfit kr_curve "${MCURVE[@]}"
+bgfit kr_curve "${KR[@]}" "${MCURVE[@]}"
 bgfit nm_curve "${NM[@]}" "${MCURVE[@]}"
 wait  # the export beside the fits (started when the set finished) is read next
 python3 scripts/probes/capsule_features.py "$RES/pca" 64 > "$RES/fidelity/capsule_features.log" 2>&1
 echo "fidelity capsule features rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
+elif [[ ${FID_FITS:-classic} == default ]]; then  # issue 41 item 5: the default learner against the others, on one
+# set and one split (2026-12-24, H100, 5000 poses: the defaults of then, kernel ridge at K = 64, 8.63 mm; the neural
+# morph at K = 128, 512 x 512, morph_alpha 3, 7.81: the defaults since)
+bgfit model  # the defaults: learner auto (the neural morph from 2500 training poses), K = 128
+bgfit kr_k128 "${KR[@]}"
+bgfit kr_k64 "${KR[@]}" --set train.n_components=64  # the default before 2026-12-24
+bgfit nm_narrow --set "train.learner='neural_morph'" --set "train.hidden_layers=[256, 256]" --set train.morph_alpha=1
+wait_fits
 elif [[ ${FID_FITS:-classic} == morph ]]; then  # issue 41: the neural morph learner against the others, one set
 # (the neural morph fits train on the GPU through PyTorch: train.device = auto; the others on the CPU cores)
 NM=(--set "train.learner='neural_morph'")
 MCURVE=(--learning-curve ${MCURVE_N:-250,500,1000,2000})
 bgfit nm_global "${NM[@]}"
-bgfit model  # the defaults: kernel ridge, body_matrix features, joint relevance by CV
+bgfit model  # the defaults: learner auto, body_matrix features, joint relevance by CV
 bgfit mlp "${MLP[@]}"
 wait_fits
 bgfit nm_local "${NM[@]}" --set "train.regions='bone_groups'"
 bgfit nm_k128 "${NM[@]}" --set train.n_components=128
 bgfit nm_curve "${NM[@]}" "${MCURVE[@]}"
 wait_fits
-bgfit kr_curve "${MCURVE[@]}"
+bgfit kr_curve "${KR[@]}" "${MCURVE[@]}"
 bgfit nm_relu "${NM[@]}" --set "train.activation='relu'" --set "train.hidden_layers=[512, 512, 512]"
 bgfit nm_cpu "${NM[@]}" --set "train.device='cpu'"  # the same fit on the CPU: the fit-time row
 wait_fits
 else
 # the defaults and the two learning curves first (the curves decide the learner); then the other options
-bgfit model  # the defaults: kernel ridge, body_matrix features, joint relevance by CV
+bgfit model  # the defaults: learner auto, body_matrix features, joint relevance by CV
 if [[ "${CURVE_N-x}" != "" ]]; then  # CURVE_N= (empty) skips the curves (learning_curve.md beside each report)
 bgfit curve_model "${CURVE[@]}"
 bgfit curve_mlp "${MLP[@]}" "${CURVE[@]}"
@@ -326,10 +335,10 @@ fi
 wait_fits
 cp /tmp/fid/model.* "$RES/fidelity/" 2>/dev/null  # small (the PCA basis): for inference timings elsewhere
 bgfit mlp "${MLP[@]}"  # the defaults before 2026-12-15 (third session)
-bgfit kr_body_equal --set "train.joint_relevance='none'"
+bgfit kr_body_equal "${KR[@]}" --set "train.joint_relevance='none'"
 bgfit mlp_relevance --set "train.learner='mlp'" --set "train.joint_relevance='cv'"
 wait_fits
-bgfit kr_local_equal --set "train.features='local_6d'" --set "train.joint_relevance='none'"
+bgfit kr_local_equal "${KR[@]}" --set "train.features='local_6d'" --set "train.joint_relevance='none'"
 bgfit regions_mlp "${MLP[@]}" --set "train.regions='bone_groups'"
 wait_fits
 fi
@@ -421,6 +430,9 @@ lever lever_s5x12_d --edges 0 --tag s5x12_d --set settle.substeps=5 --set settle
 # 20 x 12: less noisy targets for the learner, issue 41's floor; these rows give the GPU's repeat noise and model)
 lever lever_it6_d --edges 0 --tag it6_d --set settle.iterations=6
 lever lever_it12_d --edges 0 --tag it12_d --set settle.iterations=12
+# (session 59, H100: 6 and 12 iterations left the repeat noise at 2.8 mm but hung the shirt 3.4-3.9 mm lower, 5.6-6.1
+# mm from the default's shapes: the default's exit stops short of the sag; a tighter residual test at 3 iterations)
+lever lever_eq05_d --edges 0 --tag eq05_d --set settle.equilibrium_tol=0.05
 echo "levers end $(date -u +%T)" >> "$RES/stages.txt"; bundle
 fi
 if want tile; then  # Newton's tiled elasticity kernel against its untiled one by world count (2026-12-24: untiled

@@ -329,6 +329,35 @@ def test_learning_curve_falls_with_more_poses(tmp_path):
     assert "## Poses for a target" in text and "held-out random poses, K = 3, 5 mm: " in text
 
 
+def test_auto_learner_is_kernel_ridge_on_small_sets_and_the_wide_neural_morph_on_large(tmp_path, monkeypatch):
+    """train.learner = auto (the default) decides by the training poses, at each size of a learning curve, and an
+    empty train.hidden_layers gives each learner its own widths. Fails if auto is resolved once for the whole
+    curve, if the threshold is inverted, or if an explicit learner or width is overridden."""
+    from types import SimpleNamespace
+
+    import pipeline.training.train as train_mod
+    from pipeline.training.learning_curve import run_learning_curve
+
+    data = SimpleNamespace(vertices=50, joints=JOINTS)
+    cfg = load_config(None, [])
+    assert cfg.train.learner == "auto" and cfg.train.hidden_layers == []
+    small = train_mod.make_estimator(cfg, 8, train_mod.AUTO_NEURAL_MORPH_FROM - 1, data)
+    large = train_mod.make_estimator(cfg, 8, train_mod.AUTO_NEURAL_MORPH_FROM, data)
+    assert (small.learner, large.learner, large.hidden_layers) == ("kernel_ridge", "neural_morph", (512, 512))
+    mlp = train_mod.make_estimator(load_config(None, ["train.learner='mlp'"]), 8, 10**5, data)
+    assert (mlp.learner, mlp.hidden_layers) == ("mlp", (256, 256))
+    mine = load_config(None, ["train.learner='kernel_ridge'", "train.hidden_layers=[32]"])
+    assert (train_mod.make_estimator(mine, 8, 10**5, data).learner,
+            train_mod.make_estimator(load_config(None, ["train.hidden_layers=[32]"]), 8, 10**5, data).hidden_layers
+            ) == ("kernel_ridge", (32,))
+    monkeypatch.setattr(train_mod, "AUTO_NEURAL_MORPH_FROM", 100)
+    make_cache(tmp_path / "c.h5", n_random=200, n_keys=8)
+    res = run_learning_curve(_cfg(tmp_path, "train.joint_relevance='none'", "train.max_iter=50"), (50, 150))
+    assert [(r["poses"], r["learner"]) for r in res["rows"]] == [(50, "kernel_ridge"), (150, "neural_morph")]
+    text = (tmp_path / "learning_curve.md").read_text()
+    assert "| 3 | 50 | kernel ridge |" in text and "| 3 | 150 | neural morph |" in text
+
+
 def test_poses_for_a_target_splits_off_the_pca_floor_and_fits_the_rest_as_a_power_law():
     """A curve made of a 4 mm floor and a learned part of 20 n^-0.25 mm, in quadrature: 5 mm needs the learned part
     at 3 mm, so (20 / 3)^4 = 1975.3 poses; 3 mm is under the floor. Fails when the floor is subtracted linearly

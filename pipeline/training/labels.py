@@ -6,7 +6,8 @@ a learning curve or a script reads any model's results; `method_label` prints th
 
 from __future__ import annotations
 
-LEARNER_NAMES = {"mlp": "MLP", "kernel_ridge": "kernel ridge", "neural_morph": "neural morph"}  # train.learner
+# train.learner; "auto" names no learner of its own (a learning curve's rows say which one it picked at each size)
+LEARNER_NAMES = {"mlp": "MLP", "kernel_ridge": "kernel ridge", "neural_morph": "neural morph", "auto": "learner"}
 
 
 def method_label(method: str, learner: str) -> str:

@@ -17,7 +17,7 @@ from pipeline.caches.hdf5 import CacheError, CacheReader
 from pipeline.config import Config
 from pipeline.errors import UserError
 from pipeline.training.model import GarmentModel
-from pipeline.training.labels import method_label, repeat_scatter_line
+from pipeline.training.labels import LEARNER_NAMES, method_label, repeat_scatter_line
 from pipeline.training.train import (make_estimator, prepare, repeat_scatter_mm, report_path, summarize_errors,
                                      vertex_errors_mm, vertex_shares)
 
@@ -128,7 +128,7 @@ def _curve(cfg: Config, cache: CacheReader, sizes: tuple[int, ...], components: 
                     lambda i0, i1, idx=idx: cache.deltas("random", idx[i0:i1]).astype(np.float64),
                     data.key_rot, data.key_del, vertex_shares=shares)
             model = GarmentModel(est, data.skinning)
-            row = {"poses": n, "n_components": k, "fit_s": time.perf_counter() - t0,
+            row = {"poses": n, "n_components": k, "learner": est.learner, "fit_s": time.perf_counter() - t0,
                    "explained_variance": float(est.explained_variance_ratio_.sum()), "sets": {}}
             for ev in data.eval_sets:
                 if ev.name == "keyframes in the NN set":
@@ -136,7 +136,7 @@ def _curve(cfg: Config, cache: CacheReader, sizes: tuple[int, ...], components: 
                 row["sets"][ev.name] = summarize_errors(vertex_errors_mm(model, ev))
             rows.append(row)
             first = next(iter(row["sets"].values()))
-            say(f"  K = {k:4d}, {n:5d} poses: {method_label('PCA + learner', cfg.train.learner)} "
+            say(f"  K = {k:4d}, {n:5d} poses: {method_label('PCA + learner', est.learner)} "
                 f"{first['PCA + learner']['mean']:.2f} mm, PCA floor "
                 f"{first['PCA reconstruction']['mean']:.2f} mm (held-out random), fit {row['fit_s']:.1f} s")
     return rows, n_train, skipped
@@ -157,14 +157,15 @@ def _write(result: dict, folder: str) -> list[str]:
              f"mm (in brackets: share of vertices over 5 mm).", "",
              repeat_scatter_line(result.get("repeat_scatter")) + ".", ""]
     for name in sets:
-        lines += [f"## {name}", "", "| K | poses | " + " | ".join(label(m) for m in SHOWN) + " | fit s |",
-                  "| --- | --- |" + " --- |" * (len(SHOWN) + 1)]
+        lines += [f"## {name}", "", "| K | poses | learner | " + " | ".join(label(m) for m in SHOWN) + " | fit s |",
+                  "| --- | --- | --- |" + " --- |" * (len(SHOWN) + 1)]
         for r in rows:
             e = r["sets"].get(name)
             if e is None:
                 continue
             cells = [f"{e[m]['mean']:.2f} ({100 * e[m]['over_5mm']:.0f} %)" if m in e else "-" for m in SHOWN]
-            lines.append(f"| {r['n_components']} | {r['poses']} | " + " | ".join(cells) + f" | {r['fit_s']:.1f} |")
+            who = LEARNER_NAMES.get(r.get("learner", result.get("learner")), "?")
+            lines.append(f"| {r['n_components']} | {r['poses']} | {who} | " + " | ".join(cells) + f" | {r['fit_s']:.1f} |")
         lines.append("")
     if result.get("targets"):
         intro = (f"The mean error of {label('PCA + learner')} split into the PCA floor and the learner's part (in "

@@ -92,19 +92,20 @@ class NearestNeighborDeformer(BaseEstimator):
     learner = "neural_morph" (Unreal's Neural Morph Model: pipeline.training.morph_net): the MLP's outputs weight
     morph targets that are learned with it, started from the PCA basis, by gradient descent on the vertex error
     (the MLP keys: hidden_layers, activation, learning_rate_init, max_iter epochs, batch_size,
-    validation_fraction; its own L2, morph_alpha, on the weights divided by the training poses: 1 was the best of
-    1e-4 / 1 / 10 / 100 on the full shirt, 100 and above collapse it to the mean, docs/benchmarks/neural_morph.md);
+    validation_fraction; its own L2, morph_alpha, on the weights divided by the training poses: 3 was the best of
+    0.3 / 1 / 3 / 10 at 5000-9000 poses of the full shirt, 100 and above collapse it to the mean,
+    docs/benchmarks/neural_morph.md);
     regions = bone_groups is its local mode (one network and one set of targets per bone
     group); device: where it trains ("auto": CUDA through PyTorch when there, else numpy on the CPU); morph_span:
     the targets live in this many principal directions of the training deltas (all of them while the set has fewer
     poses); the PCA floor stays the PCA's. incremental_pca_batch > 0: IncrementalPCA over batches of this size."""
 
-    def __init__(self, n_components: int = 64, hidden_layers: tuple = (256, 256), activation: str = "tanh",
+    def __init__(self, n_components: int = 128, hidden_layers: tuple = (256, 256), activation: str = "tanh",
                  alpha: float = 1e-4, learning_rate_init: float = 1e-3, max_iter: int = 2000, batch_size: int = 256,
                  validation_fraction: float = 0.1, knn_k: int = 1, nn_residual: str = "prediction",
                  nn_falloff: float = 1.0, detail: str = "nearest", regions: str = "none", learner: str = "kernel_ridge",
                  joints: tuple = (), features: str = "body_matrix", joint_relevance: str = "cv", random_state: int = 0,
-                 device: str = "auto", morph_span: int = 1024, morph_alpha: float = 1.0,
+                 device: str = "auto", morph_span: int = 1024, morph_alpha: float = 3.0,
                  incremental_pca_batch: int = 0):
         self.n_components = n_components
         self.hidden_layers = hidden_layers

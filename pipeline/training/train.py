@@ -231,12 +231,31 @@ def repeat_scatter_mm(cache: CacheReader) -> dict | None:
             "max_mm": float(d.max()), "floor_mm": float(d.mean() / np.sqrt(2.0))}
 
 
+# train.learner = auto: kernel ridge below this many training poses, the neural morph from it. clothgen train's own
+# learning curve on an H100-settled 5000-pose set of the full shirt (K = 128, 2026-12-24; held-out random, mean):
+# kernel ridge 10.41 / 9.31 / 8.77 / 8.33 mm at 1000 / 2000 / 3000 / 4491 poses, the neural morph (512 x 512,
+# morph_alpha 3) 10.83 / 9.53 / 8.47 / 7.81; they cross near 2400 (docs/benchmarks/neural_morph.md)
+AUTO_NEURAL_MORPH_FROM = 2500
+# train.hidden_layers = [] : each learner's own widths (the neural morph's measured with it; the MLP's since 2026-12)
+LEARNER_HIDDEN_LAYERS = {"mlp": (256, 256), "neural_morph": (512, 512), "kernel_ridge": ()}
+
+
+def resolve_learner(learner: str, n_train: int) -> str:
+    """The learner train.learner names, with `auto` decided by the training poses (AUTO_NEURAL_MORPH_FROM)."""
+    if learner != "auto":
+        return learner
+    return "neural_morph" if n_train >= AUTO_NEURAL_MORPH_FROM else "kernel_ridge"
+
+
 def make_estimator(cfg: Config, n_components: int, n_train: int, data: TrainingData) -> NearestNeighborDeformer:
-    """The [train] estimator for `n_train` poses: IncrementalPCA when their deltas would pass train.memory_mb."""
+    """The [train] estimator for `n_train` poses: the learner `auto` picks at that size, with its own widths where
+    train.hidden_layers is empty; IncrementalPCA when their deltas would pass train.memory_mb."""
     t = cfg.train
+    learner = resolve_learner(t.learner, n_train)
+    hidden = tuple(t.hidden_layers) or LEARNER_HIDDEN_LAYERS[learner]
     incremental = n_train * 3 * data.vertices * 8 > t.memory_mb * 2**20
-    return NearestNeighborDeformer(**{**t.estimator_params(), "n_components": n_components,
-                                      "hidden_layers": tuple(t.hidden_layers), "joints": tuple(data.joints)},
+    return NearestNeighborDeformer(**{**t.estimator_params(), "n_components": n_components, "learner": learner,
+                                      "hidden_layers": hidden, "joints": tuple(data.joints)},
                                    incremental_pca_batch=max(4 * n_components, 256) if incremental else 0)
 
 
@@ -270,9 +289,12 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
     incremental = estimator.incremental_pca_batch > 0
     rot_train = cache.rotations("random")[train_idx]
     reader = lambda i0, i1: cache.deltas("random", train_idx[i0:i1]).astype(np.float64)
-    net = f"{'x'.join(map(str, t.hidden_layers))} {t.activation}"
+    net = f"{'x'.join(map(str, estimator.hidden_layers))} {t.activation}"
     learner = {"kernel_ridge": "kernel ridge (RBF)", "mlp": f"MLP {net}",
-               "neural_morph": f"neural morph: MLP {net} -> learned morph targets"}[t.learner]
+               "neural_morph": f"neural morph: MLP {net} -> learned morph targets"}[estimator.learner]
+    if t.learner == "auto":
+        learner += (f"; train.learner = auto: {'at least' if estimator.learner == 'neural_morph' else 'fewer than'} "
+                    f"{AUTO_NEURAL_MORPH_FROM} training poses")
     say(f"  training on {len(train_idx)} poses ({'IncrementalPCA' if incremental else 'PCA'}, K = {k}, {learner}); "
         f"evaluating on {len(test_idx)} held-out poses")
     t0 = time.perf_counter()
