@@ -1,6 +1,7 @@
 """Compare learners for the pose -> PCA coefficient map on a PCA export (scripts/export_pca.py), on a CPU box.
 
-    python3 scripts/compare_learners.py EXPORT_DIR [K] [FEATURES]     # FEATURES: local_6d (default) or body_matrix
+    python3 scripts/compare_learners.py EXPORT_DIR [K] [FEATURES] [HIDDEN]
+    # FEATURES: local_6d (default) or body_matrix; HIDDEN: the neural morph's widths, e.g. 256,256 (clothgen train's)
 
 Prints, per learner and evaluation set, the RMS vertex error in mm that follows from the coefficient error and
 the reconstruction floor: sqrt((|c_pred - c|^2 + floor_mse) / V) (the basis is orthonormal, so this is exact for
@@ -97,7 +98,8 @@ class NeuralMorph:
         return (n.offset + w @ n.targets) / self.scale
 
 
-def learners(n_features: int, seed: int = 0, width: int = 6, scale: float = 1.0, n_coords: int = 3) -> dict:
+def learners(n_features: int, seed: int = 0, width: int = 6, scale: float = 1.0, n_coords: int = 3,
+             nm_hidden: tuple[int, ...] | None = None) -> dict:
     from functools import partial
 
     from sklearn.kernel_ridge import KernelRidge
@@ -118,11 +120,11 @@ def learners(n_features: int, seed: int = 0, width: int = 6, scale: float = 1.0,
             scoring="neg_mean_squared_error"),
         "ridge, CV-tuned": RidgeCV(alphas=np.logspace(-3, 3, 13)),
         "kernel ridge, CV + joint relevance": JointRelevanceKernelRidge(width, seed),
-        "neural morph (train.learner)": NeuralMorph(scale, n_coords, seed=seed),
+        "neural morph (train.learner)": NeuralMorph(scale, n_coords, seed=seed, hidden=nm_hidden),
     }
 
 
-def main(folder: str, k: int | None = None, kind: str = "local_6d") -> None:
+def main(folder: str, k: int | None = None, kind: str = "local_6d", nm_hidden: tuple[int, ...] | None = None) -> None:
     d = np.load(os.path.join(folder, "pca_data.npz"))
     joints = [str(j) for j in d["joints"]]
     v = len(d["mean"]) // 3
@@ -135,7 +137,8 @@ def main(folder: str, k: int | None = None, kind: str = "local_6d") -> None:
     rms = lambda s, pred: rms_error_mm(d, s, pred, k)  # noqa: E731
     print(f"{'PCA floor':36s} " + " ".join(f"{rms(s, d[f'{s}_coeffs'][:, :k]):10.2f}" for s in sets))
     print(f"{'mean delta':36s} " + " ".join(f"{rms(s, np.zeros((len(d[f'{s}_coeffs']), k))):10.2f}" for s in sets))
-    for name, model in learners(x_tr.shape[1], width=FEATURE_WIDTH[kind], scale=scale, n_coords=3 * v).items():
+    for name, model in learners(x_tr.shape[1], width=FEATURE_WIDTH[kind], scale=scale, n_coords=3 * v,
+                                nm_hidden=nm_hidden).items():
         t0 = time.perf_counter()
         model.fit(x_tr, d["train_coeffs"][:, :k] / scale)
         fit_s = time.perf_counter() - t0
@@ -145,4 +148,5 @@ def main(folder: str, k: int | None = None, kind: str = "local_6d") -> None:
 
 if __name__ == "__main__":
     main(sys.argv[1], int(sys.argv[2]) if len(sys.argv) > 2 and sys.argv[2] != "0" else None,
-         sys.argv[3] if len(sys.argv) > 3 else "local_6d")
+         sys.argv[3] if len(sys.argv) > 3 else "local_6d",
+         tuple(int(h) for h in sys.argv[4].split(",")) if len(sys.argv) > 4 else None)

@@ -37,8 +37,9 @@ from pipeline.training.learning_curve import TARGETS_MM, poses_for_target  # noq
 LEARNERS = {"kr": "kernel ridge, CV + joint relevance", "nm": "neural morph"}
 
 
-def _model(name: str, width: int, scale: float, n_coords: int, targets: int):
-    return JointRelevanceKernelRidge(width) if name == "kr" else NeuralMorph(scale, n_coords, targets=targets)
+def _model(name: str, width: int, scale: float, n_coords: int, targets: int, nm_hidden: tuple[int, ...] | None):
+    return (JointRelevanceKernelRidge(width) if name == "kr"
+            else NeuralMorph(scale, n_coords, targets=targets, hidden=nm_hidden))
 
 
 def held_out_sets(d) -> list[str]:
@@ -47,10 +48,10 @@ def held_out_sets(d) -> list[str]:
 
 
 def curve(d, folder: str, sizes: list[int], ks: list[int], names: list[str], kind: str, nm_targets: int = 0,
-          out=print) -> list[dict]:
+          out=print, nm_hidden: tuple[int, ...] | None = None) -> list[dict]:
     """The rows (learner, K, poses, set, rms_mm, floor_mm, fit_s) on the loaded export `d` (from `folder`),
     printed as a table as they come. `nm_targets`: the neural morph's morph targets (0: K, as `clothgen train`
-    with train.n_components = K)."""
+    with train.n_components = K); `nm_hidden`: its widths (None: `clothgen train`'s)."""
     joints = [str(j) for j in d["joints"]]
     v = len(d["mean"]) // 3
     n_train = len(d["train_coeffs"])
@@ -70,7 +71,7 @@ def curve(d, folder: str, sizes: list[int], ks: list[int], names: list[str], kin
         for k in ks:
             for n in sizes:
                 x_tr, x_sets = features[n]
-                model = _model(name, FEATURE_WIDTH[kind], scale, 3 * v, nm_targets or k)
+                model = _model(name, FEATURE_WIDTH[kind], scale, 3 * v, nm_targets or k, nm_hidden)
                 t0 = time.perf_counter()
                 model.fit(x_tr, d["train_coeffs"][:n, :k] / scale)
                 fit_s = time.perf_counter() - t0
@@ -129,6 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--features", default="body_matrix", choices=sorted(FEATURE_WIDTH))
     ap.add_argument("--nm-targets", type=int, default=0,
                     help="the neural morph's morph targets (0: K; session 58's first curve used 64 at K = 128)")
+    ap.add_argument("--nm-hidden", default="",
+                    help="the neural morph's widths, e.g. 256,256 (empty: clothgen train's; 256,256 until 2026-12-24)")
     a = ap.parse_args(argv)
     if not os.path.isfile(os.path.join(a.folder, "pca_data.npz")):
         print(f"{a.folder}: no pca_data.npz (scripts/export_pca.py writes it)", file=sys.stderr)
@@ -139,8 +142,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"--learners: unknown {', '.join(unknown)} (available: {', '.join(LEARNERS)})", file=sys.stderr)
         return 2
     d = np.load(os.path.join(a.folder, "pca_data.npz"))
+    hidden = tuple(int(h) for h in a.nm_hidden.split(",")) if a.nm_hidden else None
     curve(d, a.folder, [int(x) for x in a.sizes.split(",")], [int(x) for x in a.k.split(",")], names, a.features,
-          a.nm_targets)
+          a.nm_targets, nm_hidden=hidden)
     floor_by_k(d, held_out_sets(d))
     return 0
 

@@ -46,7 +46,7 @@ def test_export_pca_then_compare_learners(tmp_path):
     assert basis.shape == (3, 3 * v) and d["train_coeffs"].shape == (len(d["train_idx"]), 3)
     assert len(d["train_idx"]) + len(d["test_idx"]) == 150 and not set(d["train_idx"]) & set(d["test_idx"])
     assert d["test_floor_mm"].max() < 0.05 and d["keyframes_floor_mm"].mean() > 1.0  # keyframes carry noise
-    r = _run("scripts/compare_learners.py", str(tmp_path / "pca"), "3", "local_6d")
+    r = _run("scripts/compare_learners.py", str(tmp_path / "pca"), "3", "local_6d", "64,64")  # a narrow net: CI time
     assert r.returncode == 0, r.stderr
     floor, mean = _row(r.stdout, "PCA floor"), _row(r.stdout, "mean delta")
     kr = _row(r.stdout, "kernel ridge, CV + joint relevance")
@@ -56,7 +56,7 @@ def test_export_pca_then_compare_learners(tmp_path):
     # for a target. Fails when every size fits on all the poses (a flat curve), when the sizes mix up the rows,
     # or when the targets table no longer follows
     r = _run("scripts/export_curve.py", str(tmp_path / "pca"), "--sizes", "20,60,150", "--k", "3",
-             "--learners", "kr,nm", "--features", "local_6d")
+             "--learners", "kr,nm", "--features", "local_6d", "--nm-hidden", "64,64")
     assert r.returncode == 0, r.stderr
     kr = {int(c[3]): float(c[4]) for c in (ln.split("|") for ln in r.stdout.splitlines())
           if len(c) > 5 and c[1].strip().startswith("kernel ridge") and c[3].strip().isdigit()}
