@@ -164,8 +164,8 @@ def _write(result: dict, folder: str) -> list[str]:
             if e is None:
                 continue
             cells = [f"{e[m]['mean']:.2f} ({100 * e[m]['over_5mm']:.0f} %)" if m in e else "-" for m in SHOWN]
-            who = LEARNER_NAMES.get(r.get("learner", result.get("learner")), "?")
-            lines.append(f"| {r['n_components']} | {r['poses']} | {who} | " + " | ".join(cells) + f" | {r['fit_s']:.1f} |")
+            lines.append(f"| {r['n_components']} | {r['poses']} | {LEARNER_NAMES[r['learner']]} | " + " | ".join(cells)
+                         + f" | {r['fit_s']:.1f} |")
         lines.append("")
     if result.get("targets"):
         intro = (f"The mean error of {label('PCA + learner')} split into the PCA floor and the learner's part (in "
