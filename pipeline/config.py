@@ -212,6 +212,9 @@ class Config:
 
 # keys that moved to another section (an old config gets told where)
 MOVED = {"train.seed": "train.random_state", "settle.solver": "run.solver", "settle.batch_size": "run.batch_size", "settle.continuous": "run.continuous"}
+# keys that were removed, and why: an error in a user's config, dropped from a config recorded in an older cache
+RETIRED = {"contact.gather_forces": "removed in session 60: gathering the body-contact forces per particle made the "
+                                    "frame 1.14x slower on an H100 (docs/benchmarks/levers_2026-12-24.md)"}
 
 SECTIONS = {f.name: f.type for f in dataclasses.fields(Config) if f.name != "source"}
 
@@ -252,13 +255,17 @@ def _coerce(value: Any, default: Any, where: str) -> Any:
 
 def build_config(data: dict[str, Any], source: str, migrate: bool = False) -> Config:
     """Validate a nested dict against the schema and fill defaults. `migrate`: keys that moved (MOVED) are moved
-    rather than refused (a config recorded in an older cache)."""
+    rather than refused and keys that were removed (RETIRED) dropped (a config recorded in an older cache)."""
     if migrate:
         data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
         for old, new in MOVED.items():
             (s0, k0), (s1, k1) = old.split("."), new.split(".")
             if k0 in data.get(s0, {}):
                 data.setdefault(s1, {}).setdefault(k1, data[s0].pop(k0))
+        for old in RETIRED:
+            s0, k0 = old.split(".")
+            if isinstance(data.get(s0), dict):
+                data[s0].pop(k0, None)
     sections = {}
     for name, values in data.items():
         if name not in SECTIONS:
@@ -272,6 +279,8 @@ def build_config(data: dict[str, Any], source: str, migrate: bool = False) -> Co
         for key, value in values.items():
             if key not in known and f"{name}.{key}" in MOVED:
                 raise UserError(f"{source}: {name}.{key} is now {MOVED[f'{name}.{key}']}")
+            if key not in known and f"{name}.{key}" in RETIRED:
+                raise UserError(f"{source}: {name}.{key} was {RETIRED[f'{name}.{key}']}")
             if key not in known:
                 raise UserError(f"{source}: unknown key {name}.{key} (known: {', '.join(sorted(known))})")
             kwargs[key] = _coerce(value, getattr(defaults, key), f"{source}: {name}.{key}")

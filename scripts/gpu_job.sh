@@ -9,7 +9,7 @@
 # production set with keyframes and the eval animation (settled in FID_CHUNKS, a PCA export after each:
 # scripts/export_pca.py), train with the defaults and the other learners and features, learning curves, regions
 # (FID_FITS=morph: issue 41's list instead, the neural morph learner against kernel ridge and the MLP; default: the
-# fits that would move the default learner; none: the settle and its PCA export only);
+# fits that would move the default learner; model: the default fit alone; none: the settle and its PCA export only);
 # unbiased: the default dataset for UB_S seconds with settle.unbiased_from = start and = still, side by side;
 # resolution (issue 39): the sim-mesh resolution study, scripts/resolution_study.py (RES_* below); levers: speed
 # levers on one sim mesh (LEVER_EDGE) judged the same way.
@@ -73,8 +73,8 @@ if want frame; then  # issue 39: what fills today's frame (2026-12-24: about 490
 # world_minor = the interleaved order and the world-minor sweep, the defaults since session 55; old_order = without
 # them and without settle.colour_truncation; no_colour_trunc = Newton's truncation over every particle after every
 # colour, the default since session 56; colour_trunc = the truncation over each colour's particles, sorted by
-# particle (session 56: in the sweep's interleaved order it made the frame 1.05x slower); contact_gather = the
-# body-contact forces gathered per particle of the colour, not scattered from every record once per colour);
+# particle (session 56: in the sweep's interleaved order it made the frame 1.05x slower; session 60, H100: the
+# sorted form 196.6 against 197.4 ms, a wash));
 # FRAME_PROBE=0 skips the contacts probe
 echo "frame start $(date -u +%T)" >> "$RES/stages.txt"
 if [[ ${FRAME_PROBE:-1} == 1 ]]; then
@@ -87,8 +87,7 @@ frame_sets() { case $1 in capsule_false) echo "contact.capsule_kernel=false";;
   world_minor) echo "settle.interleave_worlds=true settle.world_minor_sweep=true";;
   old_order) echo "settle.interleave_worlds=false settle.world_minor_sweep=false settle.colour_truncation=false";;
   no_colour_trunc) echo "settle.colour_truncation=false";;
-  colour_trunc) echo "settle.colour_truncation=true";;
-  contact_gather) echo "contact.gather_forces=true";; esac; }
+  colour_trunc) echo "settle.colour_truncation=true";; esac; }
 for t in ${FRAME_RUNS:-capsule_false capsule_true}; do
   over=(); for kv in $(frame_sets "$t"); do over+=(--set "$kv"); done
   python3 -m pipeline bench --stage scaling --device cuda --worlds "${FRAME_WORLDS:-256}" --budget "${FRAME_BUDGET:-120}" \
@@ -169,8 +168,7 @@ if want gap; then  # issue 39: the host's share of a frame (session 55, H200: 32
 # since session 57, 512 worlds and settle.frames_ahead on), blas1 (OPENBLAS/OMP/MKL threads = 1), switch (Python's
 # GIL switch interval 0.1 ms instead of 5: a thread that holds the GIL gives it up sooner), plain (the plain frame
 # loop, settle.frames_ahead = off), old256 (session 56's defaults: 256 worlds, the plain loop), ahead256 (frames
-# ahead through 256 worlds), all_new (with session 56's two other levers: the contact gather and the colour
-# truncation over sorted ids); gap_apart_<row>.log: how far its poses are from the default row's
+# ahead through 256 worlds), all_new (with the colour truncation over sorted ids); gap_apart_<row>.log: how far its poses are from the default row's
 echo "gap start $(date -u +%T)" >> "$RES/stages.txt"
 python3 -c "import numpy; numpy.show_config()" > "$RES/gap_numpy.txt" 2>&1
 python3 -c "import threadpoolctl, pprint; pprint.pprint(threadpoolctl.threadpool_info())" >> "$RES/gap_numpy.txt" 2>&1
@@ -188,7 +186,7 @@ echo "gap warm-up rc $? $(date -u +%T)" >> "$RES/stages.txt"
 for t in ${GAP_RUNS:-default blas1 switch}; do
   envs=(); [[ $t == blas1 ]] && envs=(OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1)
   sets=(); [[ $t == plain || $t == old256 ]] && sets=(--set settle.frames_ahead=off)
-  [[ $t == all_new ]] && sets=(--set contact.gather_forces=true --set settle.colour_truncation=true)
+  [[ $t == all_new ]] && sets=(--set settle.colour_truncation=true)
   batch=${BATCH:-512}; [[ $t == old256 || $t == ahead256 ]] && batch=256
   run=(-m pipeline)
   [[ $t == switch ]] && run=(-c "import runpy, sys; sys.setswitchinterval(1e-4); sys.argv[0] = 'pipeline'; \
@@ -301,6 +299,13 @@ bgfit nm_curve "${NM[@]}" "${MCURVE[@]}"
 wait  # the export beside the fits (started when the set finished) is read next
 python3 scripts/probes/capsule_features.py "$RES/pca" 64 > "$RES/fidelity/capsule_features.log" 2>&1
 echo "fidelity capsule features rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
+elif [[ ${FID_FITS:-classic} == model ]]; then  # the default fit alone (its fit time not shared with other fits):
+# `clothgen train`'s own mean error at the set's size (issue 41's curve to 10 000-20 000 poses); then the same
+# with 256 morph targets (session 60, the export's span at 8980 poses: 2.9 % better than 128)
+bgfit model
+wait_fits
+bgfit model_k256 --set train.n_components=256
+wait_fits
 elif [[ ${FID_FITS:-classic} == default ]]; then  # issue 41 item 5: the default learner against the others, on one
 # set and one split (2026-12-24, H100, 5000 poses: the defaults of then, kernel ridge at K = 64, 8.63 mm; the neural
 # morph at K = 128, 512 x 512, morph_alpha 3, 7.81: the defaults since)

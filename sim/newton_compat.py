@@ -13,8 +13,6 @@ The settle needs six things the engines do not offer publicly (Newton 1.8.0, War
   garment's topology (sim.shared_topology); with `settle.world_minor_sweep` or `settle.colour_truncation` also
   the module's `wp`, so that the sweep's launch goes through a mirror of the positions and the truncation after
   an iteration's first colour runs over that colour's particles (`_SweepLaunch`, VBD's `apply_truncation_ts`);
-- SolverVBD's choice of body-contact accumulation (`_particle_contact_use_gather`), to gather the forces per
-  particle without its deterministic mode (`contact.gather_forces`);
 - the capsule SDF functions and the shape flag of Newton's body-contact kernel (`create_soft_contacts`), to
   generate the same contacts one thread a particle (sim.capsule_contacts), and that kernel's module, compiled in
   Warp's deterministic mode with `settle.deterministic` (sim.determinism);
@@ -86,14 +84,6 @@ from newton.solvers import SolverVBD  # noqa: E402
 def warp_runtime_started() -> bool:
     """Whether wp.init() has already run in this process (Warp has no public query for it)."""
     return getattr(wp._src.context, "runtime", None) is not None
-
-
-def gather_body_contacts(solver: SolverVBD) -> None:
-    """Have SolverVBD gather each particle's body-contact forces over the colour's particles (its deterministic
-    path: per-particle contact lists built once a collide, `gather_particle_body_contact_force_and_hessian`)
-    instead of scattering them from every record once per colour. Newton 1.8 chooses by its deterministic mode
-    alone (`_particle_contact_use_gather`); its lists and kernels are allocated in either mode."""
-    solver._particle_contact_use_gather = True
 
 
 def size_body_contact_state(solver: SolverVBD, capacity: int) -> None:

@@ -49,18 +49,11 @@ class ContactSettings:
     # the same 969677 contacts at 256 worlds, 5.4x faster a collide, 1.25x a frame: docs/benchmarks/
     # levers_2026-12-24.md). A body with a mesh collider keeps Newton's (with a warning)
     capsule_kernel: bool = True
-    # the body-contact forces gathered per particle of the colour being solved (Newton's deterministic path,
-    # sim.newton_compat.gather_body_contacts) instead of scattered by atomics from every contact record, which
-    # Newton's default scans once per colour (5 colours: 4 of 5 records skipped each time; the scatter was 12 % of
-    # a frame on an H200 at 256 worlds, session 56). The same forces, summed in another order (CPU: a few ulps);
-    # off until a GPU times it (scripts/gpu_job.sh, frame row contact_gather)
-    gather_forces: bool = False
 
 
 # contact settings that size buffers or choose a kernel, not results: left out of every content key (rest drape,
-# cache fingerprint), so raising the capacity after a ContactCapacityError resumes the run (gather_forces changes
-# only the order of a particle's few contact forces in its sum, as the GPU's atomics do run to run)
-CONTACT_CAPACITY_KEYS = ("max_per_particle", "capsule_kernel", "gather_forces")
+# cache fingerprint), so raising the capacity after a ContactCapacityError resumes the run
+CONTACT_CAPACITY_KEYS = ("max_per_particle", "capsule_kernel")
 
 
 def contact_result_keys(contact: dict) -> dict:

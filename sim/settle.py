@@ -27,7 +27,7 @@ from . import capsule_contacts, determinism, kernels
 from .character import Character
 from .equilibrium import ResidualMeter
 from .interrupts import raise_if_requested
-from .newton_compat import gather_body_contacts, size_body_contact_state
+from .newton_compat import size_body_contact_state
 from .quasistatic import QuasiStaticVBD
 from .scene import BatchedScene, ColourOrder, build_batched_scene
 from .settings import ClothMaterial, ContactSettings, SettleSettings  # noqa: F401  (re-exported)
@@ -157,8 +157,6 @@ class BatchSettler:
 
             install(self.solver, self.scene.particles_per_world, world_minor=settings.world_minor_active,
                     colour_truncation=settings.colour_truncation)
-        if contact.gather_forces:
-            gather_body_contacts(self.solver)
         if capacity is not None and self.solver.body_particle_contact_penalty_k.shape[0] > capacity:
             size_body_contact_state(self.solver, capacity)  # its launches follow the capacity
         self.meter = ResidualMeter(model, self.solver, self.contacts, contact.stiffness, contact.friction, device)
