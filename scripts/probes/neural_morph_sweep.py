@@ -5,7 +5,7 @@ issue 41 asks which regularisation the larger curves want.
 
 Each variant trains compare_learners.NeuralMorph with K morph targets (the export's full span) on the first POSES
 training poses (all by default), with its hidden layers and morph_alpha, and prints the RMS vertex error (mm) per
-held-out set. Numbers in docs/benchmarks/neural_morph.md (session 58)."""
+held-out set. Numbers in docs/benchmarks/neural_morph.md (sessions 58 and 60)."""
 
 from __future__ import annotations
 
@@ -16,10 +16,11 @@ import time
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-VARIANTS = {  # name: (hidden layers, morph_alpha); "256x256 alpha 1" is `clothgen train`'s default
+VARIANTS = {  # name: (hidden layers, morph_alpha); "512x512 alpha 3" is `clothgen train`'s default (session 59)
     "256x256 alpha 1": ((256, 256), 1.0), "256x256 alpha 0.3": ((256, 256), 0.3),
     "256x256 alpha 3": ((256, 256), 3.0), "512x512 alpha 1": ((512, 512), 1.0),
-    "512x512 alpha 3": ((512, 512), 3.0), "512x512 alpha 10": ((512, 512), 10.0),
+    "512x512 alpha 1.5": ((512, 512), 1.5), "512x512 alpha 3": ((512, 512), 3.0), "512x512 alpha 6": ((512, 512), 6.0),
+    "512x512 alpha 10": ((512, 512), 10.0),
 }
 
 
