@@ -168,7 +168,8 @@ if want gap; then  # issue 39: the host's share of a frame (session 55, H200: 32
 # since session 57, 512 worlds and settle.frames_ahead on), blas1 (OPENBLAS/OMP/MKL threads = 1), switch (Python's
 # GIL switch interval 0.1 ms instead of 5: a thread that holds the GIL gives it up sooner), plain (the plain frame
 # loop, settle.frames_ahead = off), old256 (session 56's defaults: 256 worlds, the plain loop), ahead256 (frames
-# ahead through 256 worlds), all_new (with the colour truncation over sorted ids); gap_apart_<row>.log: how far its poses are from the default row's
+# ahead through 256 worlds), all_new (with the colour truncation over sorted ids); gap_apart_<row>.log: how far
+# its poses are from the default row's
 echo "gap start $(date -u +%T)" >> "$RES/stages.txt"
 python3 -c "import numpy; numpy.show_config()" > "$RES/gap_numpy.txt" 2>&1
 python3 -c "import threadpoolctl, pprint; pprint.pprint(threadpoolctl.threadpool_info())" >> "$RES/gap_numpy.txt" 2>&1

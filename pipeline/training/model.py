@@ -79,11 +79,12 @@ class NearestNeighborDeformer(BaseEstimator):
     Model idea: Gaussian radial basis functions of width nn_falloff * key spacing (1 x when 0) on every keyframe,
     weights solved so each keyframe gets exactly its own residual back); regions: "none" (one PCA and one MLP for
     the garment) or "bone_groups" (one PCA of n_components and one MLP per bone group, each fed only its own joints,
-    blended by skin weight: pipeline.training.regions; fit then needs `vertex_shares`); learner: "mlp" or
-    "kernel_ridge" (the estimator's default; the config's "auto" is decided by pipeline.training.train.make_estimator)
-    (pose -> coefficients by RBF kernel ridge regression, width and regularisation chosen by 5-fold
-    cross-validation on the training poses: docs/benchmarks/fidelity.md; regions = none only); joints: the joints
-    whose rotations are the pose features (`clothgen train` fills in the dataset's poses.joints when empty);
+    blended by skin weight: pipeline.training.regions; fit then needs `vertex_shares`); learner: "mlp",
+    "kernel_ridge" (the estimator's default: pose -> coefficients by RBF kernel ridge regression, width and
+    regularisation chosen by 5-fold cross-validation on the training poses: docs/benchmarks/fidelity.md; regions =
+    none only) or "neural_morph" (below; the config's "auto" is decided by pipeline.training.train.make_estimator);
+    joints: the joints whose rotations are the pose features (`clothgen train` fills in the dataset's poses.joints
+    when empty);
     features: "local_6d" (each joint's rotation relative to its parent, 6D) or "body_matrix" (each joint's rotation
     in the pelvis frame, its parents' turns included, as a 3x3 matrix: how an arm hangs, whatever the joints that
     made it; the pelvis's own turn counts only when it is one of the joints); joint_relevance: "none" (every joint
