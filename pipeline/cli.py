@@ -111,7 +111,7 @@ def _train_parser(sub) -> None:
     p.add_argument("--data", help="cache to train on (overrides train.data, default out/dataset.h5)")
     p.add_argument("--out", help="model file (overrides train.out, default out/model.npz)")
     p.add_argument("--report", help="report file (overrides train.report)")
-    p.add_argument("--components", type=int, help="PCA components (overrides train.n_components)")
+    p.add_argument("--components", type=int, help="PCA components (overrides train.n_components; 0: auto)")
     p.add_argument("--learning-curve", metavar="N,N,...", help="instead of one model: fit on the first N training "
                    "poses for each N and report the held-out errors (learning_curve.md beside the report); an N "
                    "above the training poses is left out and the curve ends at all of them")

@@ -147,12 +147,12 @@ class TrainRun:
 @dataclass(frozen=True)
 class ModelParams:
     """The [train] keys that configure the model: NearestNeighborDeformer's __init__ parameters, same names and
-    defaults (tuples are lists in TOML; incremental_pca_batch is chosen by memory_mb), except two that the training
-    stage resolves by the set's size: learner = auto and hidden_layers = [] (the learner's own widths). Kept here,
-    not read off the estimator, so that a config loads without scikit-learn; tests/test_config.py checks that the
-    two agree."""
+    defaults (tuples are lists in TOML; incremental_pca_batch is chosen by memory_mb), except three that the
+    training stage resolves by the set's size: learner = auto, n_components = 0 (auto) and hidden_layers = [] (the
+    learner's own widths). Kept here, not read off the estimator, so that a config loads without scikit-learn;
+    tests/test_config.py checks that the two agree."""
 
-    n_components: int = 128
+    n_components: int = 0  # 0: auto, 128 or 256 by the training poses (pipeline.training.train)
     hidden_layers: list = field(default_factory=list)  # empty: the learner's own (pipeline.training.train)
     activation: str = "tanh"
     alpha: float = 1e-4
@@ -437,7 +437,7 @@ def validate(cfg: Config) -> None:
          f"stability.ladders: each is a list of steps ({', '.join(LADDER_STEPS)})"),
         (cfg.settle.explode_strain > 0, "settle.explode_strain must be positive"),
         (cfg.settle.explode_step_cm > 0, "settle.explode_step_cm must be positive"),
-        (cfg.train.n_components > 0, "train.n_components must be positive"),
+        (cfg.train.n_components >= 0, "train.n_components must be >= 0 (0 = auto)"),
         (0.0 < cfg.train.test_fraction < 1.0, "train.test_fraction must be in (0, 1)"),
         (0.0 <= cfg.train.keyframe_test_fraction < 1.0, "train.keyframe_test_fraction must be in [0, 1)"),
         (cfg.train.knn_k >= 1, "train.knn_k must be >= 1"),

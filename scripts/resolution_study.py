@@ -108,13 +108,13 @@ def _model_error_mm(h5: str, eval_h5: str) -> dict:
     from pipeline.caches.hdf5 import CacheReader
     from pipeline.config import load_config
     from pipeline.training.model import GarmentModel, SkinningData
-    from pipeline.training.train import EvalSet, make_estimator, prepare, vertex_errors_mm
+    from pipeline.training.train import EvalSet, make_estimator, prepare, resolve_components, vertex_errors_mm
 
     cfg = load_config(None, [f"train.data='{h5}'", "train.test_fraction=0.1"])
     with CacheReader(h5) as cache:
         data = prepare(cfg, cache)
         idx = np.sort(np.concatenate([data.train_idx, data.test_idx]))
-        k = min(cfg.train.n_components, len(idx) - 1)
+        k = min(resolve_components(cfg.train.n_components, len(idx)), len(idx) - 1)
         est = make_estimator(cfg, k, len(idx), data)
         t0 = time.perf_counter()
         est.fit(cache.rotations("random")[idx], lambda i0, i1: cache.deltas("random", idx[i0:i1]).astype(np.float64))

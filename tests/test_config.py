@@ -70,8 +70,9 @@ def test_config_round_trips_to_json():
 def test_the_train_section_is_the_estimators_parameter_list():
     """[train]'s model keys (pipeline.config.ModelParams, kept apart so a config loads without scikit-learn) are
     NearestNeighborDeformer's __init__ parameters with the same defaults: fails when a parameter is added to the
-    estimator but not to the config (unreachable from a config), or a default drifts between the two. The two keys
-    the training stage resolves by the set's size (learner = auto, hidden_layers = []) differ on purpose."""
+    estimator but not to the config (unreachable from a config), or a default drifts between the two. The three keys
+    the training stage resolves by the set's size (learner = auto, n_components = 0, hidden_layers = []) differ on
+    purpose."""
     import inspect
 
     from pipeline.config import ModelParams
@@ -80,7 +81,7 @@ def test_the_train_section_is_the_estimators_parameter_list():
     sig = {n: p.default for n, p in inspect.signature(NearestNeighborDeformer.__init__).parameters.items()
            if n not in ("self", "incremental_pca_batch")}
     ours = {f.name: getattr(ModelParams(), f.name) for f in dataclasses.fields(ModelParams)}
-    resolved = {"learner": ("auto", "kernel_ridge"), "hidden_layers": ([], (256, 256))}
+    resolved = {"learner": ("auto", "kernel_ridge"), "hidden_layers": ([], (256, 256)), "n_components": (0, 128)}
     assert {n: (ours.pop(n), sig.pop(n)) for n in resolved} == resolved
     assert ours == {n: list(d) if isinstance(d, tuple) else d for n, d in sig.items()}
 

@@ -1,5 +1,7 @@
 """Training on a synthetic cache with known low-rank deltas plus keyframe-only detail."""
 
+import io
+
 import numpy as np
 import pytest
 
@@ -327,6 +329,29 @@ def test_learning_curve_falls_with_more_poses(tmp_path):
     assert {(t["set"], t["n_components"], t["target_mm"]) for t in res["targets"]} == {
         (name, k, mm) for name in sets for k in (3, 6) for mm in (5.0, 3.0)}
     assert "## Poses for a target" in text and "held-out random poses, K = 3, 5 mm: " in text
+
+
+def test_auto_components_take_more_morph_targets_on_large_sets(tmp_path, monkeypatch):
+    """train.n_components = 0 (auto, the default) gives the small K below AUTO_COMPONENTS_LARGE_FROM training poses
+    and the large K from it, at each size of a learning curve and in `clothgen train`, which says so. Fails if auto
+    is resolved once for the whole curve, if the threshold is inverted, if a fixed K is overridden, or if 0 reaches
+    the estimator (its own check rejects K < 1)."""
+    import pipeline.training.train as train_mod
+    from pipeline.training.learning_curve import run_learning_curve
+
+    assert load_config(None, []).train.n_components == 0
+    assert [train_mod.resolve_components(0, n) for n in (5999, 6000)] == [128, 256]
+    assert train_mod.resolve_components(64, 10**5) == 64
+    monkeypatch.setattr(train_mod, "AUTO_COMPONENTS", (3, 6))
+    monkeypatch.setattr(train_mod, "AUTO_COMPONENTS_LARGE_FROM", 50)
+    make_cache(tmp_path / "c.h5", n_random=80, n_keys=8)
+    fast = ("train.learner='kernel_ridge'", "train.joint_relevance='none'", "train.onnx=false")
+    res = run_learning_curve(_cfg(tmp_path, "train.n_components=0", *fast), (30, 60))
+    assert [(r["poses"], r["n_components"]) for r in res["rows"]] == [(30, 3), (60, 6)]
+    out = io.StringIO()
+    assert run_train(_cfg(tmp_path, "train.n_components=0", *fast), out=out)["n_components"] == 6
+    assert "train.n_components = auto: K = 6, at least 50 training poses" in out.getvalue()
+    assert run_train(_cfg(tmp_path, *fast))["n_components"] == 3
 
 
 def test_auto_learner_is_kernel_ridge_on_small_sets_and_the_wide_neural_morph_on_large(tmp_path, monkeypatch):

@@ -18,8 +18,8 @@ from pipeline.config import Config
 from pipeline.errors import UserError
 from pipeline.training.model import GarmentModel
 from pipeline.training.labels import LEARNER_NAMES, method_label, repeat_scatter_line
-from pipeline.training.train import (make_estimator, prepare, repeat_scatter_mm, report_path, summarize_errors,
-                                     vertex_errors_mm, vertex_shares)
+from pipeline.training.train import (make_estimator, prepare, repeat_scatter_mm, report_path, resolve_components,
+                                     summarize_errors, vertex_errors_mm, vertex_shares)
 
 SHOWN = ("PCA reconstruction", "PCA + learner", "PCA + learner + NN", "PCA + learner + RBF detail")
 TARGETS_MM = (5.0, 3.0)  # the pose counts the report estimates: issue 41's 5 mm milestone and its 3 mm goal
@@ -116,8 +116,9 @@ def _curve(cfg: Config, cache: CacheReader, sizes: tuple[int, ...], components: 
             f"curve ends at all {n_train}")
     rows = []
     shares = vertex_shares(cfg, data)
-    for k in ks:
+    for k_named in ks:
         for n in usable:
+            k = resolve_components(k_named, n)  # 0 (auto): each size's own K, as `clothgen train` would pick
             if k >= n:
                 say(f"  K = {k}, n = {n}: skipped (K must be below n)")
                 continue

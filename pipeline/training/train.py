@@ -240,6 +240,21 @@ AUTO_NEURAL_MORPH_FROM = 2500
 LEARNER_HIDDEN_LAYERS = {"mlp": (256, 256), "neural_morph": (512, 512), "kernel_ridge": ()}
 
 
+# train.n_components = 0 (auto): 128 below this many training poses, 256 from it. The default's neural morph in the
+# span of a K = 256 PCA export (held-out random / unseen animation, RMS mm; docs/benchmarks/neural_morph.md,
+# sessions 60-61): K = 128 against 256, 9.68 / 8.47 and 9.79 / 8.60 at 4000 poses, 8.36 / 7.77 and 8.12 / 7.54 at
+# 8980, 7.70 / 7.39 and 7.52 / 7.20 at 17 958; they cross near 5200
+AUTO_COMPONENTS_LARGE_FROM = 6000
+AUTO_COMPONENTS = (128, 256)  # below AUTO_COMPONENTS_LARGE_FROM training poses, from it
+
+
+def resolve_components(n_components: int, n_train: int) -> int:
+    """The PCA size train.n_components names, with 0 (auto) decided by the training poses."""
+    if n_components:
+        return n_components
+    return AUTO_COMPONENTS[n_train >= AUTO_COMPONENTS_LARGE_FROM]
+
+
 def resolve_learner(learner: str, n_train: int) -> str:
     """The learner train.learner names, with `auto` decided by the training poses (AUTO_NEURAL_MORPH_FROM)."""
     if learner != "auto":
@@ -276,15 +291,15 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
     train_idx, test_idx, eval_sets = data.train_idx, data.test_idx, data.eval_sets
     key_rot, key_del, skinning, v, failed = data.key_rot, data.key_del, data.skinning, data.vertices, data.failed
     ok = np.concatenate([train_idx, test_idx])
-    k = t.n_components
+    k = resolve_components(t.n_components, len(train_idx))
+    named = f"{k}" if t.n_components else f"auto ({k})"
     if k >= len(train_idx):
         mode = str(cache.attrs().get("mode", ""))
         if mode != "preview":
-            raise UserError(f"{t.data}: train.n_components = {k} needs more than the {len(train_idx)} training "
+            raise UserError(f"{t.data}: train.n_components = {named} needs more than the {len(train_idx)} training "
                             f"poses; lower train.n_components or simulate more poses")
         k = max(1, len(train_idx) - 1)
-        say(f"  note: preview cache: n_components lowered from {t.n_components} to {k} (training poses: "
-            f"{len(train_idx)})")
+        say(f"  note: preview cache: n_components lowered from {named} to {k} (training poses: {len(train_idx)})")
     estimator = make_estimator(cfg, k, len(train_idx), data)
     incremental = estimator.incremental_pca_batch > 0
     rot_train = cache.rotations("random")[train_idx]
@@ -295,6 +310,9 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
     if t.learner == "auto":
         learner += (f"; train.learner = auto: {'at least' if estimator.learner == 'neural_morph' else 'fewer than'} "
                     f"{AUTO_NEURAL_MORPH_FROM} training poses")
+    if not t.n_components:
+        learner += (f"; train.n_components = auto: K = {k}, {'at least' if k == AUTO_COMPONENTS[1] else 'fewer than'} "
+                    f"{AUTO_COMPONENTS_LARGE_FROM} training poses")
     say(f"  training on {len(train_idx)} poses ({'IncrementalPCA' if incremental else 'PCA'}, K = {k}, {learner}); "
         f"evaluating on {len(test_idx)} held-out poses")
     t0 = time.perf_counter()
