@@ -311,7 +311,8 @@ def _train(cfg: Config, cache: CacheReader, out) -> dict:
         learner += (f"; train.learner = auto: {'at least' if estimator.learner == 'neural_morph' else 'fewer than'} "
                     f"{AUTO_NEURAL_MORPH_FROM} training poses")
     if not t.n_components:
-        learner += (f"; train.n_components = auto: K = {k}, {'at least' if k == AUTO_COMPONENTS[1] else 'fewer than'} "
+        large = len(train_idx) >= AUTO_COMPONENTS_LARGE_FROM
+        learner += (f"; train.n_components = auto: K = {k}, {'at least' if large else 'fewer than'} "
                     f"{AUTO_COMPONENTS_LARGE_FROM} training poses")
     say(f"  training on {len(train_idx)} poses ({'IncrementalPCA' if incremental else 'PCA'}, K = {k}, {learner}); "
         f"evaluating on {len(test_idx)} held-out poses")
