@@ -72,11 +72,13 @@ if want frame; then  # issue 39: what fills today's frame (2026-12-24: about 490
 # and with the capsule contact kernel (contact.capsule_kernel; scripts/probes/capsule_contacts_kernel.py first: ms
 # per collide each way and whether they find the same contacts)
 # FRAME_RUNS: the profiles to take (capsule_false, capsule_true = Newton's collide and the capsule kernel;
-# world_minor = the interleaved order and the world-minor sweep, the defaults since session 55; old_order = without
-# them and without settle.colour_truncation; no_colour_trunc = Newton's truncation over every particle after every
+# world_minor = the interleaved order and the world-minor sweep in Newton's colour loop, session 55's defaults;
+# old_order = without them and without settle.colour_truncation; no_colour_trunc = Newton's truncation over every particle after every
 # colour, the default since session 56; colour_trunc = the truncation over each colour's particles, sorted by
 # particle (session 56: in the sweep's interleaved order it made the frame 1.05x slower; session 60, H100: the
-# sorted form 196.6 against 197.4 ms, a wash));
+# sorted form 196.6 against 197.4 ms, a wash); fused = settle.fused_sweep, the body contacts and the truncation in
+# the sweep, Newton's bending term; lean = with settle.lean_bending, the bending angle's derivative for its own
+# vertex only: the defaults since session 62);
 # FRAME_PROBE=0 skips the contacts probe
 echo "frame start $(date -u +%T)" >> "$RES/stages.txt"
 if [[ ${FRAME_PROBE:-1} == 1 ]]; then
@@ -86,10 +88,12 @@ echo "frame contacts probe rc $? $(date -u +%T)" >> "$RES/stages.txt"; bundle
 fi
 frame_sets() { case $1 in capsule_false) echo "contact.capsule_kernel=false";;
   capsule_true) echo "contact.capsule_kernel=true";;
-  world_minor) echo "settle.interleave_worlds=true settle.world_minor_sweep=true";;
+  world_minor) echo "settle.interleave_worlds=true settle.world_minor_sweep=true settle.fused_sweep=false";;
   old_order) echo "settle.interleave_worlds=false settle.world_minor_sweep=false settle.colour_truncation=false";;
-  no_colour_trunc) echo "settle.colour_truncation=false";;
-  colour_trunc) echo "settle.colour_truncation=true";; esac; }
+  no_colour_trunc) echo "settle.colour_truncation=false settle.fused_sweep=false";;
+  colour_trunc) echo "settle.colour_truncation=true settle.fused_sweep=false";;
+  fused) echo "settle.fused_sweep=true settle.lean_bending=false";;
+  lean) echo "settle.fused_sweep=true settle.lean_bending=true";; esac; }
 for t in ${FRAME_RUNS:-capsule_false capsule_true}; do
   over=(); for kv in $(frame_sets "$t"); do over+=(--set "$kv"); done
   python3 -m pipeline bench --stage scaling --device cuda --worlds "${FRAME_WORLDS:-256}" --budget "${FRAME_BUDGET:-120}" \
@@ -115,7 +119,8 @@ fi
 # GPU's own run-to-run distance), interleave_det = with the deterministic mode (0 from det if it repeats),
 # world_minor = interleaved with settle.world_minor_sweep (the sweep on a vertex-major mirror of the positions)
 # (since session 55 the defaults interleave the worlds and sweep on the world-minor mirror: the rows that time
-# another kernel or order turn them off; world_minor = the defaults)
+# another kernel or order turn them off; world_minor = session 55's defaults, Newton's colour loop); fused / fused2
+# = settle.fused_sweep twice (the defaults since session 62; 0 apart if the GPU's settle repeats)
 old_order="settle.interleave_worlds=false settle.world_minor_sweep=false settle.colour_truncation=false"
 kernel_sets() { case $1 in tiled) echo "settle.tile_solve=true settle.shared_topology=false $old_order";;
   shared_tiled) echo "settle.tile_solve=true settle.shared_topology=true $old_order";;
@@ -123,11 +128,12 @@ kernel_sets() { case $1 in tiled) echo "settle.tile_solve=true settle.shared_top
   shared_plain|shared_plain2) echo "settle.tile_solve=false settle.shared_topology=true $old_order";;
   capsule) echo "settle.tile_solve=false settle.shared_topology=true contact.capsule_kernel=true $old_order";;
   newton_collide) echo "contact.capsule_kernel=false";;
-  det|det2) echo "settle.deterministic=true";;
+  det|det2) echo "settle.deterministic=true settle.fused_sweep=false";;
   det_newton) echo "settle.deterministic=true contact.capsule_kernel=false";;
   interleave) echo "settle.interleave_worlds=true settle.world_minor_sweep=false";;
   interleave_det) echo "settle.interleave_worlds=true settle.world_minor_sweep=false settle.deterministic=true";;
-  world_minor) echo "settle.interleave_worlds=true settle.world_minor_sweep=true";; esac; }
+  world_minor) echo "settle.interleave_worlds=true settle.world_minor_sweep=true settle.fused_sweep=false";;
+  fused|fused2) echo "settle.fused_sweep=true";; esac; }
 for t in ${KERNEL_RUNS-shared_plain tiled plain shared_tiled}; do
   over=(); for kv in $(kernel_sets "$t"); do over+=(--set "$kv"); done
   timeout -s INT "${KERNEL_S:-240}" python3 -m pipeline dataset --device cuda --no-usd --poses "${KERNEL_POSES:-256}" \
@@ -136,7 +142,7 @@ for t in ${KERNEL_RUNS-shared_plain tiled plain shared_tiled}; do
   for pair in "tiled shared_tiled" "plain shared_plain" "tiled shared_plain" "tiled plain" \
               "shared_plain shared_plain2" "shared_plain capsule" "det det2" "shared_plain det" \
               "det det_newton" "shared_plain newton_collide" "shared_plain interleave" "det interleave_det" \
-              "shared_plain world_minor"; do
+              "shared_plain world_minor" "fused fused2" "world_minor fused"; do
     read -r a b <<< "$pair"
     [[ -d /tmp/kern_$a && -d /tmp/kern_$b && ! -f $RES/kernel_apart_${a}_$b.log ]] && \
       python3 scripts/compare_caches.py "/tmp/kern_$a" "/tmp/kern_$b" > "$RES/kernel_apart_${a}_$b.log" 2>&1

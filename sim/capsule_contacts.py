@@ -46,8 +46,13 @@ def capsule_soft_contacts(particle_q: wp.array[wp.vec3], particle_radius: wp.arr
                           soft_contact_count: wp.array[int], soft_contact_particle: wp.array[int],
                           soft_contact_indices: wp.array[wp.vec3i], soft_contact_barycentric: wp.array[wp.vec3],
                           soft_contact_shape: wp.array[int], soft_contact_body_pos: wp.array[wp.vec3],
-                          soft_contact_body_vel: wp.array[wp.vec3], soft_contact_normal: wp.array[wp.vec3]):
+                          soft_contact_body_vel: wp.array[wp.vec3], soft_contact_normal: wp.array[wp.vec3],
+                          slots: int, particle_contact_n: wp.array[wp.int32],
+                          particle_contact_ids: wp.array[wp.int32]):
     p = wp.tid()
+    listed = int(0)  # the particle's records so far (listed at p * slots + k when slots > 0: the fused sweep's)
+    if slots > 0:
+        particle_contact_n[p] = 0  # what a particle that returns early keeps
     if (particle_flags[p] & ParticleFlags.ACTIVE) == 0:
         return
     w = particle_world[p]
@@ -87,6 +92,11 @@ def capsule_soft_contacts(particle_q: wp.array[wp.vec3], particle_radius: wp.arr
                 soft_contact_indices[index] = wp.vec3i(p, -1, -1)
                 soft_contact_barycentric[index] = wp.vec3(1.0, 0.0, 0.0)
                 soft_contact_normal[index] = world_normal
+                if slots > 0:
+                    particle_contact_ids[p * slots + listed] = index
+                    listed += 1
+    if slots > 0:
+        particle_contact_n[p] = listed
 
 
 def unsupported(model) -> str:
@@ -107,9 +117,13 @@ def unsupported(model) -> str:
 
 class CapsuleContacts:
     """Drop-in for the settle's `pipeline.collide(state, contacts)`: fills `contacts` (made by `pipeline`, whose
-    soft_contact_max and gap it uses) as Newton's collide would for a body of capsules."""
+    soft_contact_max and gap it uses) as Newton's collide would for a body of capsules.
 
-    def __init__(self, model, pipeline):
+    With `particle_lists` it also lists each particle's records (`particle_contact_n`, and their indices at
+    `particle_contact_ids[p * slots + k]`, in the order written), for the fused sweep (sim.fused_sweep). A particle
+    meets each capsule of its world once, so `slots` (the most capsules a world has) always suffices."""
+
+    def __init__(self, model, pipeline, particle_lists: bool = False):
         why = unsupported(model)
         if why:
             raise ValueError(f"contact.capsule_kernel: {why}; use Newton's contact generation")
@@ -121,6 +135,13 @@ class CapsuleContacts:
         self.gap = float(pipeline.soft_contact_gap)
         starts = model.shape_world_start.numpy().astype(np.int32)
         self.shape_world_start = wp.array(starts[:model.world_count + 1], dtype=wp.int32, device=model.device)
+        self.slots = 0
+        self.particle_contact_n = self.particle_contact_ids = None
+        if particle_lists:
+            self.slots = max(1, int(np.diff(starts[:model.world_count + 1]).max(initial=0)))
+            self.particle_contact_n = wp.zeros(model.particle_count, dtype=wp.int32, device=model.device)
+            self.particle_contact_ids = wp.zeros(model.particle_count * self.slots, dtype=wp.int32,
+                                                 device=model.device)
 
     def collide(self, state, contacts) -> None:
         m = self.model
@@ -133,4 +154,5 @@ class CapsuleContacts:
                   outputs=[contacts.soft_contact_count, contacts.soft_contact_particle, contacts.soft_contact_indices,
                            contacts.soft_contact_barycentric, contacts.soft_contact_shape,
                            contacts.soft_contact_body_pos, contacts.soft_contact_body_vel,
-                           contacts.soft_contact_normal])
+                           contacts.soft_contact_normal, self.slots, self.particle_contact_n,
+                           self.particle_contact_ids])

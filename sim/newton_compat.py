@@ -1,6 +1,6 @@
 """Every touch of Newton's and Warp's private code, in one place, for exactly the versions pyproject.toml pins.
 
-The settle needs six things the engines do not offer publicly (Newton 1.8.0, Warp 1.19.0):
+The settle needs seven things the engines do not offer publicly (Newton 1.8.0, Warp 1.19.0):
 - VBD's per-vertex membrane + bending force (`accumulate_elasticity_force_and_hessian`) and its adjacency type,
   for the equilibrium residual (sim.equilibrium);
 - a hook after SolverVBD's initial guess (its private `_initialize_particles`) and the private buffers that guess
@@ -13,6 +13,9 @@ The settle needs six things the engines do not offer publicly (Newton 1.8.0, War
   garment's topology (sim.shared_topology); with `settle.world_minor_sweep` or `settle.colour_truncation` also
   the module's `wp`, so that the sweep's launch goes through a mirror of the positions and the truncation after
   an iteration's first colour runs over that colour's particles (`_SweepLaunch`, VBD's `apply_truncation_ts`);
+- VBD's per-record body-contact force (`_eval_body_particle_contact`) and the Contacts' private mesh-feature
+  fields its filter reads, for the fused sweep (sim.fused_sweep), which replaces the particle iteration's colour
+  loop (`_solve_particle_iteration`, calling SolverVBD's private `_penetration_free_truncation`);
 - the capsule SDF functions and the shape flag of Newton's body-contact kernel (`create_soft_contacts`), to
   generate the same contacts one thread a particle (sim.capsule_contacts), and that kernel's module, compiled in
   Warp's deterministic mode with `settle.deterministic` (sim.determinism);
@@ -77,6 +80,11 @@ from newton._src.solvers.vbd import particle_vbd_kernels as vbd_kernels  # noqa:
 # SolverVBD's module: its untiled sweep launches the module global `solve_elasticity` (VBDWithGuessHook swaps it)
 from newton._src.solvers.vbd import solver_vbd as _solver_vbd_module  # noqa: E402
 from newton._src.solvers.vbd.particle_vbd_kernels import accumulate_elasticity_force_and_hessian  # noqa: E402,F401
+
+# VBD's per-record body-contact force (what its scatter evaluates), for the fused sweep (sim.fused_sweep)
+from newton._src.solvers.vbd.rigid_vbd_kernels import (  # noqa: E402,F401
+    _eval_body_particle_contact as eval_body_particle_contact,
+)
 from newton._src.utils.mesh import MeshAdjacencyData  # noqa: E402,F401
 from newton.solvers import SolverVBD  # noqa: E402
 
@@ -84,6 +92,11 @@ from newton.solvers import SolverVBD  # noqa: E402
 def warp_runtime_started() -> bool:
     """Whether wp.init() has already run in this process (Warp has no public query for it)."""
     return getattr(wp._src.context, "runtime", None) is not None
+
+
+def soft_contact_filter_unused(contacts) -> bool:
+    """Whether VBD's soft-contact filter passes every record of `contacts` (no mesh features: analytic shapes)."""
+    return contacts._soft_contact_mesh_data is None and contacts._soft_contact_mesh_features is None
 
 
 def size_body_contact_state(solver: SolverVBD, capacity: int) -> None:
@@ -142,8 +155,16 @@ class VBDWithGuessHook(SolverVBD):
     # every particle after every colour
     colour_truncation = None
 
+    # an object whose iterate(solver, state_in, state_out, contacts, dt) runs a whole particle iteration in place of
+    # Newton's colour loop (sim.fused_sweep.FusedSweep: the body contacts and the truncation in the sweep); None:
+    # Newton's
+    fused_sweep = None
+
     def _solve_particle_iteration(self, state_in, state_out, contacts, dt):
-        if self.plain_elasticity_kernel is None:
+        if self.fused_sweep is not None:
+            self.fused_sweep.iterate(self, state_in, state_out, contacts, dt)
+            wp.copy(state_out.particle_q, state_in.particle_q)  # as Newton's iteration ends
+        elif self.plain_elasticity_kernel is None:
             super()._solve_particle_iteration(state_in, state_out, contacts, dt)
         else:  # the launch reads the module globals when it runs (a captured graph keeps what it launched)
             newton_kernel, newton_wp = _solver_vbd_module.solve_elasticity, _solver_vbd_module.wp

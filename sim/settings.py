@@ -96,7 +96,9 @@ class TimeStepping:
     # Newton's deterministic mode (warp.DeterministicMode.RUN_TO_RUN): body-contact forces gathered per particle
     # instead of added by atomics per contact record, so the per-colour launch visits its own particles' contacts
     # rather than every record. Fixed when the solver is built. The CPU is deterministic either way; on a GPU its
-    # run-to-run effect and its speed are measured by scripts/gpu_job.sh (kernel stage, run `det`)
+    # run-to-run effect and its speed are measured by scripts/gpu_job.sh (kernel stage, run `det`). With the fused
+    # sweep (the default) Newton's gather does not run: that sweep sums a particle's contacts in one order itself
+    # (two GPU runs of 256 poses 0.00 mm apart, session 62), and this mode changes only the other kernels' atomics
     deterministic: bool = False
     # each colour's elasticity threads ordered by vertex, then world, while every world holds a pose
     # (sim.scene.ColourOrder): a warp runs ~1.6 vertices of 32 worlds instead of 32 vertices of one world, the same
@@ -117,6 +119,19 @@ class TimeStepping:
     # interleaved order, made a frame 1.05x slower (163.7 against 155.9 ms); the form over ids sorted by particle
     # is still to be timed (scripts/gpu_job.sh, frame row colour_trunc)
     colour_truncation: bool = False
+    # one launch a colour (sim.fused_sweep): each particle's body contacts evaluated inside the world-minor sweep,
+    # which also writes the truncated position, in place of Newton's scatter over every contact record and its
+    # truncation over every particle (the iteration's first colour keeps that one). The same results to the bit on
+    # the CPU; on a GPU a particle's contacts are summed in one fixed order, and two runs end 0.00 mm apart. Takes
+    # effect with the world-minor sweep and the capsule contact kernel (`fused_sweep_active`). H100, session 62:
+    # 173.8 against 197.3 ms a frame at 256 worlds; the 5000 + 96 production set in 220.2 against 243.3 s
+    fused_sweep: bool = True
+    # the fused sweep's bending terms take the dihedral angle's derivative for the one vertex they move
+    # (sim.lean_bending), not for all four vertices of the edge as Newton's function does before keeping one: the same
+    # results to the bit, about 60 % fewer flops a bending term. Takes effect with the fused sweep. This CPU box, the
+    # full shirt over 2 worlds (scripts/probes/fused_sweep_probe.py): 2741 against 3855 ms a frame (1.41x). The GPU
+    # rate is still to time (scripts/gpu_job.sh, frame row lean; the probe)
+    lean_bending: bool = True
     # launch each frame before the last one's verdicts are read (run_stream's `_run_ahead`): the GPU goes on with
     # the next frame while the host judges, harvests and refills. Decisions then act one frame later: a finished
     # world runs one more frame (its result is the state after it), a refilled one starts a frame later. auto: on
@@ -133,6 +148,10 @@ class TimeStepping:
     def world_minor_active(self) -> bool:
         """Whether the settle sweeps on the world-minor mirror (world_minor_sweep where its kernel applies)."""
         return self.world_minor_sweep and self.shared_topology and not self.tile_solve
+
+    def fused_sweep_active(self, capsule_contacts: bool) -> bool:
+        """Whether the settle runs the fused sweep (fused_sweep where it applies: the world-minor sweep, capsules)."""
+        return self.fused_sweep and self.world_minor_active and capsule_contacts and not self.self_contact
 
     @property
     def dt(self) -> float:

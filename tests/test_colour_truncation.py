@@ -27,7 +27,7 @@ def test_the_colour_truncation_settles_to_newtons_bits(character, tiny, world_mi
     for on in (False, True):
         s = BatchSettler(tiny.vertices, tiny.faces, character, 6, ClothMaterial(), ContactSettings(),
                          SettleSettings(**BUSY, interleave_worlds=True, world_minor_sweep=world_minor,
-                                        colour_truncation=on), "cpu")
+                                        colour_truncation=on, fused_sweep=False), "cpu")  # Newton's loop
         assert s.settings.chebyshev_rho > 0  # the blend is what makes an iteration's first colour special
         ends[on], keys[on] = _run_spied(s, tiny.rest, poses, 6, monkeypatch)
     assert _solver_vbd_module.wp is wp

@@ -20,7 +20,8 @@ def test_the_deterministic_mode_gathers_the_contact_forces_and_ends_where_the_de
     launch record), the settle's modules are in Warp's deterministic mode while it runs (and back after a default
     settler is built), and the positions end on the default's to the bit (the CPU sums each particle's contacts
     in the same order either way). Fails if the setting never reaches the solver or the modules, or if the gather
-    drops or doubles a contact."""
+    drops or doubles a contact. (Newton's colour loop: the fused sweep, which sums a particle's contacts in one
+    order itself, is off.)"""
     import warp as wp
 
     import sim.kernels
@@ -31,8 +32,8 @@ def test_the_deterministic_mode_gathers_the_contact_forces_and_ends_where_the_de
     ends, launched, modes = {}, {}, {}
     for det, capsule in ((False, False), (True, False), (True, True)):
         settler = BatchSettler(tiny.vertices, tiny.faces, character, 3, ClothMaterial(),
-                               ContactSettings(capsule_kernel=capsule), SettleSettings(deterministic=det, **BUSY),
-                               "cpu")
+                               ContactSettings(capsule_kernel=capsule),
+                               SettleSettings(deterministic=det, fused_sweep=False, **BUSY), "cpu")
         keys = launched_kernels(monkeypatch, lambda s=settler: run_frames(s, tiny.rest, _three_poses(character), 6))
         assert settler.check_contact_capacity() > 50  # the cloth is on the body: the contacts matter
         ends[det, capsule], launched[det, capsule] = settler.state_in.particle_q.numpy(), keys
