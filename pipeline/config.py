@@ -214,7 +214,9 @@ class Config:
 MOVED = {"train.seed": "train.random_state", "settle.solver": "run.solver", "settle.batch_size": "run.batch_size", "settle.continuous": "run.continuous"}
 # keys that were removed, and why: an error in a user's config, dropped from a config recorded in an older cache
 RETIRED = {"contact.gather_forces": "removed in session 60: gathering the body-contact forces per particle made the "
-                                    "frame 1.14x slower on an H100 (docs/benchmarks/levers_2026-12-24.md)"}
+                                    "frame 1.14x slower on an H100 (docs/benchmarks/levers_2026-12-24.md)",
+           "settle.colour_truncation": "removed in session 62: the fused sweep (settle.fused_sweep) truncates each "
+                                       "colour's particles in its own launch (docs/benchmarks/levers_2026-12-24.md)"}
 
 SECTIONS = {f.name: f.type for f in dataclasses.fields(Config) if f.name != "source"}
 

@@ -73,11 +73,9 @@ if want frame; then  # issue 39: what fills today's frame (2026-12-24: about 490
 # per collide each way and whether they find the same contacts)
 # FRAME_RUNS: the profiles to take (capsule_false, capsule_true = Newton's collide and the capsule kernel;
 # world_minor = the interleaved order and the world-minor sweep in Newton's colour loop, session 55's defaults;
-# old_order = without them and without settle.colour_truncation; no_colour_trunc = Newton's truncation over every particle after every
-# colour, the default since session 56; colour_trunc = the truncation over each colour's particles, sorted by
-# particle (session 56: in the sweep's interleaved order it made the frame 1.05x slower; session 60, H100: the
-# sorted form 196.6 against 197.4 ms, a wash); fused = settle.fused_sweep, the body contacts and the truncation in
-# the sweep, Newton's bending term; lean = with settle.lean_bending, the bending angle's derivative for its own
+# old_order = without them (settle.colour_truncation, timed by the rows colour_trunc and no_colour_trunc, was a wash
+# on an H100 in session 60 and is removed since session 62: the fused sweep truncates in its own launch);
+# fused = settle.fused_sweep, the body contacts and the truncation in the sweep, Newton's bending term; lean = with settle.lean_bending, the bending angle's derivative for its own
 # vertex only: the defaults since session 62);
 # FRAME_PROBE=0 skips the contacts probe
 echo "frame start $(date -u +%T)" >> "$RES/stages.txt"
@@ -89,9 +87,7 @@ fi
 frame_sets() { case $1 in capsule_false) echo "contact.capsule_kernel=false";;
   capsule_true) echo "contact.capsule_kernel=true";;
   world_minor) echo "settle.interleave_worlds=true settle.world_minor_sweep=true settle.fused_sweep=false";;
-  old_order) echo "settle.interleave_worlds=false settle.world_minor_sweep=false settle.colour_truncation=false";;
-  no_colour_trunc) echo "settle.colour_truncation=false settle.fused_sweep=false";;
-  colour_trunc) echo "settle.colour_truncation=true settle.fused_sweep=false";;
+  old_order) echo "settle.interleave_worlds=false settle.world_minor_sweep=false";;
   fused) echo "settle.fused_sweep=true settle.lean_bending=false";;
   lean) echo "settle.fused_sweep=true settle.lean_bending=true";; esac; }
 for t in ${FRAME_RUNS:-capsule_false capsule_true}; do
@@ -121,7 +117,7 @@ fi
 # (since session 55 the defaults interleave the worlds and sweep on the world-minor mirror: the rows that time
 # another kernel or order turn them off; world_minor = session 55's defaults, Newton's colour loop); fused / fused2
 # = settle.fused_sweep twice (the defaults since session 62; 0 apart if the GPU's settle repeats)
-old_order="settle.interleave_worlds=false settle.world_minor_sweep=false settle.colour_truncation=false"
+old_order="settle.interleave_worlds=false settle.world_minor_sweep=false"
 kernel_sets() { case $1 in tiled) echo "settle.tile_solve=true settle.shared_topology=false $old_order";;
   shared_tiled) echo "settle.tile_solve=true settle.shared_topology=true $old_order";;
   plain) echo "settle.tile_solve=false settle.shared_topology=false $old_order";;
@@ -176,7 +172,7 @@ if want gap; then  # issue 39: the host's share of a frame (session 55, H200: 32
 # since session 57, 512 worlds and settle.frames_ahead on), blas1 (OPENBLAS/OMP/MKL threads = 1), switch (Python's
 # GIL switch interval 0.1 ms instead of 5: a thread that holds the GIL gives it up sooner), plain (the plain frame
 # loop, settle.frames_ahead = off), old256 (session 56's defaults: 256 worlds, the plain loop), ahead256 (frames
-# ahead through 256 worlds), all_new (with the colour truncation over sorted ids); gap_apart_<row>.log: how far
+# ahead through 256 worlds); gap_apart_<row>.log: how far
 # its poses are from the default row's
 echo "gap start $(date -u +%T)" >> "$RES/stages.txt"
 python3 -c "import numpy; numpy.show_config()" > "$RES/gap_numpy.txt" 2>&1
@@ -195,7 +191,6 @@ echo "gap warm-up rc $? $(date -u +%T)" >> "$RES/stages.txt"
 for t in ${GAP_RUNS:-default blas1 switch}; do
   envs=(); [[ $t == blas1 ]] && envs=(OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1)
   sets=(); [[ $t == plain || $t == old256 ]] && sets=(--set settle.frames_ahead=off)
-  [[ $t == all_new ]] && sets=(--set settle.colour_truncation=true)
   batch=${BATCH:-512}; [[ $t == old256 || $t == ahead256 ]] && batch=256
   run=(-m pipeline)
   [[ $t == switch ]] && run=(-c "import runpy, sys; sys.setswitchinterval(1e-4); sys.argv[0] = 'pipeline'; \

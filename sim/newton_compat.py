@@ -10,9 +10,8 @@ The settle needs seven things the engines do not offer publicly (Newton 1.8.0, W
   (sim.settle);
 - VBD's kernel module, SolverVBD's private tiled elasticity kernel (`_tiled_elasticity_kernel`) and the module
   global its untiled sweep launches (`solver_vbd.solve_elasticity`), to run that sweep on one shared copy of the
-  garment's topology (sim.shared_topology); with `settle.world_minor_sweep` or `settle.colour_truncation` also
-  the module's `wp`, so that the sweep's launch goes through a mirror of the positions and the truncation after
-  an iteration's first colour runs over that colour's particles (`_SweepLaunch`, VBD's `apply_truncation_ts`);
+  garment's topology (sim.shared_topology); with `settle.world_minor_sweep` also the module's `wp`, so that the
+  sweep's launch goes through a mirror of the positions (`_SweepLaunch`);
 - VBD's per-record body-contact force (`_eval_body_particle_contact`) and the Contacts' private mesh-feature
   fields its filter reads, for the fused sweep (sim.fused_sweep), which replaces the particle iteration's colour
   loop (`_solve_particle_iteration`, calling SolverVBD's private `_penetration_free_truncation`);
@@ -107,28 +106,18 @@ def size_body_contact_state(solver: SolverVBD, capacity: int) -> None:
 
 class _SweepLaunch:
     """Warp, as solver_vbd sees it during one particle iteration with the shared plain kernel: the same module,
-    except that the launch of the installed elasticity kernel goes through the mirror (if any), and Newton's
-    `apply_truncation_ts` after the iteration's first colour goes to `truncation` (if any) with that colour's
-    particle ids. Everything else is Warp's own."""
+    except that the launch of the installed elasticity kernel goes through the mirror. Everything else is Warp's
+    own."""
 
-    def __init__(self, warp_module, kernel, mirror, truncation):
-        self._wp, self._kernel, self._mirror, self._truncation = warp_module, kernel, mirror, truncation
-        self.colours = 0  # the colours of this iteration launched so far
-        self._ids = None  # the particle ids of the colour launched last
+    def __init__(self, warp_module, kernel, mirror):
+        self._wp, self._kernel, self._mirror = warp_module, kernel, mirror
 
     def __getattr__(self, name):
         return getattr(self._wp, name)
 
     def launch(self, kernel, *args, **kw):
         if kernel is self._kernel:
-            self.colours += 1
-            inputs = kw.pop("inputs")
-            self._ids = inputs[1]
-            if self._mirror is None:
-                return self._wp.launch(kernel, *args, inputs=inputs, **kw)
-            return self._mirror.launch(self._wp.launch, kernel, inputs, colour=self.colours, **kw)
-        if kernel is vbd_kernels.apply_truncation_ts and self._truncation is not None and self.colours > 1:
-            return self._truncation(self._wp.launch, self._ids, kw["inputs"], kw["outputs"], kw["device"])
+            return self._mirror.launch(self._wp.launch, kernel, kw.pop("inputs"), **kw)
         return self._wp.launch(kernel, *args, **kw)
 
 
@@ -147,13 +136,9 @@ class VBDWithGuessHook(SolverVBD):
 
     # a kernel with `solve_elasticity`'s signature that the untiled sweep launches instead of Newton's (None: Newton's)
     plain_elasticity_kernel = None
-    # an object whose launch(launch, kernel, inputs, colour=, **kw) runs that kernel in place of the sweep's launch
+    # an object whose launch(launch, kernel, inputs, **kw) runs that kernel in place of the sweep's launch
     # (the world-minor mirror of sim.shared_topology: it swaps the position arrays); None: launched as Newton calls it
     elasticity_mirror = None
-    # truncation(launch, ids, inputs, outputs, device): Newton's apply_truncation_ts over the particles `ids` only,
-    # run in its place after an iteration's first colour (sim.shared_topology.ColourTruncation); None: Newton's, over
-    # every particle after every colour
-    colour_truncation = None
 
     # an object whose iterate(solver, state_in, state_out, contacts, dt) runs a whole particle iteration in place of
     # Newton's colour loop (sim.fused_sweep.FusedSweep: the body contacts and the truncation in the sweep); None:
@@ -169,9 +154,8 @@ class VBDWithGuessHook(SolverVBD):
         else:  # the launch reads the module globals when it runs (a captured graph keeps what it launched)
             newton_kernel, newton_wp = _solver_vbd_module.solve_elasticity, _solver_vbd_module.wp
             _solver_vbd_module.solve_elasticity = self.plain_elasticity_kernel
-            if self.elasticity_mirror is not None or self.colour_truncation is not None:
-                _solver_vbd_module.wp = _SweepLaunch(newton_wp, self.plain_elasticity_kernel, self.elasticity_mirror,
-                                                     self.colour_truncation)
+            if self.elasticity_mirror is not None:
+                _solver_vbd_module.wp = _SweepLaunch(newton_wp, self.plain_elasticity_kernel, self.elasticity_mirror)
             try:
                 super()._solve_particle_iteration(state_in, state_out, contacts, dt)
             finally:

@@ -112,19 +112,13 @@ class TimeStepping:
     # 309.0 s of wall time, 4990 against 4989 poses ok, 2.1 mm apart (under the repeat noise)
     world_minor_sweep: bool = True
 
-    # Newton's truncation (pos = start + displacement, after every colour, over every particle) over the colour's
-    # particles only after an iteration's first colour (sim.shared_topology.ColourTruncation), and the world-minor
-    # mirror refreshed for only those: the same results to the bit, where it applies (the shared plain kernel, no
-    # self-contact). Off: on an H200 at 256 worlds (session 56) its first form, over the colour in the sweep's
-    # interleaved order, made a frame 1.05x slower (163.7 against 155.9 ms); the form over ids sorted by particle
-    # is still to be timed (scripts/gpu_job.sh, frame row colour_trunc)
-    colour_truncation: bool = False
     # one launch a colour (sim.fused_sweep): each particle's body contacts evaluated inside the world-minor sweep,
     # which also writes the truncated position, in place of Newton's scatter over every contact record and its
     # truncation over every particle (the iteration's first colour keeps that one). The same results to the bit on
     # the CPU; on a GPU a particle's contacts are summed in one fixed order, and two runs end 0.00 mm apart. Takes
-    # effect with the world-minor sweep and the capsule contact kernel (`fused_sweep_active`). H100, session 62:
-    # 173.8 against 197.3 ms a frame at 256 worlds; the 5000 + 96 production set in 220.2 against 243.3 s
+    # effect with the world-minor sweep (`fused_sweep_active`) and the capsule contact kernel (else a warning).
+    # H100, session 62: 173.8 against 197.3 ms a frame at 256 worlds; the 5000 + 96 production set in 220.2
+    # against 243.3 s
     fused_sweep: bool = True
     # the fused sweep's bending terms take the dihedral angle's derivative for the one vertex they move
     # (sim.lean_bending), not for all four vertices of the edge as Newton's function does before keeping one: the same
@@ -149,9 +143,11 @@ class TimeStepping:
         """Whether the settle sweeps on the world-minor mirror (world_minor_sweep where its kernel applies)."""
         return self.world_minor_sweep and self.shared_topology and not self.tile_solve
 
-    def fused_sweep_active(self, capsule_contacts: bool) -> bool:
-        """Whether the settle runs the fused sweep (fused_sweep where it applies: the world-minor sweep, capsules)."""
-        return self.fused_sweep and self.world_minor_active and capsule_contacts and not self.self_contact
+    @property
+    def fused_sweep_active(self) -> bool:
+        """Whether the settle can run the fused sweep (fused_sweep with the world-minor sweep and no self-contact;
+        it also needs the capsule contact kernel's per-particle lists: sim.fused_sweep.unsupported)."""
+        return self.fused_sweep and self.world_minor_active and not self.self_contact
 
     @property
     def dt(self) -> float:

@@ -137,7 +137,7 @@ class BatchSettler:
                 log.warning("contact.capsule_kernel is on but %s: Newton's contact generation runs instead", why)
             else:
                 self.collider = capsule_contacts.CapsuleContacts(model, self.pipeline,
-                                                                 particle_lists=settings.fused_sweep_active(True))
+                                                                 particle_lists=settings.fused_sweep_active)
         self.contact_peak = wp.zeros(1, dtype=wp.int32, device=device)
         kw = {}
         if settings.self_contact:
@@ -156,16 +156,16 @@ class BatchSettler:
         if settings.shared_topology:
             from .shared_topology import install
 
-            install(self.solver, self.scene.particles_per_world, world_minor=settings.world_minor_active,
-                    colour_truncation=settings.colour_truncation)
-        if settings.fused_sweep and not settings.fused_sweep_active(self.collider is not self.pipeline):
-            log.warning("settle.fused_sweep is on but needs the world-minor sweep and the capsule contact kernel: "
-                        "Newton's colour loop runs instead")
-        elif settings.fused_sweep:
-            from .fused_sweep import FusedSweep
+            install(self.solver, self.scene.particles_per_world, world_minor=settings.world_minor_active)
+        if settings.fused_sweep_active:
+            from .fused_sweep import FusedSweep, unsupported
 
-            self.solver.fused_sweep = FusedSweep(self.solver, self.collider, self.contacts,
-                                                 self.scene.particles_per_world, settings.lean_bending)
+            why = unsupported(self.solver, self.collider, self.contacts)
+            if why:
+                log.warning("settle.fused_sweep is on but %s: Newton's colour loop runs instead", why)
+            else:
+                self.solver.fused_sweep = FusedSweep(self.solver, self.collider, self.contacts,
+                                                     self.scene.particles_per_world, settings.lean_bending)
         if capacity is not None and self.solver.body_particle_contact_penalty_k.shape[0] > capacity:
             size_body_contact_state(self.solver, capacity)  # its launches follow the capacity
         self.meter = ResidualMeter(model, self.solver, self.contacts, contact.stiffness, contact.friction, device)
@@ -220,7 +220,7 @@ class BatchSettler:
     def configure(self, settings: SettleSettings) -> None:
         """Change step, iteration and convergence settings without rebuilding the model (not self-contact)."""
         fixed = ("self_contact", "tile_solve", "shared_topology", "deterministic", "origin", "interleave_worlds",
-                 "world_minor_sweep", "colour_truncation", "fused_sweep", "lean_bending")
+                 "world_minor_sweep", "fused_sweep", "lean_bending")
         if any(getattr(settings, k) != getattr(self.settings, k) for k in fixed):
             raise ValueError("self-contact, tile solve, shared topology, deterministic mode, the colour order, the "
                              "sweep's mirror, its fusion and the origin are fixed when the solver is built; make a "

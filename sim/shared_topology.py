@@ -197,21 +197,17 @@ class WorldMinorMirror:
 
     Newton keeps each world's particles together (world-major), so the lanes of an interleaved warp (one vertex, many
     worlds) read one line each. The mirror stores the worlds of a vertex side by side and is refreshed from
-    Newton's arrays right before every colour's launch (the iterate; the step's start positions once a step).
-    With `partial` (the truncation runs over each colour's particles: ColourTruncation) a colour after an
-    iteration's second copies only the previous colour's particles, the only ones that moved since the last
-    refresh; the first two copy everything (the iteration's Chebyshev blend, then the first colour's truncation
-    over every particle, move them all). The solver's own arrays stay as they are."""
+    Newton's arrays right before every colour's launch (the iterate; the step's start positions once a step), or,
+    by the fused sweep (sim.fused_sweep), for the particles that moved since. The solver's own arrays stay as they
+    are."""
 
-    def __init__(self, particle_count: int, nv: int, device, partial: bool = False):
+    def __init__(self, particle_count: int, nv: int, device):
         self.nv, self.worlds = int(nv), int(particle_count) // int(nv)
-        self.partial = partial
         self.prev = wp.zeros(particle_count, dtype=wp.vec3, device=device)
         self.pos = wp.zeros(particle_count, dtype=wp.vec3, device=device)
         self.prev_view, self.pos_view = (wp.array(ptr=a.ptr, dtype=wp.vec3, shape=(self.worlds, self.nv),
                                                   strides=(VEC3_BYTES, self.worlds * VEC3_BYTES), device=device)
                                          for a in (self.prev, self.pos))
-        self._last_ids = None  # the particle ids of the colour launched last
 
     prev_stale = True  # the step's start positions changed (a new step): the next launch copies them too
 
@@ -227,54 +223,12 @@ class WorldMinorMirror:
                 wp.launch(_to_world_minor_ids, dim=ids.shape[0], inputs=[src, ids, self.nv, self.worlds, dst],
                           device=dst.device)
 
-    def launch(self, launch, kernel, inputs: list, colour: int = 1, **kw) -> None:
+    def launch(self, launch, kernel, inputs: list, **kw) -> None:
         """Launch `kernel` (make_world_minor_kernel's) with SolverVBD's elasticity inputs, the positions mirrored:
-        the iterate before every colour (`colour`: its place in the iteration, from 1), the step's start positions
-        once a step (the solver marks a new step)."""
-        moved = self._last_ids if self.partial and colour > 2 else None  # a step's first launch is colour 1
-        self.refresh(inputs[2] if self.prev_stale else None, inputs[3], moved)
+        the iterate before every colour, the step's start positions once a step (the solver marks a new step)."""
+        self.refresh(inputs[2] if self.prev_stale else None, inputs[3])
         self.prev_stale = False
-        self._last_ids = inputs[1]
         launch(kernel=kernel, inputs=[*inputs[:2], self.prev_view, self.pos_view, *inputs[4:]], **kw)
-
-
-@wp.kernel(enable_backward=False)
-def _truncate_colour(ids: wp.array[wp.int32], pos: wp.array[wp.vec3], displacement_in: wp.array[wp.vec3],
-                     truncation_ts: wp.array[float], max_displacement: float, displacement_out: wp.array[wp.vec3],
-                     pos_out: wp.array[wp.vec3]):
-    """Newton's apply_truncation_ts (VBD, Newton 1.8) for the particles of `ids`: the same operations in order."""
-    i = ids[wp.tid()]
-    t = truncation_ts[i]
-    particle_displacement = displacement_in[i] * t
-    len_displacement = wp.length(particle_displacement)
-    if len_displacement > max_displacement:
-        particle_displacement = particle_displacement * max_displacement / len_displacement
-    displacement_out[i] = particle_displacement
-    pos_out[i] = pos[i] + particle_displacement
-
-
-class ColourTruncation:
-    """VBD's truncation over one colour's particles (SolverVBD.colour_truncation).
-
-    Newton applies `pos = start + displacement x t` to every particle after every colour. Without self-contact
-    and rigid DAT, t is 1 and nothing bounds the step, and a particle outside the colour has the displacement it had
-    at the last truncation, so recomputing it gives the same bits: only the colour's particles can move. The
-    iteration's first colour keeps Newton's launch over all of them, which carries the Chebyshev blend's positions
-    into the same form. After it this launch takes 1 / colours of the particles.
-
-    It runs over the colour's ids sorted by particle (world-major), not in the launch order of the sweep: in the
-    interleaved order (settle.interleave_worlds) consecutive threads are a world apart, one vertex array's row
-    (77 kB) from each other, and the truncation over the colours in that order cost 8 % of a frame on an H200 at
-    256 worlds against 5 % for Newton's over every particle after every colour (session 56). Each thread writes
-    only its own particle, so the order does not change the bits."""
-
-    def __init__(self, groups: list):
-        # keyed by the colour array's address: ColourOrder rewrites the arrays in place, the set stays the same
-        self.sorted = {g.ptr: wp.array(np.sort(g.numpy()), dtype=wp.int32, device=g.device) for g in groups}
-
-    def __call__(self, launch, ids: wp.array, inputs: list, outputs: list, device) -> None:
-        ids = self.sorted.get(ids.ptr, ids)
-        launch(_truncate_colour, dim=ids.shape[0], inputs=[ids, *inputs, *outputs], device=device)
 
 
 def sweep_inputs(solver, particle_q) -> list:
@@ -305,12 +259,10 @@ def check_shared_layout(model, adjacency, nv: int) -> None:
         raise RuntimeError("shared topology: world 1's triangles are not world 0's, shifted")
 
 
-def install(solver, nv: int, world_minor: bool = False, colour_truncation: bool = False) -> str:
+def install(solver, nv: int, world_minor: bool = False) -> str:
     """Swap SolverVBD's elasticity sweep for the shared-topology one of the same kind (same arguments, same launch):
     the tiled kernel where the solver tiles (CUDA), else the plain one (a VBDWithGuessHook launches it); or, with
-    `world_minor`, the plain one reading a WorldMinorMirror. With the plain one, `colour_truncation` runs the
-    truncation after an iteration's first colour over that colour's particles (ColourTruncation) where it gives
-    Newton's bits. Returns which ("tiled", "plain" or "world-minor")."""
+    `world_minor`, the plain one reading a WorldMinorMirror. Returns which ("tiled", "plain" or "world-minor")."""
     check_shared_layout(solver.model, solver.particle_adjacency, nv)
     # compiled as SolverVBD compiled Newton's kernels (it sets VBD's module options when it is built)
     options = {"fast_math": wp.get_module_options(vbd)["fast_math"]}
@@ -328,11 +280,7 @@ def install(solver, nv: int, world_minor: bool = False, colour_truncation: bool 
     kernel = make_world_minor_kernel(nv) if world_minor else make_plain_kernel(nv)
     wp.set_module_options(options, module=kernel.module)
     solver.plain_elasticity_kernel = kernel
-    # the truncation over each colour's particles holds only where Newton's truncation factor is 1 everywhere
-    restrict = colour_truncation and not solver.particle_enable_self_contact and not solver.rigid_soft_enable_dat
-    solver.colour_truncation = ColourTruncation(solver.model.particle_color_groups) if restrict else None
     if world_minor:
-        solver.elasticity_mirror = WorldMinorMirror(solver.model.particle_count, nv, solver.model.device,
-                                                    partial=restrict)
+        solver.elasticity_mirror = WorldMinorMirror(solver.model.particle_count, nv, solver.model.device)
         return "world-minor"
     return "plain"

@@ -26,6 +26,7 @@ def test_overrides_apply_and_are_typed():
     (["run.solver='magic'"], "unknown solver 'magic'"),
     (["settle.batch_size=8"], "settle.batch_size is now run.batch_size"),
     (["contact.gather_forces=true"], "contact.gather_forces was removed in session 60"),  # a retired key says why
+    (["settle.colour_truncation=false"], "settle.colour_truncation was removed in session 62"),
     (["settle.iterations=1.5"], "expected an integer"),
     (["settle.fps"], "expected section.key=value"),
     (["settle.fine_substeps=5"], "they need settle.coarse_edge_cm > 0"),  # it would be ignored
@@ -198,7 +199,8 @@ def test_recorded_config_of_an_older_cache_is_migrated():
     old = Config().to_dict()
     old["run"].pop("batch_size")
     old["settle"]["batch_size"] = 64  # where an older cache recorded it
-    old["contact"]["gather_forces"] = False  # a key since removed: the cache still reads (and resumes)
+    old["contact"]["gather_forces"] = False  # keys since removed: the cache still reads (and resumes)
+    old["settle"]["colour_truncation"] = False
     cfg = recorded_config(__import__("json").dumps(old), "old.h5")
     assert cfg.run.batch_size == 64 and cfg.poses.joints == Config().poses.joints
     with pytest.raises(UserError, match="old.h5: the recorded config is not JSON"):

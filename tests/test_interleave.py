@@ -90,7 +90,6 @@ def test_the_world_minor_sweep_reads_its_mirror_and_settles_to_the_same_bits(cha
     ends, keys = {}, {}
     for minor in (False, True):
         s = _settler(character, tiny, SettleSettings(**BUSY, interleave_worlds=True, world_minor_sweep=minor,
-                                                         colour_truncation=False,  # every refresh a full copy
                                                          fused_sweep=False))  # Newton's colour loop
         ends[minor], keys[minor] = _run_spied(s, tiny.rest, poses, 6, monkeypatch)
     minor_key = make_world_minor_kernel(1).key
