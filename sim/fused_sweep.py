@@ -17,7 +17,8 @@ Newton's CPU sums a particle's records in record order from zero, which is this 
 bits as the default's (tests/test_fused_sweep.py). On a GPU Newton's atomics sum a particle's contacts in a
 different order from run to run; here the order is the capsules', so the body contacts no longer add run-to-run
 noise. The sweep cannot write the positions it reads: VBD colours the mesh without its bending edges, so two
-vertices of a colour can share a bending stencil (Newton's own sweep only reads positions)."""
+vertices of a colour can share a bending stencil (on the shirt, 6683 of its 19 034 bending edges have both opposite
+vertices in one colour; Newton's own sweep only reads positions)."""
 
 from __future__ import annotations
 
