@@ -117,7 +117,7 @@ class FusedSweep:
         why = unsupported(solver, collider, contacts)
         if why:
             raise ValueError(f"settle.fused_sweep: {why}")
-        self.collider, self.contacts = collider, contacts
+        self.collider = collider
         self.kernel = make_fused_kernel(nv, collider.slots, lean_bending)
         wp.set_module_options({"fast_math": wp.get_module_options(vbd)["fast_math"]}, module=self.kernel.module)
 
