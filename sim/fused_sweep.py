@@ -129,24 +129,21 @@ class FusedSweep:
         else:
             body_q, body_qd = state_in.body_q, state_in.body_qd
             body_q_prev = solver.body_q_prev if m.body_count > 0 else None
+        # every input but the colour's ids, the same for each colour of the iteration
+        rest = [mirror.prev_view, mirror.pos_view, m.particle_mass, solver.inertia, m.particle_flags, m.tri_indices,
+                m.tri_poses, m.tri_materials, m.tri_areas, m.edge_indices, m.edge_rest_angle, m.edge_rest_length,
+                m.edge_bending_properties, m.tet_indices, m.tet_poses, m.tet_materials, solver.particle_adjacency,
+                self.collider.particle_contact_n, self.collider.particle_contact_ids, solver.friction_epsilon,
+                solver.rigid_soft_contact_use_log_barrier, m.particle_radius, solver.body_particle_contact_penalty_k,
+                solver.body_particle_contact_material_kd, solver.body_particle_contact_material_mu, m.shape_body,
+                body_q, body_q_prev, body_qd, m.body_com, c.soft_contact_shape, c.soft_contact_body_pos,
+                c.soft_contact_body_vel, c.soft_contact_normal, m.shape_margin, solver.pos_prev_collision_detection]
+        outputs = [solver.particle_displacements, state_in.particle_q]
         groups = m.particle_color_groups
         for colour, ids in enumerate(groups):
             # the iterate: every particle for the first two colours (the blend, then the first truncation, moved
-            # them all), else the last colour's; the step's start positions once a step
-            moved = groups[colour - 1] if colour >= 2 else None
-            mirror.refresh(solver.particle_q_prev if mirror.prev_stale else None, state_in.particle_q, moved)
-            mirror.prev_stale = False
-            wp.launch(self.kernel, dim=int(ids.shape[0]), device=m.device,
-                      inputs=[dt, ids, mirror.prev_view, mirror.pos_view, m.particle_mass, solver.inertia,
-                              m.particle_flags, m.tri_indices, m.tri_poses, m.tri_materials, m.tri_areas,
-                              m.edge_indices, m.edge_rest_angle, m.edge_rest_length, m.edge_bending_properties,
-                              m.tet_indices, m.tet_poses, m.tet_materials, solver.particle_adjacency,
-                              self.collider.particle_contact_n, self.collider.particle_contact_ids,
-                              solver.friction_epsilon, solver.rigid_soft_contact_use_log_barrier, m.particle_radius,
-                              solver.body_particle_contact_penalty_k, solver.body_particle_contact_material_kd,
-                              solver.body_particle_contact_material_mu, m.shape_body, body_q, body_q_prev, body_qd,
-                              m.body_com, c.soft_contact_shape, c.soft_contact_body_pos, c.soft_contact_body_vel,
-                              c.soft_contact_normal, m.shape_margin, solver.pos_prev_collision_detection],
-                      outputs=[solver.particle_displacements, state_in.particle_q])
+            # them all), else the last colour's
+            mirror.sync(solver.particle_q_prev, state_in.particle_q, groups[colour - 1] if colour >= 2 else None)
+            wp.launch(self.kernel, dim=int(ids.shape[0]), device=m.device, inputs=[dt, ids, *rest], outputs=outputs)
             if colour == 0:
                 solver._penetration_free_truncation(state_in, contacts)

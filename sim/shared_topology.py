@@ -223,11 +223,16 @@ class WorldMinorMirror:
                 wp.launch(_to_world_minor_ids, dim=ids.shape[0], inputs=[src, ids, self.nv, self.worlds, dst],
                           device=dst.device)
 
-    def launch(self, launch, kernel, inputs: list, **kw) -> None:
-        """Launch `kernel` (make_world_minor_kernel's) with SolverVBD's elasticity inputs, the positions mirrored:
-        the iterate before every colour, the step's start positions once a step (the solver marks a new step)."""
-        self.refresh(inputs[2] if self.prev_stale else None, inputs[3])
+    def sync(self, prev: wp.array, pos: wp.array, ids: wp.array | None = None) -> None:
+        """Before a sweep's launch: the iterate `pos` (every particle, or those of `ids`), and the step's start
+        positions `prev` once a step (the solver marks a new step)."""
+        self.refresh(prev if self.prev_stale else None, pos, ids)
         self.prev_stale = False
+
+    def launch(self, launch, kernel, inputs: list, **kw) -> None:
+        """Launch `kernel` (make_world_minor_kernel's) with SolverVBD's elasticity inputs, the positions mirrored
+        (sync: the iterate before every colour, the step's start positions once a step)."""
+        self.sync(inputs[2], inputs[3])
         launch(kernel=kernel, inputs=[*inputs[:2], self.prev_view, self.pos_view, *inputs[4:]], **kw)
 
 
