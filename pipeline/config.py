@@ -407,6 +407,14 @@ def validate(cfg: Config) -> None:
          "settle.fine_substeps / fine_iterations set coarse-to-fine's fine stage: they need settle.coarse_edge_cm > 0"),
         (0.0 < cfg.settle.equilibrium_percentile <= 100.0, "settle.equilibrium_percentile must be in (0, 100]"),
         (0.0 <= cfg.settle.chebyshev_rho < 1.0, "settle.chebyshev_rho must be in [0, 1) (0: off)"),
+        (32 <= cfg.settle.sweep_block_dim <= 1024 and cfg.settle.sweep_block_dim % 32 == 0,
+         "settle.sweep_block_dim must be a multiple of 32 from 32 to 1024"),
+        (cfg.settle.sweep_max_registers == 0 or 24 <= cfg.settle.sweep_max_registers <= 255,
+         "settle.sweep_max_registers must be 0 (the compiler's choice) or from 24 to 255"),
+        (0 <= cfg.settle.sweep_min_blocks <= 32, "settle.sweep_min_blocks must be from 0 (no launch bounds) to 32"),
+        (not (cfg.settle.sweep_max_registers and cfg.settle.sweep_min_blocks),
+         "settle.sweep_max_registers and settle.sweep_min_blocks do not combine (CUDA's register cap and launch "
+         "bounds): set one of them"),
         (not (cfg.settle.skin_carry and cfg.settle.coarse_edge_cm > 0),
          ("settle.skin_carry needs the garment's skin weights, which coarse-to-fine's coarse mesh does not have: "
           "set settle.coarse_edge_cm = 0 or skin_carry = false")),

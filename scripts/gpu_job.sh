@@ -26,7 +26,7 @@ if [[ $PWD != "$JOB_DIR" ]]; then
 fi
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity,
-# contact, frame, kernel, gap, ahead, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, tile, warm, production_last
+# contact, frame, launch, kernel, gap, ahead, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, tile, warm, production_last
 want() { [[ ",$STAGES," == *",$1,"* ]]; }
 mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -76,7 +76,8 @@ if want frame; then  # issue 39: what fills today's frame (2026-12-24: about 490
 # old_order = without them (settle.colour_truncation, timed by the rows colour_trunc and no_colour_trunc, was a wash
 # on an H100 in session 60 and is removed since session 62: the fused sweep truncates in its own launch);
 # fused = settle.fused_sweep, the body contacts and the truncation in the sweep, Newton's bending term; lean = with settle.lean_bending, the bending angle's derivative for its own
-# vertex only: the defaults since session 62);
+# vertex only: the defaults since session 62; lean_b256 = at 256 threads a block, session 62's launch; lean_m6s =
+# launch bounds of 6 blocks of 128 an SM, spilling to shared memory: settle.sweep_*);
 # FRAME_PROBE=0 skips the contacts probe
 echo "frame start $(date -u +%T)" >> "$RES/stages.txt"
 if [[ ${FRAME_PROBE:-1} == 1 ]]; then
@@ -89,7 +90,9 @@ frame_sets() { case $1 in capsule_false) echo "contact.capsule_kernel=false";;
   world_minor) echo "settle.interleave_worlds=true settle.world_minor_sweep=true settle.fused_sweep=false";;
   old_order) echo "settle.interleave_worlds=false settle.world_minor_sweep=false";;
   fused) echo "settle.fused_sweep=true settle.lean_bending=false";;
-  lean) echo "settle.fused_sweep=true settle.lean_bending=true";; esac; }
+  lean) echo "settle.fused_sweep=true settle.lean_bending=true";;
+  lean_b256) echo "settle.fused_sweep=true settle.lean_bending=true settle.sweep_block_dim=256";;
+  lean_m6s) echo "settle.fused_sweep=true settle.lean_bending=true settle.sweep_min_blocks=6 settle.sweep_shared_spill=true";; esac; }
 for t in ${FRAME_RUNS:-capsule_false capsule_true}; do
   over=(); for kv in $(frame_sets "$t"); do over+=(--set "$kv"); done
   python3 -m pipeline bench --stage scaling --device cuda --worlds "${FRAME_WORLDS:-256}" --budget "${FRAME_BUDGET:-120}" \
@@ -153,10 +156,26 @@ python3 -m pipeline bench --stage equilibrium --device cuda --substeps "${EQ_SUB
   > "$RES/equilibrium.log" 2>&1
 rc=$?; echo "equilibrium end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 fi
+if want launch; then  # issue 39: the fused sweep's launch shapes (threads a block, register caps: resident warps,
+# scripts/probes/kernel_registers.py) and bending terms, ms a frame side by side in one process at LAUNCH_WORLDS
+# (scripts/probes/fused_sweep_probe.py); the fastest fused variant's settings go to $RES/launch_best.txt, which
+# PROD_SET=best hands to the production run
+echo "launch start $(date -u +%T)" >> "$RES/stages.txt"
+python3 scripts/probes/kernel_registers.py > "$RES/kernel_registers.log" 2>&1
+python3 scripts/probes/fused_sweep_probe.py --device cuda --worlds "${LAUNCH_WORLDS:-512}" --after "${LAUNCH_AFTER:-20}" \
+  --frames "${LAUNCH_FRAMES:-8}" --rounds "${LAUNCH_ROUNDS:-2}" \
+  --variants "${LAUNCH_VARIANTS:-fused:b256,lean:b256,lean,lean:b256:r80,lean:b256:m3:s,lean:m6:s,lean:b256:m4:s,lean:m8:s}" \
+  --best "$RES/launch_best.txt" \
+  > "$RES/launch.log" 2>&1
+rc=$?; echo "launch end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
+fi
 production_run() {  # the default dataset for PROD_S seconds (SIGINT: the cache stays resumable)
 make_keyframes
 echo "production start $(date -u +%T)" >> "$RES/stages.txt"
-prod_over=(); for kv in ${PROD_SET:-}; do prod_over+=(--set "$kv"); done  # PROD_SET: "key=value ..." edits
+# PROD_SET: "key=value ..." edits; best: the launch stage's fastest variant (the defaults if it has none)
+[[ ${PROD_SET:-} == best ]] && PROD_SET=$(cat "$RES/launch_best.txt" 2>/dev/null)
+echo "production settings: ${PROD_SET:-the defaults}" >> "$RES/stages.txt"
+prod_over=(); for kv in ${PROD_SET:-}; do prod_over+=(--set "$kv"); done
 timeout -s INT "${PROD_S:-300}" python3 -m pipeline dataset --device cuda --knn /tmp/knn.npz --no-usd \
   ${BATCH:+--batch $BATCH} "${prod_over[@]}" --out /tmp/prod > "$RES/production.log" 2>&1
 rc=$?; echo "production end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle

@@ -27,14 +27,17 @@ import warp as wp
 from .lean_bending import accumulate_membrane_and_bending
 from .newton_compat import ParticleFlags, eval_body_particle_contact, soft_contact_filter_unused
 from .newton_compat import vbd_kernels as vbd
+from .settings import SweepLaunch
 
 
-def make_fused_kernel(nv: int, slots: int, lean_bending: bool = False):
+def make_fused_kernel(nv: int, slots: int, lean_bending: bool = False, launch: SweepLaunch | None = None):
     """The world-minor plain sweep (sim.shared_topology.make_world_minor_kernel) with each particle's body contacts
     (`slots` record ids a particle, `contact_n` of them used) and the truncation's position write; with
-    `lean_bending` its bending terms take the angle's derivative for the vertex alone (sim.lean_bending)."""
+    `lean_bending` its bending terms take the angle's derivative for the vertex alone (sim.lean_bending);
+    `launch`: its CUDA register budget (SweepLaunch)."""
+    launch = launch or SweepLaunch()
 
-    @wp.kernel(module="unique", enable_backward=False)
+    @wp.kernel(module="unique", enable_backward=False, **launch.kernel_options())
     def fused_world_minor(dt: float, particle_ids_in_color: wp.array[wp.int32], pos_prev: wp.array2d[wp.vec3],
                           pos: wp.array2d[wp.vec3], mass: wp.array[float], inertia: wp.array[wp.vec3],
                           particle_flags: wp.array[wp.int32], tri_indices: wp.array2d[wp.int32],
@@ -113,12 +116,14 @@ class FusedSweep:
     """Runs one VBD particle iteration for SolverVBD (VBDWithGuessHook.fused_sweep): per colour the mirror refresh,
     the fused sweep, and after the first colour Newton's truncation over every particle."""
 
-    def __init__(self, solver, collider, contacts, nv: int, lean_bending: bool = False):
+    def __init__(self, solver, collider, contacts, nv: int, lean_bending: bool = False,
+                 launch: SweepLaunch | None = None):
         why = unsupported(solver, collider, contacts)
         if why:
             raise ValueError(f"settle.fused_sweep: {why}")
         self.collider = collider
-        self.kernel = make_fused_kernel(nv, collider.slots, lean_bending)
+        self.block_dim = (launch or SweepLaunch()).block_dim
+        self.kernel = make_fused_kernel(nv, collider.slots, lean_bending, launch)
         wp.set_module_options({"fast_math": wp.get_module_options(vbd)["fast_math"]}, module=self.kernel.module)
 
     def iterate(self, solver, state_in, state_out, contacts, dt: float) -> None:
@@ -144,6 +149,7 @@ class FusedSweep:
             # the iterate: every particle for the first two colours (the blend, then the first truncation, moved
             # them all), else the last colour's
             mirror.sync(solver.particle_q_prev, state_in.particle_q, groups[colour - 1] if colour >= 2 else None)
-            wp.launch(self.kernel, dim=int(ids.shape[0]), device=m.device, inputs=[dt, ids, *rest], outputs=outputs)
+            wp.launch(self.kernel, dim=int(ids.shape[0]), device=m.device, inputs=[dt, ids, *rest], outputs=outputs,
+                      block_dim=self.block_dim)
             if colour == 0:
                 solver._penetration_free_truncation(state_in, contacts)

@@ -65,6 +65,32 @@ def contact_result_keys(contact: dict) -> dict:
 
 
 @dataclass(frozen=True)
+class SweepLaunch:
+    """How the fused sweep's CUDA threads are launched and how many registers each may take (settle.sweep_*).
+
+    A sweep thread gathers its neighbours' positions and walks the adjacency lists, so an SM hides those loads
+    only with many warps resident, and a thread's registers set how many fit: an SM has 65 536, given 256 a warp
+    at a time, and holds whole blocks (scripts/probes/kernel_registers.py prints the counts). `min_blocks` asks
+    the compiler to fit that many blocks of `block_dim` threads on an SM (CUDA's launch bounds), spilling what
+    does not fit; `shared_spill` spills to shared memory instead of local memory; `max_registers` caps a thread's
+    registers directly (not with `min_blocks`). None of them changes the arithmetic: the same bits."""
+
+    block_dim: int = 256  # Warp's default
+    max_registers: int = 0  # 0: the compiler's choice
+    min_blocks: int = 0  # 0: no launch bounds
+    shared_spill: bool = False
+
+    def kernel_options(self) -> dict:
+        """wp.kernel's arguments for this launch."""
+        if self.max_registers and self.min_blocks:
+            raise ValueError("a register cap and launch bounds do not combine (CUDA's __maxnreg__ and "
+                             "__launch_bounds__): set one of settle.sweep_max_registers and settle.sweep_min_blocks")
+        if self.min_blocks:
+            return {"launch_bounds": (self.block_dim, self.min_blocks), "enable_cuda_smem_spilling": self.shared_spill}
+        return {"cuda_max_registers": self.max_registers or None, "enable_cuda_smem_spilling": self.shared_spill}
+
+
+@dataclass(frozen=True)
 class TimeStepping:
     """How the solver steps: its cost per simulated second."""
 
@@ -123,9 +149,26 @@ class TimeStepping:
     # the fused sweep's bending terms take the dihedral angle's derivative for the one vertex they move
     # (sim.lean_bending), not for all four vertices of the edge as Newton's function does before keeping one: the same
     # results to the bit, about 60 % fewer flops a bending term. Takes effect with the fused sweep. This CPU box, the
-    # full shirt over 2 worlds (scripts/probes/fused_sweep_probe.py): 2741 against 3855 ms a frame (1.41x). The GPU
-    # rate is still to time (scripts/gpu_job.sh, frame row lean; the probe)
+    # full shirt over 2 worlds (scripts/probes/fused_sweep_probe.py): 2741 against 3855 ms a frame (1.41x); H200, 512
+    # worlds, side by side: 244.4 against 261.7 ms a frame (1.07x; session 63)
     lean_bending: bool = True
+    # the fused sweep's CUDA launch (sim.fused_sweep.SweepLaunch): threads a block, and the registers a thread may
+    # take, as a cap or as launch bounds (blocks an SM must hold), spilling to local or, with sweep_shared_spill,
+    # to shared memory. The same bits whatever they are; CUDA only. An SM has 65 536 registers: the lean sweep
+    # compiles to 95 a thread for sm_90, so 256 threads a block fit 16 warps on an SM and 128 threads 20
+    # (scripts/probes/kernel_registers.py). H200, 512 worlds, side by side (scripts/probes/fused_sweep_probe.py,
+    # session 63): 233.2 ms a frame at 128 threads against 244.4 at 256; a cap of 80 registers (24 warps, 48 bytes
+    # spilled a thread) 237.2, of 64 (32 warps, 120 bytes) 292.0
+    sweep_block_dim: int = 128
+    sweep_max_registers: int = 0  # 0: the compiler's choice
+    sweep_min_blocks: int = 0  # launch bounds: the compiler fits this many blocks an SM; 0: none
+    sweep_shared_spill: bool = False
+
+    @property
+    def sweep_launch(self) -> SweepLaunch:
+        """The fused sweep's launch settings."""
+        return SweepLaunch(self.sweep_block_dim, self.sweep_max_registers, self.sweep_min_blocks,
+                           self.sweep_shared_spill)
     # launch each frame before the last one's verdicts are read (run_stream's `_run_ahead`): the GPU goes on with
     # the next frame while the host judges, harvests and refills. Decisions then act one frame later: a finished
     # world runs one more frame (its result is the state after it), a refilled one starts a frame later. auto: on

@@ -165,7 +165,8 @@ class BatchSettler:
                 log.warning("settle.fused_sweep is on but %s: Newton's colour loop runs instead", why)
             else:
                 self.solver.fused_sweep = FusedSweep(self.solver, self.collider, self.contacts,
-                                                     self.scene.particles_per_world, settings.lean_bending)
+                                                     self.scene.particles_per_world, settings.lean_bending,
+                                                     settings.sweep_launch)
         if capacity is not None and self.solver.body_particle_contact_penalty_k.shape[0] > capacity:
             size_body_contact_state(self.solver, capacity)  # its launches follow the capacity
         self.meter = ResidualMeter(model, self.solver, self.contacts, contact.stiffness, contact.friction, device)
@@ -220,11 +221,12 @@ class BatchSettler:
     def configure(self, settings: SettleSettings) -> None:
         """Change step, iteration and convergence settings without rebuilding the model (not self-contact)."""
         fixed = ("self_contact", "tile_solve", "shared_topology", "deterministic", "origin", "interleave_worlds",
-                 "world_minor_sweep", "fused_sweep", "lean_bending")
+                 "world_minor_sweep", "fused_sweep", "lean_bending", "sweep_block_dim", "sweep_max_registers",
+                 "sweep_min_blocks", "sweep_shared_spill")
         if any(getattr(settings, k) != getattr(self.settings, k) for k in fixed):
             raise ValueError("self-contact, tile solve, shared topology, deterministic mode, the colour order, the "
-                             "sweep's mirror, its fusion and the origin are fixed when the solver is built; make a "
-                             "new BatchSettler")
+                             "sweep's mirror, its fusion and launch and the origin are fixed when the solver is "
+                             "built; make a new BatchSettler")
         _check_carry(settings, self.skin_joint is not None)
         self.settings = settings
         self.solver.iterations = settings.iterations

@@ -32,6 +32,8 @@ def test_overrides_apply_and_are_typed():
     (["settle.fine_substeps=5"], "they need settle.coarse_edge_cm > 0"),  # it would be ignored
     (["settle.frames_ahead=true"], "expected a string"),  # session 56's bool: now auto, on or off
     (["settle.frames_ahead=yes"], "settle.frames_ahead must be auto, on or off"),
+    (["settle.sweep_block_dim=100"], "settle.sweep_block_dim must be a multiple of 32"),
+    (["settle.sweep_max_registers=80", "settle.sweep_min_blocks=3"], "do not combine"),
 ])
 def test_bad_values_name_the_key(override, message):
     with pytest.raises(UserError, match=message):

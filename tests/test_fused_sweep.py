@@ -126,3 +126,46 @@ def test_the_lean_bending_term_is_newtons_for_every_vertex_of_an_edge(character,
         o = out.numpy()
         assert (np.abs(o[:, :3]).max(axis=1) > 0).mean() > 0.9  # real bent edges, not the early exits
         assert np.array_equal(o[:, :12], o[:, 12:])
+
+
+def _kernel_registers():
+    import importlib.util
+    import os
+
+    path = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "scripts", "probes",
+                        "kernel_registers.py")
+    spec = importlib.util.spec_from_file_location("_kernel_registers", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_launch_settings_reach_the_sweep_and_its_cubin(character, tiny):
+    """settle.sweep_block_dim, sweep_max_registers, sweep_min_blocks and sweep_shared_spill reach the fused sweep:
+    its launch's threads a block, and its sm_90 cubin (NVRTC compiles it here, no GPU needed): a cap of 64
+    registers is kept with a local spill, launch bounds of 3 blocks of 256 spill to shared memory and nothing to
+    local memory, and the kernel without either takes more registers and spills nothing. Fails when a setting
+    is lost on the way to the launch or the kernel, or when the probe's cubin reader reads another attribute.
+    The occupancy arithmetic is checked against the CUDA occupancy calculator's counts for sm_90 (65 536
+    registers, 256 a warp at a time, 228 KB of shared memory)."""
+    kr = _kernel_registers()
+
+    def sweep(**launch):
+        s = SettleSettings(**BUSY, interleave_worlds=True, world_minor_sweep=True, fused_sweep=True,
+                           lean_bending=True, **launch)
+        b = BatchSettler(tiny.vertices, tiny.faces, character, 2, ClothMaterial(), ContactSettings(), s, "cpu")
+        return b.solver.fused_sweep
+
+    capped = sweep(sweep_block_dim=64, sweep_max_registers=64)
+    assert capped is not None and capped.block_dim == 64
+    regs, stack, shared = kr.kernel_usage(capped.kernel)
+    free = sweep()
+    assert free.block_dim == SettleSettings().sweep_block_dim
+    free_regs, free_stack, free_shared = kr.kernel_usage(free.kernel)
+    assert regs <= 64 < free_regs and stack > 0 == free_stack and shared == free_shared
+    bounded = sweep(sweep_block_dim=256, sweep_min_blocks=3, sweep_shared_spill=True)
+    b_regs, b_stack, b_shared = kr.kernel_usage(bounded.kernel)
+    assert b_regs <= 65536 // (3 * 256) and b_stack == 0 and b_shared > free_shared
+    assert [kr.resident_warps(r, b) for r, b in ((128, 256), (95, 256), (95, 128), (80, 256), (64, 256))] == [
+        16, 16, 20, 24, 32]
+    assert kr.resident_warps(80, 256, 100 * 1024) == 16  # shared memory, not registers, holds it to 2 blocks
