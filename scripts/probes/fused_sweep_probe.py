@@ -26,13 +26,13 @@ import warp as wp
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))  # scripts/probes: kernel_registers' variant names
+from kernel_registers import parse_variant  # noqa: E402
+
 from pipeline.bench.common import benchmark_poses, make_setup  # noqa: E402
 from pipeline.bench.scaling import run_frames  # noqa: E402
 from pipeline.config import load_config  # noqa: E402
 from pipeline.dataset.inputs import load_authored_garment  # noqa: E402
 from sim.character import Character  # noqa: E402
-from kernel_registers import parse_variant  # noqa: E402
-
 from sim.fused_sweep import make_fused_kernel  # noqa: E402
 from sim.settle import BatchSettler  # noqa: E402
 
