@@ -25,7 +25,9 @@ class DrapeError(ValueError):
 
 # settle settings a drape does not read (it has no transition, stages or start of its own): left out of its key
 DRAPE_IGNORES = ("transition_s", "stages", "stage_max_frames", "max_frames", "tolerance_cm", "consecutive_frames",
-                 "start", "unbiased_from", "frames_ahead")
+                 "start", "unbiased_from", "frames_ahead",
+                 # the sweep's CUDA launch shape: the same bits whatever it is
+                 "sweep_block_dim", "sweep_max_registers", "sweep_min_blocks", "sweep_shared_spill")
 # a garment in free fall feels only gravity: its net force is its weight at every vertex
 FALLING_RESIDUAL = 0.9
 

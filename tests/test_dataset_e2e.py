@@ -262,6 +262,9 @@ def test_rest_drape_is_cached_by_content(tmp_path, monkeypatch, character):
     # the frames-ahead loop is the poses' own: the drape runs the plain loop either way
     assert rest_drape(dataclasses.replace(cfg, settle=dataclasses.replace(cfg.settle, frames_ahead="on")), g,
                       character, "cpu")[1]["cached"]
+    # nor does the sweep's CUDA launch shape change a bit of it (a production run once settled its drape again)
+    launch = dataclasses.replace(cfg.settle, sweep_block_dim=256, sweep_min_blocks=3, sweep_shared_spill=True)
+    assert rest_drape(dataclasses.replace(cfg, settle=launch), g, character, "cpu")[1]["cached"]
     finer = dataclasses.replace(cfg, drape=dataclasses.replace(cfg.drape, substeps=3))
     assert "cached" not in rest_drape(finer, g, character, "cpu")[1]
 
