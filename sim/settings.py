@@ -152,7 +152,7 @@ class TimeStepping:
     # full shirt over 2 worlds (scripts/probes/fused_sweep_probe.py): 2741 against 3855 ms a frame (1.41x); H200, 512
     # worlds, side by side: 244.4 against 261.7 ms a frame (1.07x; session 63)
     lean_bending: bool = True
-    # the fused sweep's CUDA launch (sim.fused_sweep.SweepLaunch): threads a block, and the registers a thread may
+    # the fused sweep's CUDA launch (SweepLaunch above): threads a block, and the registers a thread may
     # take, as a cap or as launch bounds (blocks an SM must hold), spilling to local or, with sweep_shared_spill,
     # to shared memory. The same bits whatever they are; CUDA only. An SM has 65 536 registers: the lean sweep
     # compiles to 95 a thread for sm_90, so 256 threads a block fit 16 warps on an SM and 128 threads 20
@@ -163,12 +163,6 @@ class TimeStepping:
     sweep_max_registers: int = 0  # 0: the compiler's choice
     sweep_min_blocks: int = 0  # launch bounds: the compiler fits this many blocks an SM; 0: none
     sweep_shared_spill: bool = False
-
-    @property
-    def sweep_launch(self) -> SweepLaunch:
-        """The fused sweep's launch settings."""
-        return SweepLaunch(self.sweep_block_dim, self.sweep_max_registers, self.sweep_min_blocks,
-                           self.sweep_shared_spill)
     # launch each frame before the last one's verdicts are read (run_stream's `_run_ahead`): the GPU goes on with
     # the next frame while the host judges, harvests and refills. Decisions then act one frame later: a finished
     # world runs one more frame (its result is the state after it), a refilled one starts a frame later. auto: on
@@ -176,6 +170,12 @@ class TimeStepping:
     # 0.2-0.9 ms with it; poses 0.2 mm from the plain loop's, against 0.3 mm between two plain runs), off on the
     # CPU, whose launches are synchronous (nothing to overlap, one frame more a pose); on; off
     frames_ahead: str = "auto"
+
+    @property
+    def sweep_launch(self) -> SweepLaunch:
+        """The fused sweep's launch settings."""
+        return SweepLaunch(self.sweep_block_dim, self.sweep_max_registers, self.sweep_min_blocks,
+                           self.sweep_shared_spill)
 
     def frames_ahead_on(self, cuda: bool) -> bool:
         """Whether run_stream queues each frame before it reads the last (`frames_ahead`; auto: on a CUDA device)."""
