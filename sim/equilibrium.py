@@ -23,6 +23,10 @@ import warp as wp
 # Newton 1.8's VBD force functions (private: sim.newton_compat; tests/test_equilibrium.py checks them)
 from .newton_compat import MeshAdjacencyData, accumulate_elasticity_force_and_hessian
 
+# nothing differentiates the residual: without the adjoint code the module compiles 8x faster (sm_90 20.9 against
+# 2.6 s, CPU 8.9 against 1.9 s), once a machine, on every run's first frame
+wp.set_module_options({"enable_backward": False})
+
 
 @wp.kernel
 def contact_push(

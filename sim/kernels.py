@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # nothing differentiates the settle: no adjoints to compile
+
 
 @wp.func
 def smoothstep(x: float):

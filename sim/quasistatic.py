@@ -26,6 +26,8 @@ from newton import ParticleFlags
 
 from .newton_compat import VBDWithGuessHook
 
+wp.set_module_options({"enable_backward": False})  # nothing differentiates the settle: no adjoints to compile
+
 
 @wp.kernel
 def unbiased_guess(
