@@ -158,7 +158,8 @@ class TimeStepping:
     # compiles to 95 a thread for sm_90, so 256 threads a block fit 16 warps on an SM and 128 threads 20
     # (scripts/probes/kernel_registers.py). H200, 512 worlds, side by side (scripts/probes/fused_sweep_probe.py,
     # session 63): 233.2 ms a frame at 128 threads against 244.4 at 256; a cap of 80 registers (24 warps, 48 bytes
-    # spilled a thread) 237.2, of 64 (32 warps, 120 bytes) 292.0
+    # spilled a thread) 237.2, of 64 (32 warps, 120 bytes) 292.0; launch bounds of 3 blocks of 256 spilling to shared
+    # memory (80 registers, 24 warps) 242.5
     sweep_block_dim: int = 128
     sweep_max_registers: int = 0  # 0: the compiler's choice
     sweep_min_blocks: int = 0  # launch bounds: the compiler fits this many blocks an SM; 0: none
