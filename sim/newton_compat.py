@@ -1,6 +1,6 @@
 """Every touch of Newton's and Warp's private code, in one place, for exactly the versions pyproject.toml pins.
 
-The settle needs seven things the engines do not offer publicly (Newton 1.8.0, Warp 1.19.0):
+The settle needs eight things the engines do not offer publicly (Newton 1.8.0, Warp 1.19.0):
 - VBD's per-vertex membrane + bending force (`accumulate_elasticity_force_and_hessian`) and its adjacency type,
   for the equilibrium residual (sim.equilibrium);
 - a hook after SolverVBD's initial guess (its private `_initialize_particles`) and the private buffers that guess
@@ -18,7 +18,10 @@ The settle needs seven things the engines do not offer publicly (Newton 1.8.0, W
 - the capsule SDF functions and the shape flag of Newton's body-contact kernel (`create_soft_contacts`), to
   generate the same contacts one thread a particle (sim.capsule_contacts), and that kernel's module, compiled in
   Warp's deterministic mode with `settle.deterministic` (sim.determinism);
-- whether Warp's runtime has started (`warp._src.context.runtime`), to start it quietly (sim.quiet_warp).
+- whether Warp's runtime has started (`warp._src.context.runtime`), to start it quietly (sim.quiet_warp);
+- the two body-contact kernels SolverVBD launches each step from Newton's `rigid_vbd_kernels` module
+  (`init_body_particle_contacts`, `update_duals_body_particle_contacts`, module globals of `solver_vbd`) and the
+  functions they call: copies of them (sim.body_contact_kernels) spare a machine's first run that module's compile.
 
 Importing this module first compares the installed versions with the pins and stops with one line
 (`sim.errors.EngineVersionError`) on a mismatch, before any private import can fail somewhere less clear. To try other
@@ -67,6 +70,10 @@ check_versions()
 import warp as wp  # noqa: E402  (after the version check: on other versions the imports below may fail unclearly)
 from newton import ParticleFlags  # noqa: E402,F401
 from newton._src.geometry import kernels as soft_contact_module  # noqa: E402,F401  (create_soft_contacts)
+
+# the functions and the filter type SolverVBD's two per-step body-contact kernels use, for their copies
+# (sim.body_contact_kernels; with _average_contact_material and _contact_penalty_floor: see below)
+from newton._src.geometry import soft_contacts_mesh as _soft_contacts_mesh  # noqa: E402
 from newton._src.geometry.flags import ShapeFlags  # noqa: E402,F401
 
 # the capsule SDF and its gradient of Newton's soft-contact kernel, and the flag it tests (sim.capsule_contacts)
@@ -75,6 +82,7 @@ from newton._src.geometry.kernels import sdf_capsule, sdf_capsule_grad  # noqa: 
 # VBD's kernels module: its per-element membrane and bending terms, adjacency readers and tiled reduction, for the
 # elasticity sweep on shared topology (sim.shared_topology)
 from newton._src.solvers.vbd import particle_vbd_kernels as vbd_kernels  # noqa: E402,F401
+from newton._src.solvers.vbd import rigid_vbd_kernels as _rigid_vbd_kernels  # noqa: E402
 
 # SolverVBD's module: its untiled sweep launches the module global `solve_elasticity` (VBDWithGuessHook swaps it)
 from newton._src.solvers.vbd import solver_vbd as _solver_vbd_module  # noqa: E402
@@ -86,6 +94,21 @@ from newton._src.solvers.vbd.rigid_vbd_kernels import (  # noqa: E402,F401
 )
 from newton._src.utils.mesh import MeshAdjacencyData  # noqa: E402,F401
 from newton.solvers import SolverVBD  # noqa: E402
+
+soft_contact_force_enabled = _soft_contacts_mesh._soft_contact_force_enabled
+SoftContactFilterData = _soft_contacts_mesh._SoftContactFilterData
+average_contact_material = _rigid_vbd_kernels._average_contact_material
+contact_penalty_floor = _rigid_vbd_kernels._contact_penalty_floor
+
+
+def use_body_contact_copies() -> None:
+    """Point SolverVBD's module at the copies of its two per-step body-contact kernels (sim.body_contact_kernels):
+    it launches them by the names it imported them under, so Newton's rigid_vbd_kernels module (its body solver's,
+    29 s to compile on a GPU machine, 15 s on a CPU) never compiles. The same bits."""
+    from . import body_contact_kernels as copies
+
+    _solver_vbd_module.init_body_particle_contacts = copies.init_body_particle_contacts
+    _solver_vbd_module.update_duals_body_particle_contacts = copies.update_duals_body_particle_contacts
 
 
 def warp_runtime_started() -> bool:
@@ -124,6 +147,10 @@ class _SweepLaunch:
 class VBDWithGuessHook(SolverVBD):
     """SolverVBD that calls `after_initial_guess` once its own initial guess for a step is made (inside `step`, so
     a captured CUDA graph includes it). A subclass changes the guess through `guess_buffers`."""
+
+    def __init__(self, *args, **kwargs):
+        use_body_contact_copies()
+        super().__init__(*args, **kwargs)
 
     def _initialize_particles(self, state_in, state_out, contacts, dt):
         super()._initialize_particles(state_in, state_out, contacts, dt)

@@ -9,6 +9,7 @@ import os
 import re
 import subprocess
 import sys
+
 import tomllib
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -52,3 +53,42 @@ def test_the_cli_stops_on_another_newton_with_one_error_line(tmp_path):
     r = subprocess.run(args, cwd=ROOT, env=dict(env, CLOTHGEN_UNPINNED_ENGINES="1"), capture_output=True, text=True,
                        timeout=300)
     assert r.returncode == 2 and "poses.count must be positive" in r.stderr, r.stderr
+
+
+def test_the_body_contact_kernel_copies_settle_to_newtons_bits(character, tiny, monkeypatch):
+    """SolverVBD launches copies of its two per-step body-contact kernels (sim.body_contact_kernels), so Newton's
+    rigid_vbd_kernels module, 15-29 s of a machine's first compile, never compiles: six worlds eight frames in, the
+    cloth pressed on the body, a settle launches no kernel of that module and ends on the bits of a settle that
+    launches Newton's own two. Fails when a copy's material averaging or penalty seed drifts from Newton's (checked
+    by hand: a 0.9 x seed, a halved friction), or when a settle launches Newton's module again. The per-iteration
+    ramp is a no-op at Newton's default fixed penalty (no seed below the material's), so a change to it passes."""
+    import newton._src.solvers.vbd.rigid_vbd_kernels as rigid
+    import newton._src.solvers.vbd.solver_vbd as solver_vbd
+    import numpy as np
+    import warp as wp
+    from test_fused_sweep import _settler
+    from test_shared_topology import _three_poses
+
+    import sim.newton_compat as nc
+    from pipeline.bench.scaling import run_frames
+
+    poses = np.tile(_three_poses(character), (2, 1, 1))
+    s = _settler(character, tiny, True)
+    real_launch, modules = wp.launch, []
+
+    def spy(*args, **kwargs):
+        modules.append((kwargs.get("kernel") or args[0]).module.name)
+        return real_launch(*args, **kwargs)
+
+    with monkeypatch.context() as m:
+        m.setattr(wp, "launch", spy)
+        run_frames(s, tiny.rest, poses, 8)
+    copies = s.state_in.particle_q.numpy()
+    assert modules.count("sim.body_contact_kernels") > 8 and rigid.__name__ not in modules
+    assert s.collider.particle_contact_n.numpy().max() >= 1  # the penalties were in use
+    monkeypatch.setattr(nc, "use_body_contact_copies", lambda: None)
+    monkeypatch.setattr(solver_vbd, "init_body_particle_contacts", rigid.init_body_particle_contacts)
+    monkeypatch.setattr(solver_vbd, "update_duals_body_particle_contacts", rigid.update_duals_body_particle_contacts)
+    newton = _settler(character, tiny, True)
+    run_frames(newton, tiny.rest, poses, 8)
+    assert np.array_equal(copies, newton.state_in.particle_q.numpy())
