@@ -4,8 +4,8 @@ Each VBD step launches `init_body_particle_contacts` (the contacts' averaged mat
 iteration `update_duals_body_particle_contacts` (the penalty's ramp with the penetration). They are the only kernels
 of Newton's `rigid_vbd_kernels` module a cloth settle launches, and Warp compiles a module whole at its first
 launch: 29.0 s on the GPU machine and 14.7 s on this CPU box, for two kernels of a few lines, on every machine's
-first run. sim.newton_compat.use_body_contact_copies points SolverVBD's module at these copies when a solver is
-built (VBDWithGuessHook), so that module never compiles. They call Newton's own functions, so the results are the
+first run. `install` points SolverVBD's module at these copies when a solver is built (sim.quasistatic's
+QuasiStaticVBD), so that module never compiles. They call Newton's own functions, so the results are the
 same bits (tests/test_newton_compat.py)."""
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ import warp as wp
 
 # Newton's functions, through the module that checks the pinned versions first
 from .newton_compat import SoftContactFilterData as _SoftContactFilterData
+from .newton_compat import _solver_vbd_module
 from .newton_compat import average_contact_material as _average_contact_material
 from .newton_compat import contact_penalty_floor as _contact_penalty_floor
 from .newton_compat import soft_contact_force_enabled as _soft_contact_force_enabled
@@ -102,3 +103,10 @@ def update_duals_body_particle_contacts(
     penetration = wp.max(0.0, penetration)
     k = body_particle_contact_penalty_k[idx]
     body_particle_contact_penalty_k[idx] = wp.min(k + beta * penetration, stiffness)
+
+
+def install() -> None:
+    """Point SolverVBD's module at these copies: it launches the two kernels by the names it imported them under,
+    so Newton's rigid_vbd_kernels module never compiles. The same bits."""
+    _solver_vbd_module.init_body_particle_contacts = init_body_particle_contacts
+    _solver_vbd_module.update_duals_body_particle_contacts = update_duals_body_particle_contacts

@@ -21,7 +21,8 @@ The settle needs eight things the engines do not offer publicly (Newton 1.8.0, W
 - whether Warp's runtime has started (`warp._src.context.runtime`), to start it quietly (sim.quiet_warp);
 - the two body-contact kernels SolverVBD launches each step from Newton's `rigid_vbd_kernels` module
   (`init_body_particle_contacts`, `update_duals_body_particle_contacts`, module globals of `solver_vbd`) and the
-  functions they call: copies of them (sim.body_contact_kernels) spare a machine's first run that module's compile.
+  functions they call: copies of them (sim.body_contact_kernels.install, from SolverVBD's module `_solver_vbd_module`)
+  spare a machine's first run that module's compile.
 
 Importing this module first compares the installed versions with the pins and stops with one line
 (`sim.errors.EngineVersionError`) on a mismatch, before any private import can fail somewhere less clear. To try other
@@ -101,15 +102,6 @@ average_contact_material = _rigid_vbd_kernels._average_contact_material
 contact_penalty_floor = _rigid_vbd_kernels._contact_penalty_floor
 
 
-def use_body_contact_copies() -> None:
-    """Point SolverVBD's module at the copies of its two per-step body-contact kernels (sim.body_contact_kernels):
-    it launches them by the names it imported them under, so Newton's rigid_vbd_kernels module (its body solver's,
-    29 s to compile on a GPU machine, 15 s on a CPU) never compiles. The same bits."""
-    from . import body_contact_kernels as copies
-
-    _solver_vbd_module.init_body_particle_contacts = copies.init_body_particle_contacts
-    _solver_vbd_module.update_duals_body_particle_contacts = copies.update_duals_body_particle_contacts
-
 
 def warp_runtime_started() -> bool:
     """Whether wp.init() has already run in this process (Warp has no public query for it)."""
@@ -147,10 +139,6 @@ class _SweepLaunch:
 class VBDWithGuessHook(SolverVBD):
     """SolverVBD that calls `after_initial_guess` once its own initial guess for a step is made (inside `step`, so
     a captured CUDA graph includes it). A subclass changes the guess through `guess_buffers`."""
-
-    def __init__(self, *args, **kwargs):
-        use_body_contact_copies()
-        super().__init__(*args, **kwargs)
 
     def _initialize_particles(self, state_in, state_out, contacts, dt):
         super()._initialize_particles(state_in, state_out, contacts, dt)

@@ -24,6 +24,7 @@ from __future__ import annotations
 import warp as wp
 from newton import ParticleFlags
 
+from . import body_contact_kernels
 from .newton_compat import VBDWithGuessHook
 
 wp.set_module_options({"enable_backward": False})  # nothing differentiates the settle: no adjoints to compile
@@ -90,6 +91,7 @@ class QuasiStaticVBD(VBDWithGuessHook):
     with `chebyshev_rho` > 0 every step's iterations are Chebyshev-accelerated."""
 
     def __init__(self, model, *args, chebyshev_rho: float = 0.0, **kwargs):
+        body_contact_kernels.install()  # Newton's body-contact kernels as copies: its body solver's module unbuilt
         super().__init__(model, *args, **kwargs)
         self.polish = wp.zeros(max(1, model.world_count), dtype=wp.int32, device=model.device)
         self.chebyshev_rho = float(chebyshev_rho)

@@ -69,7 +69,7 @@ def test_the_body_contact_kernel_copies_settle_to_newtons_bits(character, tiny, 
     from test_fused_sweep import _settler
     from test_shared_topology import _three_poses
 
-    import sim.newton_compat as nc
+    import sim.body_contact_kernels as copies_module
     from pipeline.bench.scaling import run_frames
 
     poses = np.tile(_three_poses(character), (2, 1, 1))
@@ -86,7 +86,7 @@ def test_the_body_contact_kernel_copies_settle_to_newtons_bits(character, tiny, 
     copies = s.state_in.particle_q.numpy()
     assert modules.count("sim.body_contact_kernels") > 8 and rigid.__name__ not in modules
     assert s.collider.particle_contact_n.numpy().max() >= 1  # the penalties were in use
-    monkeypatch.setattr(nc, "use_body_contact_copies", lambda: None)
+    monkeypatch.setattr(copies_module, "install", lambda: None)
     monkeypatch.setattr(solver_vbd, "init_body_particle_contacts", rigid.init_body_particle_contacts)
     monkeypatch.setattr(solver_vbd, "update_duals_body_particle_contacts", rigid.update_duals_body_particle_contacts)
     newton = _settler(character, tiny, True)
