@@ -15,7 +15,7 @@ from .character import Character
 from .content_cache import cache_path, content_key, store
 from .garment import Garment
 from .settings import (ClothMaterial, ContactSettings, DrapeSettings, QualityThresholds, SettleSettings,
-                       contact_result_keys)
+                       contact_result_keys, settle_result_keys)
 from .settle import BatchSettler
 
 
@@ -25,9 +25,7 @@ class DrapeError(ValueError):
 
 # settle settings a drape does not read (it has no transition, stages or start of its own): left out of its key
 DRAPE_IGNORES = ("transition_s", "stages", "stage_max_frames", "max_frames", "tolerance_cm", "consecutive_frames",
-                 "start", "unbiased_from", "frames_ahead",
-                 # the sweep's CUDA launch shape: the same bits whatever it is
-                 "sweep_block_dim", "sweep_max_registers", "sweep_min_blocks", "sweep_shared_spill")
+                 "start", "unbiased_from", "frames_ahead")
 # a garment in free fall feels only gravity: its net force is its weight at every vertex
 FALLING_RESIDUAL = 0.9
 
@@ -48,7 +46,7 @@ def drape_cache_path(garment: Garment, character: Character, material: ClothMate
                      settle: SettleSettings, drape: DrapeSettings, device_name: str, versions: dict) -> str:
     """Content key of a rest drape: the mesh, the body, every setting the drape reads, the device and the versions."""
     effective = drape_settle_settings(settle, drape)
-    settings = {k: v for k, v in dataclasses.asdict(effective).items() if k not in DRAPE_IGNORES}
+    settings = {k: v for k, v in settle_result_keys(dataclasses.asdict(effective)).items() if k not in DRAPE_IGNORES}
     contact_keys = contact_result_keys(dataclasses.asdict(contact))  # the capacity only sizes buffers
     meta = (json.dumps({"material": dataclasses.asdict(material), "contact": contact_keys,
                         "settle": settings, "drape": dataclasses.asdict(drape)}, sort_keys=True)

@@ -61,6 +61,16 @@ def contact_result_keys(contact: dict) -> dict:
     return {k: v for k, v in contact.items() if k not in CONTACT_CAPACITY_KEYS}
 
 
+# settle settings that shape the fused sweep's CUDA launch, not its arithmetic (the same bits): left out of every
+# content key, so a run resumes and a drape is reused under another launch shape
+SETTLE_LAUNCH_KEYS = ("sweep_block_dim", "sweep_max_registers", "sweep_min_blocks", "sweep_shared_spill")
+
+
+def settle_result_keys(settle: dict) -> dict:
+    """The settle settings (as a dict) that can change results: what content keys hash."""
+    return {k: v for k, v in settle.items() if k not in SETTLE_LAUNCH_KEYS}
+
+
 # [settle], one concern a class; SettleSettings joins them (one flat section in the config, as before)
 
 

@@ -226,6 +226,8 @@ def test_contact_capacity_is_not_part_of_the_cache_fingerprint():
     plan = SimpleNamespace(mode="preview", device="cpu", batch_size=4, sets={})
     base = fingerprint(load_config(None), plan)
     assert fingerprint(load_config(None, ["contact.max_per_particle=3.0"]), plan) == base
+    assert fingerprint(load_config(None, ["settle.sweep_block_dim=256", "settle.sweep_min_blocks=3"]), plan) == base
+    assert fingerprint(load_config(None, ["settle.substeps=10"]), plan) != base
     assert fingerprint(load_config(None, ["contact.friction=0.2"]), plan) != base
     with pytest.raises(UserError, match="contact.max_per_particle"):
         load_config(None, ["contact.max_per_particle=-1.0"])

@@ -26,6 +26,7 @@ from sim.embedding import SurfaceEmbedding
 from sim.pose_settler import CoarseStage, SettleJob
 from sim.sim_mesh import DeliveredMesh, carried_rest_drape
 from sim.scene import contact_result_keys
+from sim.settings import settle_result_keys
 from sim.settle import ContactCapacityError
 from sim.skinning import SkinWeights, compute_skin_weights
 from sim.stream_stats import InterruptedStream, StreamStats
@@ -157,11 +158,13 @@ def shard_suffix(shard: tuple[int, int]) -> str:
 def fingerprint(cfg: Config, plan: Plan) -> str:
     """What a cache depends on: the config, mode, device kind, batching, the garment file, the poses and the
     version. The shard is not in it (`clothgen merge` joins caches of the same fingerprint); the writer adds it.
-    Nor is the contact capacity: it sizes buffers, not results, and raising it is how a stopped run resumes."""
+    Nor is the contact capacity: it sizes buffers, not results, and raising it is how a stopped run resumes; nor
+    the sweep's launch shape (settle.sweep_*), which gives the same bits."""
     h = hashlib.sha256()
     d = cfg.to_dict()
     d["run"] = {**d["run"], "shard": ""}
     d["contact"] = contact_result_keys(d["contact"])
+    d["settle"] = settle_result_keys(d["settle"])
     h.update(json.dumps(d, sort_keys=True).encode())
     h.update(json.dumps([plan.mode, plan.device.split(":")[0], plan.batch_size]).encode())
     path = resolve_path(cfg.garment.path)
