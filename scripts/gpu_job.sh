@@ -26,7 +26,7 @@ if [[ $PWD != "$JOB_DIR" ]]; then
 fi
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity,
-# contact, frame, launch, kernel, gap, ahead, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, tile, warm, production_last
+# contact, frame, launch, hold, kernel, gap, ahead, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, tile, warm, production_last
 want() { [[ ",$STAGES," == *",$1,"* ]]; }
 mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -182,6 +182,14 @@ rc=$?; echo "production end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 summarize_cache /tmp/prod >> "$RES/production.log" 2>&1
 }
 want production && production_run
+if want hold; then  # issue 39: the frames after the transition at fewer substeps x iterations, from the transition's
+# end (scripts/probes/hold_steps_probe.py): hold frames, solver work, balance, mm from the default settle and the
+# path noise (on a GPU the hand-over state is the one after frame 31: frames ahead)
+echo "hold start $(date -u +%T)" >> "$RES/stages.txt"
+python3 scripts/probes/hold_steps_probe.py --device cuda --edge-cm 0 --poses "${HOLD_POSES:-512},0,0" \
+  --holds "${HOLD_STEPS:-20x3,10x3,10x2,5x4,5x6,5x2}" > "$RES/hold.log" 2>&1
+rc=$?; echo "hold end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
+fi
 if want gap; then  # issue 39: the host's share of a frame (session 55, H200: 32 ms of a 185 ms frame, all of it GPU
 # idle between frames, where the host phases between frames took 8 ms: the host woke about 24 ms after the frame
 # ended). Suspects: the post-processing thread (the GIL) or numpy's BLAS threads spinning on the 16 cores. First the
