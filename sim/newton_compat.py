@@ -1,6 +1,6 @@
 """Every touch of Newton's and Warp's private code, in one place, for exactly the versions pyproject.toml pins.
 
-The settle needs eight things the engines do not offer publicly (Newton 1.8.0, Warp 1.19.0):
+The settle needs nine things the engines do not offer publicly (Newton 1.8.0, Warp 1.19.0):
 - VBD's per-vertex membrane + bending force (`accumulate_elasticity_force_and_hessian`) and its adjacency type,
   for the equilibrium residual (sim.equilibrium);
 - a hook after SolverVBD's initial guess (its private `_initialize_particles`) and the private buffers that guess
@@ -23,6 +23,9 @@ The settle needs eight things the engines do not offer publicly (Newton 1.8.0, W
   (`init_body_particle_contacts`, `update_duals_body_particle_contacts`, module globals of `solver_vbd`) and the
   functions they call: copies of them (sim.body_contact_kernels.install, from SolverVBD's module `_solver_vbd_module`)
   spare a machine's first run that module's compile.
+- the CollisionPipeline's list of every particle-shape pair (`collide._build_soft_particle_rigid_contact_pairs`,
+  and `_count_soft_particle_rigid_contact_pairs` for Newton's capacity): a pipeline whose collide never runs (the
+  capsule kernel generates the contacts) is built without it (`pipeline_without_particle_pairs`, sim.settle).
 
 Importing this module first compares the installed versions with the pins and stops with one line
 (`sim.errors.EngineVersionError`) on a mismatch, before any private import can fail somewhere less clear. To try other
@@ -32,6 +35,7 @@ tests/test_equilibrium.py and tests/test_newton_compat.py say whether each touch
 
 from __future__ import annotations
 
+import contextlib
 import os
 from importlib import metadata
 
@@ -80,6 +84,9 @@ from newton._src.geometry.flags import ShapeFlags  # noqa: E402,F401
 # the capsule SDF and its gradient of Newton's soft-contact kernel, and the flag it tests (sim.capsule_contacts)
 from newton._src.geometry.kernels import sdf_capsule, sdf_capsule_grad  # noqa: E402,F401
 
+# the CollisionPipeline's particle-shape candidate pairs (pipeline_without_particle_pairs)
+from newton._src.sim import collide as _collide_module  # noqa: E402
+
 # VBD's kernels module: its per-element membrane and bending terms, adjacency readers and tiled reduction, for the
 # elasticity sweep on shared topology (sim.shared_topology)
 from newton._src.solvers.vbd import particle_vbd_kernels as vbd_kernels  # noqa: E402,F401
@@ -101,6 +108,30 @@ SoftContactFilterData = _soft_contacts_mesh._SoftContactFilterData
 average_contact_material = _rigid_vbd_kernels._average_contact_material
 contact_penalty_floor = _rigid_vbd_kernels._contact_penalty_floor
 
+
+
+def particle_shape_pair_count(model) -> int:
+    """The particle-shape candidate pairs Newton's CollisionPipeline lists for `model`: its soft-contact capacity
+    when none is given (a record per pair)."""
+    return int(_collide_module._count_soft_particle_rigid_contact_pairs(model))
+
+
+@contextlib.contextmanager
+def pipeline_without_particle_pairs():
+    """A CollisionPipeline built inside lists no particle-shape candidate pair, so its own `collide` finds no body
+    contact: for a pipeline that only makes the Contacts buffers (its collide replaced by sim.capsule_contacts).
+    At 512 worlds of the shirt the list is 52.7 M pairs: 10.7 s of the settler's build on this project's CPU box
+    and 0.6 GB of device memory with its scan buffer."""
+    build = _collide_module._build_soft_particle_rigid_contact_pairs
+
+    def no_pairs(model, *, shape_ok=None):
+        return wp.empty(0, dtype=wp.vec2i, device=model.device)
+
+    _collide_module._build_soft_particle_rigid_contact_pairs = no_pairs
+    try:
+        yield
+    finally:
+        _collide_module._build_soft_particle_rigid_contact_pairs = build
 
 
 def warp_runtime_started() -> bool:

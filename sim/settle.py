@@ -15,6 +15,7 @@ Converged or broken worlds are frozen (their particles made inactive) so they st
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from collections.abc import Callable
@@ -23,11 +24,10 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from . import capsule_contacts, determinism, kernels
+from . import capsule_contacts, determinism, kernels, newton_compat
 from .character import Character
 from .equilibrium import ResidualMeter
 from .interrupts import raise_if_requested
-from .newton_compat import size_body_contact_state
 from .quasistatic import QuasiStaticVBD
 from .scene import BatchedScene, ColourOrder, build_batched_scene
 from .settings import ClothMaterial, ContactSettings, SettleSettings  # noqa: F401  (re-exported)
@@ -112,6 +112,7 @@ class BatchSettler:
                  proxy_indices: np.ndarray | None = None, skin: SkinWeights | None = None):
         import newton
 
+        t_build = time.perf_counter()
         self.character = character
         self.settings = settings
         self.device = device
@@ -127,17 +128,22 @@ class BatchSettler:
         # settle.interleave_worlds: each colour by vertex, then world, while every world holds a pose (_set_flags)
         self.colour_order = ColourOrder(model, self.scene.particles_per_world) if settings.interleave_worlds else None
         capacity = soft_contact_capacity(contact, model.particle_count)
-        self.pipeline = newton.CollisionPipeline(model, soft_contact_gap=contact.gap, soft_contact_max=capacity,
-                                                 include_static_kinematic_pairs=False, verify_buffers=False)
+        why = capsule_contacts.unsupported(model) if contact.capsule_kernel else ""
+        if why:
+            log.warning("contact.capsule_kernel is on but %s: Newton's contact generation runs instead", why)
+        capsules = contact.capsule_kernel and not why
+        # with the capsule kernel the pipeline only makes the Contacts buffers (its own collide never runs), so it
+        # is built without its list of every particle-shape pair, at Newton's capacity for that list if none is set
+        only_buffers = newton_compat.pipeline_without_particle_pairs() if capsules else contextlib.nullcontext()
+        buffers = newton_compat.particle_shape_pair_count(model) if capsules and capacity is None else capacity
+        with only_buffers:
+            self.pipeline = newton.CollisionPipeline(model, soft_contact_gap=contact.gap, soft_contact_max=buffers,
+                                                     include_static_kinematic_pairs=False, verify_buffers=False)
         self.contacts = self.pipeline.contacts()
         self.collider = self.pipeline  # what generates the body contacts (Newton's pipeline, or capsules only)
-        if contact.capsule_kernel:
-            why = capsule_contacts.unsupported(model)
-            if why:
-                log.warning("contact.capsule_kernel is on but %s: Newton's contact generation runs instead", why)
-            else:
-                self.collider = capsule_contacts.CapsuleContacts(model, self.pipeline,
-                                                                 particle_lists=settings.fused_sweep_active)
+        if capsules:
+            self.collider = capsule_contacts.CapsuleContacts(model, self.pipeline,
+                                                             particle_lists=settings.fused_sweep_active)
         self.contact_peak = wp.zeros(1, dtype=wp.int32, device=device)
         kw = {}
         if settings.self_contact:
@@ -168,7 +174,7 @@ class BatchSettler:
                                                      self.scene.particles_per_world, settings.lean_bending,
                                                      settings.sweep_launch)
         if capacity is not None and self.solver.body_particle_contact_penalty_k.shape[0] > capacity:
-            size_body_contact_state(self.solver, capacity)  # its launches follow the capacity
+            newton_compat.size_body_contact_state(self.solver, capacity)  # its launches follow the capacity
         self.meter = ResidualMeter(model, self.solver, self.contacts, contact.stiffness, contact.friction, device)
         self._contact_stiffness = float(contact.stiffness)
         self._shape_ke = model.shape_material_ke.numpy().copy()
@@ -177,7 +183,7 @@ class BatchSettler:
         self.state_out = model.state()
         self.control = model.control()
         j = len(character.joint_names)
-        w, v = num_worlds, self.scene.particles_per_world
+        w = num_worlds
         with wp.ScopedDevice(device):
             self.world_time = wp.zeros(w, dtype=float)
             self.stage_end = wp.zeros(w, dtype=float)
@@ -216,7 +222,8 @@ class BatchSettler:
         self._active_flag = int(newton.ParticleFlags.ACTIVE)
         self._timer = FrameTimer(device)
         self._ahead: _AheadBuffers | None = None  # settle.frames_ahead's buffers, made on its first stream
-        self.stats = StreamStats()  # summed over this settler's streams; take_stats() hands it on
+        # summed over this settler's streams, its build first; take_stats() hands it on
+        self.stats = StreamStats(build_s=time.perf_counter() - t_build)
 
     def configure(self, settings: SettleSettings) -> None:
         """Change step, iteration and convergence settings without rebuilding the model (not self-contact)."""

@@ -32,6 +32,9 @@ class StreamStats:
     harvest_s: float = 0.0  # finished worlds read back and handed to post-processing
     refill_s: float = 0.0  # the next poses loaded into the finished worlds
     handover_s: float = 0.0  # on_frame: the cache writes (during the next frame when overlapped)
+    # building the settler: the batched model, its contact buffers, the solver (host work that grows with the worlds:
+    # a run's start-up on the GPU as well), once per settler
+    build_s: float = 0.0
 
     PHASES = ("launch", "wait", "verdicts", "harvest", "refill", "handover")
 
@@ -74,8 +77,9 @@ class StreamStats:
         phases = {k: 1e3 * getattr(self, f"{k}_s") / self.frames for k in self.PHASES}
         host = ("; by phase (ms a frame): " + ", ".join(f"{k} {v:.1f}" for k, v in phases.items())
                 if any(phases.values()) else "")
+        built = f"; the settler built in {self.build_s:.1f} s" if self.build_s > 0 else ""
         return (f"{self.frames} frames over {worlds:.0f} worlds, {100 * self.occupancy:.1f} % of world-frames held "
-                f"a pose; {ms:.1f} ms a frame{gpu}{host}")
+                f"a pose; {ms:.1f} ms a frame{gpu}{host}{built}")
 
 
 class PhaseClock:

@@ -305,6 +305,11 @@ def test_the_summary_says_where_the_frames_went(tmp_path):
         f.attrs.update(StreamStats(200, 51200, 38400, 70.0, 60.0, between_s=8.0).as_attrs())
     text = format_summary(summarize_status(path))
     assert "of which 40.0 ms on the GPU's clock between frames)" in text, text
+    assert "built in" not in text  # a cache written before the build was timed says nothing of it
+    # the settler's build (the batched model, its buffers, the solver), once per settler
+    with h5py.File(path, "a") as f:
+        f.attrs.update(StreamStats(200, 51200, 38400, 70.0, 60.0, build_s=9.3).as_attrs())
+    assert "host and read-backs 50.0 ms); the settler built in 9.3 s" in format_summary(summarize_status(path))
 
 
 def test_the_summary_counts_the_poses_balanced_by_the_residual_test(tmp_path):

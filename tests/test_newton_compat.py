@@ -92,3 +92,41 @@ def test_the_body_contact_kernel_copies_settle_to_newtons_bits(character, tiny, 
     newton = _settler(character, tiny, True)
     run_frames(newton, tiny.rest, poses, 8)
     assert np.array_equal(copies, newton.state_in.particle_q.numpy())
+
+
+def test_the_capsule_kernels_pipeline_lists_no_particle_pairs_and_settles_to_the_same_bits(character, tiny,
+                                                                                          monkeypatch):
+    """With the capsule kernel generating the body contacts, the CollisionPipeline only makes the Contacts buffers:
+    it is built without its list of every particle-shape pair (52.7 M pairs, 10.7 s of a 512-world settler's build
+    on the CPU box), at the same contact capacity, set or Newton's own (a record per pair), and a settle ends on the
+    same bits as with the list. Fails when the list is built again, when the capacity without
+    `contact.max_per_particle` shrinks to the empty list's (contacts dropped), or when Newton's contact generation
+    runs on the emptied pipeline (no contact at all: other bits); with Newton's generation the list is kept."""
+    import contextlib
+
+    import numpy as np
+    from test_fused_sweep import _settler
+    from test_shared_topology import _three_poses
+
+    import sim.newton_compat as compat
+    from pipeline.bench.scaling import run_frames
+    from sim.settings import ContactSettings
+
+    poses = np.tile(_three_poses(character), (2, 1, 1))
+    ends, pairs = {}, {}
+    for with_list in (False, True):
+        with monkeypatch.context() as m:
+            if with_list:
+                m.setattr(compat, "pipeline_without_particle_pairs", contextlib.nullcontext)
+            for per_particle in (3.0, 0.0):
+                s = _settler(character, tiny, True, ContactSettings(max_per_particle=per_particle))
+                pairs[with_list, per_particle] = (s.pipeline.soft_contact_pair_count, s.pipeline.soft_contact_max)
+            run_frames(s, tiny.rest, poses, 8)  # at Newton's capacity, a record per pair
+            ends[with_list] = s.state_in.particle_q.numpy()
+            assert s.collider.particle_contact_n.numpy().max() >= 1  # the cloth touches the body
+    every_pair = s.model.particle_count * int(np.diff(s.model.shape_world_start.numpy()[:7]).max())
+    assert pairs[True, 0.0] == (every_pair, every_pair) and pairs[False, 0.0] == (0, every_pair)
+    assert pairs[False, 3.0] == (0, pairs[True, 3.0][1]) == (0, int(np.ceil(3.0 * s.model.particle_count)))
+    assert np.array_equal(ends[False], ends[True])
+    newton = _settler(character, tiny, False, ContactSettings(capsule_kernel=False))
+    assert newton.pipeline.soft_contact_pair_count == every_pair  # Newton's own collide needs its list
