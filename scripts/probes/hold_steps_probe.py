@@ -47,6 +47,9 @@ def main() -> None:
         res = settler.run_stream(starts, targets, start_rotations=start_rot, on_frame=record if record_at else None)
         return res, seen.get("q")
 
+    def balanced(res) -> int:
+        return sum(r.force_residual < s.equilibrium_tol for r in res)
+
     def mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return 10.0 * np.linalg.norm(a - b, axis=-1).mean(axis=-1)
 
@@ -61,12 +64,14 @@ def main() -> None:
     print(f"{n} poses, {v} vertices, hand-over at frame {after}; the reference {s.substeps} x {s.iterations}: "
           f"{ref_frames.mean():.1f} frames a pose, repeat noise {noise.mean():.2f} mm (per pose "
           f"{', '.join(f'{x:.2f}' for x in noise)})")
-    print("| hold | hold frames / pose | vertex-it. / pose | vs reference | converged | residual p90 (median) | "
-          "from the reference (mm, mean / max) | lowest point vs reference (mm) |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print(f"| hold | hold frames / pose | vertex-it. / pose | vs reference | converged | balanced (under "
+          f"{s.equilibrium_tol:g}) | residual p90 (median) | from the reference (mm, mean / max) | lowest point vs "
+          f"reference (mm) |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     ref_work = float(np.mean([r.frames for r in ref])) * s.substeps * s.iterations * v
     print(f"| reference (no hand-over) | {ref_frames.mean() - after:.1f} | {ref_work:.3g} | 1.00x | "
-          f"{sum(r.converged for r in ref)}/{n} | {np.median([r.force_residual for r in ref]):.3f} | 0 | 0 |",
+          f"{sum(r.converged for r in ref)}/{n} | {balanced(ref)}/{n} | "
+          f"{np.median([r.force_residual for r in ref]):.3f} | 0 | 0 |",
           flush=True)
     for spec in args.holds.split(","):
         sub, it = map(int, spec.split("x"))
@@ -78,7 +83,8 @@ def main() -> None:
         apart = mm(q, ref_q)
         lowest = 10.0 * (q[..., 1].min(axis=1) - ref_q[..., 1].min(axis=1)).mean()
         print(f"| {sub} x {it} | {frames.mean():.1f} | {work:.3g} | {ref_work / work:.2f}x | "
-              f"{sum(r.converged for r in res)}/{n} | {np.median([r.force_residual for r in res]):.3f} | "
+              f"{sum(r.converged for r in res)}/{n} | {balanced(res)}/{n} | "
+              f"{np.median([r.force_residual for r in res]):.3f} | "
               f"{apart.mean():.2f} / {apart.max():.2f} | {lowest:+.2f} |", flush=True)
 
 
