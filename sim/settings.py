@@ -245,7 +245,10 @@ class Stillness:
     # (docs/benchmarks/levers_2026-12-24.md). 0.01 ended the same path 0.3 mm later at 1.2x the work of 0.02
     tolerance_cm: float = 0.05
     percentile: float = 99.0  # share of vertices that must be under the tolerance
-    consecutive_frames: int = 5
+    # ... for this many frames in a row, each also balanced (the force residual test) with the polish. 3 (session
+    # 64): the same path as 5 ended 2 frames sooner, 0.03 mm away, every pose still balanced (CPU, full shirt,
+    # 4 poses: 3.4 % of the frames; the path noise is 2.6 mm: docs/benchmarks/levers_2026-12-24.md)
+    consecutive_frames: int = 3
 
 
 @dataclass(frozen=True)

@@ -257,7 +257,7 @@ def test_a_balanced_world_ends_as_soon_as_it_is_still_under_the_unbiased_guess_f
     from sim.settle import SettleSettings, _WorldSlots
 
     def frames(unbiased_from):
-        s = dataclasses.replace(SettleSettings(), start="skinned", unbiased_from=unbiased_from)
+        s = dataclasses.replace(SettleSettings(), start="skinned", unbiased_from=unbiased_from, consecutive_frames=5)
         slots = _WorldSlots(1, 100, s)
         slots.start_stage(np.arange(1), 1)
         slots.pose[:] = 0
@@ -282,7 +282,7 @@ def test_a_looser_stillness_ends_balanced_worlds_sooner_and_stalled_ones_only_on
     from sim.settle import SettleSettings, _WorldSlots
 
     def frames(strict_counts: bool):
-        s = dataclasses.replace(SettleSettings(), start="skinned", polish_stall_frames=4)
+        s = dataclasses.replace(SettleSettings(), start="skinned", polish_stall_frames=4, consecutive_frames=5)
         slots = _WorldSlots(2, 100, s)
         slots.start_stage(np.arange(2), 1)
         slots.pose[:] = [0, 1]
