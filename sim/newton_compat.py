@@ -120,8 +120,9 @@ def particle_shape_pair_count(model) -> int:
 def pipeline_without_particle_pairs():
     """A CollisionPipeline built inside lists no particle-shape candidate pair, so its own `collide` finds no body
     contact: for a pipeline that only makes the Contacts buffers (its collide replaced by sim.capsule_contacts).
-    At 512 worlds of the shirt the list is 52.7 M pairs: 10.7 s of the settler's build on this project's CPU box
-    and 0.6 GB of device memory with its scan buffer."""
+    At 512 worlds of the shirt and the mannequin's 27 capsules the list is 89 M pairs: the settler's build took
+    26.9 s with it and 12.7 s without on this project's CPU box (scripts/probes/settler_build_probe.py), and the
+    list and the candidate buffer sized to it take 1.1 GB of device memory."""
     build = _collide_module._build_soft_particle_rigid_contact_pairs
 
     def no_pairs(model, *, shape_ok=None):

@@ -97,8 +97,8 @@ def test_the_body_contact_kernel_copies_settle_to_newtons_bits(character, tiny, 
 def test_the_capsule_kernels_pipeline_lists_no_particle_pairs_and_settles_to_the_same_bits(character, tiny,
                                                                                           monkeypatch):
     """With the capsule kernel generating the body contacts, the CollisionPipeline only makes the Contacts buffers:
-    it is built without its list of every particle-shape pair (52.7 M pairs, 10.7 s of a 512-world settler's build
-    on the CPU box), at the same contact capacity, set or Newton's own (a record per pair), and a settle ends on the
+    it is built without its list of every particle-shape pair (89 M pairs at 512 worlds: half of the settler's
+    build on the CPU box), at the same contact capacity, set or Newton's own (a record per pair), and a settle ends on the
     same bits as with the list. Fails when the list is built again, when the capacity without
     `contact.max_per_particle` shrinks to the empty list's (contacts dropped), or when Newton's contact generation
     runs on the emptied pipeline (no contact at all: other bits); with Newton's generation the list is kept."""
