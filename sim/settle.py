@@ -85,6 +85,12 @@ def soft_contact_capacity(contact: ContactSettings, particle_count: int) -> int 
     return max(1, int(np.ceil(contact.max_per_particle * particle_count)))
 
 
+def _pipeline_without_pairs(*_args, **_kwargs) -> None:
+    raise RuntimeError("this settler's CollisionPipeline lists no particle-shape pairs (contact.capsule_kernel "
+                       "generates its contacts): collide with settler.collider, or build it with "
+                       "contact.capsule_kernel = false for Newton's collide")
+
+
 def _check_carry(settings: SettleSettings, has_skin: bool) -> None:
     if settings.skin_carry and not has_skin:
         raise ValueError("settle.skin_carry moves the cloth with its bones: this settler was given no skin weights")
@@ -144,6 +150,7 @@ class BatchSettler:
         if capsules:
             self.collider = capsule_contacts.CapsuleContacts(model, self.pipeline,
                                                              particle_lists=settings.fused_sweep_active)
+            self.pipeline.collide = _pipeline_without_pairs  # finds nothing: an error, not an empty contact set
         self.contact_peak = wp.zeros(1, dtype=wp.int32, device=device)
         kw = {}
         if settings.self_contact:

@@ -53,7 +53,7 @@ def test_residual_of_a_cloth_at_rest_shape_in_the_air_is_its_weight():
     import warp as wp
 
     settler.world_active.assign(np.ones(1, dtype=np.int32))
-    settler.pipeline.collide(settler.state_in, settler.contacts)
+    settler.collider.collide(settler.state_in, settler.contacts)  # the settle's own contact generation
     settler.meter.evaluate(settler.state_in.particle_q, settler.state_in.body_q, settler.world_active, 0.5)
     wp.synchronize()
     r = settler.meter.residual.numpy()
@@ -74,7 +74,7 @@ def test_residual_sees_stretch():
     centre = v.mean(0)
     settler.state_in.particle_q.assign((centre + 1.1 * (v - centre) - settler.origin).astype(np.float32))  # sim frame
     settler.world_active.assign(np.ones(1, dtype=np.int32))
-    settler.pipeline.collide(settler.state_in, settler.contacts)
+    settler.collider.collide(settler.state_in, settler.contacts)  # the settle's own contact generation
     settler.meter.evaluate(settler.state_in.particle_q, settler.state_in.body_q, settler.world_active, 0.5)
     wp.synchronize()
     r = settler.meter.residual.numpy()

@@ -10,6 +10,7 @@ import re
 import subprocess
 import sys
 
+import pytest
 import tomllib
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -98,10 +99,11 @@ def test_the_capsule_kernels_pipeline_lists_no_particle_pairs_and_settles_to_the
                                                                                           monkeypatch):
     """With the capsule kernel generating the body contacts, the CollisionPipeline only makes the Contacts buffers:
     it is built without its list of every particle-shape pair (89 M pairs at 512 worlds: half of the settler's
-    build on the CPU box), at the same contact capacity, set or Newton's own (a record per pair), and a settle ends on the
-    same bits as with the list. Fails when the list is built again, when the capacity without
+    build on the CPU box), at the same contact capacity, set or Newton's own (a record per pair), and a settle ends
+    on the same bits as with the list. Fails when the list is built again, when the capacity without
     `contact.max_per_particle` shrinks to the empty list's (contacts dropped), or when Newton's contact generation
-    runs on the emptied pipeline (no contact at all: other bits); with Newton's generation the list is kept."""
+    runs on the emptied pipeline (no contact at all: other bits, so its collide raises); with Newton's generation
+    the list is kept."""
     import contextlib
 
     import numpy as np
@@ -128,5 +130,7 @@ def test_the_capsule_kernels_pipeline_lists_no_particle_pairs_and_settles_to_the
     assert pairs[True, 0.0] == (every_pair, every_pair) and pairs[False, 0.0] == (0, every_pair)
     assert pairs[False, 3.0] == (0, pairs[True, 3.0][1]) == (0, int(np.ceil(3.0 * s.model.particle_count)))
     assert np.array_equal(ends[False], ends[True])
+    with pytest.raises(RuntimeError, match="lists no particle-shape pairs"):  # not an empty contact set
+        _settler(character, tiny, True).pipeline.collide(s.state_in, s.contacts)
     newton = _settler(character, tiny, False, ContactSettings(capsule_kernel=False))
     assert newton.pipeline.soft_contact_pair_count == every_pair  # Newton's own collide needs its list

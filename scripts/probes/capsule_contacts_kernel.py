@@ -46,7 +46,8 @@ def main() -> None:
     print(f"device {wp.get_device(a.device).name}, the benchmark poses, the default settle a few frames in")
     print("| worlds | contacts | Newton collide (ms) | capsule kernel (ms) | ratio | same contacts | max diff (cm) |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
-    for setup, settler in busy_settlers(a.device, a.edge_cm, [int(x) for x in a.worlds.split(",")], a.frames):
+    for setup, settler in busy_settlers(a.device, a.edge_cm, [int(x) for x in a.worlds.split(",")], a.frames,
+                                        newton_collide=True):  # its pipeline keeps the pairs Newton collides
         w = settler.num_worlds
         ours = CapsuleContacts(settler.model, settler.pipeline)
         theirs_buf, ours_buf = settler.pipeline.contacts(), settler.pipeline.contacts()

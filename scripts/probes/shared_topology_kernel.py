@@ -102,9 +102,11 @@ class Launches:
         return 1000.0 * (time.perf_counter() - t0) / reps
 
 
-def busy_settlers(device: str, edge_cm: float, worlds: list[int], frames: int, tiled: bool = False):
+def busy_settlers(device: str, edge_cm: float, worlds: list[int], frames: int, tiled: bool = False,
+                  newton_collide: bool = False):
     """(setup, settler) for each world count: the default settle of the benchmark poses (the shirt, or its remesh
-    at `edge_cm`), `frames` frames in and never finishing, graph off: the state the kernel probes time."""
+    at `edge_cm`), `frames` frames in and never finishing, graph off: the state the kernel probes time.
+    `newton_collide`: Newton's contact generation (its pipeline then lists every particle-shape pair)."""
     cfg = load_config(None, [("run.device", device)])
     ch = Character()
     g = load_authored_garment(cfg)
@@ -115,7 +117,8 @@ def busy_settlers(device: str, edge_cm: float, worlds: list[int], frames: int, t
     for w in worlds:
         settings = dataclasses.replace(cfg.settle, max_frames=10**6, tolerance_cm=1e-9, use_cuda_graph=False,
                                        tile_solve=tiled, shared_topology=False)  # Newton's own tiled kernel
-        settler = BatchSettler(setup.vertices, setup.faces, ch, w, cfg.material, cfg.contact, settings, device,
+        contact = dataclasses.replace(cfg.contact, capsule_kernel=False) if newton_collide else cfg.contact
+        settler = BatchSettler(setup.vertices, setup.faces, ch, w, cfg.material, contact, settings, device,
                                setup.proxies, setup.skin)
         run_frames(settler, setup.drape, poses[np.arange(w) % len(poses)], frames)
         yield setup, settler
