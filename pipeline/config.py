@@ -522,6 +522,7 @@ def _other_checks(cfg: Config) -> list[tuple[bool, str]]:
         (all(k in retry_kinds for k in cfg.stability.ladders),
          f"stability.ladders: keys are failure kinds ({', '.join(retry_kinds)})"),
         (cfg.settle.consecutive_frames >= 1, "settle.consecutive_frames must be >= 1"),
+        (cfg.settle.balanced_frames >= 1, "settle.balanced_frames must be >= 1"),
         (cfg.settle.energy_growth_frames >= 1, "settle.energy_growth_frames must be >= 1"),
         (cfg.knn.up_axis.upper() in ("AUTO", "Y", "Z"), "knn.up_axis must be auto, Y or Z"),
         (all(j in JOINT_INDEX for j in cfg.knn.joints), "knn.joints: unknown joint(s) "

@@ -457,6 +457,8 @@ lever lever_tol02_d --edges 0 --tag tol02_d --set settle.tolerance_cm=0.02
 # looser still (CPU preview: 0.1 cm 0.93x the frames of 0.05, 3 frames in a row instead of 5 0.96x, ~0.1 mm apart)
 lever lever_tol10_d --edges 0 --tag tol10_d --set settle.tolerance_cm=0.1
 lever lever_c3_d --edges 0 --tag c3_d --set settle.consecutive_frames=3
+# (session 64) the balanced confirmation at session 63's 5 frames against today's 3 (settle.balanced_frames)
+lever lever_b5_d --edges 0 --tag b5_d --set settle.balanced_frames=5
 # the predicted start (sim.warm_start): the first PRED_SEEDS poses by the transition, the rest from the regression
 lever lever_pred_d --edges 0 --tag pred_d --set "settle.start='predicted'" --set "settle.predict_from=${PRED_SEEDS:-64}"
 lever lever_s5x6_d --edges 0 --tag s5x6_d --set settle.substeps=5 --set settle.iterations=6

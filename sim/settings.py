@@ -245,10 +245,10 @@ class Stillness:
     # (docs/benchmarks/levers_2026-12-24.md). 0.01 ended the same path 0.3 mm later at 1.2x the work of 0.02
     tolerance_cm: float = 0.05
     percentile: float = 99.0  # share of vertices that must be under the tolerance
-    # ... for this many frames in a row, each also balanced (the force residual test) with the polish. 3 (session
-    # 64): the same path as 5 ended 2 frames sooner, 0.03 mm away, every pose still balanced (CPU, full shirt,
-    # 4 poses: 3.4 % of the frames; the path noise is 2.6 mm: docs/benchmarks/levers_2026-12-24.md)
-    consecutive_frames: int = 3
+    # ... for this many frames in a row: a still world starts to polish, and the polish's stall and cap exits (which
+    # give up on the balance) wait for this many frames of their stricter stillness. A balanced world ends sooner:
+    # Balance.balanced_frames
+    consecutive_frames: int = 5
 
 
 @dataclass(frozen=True)
@@ -258,6 +258,12 @@ class Balance:
     polish: bool = True  # end each stage with the unbiased guess until the force residual is below equilibrium_tol
     equilibrium_tol: float = 0.1  # net force / weight at the equilibrium_percentile vertex that counts as balanced
     equilibrium_percentile: float = 90.0  # (contact pinches and jitter leave a floor near 1 at p99: docs/benchmarks)
+    # frames in a row both quiet (the stillness test) and balanced that end a pose: the balance test's
+    # confirmation. 3 (session 64): the same path as 5 ended 2 frames sooner, 0.03 mm away (CPU, full shirt, 4
+    # poses; the path noise 2.6 mm). With 3 for the stillness and the stall exits as well, an H200 run of the
+    # production set took 3.3 % fewer frames but balanced 4950 of 4989 ok poses against 4972: the stall exit gave up
+    # on poses 2 frames sooner. So the exits that give up keep consecutive_frames (docs/benchmarks/levers_2026-12-24.md)
+    balanced_frames: int = 3
     # a still world that polishes this long without getting under equilibrium_tol is done anyway (its residual is
     # recorded). In the character's frame the full shirt's float32 floor was about 0.45 at p90; in the garment's
     # (settle.origin) it balances (docs/benchmarks/residual_floor.md)

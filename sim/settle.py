@@ -6,8 +6,9 @@ Per world the body moves from the start pose to its target pose in `stages` equa
 one frame. With `polish` on, a still world then holds, on the unbiased guess (sim.quasistatic: from its first step
 with `unbiased_from = "start"`, the default, or switched on now with "still"), until the equilibrium residual
 (sim.equilibrium: net force over weight) is below `equilibrium_tol` at the same percentile, for
-`consecutive_frames` frames (or has polished `polish_max_frames` while still, or its residual has stalled for
-`polish_stall_frames`: the measure has a floor on fine meshes): that state is the static equilibrium on the pose,
+`balanced_frames` frames in a row while quiet (or has polished `polish_max_frames` while still, or its residual has
+stalled for `polish_stall_frames`, and been strictly still for `consecutive_frames`: the measure has a floor on fine
+meshes): that state is the static equilibrium on the pose,
 not the dt-dependent fixed point of the time stepping. Only then does the next stage start; after the last one the
 world has converged.
 Converged or broken worlds are frozen (their particles made inactive) so they stop costing solver work.
@@ -879,7 +880,7 @@ class _WorldSlots:
                 self.best_res = np.where(improved, log_res, self.best_res)
                 self.since_best = np.where(improved, 0, self.since_best + polishing)
                 stalled = self.since_best >= s.polish_stall_frames
-            stage_done = (self.eq_streak >= s.consecutive_frames) | (
+            stage_done = (self.eq_streak >= s.balanced_frames) | (
                 polishing & still_strict & ((self.polish_frames >= s.polish_max_frames) | stalled))
         else:
             start_polish = np.zeros(len(busy), dtype=bool)

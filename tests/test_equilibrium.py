@@ -257,7 +257,7 @@ def test_a_balanced_world_ends_as_soon_as_it_is_still_under_the_unbiased_guess_f
     from sim.settle import SettleSettings, _WorldSlots
 
     def frames(unbiased_from):
-        s = dataclasses.replace(SettleSettings(), start="skinned", unbiased_from=unbiased_from, consecutive_frames=5)
+        s = dataclasses.replace(SettleSettings(), start="skinned", unbiased_from=unbiased_from, balanced_frames=5)
         slots = _WorldSlots(1, 100, s)
         slots.start_stage(np.arange(1), 1)
         slots.pose[:] = 0
@@ -282,7 +282,7 @@ def test_a_looser_stillness_ends_balanced_worlds_sooner_and_stalled_ones_only_on
     from sim.settle import SettleSettings, _WorldSlots
 
     def frames(strict_counts: bool):
-        s = dataclasses.replace(SettleSettings(), start="skinned", polish_stall_frames=4, consecutive_frames=5)
+        s = dataclasses.replace(SettleSettings(), start="skinned", polish_stall_frames=4, balanced_frames=5)
         slots = _WorldSlots(2, 100, s)
         slots.start_stage(np.arange(2), 1)
         slots.pose[:] = [0, 1]
@@ -302,6 +302,37 @@ def test_a_looser_stillness_ends_balanced_worlds_sooner_and_stalled_ones_only_on
     assert balanced == 10 and stalled == 24  # strictly quiet from 20: its fifth such frame
     loose_balanced, loose_stalled = frames(strict_counts=False)
     assert loose_balanced == 10 and loose_stalled < 20, loose_stalled
+
+
+def test_a_balanced_world_ends_after_balanced_frames_and_one_that_gives_up_waits_consecutive_frames():
+    """settle.balanced_frames (3) confirms a balance, settle.consecutive_frames (5) sets the stillness that starts
+    the polish and that its stall exit waits for. Two worlds quiet from frame 6; world 0 balanced from frame 3
+    ends on frame 8 (its third frame quiet and balanced: 10 with balanced_frames 5), world 1 never balanced,
+    its residual flat, ends on its stall exit at the same frame either way. Fails if the balanced exit counts
+    consecutive_frames, or if the stall exit or the polish start reads balanced_frames (the H200 production run
+    with both at 3 balanced 22 fewer poses: docs/benchmarks/levers_2026-12-24.md)."""
+    from sim.settle import SettleSettings, _WorldSlots
+
+    def frames(balanced_frames: int) -> list:
+        s = dataclasses.replace(SettleSettings(), start="skinned", polish_stall_frames=4,
+                                balanced_frames=balanced_frames, consecutive_frames=5)
+        slots = _WorldSlots(2, 100, s)
+        slots.start_stage(np.arange(2), 1)
+        slots.pose[:] = [0, 1]
+        done = [None, None]
+        for frame in range(1, 60):
+            busy = slots.pose >= 0
+            above = np.full(2, 0 if frame >= 6 else 50, dtype=np.int32)
+            above_res = np.array([0 if frame >= 3 else 50, 50], dtype=np.int32)
+            _, _, converged = slots.step(busy, above, above_res, np.zeros(2))
+            for w in np.flatnonzero(converged):
+                done[w] = frame
+                slots.pose[w] = -1
+        return done
+
+    quick, slow = frames(3), frames(5)
+    assert quick[0] == 8 and slow[0] == 10
+    assert quick[1] == slow[1] and quick[1] > 10, (quick, slow)  # polish from frame 10, stalled 4 frames later
 
 
 def test_the_frame_counts_the_vertices_over_both_stillness_tolerances():
