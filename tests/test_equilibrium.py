@@ -273,34 +273,38 @@ def test_a_balanced_world_ends_as_soon_as_it_is_still_under_the_unbiased_guess_f
     assert frames("still") == 15
 
 
+def _end_frames(strict_from: int | None = None, **settings) -> list:
+    """Drive the state machine (sim.settle._WorldSlots) for two worlds quiet at tolerance_cm from frame 6 (at the
+    stall exits' stricter stillness from `strict_from`; None: no strict count), world 0 balanced from frame 3,
+    world 1 never, its residual flat (it stalls). Returns the frame each world ended on."""
+    from sim.settle import SettleSettings, _WorldSlots
+
+    s = dataclasses.replace(SettleSettings(), start="skinned", polish_stall_frames=4, **settings)
+    slots = _WorldSlots(2, 100, s)
+    slots.start_stage(np.arange(2), 1)
+    slots.pose[:] = [0, 1]
+    done = [None, None]
+    for frame in range(1, 60):
+        busy = slots.pose >= 0
+        above = np.full(2, 0 if frame >= 6 else 50, dtype=np.int32)
+        strict = None if strict_from is None else np.full(2, 0 if frame >= strict_from else 50, dtype=np.int32)
+        above_res = np.array([0 if frame >= 3 else 50, 50], dtype=np.int32)
+        _, _, converged = slots.step(busy, above, above_res, np.zeros(2), strict)
+        for w in np.flatnonzero(converged):
+            done[w] = frame
+            slots.pose[w] = -1
+    return done
+
+
 def test_a_looser_stillness_ends_balanced_worlds_sooner_and_stalled_ones_only_once_strictly_still():
     """settle.stall_tolerance_cm: two worlds quiet at tolerance_cm from frame 6 and at the stricter stillness only
     from frame 20; world 0 balanced from frame 3, world 1 never, its residual flat (stalled). World 0 ends on frame
     10 either way (its fifth frame quiet and balanced); world 1's stall exit waits for the strict stillness: it
     ends 5 frames after frame 20 instead of as soon as its stall test fires. Fails if the stall exit reads the
     loose count, or if the balanced exit waits for the strict one."""
-    from sim.settle import SettleSettings, _WorldSlots
-
-    def frames(strict_counts: bool):
-        s = dataclasses.replace(SettleSettings(), start="skinned", polish_stall_frames=4, balanced_frames=5)
-        slots = _WorldSlots(2, 100, s)
-        slots.start_stage(np.arange(2), 1)
-        slots.pose[:] = [0, 1]
-        done = [None, None]
-        for frame in range(1, 60):
-            busy = slots.pose >= 0
-            above = np.full(2, 0 if frame >= 6 else 50, dtype=np.int32)
-            strict = np.full(2, 0 if frame >= 20 else 50, dtype=np.int32) if strict_counts else None
-            above_res = np.array([0 if frame >= 3 else 50, 50], dtype=np.int32)
-            _, _, converged = slots.step(busy, above, above_res, np.zeros(2), strict)
-            for w in np.flatnonzero(converged):
-                done[w] = frame
-                slots.pose[w] = -1
-        return done
-
-    balanced, stalled = frames(strict_counts=True)
+    balanced, stalled = _end_frames(strict_from=20, balanced_frames=5)
     assert balanced == 10 and stalled == 24  # strictly quiet from 20: its fifth such frame
-    loose_balanced, loose_stalled = frames(strict_counts=False)
+    loose_balanced, loose_stalled = _end_frames(balanced_frames=5)
     assert loose_balanced == 10 and loose_stalled < 20, loose_stalled
 
 
@@ -311,26 +315,7 @@ def test_a_balanced_world_ends_after_balanced_frames_and_one_that_gives_up_waits
     its residual flat, ends on its stall exit at the same frame either way. Fails if the balanced exit counts
     consecutive_frames, or if the stall exit or the polish start reads balanced_frames (the H200 production run
     with both at 3 balanced 22 fewer poses: docs/benchmarks/levers_2026-12-24.md)."""
-    from sim.settle import SettleSettings, _WorldSlots
-
-    def frames(balanced_frames: int) -> list:
-        s = dataclasses.replace(SettleSettings(), start="skinned", polish_stall_frames=4,
-                                balanced_frames=balanced_frames, consecutive_frames=5)
-        slots = _WorldSlots(2, 100, s)
-        slots.start_stage(np.arange(2), 1)
-        slots.pose[:] = [0, 1]
-        done = [None, None]
-        for frame in range(1, 60):
-            busy = slots.pose >= 0
-            above = np.full(2, 0 if frame >= 6 else 50, dtype=np.int32)
-            above_res = np.array([0 if frame >= 3 else 50, 50], dtype=np.int32)
-            _, _, converged = slots.step(busy, above, above_res, np.zeros(2))
-            for w in np.flatnonzero(converged):
-                done[w] = frame
-                slots.pose[w] = -1
-        return done
-
-    quick, slow = frames(3), frames(5)
+    quick, slow = (_end_frames(balanced_frames=b, consecutive_frames=5) for b in (3, 5))
     assert quick[0] == 8 and slow[0] == 10
     assert quick[1] == slow[1] and quick[1] > 10, (quick, slow)  # polish from frame 10, stalled 4 frames later
 

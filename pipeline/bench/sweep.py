@@ -25,8 +25,9 @@ from pipeline.dataset.inputs import load_authored_garment
 
 # The equilibrium reference: small steps, many iterations, the polish on, judged by its force residual (reported)
 # and checked against a tighter one. The stages are the defaults': the path is part of the answer.
+# (chebyshev_rho 0: the plain iterations, the reference of every row before)
 REFERENCE = dict(substeps=40, iterations=10, tolerance_cm=0.001, consecutive_frames=10, balanced_frames=10,
-                 equilibrium_tol=0.05, max_frames=600, chebyshev_rho=0.0)  # the plain iterations: the reference of every row before
+                 equilibrium_tol=0.05, max_frames=600, chebyshev_rho=0.0)
 
 
 REFERENCE_CHECK = dict(substeps=60, iterations=12, tolerance_cm=0.0007, consecutive_frames=10, balanced_frames=10,
