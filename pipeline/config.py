@@ -383,6 +383,7 @@ def validate(cfg: Config) -> None:
         (cfg.run.batch_size >= 0, "run.batch_size must be >= 0 (0 = automatic)"),
         (0.0 < cfg.settle.percentile <= 100.0, "settle.percentile must be in (0, 100]"),
         (cfg.settle.damping_rate >= 0.0, "settle.damping_rate must be >= 0 (1/s)"),
+        (cfg.settle.hold_damping_rate >= 0.0, "settle.hold_damping_rate must be >= 0 (1/s)"),
         (cfg.settle.tolerance_cm > 0, "settle.tolerance_cm must be positive"),
         (cfg.settle.transition_s >= 0, "settle.transition_s must be >= 0"),
         (cfg.settle.collide_every >= 1, "settle.collide_every must be >= 1"),

@@ -25,7 +25,7 @@ class DrapeError(ValueError):
 
 # settle settings a drape does not read (it has no transition, stages or start of its own): left out of its key
 DRAPE_IGNORES = ("transition_s", "stages", "stage_max_frames", "max_frames", "tolerance_cm", "consecutive_frames",
-                 "balanced_frames", "start", "unbiased_from", "frames_ahead")
+                 "balanced_frames", "start", "unbiased_from", "frames_ahead", "hold_damping_rate")
 # a garment in free fall feels only gravity: its net force is its weight at every vertex
 FALLING_RESIDUAL = 0.9
 
@@ -38,7 +38,7 @@ def drape_settle_settings(settle: SettleSettings, drape: DrapeSettings) -> Settl
     hiding, and the plain frame loop keeps one drape for either loop (settle.frames_ahead ends a frame later)."""
     return dataclasses.replace(settle, transition_s=0.0, stages=1, max_frames=drape.max_frames,
                                tolerance_cm=drape.tolerance_cm, consecutive_frames=drape.consecutive_frames,
-                               balanced_frames=drape.consecutive_frames,
+                               balanced_frames=drape.consecutive_frames, hold_damping_rate=settle.damping_rate,
                                unbiased_from="still", skin_carry=False, substeps=drape.substeps or settle.substeps,
                                iterations=drape.iterations or settle.iterations, frames_ahead="off")
 

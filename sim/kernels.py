@@ -120,6 +120,19 @@ def damp_velocity(qd: wp.array[wp.vec3], factor: float):
 
 
 @wp.kernel
+def damp_velocity_held(qd: wp.array[wp.vec3], particle_world: wp.array[wp.int32], world_time: wp.array[float],
+                       stage_end: wp.array[float], moving: float, held: float, held_from_start: int):
+    """The velocity damping of settle.hold_damping_rate: a world whose body is at its stage's pose (its clock
+    stopped at the stage's end, or a start already on the pose) damps by `held`, one whose body moves by `moving`."""
+    i = wp.tid()
+    w = particle_world[i]
+    factor = moving
+    if held_from_start != 0 or world_time[w] >= stage_end[w]:
+        factor = held
+    qd[i] = qd[i] * factor
+
+
+@wp.kernel
 def frame_residual(
     q: wp.array[wp.vec3],
     q_ref: wp.array[wp.vec3],

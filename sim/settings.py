@@ -114,6 +114,12 @@ class TimeStepping:
     # velocity decay rate (1/s): each step multiplies velocities by exp(-rate dt), the same damping per second at
     # any substep count (a per-step factor damped 10 substeps half as much as 20). 12.06/s = 0.99 a step at 1/1200 s
     damping_rate: float = 12.06
+    # the damping rate (1/s) once the body is at its pose (each stage's hold; from the first step for a start on the
+    # pose): the cloth's balance does not depend on it, only how soon it gets there. After the transition the
+    # motion falls by about e^(-damping_rate / 2) a second, the decay of an underdamped oscillation, so the hold
+    # was bound by the damping, not by the solver. Equal to damping_rate: one rate throughout, as before.
+    # (scripts/probes/hold_damping_probe.py, docs/benchmarks/levers_2026-12-24.md, session 65)
+    hold_damping_rate: float = 24.0
     collide_every: int = 1  # body-contact detection every N substeps (the gap must cover the motion between)
     # where the simulation's coordinates start: "garment" = the authored garment's bounding-box centre, "world" =
     # the character's origin. float32 positions are finer near 0: the shirt's height (88-153 cm) has 8-16x the

@@ -281,9 +281,7 @@ class BatchSettler:
             if step % s.collide_every == 0:
                 self._collide()
             self.solver.step(self.state_in, self.state_out, self.control, self.contacts, dt)
-            if s.damping_rate > 0.0:
-                wp.launch(kernels.damp_velocity, dim=self.model.particle_count, device=self.device,
-                          inputs=[self.state_out.particle_qd, float(np.exp(-s.damping_rate * dt))])
+            self._damp(dt)
             self.state_in, self.state_out = self.state_out, self.state_in
         if s.substeps % 2 == 1:
             # keep buffers where a replayed graph expects them
@@ -312,6 +310,20 @@ class BatchSettler:
         self._collide()
         self.meter.evaluate(self.state_in.particle_q, self.state_in.body_q, self.world_active,
                             float(s.equilibrium_tol))
+
+    def _damp(self, dt: float) -> None:
+        """Velocity damping over one step: settle.damping_rate while the body moves, settle.hold_damping_rate once
+        it is at the pose (the hold's equilibrium does not depend on it, only how soon the cloth comes to rest)."""
+        s = self.settings
+        moving, held = float(np.exp(-s.damping_rate * dt)), float(np.exp(-s.hold_damping_rate * dt))
+        if moving == held:
+            if s.damping_rate > 0.0:
+                wp.launch(kernels.damp_velocity, dim=self.model.particle_count, device=self.device,
+                          inputs=[self.state_out.particle_qd, moving])
+            return
+        wp.launch(kernels.damp_velocity_held, dim=self.model.particle_count, device=self.device,
+                  inputs=[self.state_out.particle_qd, self.model.particle_world, self.world_time, self.stage_end,
+                          moving, held, int(s.start in ("skinned", "predicted"))])
 
     def _carry(self) -> None:
         """The skin carries the cloth over this step (settle.skin_carry): every vertex moves with its bones from

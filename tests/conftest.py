@@ -114,14 +114,16 @@ def coarse_shirt(shirt):
 @pytest.fixture(scope="session")
 def tiny(shirt, character):
     """A 5 cm remesh (~370 vertices), already draped on the bind pose (poses start from a rest drape, as in a
-    dataset): the stability and coarse-to-fine tests' garment, at their FAST settle settings."""
+    dataset, whose drape damps at one rate throughout): the stability and coarse-to-fine tests' garment, at their
+    FAST settle settings."""
     from sim.garment import remesh_isotropic
     from sim.scene import ClothMaterial, ContactSettings
     from sim.settle import BatchSettler, SettleSettings
 
     g = remesh_isotropic(shirt, 5.0)
     drape = BatchSettler(g.vertices, g.faces, character, 1, ClothMaterial(), ContactSettings(),
-                         SettleSettings(substeps=10, iterations=3, max_frames=200, transition_s=0.0), "cpu")
+                         SettleSettings(substeps=10, iterations=3, max_frames=200, transition_s=0.0,
+                                        hold_damping_rate=SettleSettings.damping_rate), "cpu")
     g.rest = drape.run(g.vertices, character.bind_rotations[None]).positions[0]
     return g
 

@@ -182,6 +182,7 @@ def test_typed_edits_keep_paths_with_quotes_and_backslashes(tmp_path):
     (("stability.ladders", {"penetration": ["prayer"]}), "stability.ladders: each is a list of steps"),
     (("drape.max_frames", 0), "drape.max_frames must be >= 1"),
     (("settle.balanced_frames", 0), "settle.balanced_frames must be >= 1"),  # 0 would end every pose at once
+    (("settle.hold_damping_rate", -1.0), "settle.hold_damping_rate must be >= 0"),  # a growing velocity
     (("drape.tolerance_cm", -1.0), "drape.tolerance_cm must be positive"),
     (("quality.max_strain", 0.0), "quality.max_strain must be positive"),
     (("quality.max_slide_cm", -5.0), "quality.max_slide_cm must be positive"),
