@@ -26,7 +26,7 @@ if [[ $PWD != "$JOB_DIR" ]]; then
 fi
 RES=${RES:-/tmp/results}
 STAGES=${STAGES:-equilibrium,production,sweep}  # a comma list: the stages to run, in this order; also: fidelity,
-# contact, frame, launch, hold, kernel, gap, ahead, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, tile, warm, production_last
+# contact, frame, launch, hold, hdamp, kernel, gap, ahead, contact_bg, sweep_bg, c2f, unbiased, resolution, levers, dt, tile, warm, production_last
 want() { [[ ",$STAGES," == *",$1,"* ]]; }
 mkdir -p "$RES"
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
@@ -189,6 +189,13 @@ echo "hold start $(date -u +%T)" >> "$RES/stages.txt"
 python3 scripts/probes/hold_steps_probe.py --device cuda --edge-cm 0 --poses "${HOLD_POSES:-512},0,0" \
   --holds "${HOLD_STEPS:-20x3,10x3,10x2,5x4,5x6,5x2}" > "$RES/hold.log" 2>&1
 rc=$?; echo "hold end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
+fi
+if want hdamp; then  # issue 39 (session 65): the hold's damping rate (settle.hold_damping_rate) against one rate
+# throughout (scripts/probes/hold_damping_probe.py): frames, balance, mm from one rate and the path noise
+echo "hdamp start $(date -u +%T)" >> "$RES/stages.txt"
+python3 scripts/probes/hold_damping_probe.py --device cuda --edge-cm 0 --poses "${HDAMP_POSES:-512},0,0" \
+  --rates "${HDAMP_RATES:-18,24,32,48}" > "$RES/hdamp.log" 2>&1
+rc=$?; echo "hdamp end $(date -u +%T) rc $rc" >> "$RES/stages.txt"; bundle
 fi
 if want gap; then  # issue 39: the host's share of a frame (session 55, H200: 32 ms of a 185 ms frame, all of it GPU
 # idle between frames, where the host phases between frames took 8 ms: the host woke about 24 ms after the frame
@@ -459,6 +466,10 @@ lever lever_tol10_d --edges 0 --tag tol10_d --set settle.tolerance_cm=0.1
 lever lever_c3_d --edges 0 --tag c3_d --set settle.consecutive_frames=3
 # (session 64) the balanced confirmation at session 63's 5 frames against today's 3 (settle.balanced_frames)
 lever lever_b5_d --edges 0 --tag b5_d --set settle.balanced_frames=5
+# (session 65) the hold's damping (settle.hold_damping_rate, 48/s): one rate throughout as before, and two others
+lever lever_hd12_d --edges 0 --tag hd12_d --set settle.hold_damping_rate=12.06
+lever lever_hd24_d --edges 0 --tag hd24_d --set settle.hold_damping_rate=24
+lever lever_hd96_d --edges 0 --tag hd96_d --set settle.hold_damping_rate=96
 # the predicted start (sim.warm_start): the first PRED_SEEDS poses by the transition, the rest from the regression
 lever lever_pred_d --edges 0 --tag pred_d --set "settle.start='predicted'" --set "settle.predict_from=${PRED_SEEDS:-64}"
 lever lever_s5x6_d --edges 0 --tag s5x6_d --set settle.substeps=5 --set settle.iterations=6
