@@ -61,3 +61,20 @@ def test_the_hold_damping_leaves_the_transition_alone_and_ends_the_hold_sooner(c
     assert (frames[1] < frames[0]).all(), frames
     apart = np.linalg.norm(np.stack([r.positions for r in one]) - np.stack([r.positions for r in held]), axis=-1)
     assert apart.mean() < 0.1, apart.mean()  # cm: a fraction of the tiny shirt's 5 cm edges
+
+
+def test_the_rest_drape_damps_at_one_rate_and_keeps_its_cache_key(shirt, character):
+    """The drape falls from where the garment was authored onto a body that never moves: the hold's rate would
+    change that fall (and every delta with it), so it keeps one rate, and the hold's rate picks no other drape."""
+    from sim.drape import drape_cache_path, drape_settle_settings
+    from sim.settings import DrapeSettings
+
+    drape = DrapeSettings()
+    a, b = SettleSettings(hold_damping_rate=24.0), SettleSettings(hold_damping_rate=96.0)
+    assert drape_settle_settings(b, drape).hold_damping_rate == b.damping_rate
+
+    def key(s: SettleSettings) -> str:
+        return drape_cache_path(shirt, character, ClothMaterial(), ContactSettings(), s, drape, "cpu", {})
+
+    assert key(a) == key(b)
+    assert key(a) != key(dataclasses.replace(a, damping_rate=20.0))  # the rate the drape does read
