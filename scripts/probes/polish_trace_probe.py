@@ -21,8 +21,10 @@ def main() -> None:
 
     ap = probe_parser(__doc__, edge_cm=0.0, poses="1,1,0")
     ap.add_argument("--every", type=int, default=5, help="print every N-th frame")
+    ap.add_argument("--hold-damping-rate", type=float, help="settle.hold_damping_rate (default: the config's)")
     args = ap.parse_args()
-    cfg, g, poses, labels = load_probe(args)
+    over = {} if args.hold_damping_rate is None else {"hold_damping_rate": args.hold_damping_rate}
+    cfg, g, poses, labels = load_probe(args, **over)
     ch = Character()
     rest, _ = rest_drape(cfg, g, ch, args.device)
     settler = BatchSettler(g.vertices, g.faces, ch, len(poses), cfg.material, cfg.contact, cfg.settle, args.device)
