@@ -8,7 +8,8 @@ reference runs one rate throughout (hold_damping_rate = damping_rate, the settle
 differs from it only from the hand-over on. Per row: frames, balance, and the distance from the reference next to
 the path noise (the same poses in other world slots).
 
-    python3 scripts/probes/hold_damping_probe.py --edge-cm 0 --poses 4,0,0 [--rates 24,48,96] [--device cuda]
+    python3 scripts/probes/hold_damping_probe.py --edge-cm 0 --poses 4,0,0 [--rates 24,48,96] [--tolerance-cm 0.1]
+        [--device cuda]
 """
 
 from __future__ import annotations
@@ -28,8 +29,9 @@ def main() -> None:
     ap = probe_parser(__doc__, edge_cm=0.0, poses="4,0,0")
     ap.add_argument("--rates", default="24,48,96", help="the hold's damping rates (1/s), a comma list")
     ap.add_argument("--no-repeat", action="store_true", help="skip the path-noise settle")
+    ap.add_argument("--tolerance-cm", type=float, help="settle.tolerance_cm for every run (default: the config's)")
     args = ap.parse_args()
-    cfg, g, poses, _ = load_probe(args)
+    cfg, g, poses, _ = load_probe(args, **({} if args.tolerance_cm is None else {"tolerance_cm": args.tolerance_cm}))
     ch = Character()
     rest, _ = rest_drape(cfg, g, ch, args.device)
     s = dataclasses.replace(cfg.settle, hold_damping_rate=cfg.settle.damping_rate)  # one rate: the reference
