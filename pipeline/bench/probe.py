@@ -36,3 +36,11 @@ def load_probe(args: argparse.Namespace, **settle_over) -> tuple[Config, object,
     poses, labels = benchmark_poses(cfg, Character(), *map(int, args.poses.split(",")))
     print(f"{len(poses)} poses ({', '.join(labels)}), {len(g.vertices)} vertices, device {args.device}", flush=True)
     return cfg, g, poses, labels
+
+
+def apart_cells(q: np.ndarray, ref_q: np.ndarray) -> str:
+    """Two table cells for shapes `q` against `ref_q` (n, V, 3) cm: the mean per-vertex distance (mean / max over
+    the poses, mm) and how far the lowest point moved (mm, mean over the poses)."""
+    apart = 10.0 * np.linalg.norm(q - ref_q, axis=-1).mean(axis=-1)
+    lowest = 10.0 * (q[..., 1].min(axis=1) - ref_q[..., 1].min(axis=1)).mean()
+    return f"{apart.mean():.2f} / {apart.max():.2f} | {lowest:+.2f}"

@@ -25,7 +25,7 @@ import time
 
 import numpy as np
 
-from pipeline.bench.probe import load_probe, probe_parser
+from pipeline.bench.probe import apart_cells, load_probe, probe_parser
 
 
 def net_forces(settler) -> np.ndarray:
@@ -207,12 +207,9 @@ def main() -> None:
         res, q, moved, wall, ff = settle(ident, {first + k * every for k in range(count)}, fix)
         frames = np.array([r.frames for r in res], dtype=float)
         work = frames.mean() * per_it + fix.work / n
-        apart = mm(q, ref_q)
-        lowest = 10.0 * (q[..., 1].min(axis=1) - ref_q[..., 1].min(axis=1)).mean()
         print(f"| {plan} | {frames.mean():.1f} | {work:.3g} ({fix.work / n:.2g}) | {ref_work / work:.2f}x | "
               f"{balanced(res)}/{n} | {np.median([r.force_residual for r in res]):.3f} | "
-              f"{apart.mean():.2f} / {apart.max():.2f} | {lowest:+.2f} | "
-              f"{', '.join(f'{x:.1f}' for x in moved)} | {wall:.0f} |", flush=True)
+              f"{apart_cells(q, ref_q)} | {', '.join(f'{x:.1f}' for x in moved)} | {wall:.0f} |", flush=True)
         diagnose(ff, ref_q, fix)
 
 

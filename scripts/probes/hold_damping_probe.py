@@ -18,7 +18,7 @@ import dataclasses
 
 import numpy as np
 
-from pipeline.bench.probe import load_probe, probe_parser
+from pipeline.bench.probe import apart_cells, load_probe, probe_parser
 
 
 def main() -> None:
@@ -71,12 +71,9 @@ def main() -> None:
     for rate in map(float, args.rates.split(",")):
         res, q = settle(ident, rate)
         f = np.array([r.frames for r in res], dtype=float)
-        apart = mm(q, ref_q)
-        lowest = 10.0 * (q[..., 1].min(axis=1) - ref_q[..., 1].min(axis=1)).mean()
         print(f"| {rate:g} | {f.mean():.1f} ({spread(f)}) | "
               f"{(f.mean() - after) / (frames.mean() - after):.2f}x | {balanced(res)}/{n} | "
-              f"{np.median([r.force_residual for r in res]):.3f} | {apart.mean():.2f} / {apart.max():.2f} | "
-              f"{lowest:+.2f} |", flush=True)
+              f"{np.median([r.force_residual for r in res]):.3f} | {apart_cells(q, ref_q)} |", flush=True)
 
 
 if __name__ == "__main__":

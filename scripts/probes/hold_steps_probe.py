@@ -14,7 +14,7 @@ import dataclasses
 
 import numpy as np
 
-from pipeline.bench.probe import load_probe, probe_parser
+from pipeline.bench.probe import apart_cells, load_probe, probe_parser
 
 
 def main() -> None:
@@ -80,12 +80,9 @@ def main() -> None:
         q = np.stack([r.positions for r in res])
         frames = np.array([r.frames for r in res], dtype=float)
         work = base_work + frames.mean() * sub * it * v
-        apart = mm(q, ref_q)
-        lowest = 10.0 * (q[..., 1].min(axis=1) - ref_q[..., 1].min(axis=1)).mean()
         print(f"| {sub} x {it} | {frames.mean():.1f} | {work:.3g} | {ref_work / work:.2f}x | "
               f"{sum(r.converged for r in res)}/{n} | {balanced(res)}/{n} | "
-              f"{np.median([r.force_residual for r in res]):.3f} | "
-              f"{apart.mean():.2f} / {apart.max():.2f} | {lowest:+.2f} |", flush=True)
+              f"{np.median([r.force_residual for r in res]):.3f} | {apart_cells(q, ref_q)} |", flush=True)
 
 
 if __name__ == "__main__":
