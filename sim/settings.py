@@ -240,6 +240,11 @@ class PosePath:
     unbiased_from: str = "start"
 
 
+    @property
+    def starts_on_pose(self) -> bool:
+        """Whether a pose's body is already on the pose at its first step (no transition to wait for)."""
+        return self.start in ("skinned", "predicted")
+
 @dataclass(frozen=True)
 class Stillness:
     """When a world counts as still (the motion test), and the frame cap."""

@@ -323,7 +323,7 @@ class BatchSettler:
             return
         wp.launch(kernels.damp_velocity_held, dim=self.model.particle_count, device=self.device,
                   inputs=[self.state_out.particle_qd, self.model.particle_world, self.world_time, self.stage_end,
-                          moving, held, int(s.start in ("skinned", "predicted"))])
+                          moving, held, int(s.starts_on_pose)])
 
     def _carry(self) -> None:
         """The skin carries the cloth over this step (settle.skin_carry): every vertex moves with its bones from
@@ -838,7 +838,7 @@ class _WorldSlots:
         self.stages = max(1, int(s.stages))
         self.stage_s = s.transition_s / self.stages
         # convergence is only tested once the body has reached the stage's pose
-        self.move_frames = 0 if s.start in ("skinned", "predicted") else int(np.ceil(self.stage_s * s.fps))
+        self.move_frames = 0 if s.starts_on_pose else int(np.ceil(self.stage_s * s.fps))
 
     def new_pose(self, slot: int) -> None:
         self.frames[slot] = 0

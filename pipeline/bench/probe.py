@@ -44,3 +44,8 @@ def apart_cells(q: np.ndarray, ref_q: np.ndarray) -> str:
     apart = 10.0 * np.linalg.norm(q - ref_q, axis=-1).mean(axis=-1)
     lowest = 10.0 * (q[..., 1].min(axis=1) - ref_q[..., 1].min(axis=1)).mean()
     return f"{apart.mean():.2f} / {apart.max():.2f} | {lowest:+.2f}"
+
+
+def balanced_count(results: list, tol: float) -> int:
+    """How many settle results (sim.settle.PoseResult) converged with their force residual under `tol`."""
+    return sum(r.converged and r.force_residual < tol for r in results)

@@ -25,7 +25,8 @@ import time
 
 import numpy as np
 
-from pipeline.bench.probe import apart_cells, load_probe, probe_parser
+from pipeline.bench.equilibrium import mean_mm
+from pipeline.bench.probe import apart_cells, balanced_count, load_probe, probe_parser
 
 
 def net_forces(settler) -> np.ndarray:
@@ -176,16 +177,13 @@ def main() -> None:
         res = [res[i] for i in np.argsort(order)]
         return res, q, moved, wall, first_fix
 
-    def mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return 10.0 * np.linalg.norm(a - b, axis=-1).mean(axis=-1)
-
     ident = np.arange(n)
     ref, ref_q, _, ref_wall, _ = settle(ident, set(), None)
     ref_frames = np.array([r.frames for r in ref], dtype=float)
     noise = None
     if not args.no_repeat:
         _, rep_q, _, _, _ = settle(ident[::-1], set(), None)
-        noise = mm(ref_q, rep_q)
+        noise = mean_mm(ref_q, rep_q)
     print(f"{n} poses, {v} vertices; the reference {s.substeps} x {s.iterations}: {ref_frames.tolist()} frames, "
           f"{ref_wall:.0f} s" + ("" if noise is None else f", path noise {noise.mean():.2f} mm "
                                  f"({', '.join(f'{x:.2f}' for x in noise)})"))
@@ -196,10 +194,8 @@ def main() -> None:
     per_it = s.substeps * s.iterations * v
     ref_work = ref_frames.mean() * per_it
 
-    def balanced(res) -> int:
-        return sum(r.converged and r.force_residual < s.equilibrium_tol for r in res)
-
-    print(f"| reference | {ref_frames.mean():.1f} | {ref_work:.3g} | 1.00x | {balanced(ref)}/{n} | "
+    print(f"| reference | {ref_frames.mean():.1f} | {ref_work:.3g} | 1.00x | "
+          f"{balanced_count(ref, s.equilibrium_tol)}/{n} | "
           f"{np.median([r.force_residual for r in ref]):.3f} | 0 | 0 | - | {ref_wall:.0f} |", flush=True)
     for plan in args.plans.split(","):
         first, every, count = map(int, plan.split(":"))
@@ -208,7 +204,7 @@ def main() -> None:
         frames = np.array([r.frames for r in res], dtype=float)
         work = frames.mean() * per_it + fix.work / n
         print(f"| {plan} | {frames.mean():.1f} | {work:.3g} ({fix.work / n:.2g}) | {ref_work / work:.2f}x | "
-              f"{balanced(res)}/{n} | {np.median([r.force_residual for r in res]):.3f} | "
+              f"{balanced_count(res, s.equilibrium_tol)}/{n} | {np.median([r.force_residual for r in res]):.3f} | "
               f"{apart_cells(q, ref_q)} | {', '.join(f'{x:.1f}' for x in moved)} | {wall:.0f} |", flush=True)
         diagnose(ff, ref_q, fix)
 

@@ -18,7 +18,8 @@ import dataclasses
 
 import numpy as np
 
-from pipeline.bench.probe import apart_cells, load_probe, probe_parser
+from pipeline.bench.equilibrium import mean_mm
+from pipeline.bench.probe import apart_cells, balanced_count, load_probe, probe_parser
 
 
 def main() -> None:
@@ -45,17 +46,11 @@ def main() -> None:
         back = np.argsort(order)
         return [res[i] for i in back], np.stack([r.positions for r in res])[back]
 
-    def mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return 10.0 * np.linalg.norm(a - b, axis=-1).mean(axis=-1)
-
-    def balanced(res) -> int:
-        return sum(r.converged and r.force_residual < s.equilibrium_tol for r in res)
-
     ident = np.arange(n)
     ref, ref_q = settle(ident, None)
     noise = "-"
     if not args.no_repeat:
-        noise = f"{mm(ref_q, settle(ident[::-1], None)[1]).mean():.2f}"
+        noise = f"{mean_mm(ref_q, settle(ident[::-1], None)[1]).mean():.2f}"
     frames = np.array([r.frames for r in ref], dtype=float)
     print(f"{n} poses, {len(g.vertices)} vertices, hold from frame {after}; path noise {noise} mm")
     print("| hold damping (1/s) | frames / pose | hold frames vs reference | balanced | residual p90 "
@@ -67,12 +62,13 @@ def main() -> None:
             f"{np.percentile(f, 90):g}"
 
     print(f"| {s.damping_rate:g} (one rate, the reference) | {frames.mean():.1f} ({spread(frames)}) | 1.00x | "
-          f"{balanced(ref)}/{n} | {np.median([r.force_residual for r in ref]):.3f} | 0 | 0 |", flush=True)
+          f"{balanced_count(ref, s.equilibrium_tol)}/{n} | {np.median([r.force_residual for r in ref]):.3f} | 0 | 0 |",
+          flush=True)
     for rate in map(float, args.rates.split(",")):
         res, q = settle(ident, rate)
         f = np.array([r.frames for r in res], dtype=float)
         print(f"| {rate:g} | {f.mean():.1f} ({spread(f)}) | "
-              f"{(f.mean() - after) / (frames.mean() - after):.2f}x | {balanced(res)}/{n} | "
+              f"{(f.mean() - after) / (frames.mean() - after):.2f}x | {balanced_count(res, s.equilibrium_tol)}/{n} | "
               f"{np.median([r.force_residual for r in res]):.3f} | {apart_cells(q, ref_q)} |", flush=True)
 
 

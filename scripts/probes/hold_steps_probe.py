@@ -14,6 +14,7 @@ import dataclasses
 
 import numpy as np
 
+from pipeline.bench.equilibrium import mean_mm
 from pipeline.bench.probe import apart_cells, load_probe, probe_parser
 
 
@@ -50,15 +51,12 @@ def main() -> None:
     def balanced(res) -> int:
         return sum(r.force_residual < s.equilibrium_tol for r in res)
 
-    def mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        return 10.0 * np.linalg.norm(a - b, axis=-1).mean(axis=-1)
-
     ref, handover = settle(s, rest, poses, record_at=after)
     ref_q = np.stack([r.positions for r in ref])
     order = np.arange(n)[::-1]  # the same poses in other world slots: the path noise
     rep, _ = settle(s, rest, poses[order])
     rep_q = np.stack([r.positions for r in rep])[np.argsort(order)]
-    noise = mm(ref_q, rep_q)
+    noise = mean_mm(ref_q, rep_q)
     base_work = after * s.substeps * s.iterations * v
     ref_frames = np.array([r.frames for r in ref])
     print(f"{n} poses, {v} vertices, hand-over at frame {after}; the reference {s.substeps} x {s.iterations}: "
